@@ -1,0 +1,124 @@
+"""Rigid-body geometry: SE(3) poses, rotations and quaternions.
+
+Conventions used across the project:
+- Quaternions are (x, y, z, w), unit norm, everywhere (wire, config, code).
+- A pose is a 7-vector (px, py, pz, qx, qy, qz, qw) on the wire and a 4x4 homogeneous
+  matrix in code. Units are metres.
+- The robot base frame is right-handed, Z up, X forward.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w); raises ValueError on a zero or non-finite input."""
+    q = np.asarray(q, dtype=float)
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion {q.tolist()} has no direction (norm {n})")
+    return q / n
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the unit quaternion q = (x, y, z, w)."""
+    x, y, z, w = quat_normalize(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0."""
+    r = np.asarray(r, dtype=float)
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s]
+    q = quat_normalize(np.array(q))
+    return q if q[3] >= 0 else -q
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of (x, y, z, w) quaternions (apply b, then a)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def axis_angle_to_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation of `angle` radians about `axis` (Rodrigues)."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    k = skew(axis)
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def rotation_angle(r: np.ndarray) -> float:
+    """Angle (rad, in [0, pi]) of the axis-angle form of the rotation matrix r."""
+    c = (np.trace(r) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Matrix [v]x such that [v]x @ u = v x u."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def make_pose(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform from a position (3,) and a rotation matrix (3, 3)."""
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = position
+    return t
+
+
+def pose_to_matrix(pose7: np.ndarray) -> np.ndarray:
+    """4x4 transform of a wire pose (px, py, pz, qx, qy, qz, qw)."""
+    pose7 = np.asarray(pose7, dtype=float)
+    return make_pose(pose7[:3], quat_to_matrix(pose7[3:]))
+
+
+def matrix_to_pose(t: np.ndarray) -> np.ndarray:
+    """Wire pose (px, py, pz, qx, qy, qz, qw) of a 4x4 transform."""
+    return np.concatenate([t[:3, 3], matrix_to_quat(t[:3, :3])])
+
+
+def frame_from_points(
+    left: np.ndarray, right: np.ndarray, base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal frame spanned by three points (the VMC point layout).
+
+    The origin is the midpoint of `left` and `right`, y points from right to left, and z
+    points from `base` toward the origin (orthogonalised against y). This is how a gripper
+    TCP frame is recovered from its three virtual-link points. Returns (origin, rotation).
+    """
+    origin = 0.5 * (left + right)
+    y = left - right
+    y = y / np.linalg.norm(y)
+    z = origin - base
+    z = z - np.dot(z, y) * y
+    z = z / np.linalg.norm(z)
+    x = np.cross(y, z)
+    return origin, np.column_stack([x, y, z])

@@ -1,0 +1,355 @@
+"""Parameters as frozen dataclasses, loaded from TOML profiles with strict validation.
+
+A profile file is `configs/profiles/<name>.toml`. It may start with `extends = "<other>"`
+to inherit another profile and override some keys (tables merge, arrays replace). Every
+key is checked: an unknown key, a missing required one, a wrong type, a wrong length or a
+value out of range raises ConfigError naming the key (`controller.spring_snap.fmax`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+PROFILE_DIR = CONFIG_DIR / "profiles"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+@dataclass(frozen=True)
+class SaturatedSpringParams:
+    """Saturated spring, eq. (1): stiffness k (N/m) and maximal force fmax (N, 0 = off)."""
+
+    k: float
+    fmax: float
+
+    def __post_init__(self) -> None:
+        _require(self.k > 0, "k", self.k, "must be > 0")
+        _require(self.fmax >= 0, "fmax", self.fmax, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class DamperParams:
+    """Variable damper, eq. (2): c(|p|) = c1 + c2 tanh(beta |p|), in N s/m and 1/m."""
+
+    c1: float
+    c2: float
+    beta: float
+
+    def __post_init__(self) -> None:
+        _require(self.c1 >= 0, "c1", self.c1, "must be >= 0")
+        _require(self.c1 + self.c2 > 0, "c2", self.c2, "c1 + c2 must be > 0")
+        _require(self.c1 + min(self.c2, 0.0) >= 0, "c2", self.c2, "c(|p|) must stay >= 0")
+        _require(self.beta >= 0, "beta", self.beta, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class RepulsorParams:
+    """Gaussian repulsive sphere, eq. (3), acting on the finger pads.
+
+    fmax (N) is reached at distance sigma (m) from the centre (k_r = fmax e^0.5 / sigma).
+    The centre sits gamma (m) from the palm: with placement "toward_robot" along the
+    horizontal direction from the palm to the robot base (in front of the hand as the
+    robot sees it); with "hand", along `axis`, a direction in the palm frame.
+    """
+
+    fmax: float
+    sigma: float
+    gamma: float
+    placement: str = "toward_robot"
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _require(self.fmax >= 0, "fmax", self.fmax, "must be >= 0")
+        _require(self.sigma > 0, "sigma", self.sigma, "must be > 0")
+        _require(self.gamma >= 0, "gamma", self.gamma, "must be >= 0")
+        _require(
+            self.placement in ("toward_robot", "hand"),
+            "placement",
+            self.placement,
+            'must be "toward_robot" or "hand"',
+        )
+        _require(math.hypot(*self.axis) > 0, "axis", self.axis, "must not be zero")
+
+
+@dataclass(frozen=True)
+class JointDampingParams:
+    """Coulomb-like joint damping tau = -max_torque tanh(dq / width) (Nm, rad/s)."""
+
+    max_torque: tuple[float, ...]
+    width: float
+
+    def __post_init__(self) -> None:
+        _require(len(self.max_torque) == 7, "max_torque", self.max_torque, "needs 7 values")
+        _require(min(self.max_torque) >= 0, "max_torque", self.max_torque, "must be >= 0")
+        _require(self.width > 0, "width", self.width, "must be > 0")
+
+
+@dataclass(frozen=True)
+class JointLimitParams:
+    """Dead-zone springs: stiffness (Nm/rad) acting within `margin` (rad) of a joint limit."""
+
+    stiffness: float
+    margin: float
+
+    def __post_init__(self) -> None:
+        _require(self.stiffness >= 0, "stiffness", self.stiffness, "must be >= 0")
+        _require(self.margin > 0, "margin", self.margin, "must be > 0")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """The VMC interaction layer (Section III-A/B).
+
+    link_length: virtual rigid links (m). alpha: offset of the target points toward the
+    gripper base (m) until the gripper module publishes another. gravity: "auto" (add
+    gravity torques iff the robot says it does not), "on" or "off". max_initial_energy:
+    the controller refuses a target whose stored virtual energy exceeds it (J).
+    target_timeout_s: a target older than this counts as lost: the controller holds the
+    last target and damps.
+    """
+
+    spring_main: SaturatedSpringParams
+    spring_snap: SaturatedSpringParams
+    damper: DamperParams
+    joint_damping: JointDampingParams
+    joint_limits: JointLimitParams
+    repulsors: tuple[RepulsorParams, ...] = ()
+    link_length: float = 0.45
+    alpha: float = 0.10
+    gravity: str = "auto"
+    max_initial_energy: float = 50.0
+    target_timeout_s: float = 0.25
+    lost_damping: float = 20.0
+
+    def __post_init__(self) -> None:
+        _require(self.link_length > 0, "link_length", self.link_length, "must be > 0")
+        _require(0 <= self.alpha <= 0.5, "alpha", self.alpha, "must be in [0, 0.5] m")
+        _require(
+            self.gravity in ("auto", "on", "off"), "gravity", self.gravity, "auto, on or off"
+        )
+        _require(self.max_initial_energy > 0, "max_initial_energy", self.max_initial_energy, "> 0")
+        _require(self.target_timeout_s > 0, "target_timeout_s", self.target_timeout_s, "> 0")
+        _require(self.lost_damping >= 0, "lost_damping", self.lost_damping, ">= 0")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A named robot behaviour profile (authoritative, cooperative, or a user's own)."""
+
+    name: str
+    controller: ControllerParams
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class SimbotParams:
+    """MuJoCo robot: physics and actuator realism, watchdog.
+
+    armature (kg m^2) and damping (Nm s/rad) per arm joint; timestep (s) of the physics,
+    one control tick per step; watchdog_s: no fresh command for this long holds the arm.
+    """
+
+    armature: tuple[float, ...] = (0.1,) * 7
+    damping: tuple[float, ...] = (1.0,) * 7
+    timestep: float = 0.001
+    watchdog_s: float = 0.020
+    lockstep_timeout_s: float = 2.0
+    start_q: tuple[float, ...] = (0.0, -0.7853981634, 0.0, -2.3561944902, 0.0, 1.5707963268,
+                                  0.7853981634)
+    start_width: float = 0.08
+    gripper_state_every: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("armature", "damping", "start_q"):
+            value = getattr(self, name)
+            _require(len(value) == 7, name, value, "needs 7 values")
+        _require(min(self.armature) >= 0, "armature", self.armature, "must be >= 0")
+        _require(min(self.damping) >= 0, "damping", self.damping, "must be >= 0")
+        _require(0 < self.timestep <= 0.005, "timestep", self.timestep, "must be in (0, 5 ms]")
+        _require(self.watchdog_s > 0, "watchdog_s", self.watchdog_s, "must be > 0")
+        _require(0 <= self.start_width <= 0.08, "start_width", self.start_width, "in [0, 0.08]")
+        _require(self.gripper_state_every >= 1, "gripper_state_every", self.gripper_state_every,
+                 ">= 1")
+
+
+def _require(ok: bool, key: str, value: Any, why: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key} = {value!r}: {why}")
+
+
+def build(cls: type, data: Any, where: str = "") -> Any:
+    """Build dataclass `cls` from plain TOML data, checking every key and type."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or cls.__name__}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{_join(where, unknown[0])}: unknown key (known: {sorted(fields)})")
+    kwargs = {}
+    for name, f in fields.items():
+        key = _join(where, name)
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{key}: missing")
+            continue
+        kwargs[name] = _convert(hints[name], data[name], key)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where + '.' if where else ''}{exc}") from None
+
+
+def _convert(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, key)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected an array, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin in (typing.Union, types.UnionType):
+        raise ConfigError(f"{key}: unsupported union type")
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {tp}")
+
+
+def _join(where: str, name: str) -> str:
+    return f"{where}.{name}" if where else name
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _profile_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    return PROFILE_DIR / f"{name_or_path}.toml"
+
+
+def _profile_data(name_or_path: str | Path, seen: tuple[str, ...] = ()) -> dict:
+    path = _profile_path(name_or_path)
+    if not path.is_file():
+        known = sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
+        raise ConfigError(f"profile {str(name_or_path)!r} not found (known: {known})")
+    if str(path) in seen:
+        raise ConfigError(f"profile {path}: circular 'extends'")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"profile {path}: {exc}") from None
+    name = data.get("name", path.stem)
+    parent = data.pop("extends", None)
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise ConfigError(f"{path}: extends must be a profile name")
+        parent_path = path.parent / f"{parent}.toml"
+        data = _merge(_profile_data(parent_path, seen + (str(path),)), data)
+    data["name"] = name
+    return data
+
+
+def apply_overrides(data: dict, overrides: dict[str, Any]) -> dict:
+    """Set dotted keys (`controller.spring_main.k`) in nested TOML data, returning a copy."""
+    out = _merge(data, {})
+    for dotted, value in overrides.items():
+        node = out
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            child = node.get(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"{dotted}: {part} is not a table")
+            node[part] = dict(child)
+            node = node[part]
+        node[parts[-1]] = value
+    return out
+
+
+def load_profile(name_or_path: str | Path = "authoritative",
+                 overrides: dict[str, Any] | None = None) -> Profile:
+    """Load a profile by name (configs/profiles/<name>.toml) or path, with dotted overrides."""
+    data = _profile_data(name_or_path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+    return build(Profile, data)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse a `key=value` command-line override; the value is read as TOML."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word is a string
+    return key.strip(), value
+
+
+def load_simbot_params(path: str | Path | None = None) -> SimbotParams:
+    """Simbot parameters from a TOML file's [simbot] table, or the defaults."""
+    if path is None:
+        return SimbotParams()
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"simbot config {path}: {exc}") from None
+    return build(SimbotParams, data.get("simbot", {}), "simbot")
+
+
+__all__ = [
+    "ConfigError",
+    "ControllerParams",
+    "DamperParams",
+    "JointDampingParams",
+    "JointLimitParams",
+    "Profile",
+    "RepulsorParams",
+    "SaturatedSpringParams",
+    "SimbotParams",
+    "apply_overrides",
+    "build",
+    "load_profile",
+    "load_simbot_params",
+    "parse_override",
+]

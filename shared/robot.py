@@ -1,0 +1,162 @@
+"""The robot model: Franka Panda with the Franka Hand, its frames and its limits.
+
+The model comes from the Panda URDF of the `example-robot-data` package. Pinocchio loads it
+for the controller (kinematics, Jacobians, gravity); simbot builds its MuJoCo model from
+the same file, so both see the same masses and frames.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from shared.geometry import skew
+
+N_ARM_JOINTS = 7
+ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
+TCP_FRAME = "panda_hand_tcp"
+HAND_FRAME = "panda_hand"
+
+# The Franka "ready" pose: TCP about 0.31 m in front of the base, 0.49 m up, pointing down.
+READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+
+
+@dataclass(frozen=True)
+class FrankaLimits:
+    """Joint, velocity, torque and torque-rate limits of a Panda (libfranka documentation).
+
+    Units: rad, rad/s, Nm, Nm/s. `tick_s` is the 1 kHz control period.
+    """
+
+    q_min: tuple[float, ...] = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
+    q_max: tuple[float, ...] = (2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973)
+    dq_max: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+    tau_max: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+    dtau_max: float = 1000.0
+    tick_s: float = 0.001
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(q_min, q_max, dq_max, tau_max) as numpy arrays."""
+        return (
+            np.array(self.q_min),
+            np.array(self.q_max),
+            np.array(self.dq_max),
+            np.array(self.tau_max),
+        )
+
+
+@dataclass(frozen=True)
+class FrankaHand:
+    """The Franka Hand: geometry (m) and capabilities (m/s, N) from its datasheet."""
+
+    tcp_offset: float = 0.1034  # flange (hand base) to TCP along the hand z axis
+    max_width: float = 0.08
+    max_speed: float = 0.1  # opening-width rate; each finger moves at half of it
+    max_force: float = 70.0  # continuous grasp force
+    finger_pad_depth: float = 0.0185  # rubber pad length along z, centred on the TCP
+
+
+PANDA_LIMITS = FrankaLimits()
+FRANKA_HAND = FrankaHand()
+
+
+@functools.cache
+def panda_description_dir() -> Path:
+    """Folder of the Panda description shipped by the example-robot-data package."""
+    dist = importlib.metadata.distribution("example-robot-data")
+    path = Path(
+        str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots/panda_description"))
+    )
+    if not (path / "urdf" / "panda.urdf").is_file():
+        raise FileNotFoundError(f"Panda URDF not found under {path}: reinstall example-robot-data")
+    return path
+
+
+def panda_urdf_path() -> Path:
+    """The Panda + Franka Hand URDF (meshes referenced with package:// paths)."""
+    return panda_description_dir() / "urdf" / "panda.urdf"
+
+
+def virtual_link_points(tcp: np.ndarray, link_length: float) -> np.ndarray:
+    """The three VMC points of a gripper or target frame, rows (left, right, base).
+
+    `tcp` is the 4x4 TCP pose. Two points sit at +-link_length along the finger (y) axis,
+    at the ends of the virtual rigid links; the third sits at the hand base (the flange),
+    FRANKA_HAND.tcp_offset behind the TCP along z. The same function places the gripper
+    points on the robot and the target points on the object, so pairs match by design.
+    """
+    r, p = tcp[:3, :3], tcp[:3, 3]
+    return np.stack(
+        [
+            p + link_length * r[:, 1],
+            p - link_length * r[:, 1],
+            p - FRANKA_HAND.tcp_offset * r[:, 2],
+        ]
+    )
+
+
+def virtual_link_offsets(link_length: float) -> np.ndarray:
+    """The three VMC points in the TCP frame itself, rows (left, right, base)."""
+    return virtual_link_points(np.eye(4), link_length)
+
+
+def fingertip_offsets(width: float) -> np.ndarray:
+    """Finger pad centres in the TCP frame, rows (left, right), for an opening `width` (m)."""
+    half = 0.5 * width
+    return np.array([[0.0, half, 0.0], [0.0, -half, 0.0]])
+
+
+class PandaKinematics:
+    """Pinocchio model of the Panda with its hand (9 joints: 7 arm + 2 fingers).
+
+    `update(q, width)` computes, for arm joints q (rad) and an opening width (m), the TCP
+    pose in the base frame, the 6x7 TCP Jacobian in the base-aligned frame at the TCP
+    (rows: linear, angular) and the gravity torques of the 7 arm joints (Nm). The fingers
+    enter only through their mass.
+    """
+
+    def __init__(self) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(panda_urdf_path()))
+        self.data = self.model.createData()
+        self.tcp_frame = self.model.getFrameId(TCP_FRAME)
+        if self.tcp_frame >= self.model.nframes:
+            raise ValueError(f"frame {TCP_FRAME} missing from the Panda URDF")
+        self._q = np.zeros(self.model.nq)
+        self._zero_v = np.zeros(self.model.nv)
+        self._rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def _config(self, q: np.ndarray, width: float) -> np.ndarray:
+        self._q[:N_ARM_JOINTS] = q
+        self._q[N_ARM_JOINTS:] = 0.5 * width
+        return self._q
+
+    def update(self, q: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(TCP pose 4x4, TCP Jacobian 6x7, gravity torques (7,)) at (q, width)."""
+        pin = self._pin
+        qf = self._config(q, width)
+        jac = pin.computeFrameJacobian(self.model, self.data, qf, self.tcp_frame, self._rf)
+        tcp = self.data.oMf[self.tcp_frame].homogeneous
+        gravity = pin.computeGeneralizedGravity(self.model, self.data, qf)
+        return tcp.copy(), jac[:, :N_ARM_JOINTS].copy(), gravity[:N_ARM_JOINTS].copy()
+
+    def tcp_pose(self, q: np.ndarray, width: float = FRANKA_HAND.max_width) -> np.ndarray:
+        """TCP pose (4x4, base frame) at arm joints q."""
+        pin = self._pin
+        qf = self._config(q, width)
+        pin.framesForwardKinematics(self.model, self.data, qf)
+        return self.data.oMf[self.tcp_frame].homogeneous.copy()
+
+    def point_jacobian(self, q: np.ndarray, offset_tcp: np.ndarray, width: float) -> np.ndarray:
+        """3x7 Jacobian of a point fixed in the TCP frame at `offset_tcp` (m)."""
+        tcp, jac, _ = self.update(q, width)
+        r = tcp[:3, :3] @ offset_tcp
+        # v_point = v_tcp + w x r = v_tcp - [r]x w
+        return jac[:3] - skew(r) @ jac[3:]
