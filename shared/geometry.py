@@ -9,6 +9,8 @@ Conventions used across the project:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -81,6 +83,26 @@ def rotation_angle(r: np.ndarray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+LEVI_CIVITA = np.zeros((3, 3, 3))
+LEVI_CIVITA[0, 1, 2] = LEVI_CIVITA[1, 2, 0] = LEVI_CIVITA[2, 0, 1] = 1.0
+LEVI_CIVITA[0, 2, 1] = LEVI_CIVITA[2, 1, 0] = LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (3,) or (n, 3) arrays; several times faster than np.cross on small inputs."""
+    return np.einsum("ijk,...j,...k->...i", LEVI_CIVITA, a, b)
+
+
+def sum_of_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """sum_n a_n x b_n for (n, 3) arrays (a total moment), in one call."""
+    return np.einsum("ijk,nj,nk->i", LEVI_CIVITA, a, b)
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """v / |v| for a 3-vector (cheaper than np.linalg.norm on the 1 kHz path)."""
+    return v / math.sqrt(float(v @ v))
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """Matrix [v]x such that [v]x @ u = v x u."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -115,10 +137,8 @@ def frame_from_points(
     TCP frame is recovered from its three virtual-link points. Returns (origin, rotation).
     """
     origin = 0.5 * (left + right)
-    y = left - right
-    y = y / np.linalg.norm(y)
+    y = unit(left - right)
     z = origin - base
-    z = z - np.dot(z, y) * y
-    z = z / np.linalg.norm(z)
-    x = np.cross(y, z)
+    z = unit(z - (z @ y) * y)
+    x = cross(y, z)
     return origin, np.column_stack([x, y, z])

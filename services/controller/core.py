@@ -1,0 +1,269 @@
+"""The VMC interaction layer as a pure function of one tick (Section III-A/B).
+
+No Zenoh, no clocks: `VmcController.step` takes the robot state and the latest target and
+returns the requested joint torques with everything it computed. `TorqueLimiter` is the
+single exit every torque passes through before it leaves the controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.controller.components import (
+    GaussianRepulsor,
+    JointCoulombDamper,
+    JointLimitSpring,
+    SaturatedSpring,
+    VariableDamper,
+    norms,
+)
+from shared.geometry import (
+    cross,
+    frame_from_points,
+    make_pose,
+    quat_to_matrix,
+    sum_of_cross,
+    unit,
+)
+from shared.params import ControllerParams, RepulsorParams
+from shared.robot import (
+    PANDA_LIMITS,
+    FrankaLimits,
+    PandaKinematics,
+    fingertip_offsets,
+    virtual_link_offsets,
+)
+
+
+@dataclass(frozen=True)
+class Target:
+    """The latest target: points (3, 3) rows (left, right, base) before the offset alpha,
+    their velocities (3, 3), the palm position (3,) and rotation (3, 3), base frame."""
+
+    points: np.ndarray
+    velocities: np.ndarray
+    palm_position: np.ndarray
+    palm_rotation: np.ndarray
+
+    @staticmethod
+    def from_pose7(points: np.ndarray, velocities: np.ndarray, palm_pose: np.ndarray) -> Target:
+        return Target(points, velocities, palm_pose[:3], quat_to_matrix(palm_pose[3:]))
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """Robot state (rad, rad/s), gripper width (m), the target (None before the first),
+    whether it is tracked, the offset alpha (m), and whether to add gravity torques."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    width: float
+    target: Target | None
+    tracking: bool
+    alpha: float
+    add_gravity: bool
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """Requested torques (Nm) and their parts; forces (N) on the gripper points."""
+
+    tau_request: np.ndarray
+    gravity: np.ndarray
+    joint_damping: np.ndarray
+    joint_limit: np.ndarray
+    spring_main: np.ndarray
+    spring_snap: np.ndarray
+    damper: np.ndarray
+    repulsor_forces: np.ndarray
+    repulsor_centres: np.ndarray
+    gripper_points: np.ndarray
+    target_points: np.ndarray
+    tips: np.ndarray
+    tcp: np.ndarray
+
+
+@dataclass(frozen=True)
+class TickSummary:
+    """Pair distances (m), stored virtual energy (J), and the grasp-pose preview: the
+    grasp pose the target points define and the pose the gripper heads to (4x4, None
+    before the first target)."""
+
+    pair_distances: np.ndarray
+    energy: float
+    grasp_pose: np.ndarray | None
+    heading_pose: np.ndarray | None
+
+
+def offset_target_points(points: np.ndarray, alpha: float) -> np.ndarray:
+    """Translate the target points by alpha (m) toward the gripper base (Section III-A).
+
+    The direction is from the fingers' midpoint to the base point: backward along the
+    approach axis of the grasp frame that the points span.
+    """
+    mid = 0.5 * (points[0] + points[1])
+    back = points[2] - mid
+    return points + alpha * unit(back)
+
+
+def repulsor_centre(params: RepulsorParams, palm_position: np.ndarray,
+                    palm_rotation: np.ndarray) -> np.ndarray:
+    """Centre of a repulsive sphere gamma (m) from the palm (Section III-A, Auxiliary)."""
+    if params.placement == "toward_robot":
+        direction = -palm_position.copy()
+        direction[2] = 0.0
+        n = np.linalg.norm(direction)
+        direction = direction / n if n > 1e-6 else np.array([-1.0, 0.0, 0.0])
+    else:
+        axis = np.asarray(params.axis)
+        direction = palm_rotation @ unit(axis)
+    return palm_position + params.gamma * direction
+
+
+class VmcController:
+    """The Main and Auxiliary Controller Modules plus joint-space safety components.
+
+    tau = sum_i J_i^T F_i over the three gripper-target pairs (two saturated springs and
+    one variable damper each) and the repulsive spheres acting on the finger pads, plus
+    Coulomb-like joint damping, joint-limit dead-zone springs and, if asked, gravity.
+    """
+
+    def __init__(self, params: ControllerParams, kinematics: PandaKinematics | None = None,
+                 limits: FrankaLimits = PANDA_LIMITS) -> None:
+        self.params = params
+        self.kin = kinematics or PandaKinematics()
+        self.spring_main = SaturatedSpring(params.spring_main)
+        self.spring_snap = SaturatedSpring(params.spring_snap)
+        self.damper = VariableDamper(params.damper)
+        self.repulsors = [GaussianRepulsor(r) for r in params.repulsors]
+        self.joint_damper = JointCoulombDamper(params.joint_damping)
+        q_min, q_max, _, _ = limits.arrays()
+        self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
+        self._link_offsets = virtual_link_offsets(params.link_length)
+
+    def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float) -> float:
+        """Stored energy (J) of every spring and repulsor at joints q for this target."""
+        tcp = self.kin.tcp_pose(q, width)
+        gripper = _points(tcp, self._link_offsets)
+        targets = offset_target_points(target.points, alpha)
+        tips = _points(tcp, fingertip_offsets(width))
+        return self._energy(q, gripper, targets, tips, target)
+
+    def _energy(self, q: np.ndarray, gripper: np.ndarray, targets: np.ndarray,
+                tips: np.ndarray, target: Target) -> float:
+        p = targets - gripper
+        e = float(self.spring_main.energy(p).sum() + self.spring_snap.energy(p).sum())
+        for params, rep in zip(self.params.repulsors, self.repulsors):
+            centre = repulsor_centre(params, target.palm_position, target.palm_rotation)
+            e += float(rep.energy(tips - centre).sum())
+        return e + self.joint_limit.energy(q)
+
+    def step(self, inp: TickInput) -> TickOutput:
+        """Torques for one tick. Only what the torque needs is computed here; `summarize`
+        adds the stored energy and the grasp-pose preview after the command is out."""
+        tcp, jac, gravity = self.kin.update(inp.q, inp.width)
+        rot, origin = tcp[:3, :3], tcp[:3, 3]
+        twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
+        lever = self._link_offsets @ rot.T
+        gripper = origin + lever
+
+        n_rep = len(self.repulsors)
+        f_main = f_snap = f_damp = _ZEROS33
+        rep_forces = np.zeros((n_rep, 3))
+        rep_centres = np.zeros((n_rep, 3))
+        targets = gripper
+        tips = origin + fingertip_offsets(inp.width) @ rot.T
+        force = np.zeros(3)
+        moment = np.zeros(3)
+
+        if inp.target is not None:
+            targets = offset_target_points(inp.target.points, inp.alpha)
+            p = targets - gripper
+            r = norms(p)
+            v_gripper = twist[:3] + cross(twist[3:], lever)
+            v_target = inp.target.velocities if inp.tracking else _ZEROS33
+            f_main = p * self.spring_main.scale(r)[:, None]
+            f_snap = p * self.spring_snap.scale(r)[:, None]
+            f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
+            if not inp.tracking:
+                # Tracking lost: hold the last target, and damp the gripper harder.
+                f_damp = f_damp - self.params.lost_damping * v_gripper
+            f_pairs = f_main + f_snap + f_damp
+            force += f_pairs.sum(axis=0)
+            moment += sum_of_cross(lever, f_pairs)
+
+            tips_lever = tips - origin
+            for i, (params, rep) in enumerate(zip(self.params.repulsors, self.repulsors)):
+                centre = repulsor_centre(params, inp.target.palm_position,
+                                         inp.target.palm_rotation)
+                f_tips = rep.force(tips - centre)
+                rep_centres[i] = centre
+                rep_forces[i] = f_tips.sum(axis=0)
+                force += rep_forces[i]
+                moment += sum_of_cross(tips_lever, f_tips)
+
+        # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP: J_i = Jv - [r_i]x Jw.
+        tau_vmc = jac[:3].T @ force + jac[3:].T @ moment
+        tau_damp = self.joint_damper.torque(inp.q, inp.dq)
+        tau_limit = self.joint_limit.torque(inp.q)
+        tau = tau_vmc + tau_damp + tau_limit
+        if inp.add_gravity:
+            tau = tau + gravity
+        return TickOutput(
+            tau_request=tau, gravity=gravity, joint_damping=tau_damp, joint_limit=tau_limit,
+            spring_main=f_main, spring_snap=f_snap, damper=f_damp,
+            repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
+            target_points=targets, tips=tips, tcp=tcp,
+        )
+
+    def summarize(self, inp: TickInput, out: TickOutput) -> TickSummary:
+        """Pair distances, stored virtual energy and the grasp-pose preview of a tick."""
+        distances = norms(out.target_points - out.gripper_points)
+        if inp.target is None:
+            return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
+        energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
+                              inp.target)
+        grasp_pose = make_pose(*frame_from_points(*inp.target.points))
+        heading_pose = grasp_pose.copy()
+        heading_pose[:3, 3] += out.target_points[0] - inp.target.points[0]
+        return TickSummary(distances, energy, grasp_pose, heading_pose)
+
+
+_ZEROS33 = np.zeros((3, 3))
+_ZEROS33.flags.writeable = False
+
+
+def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    return tcp[:3, 3] + offsets @ tcp[:3, :3].T
+
+
+class TorqueLimiter:
+    """The one exit for torques: clip to the Franka torque limits and rate limit.
+
+    The rate limit (1000 Nm/s, so 1 Nm per 1 ms tick) applies between consecutive
+    commands; `reset(tau)` seeds the previous command (the torque the robot already
+    holds, e.g. gravity at start-up) so the first command does not jump. Non-finite
+    requests are replaced by the previous command and reported.
+    """
+
+    def __init__(self, limits: FrankaLimits = PANDA_LIMITS) -> None:
+        self.tau_max = np.array(limits.tau_max)
+        self.max_step = limits.dtau_max * limits.tick_s
+        self.previous: np.ndarray | None = None
+
+    def reset(self, tau: np.ndarray) -> None:
+        self.previous = np.clip(np.asarray(tau, dtype=float), -self.tau_max, self.tau_max)
+
+    def limit(self, request: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(torque to send, whether the request was changed)."""
+        if self.previous is None:
+            self.reset(np.zeros_like(self.tau_max))
+        prev = self.previous
+        if not np.isfinite(request).all():
+            return prev.copy(), True
+        tau = np.clip(request, -self.tau_max, self.tau_max)
+        tau = np.clip(tau, prev - self.max_step, prev + self.max_step)
+        self.previous = tau
+        return tau.copy(), bool(np.any(tau != request))

@@ -1,0 +1,208 @@
+"""Zenoh session helper and the validated-subscription plumbing every service uses.
+
+Defaults: peer mode on loopback, multicast scouting off (peers find each other through
+the endpoints they connect to, then mesh through gossip). Mode, endpoints and the topic
+prefix come from a TOML file's [bus] table, and command-line flags may override them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import tomllib
+import zenoh
+
+from shared.messages import Message, MessageError, ServiceHealth
+from shared.params import ConfigError, build
+from shared.topics import DEFAULT_PREFIX, Topics
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a service's Zenoh session listens and connects, and the topic prefix.
+
+    mode: "peer" (default) or "client" or "router". listen / connect: Zenoh endpoints
+    (e.g. "tcp/127.0.0.1:7447"). zenoh_config: optional path to a full Zenoh JSON5 config
+    applied first, for anything this table does not cover.
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    prefix: str = DEFAULT_PREFIX
+    zenoh_config: str = ""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ConfigError(f"mode = {self.mode!r}: must be peer, client or router")
+        for endpoint in self.listen + self.connect:
+            if "/" not in endpoint:
+                raise ConfigError(f"endpoint {endpoint!r}: expected <proto>/<address>")
+        Topics(self.prefix)  # validates the prefix
+
+    @property
+    def topics(self) -> Topics:
+        return Topics(self.prefix)
+
+
+def load_bus_config(path: str | Path | None = None, **overrides: Any) -> BusConfig:
+    """BusConfig from a TOML file's [bus] table (or defaults), then keyword overrides.
+
+    Overrides that are None are ignored, so argparse values can be passed straight in.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text()).get("bus", {})
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"bus config {path}: {exc}") from None
+    cfg = build(BusConfig, data, "bus")
+    given = {k: (tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()
+             if v is not None}
+    return replace(cfg, **given)
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    zc = zenoh.Config.from_file(cfg.zenoh_config) if cfg.zenoh_config else zenoh.Config()
+    zc.insert_json5("mode", json.dumps(cfg.mode))
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    if cfg.listen:
+        zc.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    elif cfg.mode == "peer":
+        # Listen on an ephemeral loopback port so that peers can mesh directly.
+        zc.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    if cfg.connect:
+        zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    return zc
+
+
+def open_session(cfg: BusConfig) -> zenoh.Session:
+    """Open a Zenoh session; use it as a context manager so it closes on exit."""
+    return zenoh.open(zenoh_config(cfg))
+
+
+class Counters:
+    """Thread-safe named counters (messages received, rejected by reason, ...)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self.last_error = ""
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def error(self, name: str, text: str) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + 1
+            self.last_error = text[:500]
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class _RateLimitedLog:
+    """Logs the first few occurrences of a problem, then one line per `every` seconds."""
+
+    def __init__(self, every: float = 2.0, burst: int = 5) -> None:
+        self.every, self.burst = every, burst
+        self._seen: dict[str, tuple[int, float]] = {}
+        self._lock = threading.Lock()
+
+    def warn(self, logger: logging.Logger, key: str, text: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            n, last = self._seen.get(key, (0, 0.0))
+            n += 1
+            show = n <= self.burst or now - last >= self.every
+            self._seen[key] = (n, now if show else last)
+        if show:
+            logger.warning("%s (occurrence %d)", text, n)
+
+
+_limited = _RateLimitedLog()
+
+
+def subscribe(
+    session: zenoh.Session,
+    key: str,
+    msg_type: type[Message],
+    on_message: Callable[[Any], None],
+    counters: Counters,
+    logger: logging.Logger = log,
+) -> zenoh.Subscriber:
+    """Subscribe to `key`, decoding `msg_type` strictly.
+
+    A payload that fails validation is dropped, counted as `rejected.<key tail>` and
+    logged with its reason; it never reaches `on_message`. An exception inside
+    `on_message` is counted as `handler_error` and logged: it never kills Zenoh's thread.
+    The callback runs on Zenoh's thread: `on_message` must be short and never block.
+    """
+    tail = key.rsplit("/", 1)[-1]
+
+    def callback(sample: zenoh.Sample) -> None:
+        try:
+            msg = msg_type.decode(sample.payload.to_bytes())
+        except MessageError as exc:
+            counters.error(f"rejected.{tail}", f"{key}: {exc}")
+            _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
+            return
+        counters.add(f"received.{tail}")
+        try:
+            on_message(msg)
+        except Exception as exc:  # noqa: BLE001 - a service must outlive a bad handler
+            counters.error("handler_error", f"{key}: {exc!r}")
+            logger.exception("handler for %s failed", key)
+
+    return session.declare_subscriber(key, callback)
+
+
+class Health:
+    """Publishes a service's counters on its health key about once a second."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+                 counters: Counters, period_s: float = 1.0) -> None:
+        self.service, self.counters, self.period_s = service, counters, period_s
+        self._pub = session.declare_publisher(topics.health(service))
+        self._token = session.liveliness().declare_token(topics.alive(service))
+        self._last = 0.0
+
+    def maybe_publish(self, stamp: float, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.period_s:
+            return
+        self._last = now
+        self.publish(stamp)
+
+    def publish(self, stamp: float) -> None:
+        msg = ServiceHealth(stamp=max(stamp, 0.0), service=self.service,
+                            counters=self.counters.snapshot(),
+                            last_error=self.counters.last_error)
+        self._pub.put(msg.encode())
+
+    def close(self) -> None:
+        self._token.undeclare()
+
+
+def setup_logging(service: str, level: str = "INFO") -> logging.Logger:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format=f"%(asctime)s {service} %(levelname)s %(message)s")
+    return logging.getLogger(service)

@@ -1,0 +1,99 @@
+"""Every Zenoh key expression of the system, under one configurable prefix.
+
+The prefix (default "handover/default") names a cell: two robots, or two test runs, with
+different prefixes share a network without hearing each other. Each key is listed with
+its message type; `robot/*` keys are the robot-side contract that simbot and a real
+Franka driver both implement.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from shared import messages as m
+
+DEFAULT_PREFIX = "handover/default"
+_PREFIX_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Key expressions for one cell."""
+
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self) -> None:
+        if not _PREFIX_RE.match(self.prefix):
+            raise ValueError(
+                f"topic prefix {self.prefix!r}: use letters, digits, '_', '-' and '/' "
+                "(no wildcards, no leading or trailing '/')"
+            )
+
+    def _k(self, suffix: str) -> str:
+        return f"{self.prefix}/{suffix}"
+
+    # robot side (simbot or a real driver)
+    @property
+    def joint_state(self) -> str:  # JointState, 1 kHz
+        return self._k("robot/joint_state")
+
+    @property
+    def torque_command(self) -> str:  # TorqueCommand, 1 kHz
+        return self._k("robot/torque_command")
+
+    @property
+    def gripper_command(self) -> str:  # GripperCommand
+        return self._k("robot/gripper/command")
+
+    @property
+    def gripper_state(self) -> str:  # GripperState, 100 Hz
+        return self._k("robot/gripper/state")
+
+    @property
+    def robot_events(self) -> str:  # RobotEvent
+        return self._k("robot/events")
+
+    # hand and targets (headset bridge, or a scripted target)
+    @property
+    def target_points(self) -> str:  # TargetPoints
+        return self._k("hand/target_points")
+
+    # gripper module
+    @property
+    def alpha(self) -> str:  # Alpha
+        return self._k("gripper_module/alpha")
+
+    # controller
+    @property
+    def grasp_preview(self) -> str:  # GraspPreview
+        return self._k("controller/grasp_preview")
+
+    @property
+    def diagnostics(self) -> str:  # ControllerDiagnostics, 1 kHz
+        return self._k("controller/diagnostics")
+
+    # every service
+    def health(self, service: str) -> str:  # ServiceHealth, ~1 Hz
+        return self._k(f"health/{service}")
+
+    def alive(self, service: str) -> str:  # liveliness token
+        return self._k(f"alive/{service}")
+
+    @property
+    def everything(self) -> str:
+        return self._k("**")
+
+
+# Which message type travels on which key (by property name), for generic tools.
+MESSAGE_TYPES: dict[str, type[m.Message]] = {
+    "joint_state": m.JointState,
+    "torque_command": m.TorqueCommand,
+    "gripper_command": m.GripperCommand,
+    "gripper_state": m.GripperState,
+    "robot_events": m.RobotEvent,
+    "target_points": m.TargetPoints,
+    "alpha": m.Alpha,
+    "grasp_preview": m.GraspPreview,
+    "diagnostics": m.ControllerDiagnostics,
+}
