@@ -111,8 +111,9 @@ class JointLimitParams:
 class ControllerParams:
     """The VMC interaction layer (Section III-A/B).
 
-    link_length: virtual rigid links (m). alpha: offset of the target points toward the
-    gripper base (m) until the gripper module publishes another. gravity: "auto" (add
+    link_length: virtual rigid links (m) carrying the two finger points. base_offset:
+    distance (m) of the third point behind the TCP (0.1034 = the hand base). alpha:
+    offset of the target points toward the gripper base (m) until the gripper module publishes another. gravity: "auto" (add
     gravity torques iff the robot says it does not), "on" or "off". max_initial_energy:
     the controller refuses a target whose stored virtual energy exceeds it (J).
     target_timeout_s: a target older than this counts as lost: the controller holds the
@@ -126,6 +127,7 @@ class ControllerParams:
     joint_limits: JointLimitParams
     repulsors: tuple[RepulsorParams, ...] = ()
     link_length: float = 0.45
+    base_offset: float = 0.45
     alpha: float = 0.10
     gravity: str = "auto"
     max_initial_energy: float = 50.0
@@ -134,6 +136,7 @@ class ControllerParams:
 
     def __post_init__(self) -> None:
         _require(self.link_length > 0, "link_length", self.link_length, "must be > 0")
+        _require(self.base_offset > 0, "base_offset", self.base_offset, "must be > 0")
         _require(0 <= self.alpha <= 0.5, "alpha", self.alpha, "must be in [0, 0.5] m")
         _require(
             self.gravity in ("auto", "on", "off"), "gravity", self.gravity, "auto, on or off"

@@ -82,27 +82,26 @@ def panda_urdf_path() -> Path:
     return panda_description_dir() / "urdf" / "panda.urdf"
 
 
-def virtual_link_points(tcp: np.ndarray, link_length: float) -> np.ndarray:
+def virtual_link_points(tcp: np.ndarray, link_length: float,
+                        base_offset: float = FRANKA_HAND.tcp_offset) -> np.ndarray:
     """The three VMC points of a gripper or target frame, rows (left, right, base).
 
-    `tcp` is the 4x4 TCP pose. Two points sit at +-link_length along the finger (y) axis,
-    at the ends of the virtual rigid links; the third sits at the hand base (the flange),
-    FRANKA_HAND.tcp_offset behind the TCP along z. The same function places the gripper
-    points on the robot and the target points on the object, so pairs match by design.
+    `tcp` is the 4x4 TCP pose. Two points sit at +-link_length (m) along the finger (y)
+    axis, at the ends of the virtual rigid links; the third sits base_offset (m) behind
+    the TCP along z (by default at the hand base, the flange, as the authors placed it).
+    The same function places the gripper points on the robot and the target points on
+    the grasp pose, so the pairs match by construction.
     """
     r, p = tcp[:3, :3], tcp[:3, 3]
     return np.stack(
-        [
-            p + link_length * r[:, 1],
-            p - link_length * r[:, 1],
-            p - FRANKA_HAND.tcp_offset * r[:, 2],
-        ]
+        [p + link_length * r[:, 1], p - link_length * r[:, 1], p - base_offset * r[:, 2]]
     )
 
 
-def virtual_link_offsets(link_length: float) -> np.ndarray:
+def virtual_link_offsets(link_length: float,
+                         base_offset: float = FRANKA_HAND.tcp_offset) -> np.ndarray:
     """The three VMC points in the TCP frame itself, rows (left, right, base)."""
-    return virtual_link_points(np.eye(4), link_length)
+    return virtual_link_points(np.eye(4), link_length, base_offset)
 
 
 def fingertip_offsets(width: float) -> np.ndarray:

@@ -19,14 +19,7 @@ from services.controller.components import (
     VariableDamper,
     norms,
 )
-from shared.geometry import (
-    cross,
-    frame_from_points,
-    make_pose,
-    quat_to_matrix,
-    sum_of_cross,
-    unit,
-)
+from shared.geometry import cross, pose_to_matrix, quat_to_matrix, sum_of_cross, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     PANDA_LIMITS,
@@ -39,17 +32,19 @@ from shared.robot import (
 
 @dataclass(frozen=True)
 class Target:
-    """The latest target: points (3, 3) rows (left, right, base) before the offset alpha,
-    their velocities (3, 3), the palm position (3,) and rotation (3, 3), base frame."""
+    """The latest target, base frame: the grasp pose (4x4 TCP pose that the held object's
+    catalog entry defines), its twist (6,: linear m/s, angular rad/s), the palm position
+    (3,) and rotation (3, 3)."""
 
-    points: np.ndarray
-    velocities: np.ndarray
+    grasp: np.ndarray
+    twist: np.ndarray
     palm_position: np.ndarray
     palm_rotation: np.ndarray
 
     @staticmethod
-    def from_pose7(points: np.ndarray, velocities: np.ndarray, palm_pose: np.ndarray) -> Target:
-        return Target(points, velocities, palm_pose[:3], quat_to_matrix(palm_pose[3:]))
+    def from_wire(grasp_pose: np.ndarray, twist: np.ndarray, palm_pose: np.ndarray) -> Target:
+        return Target(pose_to_matrix(grasp_pose), np.asarray(twist),
+                      np.asarray(palm_pose[:3]), quat_to_matrix(palm_pose[3:]))
 
 
 @dataclass(frozen=True)
@@ -97,15 +92,12 @@ class TickSummary:
     heading_pose: np.ndarray | None
 
 
-def offset_target_points(points: np.ndarray, alpha: float) -> np.ndarray:
-    """Translate the target points by alpha (m) toward the gripper base (Section III-A).
-
-    The direction is from the fingers' midpoint to the base point: backward along the
-    approach axis of the grasp frame that the points span.
-    """
-    mid = 0.5 * (points[0] + points[1])
-    back = points[2] - mid
-    return points + alpha * unit(back)
+def offset_grasp(grasp: np.ndarray, alpha: float) -> np.ndarray:
+    """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
+    backward along its approach (z) axis. The target points ride on this pose."""
+    out = grasp.copy()
+    out[:3, 3] -= alpha * grasp[:3, 2]
+    return out
 
 
 def repulsor_centre(params: RepulsorParams, palm_position: np.ndarray,
@@ -141,13 +133,13 @@ class VmcController:
         self.joint_damper = JointCoulombDamper(params.joint_damping)
         q_min, q_max, _, _ = limits.arrays()
         self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
-        self._link_offsets = virtual_link_offsets(params.link_length)
+        self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
         tcp = self.kin.tcp_pose(q, width)
         gripper = _points(tcp, self._link_offsets)
-        targets = offset_target_points(target.points, alpha)
+        targets = _points(offset_grasp(target.grasp, alpha), self._link_offsets)
         tips = _points(tcp, fingertip_offsets(width))
         return self._energy(q, gripper, targets, tips, target)
 
@@ -179,11 +171,16 @@ class VmcController:
         moment = np.zeros(3)
 
         if inp.target is not None:
-            targets = offset_target_points(inp.target.points, inp.alpha)
+            goal = offset_grasp(inp.target.grasp, inp.alpha)
+            target_lever = self._link_offsets @ goal[:3, :3].T
+            targets = goal[:3, 3] + target_lever
             p = targets - gripper
             r = norms(p)
             v_gripper = twist[:3] + cross(twist[3:], lever)
-            v_target = inp.target.velocities if inp.tracking else _ZEROS33
+            if inp.tracking:
+                v_target = inp.target.twist[:3] + cross(inp.target.twist[3:], target_lever)
+            else:
+                v_target = _ZEROS33
             f_main = p * self.spring_main.scale(r)[:, None]
             f_snap = p * self.spring_snap.scale(r)[:, None]
             f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
@@ -225,10 +222,8 @@ class VmcController:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
                               inp.target)
-        grasp_pose = make_pose(*frame_from_points(*inp.target.points))
-        heading_pose = grasp_pose.copy()
-        heading_pose[:3, 3] += out.target_points[0] - inp.target.points[0]
-        return TickSummary(distances, energy, grasp_pose, heading_pose)
+        return TickSummary(distances, energy, inp.target.grasp,
+                           offset_grasp(inp.target.grasp, inp.alpha))
 
 
 _ZEROS33 = np.zeros((3, 3))

@@ -1,0 +1,210 @@
+"""The simulated robot without any I/O: physics stepping, the Franka Hand, the watchdog.
+
+`SimRobot` applies arm torques for one physics step (1 ms) or, when the watchdog holds the
+arm, engages the brakes (the arm is held still at the pose where the hold began, as a real
+Franka does after a communication loss). `FrankaHandSim` turns gripper commands into finger
+forces at Franka Hand speeds and forces. `Watchdog` decides when commands are stale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from services.simbot.model import PandaSim, build_spec
+from shared.params import SimbotParams
+from shared.robot import FRANKA_HAND, PANDA_LIMITS
+
+
+class Watchdog:
+    """Trips when no fresh command arrived for `timeout_s`; re-arms on the next command.
+
+    It is armed by the first command, so a robot waiting for its controller to start holds
+    still without reporting a fault. Times are seconds on any one clock.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.last_command: float | None = None
+
+    def feed(self, now: float) -> None:
+        self.last_command = now
+
+    def stale(self, now: float) -> bool:
+        return self.last_command is None or now - self.last_command > self.timeout_s
+
+    def tripped(self, now: float) -> bool:
+        """Stale after having been fed at least once (a fault, not a start-up)."""
+        return self.last_command is not None and self.stale(now)
+
+
+@dataclass(frozen=True)
+class GripperTarget:
+    action: str  # "idle", "move", "grasp", "stop"
+    width: float
+    speed: float
+    force: float
+    epsilon_inner: float
+    epsilon_outer: float
+    seq: int
+
+
+class FrankaHandSim:
+    """Franka Hand behaviour on the coupled finger joints.
+
+    move: the width set-point travels to the goal at the commanded speed (<= 0.1 m/s) and a
+    stiff PD follows it with at most 70 N. grasp: the set-point closes at the commanded
+    speed and the fingers squeeze with at most the commanded force; when they stall, the
+    grasp succeeds if the width is within [width - epsilon_inner, width + epsilon_outer].
+    """
+
+    KP = 3000.0  # N/m on the width error
+    KD = 60.0  # N s/m
+    STALL_SPEED = 0.002  # m/s
+    STALL_TICKS = 40
+
+    def __init__(self, width: float) -> None:
+        self.target = GripperTarget("idle", width, 0.0, FRANKA_HAND.max_force, 0.0, 0.0, 0)
+        self.setpoint = width
+        self.grasped = False
+        self._stalled = 0
+
+    def command(self, action: str, width: float, speed: float, force: float,
+                epsilon_inner: float, epsilon_outer: float, seq: int, current: float) -> None:
+        speed = min(speed, FRANKA_HAND.max_speed)
+        force = min(force, 2 * FRANKA_HAND.max_force)
+        self.target = GripperTarget(action, width, speed, force, epsilon_inner, epsilon_outer,
+                                    seq)
+        self._stalled = 0
+        if action in ("move", "stop"):
+            self.grasped = False
+        if action == "stop":
+            self.setpoint = current
+            self.target = GripperTarget("idle", current, 0.0, FRANKA_HAND.max_force, 0, 0, seq)
+
+    def force(self, width: float, width_rate: float, dt: float) -> float:
+        """Finger motor force (N, positive opens) for the current width (m) and rate (m/s)."""
+        t = self.target
+        goal = 0.0 if t.action == "grasp" else t.width
+        step = t.speed * dt
+        self.setpoint += float(np.clip(goal - self.setpoint, -step, step))
+        limit = t.force if t.action == "grasp" else FRANKA_HAND.max_force
+        f = self.KP * (self.setpoint - width) - self.KD * width_rate
+        f = float(np.clip(f, -limit, limit))
+        self._update_status(width, width_rate)
+        return f
+
+    def _update_status(self, width: float, width_rate: float) -> None:
+        t = self.target
+        if t.action == "move" and abs(width - t.width) < 0.001 and abs(width_rate) < 0.005:
+            self.target = GripperTarget("idle", t.width, 0.0, t.force, 0, 0, t.seq)
+        if t.action != "grasp" and not self.grasped:
+            return
+        if t.action == "grasp":
+            self._stalled = self._stalled + 1 if abs(width_rate) < self.STALL_SPEED else 0
+            if self._stalled >= self.STALL_TICKS or width < 0.0005:
+                self.grasped = t.width - t.epsilon_inner <= width <= t.width + t.epsilon_outer
+                # Keep squeezing: the hand stays in "grasp" with its force.
+                self.target = GripperTarget("grasp" if self.grasped else "idle", t.width,
+                                            t.speed, t.force, t.epsilon_inner,
+                                            t.epsilon_outer, t.seq)
+                if not self.grasped:
+                    self.setpoint = width
+        if self.grasped and not (t.width - t.epsilon_inner <= width <= t.width + t.epsilon_outer):
+            self.grasped = False  # the object slipped out or was pulled away
+
+    @property
+    def busy(self) -> bool:
+        return self.target.action in ("move", "grasp") and not self.grasped
+
+
+class SimRobot:
+    """A MuJoCo Panda stepped one control tick at a time.
+
+    `step(tau)` applies arm torques (Nm, clipped to the Franka limits) for one physics step;
+    `step(None)` holds the arm still with its brakes. Gravity is not compensated here: the
+    controller adds it, as the JointState contract says (robot_adds_gravity = false).
+    """
+
+    def __init__(self, params: SimbotParams, spec: mujoco.MjSpec | None = None) -> None:
+        self.params = params
+        self.spec = spec or build_spec(params)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.ids = PandaSim(self.model)
+        self.tau_max = np.array(PANDA_LIMITS.tau_max)
+        self.hand = FrankaHandSim(params.start_width)
+        self.hold_q: np.ndarray | None = None
+        self.applied = np.zeros(7)
+        self.reset(np.array(params.start_q), params.start_width)
+
+    def reset(self, q: np.ndarray, width: float) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.ids.arm_qpos] = q
+        self.data.qpos[self.ids.finger_qpos] = 0.5 * width
+        self.hand = FrankaHandSim(width)
+        self.hold_q = None
+        self.applied = np.zeros(7)
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.ids.arm_qpos].copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self.data.qvel[self.ids.arm_dof].copy()
+
+    @property
+    def width(self) -> float:
+        return float(self.data.qpos[self.ids.finger_qpos].sum())
+
+    @property
+    def width_rate(self) -> float:
+        return float(self.data.qvel[self.ids.finger_dof].sum())
+
+    @property
+    def holding(self) -> bool:
+        return self.hold_q is not None
+
+    def step(self, tau: np.ndarray | None) -> bool:
+        """Advance one tick. Returns True if the torques had to be clipped to the limits."""
+        d = self.data
+        clipped = False
+        if tau is None:
+            if self.hold_q is None:
+                self.hold_q = self.q
+            d.ctrl[self.ids.arm_act] = 0.0
+        else:
+            self.hold_q = None
+            limited = np.clip(tau, -self.tau_max, self.tau_max)
+            clipped = bool(np.any(limited != tau))
+            d.ctrl[self.ids.arm_act] = limited
+        d.ctrl[self.ids.finger_act] = self.hand.force(self.width, self.width_rate,
+                                                      self.model.opt.timestep)
+        mujoco.mj_step(self.model, d)
+        if self.hold_q is not None:
+            # Brakes: the arm does not move while held.
+            d.qpos[self.ids.arm_qpos] = self.hold_q
+            d.qvel[self.ids.arm_dof] = 0.0
+            mujoco.mj_forward(self.model, d)
+            self.applied = np.zeros(7)
+        else:
+            self.applied = d.actuator_force[self.ids.arm_act].copy()
+        return clipped
+
+    def gripper(self, action: str, width: float, speed: float, force: float,
+                epsilon_inner: float, epsilon_outer: float, seq: int) -> None:
+        self.hand.command(action, width, speed, force, epsilon_inner, epsilon_outer, seq,
+                          self.width)
+
+    def kinetic_energy(self) -> float:
+        """Kinetic energy (J) of the whole model, armature included (M from MuJoCo)."""
+        mujoco.mj_energyVel(self.model, self.data)
+        return float(self.data.energy[1])
