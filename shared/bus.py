@@ -7,8 +7,10 @@ prefix come from a TOML file's [bus] table, and command-line flags may override 
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -206,3 +208,43 @@ def setup_logging(service: str, level: str = "INFO") -> logging.Logger:
     logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
                         format=f"%(asctime)s {service} %(levelname)s %(message)s")
     return logging.getLogger(service)
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command-line flags every service shares: bus file, prefix, endpoints, logging."""
+    parser.add_argument("--bus", help="TOML file with a [bus] table (mode, endpoints, prefix)")
+    parser.add_argument("--prefix", help="topic prefix (overrides the bus file)")
+    parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
+    parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+    parser.add_argument("--log-level", default="INFO")
+
+
+def bus_from_args(args: argparse.Namespace) -> BusConfig:
+    return load_bus_config(args.bus, prefix=args.prefix, listen=args.listen,
+                           connect=args.connect)
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so a service's loop can end cleanly."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    return stop
+
+
+def wait_for_services(session: zenoh.Session, topics: Topics, names: tuple[str, ...],
+                      stop: threading.Event, logger: logging.Logger = log) -> bool:
+    """Block until every named service's liveliness token is present (or `stop`)."""
+    missing = set(names)
+    announced = 0.0
+    while missing and not stop.is_set():
+        for name in sorted(missing):
+            replies = list(session.liveliness().get(topics.alive(name), timeout=0.2))
+            if any(r.ok is not None for r in replies):
+                missing.discard(name)
+        if missing and time.monotonic() - announced > 5.0:
+            logger.info("waiting for %s", ", ".join(sorted(missing)))
+            announced = time.monotonic()
+        if missing:
+            stop.wait(0.05)
+    return not missing

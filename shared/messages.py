@@ -162,6 +162,20 @@ class Counters:
         return {str(k): int(c) for k, c in v.items()}
 
 
+@dataclass(frozen=True)
+class Pose(Array):
+    """A pose (px, py, pz, qx, qy, qz, qw) whose quaternion has unit norm (within 1%)."""
+
+    shape: tuple[int, ...] = (7,)
+
+    def check(self, name: str, v: Any) -> np.ndarray:
+        a = super().check(name, v)
+        n = float(np.linalg.norm(a[3:]))
+        if abs(n - 1.0) > 0.01:
+            raise MessageError(f"{name}: quaternion norm {n:.4g}, expected 1")
+        return a
+
+
 def _shape_text(shape: tuple[int, ...]) -> str:
     return "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ")"
 
@@ -218,7 +232,7 @@ def _vec(n: int) -> Array:
 
 
 STAMP = Scalar(0.0)
-POSE = _vec(7)
+POSE = Pose()
 
 
 # --- robot side: the contract that simbot and a real Franka driver both implement -------
@@ -231,7 +245,8 @@ class JointState(Message):
     stamp: time of the state (s; simulation time in simulation, wall time on a robot).
     seq: tick counter; the torque command for this state echoes it.
     q (rad), dq (rad/s), tau (Nm, torque applied in the last tick, gravity excluded when
-    robot_adds_gravity). robot_adds_gravity: true on a real Franka (it compensates gravity
+    robot_adds_gravity). gripper_width: the Franka Hand opening (m), as last read.
+    robot_adds_gravity: true on a real Franka (it compensates gravity
     itself), false in simulation. holding: the robot is holding still because commands
     went stale (watchdog) or it is stopped; torque commands are ignored while it lasts.
     """
@@ -241,11 +256,12 @@ class JointState(Message):
     q: np.ndarray
     dq: np.ndarray
     tau: np.ndarray
+    gripper_width: float
     robot_adds_gravity: bool
     holding: bool
     SCHEMA: ClassVar = {
         "stamp": STAMP, "seq": Count(), "q": _vec(7), "dq": _vec(7), "tau": _vec(7),
-        "robot_adds_gravity": Flag(), "holding": Flag(),
+        "gripper_width": Scalar(-0.001, 0.081), "robot_adds_gravity": Flag(), "holding": Flag(),
     }
 
 
@@ -316,16 +332,19 @@ SEVERITIES = ("info", "warning", "error")
 
 
 @dataclass(frozen=True, eq=False)
-class RobotEvent(Message):
-    """Something the robot side reports: watchdog hold and release, rejected commands,
-    limit clipping. code is a stable machine-readable name (e.g. "watchdog_hold")."""
+class Event(Message):
+    """Something a service reports once, not every tick: a watchdog hold or release, a
+    refused target, limit clipping. code is a stable machine-readable name
+    ("watchdog_hold"); source is the reporting service."""
 
     stamp: float
+    source: str
     code: str
     severity: str
     detail: str
     SCHEMA: ClassVar = {
-        "stamp": STAMP, "code": Text(64), "severity": Text(16, SEVERITIES), "detail": Text(512),
+        "stamp": STAMP, "source": Text(64), "code": Text(64),
+        "severity": Text(16, SEVERITIES), "detail": Text(512),
     }
 
 
@@ -333,25 +352,26 @@ class RobotEvent(Message):
 
 
 @dataclass(frozen=True, eq=False)
-class TargetPoints(Message):
-    """The three VMC target points and the hand they are attached to.
+class HandTarget(Message):
+    """Where the robot should grasp, and the hand that holds the object.
 
-    points: rows (left, right, base), as shared.robot.virtual_link_points places them on
-    the grasp pose of the held object, before the offset alpha (m, base frame).
-    velocities: their velocities (m/s). palm_pose: the filtered palm pose (base frame).
+    grasp_pose: the gripper TCP pose that grasps the held object (from the palm pose and
+    the object's catalog entry), before the offset alpha; the controller attaches its
+    three target points to it through its virtual rigid links. twist: the grasp pose's
+    velocity (vx, vy, vz, wx, wy, wz; m/s, rad/s). palm_pose: the filtered palm pose.
     tracking: false when the hand is not tracked; the controller then holds the last
     tracked target and damps. object: catalog name of the held object.
     """
 
     stamp: float
-    points: np.ndarray
-    velocities: np.ndarray
+    grasp_pose: np.ndarray
+    twist: np.ndarray
     palm_pose: np.ndarray
     tracking: bool
     object: str = ""
     SCHEMA: ClassVar = {
-        "stamp": STAMP, "points": Array((3, 3)), "velocities": Array((3, 3)),
-        "palm_pose": POSE, "tracking": Flag(), "object": Text(64),
+        "stamp": STAMP, "grasp_pose": POSE, "twist": _vec(6), "palm_pose": POSE,
+        "tracking": Flag(), "object": Text(64),
     }
 
 

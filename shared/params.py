@@ -111,13 +111,14 @@ class JointLimitParams:
 class ControllerParams:
     """The VMC interaction layer (Section III-A/B).
 
-    link_length: virtual rigid links (m) carrying the two finger points. base_offset:
-    distance (m) of the third point behind the TCP (0.1034 = the hand base). alpha:
-    offset of the target points toward the gripper base (m) until the gripper module publishes another. gravity: "auto" (add
-    gravity torques iff the robot says it does not), "on" or "off". max_initial_energy:
-    the controller refuses a target whose stored virtual energy exceeds it (J).
-    target_timeout_s: a target older than this counts as lost: the controller holds the
-    last target and damps.
+    link_length: virtual rigid links (m) carrying the two finger points.
+    base_offset: distance (m) of the third point behind the TCP (0.1034 = the hand base).
+    alpha: offset (m) of the target points toward the gripper base, until the gripper
+        module publishes another.
+    gravity: "auto" (add gravity torques iff the robot says it does not), "on" or "off".
+    max_initial_energy: refuse a first target storing more virtual energy than this (J).
+    target_timeout_s: an older target counts as lost: hold the last one and damp.
+    lost_damping: extra damping (N s/m) on each gripper point while the target is lost.
     """
 
     spring_main: SaturatedSpringParams

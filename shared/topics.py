@@ -50,14 +50,11 @@ class Topics:
     def gripper_state(self) -> str:  # GripperState, 100 Hz
         return self._k("robot/gripper/state")
 
-    @property
-    def robot_events(self) -> str:  # RobotEvent
-        return self._k("robot/events")
 
     # hand and targets (headset bridge, or a scripted target)
     @property
-    def target_points(self) -> str:  # TargetPoints
-        return self._k("hand/target_points")
+    def hand_target(self) -> str:  # HandTarget
+        return self._k("hand/target")
 
     # gripper module
     @property
@@ -74,6 +71,9 @@ class Topics:
         return self._k("controller/diagnostics")
 
     # every service
+    def events(self, service: str) -> str:  # Event
+        return self._k(f"events/{service}")
+
     def health(self, service: str) -> str:  # ServiceHealth, ~1 Hz
         return self._k(f"health/{service}")
 
@@ -91,8 +91,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "torque_command": m.TorqueCommand,
     "gripper_command": m.GripperCommand,
     "gripper_state": m.GripperState,
-    "robot_events": m.RobotEvent,
-    "target_points": m.TargetPoints,
+    "hand_target": m.HandTarget,
     "alpha": m.Alpha,
     "grasp_preview": m.GraspPreview,
     "diagnostics": m.ControllerDiagnostics,

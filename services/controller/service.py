@@ -1,0 +1,276 @@
+"""The controller service: joint state + hand target + alpha in, torques out, each tick.
+
+One event loop (receive state, compute, send) on its own thread; Zenoh callbacks only
+validate and enqueue. Every torque leaves through `TorqueLimiter`. Per tick it publishes
+the torque command, the grasp-pose preview and the diagnostics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import threading
+import time
+from array import array
+from pathlib import Path
+
+import numpy as np
+
+from services.controller.core import (
+    Target,
+    TickInput,
+    TorqueLimiter,
+    VmcController,
+)
+from shared import messages as m
+from shared.bus import (
+    Counters,
+    Health,
+    add_bus_arguments,
+    bus_from_args,
+    open_session,
+    setup_logging,
+    stop_on_signals,
+    subscribe,
+)
+from shared.geometry import matrix_to_pose
+from shared.params import ControllerParams, load_profile, parse_override
+from shared.sync import StampedInput
+from shared.topics import Topics
+
+SERVICE = "controller"
+SYNC_CHOICES = ("hand_target", "alpha")
+
+
+class ControllerService:
+    """Wires VmcController to the topics. `timing` is "lockstep" or "realtime"; in
+    lockstep the inputs named in `sync` are awaited for every tick (shared.sync)."""
+
+    def __init__(self, session, topics: Topics, params: ControllerParams, timing: str,
+                 sync: tuple[str, ...] = (), lockstep_timeout_s: float = 2.0,
+                 logger: logging.Logger | None = None) -> None:
+        self.log = logger or logging.getLogger(SERVICE)
+        self.params, self.timing, self.sync = params, timing, sync
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.core = VmcController(params)
+        self.limiter = TorqueLimiter()
+        self.counters = Counters()
+        self.states: queue.Queue[m.JointState] = queue.Queue()
+        self.inputs = {"hand_target": StampedInput("hand_target"),
+                       "alpha": StampedInput("alpha")}
+        self.compute_us = array("d")
+        self.armed = False
+        self._last: tuple[int, float, bytes] | None = None  # (seq, stamp, command bytes)
+        self._prev_stamp: float | None = None
+        self._warned_gravity = False
+
+        self.pub_tau = session.declare_publisher(topics.torque_command, express=True)
+        self.pub_diag = session.declare_publisher(topics.diagnostics)
+        self.pub_preview = session.declare_publisher(topics.grasp_preview)
+        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self._subs = [
+            subscribe(session, topics.joint_state, m.JointState, self._on_state,
+                      self.counters, self.log),
+            subscribe(session, topics.hand_target, m.HandTarget,
+                      lambda msg: self.inputs["hand_target"].push(msg.stamp, msg),
+                      self.counters, self.log),
+            subscribe(session, topics.alpha, m.Alpha,
+                      lambda msg: self.inputs["alpha"].push(msg.stamp, msg),
+                      self.counters, self.log),
+        ]
+        self.health = Health(session, topics, SERVICE, self.counters)
+
+    # --- Zenoh side --------------------------------------------------------------------
+
+    def _on_state(self, msg: m.JointState) -> None:
+        if self.timing == "realtime":
+            # Only the newest state matters: drop what the loop has not picked up yet.
+            while True:
+                try:
+                    self.states.get_nowait()
+                    self.counters.add("skipped_states")
+                except queue.Empty:
+                    break
+        self.states.put(msg)
+
+    # --- the loop --------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                state = self.states.get(timeout=0.1)
+            except queue.Empty:
+                self.health.maybe_publish(self._prev_stamp or 0.0)
+                continue
+            self.handle(state)
+            self.health.maybe_publish(state.stamp)
+        self.health.publish(self._prev_stamp or 0.0)
+
+    def handle(self, state: m.JointState) -> None:
+        t0 = time.perf_counter()
+        if self._last is not None:
+            seq, stamp, payload = self._last
+            if state.seq == seq and state.stamp == stamp:
+                self.pub_tau.put(payload)  # the robot asked again: same answer
+                self.counters.add("repeated_states")
+                return
+            if state.seq < seq:
+                self.log.warning("joint state seq went back (%d -> %d): robot restarted",
+                                 seq, state.seq)
+                self._reset()
+        inp = self._tick_input(state)
+        out = self.core.step(inp)
+        if self.limiter.previous is None:
+            self.limiter.reset(out.gravity if inp.add_gravity else np.zeros(7))
+        tau, clipped = self.limiter.limit(out.tau_request)
+        payload = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tau).encode()
+        self.pub_tau.put(payload)
+        compute_us = (time.perf_counter() - t0) * 1e6
+        self.compute_us.append(compute_us)
+        self._last = (state.seq, state.stamp, payload)
+        self._prev_stamp = state.stamp
+        if clipped:
+            self.counters.add("torque_clipped")
+        self._publish_outputs(state, inp, out, tau, clipped, compute_us)
+
+    def _reset(self) -> None:
+        self.limiter = TorqueLimiter()
+        self._last = None
+        self._prev_stamp = None
+        self.armed = False
+        for track in self.inputs.values():
+            track.clear()
+
+    def _input_for(self, name: str, stamp: float):
+        """The input to use for the tick at `stamp` (see shared.sync)."""
+        track = self.inputs[name]
+        if self.timing == "lockstep" and name in self.sync:
+            if self._prev_stamp is None:
+                return None
+            if not track.wait_for(self._prev_stamp, self.lockstep_timeout_s):
+                self.counters.add(f"sync_timeout.{name}")
+                self.log.warning("lockstep: no %s for t=%.3f s within %.1f s", name,
+                                 self._prev_stamp, self.lockstep_timeout_s)
+            item = track.at_or_before(self._prev_stamp)
+        else:
+            item = track.latest()
+        return None if item is None else item[1]
+
+    def _tick_input(self, state: m.JointState) -> TickInput:
+        add_gravity = self._gravity(state)
+        alpha_msg = self._input_for("alpha", state.stamp)
+        alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
+        msg = self._input_for("hand_target", state.stamp)
+        target, tracking = None, False
+        if msg is not None:
+            target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+            fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
+            tracking = msg.tracking and fresh
+            if not fresh:
+                self.counters.add("stale_target_ticks")
+            if not self.armed:
+                target = self._arm(state, target, alpha)
+        return TickInput(q=state.q, dq=state.dq, width=state.gripper_width, target=target,
+                         tracking=tracking, alpha=alpha, add_gravity=add_gravity)
+
+    def _arm(self, state: m.JointState, target: Target, alpha: float) -> Target | None:
+        """Refuse a first target whose stored virtual energy is above the bound."""
+        energy = self.core.virtual_energy(state.q, state.gripper_width, target, alpha)
+        if energy <= self.params.max_initial_energy:
+            self.armed = True
+            self._event(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
+            return target
+        self.counters.add("refused_target_energy")
+        if self.counters.get("refused_target_energy") % 1000 == 1:
+            self._event(state.stamp, "target_refused", "warning",
+                        f"virtual energy {energy:.1f} J exceeds max_initial_energy "
+                        f"{self.params.max_initial_energy:.1f} J: move the target closer")
+        return None
+
+    def _gravity(self, state: m.JointState) -> bool:
+        mode = self.params.gravity
+        if mode == "on" and state.robot_adds_gravity and not self._warned_gravity:
+            self._warned_gravity = True
+            self.log.warning("gravity = 'on' but the robot adds gravity itself: doubling it")
+        return mode == "on" or (mode == "auto" and not state.robot_adds_gravity)
+
+    def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
+        self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
+                     code, detail)
+        self.pub_event.put(m.Event(stamp=stamp, source=SERVICE, code=code,
+                                   severity=severity, detail=detail).encode())
+
+    def _publish_outputs(self, state, inp, out, tau, clipped, compute_us) -> None:
+        summary = self.core.summarize(inp, out)
+        diag = m.ControllerDiagnostics(
+            stamp=state.stamp, seq=state.seq, pair_distances=summary.pair_distances,
+            spring_main=out.spring_main, spring_snap=out.spring_snap, damper=out.damper,
+            repulsor_forces=out.repulsor_forces, repulsor_centres=out.repulsor_centres,
+            gripper_points=out.gripper_points, target_points=out.target_points,
+            joint_damping=out.joint_damping, joint_limit=out.joint_limit,
+            gravity=out.gravity, tau_request=out.tau_request, tau=tau,
+            energy=summary.energy, alpha=inp.alpha, compute_us=compute_us,
+            tracking=inp.tracking, clipped=clipped,
+        )
+        self.pub_diag.put(diag.encode())
+        if summary.grasp_pose is not None:
+            preview = m.GraspPreview(
+                stamp=state.stamp, grasp_pose=matrix_to_pose(summary.grasp_pose),
+                heading_pose=matrix_to_pose(summary.heading_pose), alpha=inp.alpha,
+                tracking=inp.tracking,
+            )
+            self.pub_preview.put(preview.encode())
+
+    def stats(self) -> dict:
+        a = np.frombuffer(self.compute_us, dtype=float) if len(self.compute_us) else np.zeros(1)
+        return {"ticks": len(self.compute_us), "compute_us_p50": float(np.percentile(a, 50)),
+                "compute_us_p99": float(np.percentile(a, 99)),
+                "compute_us_max": float(a.max()), "counters": self.counters.snapshot()}
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.health.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="handover controller", description=__doc__)
+    add_bus_arguments(p)
+    p.add_argument("--profile", default="authoritative",
+                   help="profile name (configs/profiles) or TOML path")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a profile value, e.g. controller.spring_main.k=30")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
+    p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
+    p.add_argument("--stats-json", help="write compute-time statistics here on exit")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = setup_logging(SERVICE, args.log_level)
+    profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
+    sync = tuple(s for s in args.sync.split(",") if s)
+    unknown = [s for s in sync if s not in SYNC_CHOICES]
+    if unknown:
+        raise SystemExit(f"--sync: unknown input {unknown[0]!r} (choose from {SYNC_CHOICES})")
+    bus = bus_from_args(args)
+    stop = stop_on_signals()
+    with open_session(bus) as session:
+        service = ControllerService(session, bus.topics, profile.controller, args.timing,
+                                    sync, logger=log)
+        log.info("controller up: profile %s, %s, prefix %s", profile.name, args.timing,
+                 bus.prefix)
+        try:
+            service.run(stop)
+        finally:
+            service.close()
+            if args.stats_json:
+                Path(args.stats_json).write_text(json.dumps(service.stats(), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
