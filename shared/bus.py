@@ -8,8 +8,10 @@ prefix come from a TOML file's [bus] table, and command-line flags may override 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -36,7 +38,9 @@ class BusConfig:
 
     mode: "peer" (default) or "client" or "router". listen / connect: Zenoh endpoints
     (e.g. "tcp/127.0.0.1:7447"). zenoh_config: optional path to a full Zenoh JSON5 config
-    applied first, for anything this table does not cover.
+    applied first, for anything this table does not cover. low_latency: Zenoh's
+    low-latency transport (no batching, no priorities); measured here it cuts the
+    1 kHz round trip by about 40%. Every peer of a cell must use the same setting.
     """
 
     mode: str = "peer"
@@ -45,6 +49,7 @@ class BusConfig:
     multicast_scouting: bool = False
     prefix: str = DEFAULT_PREFIX
     zenoh_config: str = ""
+    low_latency: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -87,12 +92,21 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     if cfg.connect:
         zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.low_latency:
+        zc.insert_json5("transport/unicast/lowlatency", "true")
+        zc.insert_json5("transport/unicast/qos/enabled", "false")
     return zc
 
 
 def open_session(cfg: BusConfig) -> zenoh.Session:
     """Open a Zenoh session; use it as a context manager so it closes on exit."""
     return zenoh.open(zenoh_config(cfg))
+
+
+def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for the 1 kHz control loop (joint states, torques): no batching, top
+    priority."""
+    return session.declare_publisher(key, express=True, priority=zenoh.Priority.REAL_TIME)
 
 
 class Counters:
@@ -143,6 +157,23 @@ class _RateLimitedLog:
 _limited = _RateLimitedLog()
 
 
+def _decoder(key: str, msg_type: type[Message], counters: Counters,
+             logger: logging.Logger) -> Callable[[zenoh.Sample], Any]:
+    tail = key.rsplit("/", 1)[-1]
+
+    def decode(sample: zenoh.Sample) -> Any:
+        try:
+            msg = msg_type.decode(sample.payload.to_bytes())
+        except MessageError as exc:
+            counters.error(f"rejected.{tail}", f"{key}: {exc}")
+            _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
+            return None
+        counters.add(f"received.{tail}")
+        return msg
+
+    return decode
+
+
 def subscribe(
     session: zenoh.Session,
     key: str,
@@ -151,23 +182,19 @@ def subscribe(
     counters: Counters,
     logger: logging.Logger = log,
 ) -> zenoh.Subscriber:
-    """Subscribe to `key`, decoding `msg_type` strictly.
+    """Subscribe to `key` with a callback, decoding `msg_type` strictly.
 
     A payload that fails validation is dropped, counted as `rejected.<key tail>` and
     logged with its reason; it never reaches `on_message`. An exception inside
     `on_message` is counted as `handler_error` and logged: it never kills Zenoh's thread.
     The callback runs on Zenoh's thread: `on_message` must be short and never block.
     """
-    tail = key.rsplit("/", 1)[-1]
+    decode = _decoder(key, msg_type, counters, logger)
 
     def callback(sample: zenoh.Sample) -> None:
-        try:
-            msg = msg_type.decode(sample.payload.to_bytes())
-        except MessageError as exc:
-            counters.error(f"rejected.{tail}", f"{key}: {exc}")
-            _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
+        msg = decode(sample)
+        if msg is None:
             return
-        counters.add(f"received.{tail}")
         try:
             on_message(msg)
         except Exception as exc:  # noqa: BLE001 - a service must outlive a bad handler
@@ -175,6 +202,62 @@ def subscribe(
             logger.exception("handler for %s failed", key)
 
     return session.declare_subscriber(key, callback)
+
+
+class Inbox:
+    """A subscription that a service's own loop polls (no callback, no thread hand-off).
+
+    latest_only keeps just the newest sample (what a realtime loop wants of joint states
+    or commands); otherwise samples queue up to `capacity` in order (lockstep). Invalid
+    payloads are dropped, counted and logged exactly as `subscribe` does.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, msg_type: type[Message],
+                 counters: Counters, logger: logging.Logger = log, latest_only: bool = False,
+                 capacity: int = 4096) -> None:
+        handler = zenoh.handlers.RingChannel(1) if latest_only else \
+            zenoh.handlers.FifoChannel(capacity)
+        self._sub = session.declare_subscriber(key, handler)
+        self._decode = _decoder(key, msg_type, counters, logger)
+
+    def poll(self) -> Any:
+        """The next valid message, or None when nothing is waiting."""
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return None
+            msg = self._decode(sample)
+            if msg is not None:
+                return msg
+
+    def drain(self) -> list:
+        """Every valid message waiting, oldest first."""
+        out = []
+        while (msg := self.poll()) is not None:
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class Idle:
+    """How a polling loop waits for its next message.
+
+    spin: yield the CPU to any other runnable thread, then look again. On this kind of
+    machine a thread that sleeps pays tens of microseconds to wake up (and its caches
+    are cold), so a 1 kHz loop meets its latency only by not sleeping; it costs one
+    core. sleep: give the CPU back for `sleep_s` (for laptops and shared machines).
+    """
+
+    def __init__(self, spin: bool, sleep_s: float = 0.0002) -> None:
+        self.spin, self.sleep_s = spin, sleep_s
+
+    def __call__(self) -> None:
+        if self.spin:
+            os.sched_yield()
+        else:
+            time.sleep(self.sleep_s)
 
 
 class Health:
@@ -214,13 +297,15 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The command-line flags every service shares: bus file, prefix, endpoints, logging."""
     parser.add_argument("--bus", help="TOML file with a [bus] table (mode, endpoints, prefix)")
     parser.add_argument("--prefix", help="topic prefix (overrides the bus file)")
+    parser.add_argument("--mode", choices=("peer", "client", "router"),
+                        help="Zenoh mode (overrides the bus file)")
     parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
     parser.add_argument("--log-level", default="INFO")
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:
-    return load_bus_config(args.bus, prefix=args.prefix, listen=args.listen,
+    return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode, listen=args.listen,
                            connect=args.connect)
 
 
@@ -248,3 +333,16 @@ def wait_for_services(session: zenoh.Session, topics: Topics, names: tuple[str, 
         if missing:
             stop.wait(0.05)
     return not missing
+
+
+def quiet_garbage_collector() -> None:
+    """Keep Python's cycle collector off the 1 kHz path.
+
+    Everything loaded at start-up (MuJoCo, pinocchio, numpy) is moved to a permanent
+    generation that is never scanned again, and young collections become rare: each tick
+    frees its temporaries by reference counting, which needs no collector. Measured here,
+    the collector otherwise took about a quarter of the controller's CPU time.
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 1000)

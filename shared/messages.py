@@ -100,6 +100,11 @@ class Array:
     shape: tuple[int, ...]
     max_rows: int = 64
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_row", int(np.prod(self.shape[1:])) if len(self.shape) > 1
+                           else 1)
+        object.__setattr__(self, "_size", int(np.prod(self.shape)))
+
     def _check_shape(self, name: str, a: np.ndarray) -> None:
         want = self.shape
         if want[0] == -1:
@@ -119,25 +124,22 @@ class Array:
         if a.ndim == 1 and len(self.shape) == 2 and self.shape[0] == -1 and a.size == 0:
             a = a.reshape(0, self.shape[1])
         self._check_shape(name, a)
-        if not np.isfinite(a).all():
-            raise MessageError(f"{name}: contains non-finite values")
-        return a
+        return _finite(name, a)
 
     def _from_bytes(self, name: str, raw: bytes) -> np.ndarray:
-        row = int(np.prod(self.shape[1:])) if len(self.shape) > 1 else 1
         if len(raw) % 8:
             raise MessageError(f"{name}: {len(raw)} bytes is not a whole number of float64")
         n = len(raw) // 8
         if self.shape[0] == -1:
-            if n % row:
-                raise MessageError(f"{name}: {n} values do not fill rows of {row}")
-            shape = (n // row, *self.shape[1:])
+            if n % self._row or n // self._row > self.max_rows:
+                raise MessageError(f"{name}: {n} values do not fill at most {self.max_rows} "
+                                   f"rows of {self._row}")
+            shape = (n // self._row, *self.shape[1:])
         else:
             shape = self.shape
-            if n != int(np.prod(shape)):
+            if n != self._size:
                 raise MessageError(f"{name}: {n} values, expected {_shape_text(shape)}")
-        a = np.frombuffer(raw, dtype="<f8").reshape(shape)
-        return self.check(name, a)
+        return _finite(name, np.frombuffer(raw, dtype="<f8").reshape(shape))
 
     def wire(self, v: np.ndarray) -> bytes:
         return np.ascontiguousarray(v, dtype="<f8").tobytes()
@@ -174,6 +176,13 @@ class Pose(Array):
         if abs(n - 1.0) > 0.01:
             raise MessageError(f"{name}: quaternion norm {n:.4g}, expected 1")
         return a
+
+
+def _finite(name: str, a: np.ndarray) -> np.ndarray:
+    # Summing is cheaper than isfinite().all() and is NaN/inf exactly when an element is.
+    if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
+        raise MessageError(f"{name}: contains non-finite values")
+    return a
 
 
 def _shape_text(shape: tuple[int, ...]) -> str:

@@ -7,6 +7,7 @@ single exit every torque passes through before it leaves the controller.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -256,9 +257,11 @@ class TorqueLimiter:
         if self.previous is None:
             self.reset(np.zeros_like(self.tau_max))
         prev = self.previous
-        if not np.isfinite(request).all():
+        if not math.isfinite(float(request.sum())):
             return prev.copy(), True
-        tau = np.clip(request, -self.tau_max, self.tau_max)
-        tau = np.clip(tau, prev - self.max_step, prev + self.max_step)
+        # np.minimum/np.maximum: several times cheaper than np.clip on 7 values.
+        lo = np.maximum(prev - self.max_step, -self.tau_max)
+        hi = np.minimum(prev + self.max_step, self.tau_max)
+        tau = np.minimum(np.maximum(request, lo), hi)
         self.previous = tau
-        return tau.copy(), bool(np.any(tau != request))
+        return tau.copy(), bool((tau != request).any())

@@ -8,9 +8,9 @@ the torque command, the grasp-pose preview and the diagnostics.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
-import queue
 import threading
 import time
 from array import array
@@ -28,12 +28,15 @@ from shared import messages as m
 from shared.bus import (
     Counters,
     Health,
+    Idle,
+    Inbox,
     add_bus_arguments,
     bus_from_args,
+    control_publisher,
     open_session,
+    quiet_garbage_collector,
     setup_logging,
     stop_on_signals,
-    subscribe,
 )
 from shared.geometry import matrix_to_pose
 from shared.params import ControllerParams, load_profile, parse_override
@@ -45,68 +48,88 @@ SYNC_CHOICES = ("hand_target", "alpha")
 
 
 class ControllerService:
-    """Wires VmcController to the topics. `timing` is "lockstep" or "realtime"; in
-    lockstep the inputs named in `sync` are awaited for every tick (shared.sync)."""
+    """Wires VmcController to the topics. `timing` is "lockstep" or "realtime".
+
+    One loop on one thread, as a dora node: poll the inboxes, compute a tick when its
+    inputs are complete, send. In realtime only the newest joint state is kept and
+    answered at once with the newest inputs. In lockstep every state is answered in order,
+    each once every input named in `sync` has answered the previous state (shared.sync),
+    which makes the run deterministic.
+    """
 
     def __init__(self, session, topics: Topics, params: ControllerParams, timing: str,
                  sync: tuple[str, ...] = (), lockstep_timeout_s: float = 2.0,
-                 logger: logging.Logger | None = None) -> None:
+                 spin: bool = True, logger: logging.Logger | None = None) -> None:
         self.log = logger or logging.getLogger(SERVICE)
-        self.params, self.timing, self.sync = params, timing, sync
+        self.params, self.timing = params, timing
+        self.sync = sync if timing == "lockstep" else ()
         self.lockstep_timeout_s = lockstep_timeout_s
+        self.idle = Idle(spin)
         self.core = VmcController(params)
         self.limiter = TorqueLimiter()
         self.counters = Counters()
-        self.states: queue.Queue[m.JointState] = queue.Queue()
         self.inputs = {"hand_target": StampedInput("hand_target"),
                        "alpha": StampedInput("alpha")}
         self.compute_us = array("d")
         self.armed = False
+        self._pending: collections.deque[tuple[float, m.JointState]] = collections.deque()
         self._last: tuple[int, float, bytes] | None = None  # (seq, stamp, command bytes)
         self._prev_stamp: float | None = None
         self._warned_gravity = False
 
-        self.pub_tau = session.declare_publisher(topics.torque_command, express=True)
+        self.pub_tau = control_publisher(session, topics.torque_command)
         self.pub_diag = session.declare_publisher(topics.diagnostics)
         self.pub_preview = session.declare_publisher(topics.grasp_preview)
         self.pub_event = session.declare_publisher(topics.events(SERVICE))
-        self._subs = [
-            subscribe(session, topics.joint_state, m.JointState, self._on_state,
-                      self.counters, self.log),
-            subscribe(session, topics.hand_target, m.HandTarget,
-                      lambda msg: self.inputs["hand_target"].push(msg.stamp, msg),
-                      self.counters, self.log),
-            subscribe(session, topics.alpha, m.Alpha,
-                      lambda msg: self.inputs["alpha"].push(msg.stamp, msg),
-                      self.counters, self.log),
-        ]
+        realtime = timing == "realtime"
+        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+                                 self.log, latest_only=realtime)
+        self.inbox_inputs = {
+            "hand_target": Inbox(session, topics.hand_target, m.HandTarget, self.counters,
+                                 self.log),
+            "alpha": Inbox(session, topics.alpha, m.Alpha, self.counters, self.log),
+        }
         self.health = Health(session, topics, SERVICE, self.counters)
 
-    # --- Zenoh side --------------------------------------------------------------------
-
-    def _on_state(self, msg: m.JointState) -> None:
-        if self.timing == "realtime":
-            # Only the newest state matters: drop what the loop has not picked up yet.
-            while True:
-                try:
-                    self.states.get_nowait()
-                    self.counters.add("skipped_states")
-                except queue.Empty:
-                    break
-        self.states.put(msg)
-
-    # --- the loop --------------------------------------------------------------------
+    # --- the loop ----------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
-            try:
-                state = self.states.get(timeout=0.1)
-            except queue.Empty:
-                self.health.maybe_publish(self._prev_stamp or 0.0)
-                continue
-            self.handle(state)
-            self.health.maybe_publish(state.stamp)
+            if not self.poll_once():
+                self.idle()
+            self.health.maybe_publish(self._prev_stamp or 0.0)
         self.health.publish(self._prev_stamp or 0.0)
+
+    def poll_once(self) -> bool:
+        """Take in what arrived and compute at most one tick; True if a tick was done."""
+        for name, inbox in self.inbox_inputs.items():
+            for msg in inbox.drain():
+                self.inputs[name].push(msg.stamp, msg)
+        state = self.inbox_state.poll()
+        if state is not None:
+            self._pending.append((time.monotonic(), state))
+        if not self._pending:
+            return False
+        if self._ready():
+            self.handle(self._pending.popleft()[1])
+            return True
+        if time.monotonic() - self._pending[0][0] > self.lockstep_timeout_s:
+            self._sync_timeout()
+            self.handle(self._pending.popleft()[1])
+            return True
+        return False
+
+    def _ready(self) -> bool:
+        if not self.sync or self._prev_stamp is None:
+            return True
+        return all(self.inputs[n].watermark >= self._prev_stamp for n in self.sync)
+
+    def _sync_timeout(self) -> None:
+        missing = [n for n in self.sync if self.inputs[n].watermark < (self._prev_stamp or 0.0)]
+        for name in missing:
+            self.counters.add(f"sync_timeout.{name}")
+        self.log.warning("lockstep: no %s for t=%.3f s within %.1f s: going on without",
+                         ", ".join(missing), self._prev_stamp or 0.0, self.lockstep_timeout_s)
 
     def handle(self, state: m.JointState) -> None:
         t0 = time.perf_counter()
@@ -143,26 +166,20 @@ class ControllerService:
         for track in self.inputs.values():
             track.clear()
 
-    def _input_for(self, name: str, stamp: float):
-        """The input to use for the tick at `stamp` (see shared.sync)."""
+    def _input_for(self, name: str):
+        """The input to use for this tick (see shared.sync)."""
         track = self.inputs[name]
-        if self.timing == "lockstep" and name in self.sync:
-            if self._prev_stamp is None:
-                return None
-            if not track.wait_for(self._prev_stamp, self.lockstep_timeout_s):
-                self.counters.add(f"sync_timeout.{name}")
-                self.log.warning("lockstep: no %s for t=%.3f s within %.1f s", name,
-                                 self._prev_stamp, self.lockstep_timeout_s)
-            item = track.at_or_before(self._prev_stamp)
+        if name in self.sync:
+            item = None if self._prev_stamp is None else track.at_or_before(self._prev_stamp)
         else:
             item = track.latest()
         return None if item is None else item[1]
 
     def _tick_input(self, state: m.JointState) -> TickInput:
         add_gravity = self._gravity(state)
-        alpha_msg = self._input_for("alpha", state.stamp)
+        alpha_msg = self._input_for("alpha")
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
-        msg = self._input_for("hand_target", state.stamp)
+        msg = self._input_for("hand_target")
         target, tracking = None, False
         if msg is not None:
             target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
@@ -230,8 +247,8 @@ class ControllerService:
                 "compute_us_max": float(a.max()), "counters": self.counters.snapshot()}
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
+        for inbox in (self.inbox_state, *self.inbox_inputs.values()):
+            inbox.close()
         self.health.close()
 
 
@@ -245,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
     p.add_argument("--stats-json", help="write compute-time statistics here on exit")
+    p.add_argument("--no-spin", action="store_true",
+                   help="sleep between polls instead of spinning (saves a core, adds latency)")
     return p
 
 
@@ -260,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     with open_session(bus) as session:
         service = ControllerService(session, bus.topics, profile.controller, args.timing,
-                                    sync, logger=log)
+                                    sync, spin=not args.no_spin, logger=log)
+        quiet_garbage_collector()
         log.info("controller up: profile %s, %s, prefix %s", profile.name, args.timing,
                  bus.prefix)
         try:

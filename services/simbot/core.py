@@ -141,6 +141,15 @@ class SimRobot:
         self.reset(np.array(params.start_q), params.start_width)
 
     def reset(self, q: np.ndarray, width: float) -> None:
+        q_min, q_max, _, _ = PANDA_LIMITS.arrays()
+        q = np.asarray(q, dtype=float)
+        if q.shape != (7,) or not np.isfinite(q).all():
+            raise ValueError(f"start pose {q.tolist()}: expected 7 finite joint angles")
+        outside = np.flatnonzero((q < q_min) | (q > q_max))
+        if outside.size:
+            i = int(outside[0])
+            raise ValueError(f"start pose: joint {i + 1} = {q[i]:.4f} rad is outside "
+                             f"[{q_min[i]}, {q_max[i]}]")
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self.ids.arm_qpos] = q
         self.data.qpos[self.ids.finger_qpos] = 0.5 * width

@@ -1,0 +1,41 @@
+"""The `handover` command: one entry point for every service and tool.
+
+    handover reach        simbot + controller over Zenoh with a scripted target
+    handover controller   the VMC controller service
+    handover simbot       the MuJoCo robot service
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
+    "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
+    "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
+}
+
+
+def usage() -> str:
+    width = max(len(c) for c in COMMANDS)
+    rows = "\n".join(f"  {c.ljust(width)}  {d}" for c, (_, d) in COMMANDS.items())
+    return ("usage: handover <command> [options]\n\ncommands:\n" + rows +
+            "\n\n'handover <command> --help' describes a command's options.")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"handover: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[command][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

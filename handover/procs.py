@@ -1,0 +1,112 @@
+"""Starting and stopping service processes (for composition roots: CLI, demo, tests).
+
+Each service runs as its own `python -m services.<name>.service` process in its own
+process group, so that stopping it also stops anything it started.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServiceProcess:
+    """A running service; `stop()` sends SIGINT, then SIGKILL after a grace period."""
+
+    def __init__(self, name: str, module: str, args: list[str], log_path: Path | None = None,
+                 env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self.log_path = log_path
+        out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
+        self._out = out
+        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args], cwd=REPO_ROOT, stdout=out,
+            stderr=subprocess.STDOUT, start_new_session=True, env=full_env,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, grace_s: float = 5.0) -> int | None:
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        if self._out is not subprocess.DEVNULL:
+            self._out.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL: the process dies without any clean-up, as in a crash."""
+        if self.alive():
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+    def tail(self, n: int = 20) -> str:
+        if not self.log_path or not self.log_path.exists():
+            return ""
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+
+
+class ServiceGroup:
+    """Several services started together and stopped together, in reverse order."""
+
+    def __init__(self) -> None:
+        self.services: list[ServiceProcess] = []
+
+    def start(self, name: str, module: str, args: list[str], log_dir: Path | None = None,
+              env: dict[str, str] | None = None) -> ServiceProcess:
+        log_path = log_dir / f"{name}.log" if log_dir else None
+        svc = ServiceProcess(name, module, args, log_path, env)
+        self.services.append(svc)
+        return svc
+
+    def check_alive(self) -> None:
+        for svc in self.services:
+            if not svc.alive():
+                raise RuntimeError(f"service {svc.name} exited with code "
+                                   f"{svc.proc.returncode}:\n{svc.tail()}")
+
+    def stop(self) -> None:
+        for svc in reversed(self.services):
+            svc.stop()
+
+    def __enter__(self) -> ServiceGroup:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def wait_until(predicate, timeout_s: float, poll_s: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()

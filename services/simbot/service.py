@@ -1,0 +1,284 @@
+"""The simbot service: a MuJoCo Panda that speaks the robot-side topics at 1 kHz.
+
+lockstep: publish the state of tick k, wait for the torque command answering it, step.
+Deterministic for a seed and faster than real time; the clock does not start until the
+first command (and the services named by --wait-for) are there. The step runs inside the
+callback that brings the command, so no thread hand-off slows the loop.
+realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
+watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from array import array
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from services.simbot.core import SimRobot, Watchdog
+from shared import messages as m
+from shared.bus import (
+    Counters,
+    Health,
+    Idle,
+    Inbox,
+    add_bus_arguments,
+    bus_from_args,
+    control_publisher,
+    open_session,
+    quiet_garbage_collector,
+    setup_logging,
+    stop_on_signals,
+    wait_for_services,
+)
+from shared.params import SimbotParams, load_simbot_params
+from shared.topics import Topics
+
+SERVICE = "simbot"
+LATE_S = 0.001  # a command later than one tick is late
+
+
+class SimbotService:
+    """One loop on one thread: poll commands, step the physics, publish the state."""
+
+    def __init__(self, session, topics: Topics, params: SimbotParams, timing: str,
+                 wait_for: tuple[str, ...] = (), spin: bool = True,
+                 logger: logging.Logger | None = None, robot: SimRobot | None = None) -> None:
+        self.log = logger or logging.getLogger(SERVICE)
+        self.session, self.topics = session, topics
+        self.params, self.timing, self.wait_for = params, timing, wait_for
+        self.idle = Idle(spin)
+        self.robot = robot or SimRobot(params)
+        self.counters = Counters()
+        self.watchdog = Watchdog(params.watchdog_s)
+        self.seq = 0
+        self._command: m.TorqueCommand | None = None
+        self._published_at: dict[int, float] = {}
+        self.round_trip_us = array("d")
+        self.late_ticks = 0
+        self.answered = 0
+        self._hold_reported = False
+
+        self.pub_state = control_publisher(session, topics.joint_state)
+        self.pub_gripper = session.declare_publisher(topics.gripper_state)
+        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.inbox_command = Inbox(session, topics.torque_command, m.TorqueCommand,
+                                   self.counters, self.log, latest_only=timing == "realtime")
+        self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
+                                   self.counters, self.log)
+        self.health = Health(session, topics, SERVICE, self.counters)
+
+    # --- inputs ------------------------------------------------------------------------
+
+    def _take_commands(self) -> m.TorqueCommand | None:
+        """Newest torque command waiting (None if none), with round-trip bookkeeping."""
+        newest = None
+        now = time.perf_counter()
+        for cmd in self.inbox_command.drain():
+            sent = self._published_at.pop(cmd.seq, None)
+            if sent is not None:
+                rtt = now - sent
+                self.round_trip_us.append(rtt * 1e6)
+                self.answered += 1
+                if rtt > LATE_S:
+                    self.late_ticks += 1
+            newest = cmd
+        if newest is not None:
+            self._command = newest
+            self.watchdog.feed(time.monotonic())
+        return newest
+
+    def _apply_gripper_commands(self) -> None:
+        for c in self.inbox_gripper.drain():
+            self.robot.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
+                               c.epsilon_outer, c.seq)
+            self.counters.add(f"gripper_{c.action}")
+
+    # --- outputs -----------------------------------------------------------------------
+
+    def _state(self, stamp: float) -> m.JointState:
+        r = self.robot
+        return m.JointState(stamp=stamp, seq=self.seq, q=r.q, dq=r.dq, tau=r.applied,
+                            gripper_width=min(max(r.width, 0.0), 0.08),
+                            robot_adds_gravity=False, holding=r.holding)
+
+    def _publish_state(self, stamp: float) -> None:
+        payload = self._state(stamp).encode()
+        self._published_at[self.seq] = time.perf_counter()
+        if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
+            for seq in sorted(self._published_at)[:-100]:
+                del self._published_at[seq]
+        self.pub_state.put(payload)
+        if self.seq % self.params.gripper_state_every == 0:
+            h = self.robot.hand
+            self.pub_gripper.put(m.GripperState(
+                stamp=stamp, width=min(max(self.robot.width, 0.0), 0.08),
+                speed=self.robot.width_rate, grasped=h.grasped, action=h.target.action,
+                command_seq=h.target.seq).encode())
+
+    def _step(self, tau: np.ndarray | None, stamp: float, why: str = "",
+              report: bool = True) -> None:
+        self._apply_gripper_commands()
+        if tau is None:
+            self.counters.add("held_ticks")
+            if report and not self._hold_reported:
+                self._hold_reported = True
+                self._event(stamp, "watchdog_hold", "warning", f"arm held still: {why}")
+        elif self._hold_reported:
+            self._hold_reported = False
+            self._event(stamp, "watchdog_release", "info", "fresh commands: arm released")
+        if self.robot.step(tau):
+            self.counters.add("torque_clipped")
+            if self.counters.get("torque_clipped") % 1000 == 1:
+                self._event(stamp, "torque_clipped", "warning",
+                            "commanded torque beyond the Franka limits was clipped")
+        self.seq += 1
+
+    def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
+        self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
+                     code, detail)
+        self.pub_event.put(m.Event(stamp=stamp, source=SERVICE, code=code,
+                                   severity=severity, detail=detail).encode())
+
+    # --- lockstep ------------------------------------------------------------------------
+
+    def _await_command(self, seq: int, timeout_s: float, stop: threading.Event):
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set():
+            self._take_commands()
+            if self._command is not None and self._command.seq == seq:
+                return self._command
+            if time.monotonic() > deadline:
+                return None
+            self.idle()
+        return None
+
+    def run_lockstep(self, stop: threading.Event) -> None:
+        if self.wait_for and not wait_for_services(self.session, self.topics, self.wait_for,
+                                                   stop, self.log):
+            return
+        # Start-up: repeat the first state until a controller answers it.
+        while not stop.is_set():
+            self._publish_state(self.robot.time)
+            if self._await_command(0, 0.05, stop) is not None:
+                break
+            self.health.maybe_publish(self.robot.time)
+        while not stop.is_set():
+            # Once held, pace the clock near real time instead of stalling each tick.
+            wait = self.params.timestep if self.robot.holding else \
+                self.params.lockstep_timeout_s
+            cmd = self._await_command(self.seq, wait, stop)
+            if stop.is_set():
+                break
+            if cmd is None:
+                self._step(None, self.robot.time,
+                           f"no command for tick {self.seq} within {wait:.3f} s")
+            else:
+                self._step(cmd.tau, self.robot.time)
+            self._publish_state(self.robot.time)
+            self.health.maybe_publish(self.robot.time)
+
+    # --- realtime ------------------------------------------------------------------------
+
+    def run_realtime(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        dt = self.params.timestep
+        t_start = time.monotonic()
+        t_next = t_start
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - t_start >= duration_s:
+                break
+            if self.watchdog.stale(now):
+                # Before the first command the arm simply waits on its brakes; after it,
+                # a stale command is a fault that the watchdog reports.
+                age = "never" if self.watchdog.last_command is None else \
+                    f"{(now - self.watchdog.last_command) * 1e3:.1f} ms ago"
+                self._step(None, time.time(), f"last command {age}",
+                           report=self.watchdog.tripped(now))
+            else:
+                self._step(self._command.tau, time.time())
+            self._publish_state(time.time())
+            self.health.maybe_publish(time.time())
+            t_next += dt
+            if time.monotonic() - t_next > 5 * dt:
+                self.counters.add("overruns")
+                t_next = time.monotonic()
+            while time.monotonic() < t_next:
+                self._take_commands()
+                self.idle()
+            self._take_commands()
+
+    def run(self, stop: threading.Event) -> None:
+        if self.timing == "lockstep":
+            self.run_lockstep(stop)
+        else:
+            self.run_realtime(stop)
+        self.health.publish(self.robot.time)
+
+    def stats(self) -> dict:
+        rtt = np.frombuffer(self.round_trip_us, dtype=float)
+        published = self.seq
+        answered = self.answered
+        missing = max(published - answered, 0)
+        pct = (lambda q: float(np.percentile(rtt, q))) if len(rtt) else (lambda q: float("nan"))
+        return {
+            "ticks": published, "answered": answered,
+            "round_trip_us_p50": pct(50), "round_trip_us_p99": pct(99),
+            "round_trip_us_max": float(rtt.max()) if len(rtt) else float("nan"),
+            "late_ticks": self.late_ticks + missing,
+            "late_share": (self.late_ticks + missing) / published if published else 0.0,
+            "counters": self.counters.snapshot(),
+        }
+
+    def close(self) -> None:
+        self.inbox_command.close()
+        self.inbox_gripper.close()
+        self.health.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="handover simbot", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    p.add_argument("--config", help="TOML file with a [simbot] table")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
+    p.add_argument("--wait-for", default="",
+                   help="comma-separated services to wait for before starting the clock")
+    p.add_argument("--start-q", help="7 comma-separated joint angles (rad) to start from")
+    p.add_argument("--stats-json", help="write round-trip statistics here on exit")
+    p.add_argument("--no-spin", action="store_true",
+                   help="sleep between polls instead of spinning (saves a core, adds latency)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = setup_logging(SERVICE, args.log_level)
+    params = load_simbot_params(args.config)
+    if args.start_q:
+        params = replace(params, start_q=tuple(float(v) for v in args.start_q.split(",")))
+    bus = bus_from_args(args)
+    stop = stop_on_signals()
+    wait_for = tuple(s for s in args.wait_for.split(",") if s)
+    with open_session(bus) as session:
+        service = SimbotService(session, bus.topics, params, args.timing, wait_for,
+                                spin=not args.no_spin, logger=log)
+        quiet_garbage_collector()
+        log.info("simbot up: %s, prefix %s", args.timing, bus.prefix)
+        try:
+            service.run(stop)
+        finally:
+            service.close()
+            if args.stats_json:
+                Path(args.stats_json).write_text(json.dumps(service.stats(), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
