@@ -108,6 +108,8 @@ class ReachMonitor:
         self.tau: list[np.ndarray] = []
         self.diag_t: list[float] = []
         self.dist: list[np.ndarray] = []
+        self.commanded: list[np.ndarray] = []
+        self.tracking: list[bool] = []
         self.events: list[str] = []
         self.last_t = -1.0
         self.pub = session.declare_publisher(topics.hand_target, express=True)
@@ -162,11 +164,13 @@ class ReachMonitor:
     def _on_diag(self, sample) -> None:
         # Only two fields are needed, at 1 kHz: read them without decoding the rest.
         body = msgpack.unpackb(sample.payload.to_bytes())
-        if self.t0 is None or not body.get("tracking"):
+        if self.t0 is None:
             return
         with self.lock:
+            self.tracking.append(bool(body["tracking"]))
             self.diag_t.append(body["stamp"] - self.t0)
             self.dist.append(np.frombuffer(body["pair_distances"], dtype="<f8").copy())
+            self.commanded.append(np.frombuffer(body["tau"], dtype="<f8").copy())
 
     def _on_event(self, sample) -> None:
         e = m.Event.decode(sample.payload.to_bytes())
@@ -185,12 +189,15 @@ class ReachMonitor:
 def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     with mon.lock:
         dt = np.array(mon.diag_t)
+        tracking = np.array(mon.tracking, dtype=bool)
         dist = np.array(mon.dist).reshape(-1, 3)
+        commanded = np.array(mon.commanded).reshape(-1, 7)
         q = np.array(mon.q).reshape(-1, 7)
         tau = np.array(mon.tau).reshape(-1, 7)
         st = np.array(mon.state_t)
         events = list(mon.events)
     worst = dist.max(axis=1) if len(dist) else np.zeros(0)
+    worst = np.where(tracking, worst, np.inf)  # ticks before the first target do not count
     static = dt <= script.static_s
     hit = np.flatnonzero(static & (worst < CONVERGED_M))
     convergence = float(dt[hit[0]]) if hit.size else None
@@ -200,13 +207,15 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     re_hit = np.flatnonzero(after & (worst < CONVERGED_M))
     q_min, q_max, _, tau_max = PANDA_LIMITS.arrays()
     violations = int(np.sum((q < q_min) | (q > q_max)))
-    ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
-    rate = float(np.max(np.abs(np.diff(tau, axis=0)))) / PANDA_LIMITS.tick_s if len(tau) > 1 \
-        else 0.0
+    # Largest |tau| / limit, applied or commanded; the rate is that of the commands.
+    ratio = max(float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0,
+                float(np.max(np.abs(commanded) / tau_max)) if len(commanded) else 0.0)
+    rate = float(np.max(np.abs(np.diff(commanded, axis=0)))) / PANDA_LIMITS.tick_s \
+        if len(commanded) > 1 else 0.0
     return {
         "converged": convergence is not None,
         "convergence_s": convergence,
-        "initial_pair_distances_m": dist[0].tolist() if len(dist) else None,
+        "initial_pair_distances_m": dist[tracking][0].tolist() if tracking.any() else None,
         "static_final_pair_distances_m": dist[end_static[-1]].tolist() if end_static.size
         else None,
         "tracking_max_pair_distance_m": float(worst[moving].max()) if moving.any() else None,

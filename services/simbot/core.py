@@ -61,7 +61,7 @@ class FrankaHandSim:
     """
 
     KP = 3000.0  # N/m on the width error
-    KD = 60.0  # N s/m
+    KD = 8.0  # N s/m (explicit; MuJoCo adds the joint damping implicitly)
     STALL_SPEED = 0.002  # m/s
     STALL_TICKS = 40
 
@@ -100,20 +100,22 @@ class FrankaHandSim:
         t = self.target
         if t.action == "move" and abs(width - t.width) < 0.001 and abs(width_rate) < 0.005:
             self.target = GripperTarget("idle", t.width, 0.0, t.force, 0, 0, t.seq)
-        if t.action != "grasp" and not self.grasped:
-            return
-        if t.action == "grasp":
-            self._stalled = self._stalled + 1 if abs(width_rate) < self.STALL_SPEED else 0
-            if self._stalled >= self.STALL_TICKS or width < 0.0005:
-                self.grasped = t.width - t.epsilon_inner <= width <= t.width + t.epsilon_outer
-                # Keep squeezing: the hand stays in "grasp" with its force.
-                self.target = GripperTarget("grasp" if self.grasped else "idle", t.width,
-                                            t.speed, t.force, t.epsilon_inner,
-                                            t.epsilon_outer, t.seq)
-                if not self.grasped:
+        elif t.action == "grasp" and not self.grasped:
+            # Blocked: the fingers lag the closing set-point, and stopped moving.
+            blocked = self.setpoint < width - 0.002 and abs(width_rate) < self.STALL_SPEED
+            self._stalled = self._stalled + 1 if blocked else 0
+            closed = self.setpoint <= 0.0 and width < 0.001
+            if self._stalled >= self.STALL_TICKS or closed:
+                self.grasped = self._within(width)
+                if not self.grasped:  # missed: stop where the fingers are
+                    self.target = GripperTarget("idle", width, t.speed, t.force, 0, 0, t.seq)
                     self.setpoint = width
-        if self.grasped and not (t.width - t.epsilon_inner <= width <= t.width + t.epsilon_outer):
+        elif self.grasped and not self._within(width):
             self.grasped = False  # the object slipped out or was pulled away
+
+    def _within(self, width: float) -> bool:
+        t = self.target
+        return t.width - t.epsilon_inner <= width <= t.width + t.epsilon_outer
 
     @property
     def busy(self) -> bool:

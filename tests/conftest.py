@@ -1,0 +1,33 @@
+"""Shared fixtures: the Panda model, profiles, and helpers for end-to-end runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shared.geometry import axis_angle_to_matrix
+from shared.params import load_profile
+from shared.robot import READY_Q, PandaKinematics
+
+
+@pytest.fixture(scope="session")
+def kinematics() -> PandaKinematics:
+    return PandaKinematics()
+
+
+@pytest.fixture(scope="session")
+def profile():
+    return load_profile("authoritative")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(7)
+
+
+def offset_goal(kin: PandaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4) -> np.ndarray:
+    """A TCP pose displaced and turned from the ready pose's TCP."""
+    goal = kin.tcp_pose(READY_Q)
+    goal[:3, 3] += np.asarray(shift)
+    goal[:3, :3] = axis_angle_to_matrix([0, 0, 1], yaw) @ goal[:3, :3]
+    return goal

@@ -1,0 +1,161 @@
+"""The VMC controller core on the real Panda model: tau = sum J^T F, offsets, limits."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from services.controller.core import (
+    Target,
+    TickInput,
+    TorqueLimiter,
+    VmcController,
+    offset_grasp,
+    repulsor_centre,
+)
+from shared.params import load_profile
+from shared.robot import PANDA_LIMITS, READY_Q, virtual_link_points
+from tests.conftest import offset_goal
+
+WIDTH = 0.08
+
+
+def only(params, keep: str):
+    """A controller parameter set with every component but `keep` switched off."""
+    off = dataclasses.replace
+    c = params
+    c = off(c, spring_main=off(c.spring_main, fmax=0.0) if keep != "main" else c.spring_main)
+    c = off(c, spring_snap=off(c.spring_snap, fmax=0.0) if keep != "snap" else c.spring_snap)
+    c = off(c, repulsors=c.repulsors if keep == "repulsor" else ())
+    c = off(c, joint_limits=off(c.joint_limits, stiffness=0.0) if keep != "limits"
+            else c.joint_limits)
+    return c
+
+
+def joint_gradient(ctrl, q, target, alpha, h=1e-6):
+    grad = np.zeros(7)
+    for i in range(7):
+        dq = np.zeros(7)
+        dq[i] = h
+        grad[i] = (ctrl.virtual_energy(q + dq, WIDTH, target, alpha)
+                   - ctrl.virtual_energy(q - dq, WIDTH, target, alpha)) / (2 * h)
+    return grad
+
+
+@pytest.mark.parametrize("keep", ["main", "snap", "repulsor", "limits"])
+def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
+        keep, profile, kinematics, rng):
+    """tau = sum J^T F equals -dE/dq, checked by finite differences on the Panda."""
+    ctrl = VmcController(only(profile.controller, keep), kinematics)
+    goal = offset_goal(kinematics)
+    for _ in range(5):
+        q = READY_Q + rng.normal(0.0, 0.3, 7)
+        if keep == "limits":
+            q[3] = PANDA_LIMITS.q_max[3] - 0.1  # inside joint 4's dead-zone margin
+        # Put the repulsive sphere right next to the finger pads so it matters.
+        tcp = kinematics.tcp_pose(q, WIDTH)
+        palm = tcp[:3, 3] + np.array([0.25, 0.05, 0.02])
+        target = Target(goal, np.zeros(6), palm, np.eye(3))
+        out = ctrl.step(TickInput(q, np.zeros(7), WIDTH, target, True, 0.1, False))
+        tau = out.tau_request - out.joint_damping
+        grad = joint_gradient(ctrl, q, target, 0.1)
+        assert np.abs(grad).max() > 1e-3, "the component under test exerts no torque"
+        assert np.allclose(tau, -grad, atol=1e-5 * max(1.0, np.abs(grad).max()))
+
+
+def test_pair_distances_and_points_follow_the_link_geometry(profile, kinematics):
+    ctrl = VmcController(profile.controller, kinematics)
+    goal = offset_goal(kinematics)
+    target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
+    out = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False))
+    tcp = kinematics.tcp_pose(READY_Q, WIDTH)
+    links = profile.controller.link_length, profile.controller.base_offset
+    assert np.allclose(out.gripper_points, virtual_link_points(tcp, *links))
+    assert np.allclose(out.target_points, virtual_link_points(goal, *links))
+    assert np.linalg.norm(out.gripper_points[0] - out.gripper_points[1]) == \
+        pytest.approx(2 * 0.45)
+
+
+def test_alpha_moves_the_target_points_toward_the_gripper_base(profile, kinematics):
+    ctrl = VmcController(profile.controller, kinematics)
+    goal = offset_goal(kinematics)
+    target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
+    at = {a: ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, a, False))
+          for a in (0.0, 0.1)}
+    shift = at[0.1].target_points - at[0.0].target_points
+    approach = goal[:3, 2]  # the gripper's z axis points from its base to the fingers
+    for row in shift:
+        assert np.allclose(row, -0.1 * approach)
+    assert np.allclose(offset_grasp(goal, 0.1)[:3, 3], goal[:3, 3] - 0.1 * approach)
+
+
+def test_repulsor_sits_gamma_in_front_of_the_hand_toward_the_robot(profile):
+    params = profile.controller.repulsors[0]
+    palm = np.array([0.6, 0.3, 0.4])
+    centre = repulsor_centre(params, palm, np.eye(3))
+    assert np.linalg.norm(centre - palm) == pytest.approx(params.gamma)
+    assert centre[2] == pytest.approx(palm[2])
+    assert np.linalg.norm(centre[:2]) < np.linalg.norm(palm[:2])  # closer to the robot
+
+
+def test_cooperative_profile_is_authoritative_without_the_snap_spring():
+    auth, coop = load_profile("authoritative"), load_profile("cooperative")
+    assert coop.controller.spring_snap.fmax == 0.0
+    assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap) \
+        == auth.controller
+
+
+def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):
+    ctrl = VmcController(profile.controller, kinematics)
+    goal = offset_goal(kinematics)
+    twist = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    target = Target(goal, twist, goal[:3, 3], np.eye(3))
+    dq = np.full(7, 0.2)
+    tracked = ctrl.step(TickInput(READY_Q, dq, WIDTH, target, True, 0.1, False))
+    lost = ctrl.step(TickInput(READY_Q, dq, WIDTH, target, False, 0.1, False))
+    assert np.allclose(tracked.target_points, lost.target_points)  # the same target held
+    assert np.allclose(tracked.spring_main, lost.spring_main)
+    offsets = ctrl._link_offsets
+    v_gripper = np.array([kinematics.point_jacobian(READY_Q, o, WIDTH) @ dq for o in offsets])
+    # Lost: the damper ignores the target's velocity and resists the gripper's own motion
+    # with c(|p|) + lost_damping.
+    c = ctrl.damper.coefficient(np.linalg.norm(lost.target_points - lost.gripper_points,
+                                               axis=1))
+    expected = -(c + profile.controller.lost_damping)[:, None] * v_gripper
+    assert np.allclose(lost.damper, expected)
+    assert np.allclose(tracked.damper, c[:, None] * (twist[:3] - v_gripper))
+
+
+def test_gravity_is_added_only_when_asked(profile, kinematics):
+    ctrl = VmcController(profile.controller, kinematics)
+    with_g = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, None, False, 0.1, True))
+    without = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, None, False, 0.1, False))
+    assert np.allclose(with_g.tau_request - without.tau_request, with_g.gravity)
+    assert np.abs(with_g.gravity).max() > 10.0  # joint 4 carries the arm
+
+
+def test_limiter_clips_to_torque_limits_and_rate_limits_every_tick():
+    limiter = TorqueLimiter()
+    limiter.reset(np.zeros(7))
+    tau_max = np.array(PANDA_LIMITS.tau_max)
+    request = np.array([500.0, -500.0, 0.3, 50.0, 20.0, -20.0, 0.0])
+    sent = []
+    for _ in range(200):
+        tau, _ = limiter.limit(request)
+        sent.append(tau)
+    sent = np.array(sent)
+    assert np.all(np.abs(sent) <= tau_max + 1e-12)
+    assert np.all(np.abs(np.diff(sent, axis=0)) <= 1.0 + 1e-12)  # 1000 Nm/s at 1 kHz
+    assert np.abs(sent[0]).max() <= 1.0
+    assert sent[-1] == pytest.approx(np.clip(request, -tau_max, tau_max))
+
+
+def test_limiter_never_passes_a_non_finite_request():
+    limiter = TorqueLimiter()
+    limiter.reset(np.full(7, 2.0))
+    tau, changed = limiter.limit(np.array([np.nan, 0, 0, 0, 0, 0, 0]))
+    assert changed and np.all(tau == 2.0)
+    tau, changed = limiter.limit(np.array([np.inf, 0, 0, 0, 0, 0, 0]))
+    assert changed and np.all(np.isfinite(tau))

@@ -1,0 +1,91 @@
+"""The simulated robot: Franka Hand speeds, brakes on hold, start-pose checks, watchdog."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.simbot.core import SimRobot, Watchdog
+from shared.params import SimbotParams
+from shared.robot import FRANKA_HAND
+
+
+@pytest.fixture
+def robot() -> SimRobot:
+    return SimRobot(SimbotParams())
+
+
+def hold_gravity(robot: SimRobot) -> np.ndarray:
+    import mujoco
+
+    mujoco.mj_forward(robot.model, robot.data)
+    return robot.data.qfrc_bias[robot.ids.arm_dof].copy()
+
+
+def run(robot: SimRobot, seconds: float) -> list[float]:
+    widths = []
+    for _ in range(int(seconds * 1000)):
+        robot.step(hold_gravity(robot))
+        widths.append(robot.width)
+    return widths
+
+
+def test_gripper_moves_to_a_width_at_the_commanded_speed(robot):
+    robot.gripper("move", 0.02, 0.05, 0.0, 0.0, 0.0, seq=1)
+    widths = np.array(run(robot, 1.6))
+    reached = np.flatnonzero(np.abs(widths - 0.02) < 0.001)
+    assert reached.size, "the hand never reached 2 cm"
+    assert reached[0] / 1000 == pytest.approx(0.06 / 0.05, abs=0.15)  # 6 cm at 5 cm/s
+    speed = np.abs(np.diff(widths)) * 1000
+    assert speed.max() <= 0.05 * 1.3
+    assert widths[-1] == pytest.approx(0.02, abs=0.001)
+    assert robot.hand.target.action == "idle"
+
+
+def test_gripper_never_exceeds_the_franka_hand_speed(robot):
+    robot.gripper("move", 0.0, 1.0, 0.0, 0.0, 0.0, seq=1)  # asks for 1 m/s
+    widths = np.array(run(robot, 1.2))
+    assert np.abs(np.diff(widths)).max() * 1000 <= FRANKA_HAND.max_speed * 1.3
+    assert widths[-1] == pytest.approx(0.0, abs=0.001)
+
+
+def test_grasp_on_nothing_closes_and_reports_no_grasp(robot):
+    robot.gripper("grasp", 0.03, 0.1, 20.0, 0.005, 0.005, seq=2)
+    run(robot, 1.5)
+    assert robot.width < 0.002
+    assert not robot.hand.grasped
+
+
+def test_brakes_hold_the_arm_exactly_still_and_release(robot):
+    q0 = robot.q
+    for _ in range(50):
+        robot.step(None)  # no torque at all: gravity would make it fall
+    assert robot.holding
+    assert np.array_equal(robot.q, q0)
+    assert np.all(robot.dq == 0.0)
+    for _ in range(50):
+        robot.step(np.zeros(7))  # released with no gravity compensation: it sags
+    assert not robot.holding
+    assert np.abs(robot.q - q0).max() > 1e-3
+
+
+def test_torques_beyond_the_franka_limits_are_clipped(robot):
+    assert robot.step(np.full(7, 500.0)) is True
+    assert np.all(np.abs(robot.applied) <= np.array([87, 87, 87, 87, 12, 12, 12]) + 1e-9)
+
+
+def test_start_pose_outside_the_joint_limits_is_refused(robot):
+    bad = np.array(SimbotParams().start_q)
+    bad[3] = 0.5  # joint 4 must stay in [-3.0718, -0.0698]
+    with pytest.raises(ValueError, match="joint 4"):
+        robot.reset(bad, 0.08)
+
+
+def test_watchdog_arms_on_the_first_command_and_trips_after_the_timeout():
+    dog = Watchdog(0.020)
+    assert dog.stale(0.0) and not dog.tripped(0.0)  # waiting for a controller: no fault
+    dog.feed(1.000)
+    assert not dog.stale(1.019)
+    assert dog.stale(1.021) and dog.tripped(1.021)
+    dog.feed(1.030)
+    assert not dog.tripped(1.031)
