@@ -92,6 +92,9 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     if cfg.connect:
         zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+        # Services start in any order: retry soon and keep retrying a missing peer.
+        zc.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
     if cfg.low_latency:
         zc.insert_json5("transport/unicast/lowlatency", "true")
         zc.insert_json5("transport/unicast/qos/enabled", "false")
@@ -244,13 +247,22 @@ class Inbox:
 class Idle:
     """How a polling loop waits for its next message.
 
-    spin: yield the CPU to any other runnable thread, then look again. On this kind of
-    machine a thread that sleeps pays tens of microseconds to wake up (and its caches
-    are cold), so a 1 kHz loop meets its latency only by not sleeping; it costs one
-    core. sleep: give the CPU back for `sleep_s` (for laptops and shared machines).
+    spin: yield the CPU to any other runnable thread, then look again. A thread that
+    sleeps pays tens of microseconds to wake up, with cold caches, so spinning makes a
+    lockstep simulation about three times faster (measured on a 2-core VM). It costs a
+    core, and a virtual machine whose host caps CPU time may then freeze the process
+    for ~100 ms at a time, which a realtime loop cannot afford. sleep: give the CPU
+    back for `sleep_s` between looks.
     """
 
-    def __init__(self, spin: bool, sleep_s: float = 0.0002) -> None:
+    @staticmethod
+    def for_timing(timing: str, wait: str = "auto") -> Idle:
+        """`wait` "spin", "sleep", or "auto": spin in lockstep, sleep in realtime."""
+        if wait not in ("auto", "spin", "sleep"):
+            raise ValueError(f"wait = {wait!r}: choose auto, spin or sleep")
+        return Idle(wait == "spin" or (wait == "auto" and timing == "lockstep"))
+
+    def __init__(self, spin: bool, sleep_s: float = 0.0001) -> None:
         self.spin, self.sleep_s = spin, sleep_s
 
     def __call__(self) -> None:
@@ -302,6 +314,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--wait", choices=("auto", "spin", "sleep"), default="auto",
+                        help="how the loop waits for messages: auto spins in lockstep and "
+                             "sleeps in realtime")
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:

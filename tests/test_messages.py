@@ -109,7 +109,8 @@ def test_profile_errors_name_the_bad_key():
         load_profile(overrides={"controller.damper.c1": -1.0})
     with pytest.raises(ConfigError, match="controller.alpha: expected a number"):
         load_profile(overrides={"controller.alpha": "ten"})
-    with pytest.raises(ConfigError, match=r"controller.joint_damping.max_torque = \(1.0, 2.0\): needs 7 values"):
+    with pytest.raises(ConfigError,
+                       match=r"controller.joint_damping.max_torque = \(1.0, 2.0\): needs 7"):
         load_profile(overrides={"controller.joint_damping.max_torque": [1.0, 2.0]})
     with pytest.raises(ConfigError, match="profile 'nosuch' not found"):
         load_profile("nosuch")

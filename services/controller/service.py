@@ -59,12 +59,12 @@ class ControllerService:
 
     def __init__(self, session, topics: Topics, params: ControllerParams, timing: str,
                  sync: tuple[str, ...] = (), lockstep_timeout_s: float = 2.0,
-                 spin: bool = True, logger: logging.Logger | None = None) -> None:
+                 wait: str = "auto", logger: logging.Logger | None = None) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.params, self.timing = params, timing
         self.sync = sync if timing == "lockstep" else ()
         self.lockstep_timeout_s = lockstep_timeout_s
-        self.idle = Idle(spin)
+        self.idle = Idle.for_timing(timing, wait)
         self.core = VmcController(params)
         self.limiter = TorqueLimiter()
         self.counters = Counters()
@@ -262,8 +262,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
     p.add_argument("--stats-json", help="write compute-time statistics here on exit")
-    p.add_argument("--no-spin", action="store_true",
-                   help="sleep between polls instead of spinning (saves a core, adds latency)")
     return p
 
 
@@ -279,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     with open_session(bus) as session:
         service = ControllerService(session, bus.topics, profile.controller, args.timing,
-                                    sync, spin=not args.no_spin, logger=log)
+                                    sync, wait=args.wait, logger=log)
         quiet_garbage_collector()
         log.info("controller up: profile %s, %s, prefix %s", profile.name, args.timing,
                  bus.prefix)

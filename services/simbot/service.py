@@ -48,12 +48,12 @@ class SimbotService:
     """One loop on one thread: poll commands, step the physics, publish the state."""
 
     def __init__(self, session, topics: Topics, params: SimbotParams, timing: str,
-                 wait_for: tuple[str, ...] = (), spin: bool = True,
+                 wait_for: tuple[str, ...] = (), wait: str = "auto",
                  logger: logging.Logger | None = None, robot: SimRobot | None = None) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
-        self.idle = Idle(spin)
+        self.idle = Idle.for_timing(timing, wait)
         self.robot = robot or SimRobot(params)
         self.counters = Counters()
         self.watchdog = Watchdog(params.watchdog_s)
@@ -252,8 +252,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated services to wait for before starting the clock")
     p.add_argument("--start-q", help="7 comma-separated joint angles (rad) to start from")
     p.add_argument("--stats-json", help="write round-trip statistics here on exit")
-    p.add_argument("--no-spin", action="store_true",
-                   help="sleep between polls instead of spinning (saves a core, adds latency)")
     return p
 
 
@@ -268,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
     with open_session(bus) as session:
         service = SimbotService(session, bus.topics, params, args.timing, wait_for,
-                                spin=not args.no_spin, logger=log)
+                                wait=args.wait, logger=log)
         quiet_garbage_collector()
         log.info("simbot up: %s, prefix %s", args.timing, bus.prefix)
         try:

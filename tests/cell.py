@@ -1,0 +1,27 @@
+"""Helpers for end-to-end tests: a simbot + controller cell on loopback, as real processes."""
+
+from __future__ import annotations
+
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+from handover.procs import ServiceGroup, free_port
+from shared.bus import BusConfig, open_session
+
+
+@contextmanager
+def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),
+         simbot_args: tuple[str, ...] = ()):
+    """Yields (session, topics, group) with simbot as the cell's router and the controller
+    connected to it; the test's own session connects as a peer."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(connect=(endpoint,), prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    common = ["--prefix", bus.prefix, "--timing", timing, "--log-level", "INFO"]
+    with ServiceGroup() as group:
+        group.start("simbot", "services.simbot.service",
+                    common + ["--mode", "router", "--listen", endpoint, *simbot_args], log_dir)
+        group.start("controller", "services.controller.service",
+                    common + ["--connect", endpoint, *controller_args], log_dir)
+        with open_session(bus) as session:
+            yield session, bus.topics, group

@@ -1,0 +1,94 @@
+"""Malformed and non-finite messages on every topic the services read are rejected with a
+reason and counted; they never crash a service or reach the torques."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from handover.procs import wait_until
+from handover.reach import ReachMonitor, make_script
+from shared import messages as m
+from tests.cell import cell
+
+pytestmark = pytest.mark.e2e
+
+
+def bad_payloads(good: m.Message) -> list[bytes]:
+    """Garbage, truncation, wrong sizes and NaN versions of a valid message."""
+    body = msgpack.unpackb(good.encode())
+    out = [b"", b"\x00\x01garbage", good.encode()[:-3], msgpack.packb({"_t": "Nope"}),
+           b"z" * (m.MAX_MESSAGE_BYTES + 10)]
+    for name, value in body.items():
+        if isinstance(value, bytes):
+            out.append(msgpack.packb({**body, name: np.full(len(value) // 8, np.nan)
+                                      .tobytes()}))
+            out.append(msgpack.packb({**body, name: value[:-8]}))
+        elif isinstance(value, float):
+            out.append(msgpack.packb({**body, name: float("nan")}))
+    return out
+
+
+def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
+    z7 = np.zeros(7)
+    good = {
+        "joint_state": m.JointState(stamp=1.0, seq=1, q=z7, dq=z7, tau=z7, gripper_width=0.08,
+                                    robot_adds_gravity=False, holding=False),
+        "hand_target": m.HandTarget(stamp=1.0, grasp_pose=[0.5, 0, 0.3, 1, 0, 0, 0],
+                                    twist=np.zeros(6), palm_pose=[0.6, 0, 0.3, 0, 0, 0, 1],
+                                    tracking=True),
+        "alpha": m.Alpha(stamp=1.0, alpha=0.05),
+        "torque_command": m.TorqueCommand(stamp=1.0, seq=1, tau=z7),
+        "gripper_command": m.GripperCommand(stamp=1.0, seq=1, action="move", width=0.04,
+                                            speed=0.05, force=10.0),
+    }
+    health: dict[str, dict] = {}
+    states: list[m.JointState] = []
+    lock = threading.Lock()
+
+    def on_health(sample):
+        h = m.ServiceHealth.decode(sample.payload.to_bytes())
+        with lock:
+            health[h.service] = h.counters
+
+    def on_state(sample):
+        with lock:
+            states.append(m.JointState.decode(sample.payload.to_bytes()))
+
+    sent: dict[str, int] = {}
+    with cell("realtime", tmp_path) as (session, topics, group):
+        mon = ReachMonitor(session, topics, make_script(0.3, 0.0, 0.0, 0.3, 100.0, 0.1),
+                           answer_states=False, record=False)
+        subs = [session.declare_subscriber(topics.health("*"), on_health),
+                session.declare_subscriber(topics.joint_state, on_state)]
+        assert wait_until(lambda: len(states) > 300, 30.0)
+        pubs = {name: session.declare_publisher(getattr(topics, name)) for name in good}
+        time.sleep(0.3)
+        for _ in range(3):
+            for name, msg in good.items():
+                for payload in bad_payloads(msg):
+                    pubs[name].put(payload)
+                    sent[name] = sent.get(name, 0) + 1
+                    time.sleep(0.001)
+        time.sleep(2.5)  # health is published about once a second
+        group.check_alive()
+        for sub in subs:
+            sub.undeclare()
+        mon.close()
+
+    # Oversized payloads are refused before decoding and counted the same way.
+    with lock:
+        ctrl, sim = health["controller"], health["simbot"]
+        tail = states[-1000:]
+    for name in ("joint_state", "hand_target", "alpha"):
+        assert ctrl.get(f"rejected.{name.rsplit('_', 1)[-1] if name != 'alpha' else name}",
+                        0) >= sent[name], (name, ctrl)
+    assert sim.get("rejected.torque_command", 0) >= sent["torque_command"]
+    assert sim.get("rejected.command", 0) >= sent["gripper_command"]
+    # The loop kept running on good commands, with finite torques only.
+    assert all(not s.holding for s in tail)
+    assert all(np.isfinite(s.tau).all() and np.isfinite(s.q).all() for s in tail)

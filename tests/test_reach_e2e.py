@@ -1,0 +1,64 @@
+"""`handover reach` end to end: simbot and the controller as separate processes over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from handover.procs import REPO_ROOT
+
+pytestmark = pytest.mark.e2e
+
+
+def reach(*args: str, timeout: float = 240.0) -> dict:
+    out = subprocess.run([sys.executable, "-m", "handover", "reach", "--json", *args],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def default_reach() -> dict:
+    return reach()
+
+
+def test_pairs_come_within_1cm_of_a_target_40cm_away_within_4s(default_reach):
+    r = default_reach
+    assert r["finished"]
+    assert max(r["initial_pair_distances_m"]) >= 0.40
+    assert r["converged"] and r["convergence_s"] <= 4.0
+    assert max(r["static_final_pair_distances_m"]) < 0.01
+
+
+def test_the_arm_stays_within_joint_torque_and_rate_limits(default_reach):
+    r = default_reach
+    assert r["joint_limit_violations"] == 0
+    assert r["max_torque_ratio"] <= 1.0
+    assert r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+
+
+def test_the_gripper_tracks_a_target_moving_30cm_at_0_3m_per_s(default_reach):
+    r = default_reach
+    assert r["tracking_max_pair_distance_m"] < 0.06  # lag while it moves
+    assert r["reconvergence_s"] is not None and r["reconvergence_s"] < 1.5
+    assert max(r["final_pair_distances_m"]) < 0.01
+    assert not [e for e in r["events"] if "watchdog" in e or "refused" in e]
+
+
+def test_two_lockstep_runs_give_identical_joint_trajectories(tmp_path):
+    short = ["--static-s", "0.8", "--move-distance", "0.1", "--settle-s", "0.3"]
+    runs = []
+    for i in range(2):
+        path = tmp_path / f"run{i}.npz"
+        reach(*short, "--record-q", str(path))
+        runs.append(np.load(path))
+    assert len(runs[0]["q"]) > 1000
+    n = min(len(runs[0]["q"]), len(runs[1]["q"]))
+    assert n >= len(runs[0]["q"]) - 5  # both ran the same ticks (end is asynchronous)
+    assert np.array_equal(runs[0]["t"][:n], runs[1]["t"][:n])
+    assert np.array_equal(runs[0]["q"][:n], runs[1]["q"][:n])
+    assert np.ptp(runs[0]["q"][:n], axis=0).max() > 0.1  # and the arm did move
