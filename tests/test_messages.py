@@ -136,3 +136,12 @@ def test_bus_config_file_is_validated(tmp_path):
     bad.write_text('[bus]\nconect = []\n')
     with pytest.raises(ConfigError, match="bus.conect: unknown key"):
         load_bus_config(bad)
+
+
+def test_shipped_bus_files_load():
+    from shared.params import CONFIG_DIR
+
+    files = sorted((CONFIG_DIR / "zenoh").glob("*.toml"))
+    assert files
+    for path in files:
+        load_bus_config(path)
