@@ -1,6 +1,7 @@
 """The `handover` command: one entry point for every service and tool.
 
     handover reach        simbot + controller over Zenoh with a scripted target
+    handover tune         sweep controller parameters on the reach, in one process
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
 """
@@ -12,6 +13,7 @@ import sys
 
 COMMANDS = {
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
+    "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
 }

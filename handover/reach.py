@@ -239,7 +239,8 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
     duration = script.static_s + script.move_s + args.settle_s
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    bus = BusConfig(connect=(endpoint,), prefix=f"handover/reach/{uuid.uuid4().hex[:12]}")
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/reach/{uuid.uuid4().hex[:12]}")
     common = ["--prefix", bus.prefix, "--timing", args.timing, "--log-level", args.log_level]
     wall0 = time.monotonic()
     with open_session(bus) as session:
@@ -249,7 +250,7 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
             # The robot is the cell's Zenoh router: everyone connects to it.
             simbot_args = common + ["--mode", "router", "--listen", endpoint,
                                     "--wait-for", "controller,reach"]
-            ctrl_args = common + ["--connect", endpoint]
+            ctrl_args = common + ["--mode", "client", "--connect", endpoint]
             if args.timing == "lockstep":
                 ctrl_args += ["--sync", "hand_target"]
             ctrl_args += ["--profile", args.profile] + [f"--set={s}" for s in args.set]

@@ -41,7 +41,8 @@ def machine() -> str:
 def run(duration_s: float, profile: str, out: Path) -> dict:
     script = make_script(0.40, 20.0, 0.30, 0.30, duration_s / 2, 0.10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bus = BusConfig(connect=(endpoint,), prefix=f"handover/bench/{uuid.uuid4().hex[:8]}")
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/bench/{uuid.uuid4().hex[:8]}")
     common = ["--prefix", bus.prefix, "--timing", "realtime",
               "--log-level", "WARNING"]
     sim_stats, ctrl_stats = out / "simbot_stats.json", out / "controller_stats.json"
@@ -53,7 +54,8 @@ def run(duration_s: float, profile: str, out: Path) -> dict:
                         common + ["--mode", "router", "--listen", endpoint,
                                   "--stats-json", str(sim_stats)], out)
             group.start("controller", "services.controller.service",
-                        common + ["--connect", endpoint, "--profile", profile,
+                        common + ["--mode", "client", "--connect", endpoint,
+                                  "--profile", profile,
                                   "--stats-json", str(ctrl_stats)], out)
             wait_until(lambda: mon.t0 is not None, 30.0)
             time.sleep(2.0)  # start-up: let the loop settle before measuring

@@ -1,8 +1,8 @@
 """Zenoh session helper and the validated-subscription plumbing every service uses.
 
-Defaults: peer mode on loopback, multicast scouting off (peers find each other through
-the endpoints they connect to, then mesh through gossip). Mode, endpoints and the topic
-prefix come from a TOML file's [bus] table, and command-line flags may override them.
+Defaults: peer mode on loopback, multicast scouting off. The run scripts and tools make
+the robot side the cell's router and every other service a client of it. Mode, endpoints
+and the topic prefix come from a TOML file's [bus] table; command-line flags override.
 """
 
 from __future__ import annotations
@@ -36,7 +36,10 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 class BusConfig:
     """Where a service's Zenoh session listens and connects, and the topic prefix.
 
-    mode: "peer" (default) or "client" or "router". listen / connect: Zenoh endpoints
+    mode: "peer" (default), "client" or "router". The deployments here make the robot
+    side (simbot or a driver) the cell's router and every other service its client: all
+    traffic then has one well-defined path, and the 1 kHz loop between robot and
+    controller is a single direct link. listen / connect: Zenoh endpoints
     (e.g. "tcp/127.0.0.1:7447"). zenoh_config: optional path to a full Zenoh JSON5 config
     applied first, for anything this table does not cover. low_latency: Zenoh's
     low-latency transport (no batching, no priorities); measured here it cuts the
@@ -92,6 +95,10 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     if cfg.connect:
         zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+        if cfg.mode == "client":
+            # A client without its router is useless: wait for it instead of failing.
+            zc.insert_json5("connect/timeout_ms", "-1")
+            zc.insert_json5("connect/exit_on_failure", "false")
         # Services start in any order: retry soon and keep retrying a missing peer.
         zc.insert_json5("connect/retry", json.dumps(
             {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
@@ -162,16 +169,16 @@ _limited = _RateLimitedLog()
 
 def _decoder(key: str, msg_type: type[Message], counters: Counters,
              logger: logging.Logger) -> Callable[[zenoh.Sample], Any]:
-    tail = key.rsplit("/", 1)[-1]
+    name = msg_type.__name__
 
     def decode(sample: zenoh.Sample) -> Any:
         try:
             msg = msg_type.decode(sample.payload.to_bytes())
         except MessageError as exc:
-            counters.error(f"rejected.{tail}", f"{key}: {exc}")
+            counters.error(f"rejected.{name}", f"{key}: {exc}")
             _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
             return None
-        counters.add(f"received.{tail}")
+        counters.add(f"received.{name}")
         return msg
 
     return decode
@@ -187,7 +194,7 @@ def subscribe(
 ) -> zenoh.Subscriber:
     """Subscribe to `key` with a callback, decoding `msg_type` strictly.
 
-    A payload that fails validation is dropped, counted as `rejected.<key tail>` and
+    A payload that fails validation is dropped, counted as `rejected.<message type>` and
     logged with its reason; it never reaches `on_message`. An exception inside
     `on_message` is counted as `handler_error` and logged: it never kills Zenoh's thread.
     The callback runs on Zenoh's thread: `on_message` must be short and never block.
@@ -210,17 +217,15 @@ def subscribe(
 class Inbox:
     """A subscription that a service's own loop polls (no callback, no thread hand-off).
 
-    latest_only keeps just the newest sample (what a realtime loop wants of joint states
-    or commands); otherwise samples queue up to `capacity` in order (lockstep). Invalid
-    payloads are dropped, counted and logged exactly as `subscribe` does.
+    Samples queue in order (up to `capacity`); every one is decoded when polled, so an
+    invalid payload is always dropped, counted and logged exactly as `subscribe` does,
+    even when a realtime loop only wants the newest valid message (`drain()[-1]`).
     """
 
     def __init__(self, session: zenoh.Session, key: str, msg_type: type[Message],
-                 counters: Counters, logger: logging.Logger = log, latest_only: bool = False,
+                 counters: Counters, logger: logging.Logger = log,
                  capacity: int = 4096) -> None:
-        handler = zenoh.handlers.RingChannel(1) if latest_only else \
-            zenoh.handlers.FifoChannel(capacity)
-        self._sub = session.declare_subscriber(key, handler)
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._decode = _decoder(key, msg_type, counters, logger)
 
     def poll(self) -> Any:

@@ -14,14 +14,15 @@ from shared.bus import BusConfig, open_session
 def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),
          simbot_args: tuple[str, ...] = ()):
     """Yields (session, topics, group) with simbot as the cell's router and the controller
-    connected to it; the test's own session connects as a peer."""
+    connected to it as a client, as the test's own session is."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bus = BusConfig(connect=(endpoint,), prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
     common = ["--prefix", bus.prefix, "--timing", timing, "--log-level", "INFO"]
     with ServiceGroup() as group:
         group.start("simbot", "services.simbot.service",
                     common + ["--mode", "router", "--listen", endpoint, *simbot_args], log_dir)
         group.start("controller", "services.controller.service",
-                    common + ["--connect", endpoint, *controller_args], log_dir)
+                    common + ["--mode", "client", "--connect", endpoint, *controller_args], log_dir)
         with open_session(bus) as session:
             yield session, bus.topics, group

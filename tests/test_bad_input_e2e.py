@@ -9,6 +9,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from handover.procs import wait_until
 from handover.reach import ReachMonitor, make_script
@@ -56,8 +57,12 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
             health[h.service] = h.counters
 
     def on_state(sample):
+        try:  # this test's own garbage arrives here too
+            state = m.JointState.decode(sample.payload.to_bytes())
+        except m.MessageError:
+            return
         with lock:
-            states.append(m.JointState.decode(sample.payload.to_bytes()))
+            states.append(state)
 
     sent: dict[str, int] = {}
     with cell("realtime", tmp_path) as (session, topics, group):
@@ -66,7 +71,9 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         subs = [session.declare_subscriber(topics.health("*"), on_health),
                 session.declare_subscriber(topics.joint_state, on_state)]
         assert wait_until(lambda: len(states) > 300, 30.0)
-        pubs = {name: session.declare_publisher(getattr(topics, name)) for name in good}
+        pubs = {name: session.declare_publisher(  # BLOCK: every bad message must arrive
+            getattr(topics, name), congestion_control=zenoh.CongestionControl.BLOCK)
+            for name in good}
         time.sleep(0.3)
         for _ in range(3):
             for name, msg in good.items():
@@ -85,10 +92,9 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         ctrl, sim = health["controller"], health["simbot"]
         tail = states[-1000:]
     for name in ("joint_state", "hand_target", "alpha"):
-        assert ctrl.get(f"rejected.{name.rsplit('_', 1)[-1] if name != 'alpha' else name}",
-                        0) >= sent[name], (name, ctrl)
-    assert sim.get("rejected.torque_command", 0) >= sent["torque_command"]
-    assert sim.get("rejected.command", 0) >= sent["gripper_command"]
+        assert ctrl.get(f"rejected.{type(good[name]).__name__}", 0) >= sent[name], ctrl
+    for name in ("torque_command", "gripper_command"):
+        assert sim.get(f"rejected.{type(good[name]).__name__}", 0) >= sent[name], sim
     # The loop kept running on good commands, with finite torques only.
     assert all(not s.holding for s in tail)
     assert all(np.isfinite(s.tau).all() and np.isfinite(s.q).all() for s in tail)

@@ -81,9 +81,8 @@ class ControllerService:
         self.pub_diag = session.declare_publisher(topics.diagnostics)
         self.pub_preview = session.declare_publisher(topics.grasp_preview)
         self.pub_event = session.declare_publisher(topics.events(SERVICE))
-        realtime = timing == "realtime"
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
-                                 self.log, latest_only=realtime)
+                                 self.log)
         self.inbox_inputs = {
             "hand_target": Inbox(session, topics.hand_target, m.HandTarget, self.counters,
                                  self.log),
@@ -105,9 +104,17 @@ class ControllerService:
         for name, inbox in self.inbox_inputs.items():
             for msg in inbox.drain():
                 self.inputs[name].push(msg.stamp, msg)
-        state = self.inbox_state.poll()
-        if state is not None:
-            self._pending.append((time.monotonic(), state))
+        if self.timing == "realtime":
+            # Only the newest state is worth answering: the robot has moved on.
+            states = self.inbox_state.drain()
+            if len(states) > 1:
+                self.counters.add("skipped_states", len(states) - 1)
+            if states:
+                self._pending.append((time.monotonic(), states[-1]))
+        else:
+            state = self.inbox_state.poll()
+            if state is not None:
+                self._pending.append((time.monotonic(), state))
         if not self._pending:
             return False
         if self._ready():

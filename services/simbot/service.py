@@ -69,7 +69,7 @@ class SimbotService:
         self.pub_gripper = session.declare_publisher(topics.gripper_state)
         self.pub_event = session.declare_publisher(topics.events(SERVICE))
         self.inbox_command = Inbox(session, topics.torque_command, m.TorqueCommand,
-                                   self.counters, self.log, latest_only=timing == "realtime")
+                                   self.counters, self.log)
         self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
                                    self.counters, self.log)
         self.health = Health(session, topics, SERVICE, self.counters)
