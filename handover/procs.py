@@ -74,7 +74,9 @@ class ServiceProcess:
 
 
 class ServiceGroup:
-    """Several services started together and stopped together, in reverse order."""
+    """Several services started together and stopped together, in start order: the
+    robot side is started first and so stopped first (on its brakes), before the
+    services that command it go away."""
 
     def __init__(self) -> None:
         self.services: list[ServiceProcess] = []
@@ -93,7 +95,7 @@ class ServiceGroup:
                                    f"{svc.proc.returncode}:\n{svc.tail()}")
 
     def stop(self) -> None:
-        for svc in reversed(self.services):
+        for svc in self.services:
             svc.stop()
 
     def __enter__(self) -> ServiceGroup:

@@ -243,26 +243,26 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
                     prefix=f"handover/reach/{uuid.uuid4().hex[:12]}")
     common = ["--prefix", bus.prefix, "--timing", args.timing, "--log-level", args.log_level]
     wall0 = time.monotonic()
-    with open_session(bus) as session:
-        mon = ReachMonitor(session, bus.topics, script,
-                           answer_states=args.timing == "lockstep")
-        with ServiceGroup() as group:
-            # The robot is the cell's Zenoh router: everyone connects to it.
-            simbot_args = common + ["--mode", "router", "--listen", endpoint,
-                                    "--wait-for", "controller,reach"]
-            ctrl_args = common + ["--mode", "client", "--connect", endpoint]
-            if args.timing == "lockstep":
-                ctrl_args += ["--sync", "hand_target"]
-            ctrl_args += ["--profile", args.profile] + [f"--set={s}" for s in args.set]
-            group.start("simbot", "services.simbot.service", simbot_args, out_dir)
-            group.start("controller", "services.controller.service", ctrl_args, out_dir)
+    with ServiceGroup() as group:
+        # The robot is the cell's Zenoh router: everyone connects to it as a client.
+        simbot_args = common + ["--mode", "router", "--listen", endpoint,
+                                "--wait-for", "controller,reach"]
+        ctrl_args = common + ["--mode", "client", "--connect", endpoint]
+        if args.timing == "lockstep":
+            ctrl_args += ["--sync", "hand_target"]
+        ctrl_args += ["--profile", args.profile] + [f"--set={s}" for s in args.set]
+        group.start("simbot", "services.simbot.service", simbot_args, out_dir)
+        group.start("controller", "services.controller.service", ctrl_args, out_dir)
+        with open_session(bus) as session:  # returns once simbot's router is up
+            mon = ReachMonitor(session, bus.topics, script,
+                               answer_states=args.timing == "lockstep")
 
             def done() -> bool:
                 group.check_alive()
                 return mon.last_t >= duration
 
             finished = wait_until(done, timeout_s=args.timeout_s, poll_s=0.02)
-        mon.close()
+            mon.close()
     result = analyse(mon, script)
     result["finished"] = finished
     result["timing"] = args.timing

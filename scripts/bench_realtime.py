@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from handover.procs import ServiceGroup, free_port, wait_until  # noqa: E402
+from handover.procs import ServiceGroup, free_port  # noqa: E402
 from handover.reach import ReachMonitor, make_script  # noqa: E402
 from shared.bus import BusConfig, open_session  # noqa: E402
 
@@ -46,24 +46,23 @@ def run(duration_s: float, profile: str, out: Path) -> dict:
     common = ["--prefix", bus.prefix, "--timing", "realtime",
               "--log-level", "WARNING"]
     sim_stats, ctrl_stats = out / "simbot_stats.json", out / "controller_stats.json"
-    with open_session(bus) as session:
-        mon = ReachMonitor(session, bus.topics, script, answer_states=False, record=False)
-        with ServiceGroup() as group:
-            # The robot is the cell's Zenoh router: everyone connects to it.
-            group.start("simbot", "services.simbot.service",
-                        common + ["--mode", "router", "--listen", endpoint,
-                                  "--stats-json", str(sim_stats)], out)
-            group.start("controller", "services.controller.service",
-                        common + ["--mode", "client", "--connect", endpoint,
-                                  "--profile", profile,
-                                  "--stats-json", str(ctrl_stats)], out)
-            wait_until(lambda: mon.t0 is not None, 30.0)
+    with ServiceGroup() as group:
+        # The robot is the cell's Zenoh router: everyone connects to it as a client.
+        group.start("simbot", "services.simbot.service",
+                    common + ["--mode", "router", "--listen", endpoint,
+                              "--stats-json", str(sim_stats)], out)
+        group.start("controller", "services.controller.service",
+                    common + ["--mode", "client", "--connect", endpoint, "--profile", profile,
+                              "--stats-json", str(ctrl_stats)], out)
+        with open_session(bus) as session:  # returns once simbot's router is up
+            mon = ReachMonitor(session, bus.topics, script, answer_states=False,
+                               record=False)
             time.sleep(2.0)  # start-up: let the loop settle before measuring
             t_end = time.monotonic() + duration_s
             while time.monotonic() < t_end:
                 group.check_alive()
                 time.sleep(0.2)
-        mon.close()
+            mon.close()
     sim = json.loads(sim_stats.read_text())
     ctrl = json.loads(ctrl_stats.read_text())
     return {

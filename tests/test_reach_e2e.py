@@ -56,9 +56,10 @@ def test_two_lockstep_runs_give_identical_joint_trajectories(tmp_path):
         path = tmp_path / f"run{i}.npz"
         reach(*short, "--record-q", str(path))
         runs.append(np.load(path))
-    assert len(runs[0]["q"]) > 1000
+    # Both runs covered the whole script (0.8 s + 0.1 m at 0.3 m/s + 0.3 s); each stops
+    # recording a few ticks after that, whenever its monitor notices.
     n = min(len(runs[0]["q"]), len(runs[1]["q"]))
-    assert n >= len(runs[0]["q"]) - 5  # both ran the same ticks (end is asynchronous)
+    assert n >= 1433
     assert np.array_equal(runs[0]["t"][:n], runs[1]["t"][:n])
     assert np.array_equal(runs[0]["q"][:n], runs[1]["q"][:n])
     assert np.ptp(runs[0]["q"][:n], axis=0).max() > 0.1  # and the arm did move
