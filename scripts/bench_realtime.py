@@ -38,12 +38,12 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def run(duration_s: float, profile: str, out: Path) -> dict:
+def run(duration_s: float, profile: str, out: Path, wait: str = "auto") -> dict:
     script = make_script(0.40, 20.0, 0.30, 0.30, duration_s / 2, 0.10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/bench/{uuid.uuid4().hex[:8]}")
-    common = ["--prefix", bus.prefix, "--timing", "realtime",
+    common = ["--prefix", bus.prefix, "--timing", "realtime", "--wait", wait,
               "--log-level", "WARNING"]
     sim_stats, ctrl_stats = out / "simbot_stats.json", out / "controller_stats.json"
     with ServiceGroup() as group:
@@ -67,10 +67,13 @@ def run(duration_s: float, profile: str, out: Path) -> dict:
     ctrl = json.loads(ctrl_stats.read_text())
     return {
         "machine": machine(),
+        "wait": wait,
         "duration_s": duration_s,
         "ticks": sim["ticks"],
         "compute_us_p50": ctrl["compute_us_p50"],
         "compute_us_p99": ctrl["compute_us_p99"],
+        "send_us_p50": ctrl["send_us_p50"],
+        "send_us_p99": ctrl["send_us_p99"],
         "round_trip_us_p50": sim["round_trip_us_p50"],
         "round_trip_us_p99": sim["round_trip_us_p99"],
         "late_share": sim["late_share"],
@@ -84,14 +87,18 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--duration", type=float, default=60.0, help="seconds of realtime loop")
     p.add_argument("--profile", default="authoritative")
+    p.add_argument("--wait", default="auto", choices=("auto", "spin", "sleep", "hybrid"),
+                   help="the services' wait policy (auto = hybrid in realtime)")
     p.add_argument("--json", help="also write the figures to this file")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(args.duration, args.profile, Path(tmp))
+        r = run(args.duration, args.profile, Path(tmp), args.wait)
     print(f"machine: {r['machine']}")
-    print(f"{r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, 1 kHz)")
+    print(f"{r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, 1 kHz, wait {r['wait']})")
     print(f"controller compute per tick  p50 {r['compute_us_p50']:7.1f} us   "
           f"p99 {r['compute_us_p99']:7.1f} us   (target p99 <= 100 us)")
+    print(f"controller send per tick     p50 {r['send_us_p50']:7.1f} us   "
+          f"p99 {r['send_us_p99']:7.1f} us   (encode + Zenoh put of the command)")
     print(f"state->command round trip    p50 {r['round_trip_us_p50']:7.1f} us   "
           f"p99 {r['round_trip_us_p99']:7.1f} us   (target p99 <= 300 us)")
     print(f"late ticks (> 1 ms or none)  {100 * r['late_share']:.3f} % "

@@ -119,6 +119,22 @@ def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     return session.declare_publisher(key, express=True, priority=zenoh.Priority.REAL_TIME)
 
 
+class Outlet:
+    """A publisher that knows whether anyone subscribes, so that a 1 kHz loop can skip
+    building messages nobody will read (Zenoh matching status, kept by a listener)."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.publisher = session.declare_publisher(key)
+        self.wanted = bool(self.publisher.matching_status.matching)
+        self._listener = self.publisher.declare_matching_listener(self._on_matching)
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self.wanted = bool(status.matching)
+
+    def put(self, payload: bytes) -> None:
+        self.publisher.put(payload)
+
+
 class Counters:
     """Thread-safe named counters (messages received, rejected by reason, ...)."""
 
@@ -252,26 +268,33 @@ class Inbox:
 class Idle:
     """How a polling loop waits for its next message.
 
-    spin: yield the CPU to any other runnable thread, then look again. A thread that
-    sleeps pays tens of microseconds to wake up, with cold caches, so spinning makes a
-    lockstep simulation about three times faster (measured on a 2-core VM). It costs a
-    core, and a virtual machine whose host caps CPU time may then freeze the process
-    for ~100 ms at a time, which a realtime loop cannot afford. sleep: give the CPU
-    back for `sleep_s` between looks.
+    A thread that sleeps pays tens of microseconds to wake up, and then runs with cold
+    caches (measured on a 2-core VM: a controller tick takes ~3x longer after a sleep).
+    Spinning avoids both but costs a core, and a virtual machine whose host caps CPU time
+    may then freeze the whole process for ~100 ms, which a realtime loop cannot afford.
+
+    spin: always yield-and-look (lockstep: about three times faster).
+    sleep: always give the CPU back for `sleep_s` between looks.
+    hybrid: sleep, except in the windows the loop marks hot (when a message is due),
+        where it spins. The realtime default: warm when it matters, idle otherwise.
     """
+
+    MODES = ("auto", "spin", "sleep", "hybrid")
 
     @staticmethod
     def for_timing(timing: str, wait: str = "auto") -> Idle:
-        """`wait` "spin", "sleep", or "auto": spin in lockstep, sleep in realtime."""
-        if wait not in ("auto", "spin", "sleep"):
-            raise ValueError(f"wait = {wait!r}: choose auto, spin or sleep")
-        return Idle(wait == "spin" or (wait == "auto" and timing == "lockstep"))
+        """`auto` spins in lockstep and is hybrid in realtime."""
+        if wait not in Idle.MODES:
+            raise ValueError(f"wait = {wait!r}: choose one of {Idle.MODES}")
+        if wait == "auto":
+            wait = "spin" if timing == "lockstep" else "hybrid"
+        return Idle(wait)
 
-    def __init__(self, spin: bool, sleep_s: float = 0.0001) -> None:
-        self.spin, self.sleep_s = spin, sleep_s
+    def __init__(self, mode: str, sleep_s: float = 0.0001) -> None:
+        self.mode, self.sleep_s = mode, sleep_s
 
-    def __call__(self) -> None:
-        if self.spin:
+    def __call__(self, hot: bool = False) -> None:
+        if self.mode == "spin" or (hot and self.mode == "hybrid"):
             os.sched_yield()
         else:
             time.sleep(self.sleep_s)
@@ -319,9 +342,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
     parser.add_argument("--log-level", default="INFO")
-    parser.add_argument("--wait", choices=("auto", "spin", "sleep"), default="auto",
+    parser.add_argument("--wait", choices=("auto", "spin", "sleep", "hybrid"),
+                        default="auto",
                         help="how the loop waits for messages: auto spins in lockstep and "
-                             "sleeps in realtime")
+                             "is hybrid (spins only when a message is due) in realtime")
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:

@@ -30,6 +30,7 @@ from shared.bus import (
     Health,
     Idle,
     Inbox,
+    Outlet,
     add_bus_arguments,
     bus_from_args,
     control_publisher,
@@ -45,6 +46,9 @@ from shared.topics import Topics
 
 SERVICE = "controller"
 SYNC_CHOICES = ("hand_target", "alpha")
+# Realtime hybrid wait: states come every 1 ms; spin from 0.7 ms after the last one until
+# 3 ms (a late state), sleep otherwise.
+SPIN_BEFORE_S, SPIN_UNTIL_S = 0.0007, 0.003
 
 
 class ControllerService:
@@ -71,15 +75,17 @@ class ControllerService:
         self.inputs = {"hand_target": StampedInput("hand_target"),
                        "alpha": StampedInput("alpha")}
         self.compute_us = array("d")
+        self.send_us = array("d")
         self.armed = False
         self._pending: collections.deque[tuple[float, m.JointState]] = collections.deque()
         self._last: tuple[int, float, bytes] | None = None  # (seq, stamp, command bytes)
         self._prev_stamp: float | None = None
         self._warned_gravity = False
+        self._last_state_at = 0.0
 
         self.pub_tau = control_publisher(session, topics.torque_command)
-        self.pub_diag = session.declare_publisher(topics.diagnostics)
-        self.pub_preview = session.declare_publisher(topics.grasp_preview)
+        self.pub_diag = Outlet(session, topics.diagnostics)
+        self.pub_preview = Outlet(session, topics.grasp_preview)
         self.pub_event = session.declare_publisher(topics.events(SERVICE))
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
                                  self.log)
@@ -95,7 +101,7 @@ class ControllerService:
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
             if not self.poll_once():
-                self.idle()
+                self.idle(hot=self._state_due())
             self.health.maybe_publish(self._prev_stamp or 0.0)
         self.health.publish(self._prev_stamp or 0.0)
 
@@ -110,7 +116,8 @@ class ControllerService:
             if len(states) > 1:
                 self.counters.add("skipped_states", len(states) - 1)
             if states:
-                self._pending.append((time.monotonic(), states[-1]))
+                self._last_state_at = time.monotonic()
+                self._pending.append((self._last_state_at, states[-1]))
         else:
             state = self.inbox_state.poll()
             if state is not None:
@@ -125,6 +132,11 @@ class ControllerService:
             self.handle(self._pending.popleft()[1])
             return True
         return False
+
+    def _state_due(self) -> bool:
+        """Realtime: is the next joint state about to arrive (spin-wait for it)?"""
+        since = time.monotonic() - self._last_state_at
+        return SPIN_BEFORE_S <= since <= SPIN_UNTIL_S
 
     def _ready(self) -> bool:
         if not self.sync or self._prev_stamp is None:
@@ -155,10 +167,13 @@ class ControllerService:
         if self.limiter.previous is None:
             self.limiter.reset(out.gravity if inp.add_gravity else np.zeros(7))
         tau, clipped = self.limiter.limit(out.tau_request)
+        t1 = time.perf_counter()
         payload = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tau).encode()
         self.pub_tau.put(payload)
-        compute_us = (time.perf_counter() - t0) * 1e6
+        # compute: state in hand to torque out of the limiter; send: encode and hand over.
+        compute_us = (t1 - t0) * 1e6
         self.compute_us.append(compute_us)
+        self.send_us.append((time.perf_counter() - t1) * 1e6)
         self._last = (state.seq, state.stamp, payload)
         self._prev_stamp = state.stamp
         if clipped:
@@ -227,6 +242,8 @@ class ControllerService:
                                    severity=severity, detail=detail).encode())
 
     def _publish_outputs(self, state, inp, out, tau, clipped, compute_us) -> None:
+        if not (self.pub_diag.wanted or self.pub_preview.wanted):
+            return  # nobody listens: do not build what nobody reads
         summary = self.core.summarize(inp, out)
         diag = m.ControllerDiagnostics(
             stamp=state.stamp, seq=state.seq, pair_distances=summary.pair_distances,
@@ -238,8 +255,9 @@ class ControllerService:
             energy=summary.energy, alpha=inp.alpha, compute_us=compute_us,
             tracking=inp.tracking, clipped=clipped,
         )
-        self.pub_diag.put(diag.encode())
-        if summary.grasp_pose is not None:
+        if self.pub_diag.wanted:
+            self.pub_diag.put(diag.encode())
+        if summary.grasp_pose is not None and self.pub_preview.wanted:
             preview = m.GraspPreview(
                 stamp=state.stamp, grasp_pose=matrix_to_pose(summary.grasp_pose),
                 heading_pose=matrix_to_pose(summary.heading_pose), alpha=inp.alpha,
@@ -248,10 +266,13 @@ class ControllerService:
             self.pub_preview.put(preview.encode())
 
     def stats(self) -> dict:
-        a = np.frombuffer(self.compute_us, dtype=float) if len(self.compute_us) else np.zeros(1)
-        return {"ticks": len(self.compute_us), "compute_us_p50": float(np.percentile(a, 50)),
-                "compute_us_p99": float(np.percentile(a, 99)),
-                "compute_us_max": float(a.max()), "counters": self.counters.snapshot()}
+        out: dict = {"ticks": len(self.compute_us), "counters": self.counters.snapshot()}
+        for name, samples in (("compute_us", self.compute_us), ("send_us", self.send_us)):
+            a = np.frombuffer(samples, dtype=float) if len(samples) else np.zeros(1)
+            out.update({f"{name}_p50": float(np.percentile(a, 50)),
+                        f"{name}_p99": float(np.percentile(a, 99)),
+                        f"{name}_max": float(a.max())})
+        return out
 
     def close(self) -> None:
         for inbox in (self.inbox_state, *self.inbox_inputs.values()):

@@ -42,6 +42,9 @@ from shared.topics import Topics
 
 SERVICE = "simbot"
 LATE_S = 0.001  # a command later than one tick is late
+# Realtime hybrid wait: spin for the answer up to 0.6 ms after a state, and in the last
+# 0.1 ms before the next tick; sleep otherwise.
+ANSWER_WINDOW_S, TICK_WARMUP_S = 0.0006, 0.0001
 
 
 class SimbotService:
@@ -209,9 +212,13 @@ class SimbotService:
             if time.monotonic() - t_next > 5 * dt:
                 self.counters.add("overruns")
                 t_next = time.monotonic()
-            while time.monotonic() < t_next:
-                self._take_commands()
-                self.idle()
+            published, answered = time.monotonic(), False
+            while (now := time.monotonic()) < t_next:
+                if self._take_commands() is not None and self._command.seq == self.seq:
+                    answered = True
+                # Spin while the answer is due and just before the next tick; else sleep.
+                self.idle(hot=(not answered and now - published < ANSWER_WINDOW_S)
+                          or t_next - now < TICK_WARMUP_S)
             self._take_commands()
 
     def run(self, stop: threading.Event) -> None:
