@@ -30,8 +30,9 @@ def main() -> int:
     script = make_script(0.40, 20.0, 0.30, 0.30, 4.0, 0.10)
     tick_us, step_us = [], []
     for k in range(ticks):
-        grasp, twist = script.grasp(k * 0.001)
-        target = Target(grasp, twist, script.palm(grasp)[:3, 3], np.eye(3))
+        if k % 10 == 0:  # a new target at 100 Hz, as from a headset
+            grasp, twist = script.grasp(k * 0.001)
+            target = Target(grasp, twist, script.palm(grasp)[:3, 3], np.eye(3))
         t0 = time.perf_counter()
         out = ctrl.step(TickInput(sim.q, sim.dq, sim.width, target, True, 0.1, True))
         if k == 0:

@@ -135,6 +135,10 @@ class VmcController:
         q_min, q_max, _, _ = limits.arrays()
         self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
+        self._tips_width, self._tips = -1.0, np.zeros((2, 3))
+        self._target_key: tuple | None = None
+        self._target_ref: Target | None = None
+        self._target_values: tuple = ()
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
@@ -167,21 +171,17 @@ class VmcController:
         rep_forces = np.zeros((n_rep, 3))
         rep_centres = np.zeros((n_rep, 3))
         targets = gripper
-        tips = origin + fingertip_offsets(inp.width) @ rot.T
+        tips_lever = self._tip_offsets(inp.width) @ rot.T
+        tips = origin + tips_lever
         force = np.zeros(3)
         moment = np.zeros(3)
 
         if inp.target is not None:
-            goal = offset_grasp(inp.target.grasp, inp.alpha)
-            target_lever = self._link_offsets @ goal[:3, :3].T
-            targets = goal[:3, 3] + target_lever
+            targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
+                                                               inp.tracking)
             p = targets - gripper
             r = norms(p)
             v_gripper = twist[:3] + cross(twist[3:], lever)
-            if inp.tracking:
-                v_target = inp.target.twist[:3] + cross(inp.target.twist[3:], target_lever)
-            else:
-                v_target = _ZEROS33
             f_main = p * self.spring_main.scale(r)[:, None]
             f_snap = p * self.spring_snap.scale(r)[:, None]
             f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
@@ -191,19 +191,14 @@ class VmcController:
             f_pairs = f_main + f_snap + f_damp
             force += f_pairs.sum(axis=0)
             moment += sum_of_cross(lever, f_pairs)
-
-            tips_lever = tips - origin
-            for i, (params, rep) in enumerate(zip(self.params.repulsors, self.repulsors)):
-                centre = repulsor_centre(params, inp.target.palm_position,
-                                         inp.target.palm_rotation)
-                f_tips = rep.force(tips - centre)
-                rep_centres[i] = centre
+            for i, rep in enumerate(self.repulsors):
+                f_tips = rep.force(tips - rep_centres[i])
                 rep_forces[i] = f_tips.sum(axis=0)
                 force += rep_forces[i]
                 moment += sum_of_cross(tips_lever, f_tips)
 
         # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP: J_i = Jv - [r_i]x Jw.
-        tau_vmc = jac[:3].T @ force + jac[3:].T @ moment
+        tau_vmc = jac.T @ np.concatenate((force, moment))
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
         tau_limit = self.joint_limit.torque(inp.q)
         tau = tau_vmc + tau_damp + tau_limit
@@ -215,6 +210,35 @@ class VmcController:
             repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
             target_points=targets, tips=tips, tcp=tcp,
         )
+
+    def _tip_offsets(self, width: float) -> np.ndarray:
+        if width != self._tips_width:
+            self._tips_width, self._tips = width, fingertip_offsets(width)
+        return self._tips
+
+    def _target_side(self, target: Target, alpha: float,
+                     tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Target points (offset by alpha), their velocities, and the repulsor centres.
+
+        They depend on the target alone, which changes at the headset's rate (~90 Hz),
+        not at 1 kHz: they are computed once per (target, alpha, tracking).
+        """
+        key = (id(target), alpha, tracking)
+        if self._target_key != key or self._target_ref is not target:
+            goal = offset_grasp(target.grasp, alpha)
+            lever = self._link_offsets @ goal[:3, :3].T
+            points = goal[:3, 3] + lever
+            if tracking:
+                velocities = target.twist[:3] + cross(target.twist[3:], lever)
+            else:
+                velocities = _ZEROS33
+            centres = np.array([
+                repulsor_centre(params, target.palm_position, target.palm_rotation)
+                for params in self.params.repulsors
+            ]).reshape(-1, 3)
+            self._target_key, self._target_ref = key, target
+            self._target_values = (points, velocities, centres)
+        return self._target_values
 
     def summarize(self, inp: TickInput, out: TickOutput) -> TickSummary:
         """Pair distances, stored virtual energy and the grasp-pose preview of a tick."""
