@@ -48,6 +48,7 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
                                             speed=0.05, force=10.0),
     }
     health: dict[str, dict] = {}
+    alphas: list[float] = []
     states: list[m.JointState] = []
     lock = threading.Lock()
 
@@ -55,6 +56,9 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         h = m.ServiceHealth.decode(sample.payload.to_bytes())
         with lock:
             health[h.service] = h.counters
+
+    def on_diag(sample):
+        alphas.append(m.ControllerDiagnostics.decode(sample.payload.to_bytes()).alpha)
 
     def on_state(sample):
         try:  # this test's own garbage arrives here too
@@ -81,7 +85,11 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
                     pubs[name].put(payload)
                     sent[name] = sent.get(name, 0) + 1
                     time.sleep(0.001)
+        # A good alpha after all that garbage still gets through, and is used.
+        session.declare_publisher(topics.alpha).put(m.Alpha(stamp=2.0, alpha=0.04).encode())
         time.sleep(2.5)  # health is published about once a second
+        subs.append(session.declare_subscriber(topics.diagnostics, on_diag))
+        assert wait_until(lambda: len(alphas) > 10, 5.0)
         group.check_alive()
         for sub in subs:
             sub.undeclare()
@@ -98,3 +106,4 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
     # The loop kept running on good commands, with finite torques only.
     assert all(not s.holding for s in tail)
     assert all(np.isfinite(s.tau).all() and np.isfinite(s.q).all() for s in tail)
+    assert alphas[-1] == pytest.approx(0.04)

@@ -1,0 +1,36 @@
+"""The `handover` command: help for every subcommand, and a clear error for a typo."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from handover.cli import COMMANDS
+from handover.procs import REPO_ROOT
+
+
+def handover(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "handover", *args], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_top_level_help_lists_every_command():
+    out = handover("--help")
+    assert out.returncode == 0
+    for command in COMMANDS:
+        assert command in out.stdout
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_command_has_help(command):
+    out = handover(command, "--help")
+    assert out.returncode == 0, out.stderr
+    assert "usage:" in out.stdout
+
+
+def test_an_unknown_command_is_refused_by_name():
+    out = handover("reech")
+    assert out.returncode == 2
+    assert "unknown command 'reech'" in out.stderr
