@@ -390,3 +390,22 @@ def quiet_garbage_collector() -> None:
     gc.collect()
     gc.freeze()
     gc.set_threshold(100_000, 50, 1000)
+
+
+def run_service(name: str, bus: BusConfig, build: Callable[[zenoh.Session], Any],
+                logger: logging.Logger, stats_json: str | None = None,
+                banner: str = "") -> int:
+    """Open the session, build the service, run its loop until SIGINT or SIGTERM, then
+    close it (and write its `stats()` to `stats_json`). The tail of every service main."""
+    stop = stop_on_signals()
+    with open_session(bus) as session:
+        service = build(session)
+        quiet_garbage_collector()
+        logger.info("%s up: %s, prefix %s", name, banner, bus.prefix)
+        try:
+            service.run(stop)
+        finally:
+            service.close()
+            if stats_json:
+                Path(stats_json).write_text(json.dumps(service.stats(), indent=2))
+    return 0

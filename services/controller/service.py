@@ -9,12 +9,10 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import logging
 import threading
 import time
 from array import array
-from pathlib import Path
 
 import numpy as np
 
@@ -34,13 +32,11 @@ from shared.bus import (
     add_bus_arguments,
     bus_from_args,
     control_publisher,
-    open_session,
-    quiet_garbage_collector,
+    run_service,
     setup_logging,
-    stop_on_signals,
 )
 from shared.geometry import matrix_to_pose
-from shared.params import ControllerParams, load_profile, parse_override
+from shared.params import ConfigError, ControllerParams, load_profile, parse_override
 from shared.sync import StampedInput
 from shared.topics import Topics
 
@@ -296,26 +292,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(SERVICE, args.log_level)
-    profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
+    try:
+        profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
+        bus = bus_from_args(args)
+    except ConfigError as exc:
+        raise SystemExit(f"{SERVICE}: {exc}") from None
     sync = tuple(s for s in args.sync.split(",") if s)
     unknown = [s for s in sync if s not in SYNC_CHOICES]
     if unknown:
         raise SystemExit(f"--sync: unknown input {unknown[0]!r} (choose from {SYNC_CHOICES})")
-    bus = bus_from_args(args)
-    stop = stop_on_signals()
-    with open_session(bus) as session:
-        service = ControllerService(session, bus.topics, profile.controller, args.timing,
-                                    sync, wait=args.wait, logger=log)
-        quiet_garbage_collector()
-        log.info("controller up: profile %s, %s, prefix %s", profile.name, args.timing,
-                 bus.prefix)
-        try:
-            service.run(stop)
-        finally:
-            service.close()
-            if args.stats_json:
-                Path(args.stats_json).write_text(json.dumps(service.stats(), indent=2))
-    return 0
+    return run_service(
+        SERVICE, bus,
+        lambda session: ControllerService(session, bus.topics, profile.controller,
+                                          args.timing, sync, wait=args.wait, logger=log),
+        log, args.stats_json, f"profile {profile.name}, {args.timing}")
 
 
 if __name__ == "__main__":

@@ -11,13 +11,11 @@ watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import threading
 import time
 from array import array
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -31,13 +29,11 @@ from shared.bus import (
     add_bus_arguments,
     bus_from_args,
     control_publisher,
-    open_session,
-    quiet_garbage_collector,
+    run_service,
     setup_logging,
-    stop_on_signals,
     wait_for_services,
 )
-from shared.params import SimbotParams, load_simbot_params
+from shared.params import ConfigError, SimbotParams, load_simbot_params
 from shared.topics import Topics
 
 SERVICE = "simbot"
@@ -265,24 +261,28 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(SERVICE, args.log_level)
-    params = load_simbot_params(args.config)
-    if args.start_q:
-        params = replace(params, start_q=tuple(float(v) for v in args.start_q.split(",")))
-    bus = bus_from_args(args)
-    stop = stop_on_signals()
+    try:
+        params = load_simbot_params(args.config)
+        if args.start_q:
+            params = replace(params, start_q=_joint_angles(args.start_q))
+        bus = bus_from_args(args)
+        robot = SimRobot(params)  # refuses a start pose outside the joint limits
+    except (ConfigError, ValueError) as exc:
+        raise SystemExit(f"{SERVICE}: {exc}") from None
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
-    with open_session(bus) as session:
-        service = SimbotService(session, bus.topics, params, args.timing, wait_for,
-                                wait=args.wait, logger=log)
-        quiet_garbage_collector()
-        log.info("simbot up: %s, prefix %s", args.timing, bus.prefix)
-        try:
-            service.run(stop)
-        finally:
-            service.close()
-            if args.stats_json:
-                Path(args.stats_json).write_text(json.dumps(service.stats(), indent=2))
-    return 0
+    return run_service(
+        SERVICE, bus,
+        lambda session: SimbotService(session, bus.topics, params, args.timing, wait_for,
+                                      wait=args.wait, logger=log, robot=robot),
+        log, args.stats_json, args.timing)
+
+
+def _joint_angles(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--start-q {text!r}: expected 7 comma-separated angles (rad)") \
+            from None
 
 
 if __name__ == "__main__":
