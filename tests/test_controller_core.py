@@ -12,6 +12,7 @@ from services.controller.core import (
     TickInput,
     TorqueLimiter,
     VmcController,
+    add_gravity,
     offset_grasp,
     repulsor_centre,
 )
@@ -159,3 +160,11 @@ def test_limiter_never_passes_a_non_finite_request():
     assert changed and np.all(tau == 2.0)
     tau, changed = limiter.limit(np.array([np.inf, 0, 0, 0, 0, 0, 0]))
     assert changed and np.all(np.isfinite(tau))
+
+
+def test_gravity_follows_the_robot_and_is_never_added_twice():
+    assert add_gravity("auto", robot_adds_gravity=False) == (True, False)  # MuJoCo
+    assert add_gravity("auto", robot_adds_gravity=True) == (False, False)  # a real Franka
+    assert add_gravity("off", robot_adds_gravity=False) == (False, False)
+    assert add_gravity("on", robot_adds_gravity=False) == (True, False)
+    assert add_gravity("on", robot_adds_gravity=True) == (False, True)  # refused, reported

@@ -93,6 +93,18 @@ class TickSummary:
     heading_pose: np.ndarray | None
 
 
+def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
+    """(add gravity torques?, is the setting in conflict with the robot?).
+
+    "auto": add them iff the robot does not compensate gravity itself; "off": never;
+    "on": yes, except that gravity is never added twice (it would fling a real arm up),
+    which is reported as a conflict instead.
+    """
+    if mode == "on" and robot_adds_gravity:
+        return False, True
+    return mode == "on" or (mode == "auto" and not robot_adds_gravity), False
+
+
 def offset_grasp(grasp: np.ndarray, alpha: float) -> np.ndarray:
     """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
     backward along its approach (z) axis. The target points ride on this pose."""

@@ -1,8 +1,9 @@
 """The controller service: joint state + hand target + alpha in, torques out, each tick.
 
-One event loop (receive state, compute, send) on its own thread; Zenoh callbacks only
-validate and enqueue. Every torque leaves through `TorqueLimiter`. Per tick it publishes
-the torque command, the grasp-pose preview and the diagnostics.
+One event loop on one thread: poll the inboxes (each message validated there), compute,
+send. Every torque leaves through `TorqueLimiter`. Per tick it publishes the torque
+command, the grasp-pose preview and the diagnostics (the last two only when someone
+subscribes).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from services.controller.core import (
     TickInput,
     TorqueLimiter,
     VmcController,
+    add_gravity,
 )
 from shared import messages as m
 from shared.bus import (
@@ -78,6 +80,8 @@ class ControllerService:
         self._prev_stamp: float | None = None
         self._warned_gravity = False
         self._last_state_at = 0.0
+        self._target_msg: m.HandTarget | None = None
+        self._target: Target | None = None
 
         self.pub_tau = control_publisher(session, topics.torque_command)
         self.pub_diag = Outlet(session, topics.diagnostics)
@@ -200,7 +204,7 @@ class ControllerService:
         msg = self._input_for("hand_target")
         target, tracking = None, False
         if msg is not None:
-            target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+            target = self._target_of(msg)
             fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
             tracking = msg.tracking and fresh
             if not fresh:
@@ -209,6 +213,14 @@ class ControllerService:
                 target = self._arm(state, target, alpha)
         return TickInput(q=state.q, dq=state.dq, width=state.gripper_width, target=target,
                          tracking=tracking, alpha=alpha, add_gravity=add_gravity)
+
+    def _target_of(self, msg: m.HandTarget) -> Target:
+        # One Target per message (targets come at ~90 Hz): the core reuses its target-side
+        # computations for as long as the same Target object comes back.
+        if msg is not self._target_msg:
+            self._target_msg = msg
+            self._target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+        return self._target
 
     def _arm(self, state: m.JointState, target: Target, alpha: float) -> Target | None:
         """Refuse a first target whose stored virtual energy is above the bound."""
@@ -225,11 +237,15 @@ class ControllerService:
         return None
 
     def _gravity(self, state: m.JointState) -> bool:
-        mode = self.params.gravity
-        if mode == "on" and state.robot_adds_gravity and not self._warned_gravity:
-            self._warned_gravity = True
-            self.log.warning("gravity = 'on' but the robot adds gravity itself: doubling it")
-        return mode == "on" or (mode == "auto" and not state.robot_adds_gravity)
+        add, conflict = add_gravity(self.params.gravity, state.robot_adds_gravity)
+        if conflict:
+            self.counters.add("gravity_conflict")
+            if not self._warned_gravity:
+                self._warned_gravity = True
+                self._event(state.stamp, "gravity_conflict", "error",
+                            "gravity = 'on' but the robot compensates gravity itself: "
+                            "not adding it a second time")
+        return add
 
     def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
         self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
