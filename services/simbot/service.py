@@ -2,8 +2,7 @@
 
 lockstep: publish the state of tick k, wait for the torque command answering it, step.
 Deterministic for a seed and faster than real time; the clock does not start until the
-first command (and the services named by --wait-for) are there. The step runs inside the
-callback that brings the command, so no thread hand-off slows the loop.
+first command (and the services named by --wait-for) are there.
 realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
 watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
 """
