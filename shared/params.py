@@ -12,7 +12,7 @@ import dataclasses
 import math
 import types
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -148,11 +148,50 @@ class ControllerParams:
 
 
 @dataclass(frozen=True)
+class GripperModuleParams:
+    """The Gripper Control Module (Section III-C).
+
+    Active when the hand is slower than activate_speed (m/s) and every pair is closer
+    than activate_distance (m); then alpha falls from the controller's alpha to 0 at
+    alpha_rate (m/s); the fingers close once the module has been active for
+    close_after_s (s) and every pair is closer than close_distance (m). The grasp closes
+    at grasp_speed (m/s) with grasp_force (N) and succeeds when the fingers stop on
+    something at least min_object_width (m) wide; reopening goes to open_width at
+    open_speed.
+    """
+
+    activate_speed: float = 0.05
+    activate_distance: float = 0.10
+    close_distance: float = 0.05
+    close_after_s: float = 1.0
+    alpha_rate: float = 0.10
+    grasp_speed: float = 0.1
+    grasp_force: float = 20.0
+    min_object_width: float = 0.005
+    open_width: float = 0.08
+    open_speed: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
+                     "grasp_speed", "grasp_force", "open_speed", "min_object_width"):
+            _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        _require(self.close_after_s >= 0, "close_after_s", self.close_after_s, ">= 0")
+        _require(self.close_distance <= self.activate_distance, "close_distance",
+                 self.close_distance, "must not exceed activate_distance")
+        _require(self.min_object_width < self.open_width <= 0.08, "open_width",
+                 self.open_width, "must be in (min_object_width, 0.08] m")
+        _require(max(self.grasp_speed, self.open_speed) <= 0.1, "grasp_speed",
+                 self.grasp_speed, "the Franka Hand moves at most 0.1 m/s")
+        _require(self.grasp_force <= 140.0, "grasp_force", self.grasp_force, "<= 140 N")
+
+
+@dataclass(frozen=True)
 class Profile:
     """A named robot behaviour profile (authoritative, cooperative, or a user's own)."""
 
     name: str
     controller: ControllerParams
+    gripper: GripperModuleParams = field(default_factory=GripperModuleParams)
     description: str = ""
 
 
@@ -346,6 +385,7 @@ __all__ = [
     "ConfigError",
     "ControllerParams",
     "DamperParams",
+    "GripperModuleParams",
     "JointDampingParams",
     "JointLimitParams",
     "Profile",

@@ -1,0 +1,150 @@
+"""The Gripper Control Module (Section III-C) on synthetic streams: every transition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.gripper.core import GripperModule, Observation, Phase
+from shared.params import GripperModuleParams
+
+DT = 0.001
+
+
+class Stream:
+    """Feeds a GripperModule with observations over time and keeps what it decided."""
+
+    def __init__(self, params: GripperModuleParams | None = None) -> None:
+        self.module = GripperModule(params or GripperModuleParams(), alpha_open=0.10)
+        self.t = 0.0
+        self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
+        self.decisions = []
+
+    def run(self, seconds: float, speed: float | None, distance: float | None) -> None:
+        for _ in range(round(seconds / DT)):
+            d = None if distance is None else np.full(3, distance)
+            obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
+                              self.seq)
+            decision = self.module.step(obs)
+            if decision.command is not None:
+                self.seq = self.module.command_seq  # the hand accepts it at once
+                self.idle = False
+                self.last_command = decision.command
+            self.decisions.append(decision)
+            self.t += DT
+
+    def transitions(self):
+        return [(d.transition.source, d.transition.target, d.transition.reason)
+                for d in self.decisions if d.transition is not None]
+
+    @property
+    def phase(self) -> Phase:
+        return self.module.phase
+
+    @property
+    def alpha(self) -> float:
+        return self.decisions[-1].alpha
+
+
+def test_stays_in_approach_while_the_hand_moves_or_the_gripper_is_far():
+    s = Stream()
+    s.run(0.5, speed=0.20, distance=0.05)  # close but the hand moves
+    s.run(0.5, speed=0.01, distance=0.15)  # still but 15 cm away
+    s.run(0.5, speed=None, distance=0.02)  # hand not tracked
+    assert s.phase is Phase.APPROACH and not s.transitions()
+    assert s.alpha == pytest.approx(0.10)
+
+
+def test_activates_when_the_hand_is_still_and_every_pair_within_10cm():
+    s = Stream()
+    s.run(0.2, speed=0.049, distance=0.099)
+    (source, target, reason), = s.transitions()
+    assert (source, target) == (Phase.APPROACH, Phase.ACTIVE)
+    assert "4.9 cm/s" in reason and "9.9 cm" in reason
+
+
+def test_alpha_ramps_from_10cm_to_zero_while_active():
+    s = Stream()
+    s.run(0.001, speed=0.0, distance=0.08)  # activates at t = 0
+    s.run(0.5, speed=0.0, distance=0.08)    # 8 cm: too far to close
+    assert s.alpha == pytest.approx(0.05, abs=0.002)
+    s.run(0.6, speed=0.0, distance=0.08)
+    assert s.alpha == 0.0
+    alphas = [d.alpha for d in s.decisions]
+    assert np.all(np.diff(alphas) <= 1e-12)
+    assert s.phase is Phase.ACTIVE  # still 8 cm away: no closing
+
+
+def test_closes_only_after_1s_active_and_within_5cm():
+    s = Stream()
+    s.run(0.999, speed=0.0, distance=0.03)
+    assert s.phase is Phase.ACTIVE
+    s.run(0.01, speed=0.0, distance=0.03)
+    assert s.phase is Phase.CLOSING
+    assert s.last_command.action == "grasp"
+    source, target, reason = s.transitions()[-1]
+    assert (source, target) == (Phase.ACTIVE, Phase.CLOSING) and "3.0 cm < 5 cm" in reason
+    # The grasp succeeds for anything between 5 mm and the open width.
+    c = s.last_command
+    assert c.width - c.epsilon_inner == pytest.approx(0.005)
+    assert c.width + c.epsilon_outer == pytest.approx(0.08)
+
+
+def test_completes_when_the_hand_reports_the_object_held():
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    s.width, s.grasped = 0.045, True
+    s.run(0.01, speed=0.0, distance=0.02)
+    assert s.phase is Phase.GRASPED and s.alpha == 0.0
+    assert "4.5 cm" in s.transitions()[-1][2]
+
+
+def test_a_hand_that_moves_while_closing_resets_alpha_and_reopens():
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    assert s.phase is Phase.CLOSING
+    s.run(0.05, speed=0.12, distance=0.06)  # pulled away (Experiment II)
+    assert s.phase is Phase.APPROACH
+    assert s.alpha == pytest.approx(0.10)
+    assert s.last_command.action == "move" and s.last_command.width == pytest.approx(0.08)
+    assert "hand moved while closing (|v_h| = 12.0 cm/s)" in s.transitions()[-1][2]
+    # ... and the handover carries on: still again, close again, grasp again.
+    s.idle = True
+    s.run(1.2, speed=0.0, distance=0.02)
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+
+
+def test_a_hand_that_moves_while_active_resets_alpha():
+    s = Stream()
+    s.run(0.5, speed=0.0, distance=0.08)
+    s.run(0.01, speed=0.2, distance=0.08)
+    assert s.phase is Phase.APPROACH and s.alpha == pytest.approx(0.10)
+
+
+def test_a_grasp_on_nothing_reopens_and_tries_again():
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    s.width, s.idle = 0.0, True  # closed fully, not grasped
+    s.run(DT, speed=0.0, distance=0.02)
+    assert s.phase is Phase.APPROACH and s.last_command.action == "move"
+    assert "closed on nothing" in s.transitions()[-1][2]
+    s.run(DT, speed=0.0, distance=0.02)  # still close and still: active again at once
+    assert s.phase is Phase.ACTIVE and s.alpha == pytest.approx(0.10)
+
+
+def test_an_object_that_slips_out_reopens():
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    s.grasped = True
+    s.run(0.01, speed=0.0, distance=0.02)
+    s.grasped = False
+    s.run(DT, speed=0.0, distance=0.02)
+    assert s.phase is Phase.APPROACH and s.last_command.action == "move"
+    assert "slipped" in s.transitions()[-1][2]
+
+
+def test_opens_a_closed_gripper_at_start():
+    s = Stream()
+    s.width = 0.01
+    s.run(0.001, speed=None, distance=None)
+    assert s.last_command.action == "move" and s.module.command_seq == 1
