@@ -4,6 +4,7 @@
     handover tune         sweep controller parameters on the reach, in one process
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
+    handover gripper      the Gripper Control Module service
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ COMMANDS = {
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
+    "gripper": ("services.gripper.service", "the Gripper Control Module service"),
 }
 
 

@@ -245,14 +245,17 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
     wall0 = time.monotonic()
     with ServiceGroup() as group:
         # The robot is the cell's Zenoh router: everyone connects to it as a client.
-        simbot_args = common + ["--mode", "router", "--listen", endpoint,
-                                "--wait-for", "controller,reach"]
-        ctrl_args = common + ["--mode", "client", "--connect", endpoint]
+        waits = "controller,reach,gripper" if args.gripper else "controller,reach"
+        simbot_args = common + ["--mode", "router", "--listen", endpoint, "--wait-for", waits]
+        client = common + ["--mode", "client", "--connect", endpoint, "--profile",
+                           args.profile] + [f"--set={s}" for s in args.set]
+        ctrl_args = list(client)
         if args.timing == "lockstep":
-            ctrl_args += ["--sync", "hand_target"]
-        ctrl_args += ["--profile", args.profile] + [f"--set={s}" for s in args.set]
+            ctrl_args += ["--sync", "hand_target,alpha" if args.gripper else "hand_target"]
         group.start("simbot", "services.simbot.service", simbot_args, out_dir)
         group.start("controller", "services.controller.service", ctrl_args, out_dir)
+        if args.gripper:
+            group.start("gripper", "services.gripper.service", client, out_dir)
         with open_session(bus) as session:  # returns once simbot's router is up
             mon = ReachMonitor(session, bus.topics, script,
                                answer_states=args.timing == "lockstep")
@@ -285,6 +288,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--move-speed", type=float, default=0.30, help="m/s")
     p.add_argument("--settle-s", type=float, default=2.0)
     p.add_argument("--seed", type=int, help="randomise the target directions")
+    p.add_argument("--gripper", action="store_true",
+                   help="also run the gripper module (it will close on the empty target)")
     p.add_argument("--timeout-s", type=float, default=120.0, help="wall-clock limit")
     p.add_argument("--record-q", help="save the joint trajectory (npz: t, q)")
     p.add_argument("--logs", help="folder for the services' logs")

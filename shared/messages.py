@@ -393,6 +393,34 @@ class Alpha(Message):
     SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5)}
 
 
+GRIPPER_PHASES = ("approach", "active", "closing", "grasped")
+
+
+@dataclass(frozen=True, eq=False)
+class GripperModuleState(Message):
+    """The Gripper Control Module's view each tick (Section III-C).
+
+    phase: approach, active, closing or grasped. alpha (m): the offset it commands.
+    hand_speed (m/s): the |v_h| it judged by (meaningless when not hand_tracked).
+    max_pair_distance (m): the largest gripper-target pair distance (meaningless without
+    has_target). reason: why the last transition happened.
+    """
+
+    stamp: float
+    phase: str
+    alpha: float
+    hand_speed: float
+    hand_tracked: bool
+    max_pair_distance: float
+    has_target: bool
+    reason: str
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "phase": Text(16, GRIPPER_PHASES), "alpha": Scalar(0.0, 0.5),
+        "hand_speed": Scalar(0.0), "hand_tracked": Flag(), "max_pair_distance": Scalar(0.0),
+        "has_target": Flag(), "reason": Text(256),
+    }
+
+
 # --- controller outputs ------------------------------------------------------------------
 
 

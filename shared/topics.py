@@ -61,6 +61,10 @@ class Topics:
     def alpha(self) -> str:  # Alpha
         return self._k("gripper_module/alpha")
 
+    @property
+    def gripper_module_state(self) -> str:  # GripperModuleState
+        return self._k("gripper_module/state")
+
     # controller
     @property
     def grasp_preview(self) -> str:  # GraspPreview
@@ -93,6 +97,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "gripper_state": m.GripperState,
     "hand_target": m.HandTarget,
     "alpha": m.Alpha,
+    "gripper_module_state": m.GripperModuleState,
     "grasp_preview": m.GraspPreview,
     "diagnostics": m.ControllerDiagnostics,
 }

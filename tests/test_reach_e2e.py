@@ -63,3 +63,12 @@ def test_two_lockstep_runs_give_identical_joint_trajectories(tmp_path):
     assert np.array_equal(runs[0]["t"][:n], runs[1]["t"][:n])
     assert np.array_equal(runs[0]["q"][:n], runs[1]["q"][:n])
     assert np.ptp(runs[0]["q"][:n], axis=0).max() > 0.1  # and the arm did move
+
+
+def test_the_gripper_module_drives_alpha_and_the_fingers_over_zenoh():
+    """With no object at the target the module activates, ramps alpha to 0, closes,
+    finds nothing between the fingers and reopens (Section III-C, end to end)."""
+    r = reach("--gripper", "--static-s", "2.6", "--move-distance", "0", "--settle-s", "0")
+    assert {"gripper:to_active", "gripper:to_closing", "gripper:to_approach"} \
+        <= set(r["events"])
+    assert r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)

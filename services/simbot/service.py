@@ -107,18 +107,20 @@ class SimbotService:
                             robot_adds_gravity=False, holding=r.holding)
 
     def _publish_state(self, stamp: float) -> None:
-        payload = self._state(stamp).encode()
-        self._published_at[self.seq] = time.perf_counter()
-        if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
-            for seq in sorted(self._published_at)[:-100]:
-                del self._published_at[seq]
-        self.pub_state.put(payload)
+        # The gripper state goes first: a service that reads both sees, with the joint
+        # state of a tick, the gripper state of that tick already (one link, in order).
         if self.seq % self.params.gripper_state_every == 0:
             h = self.robot.hand
             self.pub_gripper.put(m.GripperState(
                 stamp=stamp, width=min(max(self.robot.width, 0.0), 0.08),
                 speed=self.robot.width_rate, grasped=h.grasped, action=h.target.action,
                 command_seq=h.target.seq).encode())
+        payload = self._state(stamp).encode()
+        self._published_at[self.seq] = time.perf_counter()
+        if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
+            for seq in sorted(self._published_at)[:-100]:
+                del self._published_at[seq]
+        self.pub_state.put(payload)
 
     def _step(self, tau: np.ndarray | None, stamp: float, why: str = "",
               report: bool = True) -> None:

@@ -1,0 +1,197 @@
+"""The gripper module service: the Gripper Control Module wired to the topics.
+
+Each joint state is one tick of the module: it observes the hand's speed (from the hand
+target), the pair distances (from the controller's diagnostics) and the hand's report,
+then publishes alpha for the controller, a gripper command when it decides one, its state,
+and an event for every transition with the reason.
+
+In lockstep the tick at state t uses the diagnostics and hand target stamped at or before
+the previous state (waiting for them, as shared.sync describes), and its alpha carries
+stamp t: the controller, run with `--sync alpha`, then sees the same alpha at the same
+tick in every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+
+import numpy as np
+
+from services.gripper.core import Decision, GripperModule, Observation
+from shared import messages as m
+from shared.bus import (
+    Counters,
+    Health,
+    Idle,
+    Inbox,
+    Outlet,
+    add_bus_arguments,
+    bus_from_args,
+    run_service,
+    setup_logging,
+)
+from shared.params import ConfigError, Profile, load_profile, parse_override
+from shared.sync import StampedInput
+from shared.topics import Topics
+
+SERVICE = "gripper"
+
+
+class GripperService:
+    def __init__(self, session, topics: Topics, profile: Profile, timing: str,
+                 lockstep_timeout_s: float = 2.0, wait: str = "auto",
+                 logger: logging.Logger | None = None) -> None:
+        self.log = logger or logging.getLogger(SERVICE)
+        self.timing, self.lockstep_timeout_s = timing, lockstep_timeout_s
+        self.module = GripperModule(profile.gripper, profile.controller.alpha)
+        self.idle = Idle.for_timing(timing, wait)
+        self.counters = Counters()
+        self.tracks = {name: StampedInput(name) for name in ("diagnostics", "hand_target")}
+        self.gripper: m.GripperState | None = None
+        self._prev_stamp: float | None = None
+        self._reason = "start"
+        self._pending: list[tuple[float, m.JointState]] = []
+
+        self.pub_alpha = session.declare_publisher(topics.alpha)
+        self.pub_command = session.declare_publisher(topics.gripper_command)
+        self.pub_state = Outlet(session, topics.gripper_module_state)
+        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+                                 self.log)
+        self.inbox_gripper = Inbox(session, topics.gripper_state, m.GripperState,
+                                   self.counters, self.log)
+        self.inboxes = {
+            "diagnostics": Inbox(session, topics.diagnostics, m.ControllerDiagnostics,
+                                 self.counters, self.log),
+            "hand_target": Inbox(session, topics.hand_target, m.HandTarget, self.counters,
+                                 self.log),
+        }
+        self.health = Health(session, topics, SERVICE, self.counters)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            if not self.poll_once():
+                self.idle()
+            self.health.maybe_publish(self._prev_stamp or 0.0)
+        self.health.publish(self._prev_stamp or 0.0)
+
+    def poll_once(self) -> bool:
+        states = self.inbox_state.drain()
+        if self.timing == "realtime" and len(states) > 1:
+            self.counters.add("skipped_states", len(states) - 1)
+            states = states[-1:]
+        self._pending += [(time.monotonic(), s) for s in states]
+        # Read the hand's report after the joint states: what came with a state is here.
+        for g in self.inbox_gripper.drain():
+            self.gripper = g
+        for name, inbox in self.inboxes.items():
+            for msg in inbox.drain():
+                self.tracks[name].push(msg.stamp, msg)
+        if not self._pending:
+            return False
+        waited, state = self._pending[0]
+        if not self._ready() and time.monotonic() - waited < self.lockstep_timeout_s:
+            return False
+        self._pending.pop(0)
+        self.handle(state)
+        return True
+
+    def _ready(self) -> bool:
+        if self.timing != "lockstep" or self._prev_stamp is None:
+            return True
+        return all(t.watermark >= self._prev_stamp for t in self.tracks.values())
+
+    def _input(self, name: str):
+        track = self.tracks[name]
+        if self.timing == "lockstep":
+            item = None if self._prev_stamp is None else track.at_or_before(self._prev_stamp)
+        else:
+            item = track.latest()
+        return None if item is None else item[1]
+
+    def observe(self, state: m.JointState) -> Observation:
+        diag, target, g = self._input("diagnostics"), self._input("hand_target"), self.gripper
+        speed = None
+        if target is not None and target.tracking:
+            speed = float(np.linalg.norm(target.twist[:3]))
+        distances = diag.pair_distances if diag is not None and diag.tracking else None
+        return Observation(
+            t=state.stamp, hand_speed=speed, pair_distances=distances,
+            gripper_width=state.gripper_width,
+            gripper_grasped=bool(g and g.grasped), gripper_idle=bool(g is None or
+                                                                      g.action == "idle"),
+            gripper_seq=g.command_seq if g is not None else 0,
+        )
+
+    def handle(self, state: m.JointState) -> None:
+        obs = self.observe(state)
+        decision = self.module.step(obs)
+        self._prev_stamp = state.stamp
+        self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha).encode())
+        if decision.command is not None:
+            c = decision.command
+            self.pub_command.put(m.GripperCommand(
+                stamp=state.stamp, seq=self.module.command_seq, action=c.action,
+                width=c.width, speed=c.speed, force=c.force, epsilon_inner=c.epsilon_inner,
+                epsilon_outer=c.epsilon_outer).encode())
+            self.counters.add(f"command_{c.action}")
+        if decision.transition is not None:
+            self._report(decision)
+        if self.pub_state.wanted:
+            self.pub_state.put(m.GripperModuleState(
+                stamp=state.stamp, phase=decision.phase.value, alpha=decision.alpha,
+                hand_speed=obs.hand_speed or 0.0, hand_tracked=obs.hand_speed is not None,
+                max_pair_distance=float(np.max(obs.pair_distances))
+                if obs.pair_distances is not None else 0.0,
+                has_target=obs.pair_distances is not None, reason=self._reason[:256],
+            ).encode())
+
+    def _report(self, decision: Decision) -> None:
+        tr = decision.transition
+        self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
+        self.counters.add(f"to_{tr.target.value}")
+        self.log.info("t=%.3f s %s", tr.t, self._reason)
+        self.pub_event.put(m.Event(stamp=tr.t, source=SERVICE, code=f"to_{tr.target.value}",
+                                   severity="info", detail=self._reason[:512]).encode())
+
+    def stats(self) -> dict:
+        return {"phase": self.module.phase.value, "counters": self.counters.snapshot()}
+
+    def close(self) -> None:
+        for inbox in (self.inbox_state, self.inbox_gripper, *self.inboxes.values()):
+            inbox.close()
+        self.health.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="handover gripper", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    p.add_argument("--profile", default="authoritative")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a profile value, e.g. gripper.close_after_s=1.5")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
+    p.add_argument("--stats-json", help="write the final phase and counters here on exit")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = setup_logging(SERVICE, args.log_level)
+    try:
+        profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
+        bus = bus_from_args(args)
+    except ConfigError as exc:
+        raise SystemExit(f"{SERVICE}: {exc}") from None
+    return run_service(
+        SERVICE, bus,
+        lambda session: GripperService(session, bus.topics, profile, args.timing,
+                                       wait=args.wait, logger=log),
+        log, args.stats_json, f"profile {profile.name}, {args.timing}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
