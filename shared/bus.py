@@ -200,42 +200,12 @@ def _decoder(key: str, msg_type: type[Message], counters: Counters,
     return decode
 
 
-def subscribe(
-    session: zenoh.Session,
-    key: str,
-    msg_type: type[Message],
-    on_message: Callable[[Any], None],
-    counters: Counters,
-    logger: logging.Logger = log,
-) -> zenoh.Subscriber:
-    """Subscribe to `key` with a callback, decoding `msg_type` strictly.
-
-    A payload that fails validation is dropped, counted as `rejected.<message type>` and
-    logged with its reason; it never reaches `on_message`. An exception inside
-    `on_message` is counted as `handler_error` and logged: it never kills Zenoh's thread.
-    The callback runs on Zenoh's thread: `on_message` must be short and never block.
-    """
-    decode = _decoder(key, msg_type, counters, logger)
-
-    def callback(sample: zenoh.Sample) -> None:
-        msg = decode(sample)
-        if msg is None:
-            return
-        try:
-            on_message(msg)
-        except Exception as exc:  # noqa: BLE001 - a service must outlive a bad handler
-            counters.error("handler_error", f"{key}: {exc!r}")
-            logger.exception("handler for %s failed", key)
-
-    return session.declare_subscriber(key, callback)
-
-
 class Inbox:
     """A subscription that a service's own loop polls (no callback, no thread hand-off).
 
     Samples queue in order (up to `capacity`); every one is decoded when polled, so an
-    invalid payload is always dropped, counted and logged exactly as `subscribe` does,
-    even when a realtime loop only wants the newest valid message (`drain()[-1]`).
+    invalid payload is always dropped, counted as `rejected.<message type>` and logged
+    with its reason, even when a realtime loop only wants the newest valid message.
     """
 
     def __init__(self, session: zenoh.Session, key: str, msg_type: type[Message],

@@ -3,7 +3,9 @@
 In lockstep the simulator is the clock: every producer answers the joint state stamped t
 with an output stamped t. A consumer computing the tick after t waits until it holds the
 producer's output for t (its watermark) and then uses the newest output stamped <= t, so
-what it computes never depends on which message happened to arrive first. In realtime it
+what it computes never depends on which message happened to arrive first. A producer may
+run ahead (stamp its outputs later than the state that triggered them): the consumer
+then never waits at all, and the result is the same. In realtime it
 simply uses the newest output.
 """
 
@@ -43,11 +45,6 @@ class StampedInput:
                 if item[0] <= stamp:
                     return item
             return None
-
-    def wait_for(self, stamp: float, timeout_s: float) -> bool:
-        """Block until an item stamped >= `stamp` has arrived; False on timeout."""
-        with self._cond:
-            return self._cond.wait_for(lambda: self.watermark >= stamp, timeout=timeout_s)
 
     def clear(self) -> None:
         with self._cond:

@@ -1,0 +1,67 @@
+"""Rotations, quaternions (x, y, z, w) and poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.geometry import (
+    axis_angle_to_matrix,
+    cross,
+    matrix_to_pose,
+    matrix_to_quat,
+    pose_to_matrix,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+    rotation_angle,
+    sum_of_cross,
+)
+
+
+def random_rotations(rng, n=20):
+    for _ in range(n):
+        yield axis_angle_to_matrix(rng.normal(size=3), rng.uniform(-math.pi, math.pi))
+
+
+def test_quaternion_and_matrix_round_trip(rng):
+    for r in random_rotations(rng):
+        q = matrix_to_quat(r)
+        assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        assert np.allclose(quat_to_matrix(q), r, atol=1e-12)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
+
+
+def test_quaternion_product_composes_rotations(rng):
+    a, b = list(random_rotations(rng, 2))
+    q = quat_multiply(matrix_to_quat(a), matrix_to_quat(b))
+    assert np.allclose(quat_to_matrix(q), a @ b, atol=1e-12)
+
+
+def test_rotation_angle_is_the_axis_angle_magnitude():
+    for angle in (0.0, 0.3, 1.5, math.pi - 1e-9):
+        assert rotation_angle(axis_angle_to_matrix([1, 2, 3], angle)) == \
+            pytest.approx(angle, abs=1e-6)
+    assert rotation_angle(axis_angle_to_matrix([0, 0, 1], -0.4)) == pytest.approx(0.4)
+
+
+def test_pose_round_trip_and_quaternion_convention():
+    # A quarter turn about z: (x, y, z, w) = (0, 0, sin 45, cos 45).
+    pose = np.array([0.1, -0.2, 0.3, 0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
+    t = pose_to_matrix(pose)
+    assert np.allclose(t[:3, :3] @ [1, 0, 0], [0, 1, 0])
+    assert np.allclose(matrix_to_pose(t), pose)
+
+
+def test_a_zero_quaternion_is_refused():
+    with pytest.raises(ValueError, match="no direction"):
+        quat_normalize([0.0, 0.0, 0.0, 0.0])
+
+
+def test_fast_cross_products_match_numpy(rng):
+    a, b = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    assert np.allclose(cross(a, b), np.cross(a, b))
+    assert np.allclose(cross(a[0], b[0]), np.cross(a[0], b[0]))
+    assert np.allclose(sum_of_cross(a, b), np.cross(a, b).sum(axis=0))
