@@ -7,11 +7,11 @@ validated on load; an unknown object name is refused with the list of known ones
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from shared.geometry import make_pose
 from shared.params import CONFIG_DIR, ConfigError, build
