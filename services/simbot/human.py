@@ -1,0 +1,140 @@
+"""How the simulated person moves the hand: minimum-jerk moves, triggers and tremor.
+
+A `HandMotion` is the palm pose over time (s since the robot started): a start pose,
+then moves, each a translation or a rotation about the palm centre with a minimum-jerk
+profile (Flash and Hogan), plus physiological tremor. A move starts at a fixed time or
+when triggered (for "a move after the gripper module activates", Experiment II).
+`sample_motion` draws the paper's motion kinds from a seed: the same seed, the same
+motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.geometry import axis_angle_to_matrix
+
+MOTION_KINDS = ("still", "translation", "rotation", "after_activation", "random")
+
+
+def min_jerk(s: float) -> tuple[float, float]:
+    """Minimum-jerk position and its derivative (per unit s) for s in [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+@dataclass
+class Move:
+    """A translation (m, base frame) or a rotation (axis in the base frame, angle in rad,
+    about the palm centre), lasting `duration` s from `start` (None: until triggered)."""
+
+    duration: float
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    angle: float = 0.0
+    start: float | None = 0.0
+    trigger: str = ""  # the event that starts it, when start is None
+
+
+@dataclass(frozen=True)
+class Tremor:
+    """Physiological tremor: a few sinusoids around 8-12 Hz, `amplitude` m each axis."""
+
+    amplitude: float = 0.0005
+    frequencies: tuple[float, ...] = (8.3, 9.7, 11.2)
+    phases: tuple[float, ...] = (0.0, 1.3, 2.9)
+
+    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position offset, velocity) at t."""
+        pos, vel = np.zeros(3), np.zeros(3)
+        for i, (f, ph) in enumerate(zip(self.frequencies, self.phases)):
+            w = 2 * math.pi * f
+            for axis in range(3):
+                phase = ph + 2.1 * axis + 0.7 * i
+                pos[axis] += self.amplitude / len(self.frequencies) * math.sin(w * t + phase)
+                vel[axis] += self.amplitude / len(self.frequencies) * w * \
+                    math.cos(w * t + phase)
+        return pos, vel
+
+
+class HandMotion:
+    """The palm pose and twist over time."""
+
+    def __init__(self, start_pose: np.ndarray, moves: list[Move] | None = None,
+                 tremor: Tremor | None = None, kind: str = "still") -> None:
+        self.start_pose = start_pose.copy()
+        self.moves = list(moves or [])
+        self.tremor = tremor
+        self.kind = kind
+
+    def trigger(self, event: str, t: float) -> None:
+        """Start every move waiting for `event`, at time t."""
+        for move in self.moves:
+            if move.start is None and move.trigger == event:
+                move.start = t
+
+    def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(palm pose 4x4, twist (6,): linear m/s, angular rad/s) at time t."""
+        pose = self.start_pose.copy()
+        twist = np.zeros(6)
+        for move in sorted((m for m in self.moves if m.start is not None),
+                           key=lambda m: m.start):
+            s, ds = min_jerk((t - move.start) / move.duration)
+            rate = ds / move.duration if 0.0 < t - move.start < move.duration else 0.0
+            pose[:3, 3] += s * move.translation
+            twist[:3] += rate * move.translation
+            if move.angle:
+                axis = move.axis / np.linalg.norm(move.axis)
+                pose[:3, :3] = axis_angle_to_matrix(axis, s * move.angle) @ pose[:3, :3]
+                twist[3:] += rate * move.angle * axis
+        if self.tremor is not None:
+            dp, dv = self.tremor.offset(t)
+            pose[:3, 3] += dp
+            twist[:3] += dv
+        return pose, twist
+
+
+def _direction(rng: np.random.Generator) -> np.ndarray:
+    # Mostly sideways and up/down in front of the robot, less toward or away from it.
+    v = rng.normal(size=3) * np.array([0.5, 1.0, 0.7])
+    return v / np.linalg.norm(v)
+
+
+def sample_move(kind: str, rng: np.random.Generator, start: float | None = 0.0,
+                trigger: str = "") -> Move:
+    """One move of the paper's ranges: translations 15-55 cm, rotations 10-50 degrees,
+    over 0.5-1.5 s."""
+    duration = float(rng.uniform(0.5, 1.5))
+    if kind == "translation":
+        return Move(duration, translation=float(rng.uniform(0.15, 0.55)) * _direction(rng),
+                    start=start, trigger=trigger)
+    if kind == "rotation":
+        angle = math.radians(float(rng.uniform(10.0, 50.0))) * float(rng.choice([-1, 1]))
+        return Move(duration, axis=_direction(rng), angle=angle, start=start,
+                    trigger=trigger)
+    raise ValueError(f"move kind {kind!r}: translation or rotation")
+
+
+def sample_motion(kind: str, start_pose: np.ndarray, seed: int,
+                  tremor: bool = True) -> HandMotion:
+    """A motion of one of MOTION_KINDS, drawn from `seed`."""
+    if kind not in MOTION_KINDS:
+        raise ValueError(f"motion {kind!r}: one of {MOTION_KINDS}")
+    rng = np.random.default_rng(seed)
+    moves: list[Move] = []
+    if kind in ("translation", "rotation"):
+        moves = [sample_move(kind, rng)]  # right after the robot starts
+    elif kind == "after_activation":
+        moves = [sample_move(str(rng.choice(["translation", "rotation"])), rng, start=None,
+                             trigger="gripper_active")]
+    elif kind == "random":
+        t = 0.0
+        for _ in range(int(rng.integers(2, 4))):
+            move = sample_move(str(rng.choice(["translation", "rotation"])), rng, start=t)
+            moves.append(move)
+            t += move.duration + float(rng.uniform(0.3, 1.5))
+    shake = Tremor(phases=tuple(rng.uniform(0, 2 * math.pi, 3))) if tremor else None
+    return HandMotion(start_pose, moves, shake, kind)
