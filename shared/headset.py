@@ -1,0 +1,224 @@
+"""The headset wire protocol (docs/headset-protocol.md) and the headset <-> robot frames.
+
+A headset (the Quest app, the simulated headset in simbot, or a capture being replayed)
+sends hand frames to the bridge; the bridge sends grasp previews back. Both are msgpack
+maps in UDP datagrams. Everything a headset sends is in its own frame (Unity: left-handed,
+Y up, metres); the robot base frame is right-handed, Z up, X forward.
+
+Conversion (the ROS-TCP-Connector convention): a Unity vector (x, y, z) is the robot
+vector (z, -x, y); a Unity quaternion (qx, qy, qz, qw) is the robot quaternion
+(-qz, qx, -qy, qw). A pose relative to the calibration anchor (placed on the robot base
+origin, its axes on the robot's) is then the pose in the robot base frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+from shared.geometry import make_pose, matrix_to_quat, quat_to_matrix
+
+PROTOCOL_VERSION = 1
+N_JOINTS = 26  # OpenXR hand joints: 0 palm, 1 wrist, 2-5 thumb, 6-10 index, ... 21-25 little
+PALM, WRIST = 0, 1
+MAX_DATAGRAM = 4096
+HANDS = ("left", "right")
+
+
+class HeadsetError(ValueError):
+    """A datagram that is not a valid message of the protocol; the text says why."""
+
+
+# --- frames ------------------------------------------------------------------------------
+
+def unity_to_robot_vector(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([z, -x, y], dtype=float)
+
+
+def robot_to_unity_vector(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([-y, z, x], dtype=float)
+
+
+def unity_to_robot_quat(q) -> np.ndarray:
+    qx, qy, qz, qw = q
+    return np.array([-qz, qx, -qy, qw], dtype=float)
+
+
+def robot_to_unity_quat(q) -> np.ndarray:
+    qx, qy, qz, qw = q
+    return np.array([qy, -qz, -qx, qw], dtype=float)
+
+
+def unity_pose_to_matrix(pose7) -> np.ndarray:
+    """A Unity pose (px, py, pz, qx, qy, qz, qw) as a right-handed 4x4 in robot axes."""
+    p = np.asarray(pose7, dtype=float)
+    return make_pose(unity_to_robot_vector(p[:3]), quat_to_matrix(unity_to_robot_quat(p[3:])))
+
+
+def matrix_to_unity_pose(t: np.ndarray) -> np.ndarray:
+    return np.concatenate([robot_to_unity_vector(t[:3, 3]),
+                           robot_to_unity_quat(matrix_to_quat(t[:3, :3]))])
+
+
+def relative_to_anchor(anchor_unity7, pose_unity7) -> np.ndarray:
+    """The robot-base-frame pose (4x4) of a headset pose, given the anchor's headset pose."""
+    anchor = unity_pose_to_matrix(anchor_unity7)
+    return np.linalg.inv(anchor) @ unity_pose_to_matrix(pose_unity7)
+
+
+def robot_to_headset(anchor_unity7, pose_robot: np.ndarray) -> np.ndarray:
+    """A robot-frame pose (4x4) as a Unity pose in the headset frame (for the preview)."""
+    return matrix_to_unity_pose(unity_pose_to_matrix(anchor_unity7) @ pose_robot)
+
+
+# --- messages ----------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class HandFrame:
+    """One hand-tracking frame, headset -> bridge.
+
+    seq: the headset's frame counter. t: capture time (s, headset clock). hand: "left" or
+    "right". tracked: the headset tracks the hand. anchor: the calibration anchor's pose,
+    joints: (26, 7) joint poses, both Unity frame. radii: (26,) m. valid: (26,) flags.
+    """
+
+    seq: int
+    t: float
+    hand: str
+    tracked: bool
+    anchor: np.ndarray
+    joints: np.ndarray
+    radii: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PreviewFrame:
+    """The robot's intended grasp, bridge -> headset, in the headset (Unity) frame:
+    grasp_pose (7,), heading_pose (7,) (where the gripper is going now), alpha (m),
+    tracking (the controller follows the hand)."""
+
+    seq: int
+    t: float
+    grasp_pose: np.ndarray
+    heading_pose: np.ndarray
+    alpha: float
+    tracking: bool
+
+
+def _f32(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f4").tobytes()
+
+
+def encode_hand(frame: HandFrame) -> bytes:
+    return msgpack.packb({
+        "v": PROTOCOL_VERSION, "type": "hand", "seq": int(frame.seq), "t": float(frame.t),
+        "hand": frame.hand, "tracked": bool(frame.tracked),
+        "anchor": [float(x) for x in frame.anchor], "joints": _f32(frame.joints),
+        "radii": _f32(frame.radii), "valid": np.asarray(frame.valid, dtype=np.uint8).tobytes(),
+    }, use_bin_type=True)
+
+
+def encode_preview(frame: PreviewFrame) -> bytes:
+    return msgpack.packb({
+        "v": PROTOCOL_VERSION, "type": "preview", "seq": int(frame.seq), "t": float(frame.t),
+        "grasp_pose": [float(x) for x in frame.grasp_pose],
+        "heading_pose": [float(x) for x in frame.heading_pose],
+        "alpha": float(frame.alpha), "tracking": bool(frame.tracking),
+    }, use_bin_type=True)
+
+
+def _body(data: bytes, kind: str, fields: set[str]) -> dict:
+    if len(data) > MAX_DATAGRAM:
+        raise HeadsetError(f"datagram of {len(data)} bytes exceeds {MAX_DATAGRAM}")
+    try:
+        body = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # msgpack raises several unrelated exception types
+        raise HeadsetError(f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise HeadsetError(f"expected a map, got {type(body).__name__}")
+    if body.get("v") != PROTOCOL_VERSION:
+        raise HeadsetError(f"protocol version {body.get('v')!r}, expected {PROTOCOL_VERSION}")
+    if body.get("type") != kind:
+        raise HeadsetError(f"message type {body.get('type')!r}, expected {kind!r}")
+    missing = sorted(fields - set(body))
+    if missing:
+        raise HeadsetError(f"missing field {missing[0]}")
+    extra = sorted(str(k) for k in set(body) - fields - {"v", "type"})
+    if extra:
+        raise HeadsetError(f"unknown field {extra[0]}")
+    return body
+
+
+def _number(body: dict, name: str) -> float:
+    v = body[name]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise HeadsetError(f"{name}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _pose(name: str, v) -> np.ndarray:
+    if not isinstance(v, list | tuple) or len(v) != 7:
+        raise HeadsetError(f"{name}: expected 7 numbers (position, quaternion x y z w)")
+    a = np.array(v, dtype=float) if all(isinstance(x, int | float) and not isinstance(x, bool)
+                                        for x in v) else None
+    if a is None or not np.isfinite(a).all():
+        raise HeadsetError(f"{name}: expected 7 finite numbers")
+    n = float(np.linalg.norm(a[3:]))
+    if abs(n - 1.0) > 0.01:
+        raise HeadsetError(f"{name}: quaternion norm {n:.4g}, expected 1")
+    return a
+
+
+def _floats(name: str, v, count: int) -> np.ndarray:
+    if not isinstance(v, bytes) or len(v) != 4 * count:
+        size = len(v) if isinstance(v, bytes) else type(v).__name__
+        raise HeadsetError(f"{name}: expected {4 * count} bytes of float32, got {size}")
+    a = np.frombuffer(v, dtype="<f4").astype(float)
+    if not np.isfinite(a).all():
+        raise HeadsetError(f"{name}: contains non-finite values")
+    return a
+
+
+def decode_hand(data: bytes) -> HandFrame:
+    body = _body(data, "hand", {"seq", "t", "hand", "tracked", "anchor", "joints", "radii",
+                                "valid"})
+    seq = body["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise HeadsetError(f"seq: expected a non-negative integer, got {seq!r}")
+    if body["hand"] not in HANDS:
+        raise HeadsetError(f"hand: {body['hand']!r} is not one of {list(HANDS)}")
+    if not isinstance(body["tracked"], bool):
+        raise HeadsetError("tracked: expected true/false")
+    joints = _floats("joints", body["joints"], N_JOINTS * 7).reshape(N_JOINTS, 7)
+    valid = body["valid"]
+    if not isinstance(valid, bytes) or len(valid) != N_JOINTS:
+        raise HeadsetError(f"valid: expected {N_JOINTS} bytes of flags")
+    valid_flags = np.frombuffer(valid, dtype=np.uint8).astype(bool)
+    norms = np.linalg.norm(joints[:, 3:], axis=1)
+    bad = np.flatnonzero(valid_flags & (np.abs(norms - 1.0) > 0.01))
+    if bad.size:
+        raise HeadsetError(f"joints: joint {int(bad[0])} has quaternion norm "
+                           f"{norms[bad[0]]:.4g}")
+    return HandFrame(seq=seq, t=_number(body, "t"), hand=body["hand"],
+                     tracked=body["tracked"], anchor=_pose("anchor", body["anchor"]),
+                     joints=joints, radii=_floats("radii", body["radii"], N_JOINTS),
+                     valid=valid_flags)
+
+
+def decode_preview(data: bytes) -> PreviewFrame:
+    body = _body(data, "preview", {"seq", "t", "grasp_pose", "heading_pose", "alpha",
+                                   "tracking"})
+    if not isinstance(body["seq"], int) or isinstance(body["seq"], bool) or body["seq"] < 0:
+        raise HeadsetError("seq: expected a non-negative integer")
+    if not isinstance(body["tracking"], bool):
+        raise HeadsetError("tracking: expected true/false")
+    return PreviewFrame(seq=body["seq"], t=_number(body, "t"),
+                        grasp_pose=_pose("grasp_pose", body["grasp_pose"]),
+                        heading_pose=_pose("heading_pose", body["heading_pose"]),
+                        alpha=_number(body, "alpha"), tracking=body["tracking"])

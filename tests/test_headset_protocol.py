@@ -1,0 +1,109 @@
+"""Headset frames and wire protocol: conversions round-trip, calibration places a known
+palm at the right robot pose, and bad datagrams are refused with a reason."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from shared import headset as hs
+from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_quat, quat_to_matrix
+
+# Unity (x right, y up, z forward) -> robot (x forward, y left, z up).
+C = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def random_quat(rng):
+    return matrix_to_quat(axis_angle_to_matrix(rng.normal(size=3), rng.uniform(0, math.pi)))
+
+
+def test_vector_conversions_round_trip_and_map_the_axes(rng):
+    assert np.allclose(hs.unity_to_robot_vector([0, 0, 1]), [1, 0, 0])  # forward
+    assert np.allclose(hs.unity_to_robot_vector([1, 0, 0]), [0, -1, 0])  # right
+    assert np.allclose(hs.unity_to_robot_vector([0, 1, 0]), [0, 0, 1])  # up
+    for v in rng.normal(size=(10, 3)):
+        assert np.allclose(hs.robot_to_unity_vector(hs.unity_to_robot_vector(v)), v)
+        assert np.allclose(hs.unity_to_robot_vector(v), C @ v)
+
+
+def test_quaternion_conversion_is_the_same_rotation_seen_in_robot_axes(rng):
+    for _ in range(10):
+        q_u = random_quat(rng)
+        r_unity = quat_to_matrix(q_u)  # acts on Unity coordinates
+        r_robot = quat_to_matrix(hs.unity_to_robot_quat(q_u))
+        assert np.allclose(r_robot, C @ r_unity @ C.T, atol=1e-12)
+        assert np.allclose(hs.robot_to_unity_quat(hs.unity_to_robot_quat(q_u)), q_u)
+
+
+def test_calibration_with_a_known_anchor_puts_a_known_palm_at_its_robot_pose(rng):
+    # The anchor sits on the robot origin: 1.2 m in front of the headset's origin, 0.8 m
+    # below it, turned 90 degrees about the vertical.
+    anchor_robot_axes = make_pose(np.array([1.2, 0.3, -0.8]),
+                                  axis_angle_to_matrix([0, 0, 1], math.pi / 2))
+    anchor_unity = hs.matrix_to_unity_pose(anchor_robot_axes)
+    palm_robot = make_pose(np.array([0.55, -0.1, 0.35]),
+                           axis_angle_to_matrix([1, 1, 0], 0.7))
+    palm_unity = hs.robot_to_headset(anchor_unity, palm_robot)
+    assert np.allclose(hs.relative_to_anchor(anchor_unity, palm_unity), palm_robot)
+
+
+def hand_frame(**changes) -> hs.HandFrame:
+    joints = np.zeros((hs.N_JOINTS, 7))
+    joints[:, 6] = 1.0
+    fields = dict(seq=3, t=12.5, hand="right", tracked=True,
+                  anchor=np.array([0, 0, 1, 0, 0, 0, 1.0]), joints=joints,
+                  radii=np.full(hs.N_JOINTS, 0.01), valid=np.ones(hs.N_JOINTS, bool))
+    fields.update(changes)
+    return hs.HandFrame(**fields)
+
+
+def test_hand_frames_round_trip():
+    back = hs.decode_hand(hs.encode_hand(hand_frame()))
+    assert back.seq == 3 and back.hand == "right" and back.tracked
+    assert back.joints.shape == (26, 7) and np.allclose(back.joints[:, 6], 1.0)
+
+
+def body() -> dict:
+    return msgpack.unpackb(hs.encode_hand(hand_frame()))
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda b: b.update(v=2), "protocol version 2"),
+    (lambda b: b.update(type="pose"), "message type 'pose'"),
+    (lambda b: b.update(joints=b["joints"][:-4]), "joints: expected 728 bytes"),
+    (lambda b: b.update(joints=np.full(182, np.nan, "<f4").tobytes()), "non-finite"),
+    (lambda b: b.update(radii=b"\x00" * 8), "radii: expected 104 bytes"),
+    (lambda b: b.update(anchor=[0, 0, 0, 0, 0, 0, 0]), "anchor: quaternion norm"),
+    (lambda b: b.update(anchor=[0, 0, float("nan"), 0, 0, 0, 1]), "anchor: expected 7 finite"),
+    (lambda b: b.update(hand="both"), "hand: 'both'"),
+    (lambda b: b.update(seq=-4), "seq"),
+    (lambda b: b.update(t=float("inf")), "t: expected a finite number"),
+    (lambda b: b.pop("valid"), "missing field valid"),
+    (lambda b: b.update(colour="blue"), "unknown field colour"),
+])
+def test_bad_hand_frames_are_refused_with_a_reason(mutate, reason):
+    b = body()
+    mutate(b)
+    with pytest.raises(hs.HeadsetError, match=reason):
+        hs.decode_hand(msgpack.packb(b, use_bin_type=True))
+
+
+@pytest.mark.parametrize("data, reason", [
+    (b"", "not msgpack"),
+    (hs.encode_hand(hand_frame())[:100], "not msgpack"),
+    (b"\x00" * (hs.MAX_DATAGRAM + 1), "exceeds"),
+])
+def test_truncated_and_oversized_datagrams_are_refused(data, reason):
+    with pytest.raises(hs.HeadsetError, match=reason):
+        hs.decode_hand(data)
+
+
+def test_previews_round_trip():
+    frame = hs.PreviewFrame(seq=1, t=2.0, grasp_pose=np.array([1, 2, 3, 0, 0, 0, 1.0]),
+                            heading_pose=np.array([1, 2, 3.1, 0, 0, 0, 1.0]), alpha=0.05,
+                            tracking=True)
+    back = hs.decode_preview(hs.encode_preview(frame))
+    assert back.alpha == 0.05 and np.allclose(back.heading_pose, frame.heading_pose)
