@@ -1,0 +1,87 @@
+"""The headset bridge's pure core: from validated hand frames to the robot's target.
+
+Per frame: the palm pose relative to the calibration anchor (robot base frame), low-pass
+filtered; the hand velocity from a Kalman filter; the grasp pose of the held object from
+its catalog entry; and the tracking state. Tracking is lost when the headset says the
+hand is not tracked, when the palm joint is invalid, or when no frame came for
+`lost_after_s`; the target then keeps its last pose and says tracking = false, and the
+filters start afresh when the hand comes back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
+from shared.catalog import CatalogObject
+from shared.headset import PALM, HandFrame, relative_to_anchor
+
+
+@dataclass(frozen=True)
+class BridgeParams:
+    """cutoff_hz: palm low-pass cut-off. accel_std (m/s^2), position_std (m): the
+    velocity filter's noise model. lost_after_s: no frame for this long = tracking lost."""
+
+    cutoff_hz: float = 5.0
+    accel_std: float = 0.5
+    position_std: float = 0.005
+    lost_after_s: float = 0.2
+
+
+@dataclass(frozen=True)
+class BridgeOutput:
+    """Robot base frame: palm pose (4x4, filtered), palm velocity (3,) m/s, grasp pose of
+    the held object (4x4), its twist (6,), whether the hand is tracked, and the frame time."""
+
+    palm: np.ndarray
+    palm_velocity: np.ndarray
+    grasp: np.ndarray
+    grasp_twist: np.ndarray
+    tracking: bool
+    t: float
+
+
+class BridgeCore:
+    def __init__(self, obj: CatalogObject, params: BridgeParams = BridgeParams()) -> None:
+        self.params = params
+        self.object = obj
+        self.low_pass = PoseLowPass(params.cutoff_hz)
+        self.velocity = HandVelocityKalman(params.accel_std, params.position_std)
+        self.last: BridgeOutput | None = None
+        self.last_frame_t: float | None = None
+
+    def set_object(self, obj: CatalogObject) -> None:
+        """The operator names another object: the target follows from the next frame."""
+        self.object = obj
+
+    def on_frame(self, frame: HandFrame) -> BridgeOutput | None:
+        """Fuse one hand frame; None until the hand has been seen tracked once."""
+        if not frame.tracked or not frame.valid[PALM]:
+            return self._lost(frame.t)
+        palm = self.low_pass.update(frame.t, relative_to_anchor(frame.anchor,
+                                                                frame.joints[PALM]))
+        v = self.velocity.update(frame.t, palm[:3, 3])
+        grasp = palm @ self.object.grasp_in_palm()
+        # The hand's rotation rate is not estimated: the target moves with the palm.
+        twist = np.concatenate([v, np.zeros(3)])
+        self.last_frame_t = frame.t
+        self.last = BridgeOutput(palm, v, grasp, twist, True, frame.t)
+        return self.last
+
+    def check(self, t: float) -> BridgeOutput | None:
+        """Between frames: after lost_after_s without one, tracking is lost."""
+        if self.last is not None and self.last.tracking and self.last_frame_t is not None \
+                and t - self.last_frame_t > self.params.lost_after_s:
+            return self._lost(t)
+        return None
+
+    def _lost(self, t: float) -> BridgeOutput | None:
+        self.low_pass.reset()
+        self.velocity.reset()
+        if self.last is None:
+            return None
+        self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
+                                 False, t)
+        return self.last
