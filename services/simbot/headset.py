@@ -1,0 +1,108 @@
+"""The simulated headset: the simulated hand as a Quest would report it.
+
+From the palm pose (robot base frame) it builds the 26-joint OpenXR skeleton of an open
+right hand, expresses it in the headset's own frame (Unity: left-handed, Y up) relative to
+a calibration anchor, and degrades it as a Quest does: a per-session offset and per-frame
+jitter (about 1 cm in all), a delivery delay (about 40 ms), a frame rate between 72 and
+90 Hz, and occasional lost frames. Frames go out over the headset wire protocol
+(shared.headset), the same path a real headset takes.
+
+Pure: `frames_due(t, palm)` says which frames to send at simulation time t; the caller
+sends them (UDP in simbot). Seeded: the same seed, the same frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared import headset as hs
+from shared.geometry import make_pose
+
+# Joint positions of an open right hand in the palm frame (z out of the palm, x toward
+# the fingertips, m): wrist, then thumb and four fingers, metacarpal to tip.
+_FINGER_ROOTS_Y = {"index": 0.025, "middle": 0.0, "ring": -0.022, "little": -0.042}
+_FINGER_LENGTHS = {"index": (0.0, 0.045, 0.025, 0.02, 0.018),
+                   "middle": (0.0, 0.05, 0.03, 0.022, 0.018),
+                   "ring": (0.0, 0.047, 0.028, 0.02, 0.017),
+                   "little": (0.0, 0.04, 0.022, 0.017, 0.015)}
+
+
+def open_hand_offsets() -> np.ndarray:
+    """(26, 3) joint positions of an open right hand in the palm frame, OpenXR order."""
+    out = np.zeros((hs.N_JOINTS, 3))
+    out[hs.WRIST] = [-0.07, 0.0, -0.01]
+    thumb = [np.array([-0.04, 0.03, 0.0])]
+    for step in (0.035, 0.03, 0.025):
+        thumb.append(thumb[-1] + step * np.array([0.6, 0.8, 0.0]))
+    out[2:6] = thumb
+    for i, finger in enumerate(("index", "middle", "ring", "little")):
+        x = -0.035
+        for j, length in enumerate(_FINGER_LENGTHS[finger]):
+            x += length
+            out[6 + 5 * i + j] = [x + (0.035 if j else 0.0), _FINGER_ROOTS_Y[finger], 0.0]
+    return out
+
+
+@dataclass(frozen=True)
+class HeadsetModel:
+    """Quest-like tracking. offset_std / jitter_std (m): per-session offset and per-frame
+    noise of every joint; latency_s (+- latency_jitter_s): capture to delivery;
+    rate_hz range; drop_prob: chance that a frame is lost."""
+
+    offset_std: float = 0.006
+    jitter_std: float = 0.002
+    latency_s: float = 0.040
+    latency_jitter_s: float = 0.003
+    rate_hz: tuple[float, float] = (72.0, 90.0)
+    drop_prob: float = 0.02
+
+
+class SimulatedHeadset:
+    """Samples the hand at the headset's rate and releases each frame after its delay."""
+
+    def __init__(self, anchor_robot: np.ndarray, model: HeadsetModel = HeadsetModel(),
+                 seed: int = 0) -> None:
+        self.model = model
+        self.rng = np.random.default_rng(seed)
+        self.anchor_unity = hs.matrix_to_unity_pose(anchor_robot)
+        self.offsets = open_hand_offsets()
+        self.session_offset = self.rng.normal(0.0, model.offset_std, 3)
+        self.period = 1.0 / float(self.rng.uniform(*model.rate_hz))
+        self.next_capture = 0.0
+        self.seq = 0
+        self._queue: list[tuple[float, bytes]] = []  # (delivery time, datagram)
+
+    def skeleton(self, palm: np.ndarray) -> np.ndarray:
+        """(26, 4, 4) joint poses in the robot frame; every joint has the palm's axes."""
+        poses = np.repeat(palm[None], hs.N_JOINTS, axis=0)
+        poses[:, :3, 3] = palm[:3, 3] + self.offsets @ palm[:3, :3].T
+        return poses
+
+    def _capture(self, t: float, palm: np.ndarray, tracked: bool) -> bytes:
+        joints = self.skeleton(palm)
+        noise = self.session_offset + self.rng.normal(0.0, self.model.jitter_std, 3)
+        unity = np.array([hs.robot_to_headset(self.anchor_unity,
+                                              make_pose(j[:3, 3] + noise, j[:3, :3]))
+                          for j in joints])
+        frame = hs.HandFrame(seq=self.seq, t=t, hand="right", tracked=tracked,
+                             anchor=self.anchor_unity, joints=unity,
+                             radii=np.full(hs.N_JOINTS, 0.008),
+                             valid=np.full(hs.N_JOINTS, tracked))
+        self.seq += 1
+        return hs.encode_hand(frame)
+
+    def frames_due(self, t: float, palm: np.ndarray, tracked: bool = True) -> list[bytes]:
+        """Capture what the headset would at time t (s), and return the datagrams whose
+        delivery time has come."""
+        while self.next_capture <= t:
+            if self.rng.random() >= self.model.drop_prob:
+                delay = self.model.latency_s + float(self.rng.uniform(
+                    -self.model.latency_jitter_s, self.model.latency_jitter_s))
+                self._queue.append((self.next_capture + delay,
+                                    self._capture(self.next_capture, palm, tracked)))
+            self.next_capture += self.period
+        due = [d for when, d in self._queue if when <= t]
+        self._queue = [(when, d) for when, d in self._queue if when > t]
+        return due
