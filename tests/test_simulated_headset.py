@@ -13,8 +13,8 @@ ANCHOR = make_pose(np.array([1.4, -0.3, -0.8]), axis_angle_to_matrix([0, 0, 1], 
 PALM = make_pose(np.array([0.6, 0.05, 0.32]), axis_angle_to_matrix([1, 0, 0], 0.4))
 
 
-def run(seconds: float, seed: int = 0, model: HeadsetModel = HeadsetModel()):
-    headset = SimulatedHeadset(ANCHOR, model, seed)
+def run(seconds: float, seed: int = 0):
+    headset = SimulatedHeadset(ANCHOR, HeadsetModel(), seed)
     received = []
     for k in range(int(seconds * 1000)):
         t = k / 1000
