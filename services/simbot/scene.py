@@ -1,0 +1,130 @@
+"""The simulated human in the MuJoCo scene: a kinematic hand holding a catalog object.
+
+The hand is a mocap body (it moves exactly as the motion script says, whatever touches
+it) with a palm and five fingers as collision geometry. The object is a free body, held
+to the palm by a weld until the human lets go; then it is on its own (gravity, the
+gripper's fingers). `HumanScene.contacts` classifies MuJoCo's contacts the way the
+HandoverSim judge needs them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from shared.catalog import CatalogObject
+from shared.geometry import matrix_to_quat
+
+HAND_BODY, OBJECT_BODY, HOLD_WELD = "human_hand", "held_object", "human_hold"
+# Palm and fingers in the palm frame (z out of the palm, x toward the fingertips), m.
+PALM_HALF = (0.045, 0.042, 0.012)
+FINGERS = {  # name: (root y, length)
+    "index": (0.025, 0.075), "middle": (0.0, 0.082), "ring": (-0.022, 0.077),
+    "little": (-0.042, 0.062),
+}
+FINGER_RADIUS = 0.009
+# Collision bits: the robot is contype 1 / conaffinity 2, the world 2 / 1 (model.py). The
+# hand touches the robot only; the object touches the robot and the world, not the hand
+# that holds it (the weld does the holding).
+HAND_CONTYPE, HAND_CONAFFINITY = 4, 1
+OBJECT_CONTYPE, OBJECT_CONAFFINITY = 2, 3
+SHAPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+          "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
+
+
+def _wxyz(q_xyzw: np.ndarray) -> list[float]:
+    return [float(q_xyzw[3]), float(q_xyzw[0]), float(q_xyzw[1]), float(q_xyzw[2])]
+
+
+def add_human(spec: mujoco.MjSpec, obj: CatalogObject, palm: np.ndarray) -> None:
+    """Add the hand (at the 4x4 palm pose, base frame) and the object it holds."""
+    hand = spec.worldbody.add_body(name=HAND_BODY, mocap=True, pos=palm[:3, 3].tolist(),
+                                   quat=_wxyz(matrix_to_quat(palm[:3, :3])))
+    geoms = [hand.add_geom(name="palm", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           size=list(PALM_HALF), pos=[0, 0, -PALM_HALF[2]])]
+    for name, (y, length) in FINGERS.items():
+        x0 = PALM_HALF[0]
+        geoms.append(hand.add_geom(
+            name=f"finger_{name}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            fromto=[x0, y, -FINGER_RADIUS, x0 + length, y, -FINGER_RADIUS],
+            size=[FINGER_RADIUS, 0, 0]))
+    geoms.append(hand.add_geom(  # the thumb lies along the palm's side, out of the way
+        name="finger_thumb", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[-0.03, PALM_HALF[1], -FINGER_RADIUS, 0.02, PALM_HALF[1] + 0.04,
+                -FINGER_RADIUS], size=[FINGER_RADIUS, 0, 0]))
+    for g in geoms:
+        g.contype, g.conaffinity = HAND_CONTYPE, HAND_CONAFFINITY
+        g.rgba = [0.93, 0.76, 0.62, 1.0]
+
+    pose = palm @ obj.in_palm.matrix()
+    body = spec.worldbody.add_body(name=OBJECT_BODY, pos=pose[:3, 3].tolist(),
+                                   quat=_wxyz(matrix_to_quat(pose[:3, :3])))
+    body.add_freejoint()
+    size = list(obj.size) + [0.0] * (3 - len(obj.size))
+    g = body.add_geom(name="object", type=SHAPES[obj.shape], size=size, mass=obj.mass,
+                      friction=[obj.friction, 0.005, 0.0001], condim=4)
+    g.contype, g.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
+    g.rgba = [0.8, 0.6, 0.3, 1.0]
+    # Weld data: anchor (3), relative pose (3 + 4; all zeros: take it from the model's
+    # reference configuration, i.e. as placed here), torque scale.
+    weld = spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name=HOLD_WELD,
+                             name1=OBJECT_BODY, name2=HAND_BODY,
+                             objtype=mujoco.mjtObj.mjOBJ_BODY, data=[0.0] * 10 + [1.0, 0.0])
+    weld.solref = [0.005, 1.0]  # a firm grip: 5 ms time constant (MuJoCo's default: 20)
+
+
+@dataclass(frozen=True)
+class SceneContacts:
+    left_on_object: bool
+    right_on_object: bool
+    robot_touches_hand: bool
+    object_height: float
+
+
+class HumanScene:
+    """Handles into a compiled model with the human added (see `add_human`)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 robot_bodies: frozenset[int]) -> None:
+        self.model, self.data = model, data
+        self.hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
+        self.mocap = int(model.body_mocapid[self.hand])
+        self.object = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+        self.weld = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, HOLD_WELD)
+        self.robot_bodies = robot_bodies
+        self.left = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_leftfinger")
+        self.right = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_rightfinger")
+        self.data.eq_active[self.weld] = 1  # held, at the pose the scene was built with
+
+    def move_hand(self, palm: np.ndarray) -> None:
+        self.data.mocap_pos[self.mocap] = palm[:3, 3]
+        self.data.mocap_quat[self.mocap] = _wxyz(matrix_to_quat(palm[:3, :3]))
+
+    def release(self) -> None:
+        self.data.eq_active[self.weld] = 0
+
+    @property
+    def held(self) -> bool:
+        return bool(self.data.eq_active[self.weld])
+
+    def object_pose(self) -> np.ndarray:
+        out = np.eye(4)
+        out[:3, :3] = self.data.xmat[self.object].reshape(3, 3)
+        out[:3, 3] = self.data.xpos[self.object]
+        return out
+
+    def contacts(self) -> SceneContacts:
+        left = right = touch = False
+        body = self.model.geom_bodyid
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            a, b = int(body[c.geom1]), int(body[c.geom2])
+            pair = {a, b}
+            if self.object in pair:
+                left |= self.left in pair
+                right |= self.right in pair
+            if self.hand in pair and pair & self.robot_bodies:
+                touch = True
+        return SceneContacts(left, right, touch, float(self.data.xpos[self.object][2]))

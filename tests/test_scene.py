@@ -1,0 +1,70 @@
+"""The simulated human in MuJoCo: the hand carries the object until it lets go, and the
+contacts the judge needs are told apart."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from services.simbot.model import PandaSim, build_spec
+from services.simbot.scene import HumanScene, add_human
+from shared.catalog import load_catalog
+from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.params import SimbotParams
+from shared.robot import PandaKinematics
+
+
+def scene(palm: np.ndarray, name: str = "cardboard_box"):
+    obj = load_catalog()[name]
+    spec = build_spec(SimbotParams())
+    add_human(spec, obj, palm)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    ids = PandaSim(model)
+    data.qpos[ids.arm_qpos] = SimbotParams().start_q
+    data.qpos[ids.finger_qpos] = 0.04
+    mujoco.mj_forward(model, data)
+    return model, data, ids, HumanScene(model, data, ids.robot_bodies), obj
+
+
+def step(model, data, ids, n=1):
+    for _ in range(n):
+        data.qfrc_applied[ids.arm_dof] = data.qfrc_bias[ids.arm_dof]  # hold the arm up
+        mujoco.mj_step(model, data)
+
+
+@pytest.mark.parametrize("name", ["cardboard_box", "banana", "spoon", "plastic_cup"])
+def test_the_hand_carries_the_object_as_the_catalog_holds_it(name):
+    palm = make_pose(np.array([0.6, 0.0, 0.3]), np.eye(3))
+    model, data, ids, human, obj = scene(palm, name)
+    for k in range(1000):  # 20 cm sideways and 17 degrees in 1 s
+        moved = make_pose(palm[:3, 3] + [0, 0.2 * k / 1000, 0],
+                          axis_angle_to_matrix([1, 0, 0], 0.3 * k / 1000))
+        human.move_hand(moved)
+        step(model, data, ids)
+    step(model, data, ids, 200)
+    expected = moved @ obj.in_palm.matrix()
+    assert np.linalg.norm(human.object_pose()[:3, 3] - expected[:3, 3]) < 0.005
+
+
+def test_a_released_object_falls():
+    palm = make_pose(np.array([0.6, 0.0, 0.3]), np.eye(3))
+    model, data, ids, human, _ = scene(palm)
+    step(model, data, ids, 100)
+    z0 = human.contacts().object_height
+    human.release()
+    step(model, data, ids, 300)
+    assert human.contacts().object_height < z0 - 0.1 and not human.held
+
+
+def test_the_robot_touching_the_hand_is_seen():
+    tcp = PandaKinematics().tcp_pose(np.array(SimbotParams().start_q))
+    far = make_pose(np.array([0.6, 0.3, 0.3]), np.eye(3))
+    model, data, ids, human, _ = scene(far)
+    step(model, data, ids, 5)
+    assert not human.contacts().robot_touches_hand
+    # Put the palm right on the gripper's fingers.
+    human.move_hand(make_pose(tcp[:3, 3] + [0.0, 0.0, 0.005], np.eye(3)))
+    step(model, data, ids, 5)
+    assert human.contacts().robot_touches_hand
