@@ -1,0 +1,162 @@
+"""One simulated handover, with every core in one process (no transport).
+
+The simulated person holds a catalog object and moves as a motion script says; the
+simulated headset reports the hand over the real wire protocol (encoded and decoded
+every frame); the bridge core turns it into the grasp target; the gripper module, the VMC
+controller and the torque limiter run as in their services; MuJoCo steps at 1 kHz; the
+HandoverSim judge decides. The services over Zenoh run the same cores; this path exists
+so that many trials can run fast (the benchmark) and so that a handover can be studied
+tick by tick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
+from services.gripper.core import GripperModule, Observation, Phase
+from services.headset_bridge.core import BridgeCore
+from services.simbot.core import SimRobot
+from services.simbot.handoversim import Contacts, HandoverJudge
+from services.simbot.headset import SimulatedHeadset
+from services.simbot.human import MOTION_KINDS, sample_motion
+from services.simbot.model import build_spec
+from services.simbot.scene import HumanScene, add_human
+from shared.catalog import lookup
+from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
+from shared.headset import decode_hand
+from shared.params import SimbotParams, load_profile, parse_override
+
+TICK_S = 0.001
+# The person stands in front of the robot and offers the object on an open palm, palm
+# up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
+PALM_START = make_pose(np.array([0.55, 0.0, 0.30]),
+                       np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
+ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
+                              axis_angle_to_matrix([0, 0, 1], math.pi))
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    object: str
+    motion: str
+    seed: int
+    success: bool
+    failure: str | None
+    t_a_s: float | None
+    e_d_cm: float | None
+    e_theta_deg: float | None
+    duration_s: float
+    transitions: list
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(rotation_angle(a[:3, :3].T @ b[:3, :3]))
+
+
+def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
+                overrides: dict | None = None) -> EpisodeResult:
+    profile = load_profile(profile_name, overrides)
+    obj = lookup(object_name)
+    spec = build_spec(SimbotParams())
+    add_human(spec, obj, PALM_START)
+    sim = SimRobot(SimbotParams(), spec)
+    human = HumanScene(sim.model, sim.data, sim.ids.robot_bodies)
+    person = sample_motion(motion, PALM_START, seed)
+    headset = SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed)
+    bridge = BridgeCore(obj)
+    controller, limiter = VmcController(profile.controller), TorqueLimiter()
+    module = GripperModule(profile.gripper, profile.controller.alpha)
+    judge = HandoverJudge()
+    target = out_bridge = distances = None
+    alpha = profile.controller.alpha
+    e_d = e_theta = None
+    transitions = []
+    outcome = None
+    for k in range(int(judge.params.timeout_s / TICK_S) + 1):
+        t = k * TICK_S
+        palm, _ = person.pose(t)
+        if human.held:
+            human.move_hand(palm)
+        for datagram in headset.frames_due(t, palm):
+            out_bridge = bridge.on_frame(decode_hand(datagram)) or out_bridge
+        out_bridge = bridge.check(t) or out_bridge
+        if out_bridge is not None:
+            target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
+                            out_bridge.palm[:3, :3])
+        tracking = out_bridge is not None and out_bridge.tracking
+        hand = sim.hand
+        decision = module.step(Observation(
+            t=t, hand_speed=float(np.linalg.norm(out_bridge.palm_velocity)) if tracking
+            else None, pair_distances=distances, gripper_width=sim.width,
+            gripper_grasped=hand.grasped, gripper_idle=hand.target.action == "idle",
+            gripper_seq=hand.target.seq))
+        alpha = decision.alpha
+        if decision.command is not None:
+            c = decision.command
+            sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
+                        c.epsilon_outer, module.command_seq)
+        if decision.transition is not None:
+            tr = decision.transition
+            transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
+            if tr.target is Phase.ACTIVE:
+                person.trigger("gripper_active", t)
+            if tr.target is Phase.CLOSING and target is not None:
+                grasp_points = controller.step(TickInput(sim.q, sim.dq, sim.width, target,
+                                                         True, 0.0, True))
+                e_d = float(np.linalg.norm(grasp_points.target_points
+                                           - grasp_points.gripper_points, axis=1).max())
+                e_theta = _angle_between(grasp_points.tcp, target.grasp)
+        inp = TickInput(sim.q, sim.dq, sim.width, target, tracking, alpha, True)
+        out = controller.step(inp)
+        if limiter.previous is None:
+            limiter.reset(out.gravity)
+        tau, _ = limiter.limit(out.tau_request)
+        distances = np.linalg.norm(out.target_points - out.gripper_points, axis=1) \
+            if target is not None else None
+        sim.step(tau)
+        c = human.contacts()
+        outcome = judge.step(Contacts(t, c.left_on_object, c.right_on_object,
+                                      c.robot_touches_hand, c.object_height))
+        if judge.released and human.held:
+            human.release()
+        if outcome.done:
+            break
+    return EpisodeResult(
+        object=object_name, motion=motion, seed=seed, success=outcome.success,
+        failure=outcome.failure, t_a_s=outcome.t_a, e_d_cm=None if e_d is None else 100 * e_d,
+        e_theta_deg=e_theta, duration_s=outcome.t, transitions=transitions)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="handover episode", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", default="cardboard_box")
+    p.add_argument("--motion", default="still", choices=MOTION_KINDS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--profile", default="authoritative")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    r = run_episode(args.object, args.motion, args.seed, args.profile,
+                    dict(parse_override(s) for s in args.set))
+    if args.json:
+        print(json.dumps(asdict(r)))
+    else:
+        verdict = "success" if r.success else f"failure ({r.failure})"
+        print(f"{r.object}, {r.motion}, seed {r.seed}: {verdict} after {r.duration_s:.2f} s")
+        for t, phase, reason in r.transitions:
+            print(f"  t={t:6.3f} s  -> {phase:9s} {reason}")
+        if r.t_a_s is not None:
+            print(f"  t_a {r.t_a_s:.2f} s, e_d {r.e_d_cm:.2f} cm, e_theta {r.e_theta_deg:.1f} deg")
+    return 0 if r.success else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
