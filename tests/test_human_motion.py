@@ -9,6 +9,7 @@ import pytest
 
 from services.simbot.human import (
     MOTION_KINDS,
+    WORKSPACE,
     HandMotion,
     Move,
     min_jerk,
@@ -17,7 +18,7 @@ from services.simbot.human import (
 from shared.geometry import rotation_angle
 
 START = np.eye(4)
-START[:3, 3] = [0.6, 0.0, 0.35]
+START[:3, 3] = [0.55, 0.0, 0.30]
 
 
 def test_minimum_jerk_starts_and_ends_at_rest():
@@ -54,6 +55,7 @@ def test_sampled_one_motion_moves_stay_within_the_papers_ranges(seed):
         end, _ = motion.pose(move.duration + 0.1)
         if kind == "translation":
             assert 0.15 <= np.linalg.norm(end[:3, 3] - START[:3, 3]) <= 0.55
+            assert np.all(end[:3, 3] >= WORKSPACE[0]) and np.all(end[:3, 3] <= WORKSPACE[1])
         else:
             assert 10.0 <= math.degrees(rotation_angle(end[:3, :3])) <= 50.0
 

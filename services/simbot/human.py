@@ -97,6 +97,12 @@ class HandMotion:
         return pose, twist
 
 
+# Where a person offers an object to the Panda: a box in front of the robot (palm centre,
+# base frame, m). Sampled translations end inside it (the paper's moves stayed within the
+# robot's reach; the Panda reaches about 0.85 m from its shoulder).
+WORKSPACE = (np.array([0.40, -0.30, 0.15]), np.array([0.70, 0.30, 0.45]))
+
+
 def _direction(rng: np.random.Generator) -> np.ndarray:
     # Mostly sideways and up/down in front of the robot, less toward or away from it.
     v = rng.normal(size=3) * np.array([0.5, 1.0, 0.7])
@@ -104,13 +110,17 @@ def _direction(rng: np.random.Generator) -> np.ndarray:
 
 
 def sample_move(kind: str, rng: np.random.Generator, start: float | None = 0.0,
-                trigger: str = "") -> Move:
+                trigger: str = "", origin: np.ndarray | None = None) -> Move:
     """One move of the paper's ranges: translations 15-55 cm, rotations 10-50 degrees,
-    over 0.5-1.5 s."""
+    over 0.5-1.5 s. A translation from `origin` (palm position) ends in WORKSPACE."""
     duration = float(rng.uniform(0.5, 1.5))
     if kind == "translation":
-        return Move(duration, translation=float(rng.uniform(0.15, 0.55)) * _direction(rng),
-                    start=start, trigger=trigger)
+        lo, hi = WORKSPACE
+        for _ in range(1000):
+            shift = float(rng.uniform(0.15, 0.55)) * _direction(rng)
+            if origin is None or np.all((origin + shift >= lo) & (origin + shift <= hi)):
+                return Move(duration, translation=shift, start=start, trigger=trigger)
+        raise ValueError(f"no translation of 15-55 cm from {origin} stays in the workspace")
     if kind == "rotation":
         angle = math.radians(float(rng.uniform(10.0, 50.0))) * float(rng.choice([-1, 1]))
         return Move(duration, axis=_direction(rng), angle=angle, start=start,
@@ -125,16 +135,19 @@ def sample_motion(kind: str, start_pose: np.ndarray, seed: int,
         raise ValueError(f"motion {kind!r}: one of {MOTION_KINDS}")
     rng = np.random.default_rng(seed)
     moves: list[Move] = []
+    origin = start_pose[:3, 3]
     if kind in ("translation", "rotation"):
-        moves = [sample_move(kind, rng)]  # right after the robot starts
+        moves = [sample_move(kind, rng, origin=origin)]  # right after the robot starts
     elif kind == "after_activation":
         moves = [sample_move(str(rng.choice(["translation", "rotation"])), rng, start=None,
-                             trigger="gripper_active")]
+                             trigger="gripper_active", origin=origin)]
     elif kind == "random":
         t = 0.0
         for _ in range(int(rng.integers(2, 4))):
-            move = sample_move(str(rng.choice(["translation", "rotation"])), rng, start=t)
+            move = sample_move(str(rng.choice(["translation", "rotation"])), rng, start=t,
+                               origin=origin)
             moves.append(move)
+            origin = origin + move.translation
             t += move.duration + float(rng.uniform(0.3, 1.5))
     shake = Tremor(phases=tuple(rng.uniform(0, 2 * math.pi, 3))) if tremor else None
     return HandMotion(start_pose, moves, shake, kind)
