@@ -319,8 +319,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:
-    return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode, listen=args.listen,
-                           connect=args.connect)
+    """The bus the command line asks for; a bad one ends the program with the reason."""
+    try:
+        return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
+                               listen=args.listen, connect=args.connect)
+    except (ConfigError, ValueError) as exc:
+        raise SystemExit(f"bus: {exc}") from None
 
 
 def stop_on_signals() -> threading.Event:

@@ -398,3 +398,19 @@ __all__ = [
     "load_simbot_params",
     "parse_override",
 ]
+
+
+def add_profile_arguments(parser, example: str = "controller.spring_main.k=30") -> None:
+    """--profile and --set, as every service and tool takes them."""
+    parser.add_argument("--profile", default="authoritative",
+                        help="profile name (configs/profiles) or TOML path")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"override a profile value, e.g. {example}")
+
+
+def profile_from_args(args, who: str) -> Profile:
+    """The profile the command line asks for; a bad one ends the program, naming the key."""
+    try:
+        return load_profile(args.profile, dict(parse_override(s) for s in args.set))
+    except ConfigError as exc:
+        raise SystemExit(f"{who}: {exc}") from None

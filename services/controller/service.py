@@ -38,7 +38,7 @@ from shared.bus import (
     setup_logging,
 )
 from shared.geometry import matrix_to_pose
-from shared.params import ConfigError, ControllerParams, load_profile, parse_override
+from shared.params import ControllerParams, add_profile_arguments, profile_from_args
 from shared.sync import StampedInput
 from shared.topics import Topics
 
@@ -295,10 +295,7 @@ class ControllerService:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover controller", description=__doc__)
     add_bus_arguments(p)
-    p.add_argument("--profile", default="authoritative",
-                   help="profile name (configs/profiles) or TOML path")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a profile value, e.g. controller.spring_main.k=30")
+    add_profile_arguments(p)
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
     p.add_argument("--stats-json", help="write compute-time statistics here on exit")
@@ -308,11 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(SERVICE, args.log_level)
-    try:
-        profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
-        bus = bus_from_args(args)
-    except ConfigError as exc:
-        raise SystemExit(f"{SERVICE}: {exc}") from None
+    profile = profile_from_args(args, SERVICE)
+    bus = bus_from_args(args)
     sync = tuple(s for s in args.sync.split(",") if s)
     unknown = [s for s in sync if s not in SYNC_CHOICES]
     if unknown:

@@ -33,7 +33,7 @@ from shared.bus import (
     run_service,
     setup_logging,
 )
-from shared.params import ConfigError, Profile, load_profile, parse_override
+from shared.params import Profile, add_profile_arguments, profile_from_args
 from shared.sync import StampedInput
 from shared.topics import Topics
 
@@ -170,9 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover gripper", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
-    p.add_argument("--profile", default="authoritative")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a profile value, e.g. gripper.close_after_s=1.5")
+    add_profile_arguments(p, "gripper.close_after_s=1.5")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--stats-json", help="write the final phase and counters here on exit")
     return p
@@ -181,11 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(SERVICE, args.log_level)
-    try:
-        profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
-        bus = bus_from_args(args)
-    except ConfigError as exc:
-        raise SystemExit(f"{SERVICE}: {exc}") from None
+    profile = profile_from_args(args, SERVICE)
+    bus = bus_from_args(args)
     return run_service(
         SERVICE, bus,
         lambda session: GripperService(session, bus.topics, profile, args.timing,
