@@ -93,7 +93,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         tracking = out_bridge is not None and out_bridge.tracking
         hand = sim.hand
         decision = module.step(Observation(
-            t=t, hand_speed=float(np.linalg.norm(out_bridge.palm_velocity)) if tracking
+            t=t, hand_speed=float(np.linalg.norm(out_bridge.hand_velocity)) if tracking
             else None, pair_distances=distances, gripper_width=sim.width,
             gripper_grasped=hand.grasped, gripper_idle=hand.target.action == "idle",
             gripper_seq=hand.target.seq))

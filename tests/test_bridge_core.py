@@ -68,4 +68,4 @@ def test_frames_that_stop_mean_tracking_lost_and_a_fresh_start_on_return(catalog
     moved = make_pose(PALM[:3, 3] + [0.0, 0.2, 0.0], PALM[:3, :3])
     back = core.on_frame(frame(1.5, moved))
     assert back.tracking and np.allclose(back.palm, moved, atol=1e-6)
-    assert np.linalg.norm(back.palm_velocity) < 1e-9
+    assert np.linalg.norm(back.hand_velocity) < 1e-9

@@ -1,7 +1,7 @@
 """The headset bridge's pure core: from validated hand frames to the robot's target.
 
 Per frame: the palm pose relative to the calibration anchor (robot base frame), low-pass
-filtered; the hand velocity from a Kalman filter; the grasp pose of the held object from
+filtered; the hand velocity (at the grasp point) from a Kalman filter; the grasp pose of the held object from
 its catalog entry; and the tracking state. Tracking is lost when the headset says the
 hand is not tracked, when the palm joint is invalid, or when no frame came for
 `lost_after_s`; the target then keeps its last pose and says tracking = false, and the
@@ -32,11 +32,12 @@ class BridgeParams:
 
 @dataclass(frozen=True)
 class BridgeOutput:
-    """Robot base frame: palm pose (4x4, filtered), palm velocity (3,) m/s, grasp pose of
-    the held object (4x4), its twist (6,), whether the hand is tracked, and the frame time."""
+    """Robot base frame: palm pose (4x4, filtered), the hand's velocity at the grasp point
+    (3,) m/s, grasp pose of the held object (4x4), its twist (6,), whether the hand is
+    tracked, and the frame time."""
 
     palm: np.ndarray
-    palm_velocity: np.ndarray
+    hand_velocity: np.ndarray
     grasp: np.ndarray
     grasp_twist: np.ndarray
     tracking: bool
@@ -62,8 +63,10 @@ class BridgeCore:
             return self._lost(frame.t)
         palm = self.low_pass.update(frame.t, relative_to_anchor(frame.anchor,
                                                                 frame.joints[PALM]))
-        v = self.velocity.update(frame.t, palm[:3, 3])
         grasp = palm @ self.object.grasp_in_palm()
+        # The hand's velocity where it matters: at the held object's grasp point, which a
+        # turn of the wrist moves even when the palm centre stays put.
+        v = self.velocity.update(frame.t, grasp[:3, 3])
         # The hand's rotation rate is not estimated: the target moves with the palm.
         twist = np.concatenate([v, np.zeros(3)])
         self.last_frame_t = frame.t
