@@ -2,10 +2,10 @@
 
 Per frame: the palm pose relative to the calibration anchor (robot base frame), low-pass
 filtered; the grasp pose of the held object from its catalog entry; the hand velocity at
-that grasp point from a Kalman filter; and the tracking state. Tracking is lost when the headset says the
-hand is not tracked, when the palm joint is invalid, or when no frame came for
-`lost_after_s`; the target then keeps its last pose and says tracking = false, and the
-filters start afresh when the hand comes back.
+that grasp point from a Kalman filter; and the tracking state. Tracking is lost when the
+headset says the hand is not tracked, when the palm joint is invalid, or when no frame
+came for `lost_after_s`; the target then keeps its last pose and says tracking = false,
+and the filters start afresh when the hand comes back.
 """
 
 from __future__ import annotations
