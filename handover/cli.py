@@ -6,6 +6,7 @@
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
     handover gripper      the Gripper Control Module service
+    handover bridge       the headset bridge: UDP hand frames in, hand target out
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ COMMANDS = {
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
+    "bridge": ("services.headset_bridge.service", "the headset bridge: UDP hand frames in, "
+               "hand target out"),
 }
 
 

@@ -385,6 +385,15 @@ class HandTarget(Message):
 
 
 @dataclass(frozen=True, eq=False)
+class ObjectSelection(Message):
+    """The operator names the object the person holds (a catalog name)."""
+
+    stamp: float
+    object: str
+    SCHEMA: ClassVar = {"stamp": STAMP, "object": Text(64)}
+
+
+@dataclass(frozen=True, eq=False)
 class Alpha(Message):
     """Offset alpha (m) of the target points toward the gripper base (Section III-A)."""
 

@@ -56,6 +56,10 @@ class Topics:
     def hand_target(self) -> str:  # HandTarget
         return self._k("hand/target")
 
+    @property
+    def object_selection(self) -> str:  # ObjectSelection
+        return self._k("hand/object")
+
     # gripper module
     @property
     def alpha(self) -> str:  # Alpha
@@ -96,6 +100,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "gripper_command": m.GripperCommand,
     "gripper_state": m.GripperState,
     "hand_target": m.HandTarget,
+    "object_selection": m.ObjectSelection,
     "alpha": m.Alpha,
     "gripper_module_state": m.GripperModuleState,
     "grasp_preview": m.GraspPreview,
