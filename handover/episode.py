@@ -22,24 +22,13 @@ import numpy as np
 from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
 from services.gripper.core import GripperModule, Observation, Phase
 from services.headset_bridge.core import BridgeCore
-from services.simbot.core import SimRobot
-from services.simbot.handoversim import Contacts, HandoverJudge
-from services.simbot.headset import SimulatedHeadset
-from services.simbot.human import MOTION_KINDS, sample_motion
-from services.simbot.model import build_spec
-from services.simbot.scene import HumanScene, add_human
-from shared.catalog import lookup
-from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
+from services.simbot.human import MOTION_KINDS
+from services.simbot.person import SimulatedPerson
+from shared.geometry import rotation_angle
 from shared.headset import decode_hand
 from shared.params import SimbotParams, load_profile, parse_override
 
 TICK_S = 0.001
-# The person stands in front of the robot and offers the object on an open palm, palm
-# up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
-PALM_START = make_pose(np.array([0.55, 0.0, 0.30]),
-                       np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
-ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
-                              axis_angle_to_matrix([0, 0, 1], math.pi))
 
 
 @dataclass(frozen=True)
@@ -63,28 +52,19 @@ def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
                 overrides: dict | None = None) -> EpisodeResult:
     profile = load_profile(profile_name, overrides)
-    obj = lookup(object_name)
-    spec = build_spec(SimbotParams())
-    add_human(spec, obj, PALM_START)
-    sim = SimRobot(SimbotParams(), spec)
-    human = HumanScene(sim.model, sim.data, sim.ids.robot_bodies)
-    person = sample_motion(motion, PALM_START, seed)
-    headset = SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed)
-    bridge = BridgeCore(obj)
+    person = SimulatedPerson.build(SimbotParams(), object_name, motion, seed)
+    sim = person.robot
+    bridge = BridgeCore(person.object)
     controller, limiter = VmcController(profile.controller), TorqueLimiter()
     module = GripperModule(profile.gripper, profile.controller.alpha)
-    judge = HandoverJudge()
     target = out_bridge = distances = None
     alpha = profile.controller.alpha
     e_d = e_theta = None
     transitions = []
     outcome = None
-    for k in range(int(judge.params.timeout_s / TICK_S) + 1):
+    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = k * TICK_S
-        palm, _ = person.pose(t)
-        if human.held:
-            human.move_hand(palm)
-        for datagram in headset.frames_due(t, palm):
+        for datagram in person.before_step(t):
             out_bridge = bridge.on_frame(decode_hand(datagram)) or out_bridge
         out_bridge = bridge.check(t) or out_bridge
         if out_bridge is not None:
@@ -106,7 +86,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
             tr = decision.transition
             transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
             if tr.target is Phase.ACTIVE:
-                person.trigger("gripper_active", t)
+                person.notify("gripper_active", t)
             if tr.target is Phase.CLOSING and target is not None:
                 grasp_points = controller.step(TickInput(sim.q, sim.dq, sim.width, target,
                                                          True, 0.0, True))
@@ -121,11 +101,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         distances = np.linalg.norm(out.target_points - out.gripper_points, axis=1) \
             if target is not None else None
         sim.step(tau)
-        c = human.contacts()
-        outcome = judge.step(Contacts(t, c.left_on_object, c.right_on_object,
-                                      c.robot_touches_hand, c.object_height))
-        if judge.released and human.held:
-            human.release()
+        outcome = person.after_step(t)
         if outcome.done:
             break
     return EpisodeResult(
