@@ -1,5 +1,6 @@
 """The `handover` command: one entry point for every service and tool.
 
+    handover demo         complete simulated handovers, every service over Zenoh
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
@@ -15,6 +16,7 @@ import importlib
 import sys
 
 COMMANDS = {
+    "demo": ("handover.demo", "complete simulated handovers, every service over Zenoh"),
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),

@@ -125,3 +125,19 @@ def pose_to_matrix(pose7: np.ndarray) -> np.ndarray:
 def matrix_to_pose(t: np.ndarray) -> np.ndarray:
     """Wire pose (px, py, pz, qx, qy, qz, qw) of a 4x4 transform."""
     return np.concatenate([t[:3, 3], matrix_to_quat(t[:3, :3])])
+
+
+def frame_from_points(
+    left: np.ndarray, right: np.ndarray, base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal frame spanned by three VMC points (rows left, right, base).
+
+    The origin is the midpoint of `left` and `right`, y points from right to left, and z
+    points from `base` toward the origin (orthogonalised against y): the TCP frame that
+    the points were placed on. Returns (origin, rotation).
+    """
+    origin = 0.5 * (left + right)
+    y = unit(left - right)
+    z = origin - base
+    z = unit(z - (z @ y) * y)
+    return origin, np.column_stack([cross(y, z), y, z])

@@ -430,6 +430,31 @@ class GripperModuleState(Message):
     }
 
 
+FAILURES = ("", "contact", "drop", "timeout")
+
+
+@dataclass(frozen=True, eq=False)
+class HandoverOutcome(Message):
+    """The verdict on a simulated handover (HandoverSim's rules), published once.
+
+    failure: "" on success, else "contact", "drop" or "timeout". t_a (s): robot start to
+    the fingers closing on the object (negative when they never did). t: when decided.
+    """
+
+    stamp: float
+    object: str
+    motion: str
+    seed: int
+    success: bool
+    failure: str
+    t_a: float
+    released: bool
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "object": Text(64), "motion": Text(32), "seed": Count(),
+        "success": Flag(), "failure": Text(16, FAILURES), "t_a": Scalar(), "released": Flag(),
+    }
+
+
 # --- controller outputs ------------------------------------------------------------------
 
 

@@ -78,6 +78,11 @@ class Topics:
     def diagnostics(self) -> str:  # ControllerDiagnostics, 1 kHz
         return self._k("controller/diagnostics")
 
+    # the simulated person (simbot only)
+    @property
+    def handover_outcome(self) -> str:  # HandoverOutcome
+        return self._k("sim/outcome")
+
     # every service
     def events(self, service: str) -> str:  # Event
         return self._k(f"events/{service}")
@@ -105,4 +110,5 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "gripper_module_state": m.GripperModuleState,
     "grasp_preview": m.GraspPreview,
     "diagnostics": m.ControllerDiagnostics,
+    "handover_outcome": m.HandoverOutcome,
 }

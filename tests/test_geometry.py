@@ -10,6 +10,7 @@ import pytest
 from shared.geometry import (
     axis_angle_to_matrix,
     cross,
+    make_pose,
     matrix_to_pose,
     matrix_to_quat,
     pose_to_matrix,
@@ -65,3 +66,13 @@ def test_fast_cross_products_match_numpy(rng):
     assert np.allclose(cross(a, b), np.cross(a, b))
     assert np.allclose(cross(a[0], b[0]), np.cross(a[0], b[0]))
     assert np.allclose(sum_of_cross(a, b), np.cross(a, b).sum(axis=0))
+
+
+def test_the_frame_of_three_vmc_points_is_the_tcp_frame_they_ride_on(rng):
+    from shared.geometry import frame_from_points
+    from shared.robot import virtual_link_points
+
+    for r in random_rotations(rng, 5):
+        tcp = make_pose(rng.normal(size=3), r)
+        origin, rot = frame_from_points(*virtual_link_points(tcp, 0.45, 0.45))
+        assert np.allclose(origin, tcp[:3, 3]) and np.allclose(rot, r)

@@ -57,10 +57,13 @@ class BridgeCore:
         """The operator names another object: the target follows from the next frame."""
         self.object = obj
 
-    def on_frame(self, frame: HandFrame) -> BridgeOutput | None:
-        """Fuse one hand frame; None until the hand has been seen tracked once."""
+    def on_frame(self, frame: HandFrame, now: float | None = None) -> BridgeOutput | None:
+        """Fuse one hand frame, received at `now` on the bridge's clock (default: its
+        capture time); None until the hand has been seen tracked once. The filters run on
+        the headset's capture times; tracking timeouts on the bridge's own clock."""
+        now = frame.t if now is None else now
         if not frame.tracked or not frame.valid[PALM]:
-            return self._lost(frame.t)
+            return self._lost(now)
         palm = self.low_pass.update(frame.t, relative_to_anchor(frame.anchor,
                                                                 frame.joints[PALM]))
         grasp = palm @ self.object.grasp_in_palm()
@@ -69,12 +72,13 @@ class BridgeCore:
         v = self.velocity.update(frame.t, grasp[:3, 3])
         # The hand's rotation rate is not estimated: the target moves with the palm.
         twist = np.concatenate([v, np.zeros(3)])
-        self.last_frame_t = frame.t
+        self.last_frame_t = now
         self.last = BridgeOutput(palm, v, grasp, twist, True, frame.t)
         return self.last
 
     def check(self, t: float) -> BridgeOutput | None:
-        """Between frames: after lost_after_s without one, tracking is lost."""
+        """Between frames, at `t` on the bridge's clock: after lost_after_s without a
+        frame, tracking is lost."""
         if self.last is not None and self.last.tracking and self.last_frame_t is not None \
                 and t - self.last_frame_t > self.params.lost_after_s:
             return self._lost(t)

@@ -76,7 +76,7 @@ class BridgeService:
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
             busy = self._receive()
-            lost = self.core.check(time.time())
+            lost = self.core.check(time.monotonic())
             if lost is not None:
                 self._publish(lost)
                 self._event("tracking_lost", "warning", "no hand frames: holding the target")
@@ -107,7 +107,7 @@ class BridgeService:
             self.counters.add("received.headset")
             self.headset_addr, self.anchor = addr, frame.anchor
             was_tracking = self.core.last is not None and self.core.last.tracking
-            out = self.core.on_frame(frame)
+            out = self.core.on_frame(frame, time.monotonic())
             if out is not None:
                 if out.tracking and not was_tracking:
                     self._event("tracking", "info", f"tracking the hand holding {self.object_name}")

@@ -31,8 +31,10 @@ ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
 
 class SimulatedPerson:
     def __init__(self, robot: SimRobot, obj: CatalogObject, motion: HandMotion,
-                 headset: SimulatedHeadset, judge: HandoverJudge | None = None) -> None:
+                 headset: SimulatedHeadset, seed: int = 0,
+                 judge: HandoverJudge | None = None) -> None:
         self.robot, self.object, self.motion, self.headset = robot, obj, motion, headset
+        self.seed = seed
         self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies)
         self.judge = judge or HandoverJudge()
         self.outcome: Outcome | None = None
@@ -47,7 +49,7 @@ class SimulatedPerson:
         add_human(spec, obj, palm)
         robot = SimRobot(params, spec)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
-                               SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed))
+                               SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed)
 
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import socket
 import threading
 import time
 from array import array
@@ -19,6 +20,8 @@ from dataclasses import replace
 import numpy as np
 
 from services.simbot.core import SimRobot, Watchdog
+from services.simbot.human import MOTION_KINDS
+from services.simbot.person import SimulatedPerson
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -47,12 +50,18 @@ class SimbotService:
 
     def __init__(self, session, topics: Topics, params: SimbotParams, timing: str,
                  wait_for: tuple[str, ...] = (), wait: str = "auto",
-                 logger: logging.Logger | None = None, robot: SimRobot | None = None) -> None:
+                 logger: logging.Logger | None = None, robot: SimRobot | None = None,
+                 person: SimulatedPerson | None = None,
+                 headset_udp: tuple[str, int] | None = None) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
         self.idle = Idle.for_timing(timing, wait)
-        self.robot = robot or SimRobot(params)
+        self.person = person
+        self.robot = person.robot if person is not None else (robot or SimRobot(params))
+        self.headset_udp = headset_udp
+        self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if person else None
+        self._outcome_sent = False
         self.counters = Counters()
         self.watchdog = Watchdog(params.watchdog_s)
         self.seq = 0
@@ -70,6 +79,9 @@ class SimbotService:
                                    self.counters, self.log)
         self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
                                    self.counters, self.log)
+        self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
+                                  self.counters, self.log) if person else None
+        self.pub_outcome = session.declare_publisher(topics.handover_outcome)
         self.health = Health(session, topics, SERVICE, self.counters)
 
     # --- inputs ------------------------------------------------------------------------
@@ -133,12 +145,41 @@ class SimbotService:
         elif self._hold_reported:
             self._hold_reported = False
             self._event(stamp, "watchdog_release", "info", "fresh commands: arm released")
+        if self.person is not None:
+            self._person_before(self.robot.time)
         if self.robot.step(tau):
             self.counters.add("torque_clipped")
             if self.counters.get("torque_clipped") % 1000 == 1:
                 self._event(stamp, "torque_clipped", "warning",
                             "commanded torque beyond the Franka limits was clipped")
+        if self.person is not None:
+            self._person_after(self.robot.time)
         self.seq += 1
+
+    # --- the simulated person --------------------------------------------------------------
+
+    def _person_before(self, t: float) -> None:
+        for state in self.inbox_module.drain():
+            if state.phase == "active":
+                self.person.notify("gripper_active", t)
+        for datagram in self.person.before_step(t):
+            if self.headset_udp is not None:
+                self._udp.sendto(datagram, self.headset_udp)
+
+    def _person_after(self, t: float) -> None:
+        outcome = self.person.after_step(t)
+        if outcome.done and not self._outcome_sent:
+            self._outcome_sent = True
+            p = self.person
+            self.pub_outcome.put(m.HandoverOutcome(
+                stamp=t, object=p.object.name, motion=p.motion.kind, seed=p.seed,
+                success=outcome.success, failure=outcome.failure or "",
+                t_a=-1.0 if outcome.t_a is None else outcome.t_a,
+                released=outcome.released).encode())
+            verdict = "success" if outcome.success else f"failure ({outcome.failure})"
+            self._event(t, "handover_" + ("success" if outcome.success else "failure"),
+                        "info" if outcome.success else "warning",
+                        f"{p.object.name}: {verdict} at t={t:.2f} s, t_a={outcome.t_a}")
 
     def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
         self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
@@ -256,6 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated services to wait for before starting the clock")
     p.add_argument("--start-q", help="7 comma-separated joint angles (rad) to start from")
     p.add_argument("--stats-json", help="write round-trip statistics here on exit")
+    p.add_argument("--human", metavar="OBJECT",
+                   help="add a simulated person holding this catalog object")
+    p.add_argument("--motion", default="still", choices=MOTION_KINDS,
+                   help="how the simulated person moves")
+    p.add_argument("--seed", type=int, default=0, help="seed of the person's motion and headset")
+    p.add_argument("--headset-udp", metavar="HOST:PORT",
+                   help="where the simulated headset sends its frames (the bridge)")
     return p
 
 
@@ -267,14 +315,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.start_q:
             params = replace(params, start_q=_joint_angles(args.start_q))
         bus = bus_from_args(args)
-        robot = SimRobot(params)  # refuses a start pose outside the joint limits
+        person = robot = None
+        if args.human:
+            person = SimulatedPerson.build(params, args.human, args.motion, args.seed)
+        else:
+            robot = SimRobot(params)  # refuses a start pose outside the joint limits
+        udp = None
+        if args.headset_udp:
+            host, _, port = args.headset_udp.rpartition(":")
+            udp = (host or "127.0.0.1", int(port))
     except (ConfigError, ValueError) as exc:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
     return run_service(
         SERVICE, bus,
         lambda session: SimbotService(session, bus.topics, params, args.timing, wait_for,
-                                      wait=args.wait, logger=log, robot=robot),
+                                      wait=args.wait, logger=log, robot=robot,
+                                      person=person, headset_udp=udp),
         log, args.stats_json, args.timing)
 
 

@@ -1,0 +1,180 @@
+"""`handover demo`: complete handovers in simulation, every service a process over Zenoh.
+
+For each object: simbot with a simulated person holding it (and a simulated headset that
+sends the hand over UDP), the headset bridge, the VMC controller and the gripper module,
+all on loopback, in realtime. It waits for HandoverSim's verdict, prints a table (object,
+motion, success, t_a, final distance and angle errors) and writes `summary.json` and every
+service's log to the output folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from handover.procs import ServiceGroup, free_port, wait_until
+from services.simbot.human import MOTION_KINDS
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+from shared.catalog import load_catalog
+from shared.geometry import frame_from_points, rotation_angle
+
+DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
+                ("spoon", "translation"), ("plastic_cup", "rotation"))
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Watcher:
+    """Collects the verdict and, when the fingers start closing, the pair errors."""
+
+    def __init__(self, session, topics) -> None:
+        self.lock = threading.Lock()
+        self.outcome: m.HandoverOutcome | None = None
+        self.diag: dict | None = None
+        self.at_closing: dict | None = None
+        self.subs = [
+            session.declare_subscriber(topics.handover_outcome, self._on_outcome),
+            session.declare_subscriber(topics.diagnostics, self._on_diag),
+            session.declare_subscriber(topics.events("gripper"), self._on_event),
+        ]
+
+    def _on_outcome(self, sample) -> None:
+        with self.lock:
+            self.outcome = m.HandoverOutcome.decode(sample.payload.to_bytes())
+
+    def _on_diag(self, sample) -> None:
+        body = msgpack.unpackb(sample.payload.to_bytes())  # 1 kHz: keep only what is needed
+        with self.lock:
+            self.diag = body
+
+    def _on_event(self, sample) -> None:
+        event = m.Event.decode(sample.payload.to_bytes())
+        if event.code == "to_closing":
+            with self.lock:
+                self.at_closing = self.diag
+
+    def errors(self) -> tuple[float | None, float | None]:
+        """(e_d cm, e_theta deg) when the fingers began to close (Table I)."""
+        with self.lock:
+            d = self.at_closing
+        if d is None:
+            return None, None
+        g = np.frombuffer(d["gripper_points"], "<f8").reshape(3, 3)
+        t = np.frombuffer(d["target_points"], "<f8").reshape(3, 3)
+        e_d = float(np.linalg.norm(g - t, axis=1).max())
+        rg, rt = frame_from_points(*g)[1], frame_from_points(*t)[1]
+        return 100 * e_d, math.degrees(rotation_angle(rg.T @ rt))
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+
+
+def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
+                 timeout_s: float) -> dict:
+    endpoint, udp = f"tcp/127.0.0.1:{free_port()}", _free_udp_port()
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
+    base = ["--prefix", bus.prefix, "--log-level", "INFO"]
+    common = base + ["--timing", "realtime"]
+    client = common + ["--mode", "client", "--connect", endpoint]
+    logs = out / f"{obj}-{motion}-{seed}"
+    logs.mkdir(parents=True, exist_ok=True)
+    with ServiceGroup() as group:
+        group.start("simbot", "services.simbot.service",
+                    common + ["--mode", "router", "--listen", endpoint, "--human", obj,
+                              "--motion", motion, "--seed", str(seed),
+                              "--headset-udp", f"127.0.0.1:{udp}"], logs)
+        group.start("bridge", "services.headset_bridge.service",
+                    base + ["--mode", "client", "--connect", endpoint,
+                            "--udp", f"127.0.0.1:{udp}", "--object", obj], logs)
+        group.start("controller", "services.controller.service",
+                    client + ["--profile", profile], logs)
+        group.start("gripper", "services.gripper.service", client + ["--profile", profile],
+                    logs)
+        with open_session(bus) as session:
+            watcher = Watcher(session, bus.topics)
+
+            def decided() -> bool:
+                group.check_alive()
+                return watcher.outcome is not None
+
+            wait_until(decided, timeout_s, poll_s=0.05)
+            watcher.close()
+    o = watcher.outcome
+    e_d, e_theta = watcher.errors()
+    return {
+        "object": obj, "motion": motion, "seed": seed,
+        "success": bool(o and o.success),
+        "failure": (o.failure or None) if o else "no verdict",
+        "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
+        "e_d_cm": e_d, "e_theta_deg": e_theta, "logs": str(logs),
+    }
+
+
+def format_table(rows: list[dict]) -> str:
+    def num(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    lines = [f"{'object':14s} {'motion':16s} {'result':16s} {'t_a':>7s} {'e_d':>8s} "
+             f"{'e_theta':>8s}"]
+    for r in rows:
+        result = "success" if r["success"] else f"fail: {r['failure']}"
+        lines.append(f"{r['object']:14s} {r['motion']:16s} {result:16s} "
+                     f"{num(r['t_a_s'], '6.2f')}s {num(r['e_d_cm'], '6.2f')}cm "
+                     f"{num(r['e_theta_deg'], '6.1f')}deg")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="handover demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", action="append", help="a catalog object (repeatable); "
+                   "default: the paper's four")
+    p.add_argument("--motion", choices=MOTION_KINDS,
+                   help="the person's motion for every handover (default: translation and "
+                        "rotation in turn)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--profile", default="authoritative")
+    p.add_argument("--out", help="output folder (default: out/demo-<time>)")
+    p.add_argument("--timeout-s", type=float, default=40.0, help="wall-clock limit per handover")
+    args = p.parse_args(argv)
+    catalog = load_catalog()
+    if args.object:
+        unknown = [o for o in args.object if o not in catalog]
+        if unknown:
+            raise SystemExit(f"unknown object {unknown[0]!r} (known: {sorted(catalog)})")
+        plan = [(o, args.motion or ("translation", "rotation")[i % 2])
+                for i, o in enumerate(args.object)]
+    else:
+        plan = [(o, args.motion or mo) for o, mo in DEFAULT_PLAN]
+    out = Path(args.out or f"out/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for obj, motion in plan:
+        print(f"handing over {obj} ({motion}) ...", flush=True)
+        rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s))
+    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    print()
+    print(format_table(rows))
+    print(f"\nsummary: {out / 'summary.json'}; service logs: {out}/<object>-<motion>-<seed>/")
+    return 0 if all(r["success"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
