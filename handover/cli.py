@@ -1,6 +1,7 @@
 """The `handover` command: one entry point for every service and tool.
 
     handover demo         complete simulated handovers, every service over Zenoh
+    handover run          a deployment (sim, robot, laptop) as plain processes
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
@@ -17,6 +18,7 @@ import sys
 
 COMMANDS = {
     "demo": ("handover.demo", "complete simulated handovers, every service over Zenoh"),
+    "run": ("handover.run", "a deployment (sim, robot, laptop) as plain processes"),
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),

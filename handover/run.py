@@ -1,0 +1,91 @@
+"""`handover run sim|robot|laptop`: the deployments, as plain processes.
+
+sim     everything on this machine: simbot with a simulated person and headset, the
+        headset bridge, the controller and the gripper module.
+robot   the robot PC: simbot (a real robot driver later) as the cell's Zenoh router, the
+        controller and the gripper module; headsets connect to the laptop's bridge.
+laptop  the laptop: the headset bridge, connecting to the robot PC's router.
+
+Zenoh endpoints come from bus files (configs/zenoh/: robot.toml for the robot side,
+loopback.toml for services beside it, laptop.example.toml for another machine). Ctrl-C
+(or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
+--logs (default out/run-<deployment>-<time>/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+from handover.procs import ServiceGroup
+from shared.bus import stop_on_signals
+from shared.params import CONFIG_DIR
+
+ZENOH = CONFIG_DIR / "zenoh"
+
+
+def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
+    robot_bus = ["--bus", str(args.robot_bus)]
+    local_bus = ["--bus", str(args.bus)]
+    timing = ["--timing", "realtime"]
+    profile = ["--profile", args.profile]
+    simbot = ["simbot", "services.simbot.service", robot_bus + timing]
+    if args.deployment == "sim":
+        simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
+                      str(args.seed), "--headset-udp", args.udp]
+    bridge = ("bridge", "services.headset_bridge.service",
+              local_bus + ["--udp", args.udp, "--object", args.object])
+    controller = ("controller", "services.controller.service", local_bus + timing + profile)
+    gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
+    if args.deployment == "sim":
+        return [tuple(simbot), bridge, controller, gripper]
+    if args.deployment == "robot":
+        return [tuple(simbot), controller, gripper]
+    return [bridge]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="handover run", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("deployment", choices=("sim", "robot", "laptop"))
+    p.add_argument("--robot-bus", default=str(ZENOH / "robot.toml"),
+                   help="bus file of the robot side (the router)")
+    p.add_argument("--bus", help="bus file of the other services (default: loopback.toml, "
+                                 "laptop.example.toml for laptop)")
+    p.add_argument("--object", default="cardboard_box")
+    p.add_argument("--motion", default="still")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
+    p.add_argument("--profile", default="authoritative")
+    p.add_argument("--logs", help="folder for the services' logs")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    args = p.parse_args(argv)
+    if args.bus is None:
+        args.bus = str(ZENOH / ("laptop.example.toml" if args.deployment == "laptop"
+                                else "loopback.toml"))
+    logs = Path(args.logs or f"out/run-{args.deployment}-{time.strftime('%Y%m%d-%H%M%S')}")
+    logs.mkdir(parents=True, exist_ok=True)
+    stop: threading.Event = stop_on_signals()
+    with ServiceGroup() as group:
+        for name, module, service_args in services_for(args):
+            group.start(name, module, service_args, logs)
+        print(f"{args.deployment}: {', '.join(s.name for s in group.services)} running "
+              f"(logs in {logs}); Ctrl-C stops them all", flush=True)
+        t_end = time.monotonic() + args.duration if args.duration else None
+        try:
+            while not stop.wait(0.2):
+                group.check_alive()
+                if t_end is not None and time.monotonic() > t_end:
+                    break
+        except RuntimeError as exc:
+            print(f"stopping everything: {exc}", file=sys.stderr)
+            return 1
+    print("all services stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

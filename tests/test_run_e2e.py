@@ -1,0 +1,57 @@
+"""`handover run`: the deployments start their services as plain processes, and Ctrl-C
+stops every one of them; none is left behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from handover.procs import REPO_ROOT
+
+pytestmark = pytest.mark.e2e
+
+
+def children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is dead but not yet reaped by its parent; /proc says which.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path):
+    run = subprocess.Popen([sys.executable, "-m", "handover", "run", "robot", "--logs",
+                            str(tmp_path)], cwd=REPO_ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while len(children(run.pid)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        services = children(run.pid)
+        assert len(services) == 3, "simbot, controller and gripper should be running"
+        time.sleep(2.0)
+        assert run.poll() is None, run.stdout.read()
+        run.send_signal(signal.SIGINT)
+        assert run.wait(timeout=30) == 0
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert not [p for p in services if alive(p)]
+    assert "all services stopped" in run.stdout.read()
+    for name in ("simbot", "controller", "gripper"):
+        assert (tmp_path / f"{name}.log").exists()
