@@ -29,6 +29,9 @@ from shared.bus import BusConfig, open_session
 from shared.catalog import load_catalog
 from shared.geometry import frame_from_points, rotation_angle
 
+# The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
+# sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
+WAIT = "sleep"
 DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
                 ("spoon", "translation"), ("plastic_cup", "rotation"))
 
@@ -86,29 +89,33 @@ class Watcher:
 
 
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
-                 timeout_s: float) -> dict:
+                 timeout_s: float, timing: str = "lockstep") -> dict:
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", _free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
-    base = ["--prefix", bus.prefix, "--log-level", "INFO"]
-    common = base + ["--timing", "realtime"]
+    common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", timing]
     client = common + ["--mode", "client", "--connect", endpoint]
+    lockstep = timing == "lockstep"
     logs = out / f"{obj}-{motion}-{seed}"
     logs.mkdir(parents=True, exist_ok=True)
     with ServiceGroup() as group:
+        waits = ["--wait-for", "controller,gripper,headset_bridge,demo"] if lockstep else []
         group.start("simbot", "services.simbot.service",
                     common + ["--mode", "router", "--listen", endpoint, "--human", obj,
                               "--motion", motion, "--seed", str(seed),
-                              "--headset-udp", f"127.0.0.1:{udp}"], logs)
+                              "--headset-udp", f"127.0.0.1:{udp}"] + waits, logs)
         group.start("bridge", "services.headset_bridge.service",
-                    base + ["--mode", "client", "--connect", endpoint,
-                            "--udp", f"127.0.0.1:{udp}", "--object", obj], logs)
+                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT],
+                    logs)
         group.start("controller", "services.controller.service",
-                    client + ["--profile", profile], logs)
-        group.start("gripper", "services.gripper.service", client + ["--profile", profile],
+                    client + ["--profile", profile]
+                    + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
+        group.start("gripper", "services.gripper.service",
+                    client + ["--profile", profile, "--wait", WAIT],
                     logs)
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics)
+            token = session.liveliness().declare_token(bus.topics.alive("demo"))
 
             def decided() -> bool:
                 group.check_alive()
@@ -116,6 +123,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
 
             wait_until(decided, timeout_s, poll_s=0.05)
             watcher.close()
+            token.undeclare()
     o = watcher.outcome
     e_d, e_theta = watcher.errors()
     return {
@@ -123,7 +131,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         "success": bool(o and o.success),
         "failure": (o.failure or None) if o else "no verdict",
         "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
-        "e_d_cm": e_d, "e_theta_deg": e_theta, "logs": str(logs),
+        "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "logs": str(logs),
     }
 
 
@@ -152,7 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--out", help="output folder (default: out/demo-<time>)")
-    p.add_argument("--timeout-s", type=float, default=40.0, help="wall-clock limit per handover")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: deterministic for a seed; realtime: wall clock")
+    p.add_argument("--timeout-s", type=float, default=120.0,
+                   help="wall-clock limit per handover")
     args = p.parse_args(argv)
     catalog = load_catalog()
     if args.object:
@@ -168,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for obj, motion in plan:
         print(f"handing over {obj} ({motion}) ...", flush=True)
-        rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s))
+        rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s,
+                                 args.timing))
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     print()
     print(format_table(rows))

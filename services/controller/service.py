@@ -82,6 +82,7 @@ class ControllerService:
         self._last_state_at = 0.0
         self._target_msg: m.HandTarget | None = None
         self._target: Target | None = None
+        self._held: Target | None = None  # the last tracked target
 
         self.pub_tau = control_publisher(session, topics.torque_command)
         self.pub_diag = Outlet(session, topics.diagnostics)
@@ -185,6 +186,7 @@ class ControllerService:
         self._last = None
         self._prev_stamp = None
         self.armed = False
+        self._held = None
         for track in self.inputs.values():
             track.clear()
 
@@ -202,14 +204,16 @@ class ControllerService:
         alpha_msg = self._input_for("alpha")
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
         msg = self._input_for("hand_target")
-        target, tracking = None, False
+        target, tracking = self._held, False
         if msg is not None:
-            target = self._target_of(msg)
             fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
             tracking = msg.tracking and fresh
+            if msg.tracking:
+                target = self._held = self._target_of(msg)
+            # Untracked: hold the last tracked target (none yet: no target at all).
             if not fresh:
                 self.counters.add("stale_target_ticks")
-            if not self.armed:
+            if not self.armed and target is not None:
                 target = self._arm(state, target, alpha)
         return TickInput(q=state.q, dq=state.dq, width=state.gripper_width, target=target,
                          tracking=tracking, alpha=alpha, add_gravity=add_gravity)

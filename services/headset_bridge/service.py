@@ -8,8 +8,12 @@ controller's grasp preview goes back to the headset that sent the last good fram
 headset's own frame. The held object is named on the command line and can be changed at
 run time by an ObjectSelection message.
 
-This first version runs in realtime (wall-clock stamps); lockstep over the simulated
-headset is the next step.
+In realtime the targets carry wall-clock stamps. In lockstep (simulation) the bridge
+follows the simulator's clock: at each joint state it takes in every datagram already
+sent (simbot sends a tick's frames before it publishes the tick's state, and loopback
+UDP delivers at once), then answers with a target stamped with that state's time, so
+that the controller and the gripper module, synchronised on it, see the same target at
+the same tick in every run.
 """
 
 from __future__ import annotations
@@ -47,17 +51,19 @@ from shared.params import ConfigError
 from shared.topics import Topics
 
 SERVICE = "headset_bridge"
+_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 class BridgeService:
     def __init__(self, session, topics: Topics, object_name: str, udp: tuple[str, int],
-                 logger: logging.Logger | None = None) -> None:
+                 timing: str = "realtime", logger: logging.Logger | None = None) -> None:
+        self.timing = timing
         self.log = logger or logging.getLogger(SERVICE)
         self.catalog = load_catalog()
         self.core = BridgeCore(lookup(object_name, self.catalog))
         self.object_name = object_name
         self.counters = Counters()
-        self.idle = Idle("sleep", 0.0005)
+        self.idle = Idle.for_timing(timing) if timing == "lockstep" else Idle("sleep", 0.0005)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(udp)
         self.sock.setblocking(False)
@@ -71,15 +77,14 @@ class BridgeService:
                                    self.counters, self.log)
         self.inbox_object = Inbox(session, topics.object_selection, m.ObjectSelection,
                                   self.counters, self.log)
+        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+                                 self.log) if timing == "lockstep" else None
+        self._last_out: BridgeOutput | None = None
         self.health = Health(session, topics, SERVICE, self.counters)
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
-            busy = self._receive()
-            lost = self.core.check(time.monotonic())
-            if lost is not None:
-                self._publish(lost)
-                self._event("tracking_lost", "warning", "no hand frames: holding the target")
+            busy = self._tick_lockstep() if self.timing == "lockstep" else self._tick_realtime()
             for sel in self.inbox_object.drain():
                 self._select(sel.object)
             for preview in self.inbox_preview.drain():
@@ -89,7 +94,36 @@ class BridgeService:
                 self.idle()
         self.health.publish(time.time())
 
-    def _receive(self) -> bool:
+    def _tick_realtime(self) -> bool:
+        busy = self._receive(time.monotonic())
+        lost = self.core.check(time.monotonic())
+        if lost is not None:
+            self._lost(lost)
+        if (busy or lost is not None) and self._last_out is not None:
+            self._publish(self._last_out, time.time())
+        return busy
+
+    def _tick_lockstep(self) -> bool:
+        states = self.inbox_state.drain()
+        for state in states:
+            self._receive(state.stamp)
+            lost = self.core.check(state.stamp)
+            if lost is not None:
+                self._lost(lost)
+            if self._last_out is not None:
+                self._publish(self._last_out, state.stamp)
+            else:  # nothing seen yet: still answer the tick, so nobody waits for us
+                self.pub_target.put(m.HandTarget(
+                    stamp=state.stamp, grasp_pose=_IDENTITY_POSE, twist=np.zeros(6),
+                    palm_pose=_IDENTITY_POSE, tracking=False, object=self.object_name
+                ).encode())
+        return bool(states)
+
+    def _lost(self, out: BridgeOutput) -> None:
+        self._last_out = out
+        self._event("tracking_lost", "warning", "no hand frames: holding the target")
+
+    def _receive(self, now: float) -> bool:
         got = False
         while True:
             try:
@@ -107,15 +141,16 @@ class BridgeService:
             self.counters.add("received.headset")
             self.headset_addr, self.anchor = addr, frame.anchor
             was_tracking = self.core.last is not None and self.core.last.tracking
-            out = self.core.on_frame(frame, time.monotonic())
+            out = self.core.on_frame(frame, now)
             if out is not None:
                 if out.tracking and not was_tracking:
-                    self._event("tracking", "info", f"tracking the hand holding {self.object_name}")
-                self._publish(out)
+                    self._event("tracking", "info",
+                                f"tracking the hand holding {self.object_name}")
+                self._last_out = out
 
-    def _publish(self, out: BridgeOutput) -> None:
+    def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self.pub_target.put(m.HandTarget(
-            stamp=time.time(), grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
+            stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
             palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
             object=self.object_name).encode())
 
@@ -162,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(p)
     p.add_argument("--object", default="cardboard_box", help="catalog name of the object")
     p.add_argument("--udp", default="127.0.0.1:5005", help="host:port for headset frames")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--stats-json", help="write the counters here on exit")
     return p
 
@@ -177,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     bus = bus_from_args(args)
     return run_service(
-        SERVICE, bus, lambda session: BridgeService(session, bus.topics, args.object, udp, log),
+        SERVICE, bus,
+        lambda session: BridgeService(session, bus.topics, args.object, udp, args.timing, log),
         log, args.stats_json, f"udp {udp[0]}:{udp[1]}, object {args.object}")
 
 

@@ -62,6 +62,8 @@ class SimbotService:
         self.headset_udp = headset_udp
         self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if person else None
         self._outcome_sent = False
+        self._module_pending: list[m.GripperModuleState] = []
+        self._gripper_pending: list[m.GripperCommand] = []
         self.counters = Counters()
         self.watchdog = Watchdog(params.watchdog_s)
         self.seq = 0
@@ -104,8 +106,14 @@ class SimbotService:
             self.watchdog.feed(time.monotonic())
         return newest
 
-    def _apply_gripper_commands(self) -> None:
-        for c in self.inbox_gripper.drain():
+    def _apply_gripper_commands(self, upto: float | None = None) -> None:
+        """Apply the hand commands received; with `upto`, only those stamped at or before
+        it (lockstep: a command acts at the same tick in every run)."""
+        self._gripper_pending += self.inbox_gripper.drain()
+        due = [c for c in self._gripper_pending if upto is None or c.stamp <= upto]
+        self._gripper_pending = [c for c in self._gripper_pending
+                                 if upto is not None and c.stamp > upto]
+        for c in due:
             self.robot.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
                                c.epsilon_outer, c.seq)
             self.counters.add(f"gripper_{c.action}")
@@ -136,7 +144,10 @@ class SimbotService:
 
     def _step(self, tau: np.ndarray | None, stamp: float, why: str = "",
               report: bool = True) -> None:
-        self._apply_gripper_commands()
+        if self.person is not None:
+            self._person_before(self.robot.time)  # also applies the module's commands
+        else:
+            self._apply_gripper_commands()
         if tau is None:
             self.counters.add("held_ticks")
             if report and not self._hold_reported:
@@ -145,8 +156,6 @@ class SimbotService:
         elif self._hold_reported:
             self._hold_reported = False
             self._event(stamp, "watchdog_release", "info", "fresh commands: arm released")
-        if self.person is not None:
-            self._person_before(self.robot.time)
         if self.robot.step(tau):
             self.counters.add("torque_clipped")
             if self.counters.get("torque_clipped") % 1000 == 1:
@@ -159,12 +168,39 @@ class SimbotService:
     # --- the simulated person --------------------------------------------------------------
 
     def _person_before(self, t: float) -> None:
-        for state in self.inbox_module.drain():
+        synced = self.timing == "lockstep" and "gripper" in self.wait_for
+        for state in self._module_states(t):
             if state.phase == "active":
                 self.person.notify("gripper_active", t)
+        # The module's commands come before its state report on the same link: once the
+        # reports up to the previous tick are here, so are the commands.
+        self._apply_gripper_commands(t - 0.5 * self.params.timestep if synced else None)
         for datagram in self.person.before_step(t):
             if self.headset_udp is not None:
                 self._udp.sendto(datagram, self.headset_udp)
+
+    def _module_states(self, t: float) -> list[m.GripperModuleState]:
+        """The gripper module's reports the person reacts to before the step at t.
+
+        In lockstep with the module among --wait-for, exactly those it made for the
+        states before t (waiting for them): the same reaction at the same tick in every
+        run. Otherwise whatever has arrived.
+        """
+        self._module_pending += self.inbox_module.drain()
+        if not (self.timing == "lockstep" and "gripper" in self.wait_for) or self.seq == 0:
+            out, self._module_pending = self._module_pending, []
+            return out
+        upto = t - self.params.timestep * 0.5
+        deadline = time.monotonic() + self.params.lockstep_timeout_s
+        while not any(s.stamp >= upto for s in self._module_pending):
+            if time.monotonic() > deadline:
+                self.counters.add("sync_timeout.gripper_module")
+                break
+            self.idle()
+            self._module_pending += self.inbox_module.drain()
+        out = [s for s in self._module_pending if s.stamp <= upto]
+        self._module_pending = [s for s in self._module_pending if s.stamp > upto]
+        return out
 
     def _person_after(self, t: float) -> None:
         outcome = self.person.after_step(t)
