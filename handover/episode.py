@@ -85,8 +85,8 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         if decision.transition is not None:
             tr = decision.transition
             transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
-            if tr.target is Phase.ACTIVE:
-                person.notify("gripper_active", t)
+            if tr.target in (Phase.ACTIVE, Phase.CLOSING):
+                person.notify(f"gripper_{tr.target.value}", t)
             if tr.target is Phase.CLOSING and target is not None:
                 grasp_points = controller.step(TickInput(sim.q, sim.dq, sim.width, target,
                                                          True, 0.0, True))

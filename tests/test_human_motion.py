@@ -83,3 +83,12 @@ def test_the_same_seed_gives_the_same_motion():
             assert np.array_equal(a.pose(t)[0], b.pose(t)[0])
     assert not np.array_equal(sample_motion("random", START, 1).pose(2.0)[0],
                               sample_motion("random", START, 2).pose(2.0)[0])
+
+
+def test_a_pull_away_waits_for_the_fingers_to_start_closing():
+    motion = sample_motion("pull_away", START, seed=4, tremor=False)
+    motion.trigger("gripper_active", 1.0)  # not this one
+    assert np.allclose(motion.pose(3.0)[0], START)
+    motion.trigger("gripper_closing", 2.0)
+    moved = motion.pose(2.0 + motion.moves[0].duration)[0]
+    assert np.linalg.norm(moved[:3, 3] - START[:3, 3]) >= 0.15

@@ -4,7 +4,8 @@ A `HandMotion` is the palm pose over time (s since the robot started): a start p
 then moves, each a translation or a rotation about the palm centre with a minimum-jerk
 profile (Flash and Hogan), plus physiological tremor. A move starts at a fixed time or
 when triggered (for "a move after the gripper module activates", Experiment II).
-`sample_motion` draws the paper's motion kinds from a seed: the same seed, the same
+"pull_away" moves the object as the fingers start to close. `sample_motion` draws the
+paper's motion kinds from a seed: the same seed, the same
 motion.
 """
 
@@ -17,7 +18,8 @@ import numpy as np
 
 from shared.geometry import axis_angle_to_matrix
 
-MOTION_KINDS = ("still", "translation", "rotation", "after_activation", "random")
+MOTION_KINDS = ("still", "translation", "rotation", "after_activation", "pull_away",
+                "random")
 
 
 def min_jerk(s: float) -> tuple[float, float]:
@@ -141,6 +143,9 @@ def sample_motion(kind: str, start_pose: np.ndarray, seed: int,
     elif kind == "after_activation":
         moves = [sample_move(str(rng.choice(["translation", "rotation"])), rng, start=None,
                              trigger="gripper_active", origin=origin)]
+    elif kind == "pull_away":  # the person moves the object as the fingers start closing
+        moves = [sample_move("translation", rng, start=None, trigger="gripper_closing",
+                             origin=origin)]
     elif kind == "random":
         t = 0.0
         for _ in range(int(rng.integers(2, 4))):

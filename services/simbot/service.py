@@ -170,8 +170,8 @@ class SimbotService:
     def _person_before(self, t: float) -> None:
         synced = self.timing == "lockstep" and "gripper" in self.wait_for
         for state in self._module_states(t):
-            if state.phase == "active":
-                self.person.notify("gripper_active", t)
+            if state.phase in ("active", "closing"):
+                self.person.notify(f"gripper_{state.phase}", t)
         # The module's commands come before its state report on the same link: once the
         # reports up to the previous tick are here, so are the commands.
         self._apply_gripper_commands(t - 0.5 * self.params.timestep if synced else None)
