@@ -385,6 +385,24 @@ class HandTarget(Message):
 
 
 @dataclass(frozen=True, eq=False)
+class HandSkeleton(Message):
+    """The tracked hand's 26 OpenXR joints in the robot base frame, as the headset saw
+    them (calibrated, not filtered): joints (26, 7) poses, valid (26,) 1.0 or 0.0,
+    radii (26,) m; tracking: the headset tracks the hand; hand: "left" or "right"."""
+
+    stamp: float
+    joints: np.ndarray
+    valid: np.ndarray
+    radii: np.ndarray
+    tracking: bool
+    hand: str
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "joints": Array((26, 7)), "valid": _vec(26), "radii": _vec(26),
+        "tracking": Flag(), "hand": Text(8, ("left", "right")),
+    }
+
+
+@dataclass(frozen=True, eq=False)
 class ObjectSelection(Message):
     """The operator names the object the person holds (a catalog name)."""
 

@@ -57,6 +57,10 @@ class Topics:
         return self._k("hand/target")
 
     @property
+    def hand_skeleton(self) -> str:  # HandSkeleton
+        return self._k("hand/skeleton")
+
+    @property
     def object_selection(self) -> str:  # ObjectSelection
         return self._k("hand/object")
 
@@ -106,6 +110,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "gripper_state": m.GripperState,
     "hand_target": m.HandTarget,
     "object_selection": m.ObjectSelection,
+    "hand_skeleton": m.HandSkeleton,
     "alpha": m.Alpha,
     "gripper_module_state": m.GripperModuleState,
     "grasp_preview": m.GraspPreview,

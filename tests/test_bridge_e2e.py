@@ -37,12 +37,17 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
     bus = BusConfig(mode="router", listen=(endpoint,),
                     prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
     targets: list[m.HandTarget] = []
+    skeletons: list[m.HandSkeleton] = []
     health: dict = {}
     lock = threading.Lock()
 
     def on_target(sample):
         with lock:
             targets.append(m.HandTarget.decode(sample.payload.to_bytes()))
+
+    def on_skeleton(sample):
+        with lock:
+            skeletons.append(m.HandSkeleton.decode(sample.payload.to_bytes()))
 
     def on_health(sample):
         h = m.ServiceHealth.decode(sample.payload.to_bytes())
@@ -58,6 +63,7 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
         joints=np.full((26, 7), np.nan), radii=np.zeros(26), valid=np.ones(26, bool)))]
     with open_session(bus) as session, ServiceGroup() as group:
         subs = [session.declare_subscriber(bus.topics.hand_target, on_target),
+                session.declare_subscriber(bus.topics.hand_skeleton, on_skeleton),
                 session.declare_subscriber(bus.topics.health("*"), on_health)]
         group.start("bridge", "services.headset_bridge.service",
                     ["--mode", "client", "--connect", endpoint, "--prefix", bus.prefix,
@@ -109,6 +115,10 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
     assert counters["rejected.headset"] >= sent_bad - 1
     assert counters["received.headset"] >= sent_good - 2
     assert counters.get("rejected.object") == 1  # the mug
+    # The skeleton, calibrated into the robot frame: the palm within tracking noise.
+    assert len(skeletons) >= sent_good - 2
+    palm = np.array([s.joints[hs.PALM, :3] for s in skeletons])
+    assert np.linalg.norm(palm.mean(axis=0) - PALM[:3, 3]) < 0.02
     with lock:
         grasp = np.array([t.grasp_pose[:3] for t in targets[10:60]])
         objects = [t.object for t in targets]

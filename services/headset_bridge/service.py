@@ -3,7 +3,8 @@
 Hand frames arrive as UDP datagrams (docs/headset-protocol.md). Each is validated; a bad
 one is dropped, counted as `rejected.headset` with its reason in the health report and
 the log, and the stream goes on. Good frames go through the bridge core (calibration,
-filters, catalog target, tracking state) and out as a HandTarget on Zenoh. The
+filters, catalog target, tracking state) and out as a HandTarget on Zenoh, with the
+calibrated 26-joint skeleton as a HandSkeleton. The
 controller's grasp preview goes back to the headset that sent the last good frame, in the
 headset's own frame. The held object is named on the command line and can be changed at
 run time by an ObjectSelection message.
@@ -33,6 +34,7 @@ from shared.bus import (
     Health,
     Idle,
     Inbox,
+    Outlet,
     add_bus_arguments,
     bus_from_args,
     run_service,
@@ -45,6 +47,7 @@ from shared.headset import (
     PreviewFrame,
     decode_hand,
     encode_preview,
+    relative_to_anchor,
     robot_to_headset,
 )
 from shared.params import ConfigError
@@ -72,6 +75,7 @@ class BridgeService:
         self.anchor: np.ndarray | None = None
         self.preview_seq = 0
         self.pub_target = session.declare_publisher(topics.hand_target)
+        self.pub_skeleton = Outlet(session, topics.hand_skeleton)
         self.pub_event = session.declare_publisher(topics.events(SERVICE))
         self.inbox_preview = Inbox(session, topics.grasp_preview, m.GraspPreview,
                                    self.counters, self.log)
@@ -140,6 +144,8 @@ class BridgeService:
                 continue
             self.counters.add("received.headset")
             self.headset_addr, self.anchor = addr, frame.anchor
+            if self.pub_skeleton.wanted:
+                self._publish_skeleton(frame, now)
             was_tracking = self.core.last is not None and self.core.last.tracking
             out = self.core.on_frame(frame, now)
             if out is not None:
@@ -147,6 +153,15 @@ class BridgeService:
                     self._event("tracking", "info",
                                 f"tracking the hand holding {self.object_name}")
                 self._last_out = out
+
+    def _publish_skeleton(self, frame, now: float) -> None:
+        joints = np.array([matrix_to_pose(relative_to_anchor(frame.anchor, j))
+                           if ok else _IDENTITY_POSE for j, ok in zip(frame.joints,
+                                                                      frame.valid)])
+        stamp = now if self.timing == "lockstep" else time.time()
+        self.pub_skeleton.put(m.HandSkeleton(
+            stamp=stamp, joints=joints, valid=frame.valid.astype(float), radii=frame.radii,
+            tracking=frame.tracked, hand=frame.hand).encode())
 
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self.pub_target.put(m.HandTarget(
