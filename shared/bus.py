@@ -23,7 +23,7 @@ from typing import Any
 import tomllib
 import zenoh
 
-from shared.messages import Message, MessageError, ServiceHealth
+from shared.messages import Event, Message, MessageError, ServiceHealth
 from shared.params import ConfigError, build
 from shared.topics import DEFAULT_PREFIX, Topics
 
@@ -268,6 +268,22 @@ class Idle:
             os.sched_yield()
         else:
             time.sleep(self.sleep_s)
+
+
+class Events:
+    """A service's events: logged, and published on its events key (shared.messages.Event).
+    For what happens once (a hold, a refusal, a transition), not for every tick."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+                 logger: logging.Logger) -> None:
+        self.service, self.log = service, logger
+        self._pub = session.declare_publisher(topics.events(service))
+
+    def emit(self, stamp: float, code: str, severity: str, detail: str) -> None:
+        self.log.log(logging.INFO if severity == "info" else logging.WARNING, "%s: %s",
+                     code, detail)
+        self._pub.put(Event(stamp=max(stamp, 0.0), source=self.service, code=code,
+                            severity=severity, detail=detail[:512]).encode())
 
 
 class Health:

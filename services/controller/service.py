@@ -27,6 +27,7 @@ from services.controller.core import (
 from shared import messages as m
 from shared.bus import (
     Counters,
+    Events,
     Health,
     Idle,
     Inbox,
@@ -87,7 +88,7 @@ class ControllerService:
         self.pub_tau = control_publisher(session, topics.torque_command)
         self.pub_diag = Outlet(session, topics.diagnostics)
         self.pub_preview = Outlet(session, topics.grasp_preview)
-        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.events = Events(session, topics, SERVICE, self.log)
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
                                  self.log)
         self.inbox_inputs = {
@@ -231,11 +232,11 @@ class ControllerService:
         energy = self.core.virtual_energy(state.q, state.gripper_width, target, alpha)
         if energy <= self.params.max_initial_energy:
             self.armed = True
-            self._event(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
+            self.events.emit(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
             return target
         self.counters.add("refused_target_energy")
         if self.counters.get("refused_target_energy") % 1000 == 1:
-            self._event(state.stamp, "target_refused", "warning",
+            self.events.emit(state.stamp, "target_refused", "warning",
                         f"virtual energy {energy:.1f} J exceeds max_initial_energy "
                         f"{self.params.max_initial_energy:.1f} J: move the target closer")
         return None
@@ -246,16 +247,10 @@ class ControllerService:
             self.counters.add("gravity_conflict")
             if not self._warned_gravity:
                 self._warned_gravity = True
-                self._event(state.stamp, "gravity_conflict", "error",
+                self.events.emit(state.stamp, "gravity_conflict", "error",
                             "gravity = 'on' but the robot compensates gravity itself: "
                             "not adding it a second time")
         return add
-
-    def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
-        self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
-                     code, detail)
-        self.pub_event.put(m.Event(stamp=stamp, source=SERVICE, code=code,
-                                   severity=severity, detail=detail).encode())
 
     def _publish_outputs(self, state, inp, out, tau, clipped, compute_us) -> None:
         if not (self.pub_diag.wanted or self.pub_preview.wanted):

@@ -24,6 +24,7 @@ from services.gripper.core import Decision, GripperModule, Observation
 from shared import messages as m
 from shared.bus import (
     Counters,
+    Events,
     Health,
     Idle,
     Inbox,
@@ -58,7 +59,7 @@ class GripperService:
         self.pub_alpha = session.declare_publisher(topics.alpha)
         self.pub_command = session.declare_publisher(topics.gripper_command)
         self.pub_state = Outlet(session, topics.gripper_module_state)
-        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.events = Events(session, topics, SERVICE, self.log)
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
                                  self.log)
         self.inbox_gripper = Inbox(session, topics.gripper_state, m.GripperState,
@@ -153,9 +154,7 @@ class GripperService:
         tr = decision.transition
         self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
         self.counters.add(f"to_{tr.target.value}")
-        self.log.info("t=%.3f s %s", tr.t, self._reason)
-        self.pub_event.put(m.Event(stamp=tr.t, source=SERVICE, code=f"to_{tr.target.value}",
-                                   severity="info", detail=self._reason[:512]).encode())
+        self.events.emit(tr.t, f"to_{tr.target.value}", "info", f"t={tr.t:.3f} s {self._reason}")
 
     def stats(self) -> dict:
         return {"phase": self.module.phase.value, "counters": self.counters.snapshot()}

@@ -31,6 +31,7 @@ from services.headset_bridge.core import BridgeCore, BridgeOutput
 from shared import messages as m
 from shared.bus import (
     Counters,
+    Events,
     Health,
     Idle,
     Inbox,
@@ -76,7 +77,7 @@ class BridgeService:
         self.preview_seq = 0
         self.pub_target = session.declare_publisher(topics.hand_target)
         self.pub_skeleton = Outlet(session, topics.hand_skeleton)
-        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.events = Events(session, topics, SERVICE, self.log)
         self.inbox_preview = Inbox(session, topics.grasp_preview, m.GraspPreview,
                                    self.counters, self.log)
         self.inbox_object = Inbox(session, topics.object_selection, m.ObjectSelection,
@@ -191,10 +192,7 @@ class BridgeService:
         self.sock.sendto(encode_preview(frame), self.headset_addr)
 
     def _event(self, code: str, severity: str, detail: str) -> None:
-        self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
-                     code, detail)
-        self.pub_event.put(m.Event(stamp=time.time(), source=SERVICE, code=code,
-                                   severity=severity, detail=detail[:512]).encode())
+        self.events.emit(time.time(), code, severity, detail)
 
     def stats(self) -> dict:
         return {"counters": self.counters.snapshot()}

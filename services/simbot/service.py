@@ -25,6 +25,7 @@ from services.simbot.person import SimulatedPerson
 from shared import messages as m
 from shared.bus import (
     Counters,
+    Events,
     Health,
     Idle,
     Inbox,
@@ -76,7 +77,7 @@ class SimbotService:
 
         self.pub_state = control_publisher(session, topics.joint_state)
         self.pub_gripper = session.declare_publisher(topics.gripper_state)
-        self.pub_event = session.declare_publisher(topics.events(SERVICE))
+        self.events = Events(session, topics, SERVICE, self.log)
         self.inbox_command = Inbox(session, topics.torque_command, m.TorqueCommand,
                                    self.counters, self.log)
         self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
@@ -152,14 +153,14 @@ class SimbotService:
             self.counters.add("held_ticks")
             if report and not self._hold_reported:
                 self._hold_reported = True
-                self._event(stamp, "watchdog_hold", "warning", f"arm held still: {why}")
+                self.events.emit(stamp, "watchdog_hold", "warning", f"arm held still: {why}")
         elif self._hold_reported:
             self._hold_reported = False
-            self._event(stamp, "watchdog_release", "info", "fresh commands: arm released")
+            self.events.emit(stamp, "watchdog_release", "info", "fresh commands: arm released")
         if self.robot.step(tau):
             self.counters.add("torque_clipped")
             if self.counters.get("torque_clipped") % 1000 == 1:
-                self._event(stamp, "torque_clipped", "warning",
+                self.events.emit(stamp, "torque_clipped", "warning",
                             "commanded torque beyond the Franka limits was clipped")
         if self.person is not None:
             self._person_after(self.robot.time)
@@ -213,15 +214,9 @@ class SimbotService:
                 t_a=-1.0 if outcome.t_a is None else outcome.t_a,
                 released=outcome.released).encode())
             verdict = "success" if outcome.success else f"failure ({outcome.failure})"
-            self._event(t, "handover_" + ("success" if outcome.success else "failure"),
+            self.events.emit(t, "handover_" + ("success" if outcome.success else "failure"),
                         "info" if outcome.success else "warning",
                         f"{p.object.name}: {verdict} at t={t:.2f} s, t_a={outcome.t_a}")
-
-    def _event(self, stamp: float, code: str, severity: str, detail: str) -> None:
-        self.log.log(logging.WARNING if severity != "info" else logging.INFO, "%s: %s",
-                     code, detail)
-        self.pub_event.put(m.Event(stamp=stamp, source=SERVICE, code=code,
-                                   severity=severity, detail=detail).encode())
 
     # --- lockstep ------------------------------------------------------------------------
 
