@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import asdict, dataclass
 
@@ -24,9 +23,10 @@ from services.gripper.core import GripperModule, Observation, Phase
 from services.headset_bridge.core import BridgeCore
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import SimulatedPerson
-from shared.geometry import rotation_angle
 from shared.headset import decode_hand
+from shared.metrics import table_one
 from shared.params import SimbotParams, load_profile, parse_override
+from shared.robot import virtual_link_points
 
 TICK_S = 0.001
 
@@ -43,10 +43,7 @@ class EpisodeResult:
     e_theta_deg: float | None
     duration_s: float
     transitions: list
-
-
-def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    return math.degrees(rotation_angle(a[:3, :3].T @ b[:3, :3]))
+    metrics: dict | None = None  # Table I (shared.metrics), up to the fingers' closing
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
@@ -59,7 +56,8 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     module = GripperModule(profile.gripper, profile.controller.alpha)
     target = out_bridge = distances = None
     alpha = profile.controller.alpha
-    e_d = e_theta = None
+    links = (profile.controller.link_length, profile.controller.base_offset)
+    times, grip_points, target_points = [], [], []  # Table I's record, from the first target
     transitions = []
     outcome = None
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
@@ -87,14 +85,12 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
             transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
             if tr.target in (Phase.ACTIVE, Phase.CLOSING):
                 person.notify(f"gripper_{tr.target.value}", t)
-            if tr.target is Phase.CLOSING and target is not None:
-                grasp_points = controller.step(TickInput(sim.q, sim.dq, sim.width, target,
-                                                         True, 0.0, True))
-                e_d = float(np.linalg.norm(grasp_points.target_points
-                                           - grasp_points.gripper_points, axis=1).max())
-                e_theta = _angle_between(grasp_points.tcp, target.grasp)
         inp = TickInput(sim.q, sim.dq, sim.width, target, tracking, alpha, True)
         out = controller.step(inp)
+        if target is not None:
+            times.append(t)
+            grip_points.append(out.gripper_points)
+            target_points.append(virtual_link_points(target.grasp, *links))
         if limiter.previous is None:
             limiter.reset(out.gravity)
         tau, _ = limiter.limit(out.tau_request)
@@ -104,10 +100,17 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         outcome = person.after_step(t)
         if outcome.done:
             break
+    # Table I's trial ends when the fingers close on the object (the judge's t_a).
+    close_index = int(np.searchsorted(times, outcome.t_a)) \
+        if outcome.success and outcome.t_a is not None else None
+    metrics = table_one(np.array(times), np.array(grip_points), np.array(target_points),
+                        close_index, t_start=0.0) if times else None
     return EpisodeResult(
         object=object_name, motion=motion, seed=seed, success=outcome.success,
-        failure=outcome.failure, t_a_s=outcome.t_a, e_d_cm=None if e_d is None else 100 * e_d,
-        e_theta_deg=e_theta, duration_s=outcome.t, transitions=transitions)
+        failure=outcome.failure, t_a_s=outcome.t_a,
+        e_d_cm=metrics.e_d if metrics else None,
+        e_theta_deg=metrics.e_theta if metrics else None, duration_s=outcome.t,
+        transitions=transitions, metrics=asdict(metrics) if metrics else None)
 
 
 def main(argv: list[str] | None = None) -> int:

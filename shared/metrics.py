@@ -47,9 +47,10 @@ def _path_length(points: np.ndarray) -> float:
 
 
 def table_one(t: np.ndarray, gripper: np.ndarray, target: np.ndarray,
-              close_index: int | None) -> TableOneMetrics:
+              close_index: int | None, t_start: float | None = None) -> TableOneMetrics:
     """Table I from times t (N,), gripper and target points (N, 3, 3) in m, and the tick
-    at which the fingers closed (None if they never did). The trial ends at closing."""
+    at which the fingers closed on the object (None if they never did); the trial ends
+    there. t_a counts from t_start, the robot's start (default: the first tick)."""
     t, gripper, target = np.asarray(t), np.asarray(gripper), np.asarray(target)
     if gripper.shape != target.shape or gripper.shape[1:] != (3, 3) or len(t) != len(gripper):
         raise ValueError("expected t (N,), gripper and target points (N, 3, 3)")
@@ -58,7 +59,7 @@ def table_one(t: np.ndarray, gripper: np.ndarray, target: np.ndarray,
     gap = np.linalg.norm(g - o, axis=2).max(axis=1)  # largest pair distance per tick
     closed = close_index is not None
     return TableOneMetrics(
-        t_a=float(t[end] - t[0]) if closed else None,
+        t_a=float(t[end] - (t[0] if t_start is None else t_start)) if closed else None,
         d_i=100 * float(gap[0]),
         L_r=100 * _path_length(g),
         L_o=100 * _path_length(o),

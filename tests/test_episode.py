@@ -13,3 +13,13 @@ def test_a_still_hand_hands_over_the_box():
     assert [phase for _, phase, _ in r.transitions] == ["active", "closing", "grasped"]
     assert r.t_a_s is not None and r.t_a_s < 3.38  # the paper's box, rotation: 3.38 s
     assert r.e_d_cm < 5.0
+
+
+def test_the_episode_reports_table_one_up_to_the_fingers_closing():
+    r = run_episode("banana", "rotation", seed=2)
+    assert r.success
+    m = r.metrics
+    assert m["t_a"] == r.t_a_s and m["e_d"] == r.e_d_cm
+    assert m["theta_i"] > 60.0  # the banana lies across the palm: the gripper must turn
+    assert m["theta_o"] > 10.0  # the person turned it 10-50 degrees
+    assert m["L_r"] > 0.0 and m["d_i"] > m["e_d"]
