@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import sys
 import threading
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from handover.procs import ServiceGroup, free_port, wait_until
+from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.simbot.human import MOTION_KINDS
 from shared import messages as m
 from shared.bus import BusConfig, open_session
@@ -34,12 +33,6 @@ from shared.geometry import frame_from_points, rotation_angle
 WAIT = "sleep"
 DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
                 ("spoon", "translation"), ("plastic_cup", "rotation"))
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Watcher:
@@ -90,7 +83,7 @@ class Watcher:
 
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep") -> dict:
-    endpoint, udp = f"tcp/127.0.0.1:{free_port()}", _free_udp_port()
+    endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
     common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", timing]

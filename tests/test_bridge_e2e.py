@@ -12,7 +12,7 @@ import uuid
 import numpy as np
 import pytest
 
-from handover.procs import ServiceGroup, free_port, wait_until
+from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.simbot.headset import SimulatedHeadset
 from shared import headset as hs
 from shared import messages as m
@@ -24,12 +24,6 @@ pytestmark = pytest.mark.e2e
 ANCHOR = make_pose(np.array([1.6, 0.1, -1.3]), axis_angle_to_matrix([0, 0, 1], np.pi))
 PALM = make_pose(np.array([0.55, 0.0, 0.30]),
                  np.column_stack([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]]))
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_path):

@@ -71,7 +71,6 @@ class BridgeService:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(udp)
         self.sock.setblocking(False)
-        self.udp_port = self.sock.getsockname()[1]
         self.headset_addr: tuple[str, int] | None = None
         self.anchor: np.ndarray | None = None
         self.preview_seq = 0
@@ -198,8 +197,9 @@ class BridgeService:
         return {"counters": self.counters.snapshot()}
 
     def close(self) -> None:
-        self.inbox_preview.close()
-        self.inbox_object.close()
+        for inbox in (self.inbox_preview, self.inbox_object, self.inbox_state):
+            if inbox is not None:
+                inbox.close()
         self.health.close()
         self.sock.close()
 

@@ -96,7 +96,7 @@ def build_spec(params: SimbotParams) -> mujoco.MjSpec:
 
 
 class PandaSim:
-    """Indices into a compiled model: arm joints and motors, fingers, TCP site."""
+    """Indices into a compiled model: arm joints and motors, fingers, robot bodies."""
 
     def __init__(self, model: mujoco.MjModel) -> None:
         self.model = model
@@ -112,7 +112,6 @@ class PandaSim:
             for n in ARM_JOINT_NAMES
         ])
         self.finger_act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, FINGER_ACTUATOR)
-        self.tcp_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
         robot_bodies = {
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
             for n in [f"panda_link{i}" for i in range(9)]
@@ -120,7 +119,3 @@ class PandaSim:
         }
         robot_bodies.discard(-1)
         self.robot_bodies = frozenset(robot_bodies)
-        self.finger_bodies = frozenset(
-            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
-            for n in ("panda_leftfinger", "panda_rightfinger")
-        )

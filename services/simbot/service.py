@@ -313,8 +313,9 @@ class SimbotService:
         }
 
     def close(self) -> None:
-        self.inbox_command.close()
-        self.inbox_gripper.close()
+        for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_module):
+            if inbox is not None:
+                inbox.close()
         self.health.close()
 
 
