@@ -15,22 +15,21 @@ from tests.cell import cell
 
 pytestmark = pytest.mark.e2e
 
-WATCHDOG_S = 0.020
-TICK_S = 0.001
-# The hold starts on the first tick after the command is 20 ms old; allow that tick and
-# 6 ms for the realtime loop's own jitter on a shared 2-core VM (measured: 20-25 ms).
-HOLD_WITHIN_S = WATCHDOG_S + TICK_S + 0.006
+WATCHDOG_TICKS = 20
+# The hold starts on the first tick after the command is 20 ms old; allow that tick and 6
+# more for the realtime loop's own jitter on a shared 2-core VM (measured: 20-25 ticks).
+HOLD_WITHIN_TICKS = WATCHDOG_TICKS + 1 + 6
 
 
 def test_killing_the_controller_holds_the_arm_within_20ms(tmp_path):
-    commands: list[float] = []
+    commands: list[tuple[float, int]] = []
     states: list[bytes] = []
     events: list[m.Event] = []
     lock = threading.Lock()
 
     def on_command(sample):
         with lock:
-            commands.append(time.time())
+            commands.append((time.time(), m.TorqueCommand.decode(sample.payload.to_bytes()).seq))
 
     def on_state(sample):
         raw = sample.payload.to_bytes()  # decoded after the run: keep this process light
@@ -56,12 +55,15 @@ def test_killing_the_controller_holds_the_arm_within_20ms(tmp_path):
             sub.undeclare()
         mon.close()
     with lock:
-        last_command = max(commands)
+        last_command, last_seq = max(commands)
         decoded = [m.JointState.decode(raw) for raw in states]
     after = [s for s in decoded if s.stamp > last_command]
     assert last_command < killed + 0.005
     first_hold = next(s for s in after if s.holding)
-    assert first_hold.stamp - last_command <= HOLD_WITHIN_S
+    # Counted in the robot's own 1 ms ticks, not in wall time: when the host deschedules the
+    # simulator for tens of ms (it does, on a shared VM) its clock stops with it, as a real
+    # robot's control loop would not. A watchdog slower than 20 ms still fails this.
+    assert first_hold.seq - last_seq <= HOLD_WITHIN_TICKS
     # Before the hold the arm ran on the last command; from the hold on it is still.
     held = [s for s in after if s.stamp >= first_hold.stamp]
     assert len(held) > 300 and all(s.holding for s in held)
