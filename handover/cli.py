@@ -9,6 +9,7 @@
     handover simbot       the MuJoCo robot service
     handover gripper      the Gripper Control Module service
     handover bridge       the headset bridge: UDP hand frames in, hand target out
+    handover recorder     every stream of the cell into a Rerun .rrd
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ COMMANDS = {
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
     "bridge": ("services.headset_bridge.service", "the headset bridge: UDP hand frames in, "
                "hand target out"),
+    "recorder": ("services.recorder.service", "every stream of the cell into a Rerun .rrd"),
 }
 
 

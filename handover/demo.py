@@ -31,6 +31,7 @@ from shared.geometry import frame_from_points, rotation_angle
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
 # sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
 WAIT = "sleep"
+RECORDER_GRACE_S = 60.0  # time to write what it still holds and close the file
 DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
                 ("spoon", "translation"), ("plastic_cup", "rotation"))
 
@@ -82,7 +83,7 @@ class Watcher:
 
 
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
-                 timeout_s: float, timing: str = "lockstep") -> dict:
+                 timeout_s: float, timing: str = "lockstep", record: bool = True) -> dict:
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
@@ -91,8 +92,10 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
     lockstep = timing == "lockstep"
     logs = out / f"{obj}-{motion}-{seed}"
     logs.mkdir(parents=True, exist_ok=True)
+    recording = logs / "session.rrd" if record else None
     with ServiceGroup() as group:
-        waits = ["--wait-for", "controller,gripper,headset_bridge,demo"] if lockstep else []
+        waited = "controller,gripper,headset_bridge,demo" + (",recorder" if record else "")
+        waits = ["--wait-for", waited] if lockstep else []
         group.start("simbot", "services.simbot.service",
                     common + ["--mode", "router", "--listen", endpoint, "--human", obj,
                               "--motion", motion, "--seed", str(seed),
@@ -106,6 +109,10 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         group.start("gripper", "services.gripper.service",
                     client + ["--profile", profile, "--wait", WAIT],
                     logs)
+        if recording is not None:  # started last, so stopped last: it sees every message
+            group.start("recorder", "services.recorder.service",
+                        client + ["--profile", profile, "--out", str(recording)], logs,
+                        grace_s=RECORDER_GRACE_S)
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics)
             token = session.liveliness().declare_token(bus.topics.alive("demo"))
@@ -125,6 +132,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         "failure": (o.failure or None) if o else "no verdict",
         "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
         "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "logs": str(logs),
+        "recording": str(recording) if recording else None,
     }
 
 
@@ -157,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="lockstep: deterministic for a seed; realtime: wall clock")
     p.add_argument("--timeout-s", type=float, default=120.0,
                    help="wall-clock limit per handover")
+    p.add_argument("--no-record", action="store_true",
+                   help="do not record the sessions in Rerun (.rrd)")
     args = p.parse_args(argv)
     catalog = load_catalog()
     if args.object:
@@ -173,11 +183,14 @@ def main(argv: list[str] | None = None) -> int:
     for obj, motion in plan:
         print(f"handing over {obj} ({motion}) ...", flush=True)
         rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s,
-                                 args.timing))
+                                 args.timing, not args.no_record))
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     print()
     print(format_table(rows))
     print(f"\nsummary: {out / 'summary.json'}; service logs: {out}/<object>-<motion>-<seed>/")
+    if not args.no_record:
+        print(f"recordings: {out}/<object>-<motion>-<seed>/session.rrd "
+              "(open one with 'handover view FILE')")
     return 0 if all(r["success"] for r in rows) else 1
 
 

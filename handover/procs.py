@@ -35,8 +35,9 @@ class ServiceProcess:
     """A running service; `stop()` sends SIGINT, then SIGKILL after a grace period."""
 
     def __init__(self, name: str, module: str, args: list[str], log_path: Path | None = None,
-                 env: dict[str, str] | None = None) -> None:
+                 env: dict[str, str] | None = None, grace_s: float = 5.0) -> None:
         self.name = name
+        self.grace_s = grace_s
         self.log_path = log_path
         out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
         self._out = out
@@ -53,7 +54,8 @@ class ServiceProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, grace_s: float = 5.0) -> int | None:
+    def stop(self, grace_s: float | None = None) -> int | None:
+        grace_s = self.grace_s if grace_s is None else grace_s
         if self.alive():
             try:
                 os.killpg(self.proc.pid, signal.SIGINT)
@@ -89,9 +91,10 @@ class ServiceGroup:
         self.services: list[ServiceProcess] = []
 
     def start(self, name: str, module: str, args: list[str], log_dir: Path | None = None,
-              env: dict[str, str] | None = None) -> ServiceProcess:
+              env: dict[str, str] | None = None, grace_s: float = 5.0) -> ServiceProcess:
+        """Start a service; `grace_s` is how long it may take to stop before SIGKILL."""
         log_path = log_dir / f"{name}.log" if log_dir else None
-        svc = ServiceProcess(name, module, args, log_path, env)
+        svc = ServiceProcess(name, module, args, log_path, env, grace_s)
         self.services.append(svc)
         return svc
 

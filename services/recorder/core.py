@@ -1,0 +1,409 @@
+"""The session recorder without any transport: decoded messages in, Rerun columns out.
+
+Streams at 1 kHz are far too many for one `log` call per message, so every message
+becomes one row appended to its entities' buffers, and `flush()` sends each buffer as
+columns (`send_columns`): one Rerun row per message, none dropped, at a small fraction
+of the cost. Rows are indexed on the session's clock (`sim_time` in lockstep, stamps
+being simulation time; `wall_time` in realtime) and on `received`, the recorder's wall
+clock when the message arrived (what a latency question needs).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+
+from services.recorder import layout as L
+from shared import messages as m
+from shared.catalog import CatalogObject
+from shared.geometry import matrix_to_quat
+from shared.params import Profile
+from shared.robot import PANDA_LIMITS, panda_description_dir, panda_urdf_path
+
+# OpenXR hand bones: wrist to each finger's metacarpal, then along each finger.
+_BONES = [(1, 2), (2, 3), (3, 4), (4, 5)] + [
+    pair for base in (6, 11, 16, 21)
+    for pair in [(1, base)] + [(base + i, base + i + 1) for i in range(4)]]
+_PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
+_SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
+             "error": rr.TextLogLevel.ERROR}
+_PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
+# Health counters that mean a message was refused or lost.
+BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
+
+
+@dataclass(frozen=True)
+class Scale:
+    """What the scene's colours and threshold lines are drawn against."""
+
+    spring_force_max: float  # N: a spring this strong is drawn fully red
+    activate_speed: float  # m/s, the gripper module's |v_h| threshold
+    activate_distance: float  # m
+    close_distance: float  # m
+    repulsor_sigmas: tuple[float, ...]  # m, the spheres drawn at their peak-force radius
+
+    @staticmethod
+    def from_profile(profile: Profile) -> Scale:
+        c, g = profile.controller, profile.gripper
+        return Scale(c.spring_main.fmax + c.spring_snap.fmax, g.activate_speed,
+                     g.activate_distance, g.close_distance,
+                     tuple(r.sigma for r in c.repulsors))
+
+
+def force_colours(forces: np.ndarray, full: float) -> np.ndarray:
+    """RGB (n, 3) uint8 from green (no force) to red (`full` N or more)."""
+    s = np.clip(np.asarray(forces, dtype=float) / max(full, 1e-9), 0.0, 1.0)[:, None]
+    return (np.array([40, 200, 60]) * (1 - s) + np.array([230, 30, 30]) * s).astype(np.uint8)
+
+
+def ghost_gripper() -> list[np.ndarray]:
+    """Line strips of an open Franka Hand in its TCP frame (z toward the fingertips,
+    fingers along y): what the headset shows as the grasp preview."""
+    half, depth, back = 0.04, 0.05, 0.065
+    fingers = np.array([[0, -half, 0], [0, -half, -depth], [0, half, -depth], [0, half, 0]])
+    return [fingers, np.array([[0, 0, -depth], [0, 0, -back]]),
+            np.array([[-0.01, -0.1, -back], [-0.01, 0.1, -back], [0.01, 0.1, -back],
+                      [0.01, -0.1, -back], [-0.01, -0.1, -back]])]
+
+
+class _Buffer:
+    """Rows of one entity waiting to go out: index values and one value per row."""
+
+    __slots__ = ("build", "t", "received", "rows")
+
+    def __init__(self, build: Callable[[list], rr.ComponentColumnList]) -> None:
+        self.build = build
+        self.t: list[float] = []
+        self.received: list[float] = []
+        self.rows: list = []
+
+
+class SessionRecorder:
+    """Turns every handover message into rows of the recording `rec`."""
+
+    def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
+                 catalog: dict[str, CatalogObject]) -> None:
+        if timing not in ("lockstep", "realtime"):
+            raise ValueError(f"timing {timing!r}: lockstep or realtime")
+        self.rec, self.timing, self.scale, self.catalog = rec, timing, scale, catalog
+        self.timeline = "sim_time" if timing == "lockstep" else "wall_time"
+        self.buffers: dict[str, _Buffer] = {}
+        self.rows: Counter[str] = Counter()  # rows sent per entity, for reports and tests
+        self.messages: Counter[str] = Counter()  # messages recorded per topic name
+        self.last_stamp = 0.0
+        self._object: str | None = None
+        self._last_phase: str | None = None
+        self._last_seq: dict[str, int] = {}
+        self.gaps: Counter[str] = Counter()
+        self._urdf = None
+
+    # --- static content ------------------------------------------------------------------
+
+    def log_static(self) -> None:
+        """The robot model, the frame that ties it to /world, series names and the ghost."""
+        # The URDF names its meshes package://example-robot-data/...: tell Rerun's URDF
+        # loader where that package lives.
+        os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
+        self._urdf = rr.urdf.UrdfTree.from_file_path(str(panda_urdf_path()))
+        self._urdf.log_urdf_to_recording(self.rec)
+        self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
+                                                   child_frame=L.BASE_LINK), static=True)
+        lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.SPRING_MAIN: L.PAIR_NAMES,
+                 L.SPRING_SNAP: L.PAIR_NAMES, L.DAMPER: L.PAIR_NAMES,
+                 L.TORQUE_RATIO: L.JOINT_SERIES, L.TORQUE_APPLIED: L.JOINT_SERIES,
+                 L.TORQUE_LIMIT: ["+limit", "-limit"]}
+        for path, names in lines.items():
+            self.rec.log(path, rr.SeriesLines(names=names), static=True)
+        for path, name in ((L.ACTIVATE_DISTANCE, "activation"), (L.CLOSE_DISTANCE, "closing"),
+                           (L.HAND_SPEED_THRESHOLD, "activation threshold"),
+                           (L.HAND_SPEED_MODULE, "gripper module"),
+                           (L.HAND_SPEED_BRIDGE, "bridge (grasp point)"),
+                           (L.ALPHA_COMMANDED, "commanded"), (L.ALPHA_USED, "controller")):
+            self.rec.log(path, rr.SeriesLines(names=name), static=True)
+        self.rec.log(L.PREVIEW_GHOST, rr.LineStrips3D(ghost_gripper(), colors=[120, 200, 255],
+                                                       radii=0.002), static=True)
+        self.rec.log(L.GRASP_TARGET, rr.TransformAxes3D(0.05), static=True)
+        self.rec.log(L.PALM, rr.TransformAxes3D(0.04), static=True)
+
+    # --- messages ------------------------------------------------------------------------
+
+    def record(self, kind: str, msg: m.Message, received: float, service: str = "") -> None:
+        """One decoded message of topic `kind` (a topics.MESSAGE_TYPES name, or "event" /
+        "health" with the sending service), received at wall time `received`."""
+        handler = getattr(self, f"_on_{kind}", None)
+        if handler is None:
+            raise ValueError(f"no recording for topic kind {kind!r}")
+        self.messages[kind] += 1
+        if kind in ("event", "health"):
+            handler(msg, received, service)
+        else:
+            handler(msg, received)
+
+    def note(self, text: str, level: str = rr.TextLogLevel.WARN) -> None:
+        """A recorder's own remark (an invalid message, a gap), at the latest stamp seen."""
+        self._set_time(self.last_stamp, None)
+        self.rec.log(L.RECORDER_LOG, rr.TextLog(text, level=level))
+
+    def _stamp(self, stamp: float) -> float:
+        self.last_stamp = max(self.last_stamp, stamp)
+        return stamp
+
+    def _check_seq(self, kind: str, seq: int) -> None:
+        last = self._last_seq.get(kind)
+        if last is not None and seq > last + 1:
+            self.gaps[kind] += seq - last - 1
+            self.note(f"{kind}: {seq - last - 1} message(s) missing before seq {seq}")
+        self._last_seq[kind] = seq
+
+    def _add(self, path: str, build: Callable[[list], rr.ComponentColumnList], t: float,
+             received: float, row) -> None:
+        buf = self.buffers.get(path)
+        if buf is None:
+            buf = self.buffers[path] = _Buffer(build)
+        buf.t.append(t)
+        buf.received.append(received)
+        buf.rows.append(row)
+
+    def _scalars(self, path: str, t: float, received: float, values) -> None:
+        self._add(path, _scalar_columns, t, received, values)
+
+    def _on_joint_state(self, s: m.JointState, received: float) -> None:
+        t = self._stamp(s.stamp)
+        self._check_seq("joint_state", s.seq)
+        for i, name in enumerate(L.ARM_JOINTS):
+            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns(name), t, received,
+                      float(s.q[i]))
+        for name in L.FINGER_JOINTS:
+            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns(name), t, received,
+                      0.5 * s.gripper_width)
+        self._scalars(L.TORQUE_APPLIED, t, received, s.tau)
+
+    def _on_torque_command(self, c: m.TorqueCommand, received: float) -> None:
+        t = self._stamp(c.stamp)
+        self._check_seq("torque_command", c.seq)
+        self._scalars(L.TORQUE_RATIO, t, received, c.tau / PANDA_LIMITS.tau_max)
+
+    def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
+        t = self._stamp(d.stamp)
+        self._check_seq("diagnostics", d.seq)
+        self._scalars(L.PAIR_DISTANCES, t, received, d.pair_distances)
+        # Norms are taken at flush time, over all rows at once.
+        self._add(L.SPRING_MAIN, _norm_columns, t, received, d.spring_main)
+        self._add(L.SPRING_SNAP, _norm_columns, t, received, d.spring_snap)
+        self._add(L.DAMPER, _norm_columns, t, received, d.damper)
+        self._add(L.REPULSOR_FORCE, _total_norm_columns, t, received, d.repulsor_forces)
+        self._scalars(L.ENERGY, t, received, [d.energy])
+        self._scalars(L.ALPHA_USED, t, received, [d.alpha])
+        self._scalars(L.TICK_LATENCY, t, received, [d.compute_us])
+        self._scalars(L.CLIPPED, t, received, [float(d.clipped)])
+        self._add(L.GRIPPER_POINTS, _points_columns, t, received, d.gripper_points)
+        self._add(L.TARGET_POINTS, _points_columns, t, received, d.target_points)
+        self._add(L.SPRINGS, self._springs_columns, t, received,
+                  (d.gripper_points, d.target_points - d.gripper_points,
+                   d.spring_main + d.spring_snap))
+        if len(d.repulsor_centres):
+            sigmas = np.array(self.scale.repulsor_sigmas[:len(d.repulsor_centres)])
+            self._add(L.REPULSORS, _spheres_columns, t, received, (d.repulsor_centres, sigmas))
+
+    def _on_hand_target(self, h: m.HandTarget, received: float) -> None:
+        t = self._stamp(h.stamp)
+        self._add(L.GRASP_TARGET, _transform_columns, t, received, h.grasp_pose)
+        self._add(L.PALM, _transform_columns, t, received, h.palm_pose)
+        self._scalars(L.HAND_SPEED_BRIDGE, t, received, [float(np.linalg.norm(h.twist[:3]))])
+        if h.object and h.object != self._object:
+            self._show_object(h.object, t)
+
+    def _show_object(self, name: str, t: float) -> None:
+        self._object = name
+        self._set_time(t, None)
+        obj = self.catalog.get(name)
+        if obj is None:
+            self.note(f"hand target names {name!r}, which is not in the catalog")
+            return
+        pose = obj.in_palm.matrix()
+        half = {"box": obj.size, "capsule": (obj.size[0], obj.size[0], obj.size[1] + obj.size[0]),
+                "cylinder": (obj.size[0], obj.size[0], obj.size[1])}[obj.shape]
+        rot = rr.Quaternion(xyzw=matrix_to_quat(pose[:3, :3]))
+        self.rec.log(L.OBJECT, rr.Boxes3D(centers=[pose[:3, 3]], half_sizes=[half],
+                                          quaternions=[rot], colors=[200, 150, 90],
+                                          labels=[name], fill_mode="solid"))
+
+    def _on_hand_skeleton(self, s: m.HandSkeleton, received: float) -> None:
+        t = self._stamp(s.stamp)
+        self._add(L.SKELETON_JOINTS, _skeleton_points, t, received, (s.joints[:, :3], s.valid))
+        self._add(L.SKELETON_BONES, _skeleton_bones, t, received, (s.joints[:, :3], s.valid))
+
+    def _on_alpha(self, a: m.Alpha, received: float) -> None:
+        self._scalars(L.ALPHA_COMMANDED, self._stamp(a.stamp), received, [a.alpha])
+
+    def _on_gripper_module_state(self, g: m.GripperModuleState, received: float) -> None:
+        t = self._stamp(g.stamp)
+        self._scalars(L.MODULE_PHASE, t, received, [float(_PHASES[g.phase])])
+        if g.hand_tracked:
+            self._scalars(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
+        if g.phase != self._last_phase:
+            self._last_phase = g.phase
+            self._set_time(t, received)
+            self.rec.log(L.TRANSITIONS, rr.TextLog(f"-> {g.phase}: {g.reason}",
+                                                   level=rr.TextLogLevel.INFO))
+
+    def _on_grasp_preview(self, p: m.GraspPreview, received: float) -> None:
+        self._add(L.PREVIEW, _transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
+
+    def _on_gripper_state(self, g: m.GripperState, received: float) -> None:
+        self._scalars(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
+
+    def _on_gripper_command(self, c: m.GripperCommand, received: float) -> None:
+        self._set_time(self._stamp(c.stamp), received)
+        self.rec.log(L.COMMANDS, rr.TextLog(
+            f"#{c.seq} {c.action} width {c.width * 100:.1f} cm, speed {c.speed:.2f} m/s, "
+            f"force {c.force:.0f} N", level=rr.TextLogLevel.INFO))
+
+    def _on_handover_outcome(self, o: m.HandoverOutcome, received: float) -> None:
+        self._set_time(self._stamp(o.stamp), received)
+        verdict = "success" if o.success else f"failure ({o.failure})"
+        self.rec.log(L.OUTCOME, rr.TextLog(
+            f"{o.object}, {o.motion}, seed {o.seed}: {verdict}, t_a {o.t_a:.2f} s",
+            level=rr.TextLogLevel.INFO if o.success else rr.TextLogLevel.WARN))
+
+    def _on_object_selection(self, o: m.ObjectSelection, received: float) -> None:
+        self._set_time(self._stamp(o.stamp), received)
+        self.rec.log(L.EVENTS, rr.TextLog(f"operator: the person holds {o.object}",
+                                          level=rr.TextLogLevel.INFO))
+
+    def _on_event(self, e: m.Event, received: float, service: str) -> None:
+        self._set_time(self._service_time(e.stamp), received)
+        self.rec.log(L.EVENTS, rr.TextLog(f"[{e.source}] {e.code}: {e.detail}",
+                                          level=_SEVERITY.get(e.severity, "INFO")))
+
+    def _on_health(self, h: m.ServiceHealth, received: float, service: str) -> None:
+        self._set_time(self._service_time(h.stamp), received)
+        bad = {name: value for name, value in h.counters.items()
+               if name.startswith(BAD_COUNTERS)}
+        # The total is always there, zero included: a flat line says "nothing lost".
+        self.rec.log(f"{L.COUNTERS}/{service}/total", rr.Scalars(float(sum(bad.values()))))
+        for name, value in bad.items():
+            self.rec.log(f"{L.COUNTERS}/{service}/{rr.escape_entity_path_part(name)}",
+                         rr.Scalars(float(value)))
+
+    def log_counters(self, counters: dict[str, int], received: float) -> None:
+        """The recorder's own counters, as the services' health counters are logged."""
+        self._on_health(m.ServiceHealth(stamp=self.last_stamp, service="recorder",
+                                        counters=counters, last_error=""), received, "recorder")
+
+    def _service_time(self, stamp: float) -> float:
+        # Services stamp events and health with their wall clock; in lockstep they go on
+        # the simulation timeline at the newest simulation time seen.
+        return self.last_stamp if self.timing == "lockstep" else stamp
+
+    def _set_time(self, t: float, received: float | None) -> None:
+        if self.timing == "lockstep":
+            self.rec.set_time(self.timeline, duration=t)
+        else:
+            self.rec.set_time(self.timeline, timestamp=t)
+        if received is not None:
+            self.rec.set_time("received", timestamp=received)
+
+    def _springs_columns(self, rows: list) -> rr.ComponentColumnList:
+        """Each spring as an arrow from its gripper point to its target point, coloured by
+        the force it pulls with."""
+        origins = np.concatenate([o for o, _, _ in rows])
+        vectors = np.concatenate([v for _, v, _ in rows])
+        forces = np.concatenate([f for _, _, f in rows])
+        colours = force_colours(np.sqrt((forces * forces).sum(axis=1)),
+                                self.scale.spring_force_max)
+        return rr.Arrows3D.columns(origins=origins, vectors=vectors, colors=colours,
+                                   radii=np.full(len(origins), 0.003)).partition(
+            [3] * len(rows))
+
+    def _joint_columns(self, name: str) -> Callable[[list], rr.ComponentColumnList]:
+        joint = self._urdf.get_joint_by_name(name)
+        return lambda values: joint.compute_transform_columns(values, clamp=False)
+
+    # --- output --------------------------------------------------------------------------
+
+    def _thresholds(self) -> None:
+        # Constant lines beside their signals, at the flush rate (not once per message).
+        self._set_time(self.last_stamp, None)
+        sc = self.scale
+        for path, value in ((L.ACTIVATE_DISTANCE, [sc.activate_distance]),
+                            (L.CLOSE_DISTANCE, [sc.close_distance]),
+                            (L.HAND_SPEED_THRESHOLD, [sc.activate_speed]),
+                            (L.TORQUE_LIMIT, [1.0, -1.0])):
+            self.rec.log(path, rr.Scalars(value))
+
+    def pending(self) -> int:
+        """Rows waiting in the fullest buffer."""
+        return max((len(b.rows) for b in self.buffers.values()), default=0)
+
+    def flush(self) -> None:
+        """Send every buffered row as columns."""
+        if any(buf.rows for buf in self.buffers.values()):
+            self._thresholds()
+        for path, buf in self.buffers.items():
+            if not buf.rows:
+                continue
+            t = np.array(buf.t)
+            index = rr.TimeColumn(self.timeline, duration=t) if self.timing == "lockstep" \
+                else rr.TimeColumn(self.timeline, timestamp=t)
+            self.rec.send_columns(path, indexes=[index, rr.TimeColumn(
+                "received", timestamp=np.array(buf.received))], columns=buf.build(buf.rows))
+            self.rows[path] += len(buf.rows)
+            buf.t, buf.received, buf.rows = [], [], []
+
+
+def _scalar_columns(rows: list) -> rr.ComponentColumnList:
+    values = np.array(rows, dtype=float)
+    return rr.Scalars.columns(scalars=values)
+
+
+def _points_columns(rows: list) -> rr.ComponentColumnList:
+    pts = np.concatenate(rows)
+    colours = np.tile(np.array(_PAIR_COLOURS, dtype=np.uint8), (len(rows), 1))
+    return rr.Points3D.columns(positions=pts, colors=colours,
+                               radii=np.full(len(pts), 0.008)).partition([3] * len(rows))
+
+
+def _norm_columns(rows: list) -> rr.ComponentColumnList:
+    v = np.array(rows)
+    return rr.Scalars.columns(scalars=np.sqrt((v * v).sum(axis=-1)))
+
+
+def _total_norm_columns(rows: list) -> rr.ComponentColumnList:
+    totals = [float(np.sqrt((v * v).sum(axis=-1)).sum()) for v in rows]
+    return rr.Scalars.columns(scalars=np.array(totals))
+
+
+def _spheres_columns(rows: list) -> rr.ComponentColumnList:
+    lengths = [len(centres) for centres, _ in rows]
+    centres = np.concatenate([c for c, _ in rows]) if sum(lengths) else np.zeros((0, 3))
+    radii = np.concatenate([r for _, r in rows]) if sum(lengths) else np.zeros(0)
+    return rr.Ellipsoids3D.columns(
+        centers=centres, half_sizes=np.repeat(radii[:, None], 3, axis=1),
+        colors=np.tile([[255, 80, 80, 60]], (len(centres), 1)).astype(np.uint8),
+        fill_mode=["TransparentFillMajorWireframe"] * len(centres)).partition(lengths)
+
+
+def _transform_columns(rows: list) -> rr.ComponentColumnList:
+    poses = np.array(rows)
+    return rr.Transform3D.columns(translation=poses[:, :3], quaternion=poses[:, 3:])
+
+
+def _skeleton_points(rows: list) -> rr.ComponentColumnList:
+    pts = np.concatenate([p for p, _ in rows])
+    valid = np.concatenate([v for _, v in rows]) > 0.5
+    colours = np.where(valid[:, None], [250, 210, 160], [120, 120, 120]).astype(np.uint8)
+    return rr.Points3D.columns(positions=pts, colors=colours,
+                               radii=np.full(len(pts), 0.006)).partition([26] * len(rows))
+
+
+def _skeleton_bones(rows: list) -> rr.ComponentColumnList:
+    strips = [np.array([p[a], p[b]]) for p, _ in rows for a, b in _BONES]
+    return rr.LineStrips3D.columns(
+        strips=strips, colors=np.tile([[230, 190, 140]], (len(strips), 1)).astype(np.uint8),
+        radii=np.full(len(strips), 0.003)).partition([len(_BONES)] * len(rows))

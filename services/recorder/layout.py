@@ -1,0 +1,90 @@
+"""Where each stream lands in a recording, and the default layout of the viewer.
+
+Every 3D entity lives under /world, in the robot base frame (the URDF's root link
+`panda_link0` is tied to /world). Plots live under /plots, text logs under /log. The
+robot meshes come from the URDF under /panda; its joints move through the transforms
+logged under /robot/joints, one entity per joint.
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+PAIR_NAMES = ["left finger", "right finger", "hand base"]
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+JOINT_SERIES = [f"joint {i}" for i in range(1, 8)]
+
+BASE_LINK = "panda_link0"
+ROBOT_JOINTS = "/robot/joints"
+
+# 3D scene
+GRIPPER_POINTS = "/world/vmc/gripper_points"
+TARGET_POINTS = "/world/vmc/target_points"
+SPRINGS = "/world/vmc/springs"
+REPULSORS = "/world/vmc/repulsors"
+SKELETON_JOINTS = "/world/hand/skeleton/joints"
+SKELETON_BONES = "/world/hand/skeleton/bones"
+PALM = "/world/hand/palm"
+OBJECT = "/world/hand/palm/object"
+GRASP_TARGET = "/world/hand/grasp"
+PREVIEW = "/world/preview/grasp"
+PREVIEW_GHOST = "/world/preview/grasp/ghost"
+
+# plots
+PAIR_DISTANCES = "/plots/distance/pairs"
+ACTIVATE_DISTANCE = "/plots/distance/activate_below"
+CLOSE_DISTANCE = "/plots/distance/close_below"
+SPRING_MAIN = "/plots/force/spring_main"
+SPRING_SNAP = "/plots/force/spring_snap"
+DAMPER = "/plots/force/damper"
+REPULSOR_FORCE = "/plots/force/repulsors"
+ENERGY = "/plots/energy/stored"
+ALPHA_COMMANDED = "/plots/alpha/commanded"
+ALPHA_USED = "/plots/alpha/controller"
+MODULE_PHASE = "/plots/gripper_module/phase"
+HAND_SPEED_MODULE = "/plots/hand_speed/module"
+HAND_SPEED_BRIDGE = "/plots/hand_speed/bridge"
+HAND_SPEED_THRESHOLD = "/plots/hand_speed/threshold"
+TORQUE_RATIO = "/plots/torque/commanded_over_limit"
+TORQUE_LIMIT = "/plots/torque/limit"
+TORQUE_APPLIED = "/plots/torque_applied/joints"
+TICK_LATENCY = "/plots/controller/compute_us"
+CLIPPED = "/plots/controller/clipped"
+GRIPPER_WIDTH = "/plots/gripper/width"
+COUNTERS = "/plots/counters"
+
+# text
+EVENTS = "/log/events"
+TRANSITIONS = "/log/gripper_module"
+COMMANDS = "/log/gripper_commands"
+OUTCOME = "/log/outcome"
+RECORDER_LOG = "/log/recorder"
+
+
+def blueprint() -> rrb.Blueprint:
+    """The 3D scene on the left, the plots a person reads during a handover on the right,
+    the text logs below the scene."""
+    scene = rrb.Spatial3DView(
+        name="scene", origin="/",
+        contents=["+ /**", "- /plots/**", "- /log/**", "- /panda/collision_geometries/**"])
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="pair distances (m)", origin="/plots/distance"),
+        rrb.TimeSeriesView(name="forces (N)", origin="/plots/force"),
+        rrb.TimeSeriesView(name="hand speed |v_h| (m/s)", origin="/plots/hand_speed"),
+        rrb.TimeSeriesView(name="alpha (m)", origin="/plots/alpha"),
+        rrb.TimeSeriesView(name="gripper module phase", origin="/plots/gripper_module"),
+        rrb.TimeSeriesView(name="torque / limit", origin="/plots/torque"),
+        rrb.TimeSeriesView(name="controller tick (us)", origin="/plots/controller"),
+        rrb.TimeSeriesView(name="dropped / invalid messages", origin=COUNTERS),
+    )
+    more = rrb.Tabs(
+        rrb.TextLogView(name="events", origin="/log"),
+        rrb.TimeSeriesView(name="applied torques (Nm)", origin="/plots/torque_applied"),
+        rrb.TimeSeriesView(name="energy (J)", origin="/plots/energy"),
+        rrb.TimeSeriesView(name="gripper width (m)", origin="/plots/gripper"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(scene, more, row_shares=[3, 1]), plots,
+                       column_shares=[3, 2]),
+        collapse_panels=False)

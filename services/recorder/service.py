@@ -1,0 +1,180 @@
+"""The recorder service: every handover stream of a cell into one Rerun recording (.rrd).
+
+It subscribes to the whole cell (`<prefix>/**`), decodes each message with the same strict
+validation as the services, and hands it to the recorder core, which writes the 3D scene
+(the Panda from its URDF, the hand skeleton, the object, gripper and target points, the
+virtual springs coloured by force, the repulsive spheres, the grasp preview as a ghost
+gripper), the time series and the event log, with a default viewer layout. A malformed
+message is counted (`invalid.<topic>`), noted in the recording's /log/recorder and
+skipped; a missing sequence number on a 1 kHz stream is counted as `missing.<topic>`. A
+publisher that goes away only stops its stream. On SIGINT/SIGTERM the recorder writes
+what it holds and closes the file, which then opens in `handover view FILE`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+
+import rerun as rr
+import zenoh
+
+from services.recorder.core import Scale, SessionRecorder
+from services.recorder.layout import blueprint
+from shared import messages as m
+from shared.bus import (
+    Counters,
+    Health,
+    add_bus_arguments,
+    bus_from_args,
+    run_service,
+    setup_logging,
+)
+from shared.catalog import load_catalog
+from shared.params import add_profile_arguments, profile_from_args
+from shared.topics import MESSAGE_TYPES, Topics
+
+SERVICE = "recorder"
+# Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
+# a second of a 1 kHz stream, or every 2 s at the latest.
+FLUSH_ROWS, FLUSH_EVERY_S = 1000, 2.0
+POLL_S = 0.002
+NICENESS = 10
+NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
+
+
+class Router:
+    """Which topic kind (and message type, and sending service) a key expression is."""
+
+    def __init__(self, topics: Topics) -> None:
+        self.kinds = {getattr(topics, name): (name, t, "") for name, t in MESSAGE_TYPES.items()}
+        self.events = topics.events("")
+        self.health = topics.health("")
+
+    def route(self, key: str) -> tuple[str, type[m.Message], str] | None:
+        found = self.kinds.get(key)
+        if found is not None:
+            return found
+        if key.startswith(self.events):
+            return "event", m.Event, key[len(self.events):]
+        if key.startswith(self.health):
+            return "health", m.ServiceHealth, key[len(self.health):]
+        return None
+
+
+class RecorderService:
+    def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
+                 logger: logging.Logger | None = None) -> None:
+        self.log = logger or logging.getLogger(SERVICE)
+        self.out = out
+        self.counters = Counters()
+        self.router = Router(topics)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
+        self.rec.save(str(out), default_blueprint=blueprint())
+        self.core = SessionRecorder(self.rec, timing, scale, load_catalog())
+        self.core.log_static()
+        # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
+        # arrive in bursts when the host is busy; nothing may be lost).
+        self.sub = session.declare_subscriber(topics.everything,
+                                              zenoh.handlers.FifoChannel(1 << 18))
+        self.health = Health(session, topics, SERVICE, self.counters)
+
+    def run(self, stop: threading.Event) -> None:
+        # A recorder only watches: the control loops come first for the CPU. Its deep
+        # FIFO holds what arrives while it waits, and it catches up in the pauses.
+        os.nice(NICENESS)
+        next_flush = time.monotonic()
+        while not stop.is_set():
+            got = self.drain()
+            if time.monotonic() >= next_flush or self.core.pending() >= FLUSH_ROWS:
+                self.core.flush()
+                self._publish_counters()
+                next_flush = time.monotonic() + FLUSH_EVERY_S
+            if not got:
+                time.sleep(POLL_S)
+        self.drain()
+
+    def drain(self) -> int:
+        n = 0
+        received = time.time()
+        while (sample := self.sub.try_recv()) is not None:
+            self.take(str(sample.key_expr), sample.payload.to_bytes(), received)
+            n += 1
+        return n
+
+    def take(self, key: str, payload: bytes, received: float) -> None:
+        """One raw sample: decoded, recorded, or counted and noted when it is not valid."""
+        route = self.router.route(key)
+        if route is None:
+            self.counters.add("ignored.unknown_topic")
+            return
+        kind, msg_type, service = route
+        try:
+            msg = msg_type.decode(payload)
+        except m.MessageError as exc:
+            self.counters.error(f"invalid.{kind}", f"{key}: {exc}")
+            count = self.counters.get(f"invalid.{kind}")
+            if count <= NOTE_FIRST or count % NOTE_EVERY == 0:
+                self.log.warning("invalid message on %s (#%d): %s", key, count, exc)
+                self.core.note(f"invalid message #{count} on {key}: {exc}")
+            return
+        self.counters.add(f"recorded.{kind}")
+        self.core.record(kind, msg, received, service)
+
+    def _publish_counters(self) -> None:
+        for kind, n in self.core.gaps.items():
+            missing = n - self.counters.get(f"missing.{kind}")
+            if missing:
+                self.counters.add(f"missing.{kind}", missing)
+        self.core.log_counters(self.counters.snapshot(), time.time())
+        self.health.maybe_publish(time.time())
+
+    def stats(self) -> dict:
+        return {"file": str(self.out), "counters": self.counters.snapshot(),
+                "messages": dict(self.core.messages), "rows": dict(self.core.rows)}
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.core.log_counters(self.counters.snapshot(), time.time())
+        self.core.flush()
+        self.health.close()
+        self.rec.flush()
+        self.rec.disconnect()  # writes the file's footer
+        self.log.info("recorded %d messages to %s (%.1f CPU s)",
+                      sum(self.core.messages.values()), self.out, time.process_time())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="handover recorder", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    add_profile_arguments(p)
+    p.add_argument("--out", required=True, help="the .rrd file to write")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
+                   help="lockstep: stamps are simulation time; realtime: wall time")
+    p.add_argument("--stats-json", help="write the counters here on exit")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = setup_logging(SERVICE, args.log_level)
+    out = Path(args.out)
+    if out.suffix != ".rrd":
+        raise SystemExit(f"{SERVICE}: --out {out}: a Rerun recording ends in .rrd")
+    scale = Scale.from_profile(profile_from_args(args, SERVICE))
+    bus = bus_from_args(args)
+    return run_service(
+        SERVICE, bus,
+        lambda session: RecorderService(session, bus.topics, out, args.timing, scale, log),
+        log, args.stats_json, f"{args.timing}, to {out}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
