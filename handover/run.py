@@ -9,7 +9,8 @@ laptop  the laptop: the headset bridge, connecting to the robot PC's router.
 Zenoh endpoints come from bus files (configs/zenoh/: robot.toml for the robot side,
 loopback.toml for services beside it, laptop.example.toml for another machine). Ctrl-C
 (or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
---logs (default out/run-<deployment>-<time>/).
+--logs (default out/run-<deployment>-<time>/), with the Rerun recording of the whole
+session (session.rrd; `handover view` opens it) unless --no-record.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from shared.bus import stop_on_signals
 from shared.params import CONFIG_DIR
 
 ZENOH = CONFIG_DIR / "zenoh"
+RECORDER_GRACE_S = 60.0  # time to write what it still holds and close the file
 
 
 def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
@@ -41,10 +43,15 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     controller = ("controller", "services.controller.service", local_bus + timing + profile)
     gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
     if args.deployment == "sim":
-        return [tuple(simbot), bridge, controller, gripper]
-    if args.deployment == "robot":
-        return [tuple(simbot), controller, gripper]
-    return [bridge]
+        chosen = [tuple(simbot), bridge, controller, gripper]
+    elif args.deployment == "robot":
+        chosen = [tuple(simbot), controller, gripper]
+    else:
+        chosen = [bridge]
+    if not args.no_record:  # last, so that it is stopped last and sees every message
+        chosen.append(("recorder", "services.recorder.service", local_bus + timing + profile
+                       + ["--out", str(Path(args.logs) / "session.rrd")]))
+    return chosen
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,16 +69,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--no-record", action="store_true",
+                   help="do not record the session in Rerun (<logs>/session.rrd)")
     args = p.parse_args(argv)
     if args.bus is None:
         args.bus = str(ZENOH / ("laptop.example.toml" if args.deployment == "laptop"
                                 else "loopback.toml"))
     logs = Path(args.logs or f"out/run-{args.deployment}-{time.strftime('%Y%m%d-%H%M%S')}")
     logs.mkdir(parents=True, exist_ok=True)
+    args.logs = str(logs)
     stop: threading.Event = stop_on_signals()
     with ServiceGroup() as group:
         for name, module, service_args in services_for(args):
-            group.start(name, module, service_args, logs)
+            group.start(name, module, service_args, logs,
+                        grace_s=RECORDER_GRACE_S if name == "recorder" else 5.0)
         print(f"{args.deployment}: {', '.join(s.name for s in group.services)} running "
               f"(logs in {logs}); Ctrl-C stops them all", flush=True)
         t_end = time.monotonic() + args.duration if args.duration else None

@@ -12,6 +12,7 @@ import time
 import pytest
 
 from handover.procs import REPO_ROOT
+from handover.view import summarize
 
 pytestmark = pytest.mark.e2e
 
@@ -40,11 +41,15 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path):
                            stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
-        while len(children(run.pid)) < 3 and time.monotonic() < deadline:
+        while len(children(run.pid)) < 4 and time.monotonic() < deadline:
             time.sleep(0.2)
         services = children(run.pid)
-        assert len(services) == 3, "simbot, controller and gripper should be running"
-        time.sleep(2.0)
+        assert len(services) == 4, "simbot, controller, gripper and recorder should be running"
+        log = tmp_path / "recorder.log"
+        while "recorder up" not in (log.read_text() if log.exists() else ""):
+            assert time.monotonic() < deadline, "the recorder never came up"
+            time.sleep(0.2)
+        time.sleep(1.0)
         assert run.poll() is None, run.stdout.read()
         run.send_signal(signal.SIGINT)
         assert run.wait(timeout=30) == 0
@@ -53,5 +58,8 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path):
             run.kill()
     assert not [p for p in services if alive(p)]
     assert "all services stopped" in run.stdout.read()
-    for name in ("simbot", "controller", "gripper"):
+    for name in ("simbot", "controller", "gripper", "recorder"):
         assert (tmp_path / f"{name}.log").exists()
+    # The recorder closed its file: it reads back, with the robot's 1 kHz state in it.
+    rows = summarize(tmp_path / "session.rrd")
+    assert rows["/robot/joints/panda_joint1"] > 300
