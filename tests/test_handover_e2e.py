@@ -19,7 +19,7 @@ OBJECTS = ("cardboard_box", "banana", "spoon", "plastic_cup")
 @pytest.mark.parametrize("obj", OBJECTS)
 def test_every_object_is_handed_over_after_a_move(obj, motion, tmp_path):
     r = run_handover(obj, motion, seed=1, profile="authoritative", out=tmp_path,
-                     timeout_s=180.0)
+                     timeout_s=180.0, record=False)  # recording: tests/test_recording_e2e.py
     assert r["success"], r
     assert r["failure"] is None and r["t_a_s"] is not None and r["t_a_s"] < 13.0
     assert r["e_d_cm"] is not None and r["e_d_cm"] <= 5.0 + 1e-6
@@ -27,7 +27,7 @@ def test_every_object_is_handed_over_after_a_move(obj, motion, tmp_path):
 
 def test_a_pull_away_while_the_fingers_close_still_ends_in_success(tmp_path):
     r = run_handover("cardboard_box", "pull_away", seed=2, profile="authoritative",
-                     out=tmp_path, timeout_s=180.0)
+                     out=tmp_path, timeout_s=180.0, record=False)
     assert r["success"], r
     log = next(tmp_path.glob("*/gripper.log")).read_text()
     assert "hand moved while closing" in log  # the module reset, and tried again

@@ -1,0 +1,122 @@
+"""A recorded session read back with Rerun's own reader: every expected entity holds data,
+every 1 kHz stream has one row per tick with none missing; and the recorder survives a
+malformed message and a publisher that dies."""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+from handover.demo import run_handover
+from handover.procs import ServiceGroup, free_port
+from handover.view import summarize
+from services.recorder import layout as L
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+
+pytestmark = pytest.mark.e2e
+
+TICK_S = 0.001
+# One row per message of these streams (the joint entities: one per joint state).
+PER_TICK = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
+    L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.SPRING_MAIN, L.SPRING_SNAP,
+    L.DAMPER, L.REPULSOR_FORCE, L.ENERGY, L.ALPHA_USED, L.TICK_LATENCY, L.GRIPPER_POINTS,
+    L.TARGET_POINTS, L.SPRINGS, L.REPULSORS, L.MODULE_PHASE, L.GRASP_TARGET, L.PALM,
+    L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED]
+SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SPEED_MODULE,
+             L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
+             L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
+             f"{L.COUNTERS}/recorder/total", f"{L.COUNTERS}/simbot/total"]
+
+
+def sim_times(path, entity: str) -> np.ndarray:
+    """The sim_time index (s) of every row of `entity`, sorted."""
+    out = []
+    for chunk in rc.RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            col = chunk.to_record_batch().column("sim_time")
+            out.append(col.cast("int64").to_numpy() * 1e-9)
+    return np.sort(np.concatenate(out))
+
+
+def scalars(path, entity: str) -> np.ndarray:
+    """Every scalar logged on `entity` (one value per row)."""
+    out = []
+    for chunk in rc.RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            out += [v[0] for v in chunk.to_record_batch().column("Scalars:scalars").to_pylist()]
+    return np.array(out)
+
+
+def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
+    r = run_handover("cardboard_box", "translation", seed=1, profile="authoritative",
+                     out=tmp_path, timeout_s=180.0, record=True)
+    assert r["success"], r
+    rrd = tmp_path / "cardboard_box-translation-1" / "session.rrd"
+    rows = summarize(rrd)
+    for entity in PER_TICK + SOMETIMES:
+        assert rows.get(entity, 0) > 0, f"{entity} has no data"
+    # The robot's state: one row per 1 ms tick from the first to the last, none missing.
+    t = sim_times(rrd, f"{L.ROBOT_JOINTS}/panda_joint1")
+    assert t[0] == pytest.approx(0.0, abs=1e-9)
+    assert np.allclose(np.diff(t), TICK_S, atol=1e-6), "a joint state is missing"
+    assert t[-1] > r["t_a_s"] + 0.5  # through the closing and the success hold
+    # Every tick was answered (lockstep), and every answer recorded: the controller's
+    # streams have as many rows as the robot's, give or take the tick in flight at the end.
+    n = len(t)
+    for entity in PER_TICK:
+        assert abs(rows[entity] - n) <= 2, (entity, rows[entity], n)
+    # The recorder's own counters of invalid and missing messages: zero to the end.
+    totals = scalars(rrd, f"{L.COUNTERS}/recorder/total")
+    assert len(totals) > 2 and not totals.any()
+    assert L.RECORDER_LOG not in rows
+
+
+def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(mode="router", listen=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    client = ["--prefix", bus.prefix, "--mode", "client", "--connect", endpoint]
+    rrd, stats = tmp_path / "s.rrd", tmp_path / "recorder.json"
+    with open_session(bus) as session, ServiceGroup() as group:
+        topics = bus.topics
+        recorder = group.start("recorder", "services.recorder.service",
+                               client + ["--timing", "lockstep", "--out", str(rrd),
+                                         "--stats-json", str(stats)], tmp_path, grace_s=60)
+        # A publisher of its own: simbot in realtime, killed mid-stream.
+        simbot = group.start("simbot", "services.simbot.service",
+                             client + ["--timing", "realtime"], tmp_path)
+        wait_alive(session, topics, "recorder")
+        pub = session.declare_publisher(topics.alpha)
+        for i in range(50):
+            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.1).encode())
+        session.put(topics.alpha, b"\x93not a message")
+        session.put(topics.diagnostics, m.Alpha(stamp=0.0, alpha=0.1).encode())  # wrong type
+        session.put(topics.joint_state, b"")
+        time.sleep(1.0)
+        simbot.kill()  # SIGKILL mid-stream: no goodbye
+        for i in range(50, 100):
+            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.1).encode())
+        time.sleep(1.0)
+        assert recorder.alive(), recorder.tail()
+        assert recorder.stop() == 0, recorder.tail()
+    counters = json.loads(stats.read_text())["counters"]
+    assert counters["invalid.alpha"] == 1
+    assert counters["invalid.diagnostics"] == 1
+    assert counters["invalid.joint_state"] == 1
+    assert counters["recorded.alpha"] == 100
+    rows = summarize(rrd)
+    assert rows[L.ALPHA_COMMANDED] == 100  # every good message before and after
+    assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] > 100  # the dead publisher's stream
+    assert rows[L.RECORDER_LOG] == 3  # each invalid message noted with its reason
+
+
+def wait_alive(session, topics, name: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not list(session.liveliness().get(topics.alive(name), timeout=0.2)):
+        assert time.monotonic() < deadline, f"{name} never came up"
