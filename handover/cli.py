@@ -5,6 +5,7 @@
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
+    handover replay       play a headset capture back through the whole system
     handover view         open a session recording (.rrd) in the Rerun viewer
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
@@ -24,6 +25,7 @@ COMMANDS = {
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),
+    "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),

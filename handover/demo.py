@@ -83,26 +83,31 @@ class Watcher:
 
 
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
-                 timeout_s: float, timing: str = "lockstep", record: bool = True) -> dict:
+                 timeout_s: float, timing: str = "lockstep", record: bool = True,
+                 capture: bool = False, replay: Path | None = None) -> dict:
+    """One handover with every service its own process. `capture`: the bridge writes the
+    headset stream to <logs>/headset.hcap. `replay`: the person and the headset do what
+    that capture holds, instead of `motion` and `seed`."""
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
     common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", timing]
     client = common + ["--mode", "client", "--connect", endpoint]
     lockstep = timing == "lockstep"
-    logs = out / f"{obj}-{motion}-{seed}"
+    logs = out / (f"{obj}-{motion}-{seed}" if replay is None else f"replay-{replay.stem}")
     logs.mkdir(parents=True, exist_ok=True)
     recording = logs / "session.rrd" if record else None
     with ServiceGroup() as group:
         waited = "controller,gripper,headset_bridge,demo" + (",recorder" if record else "")
         waits = ["--wait-for", waited] if lockstep else []
+        person = ["--human", obj, "--motion", motion, "--seed", str(seed)] if replay is None \
+            else ["--replay", str(replay)]
         group.start("simbot", "services.simbot.service",
-                    common + ["--mode", "router", "--listen", endpoint, "--human", obj,
-                              "--motion", motion, "--seed", str(seed),
+                    common + ["--mode", "router", "--listen", endpoint, *person,
                               "--headset-udp", f"127.0.0.1:{udp}"] + waits, logs)
         group.start("bridge", "services.headset_bridge.service",
-                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT],
-                    logs)
+                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT]
+                    + (["--capture", str(logs / "headset.hcap")] if capture else []), logs)
         group.start("controller", "services.controller.service",
                     client + ["--profile", profile]
                     + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
@@ -133,6 +138,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
         "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "logs": str(logs),
         "recording": str(recording) if recording else None,
+        "capture": str(logs / "headset.hcap") if capture else None,
     }
 
 
@@ -167,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="wall-clock limit per handover")
     p.add_argument("--no-record", action="store_true",
                    help="do not record the sessions in Rerun (.rrd)")
+    p.add_argument("--capture", action="store_true",
+                   help="also write each session's headset stream (headset.hcap), for "
+                        "'handover replay'")
     args = p.parse_args(argv)
     catalog = load_catalog()
     if args.object:
@@ -183,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     for obj, motion in plan:
         print(f"handing over {obj} ({motion}) ...", flush=True)
         rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s,
-                                 args.timing, not args.no_record))
+                                 args.timing, not args.no_record, args.capture))
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     print()
     print(format_table(rows))

@@ -7,7 +7,8 @@ filters, catalog target, tracking state) and out as a HandTarget on Zenoh, with 
 calibrated 26-joint skeleton as a HandSkeleton. The
 controller's grasp preview goes back to the headset that sent the last good frame, in the
 headset's own frame. The held object is named on the command line and can be changed at
-run time by an ObjectSelection message.
+run time by an ObjectSelection message. With --capture FILE it also writes every datagram
+as it arrived to a capture file (shared/capture.py), which `handover replay` plays back.
 
 In realtime the targets carry wall-clock stamps. In lockstep (simulation) the bridge
 follows the simulator's clock: at each joint state it takes in every datagram already
@@ -41,6 +42,7 @@ from shared.bus import (
     run_service,
     setup_logging,
 )
+from shared.capture import CaptureWriter
 from shared.catalog import load_catalog, lookup
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import (
@@ -60,8 +62,13 @@ _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 class BridgeService:
     def __init__(self, session, topics: Topics, object_name: str, udp: tuple[str, int],
-                 timing: str = "realtime", logger: logging.Logger | None = None) -> None:
+                 timing: str = "realtime", logger: logging.Logger | None = None,
+                 capture: str | None = None) -> None:
         self.timing = timing
+        # The raw stream, as it arrives (bad datagrams included), for `handover replay`.
+        self.capture = CaptureWriter(capture, object_name,
+                                     "sim" if timing == "lockstep" else "wall") \
+            if capture else None
         self.log = logger or logging.getLogger(SERVICE)
         self.catalog = load_catalog()
         self.core = BridgeCore(lookup(object_name, self.catalog))
@@ -135,6 +142,8 @@ class BridgeService:
             except BlockingIOError:
                 return got
             got = True
+            if self.capture is not None:
+                self.capture.write(now, data)
             try:
                 frame = decode_hand(data)
             except HeadsetError as exc:
@@ -202,6 +211,10 @@ class BridgeService:
                 inbox.close()
         self.health.close()
         self.sock.close()
+        if self.capture is not None:
+            self.capture.close()
+            self.log.info("captured %d headset datagrams to %s", self.capture.count,
+                          self.capture.path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -212,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--udp", default="127.0.0.1:5005", help="host:port for headset frames")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--stats-json", help="write the counters here on exit")
+    p.add_argument("--capture", metavar="FILE",
+                   help="write the raw headset stream here (replay: handover replay FILE)")
     return p
 
 
@@ -227,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
     bus = bus_from_args(args)
     return run_service(
         SERVICE, bus,
-        lambda session: BridgeService(session, bus.topics, args.object, udp, args.timing, log),
+        lambda session: BridgeService(session, bus.topics, args.object, udp, args.timing, log,
+                                      args.capture),
         log, args.stats_json, f"udp {udp[0]}:{udp[1]}, object {args.object}")
 
 

@@ -16,7 +16,9 @@ from services.simbot.handoversim import Contacts, HandoverJudge, Outcome
 from services.simbot.headset import SimulatedHeadset
 from services.simbot.human import HandMotion, sample_motion
 from services.simbot.model import build_spec
+from services.simbot.replay import CapturedHand, CapturedHeadset
 from services.simbot.scene import HumanScene, add_human
+from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.params import SimbotParams
@@ -50,6 +52,17 @@ class SimulatedPerson:
         robot = SimRobot(params, spec)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
                                SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed)
+
+    @staticmethod
+    def from_capture(params: SimbotParams, capture: Capture) -> SimulatedPerson:
+        """The robot and a person whose hand does what a captured headset session saw,
+        holding the object the capture names; the headset replays the capture."""
+        obj = lookup(capture.object)
+        hand = CapturedHand(capture)
+        spec = build_spec(params)
+        add_human(spec, obj, hand.start_pose)
+        robot = SimRobot(params, spec)
+        return SimulatedPerson(robot, obj, hand, CapturedHeadset(capture, params.timestep))
 
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the

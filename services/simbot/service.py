@@ -36,6 +36,7 @@ from shared.bus import (
     setup_logging,
     wait_for_services,
 )
+from shared.capture import CaptureError, read_capture
 from shared.params import ConfigError, SimbotParams, load_simbot_params
 from shared.topics import Topics
 
@@ -334,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default="still", choices=MOTION_KINDS,
                    help="how the simulated person moves")
     p.add_argument("--seed", type=int, default=0, help="seed of the person's motion and headset")
+    p.add_argument("--replay", metavar="CAPTURE",
+                   help="add a person who does what a headset capture saw (instead of --human)")
     p.add_argument("--headset-udp", metavar="HOST:PORT",
                    help="where the simulated headset sends its frames (the bridge)")
     return p
@@ -348,7 +351,9 @@ def main(argv: list[str] | None = None) -> int:
             params = replace(params, start_q=_joint_angles(args.start_q))
         bus = bus_from_args(args)
         person = robot = None
-        if args.human:
+        if args.replay:
+            person = SimulatedPerson.from_capture(params, read_capture(args.replay))
+        elif args.human:
             person = SimulatedPerson.build(params, args.human, args.motion, args.seed)
         else:
             robot = SimRobot(params)  # refuses a start pose outside the joint limits
@@ -356,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.headset_udp:
             host, _, port = args.headset_udp.rpartition(":")
             udp = (host or "127.0.0.1", int(port))
-    except (ConfigError, ValueError) as exc:
+    except (ConfigError, CaptureError, ValueError) as exc:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
     return run_service(
