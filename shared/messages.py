@@ -448,6 +448,17 @@ class GripperModuleState(Message):
     }
 
 
+@dataclass(frozen=True, eq=False)
+class HeadsetSent(Message):
+    """Simulation only: simbot's simulated (or replayed) headset had sent `count` datagrams
+    in all before the state stamped `stamp`. In lockstep the bridge takes in exactly those
+    for that state: loopback UDP usually lands at once, but not always under load."""
+
+    stamp: float
+    count: int
+    SCHEMA: ClassVar = {"stamp": STAMP, "count": Count()}
+
+
 FAILURES = ("", "contact", "drop", "timeout")
 
 

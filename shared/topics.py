@@ -87,6 +87,10 @@ class Topics:
     def handover_outcome(self) -> str:  # HandoverOutcome
         return self._k("sim/outcome")
 
+    @property
+    def headset_sent(self) -> str:  # HeadsetSent, 1 kHz in lockstep
+        return self._k("sim/headset_sent")
+
     # every service
     def events(self, service: str) -> str:  # Event
         return self._k(f"events/{service}")
@@ -116,4 +120,5 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "grasp_preview": m.GraspPreview,
     "diagnostics": m.ControllerDiagnostics,
     "handover_outcome": m.HandoverOutcome,
+    "headset_sent": m.HeadsetSent,
 }

@@ -57,6 +57,7 @@ from shared.params import ConfigError
 from shared.topics import Topics
 
 SERVICE = "headset_bridge"
+LOCKSTEP_WAIT_S = 0.5  # longest wait for simbot's headset report or its datagrams
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
@@ -90,6 +91,12 @@ class BridgeService:
                                   self.counters, self.log)
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
                                  self.log) if timing == "lockstep" else None
+        # In lockstep with simbot's headset: how many datagrams it had sent by each state.
+        self.inbox_sent = Inbox(session, topics.headset_sent, m.HeadsetSent, self.counters,
+                                self.log) if timing == "lockstep" else None
+        self._sent: list[m.HeadsetSent] = []
+        self._queued: list[tuple[bytes, tuple]] = []
+        self.received_datagrams = 0
         self._last_out: BridgeOutput | None = None
         self.health = Health(session, topics, SERVICE, self.counters)
 
@@ -117,7 +124,7 @@ class BridgeService:
     def _tick_lockstep(self) -> bool:
         states = self.inbox_state.drain()
         for state in states:
-            self._receive(state.stamp)
+            self._receive(state.stamp, self._await_datagrams(state.stamp))
             lost = self.core.check(state.stamp)
             if lost is not None:
                 self._lost(lost)
@@ -130,18 +137,49 @@ class BridgeService:
                 ).encode())
         return bool(states)
 
+    def _await_datagrams(self, stamp: float) -> int | None:
+        """Once simbot reports what its headset sent, wait until the datagrams sent before
+        the state at `stamp` are all in (bounded: a lost one is not waited for twice), and
+        say how many of the queued ones belong to that state (None: all there are)."""
+        self._sent += self.inbox_sent.drain()
+        if not self._sent:
+            return None  # no simulated headset in this cell: take what is there
+        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        while not any(s.stamp >= stamp for s in self._sent):
+            if time.monotonic() > deadline:
+                self.counters.add("sync_timeout.headset_sent")
+                return None
+            self.idle()
+            self._sent += self.inbox_sent.drain()
+        expected = max(s.count for s in self._sent if s.stamp <= stamp + 1e-9)
+        self._sent = [s for s in self._sent if s.stamp > stamp + 1e-9] or self._sent[-1:]
+        while self._take_in() + self.received_datagrams < expected:
+            if time.monotonic() > deadline:
+                self.counters.add("sync_timeout.headset_datagrams")
+                self.received_datagrams = expected - len(self._queued)  # not twice
+                break
+            self.idle()
+        return max(expected - self.received_datagrams, 0)
+
+    def _take_in(self) -> int:
+        """Move what the socket holds into the queue; the queue's length."""
+        while True:
+            try:
+                self._queued.append(self.sock.recvfrom(65536))
+            except BlockingIOError:
+                return len(self._queued)
+
     def _lost(self, out: BridgeOutput) -> None:
         self._last_out = out
         self._event("tracking_lost", "warning", "no hand frames: holding the target")
 
-    def _receive(self, now: float) -> bool:
-        got = False
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except BlockingIOError:
-                return got
-            got = True
+    def _receive(self, now: float, count: int | None = None) -> bool:
+        """Take in the datagrams waiting (the first `count` of them, if given)."""
+        self._take_in()
+        n = len(self._queued) if count is None else min(count, len(self._queued))
+        queued, self._queued = self._queued[:n], self._queued[n:]
+        self.received_datagrams += len(queued)
+        for data, addr in queued:
             if self.capture is not None:
                 self.capture.write(now, data)
             try:
@@ -162,6 +200,7 @@ class BridgeService:
                     self._event("tracking", "info",
                                 f"tracking the hand holding {self.object_name}")
                 self._last_out = out
+        return bool(queued)
 
     def _publish_skeleton(self, frame, now: float) -> None:
         joints = np.array([matrix_to_pose(relative_to_anchor(frame.anchor, j))

@@ -276,6 +276,10 @@ class SessionRecorder:
         self.rec.log(L.EVENTS, rr.TextLog(f"operator: the person holds {o.object}",
                                           level=rr.TextLogLevel.INFO))
 
+    def _on_headset_sent(self, h: m.HeadsetSent, received: float) -> None:
+        """Lockstep bookkeeping between simbot and the bridge: counted, not drawn (the
+        datagrams themselves show as the skeleton)."""
+
     def _on_event(self, e: m.Event, received: float, service: str) -> None:
         self._set_time(self._service_time(e.stamp), received)
         self.rec.log(L.EVENTS, rr.TextLog(f"[{e.source}] {e.code}: {e.detail}",

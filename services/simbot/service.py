@@ -86,6 +86,10 @@ class SimbotService:
         self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
                                   self.counters, self.log) if person else None
         self.pub_outcome = session.declare_publisher(topics.handover_outcome)
+        self.headset_sent = 0
+        self.pub_headset_sent = session.declare_publisher(topics.headset_sent) \
+            if person is not None and headset_udp is not None and timing == "lockstep" \
+            else None
         self.health = Health(session, topics, SERVICE, self.counters)
 
     # --- inputs ------------------------------------------------------------------------
@@ -137,6 +141,9 @@ class SimbotService:
                 stamp=stamp, width=min(max(self.robot.width, 0.0), 0.08),
                 speed=self.robot.width_rate, grasped=h.grasped, action=h.target.action,
                 command_seq=h.target.seq).encode())
+        if self.pub_headset_sent is not None:
+            self.pub_headset_sent.put(m.HeadsetSent(stamp=stamp,
+                                                    count=self.headset_sent).encode())
         payload = self._state(stamp).encode()
         self._published_at[self.seq] = time.perf_counter()
         if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
@@ -180,6 +187,7 @@ class SimbotService:
         for datagram in self.person.before_step(t):
             if self.headset_udp is not None:
                 self._udp.sendto(datagram, self.headset_udp)
+                self.headset_sent += 1
 
     def _module_states(self, t: float) -> list[m.GripperModuleState]:
         """The gripper module's reports the person reacts to before the step at t.
