@@ -5,6 +5,7 @@
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
+    handover bench        the paper's experiments (Tables II, IV) against a re-planning baseline
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
     handover gripper      the Gripper Control Module service
@@ -22,6 +23,7 @@ COMMANDS = {
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),
+    "bench": ("handover.bench", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),

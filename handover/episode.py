@@ -4,9 +4,10 @@ The simulated person holds a catalog object and moves as a motion script says; t
 simulated headset reports the hand over the real wire protocol (encoded and decoded
 every frame); the bridge core turns it into the grasp target; the gripper module, the VMC
 controller and the torque limiter run as in their services; MuJoCo steps at 1 kHz; the
-HandoverSim judge decides. The services over Zenoh run the same cores; this path exists
-so that many trials can run fast (the benchmark) and so that a handover can be studied
-tick by tick.
+HandoverSim judge decides. The re-planning baseline (services.replan) can take the
+controller's and the gripper module's place, on the same seeds. The services over Zenoh
+run the same cores; this path exists so that many trials can run fast (the benchmark) and
+so that a handover can be studied tick by tick.
 """
 
 from __future__ import annotations
@@ -18,17 +19,21 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from services.controller.components import norms
 from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
 from services.gripper.core import GripperModule, Observation, Phase
 from services.headset_bridge.core import BridgeCore
+from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
-from services.simbot.person import SimulatedPerson
+from services.simbot.person import BringParams, SimulatedPerson
 from shared.headset import decode_hand
 from shared.metrics import table_one
-from shared.params import SimbotParams, load_profile, parse_override
-from shared.robot import virtual_link_points
+from shared.params import Profile, SimbotParams, load_profile, parse_override
+from shared.robot import virtual_link_offsets, virtual_link_points
 
 TICK_S = 0.001
+CONTROLLERS = ("vmc", "replan")
+TRACE_EVERY = 10  # ticks between the samples of a recorded trace (100 Hz)
 
 
 @dataclass(frozen=True)
@@ -44,58 +49,135 @@ class EpisodeResult:
     duration_s: float
     transitions: list
     metrics: dict | None = None  # Table I (shared.metrics), up to the fingers' closing
+    controller: str = "vmc"
+    profile: str = "authoritative"
+    start_q: tuple[float, ...] = ()
+    brought_at: float | None = None  # when a cooperative person brought the object
+    trace: dict | None = None  # t, right finger point and its target (m), at 100 Hz
 
 
-def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
-                overrides: dict | None = None) -> EpisodeResult:
-    profile = load_profile(profile_name, overrides)
-    person = SimulatedPerson.build(SimbotParams(), object_name, motion, seed)
-    sim = person.robot
-    bridge = BridgeCore(person.object)
-    controller, limiter = VmcController(profile.controller), TorqueLimiter()
-    module = GripperModule(profile.gripper, profile.controller.alpha)
-    target = out_bridge = distances = None
-    alpha = profile.controller.alpha
-    links = (profile.controller.link_length, profile.controller.base_offset)
-    times, grip_points, target_points = [], [], []  # Table I's record, from the first target
-    transitions = []
-    outcome = None
-    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        t = k * TICK_S
-        for datagram in person.before_step(t):
-            out_bridge = bridge.on_frame(decode_hand(datagram)) or out_bridge
-        out_bridge = bridge.check(t) or out_bridge
-        if out_bridge is not None:
-            target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
-                            out_bridge.palm[:3, :3])
-        tracking = out_bridge is not None and out_bridge.tracking
-        hand = sim.hand
-        decision = module.step(Observation(
-            t=t, hand_speed=float(np.linalg.norm(out_bridge.hand_velocity)) if tracking
-            else None, pair_distances=distances, gripper_width=sim.width,
-            gripper_grasped=hand.grasped, gripper_idle=hand.target.action == "idle",
-            gripper_seq=hand.target.seq))
-        alpha = decision.alpha
+class _VmcArm:
+    """The VMC interaction layer and the Gripper Control Module, as their services run
+    them."""
+
+    def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
+        self.sim, self.person = sim, person
+        self.controller = VmcController(profile.controller)
+        self.module = GripperModule(profile.gripper, profile.controller.alpha)
+        self.alpha = profile.controller.alpha
+        self.distances = None
+        self.transitions: list = []
+
+    def step(self, t: float, target: Target | None, hand_speed: float | None,
+             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(torque request, gravity, gripper points (3, 3)) for this tick."""
+        sim, hand = self.sim, self.sim.hand
+        decision = self.module.step(Observation(
+            t=t, hand_speed=hand_speed, pair_distances=self.distances,
+            gripper_width=sim.width, gripper_grasped=hand.grasped,
+            gripper_idle=hand.target.action == "idle", gripper_seq=hand.target.seq))
         if decision.command is not None:
             c = decision.command
             sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
-                        c.epsilon_outer, module.command_seq)
+                        c.epsilon_outer, self.module.command_seq)
         if decision.transition is not None:
             tr = decision.transition
-            transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
+            self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
             if tr.target in (Phase.ACTIVE, Phase.CLOSING):
-                person.notify(f"gripper_{tr.target.value}", t)
-        inp = TickInput(sim.q, sim.dq, sim.width, target, tracking, alpha, True)
-        out = controller.step(inp)
+                self.person.notify(f"gripper_{tr.target.value}", t)
+        out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
+                                             decision.alpha, True))
+        self.distances = norms(out.target_points - out.gripper_points) \
+            if target is not None else None
+        return out.tau_request, out.gravity, out.gripper_points
+
+
+class _ReplanArm:
+    """The re-planning baseline: it commands the gripper itself (services.replan.core)."""
+
+    def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
+        self.sim, self.person = sim, person
+        self.core = ReplanController(profile.replan)
+        self.grip = profile.gripper
+        self.links = virtual_link_offsets(profile.controller.link_length,
+                                          profile.controller.base_offset)
+        self.stage = self.core.stage
+        self.seq = 0
+        self.transitions: list = []
+
+    def step(self, t: float, target: Target | None, hand_speed: float | None,
+             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sim, hand = self.sim, self.sim.hand
+        out = self.core.step(t, sim.q, sim.dq, sim.width,
+                             None if target is None else target.grasp, hand.grasped,
+                             hand.target.action == "idle")
+        if out.gripper is not None:
+            self.seq += 1
+            g = self.grip
+            if out.gripper == "grasp":  # the same grasp command as the gripper module's
+                width = 0.5 * (g.min_object_width + g.open_width)
+                sim.gripper("grasp", width, g.grasp_speed, g.grasp_force,
+                            width - g.min_object_width, g.open_width - width, self.seq)
+            else:
+                sim.gripper("move", g.open_width, g.open_speed, 0.0, 0.0, 0.0, self.seq)
+        if out.stage is not self.stage:
+            self.transitions.append((round(t, 3), out.stage.value,
+                                     f"re-planned at t = {t:.2f} s"))
+            if out.stage is Stage.APPROACH:  # its final approach: what "active" is to VMC
+                self.person.notify("gripper_active", t)
+            elif out.stage is Stage.CLOSING:
+                self.person.notify("gripper_closing", t)
+            self.stage = out.stage
+        tcp = out.tcp
+        gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
+        return out.tau_request, out.tau_request * 0.0, gripper_points
+
+
+def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
+                overrides: dict | None = None, *, controller: str = "vmc",
+                start_q: np.ndarray | None = None, bring: BringParams | None = None,
+                trace: bool = False) -> EpisodeResult:
+    """One handover of `object_name` moved as `motion` (drawn from `seed`), by the VMC
+    controller ("vmc") or the re-planning baseline ("replan"), from the robot pose
+    `start_q` (default: SimbotParams.start_q), with a cooperative person if `bring`."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller {controller!r}: one of {CONTROLLERS}")
+    profile = load_profile(profile_name, overrides)
+    params = SimbotParams() if start_q is None else \
+        SimbotParams(start_q=tuple(float(v) for v in start_q))
+    person = SimulatedPerson.build(params, object_name, motion, seed, bring=bring)
+    sim = person.robot
+    bridge = BridgeCore(person.object)
+    arm = (_VmcArm if controller == "vmc" else _ReplanArm)(profile, sim, person)
+    limiter = TorqueLimiter()
+    target = out_bridge = None
+    links = (profile.controller.link_length, profile.controller.base_offset)
+    times, grip_points, target_points = [], [], []  # Table I's record, from the first target
+    target_now = None
+    outcome = None
+    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
+        t = k * TICK_S
+        fresh = False
+        for datagram in person.before_step(t):
+            out_bridge = bridge.on_frame(decode_hand(datagram)) or out_bridge
+            fresh = True
+        lost = bridge.check(t)
+        if lost is not None:
+            out_bridge, fresh = lost, True
+        if fresh and out_bridge is not None:
+            target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
+                            out_bridge.palm[:3, :3])
+            target_now = virtual_link_points(target.grasp, *links)
+        tracking = out_bridge is not None and out_bridge.tracking
+        hand_speed = float(np.linalg.norm(out_bridge.hand_velocity)) if tracking else None
+        tau_request, gravity, gripper_points = arm.step(t, target, hand_speed, tracking)
         if target is not None:
             times.append(t)
-            grip_points.append(out.gripper_points)
-            target_points.append(virtual_link_points(target.grasp, *links))
+            grip_points.append(gripper_points)
+            target_points.append(target_now)
         if limiter.previous is None:
-            limiter.reset(out.gravity)
-        tau, _ = limiter.limit(out.tau_request)
-        distances = np.linalg.norm(out.target_points - out.gripper_points, axis=1) \
-            if target is not None else None
+            limiter.reset(gravity if controller == "vmc" else tau_request)
+        tau, _ = limiter.limit(tau_request)
         sim.step(tau)
         outcome = person.after_step(t)
         if outcome.done:
@@ -103,14 +185,21 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     # Table I's trial ends when the fingers close on the object (the judge's t_a).
     close_index = int(np.searchsorted(times, outcome.t_a)) \
         if outcome.success and outcome.t_a is not None else None
-    metrics = table_one(np.array(times), np.array(grip_points), np.array(target_points),
-                        close_index, t_start=0.0) if times else None
+    g, o = np.array(grip_points), np.array(target_points)
+    metrics = table_one(np.array(times), g, o, close_index, t_start=0.0) if times else None
+    recorded = None
+    if trace and times:
+        recorded = {"t": times[::TRACE_EVERY], "finger": g[::TRACE_EVERY, 1].tolist(),
+                    "target": o[::TRACE_EVERY, 1].tolist(),
+                    "t_a": outcome.t_a if outcome.success else None}
     return EpisodeResult(
         object=object_name, motion=motion, seed=seed, success=outcome.success,
         failure=outcome.failure, t_a_s=outcome.t_a,
         e_d_cm=metrics.e_d if metrics else None,
         e_theta_deg=metrics.e_theta if metrics else None, duration_s=outcome.t,
-        transitions=transitions, metrics=asdict(metrics) if metrics else None)
+        transitions=arm.transitions, metrics=asdict(metrics) if metrics else None,
+        controller=controller, profile=profile.name, start_q=tuple(params.start_q),
+        brought_at=person.brought_at, trace=recorded)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,11 +209,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--motion", default="still", choices=MOTION_KINDS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", default="authoritative")
+    p.add_argument("--controller", default="vmc", choices=CONTROLLERS)
+    p.add_argument("--cooperative", action="store_true",
+                   help="a person who brings the object toward the approaching gripper")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     r = run_episode(args.object, args.motion, args.seed, args.profile,
-                    dict(parse_override(s) for s in args.set))
+                    dict(parse_override(s) for s in args.set), controller=args.controller,
+                    bring=BringParams() if args.cooperative else None)
     if args.json:
         print(json.dumps(asdict(r)))
     else:

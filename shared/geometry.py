@@ -83,6 +83,24 @@ def rotation_angle(r: np.ndarray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+def rotation_vector(r: np.ndarray) -> np.ndarray:
+    """Axis times angle (rad, angle in [0, pi]) of the rotation matrix r (its log map)."""
+    angle = rotation_angle(r)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * w
+    if np.pi - angle > 1e-3:
+        return angle / (2.0 * math.sin(angle)) * w
+    # Near pi the skew part vanishes: the axis is the column of (R + I) / 2 with the
+    # largest diagonal, its sign taken from the skew part.
+    b = 0.5 * (r + np.eye(3))
+    i = int(np.argmax(np.diag(b)))
+    axis = b[:, i] / math.sqrt(max(b[i, i], 1e-12))
+    if axis @ w < 0:
+        axis = -axis
+    return angle * axis / np.linalg.norm(axis)
+
+
 LEVI_CIVITA = np.zeros((3, 3, 3))
 LEVI_CIVITA[0, 1, 2] = LEVI_CIVITA[1, 2, 0] = LEVI_CIVITA[2, 0, 1] = 1.0
 LEVI_CIVITA[0, 2, 1] = LEVI_CIVITA[2, 1, 0] = LEVI_CIVITA[1, 0, 2] = -1.0

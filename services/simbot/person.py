@@ -5,17 +5,25 @@ headset that watches it, and the HandoverSim judge that watches them both.
 simulator calls `before_step(t)` (the hand moves; the headset datagrams due now come
 back, to be sent to the bridge) and `after_step(t)` (contacts judged; the hand lets go
 once both finger pads hold the object), with t the time since the robot started (s).
+
+A cooperative person (`BringParams`, the cooperative profile's user-study conditions C
+and D) also watches the gripper: once it has come within `trigger_distance` of the
+object's grasp point, the hand brings the object part of the remaining way toward it,
+with one minimum-jerk move.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import mujoco
 import numpy as np
 
 from services.simbot.core import SimRobot
 from services.simbot.handoversim import Contacts, HandoverJudge, Outcome
 from services.simbot.headset import SimulatedHeadset
-from services.simbot.human import HandMotion, sample_motion
-from services.simbot.model import build_spec
+from services.simbot.human import HandMotion, Move, sample_motion
+from services.simbot.model import TCP_SITE, build_spec
 from services.simbot.scene import HumanScene, add_human
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
@@ -29,27 +37,51 @@ ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
                               axis_angle_to_matrix([0, 0, 1], np.pi))
 
 
+@dataclass(frozen=True)
+class BringParams:
+    """A cooperative person: when the gripper's TCP is within trigger_distance (m) of the
+    object's grasp point, the hand moves the object `fraction` of the way toward it, in
+    `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
+    person finishes one movement before starting the next."""
+
+    trigger_distance: float = 0.25
+    fraction: float = 0.5
+    duration: float = 0.8
+
+    def __post_init__(self) -> None:
+        if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0):
+            raise ValueError(f"{self}: trigger_distance > 0, fraction in (0, 1], "
+                             "duration > 0")
+
+
 class SimulatedPerson:
     def __init__(self, robot: SimRobot, obj: CatalogObject, motion: HandMotion,
                  headset: SimulatedHeadset, seed: int = 0,
-                 judge: HandoverJudge | None = None) -> None:
+                 judge: HandoverJudge | None = None, bring: BringParams | None = None,
+                 palm: np.ndarray = PALM_START) -> None:
         self.robot, self.object, self.motion, self.headset = robot, obj, motion, headset
         self.seed = seed
         self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies)
         self.judge = judge or HandoverJudge()
         self.outcome: Outcome | None = None
+        self.bring = bring
+        self.brought_at: float | None = None
+        self._grasp_in_palm = obj.grasp_in_palm()
+        self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
 
     @staticmethod
     def build(params: SimbotParams, object_name: str, motion: str, seed: int,
-              palm: np.ndarray = PALM_START) -> SimulatedPerson:
+              palm: np.ndarray = PALM_START,
+              bring: BringParams | None = None) -> SimulatedPerson:
         """The robot and, in its scene, a person holding `object_name`, moving as `motion`
-        (services.simbot.human.MOTION_KINDS) drawn from `seed`."""
+        (services.simbot.human.MOTION_KINDS) drawn from `seed`; cooperative if `bring`."""
         obj = lookup(object_name)
         spec = build_spec(params)
         add_human(spec, obj, palm)
         robot = SimRobot(params, spec)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
-                               SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed)
+                               SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
+                               bring=bring, palm=palm)
 
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the
@@ -58,9 +90,21 @@ class SimulatedPerson:
 
     def before_step(self, t: float) -> list[bytes]:
         palm, _ = self.motion.pose(t)
+        if self.bring is not None and self.brought_at is None and self.scene.held:
+            self._maybe_bring(t, palm)
         if self.scene.held:
             self.scene.move_hand(palm)
         return self.headset.frames_due(t, palm)
+
+    def _maybe_bring(self, t: float, palm: np.ndarray) -> None:
+        if any(m.start is None or t < m.start + m.duration for m in self.motion.moves):
+            return  # still busy with (or waiting for) a scripted move
+        grasp = palm @ self._grasp_in_palm
+        gap = self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
+        if float(np.linalg.norm(gap)) < self.bring.trigger_distance:
+            self.brought_at = t
+            self.motion.moves.append(Move(self.bring.duration,
+                                          translation=self.bring.fraction * gap, start=t))
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()

@@ -1,0 +1,487 @@
+"""`handover bench`: the paper's experiments in simulation, against the paper and a baseline.
+
+Experiment I: four objects x {rotation, translation} x 20 seeded runs, one motion right
+after the robot starts, the same start pose. Experiment II: 20 runs of the box from random
+start poses (even seeds below the hand), the object moved after the gripper module
+activates. Each runs with the authoritative and the cooperative profile (with the
+cooperative one the simulated person brings the object toward the approaching gripper),
+by the VMC controller and by the re-planning baseline (services.replan), on the same
+seeds. Every trial is `handover.episode.run_episode`, all cores in one process; trials
+run in a pool of worker processes.
+
+Output under --out: report.md (Tables II and IV with the paper's numbers beside ours),
+trials.json (one record per trial), fig5_trajectories.png and ta_sr.png.
+
+The pure pieces (planning trials, summarising cells, judging targets, writing the
+report) are plain functions over plain records; `main` does the I/O.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from handover.episode import CONTROLLERS, run_episode
+from handover.startpose import sample_start_pose, scene_collision_test
+from services.simbot.person import PALM_START, BringParams, SimulatedPerson
+from shared.catalog import lookup
+from shared.paper import EXP1_MOTIONS, METRICS, PAPER_OBJECTS, paper_cell, paper_tables
+from shared.params import ConfigError, SimbotParams, load_profile, parse_override
+
+PROFILES = ("authoritative", "cooperative")
+RUNS = 20
+QUICK_RUNS = 1
+EXP2_OBJECT, EXP2_MOTION = "cardboard_box", "after_activation"
+# The trials whose trace the Fig. 5-like plot shows: (a) a cup translation, (b) a start
+# below the hand in Experiment II (even seeds), both VMC authoritative, seed 0.
+FIG5_TRIALS = (("I", "plastic_cup", "translation"), ("II", EXP2_OBJECT, EXP2_MOTION))
+AR_NOTE = ("The AR visuals (the user study's conditions A vs B and C vs D: the headset "
+           "showing the robot's intended grasp, or not) are a human factor: a simulated "
+           "person does not look at them, so this simulation cannot measure their effect. "
+           "The cooperative rows use a simulated person who brings the object toward the "
+           "gripper once it has come near; they say nothing about preference.")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    experiment: str  # "I" or "II"
+    controller: str  # "vmc" or "replan"
+    profile: str
+    object: str
+    motion: str
+    seed: int
+
+    @property
+    def trace(self) -> bool:
+        return (self.controller == "vmc" and self.profile == "authoritative"
+                and self.seed == 0
+                and (self.experiment, self.object, self.motion) in FIG5_TRIALS)
+
+
+def plan_trials(runs: int = RUNS, profiles: tuple[str, ...] = PROFILES,
+                controllers: tuple[str, ...] = CONTROLLERS) -> list[TrialSpec]:
+    """Every trial of Experiments I and II, seeds 0 .. runs-1 in every cell."""
+    specs = []
+    for controller in controllers:
+        for profile in profiles:
+            for seed in range(runs):
+                specs.append(TrialSpec("II", controller, profile, EXP2_OBJECT, EXP2_MOTION,
+                                       seed))
+                for obj in PAPER_OBJECTS:
+                    for motion in EXP1_MOTIONS:
+                        specs.append(TrialSpec("I", controller, profile, obj, motion, seed))
+    return specs
+
+
+def bring_for(profile_name: str) -> BringParams | None:
+    """The simulated person of a profile: cooperative profiles get one who brings the
+    object toward the gripper."""
+    return BringParams() if "cooperative" in profile_name else None
+
+
+@functools.cache
+def exp2_start_pose(seed: int) -> tuple[float, ...]:
+    """Experiment II's start pose for `seed`, collision-checked in the box's scene."""
+    person = SimulatedPerson.build(SimbotParams(), EXP2_OBJECT, "still", seed)
+    robot = person.robot
+    collides = scene_collision_test(robot.model, robot.ids.robot_bodies, robot.ids.arm_qpos)
+    grasp = PALM_START @ lookup(EXP2_OBJECT).grasp_in_palm()
+    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp[:3, 3],
+                                                     collides))
+
+
+def run_trial(job: tuple[TrialSpec, dict]) -> dict:
+    """One trial -> its record (the worker's function)."""
+    spec, overrides = job
+    start_q = exp2_start_pose(spec.seed) if spec.experiment == "II" else None
+    t0 = time.perf_counter()
+    r = run_episode(spec.object, spec.motion, spec.seed, spec.profile, overrides,
+                    controller=spec.controller, start_q=start_q,
+                    bring=bring_for(spec.profile), trace=spec.trace)
+    wall = time.perf_counter() - t0
+    metrics = r.metrics or {}
+    record = asdict(spec) | {"success": r.success, "failure": r.failure}
+    record |= {m: metrics.get(m) for m in METRICS}
+    record |= {"duration_s": r.duration_s, "wall_s": round(wall, 3),
+               "start_q": list(r.start_q), "brought_at": r.brought_at,
+               "transitions": r.transitions, "overrides": overrides, "trace": r.trace}
+    return record
+
+
+# --- pure: cells, targets, report ----------------------------------------------------------
+
+def _mean_std(values: list[float]) -> tuple[float, float] | None:
+    v = [x for x in values if x is not None]
+    if not v:
+        return None
+    return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+
+
+def cell_key(r: dict) -> tuple[str, str, str, str, str]:
+    return (r["experiment"], r["controller"], r["profile"], r["object"], r["motion"])
+
+
+def summarize(records: list[dict]) -> dict[tuple, dict]:
+    """Per cell: n, SR (%), failures by category, and mean (std) of every Table I
+    metric over the successful trials (t_a, e_d, e_theta exist only for those)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in records:
+        groups.setdefault(cell_key(r), []).append(r)
+    cells = {}
+    for key, rs in sorted(groups.items()):
+        ok = [r for r in rs if r["success"]]
+        cell = {"n": len(rs), "SR": 100.0 * len(ok) / len(rs),
+                "failures": {f: sum(r["failure"] == f for r in rs)
+                             for f in ("contact", "drop", "timeout")}}
+        for m in METRICS:
+            cell[m] = _mean_std([r[m] for r in ok])
+        cells[key] = cell
+    return cells
+
+
+def _paper(key: tuple) -> dict:
+    experiment, _, _, obj, motion = key
+    return paper_cell(experiment, obj, motion)
+
+
+def shortfalls(cells: dict[tuple, dict]) -> list[str]:
+    """Every VMC cell that misses a target (SR 100%, mean t_a at or below the paper's, no
+    hand contact, ahead of the baseline at equal or better SR), in plain words."""
+    out = []
+    for key, cell in cells.items():
+        experiment, controller, profile, obj, motion = key
+        if controller != "vmc":
+            continue
+        name = f"Exp {experiment} {PAPER_OBJECTS[obj]} {motion}, VMC {profile}"
+        paper_ta = _paper(key)["t_a"][0]
+        if cell["SR"] < 100.0:
+            f = ", ".join(f"{v} {k}" for k, v in cell["failures"].items() if v)
+            out.append(f"{name}: SR {cell['SR']:.0f}% < 100% ({f} of {cell['n']})")
+        if cell["failures"]["contact"]:
+            out.append(f"{name}: {cell['failures']['contact']} trial(s) touched the hand")
+        if cell["t_a"] is None:
+            out.append(f"{name}: no successful trial, no t_a")
+        elif cell["t_a"][0] > paper_ta:
+            out.append(f"{name}: mean t_a {cell['t_a'][0]:.2f} s > paper {paper_ta:.2f} s")
+        base = cells.get((experiment, "replan", profile, obj, motion))
+        if base is not None and cell["t_a"] is not None:
+            if cell["SR"] < base["SR"]:
+                out.append(f"{name}: SR {cell['SR']:.0f}% below the baseline's "
+                           f"{base['SR']:.0f}%")
+            if base["t_a"] is not None and cell["t_a"][0] >= base["t_a"][0]:
+                out.append(f"{name}: mean t_a {cell['t_a'][0]:.2f} s not ahead of the "
+                           f"baseline's {base['t_a'][0]:.2f} s")
+    return out
+
+
+def _fmt(ms: tuple[float, float] | list | None, digits: int = 2) -> str:
+    if ms is None:
+        return "-"
+    return f"{ms[0]:.{digits}f} ({ms[1]:.{digits}f})"
+
+
+def _sources(cells: dict) -> list[tuple[str, str]]:
+    """(controller, profile) pairs present, VMC first."""
+    pairs = sorted({(k[1], k[2]) for k in cells}, key=lambda p: (p[0] != "vmc", p[1]))
+    return pairs
+
+
+def _label(controller: str, profile: str) -> str:
+    who = "VMC" if controller == "vmc" else "re-plan baseline"
+    return f"{who}, {profile}"
+
+
+def _table_two(cells: dict) -> list[str]:
+    cols = [(o, m) for o in PAPER_OBJECTS for m in EXP1_MOTIONS]
+    head = "| metric | source | " + " | ".join(
+        f"{PAPER_OBJECTS[o]} {'R' if m == 'rotation' else 'T'}" for o, m in cols) + " |"
+    lines = [head, "|" + " --- |" * (len(cols) + 2)]
+    for metric in ("t_a", "SR") + METRICS[1:]:
+        paper_row = [paper_cell("I", o, m)[metric] for o, m in cols]
+        cells_paper = [f"{v:.0f}%" if metric == "SR" else _fmt(v) for v in paper_row]
+        lines.append(f"| {metric} | paper | " + " | ".join(cells_paper) + " |")
+        for controller, profile in _sources(cells):
+            row = []
+            for o, m in cols:
+                c = cells.get(("I", controller, profile, o, m))
+                if c is None:
+                    row.append("-")
+                elif metric == "SR":
+                    row.append(f"{c['SR']:.0f}%")
+                else:
+                    row.append(_fmt(c[metric]))
+            lines.append(f"| {metric} | {_label(controller, profile)} | " + " | ".join(row)
+                         + " |")
+    return lines
+
+
+def _table_four(cells: dict) -> list[str]:
+    head = "| source | n | t_a | SR | " + " | ".join(METRICS[1:]) + " |"
+    lines = [head, "|" + " --- |" * (len(METRICS) + 3)]
+    p = paper_cell("II")
+    lines.append("| paper | 20 | " + _fmt(p["t_a"]) + f" | {p['SR']:.0f}% | "
+                 + " | ".join(_fmt(p[m]) for m in METRICS[1:]) + " |")
+    for controller, profile in _sources(cells):
+        c = cells.get(("II", controller, profile, EXP2_OBJECT, EXP2_MOTION))
+        if c is None:
+            continue
+        lines.append(f"| {_label(controller, profile)} | {c['n']} | {_fmt(c['t_a'])} | "
+                     f"{c['SR']:.0f}% | " + " | ".join(_fmt(c[m]) for m in METRICS[1:])
+                     + " |")
+    return lines
+
+
+def _failure_table(cells: dict) -> list[str]:
+    lines = ["| cell | source | n | SR | contact | drop | timeout |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for key, c in cells.items():
+        experiment, controller, profile, obj, motion = key
+        f = c["failures"]
+        lines.append(f"| Exp {experiment} {PAPER_OBJECTS[obj]} {motion} | "
+                     f"{_label(controller, profile)} | {c['n']} | {c['SR']:.0f}% | "
+                     f"{f['contact']} | {f['drop']} | {f['timeout']} |")
+    return lines
+
+
+def render_report(cells: dict, meta: dict) -> str:
+    """report.md: Tables II and IV laid out as in the paper, ours beside the paper's."""
+    hs = paper_tables()["handoversim_baseline"]
+    missed = shortfalls(cells)
+    out = [
+        "# Handover benchmark: the paper's experiments in simulation",
+        "",
+        f"{meta['trials']} trials ({meta['runs']} seeded runs per cell), profiles "
+        f"{', '.join(meta['profiles'])}, controllers {', '.join(meta['controllers'])}; "
+        f"overrides: {meta['overrides'] or 'none'}. Wall time {meta['wall_s']:.0f} s with "
+        f"{meta['jobs']} worker processes on {meta['machine']}.",
+        "",
+        "Every trial is one simulated handover with every core in one process (MuJoCo "
+        "Panda at 1 kHz, simulated person and Quest-like headset, bridge, gripper module, "
+        "controller, torque limiter), judged as HandoverSim does (success: the object held "
+        "0.5 s after the release; failure: robot touches the hand, object dropped, 13 s "
+        "timeout). Table I metrics run from the robot's start to the fingers' closing; "
+        "cells give mean (standard deviation) over the successful trials, the paper's "
+        "row first. Units: s, cm, degrees.",
+        "",
+        f"**AR visuals.** {AR_NOTE}",
+        "",
+        "## Targets missed",
+        "",
+        "Targets for VMC: SR 100% in every cell, mean t_a at or below the paper's, no hand "
+        "contact, ahead of the baseline (lower mean t_a) at equal or better SR.",
+        "",
+    ]
+    out += [f"- {m}" for m in missed] if missed else ["- none: every VMC cell meets them."]
+    out += ["", "## Experiment I (Table II): one rotation or translation right after the "
+            "start", ""] + _table_two(cells)
+    out += ["", "## Experiment II (Table IV): random start pose, a move after the gripper "
+            "module activates", ""] + _table_four(cells)
+    out += ["", "## Failures by HandoverSim category", ""] + _failure_table(cells)
+    out += ["", "For scale: the Yang et al. 2021 policy in HandoverSim (s0 test, 144 "
+            f"scenes) succeeded in {hs['success']}% with a mean time of "
+            f"{hs['mean_time_s']} s (failures: {hs['contact_fail']}% contact, "
+            f"{hs['drop_fail']}% drop, {hs['timeout']}% timeout). Our baseline is a "
+            "re-planner in its style (re-plan every 0.1 s to a pre-grasp 0.2 m short of the "
+            "latest grasp, then in and close), not that policy; Table III of the paper "
+            "reports 8.23 s (box) and 16.34 s (banana) for it on real rotations.", "",
+            "Plots: `fig5_trajectories.png` (a gripper finger and its target point over "
+            "time, as in Fig. 5), `ta_sr.png` (t_a and SR per cell, ours against the paper "
+            "and the baseline).", ""]
+    return "\n".join(out)
+
+
+# --- I/O: running, plotting, the command line ----------------------------------------------
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core {cpu}, Python {platform.python_version()}"
+
+
+class Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, total: int, stream=sys.stderr, width: int = 30) -> None:
+        self.total, self.stream, self.width = total, stream, width
+        self.done, self.failed, self.t0 = 0, 0, time.perf_counter()
+
+    def update(self, record: dict) -> None:
+        self.done += 1
+        self.failed += not record["success"]
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / self.done * (self.total - self.done)
+        filled = int(self.width * self.done / self.total)
+        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] "
+                          f"{self.done}/{self.total} trials, {self.failed} failed, "
+                          f"{elapsed:.0f} s, ETA {eta:.0f} s ")
+        if self.done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
+            progress: Progress | None = None) -> list[dict]:
+    """Every trial, on `jobs` worker processes (1: in this process)."""
+    # The slowest trials (Exp II, the baseline) first, so no core idles at the end.
+    order = sorted(specs, key=lambda s: (s.experiment != "II", s.controller == "vmc"))
+    work = [(s, overrides) for s in order]
+    records = []
+    if jobs <= 1:
+        for job in work:
+            records.append(run_trial(job))
+            if progress:
+                progress.update(records[-1])
+    else:
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(jobs) as pool:
+            for record in pool.imap_unordered(run_trial, work, chunksize=1):
+                records.append(record)
+                if progress:
+                    progress.update(record)
+    key = {s: i for i, s in enumerate(specs)}
+    return sorted(records, key=lambda r: key[TrialSpec(**{f: r[f] for f in (
+        "experiment", "controller", "profile", "object", "motion", "seed")})])
+
+
+def plot_fig5(records: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    traced = [r for r in records if r.get("trace")]
+    fig, axes = plt.subplots(1, max(1, len(traced)), figsize=(6 * max(1, len(traced)), 4),
+                             squeeze=False)
+    for ax, r in zip(axes[0], traced):
+        tr = r["trace"]
+        t, finger, target = np.array(tr["t"]), np.array(tr["finger"]), np.array(tr["target"])
+        for i, (axis, colour) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"))):
+            ax.plot(t, finger[:, i], color=colour, label=f"finger {axis}")
+            ax.plot(t, target[:, i], color=colour, linestyle="--", label=f"target {axis}")
+        if tr.get("t_a") is not None:
+            ax.axvline(tr["t_a"], color="k", linewidth=0.8, label="fingers close (t_a)")
+        ax.set_xlabel("time since the robot started (s)")
+        ax.set_ylabel("position, robot base frame (m)")
+        ax.set_title(f"Exp {r['experiment']}: {PAPER_OBJECTS[r['object']]} {r['motion']}, "
+                     f"seed {r['seed']}")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, ncol=2)
+    fig.suptitle("Right gripper finger point (solid) and its target point (dashed), VMC "
+                 "authoritative")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_ta_sr(cells: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [(o, m) for o in PAPER_OBJECTS for m in EXP1_MOTIONS] + \
+        [(EXP2_OBJECT, EXP2_MOTION)]
+    labels = [f"{PAPER_OBJECTS[o]} {'R' if m == 'rotation' else 'T'}" for o, m in names[:-1]]
+    labels.append("Exp II")
+    sources = _sources(cells)
+    x = np.arange(len(names))
+    width = 0.8 / (len(sources) + 1)
+    fig, (ax_t, ax_s) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+
+    def exp(o, m):
+        return "II" if m == EXP2_MOTION else "I"
+
+    paper = [paper_cell(exp(o, m), o, m) for o, m in names]
+    ax_t.bar(x, [p["t_a"][0] for p in paper], width, yerr=[p["t_a"][1] for p in paper],
+             label="paper", color="0.6", capsize=2)
+    ax_s.bar(x, [p["SR"] for p in paper], width, label="paper", color="0.6")
+    for j, (controller, profile) in enumerate(sources, start=1):
+        cs = [cells.get((exp(o, m), controller, profile, o, m)) for o, m in names]
+        ta = [c["t_a"][0] if c and c["t_a"] else math.nan for c in cs]
+        sd = [c["t_a"][1] if c and c["t_a"] else 0.0 for c in cs]
+        sr = [c["SR"] if c else math.nan for c in cs]
+        ax_t.bar(x + j * width, ta, width, yerr=sd, capsize=2,
+                 label=_label(controller, profile))
+        ax_s.bar(x + j * width, sr, width, label=_label(controller, profile))
+    ax_t.set_ylabel("mean t_a (s)")
+    ax_s.set_ylabel("SR (%)")
+    ax_s.set_ylim(0, 105)
+    ax_s.set_xticks(x + 0.4 - width / 2, labels)
+    ax_t.legend(fontsize=8)
+    ax_t.grid(axis="y", alpha=0.3)
+    ax_s.grid(axis="y", alpha=0.3)
+    fig.suptitle("Approach time and success rate per cell: paper, VMC and the re-planning "
+                 "baseline")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="handover bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("bench-out"), help="output directory")
+    p.add_argument("--quick", action="store_true",
+                   help=f"{QUICK_RUNS} run per cell instead of {RUNS} (a smoke test)")
+    p.add_argument("--runs", type=int, default=None, help=f"runs per cell (default {RUNS})")
+    p.add_argument("--profile", action="append", default=None,
+                   help="profile name or TOML path; repeat for several (default: "
+                        "authoritative and cooperative)")
+    p.add_argument("--controller", action="append", choices=CONTROLLERS, default=None,
+                   help="repeat for several (default: both)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a profile value in every trial, e.g. "
+                        "controller.spring_main.k=30")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="worker processes (default: all cores)")
+    args = p.parse_args(argv)
+    runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
+    profiles = tuple(args.profile or PROFILES)
+    controllers = tuple(args.controller or CONTROLLERS)
+    try:
+        overrides = dict(parse_override(s) for s in args.set)
+        for name in profiles:
+            load_profile(name, overrides)  # a bad key fails here, naming it
+    except ConfigError as exc:
+        print(f"handover bench: {exc}", file=sys.stderr)
+        return 2
+    specs = plan_trials(runs, profiles, controllers)
+    t0 = time.perf_counter()
+    records = run_all(specs, overrides, args.jobs, Progress(len(specs)))
+    wall = time.perf_counter() - t0
+    cells = summarize(records)
+    meta = {"trials": len(records), "runs": runs, "profiles": profiles,
+            "controllers": controllers, "overrides": overrides, "wall_s": wall,
+            "jobs": args.jobs, "machine": machine()}
+    args.out.mkdir(parents=True, exist_ok=True)
+    parameters = {name: asdict(load_profile(name, overrides)) for name in profiles}
+    for r in records:
+        r["parameters"] = parameters[r["profile"]]
+    (args.out / "trials.json").write_text(json.dumps(records, indent=1))
+    (args.out / "report.md").write_text(render_report(cells, meta))
+    plot_fig5(records, args.out / "fig5_trajectories.png")
+    plot_ta_sr(cells, args.out / "ta_sr.png")
+    vmc = [r for r in records if r["controller"] == "vmc"]
+    sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
+    print(f"{len(records)} trials in {wall:.0f} s; VMC success {sr:.0f}%; "
+          f"{len(shortfalls(cells))} target(s) missed; report in {args.out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
