@@ -72,3 +72,27 @@ def test_a_trial_that_never_closed_has_no_approach_time_nor_grasp_errors():
 def test_success_rate_in_percent():
     assert success_rate([True] * 19 + [False]) == 95.0
     assert success_rate([]) == 0.0
+
+
+def test_initial_distance_and_angle_come_from_the_largest_pair():
+    # Same TCP, gripper turned 90 degrees about its approach (z) axis: the TCPs coincide,
+    # but each 45 cm link end is 0.45 * sqrt(2) from its partner; the base points match.
+    target = make_pose(np.array([0.5, 0.0, 0.3]), np.eye(3))
+    turned = make_pose(target[:3, 3], axis_angle_to_matrix([0, 0, 1], math.pi / 2))
+    t, g, o = trial([turned, target], [target, target])
+    m = table_one(t, g, o, close_index=1)
+    assert m.d_i == pytest.approx(100 * 0.45 * math.sqrt(2))
+    assert m.theta_i == pytest.approx(90.0)
+    assert m.theta_r == pytest.approx(90.0)
+    assert m.e_d == pytest.approx(0.0, abs=1e-9) and m.e_theta == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_trial_ends_when_the_fingers_close():
+    # After the close the gripper moves off 1 m (the robot carries the object away): no
+    # metric sees it. t_a counts from the robot's start, before the first target.
+    pose = make_pose(np.array([0.5, 0.0, 0.3]), np.eye(3))
+    away = make_pose(np.array([1.5, 0.0, 0.3]), np.eye(3))
+    t, g, o = trial([pose] * 5 + [away] * 5, [pose] * 10)
+    m = table_one(t + 0.2, g, o, close_index=4, t_start=0.0)
+    assert m.t_a == pytest.approx(0.204)
+    assert m.L_r == pytest.approx(0.0, abs=1e-9) and m.e_d == pytest.approx(0.0, abs=1e-9)

@@ -1,0 +1,53 @@
+"""`handover bench`: the quick run writes the report, the trial records and the plots, and
+VMC hands every object over; the pure pieces (cells, targets, report) on synthetic
+records."""
+
+from __future__ import annotations
+
+from handover.bench import plan_trials, render_report, shortfalls, summarize
+from shared.paper import METRICS
+
+
+def record(controller="vmc", success=True, t_a=2.0, failure=None, seed=0, obj="banana",
+           motion="rotation", profile="authoritative"):
+    r = {"experiment": "I", "controller": controller, "profile": profile, "object": obj,
+         "motion": motion, "seed": seed, "success": success, "failure": failure}
+    r |= {m: (1.0 if success else None) for m in METRICS}
+    r["t_a"] = t_a if success else None
+    return r
+
+
+def test_the_plan_covers_both_experiments_profiles_and_controllers():
+    specs = plan_trials(runs=20)
+    assert len(specs) == 2 * 2 * (4 * 2 * 20 + 20)
+    assert {s.seed for s in specs} == set(range(20))
+    assert sum(s.experiment == "II" for s in specs) == 2 * 2 * 20
+
+
+def test_cells_count_failures_and_average_successes_only():
+    rs = [record(t_a=2.0), record(t_a=4.0, seed=1),
+          record(success=False, failure="contact", seed=2)]
+    cell = summarize(rs)[("I", "vmc", "authoritative", "banana", "rotation")]
+    assert cell["n"] == 3 and round(cell["SR"], 1) == 66.7
+    assert cell["failures"] == {"contact": 1, "drop": 0, "timeout": 0}
+    assert cell["t_a"][0] == 3.0
+
+
+def test_every_missed_target_is_stated():
+    rs = [record(t_a=3.5), record(success=False, failure="contact", seed=1),
+          record(controller="replan", t_a=3.0), record(controller="replan", t_a=3.0, seed=1)]
+    missed = "\n".join(shortfalls(summarize(rs)))
+    assert "SR 50% < 100%" in missed and "touched the hand" in missed
+    assert "3.50 s > paper 3.14 s" in missed  # banana rotation: 3.14 s in Table II
+    assert "below the baseline's 100%" in missed and "not ahead of the baseline" in missed
+    good = [record(t_a=2.0), record(controller="replan", t_a=3.0)]
+    assert shortfalls(summarize(good)) == []
+
+
+def test_the_report_puts_the_paper_beside_ours():
+    meta = {"trials": 1, "runs": 1, "profiles": ("authoritative",), "controllers": ("vmc",),
+            "overrides": {}, "wall_s": 1.0, "jobs": 1, "machine": "test"}
+    text = render_report(summarize([record(t_a=2.5)]), meta)
+    assert "3.14 (0.37)" in text and "2.50 (0.00)" in text  # paper and ours, banana R
+    assert "cannot measure" in text  # the AR visuals
+
