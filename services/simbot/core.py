@@ -89,10 +89,10 @@ class FrankaHandSim:
         t = self.target
         goal = 0.0 if t.action == "grasp" else t.width
         step = t.speed * dt
-        self.setpoint += float(np.clip(goal - self.setpoint, -step, step))
+        self.setpoint += min(max(goal - self.setpoint, -step), step)  # scalars: no np.clip
         limit = t.force if t.action == "grasp" else FRANKA_HAND.max_force
         f = self.KP * (self.setpoint - width) - self.KD * width_rate
-        f = float(np.clip(f, -limit, limit))
+        f = min(max(f, -limit), limit)
         self._update_status(width, width_rate)
         return f
 
@@ -137,6 +137,8 @@ class SimRobot:
         self.data = mujoco.MjData(self.model)
         self.ids = PandaSim(self.model)
         self.tau_max = np.array(PANDA_LIMITS.tau_max)
+        self._fingers = tuple(int(i) for i in self.ids.finger_qpos)
+        self._finger_dofs = tuple(int(i) for i in self.ids.finger_dof)
         self.hand = FrankaHandSim(params.start_width)
         self.hold_q: np.ndarray | None = None
         self.applied = np.zeros(7)
@@ -174,11 +176,13 @@ class SimRobot:
 
     @property
     def width(self) -> float:
-        return float(self.data.qpos[self.ids.finger_qpos].sum())
+        qpos, (a, b) = self.data.qpos, self._fingers
+        return float(qpos[a] + qpos[b])
 
     @property
     def width_rate(self) -> float:
-        return float(self.data.qvel[self.ids.finger_dof].sum())
+        qvel, (a, b) = self.data.qvel, self._finger_dofs
+        return float(qvel[a] + qvel[b])
 
     @property
     def holding(self) -> bool:
@@ -194,8 +198,8 @@ class SimRobot:
             d.ctrl[self.ids.arm_act] = 0.0
         else:
             self.hold_q = None
-            limited = np.clip(tau, -self.tau_max, self.tau_max)
-            clipped = bool(np.any(limited != tau))
+            limited = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
+            clipped = bool((limited != tau).any())
             d.ctrl[self.ids.arm_act] = limited
         d.ctrl[self.ids.finger_act] = self.hand.force(self.width, self.width_rate,
                                                       self.model.opt.timestep)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared import headset as hs
-from shared.geometry import make_pose
+from shared.geometry import matrix_to_quat
 
 # Joint positions of an open right hand in the palm frame (z out of the palm, x toward
 # the fingertips, m): wrist, then thumb and four fingers, metacarpal to tip.
@@ -45,6 +45,10 @@ def open_hand_offsets() -> np.ndarray:
     return out
 
 
+_RADII = np.full(hs.N_JOINTS, 0.008)
+_VALID = np.full(hs.N_JOINTS, True)
+
+
 @dataclass(frozen=True)
 class HeadsetModel:
     """Quest-like tracking. offset_std / jitter_std (m): per-session offset and per-frame
@@ -67,6 +71,8 @@ class SimulatedHeadset:
         self.model = model
         self.rng = np.random.default_rng(seed)
         self.anchor_unity = hs.matrix_to_unity_pose(anchor_robot)
+        # The anchor's pose in the headset frame (robot axes), as the bridge will read it.
+        self._anchor = hs.unity_pose_to_matrix(self.anchor_unity)
         self.offsets = open_hand_offsets()
         self.session_offset = self.rng.normal(0.0, model.offset_std, 3)
         self.period = 1.0 / float(self.rng.uniform(*model.rate_hz))
@@ -81,15 +87,19 @@ class SimulatedHeadset:
         return poses
 
     def _capture(self, t: float, palm: np.ndarray, tracked: bool) -> bytes:
-        joints = self.skeleton(palm)
+        # Every joint has the palm's axes: one rotation for all 26, positions in a batch
+        # (what hs.robot_to_headset does joint by joint).
         noise = self.session_offset + self.rng.normal(0.0, self.model.jitter_std, 3)
-        unity = np.array([hs.robot_to_headset(self.anchor_unity,
-                                              make_pose(j[:3, 3] + noise, j[:3, :3]))
-                          for j in joints])
+        positions = palm[:3, 3] + self.offsets @ palm[:3, :3].T + noise
+        a = self._anchor
+        in_headset = positions @ a[:3, :3].T + a[:3, 3]
+        quat = hs.robot_to_unity_quat(matrix_to_quat(a[:3, :3] @ palm[:3, :3]))
+        unity = np.empty((hs.N_JOINTS, 7))
+        unity[:, :3] = in_headset[:, [1, 2, 0]] * np.array([-1.0, 1.0, 1.0])
+        unity[:, 3:] = quat
         frame = hs.HandFrame(seq=self.seq, t=t, hand="right", tracked=tracked,
                              anchor=self.anchor_unity, joints=unity,
-                             radii=np.full(hs.N_JOINTS, 0.008),
-                             valid=np.full(hs.N_JOINTS, tracked))
+                             radii=_RADII, valid=_VALID if tracked else ~_VALID)
         self.seq += 1
         return hs.encode_hand(frame)
 

@@ -11,6 +11,7 @@ motion.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -49,17 +50,20 @@ class Tremor:
     frequencies: tuple[float, ...] = (8.3, 9.7, 11.2)
     phases: tuple[float, ...] = (0.0, 1.3, 2.9)
 
+    @functools.cached_property
+    def _waves(self) -> tuple[np.ndarray, np.ndarray, float]:
+        # (angular frequencies (n, 1), phases (n, 3), amplitude per sinusoid): the same
+        # sums as written out per axis, evaluated as one array expression per tick.
+        w = 2 * math.pi * np.array(self.frequencies)[:, None]
+        i = np.arange(len(self.frequencies))[:, None]
+        phases = np.array(self.phases)[:, None] + 2.1 * np.arange(3)[None, :] + 0.7 * i
+        return w, phases, self.amplitude / len(self.frequencies)
+
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position offset, velocity) at t."""
-        pos, vel = np.zeros(3), np.zeros(3)
-        for i, (f, ph) in enumerate(zip(self.frequencies, self.phases)):
-            w = 2 * math.pi * f
-            for axis in range(3):
-                phase = ph + 2.1 * axis + 0.7 * i
-                pos[axis] += self.amplitude / len(self.frequencies) * math.sin(w * t + phase)
-                vel[axis] += self.amplitude / len(self.frequencies) * w * \
-                    math.cos(w * t + phase)
-        return pos, vel
+        w, phases, a = self._waves
+        arg = w * t + phases
+        return a * np.sin(arg).sum(axis=0), a * (w * np.cos(arg)).sum(axis=0)
 
 
 class HandMotion:
@@ -71,6 +75,8 @@ class HandMotion:
         self.moves = list(moves or [])
         self.tremor = tremor
         self.kind = kind
+        self._rest_key: tuple | None = None
+        self._rest: tuple[np.ndarray, np.ndarray] = (self.start_pose, np.zeros(6))
 
     def trigger(self, event: str, t: float) -> None:
         """Start every move waiting for `event`, at time t."""
@@ -80,23 +86,53 @@ class HandMotion:
 
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(palm pose 4x4, twist (6,): linear m/s, angular rad/s) at time t."""
+        pose, twist = self._scripted(t)
+        if self.tremor is not None:
+            dp, dv = self.tremor.offset(t)
+            pose = pose.copy()
+            pose[:3, 3] += dp
+            twist = twist.copy()
+            twist[:3] += dv
+        return pose, twist
+
+    def _scripted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The pose and twist of the moves alone. Between moves they stay put: that pose
+        is computed once (most ticks of a handover)."""
+        moving = any(m.start is not None and m.start < t < m.start + m.duration
+                     for m in self.moves)
+        key = tuple((id(m), m.start, m.start is not None and t >= m.start + m.duration)
+                    for m in self.moves)
+        if not moving and key == self._rest_key:
+            return self._rest
         pose = self.start_pose.copy()
         twist = np.zeros(6)
         for move in sorted((m for m in self.moves if m.start is not None),
                            key=lambda m: m.start):
-            s, ds = min_jerk((t - move.start) / move.duration)
-            rate = ds / move.duration if 0.0 < t - move.start < move.duration else 0.0
+            elapsed = t - move.start
+            if elapsed <= 0.0:
+                continue  # not started: s = 0 (min_jerk clamps), nothing to add
+            s, ds = min_jerk(elapsed / move.duration)
+            rate = ds / move.duration if 0.0 < elapsed < move.duration else 0.0
             pose[:3, 3] += s * move.translation
             twist[:3] += rate * move.translation
             if move.angle:
                 axis = move.axis / np.linalg.norm(move.axis)
-                pose[:3, :3] = axis_angle_to_matrix(axis, s * move.angle) @ pose[:3, :3]
+                pose[:3, :3] = _turn(move, axis, s) @ pose[:3, :3]
                 twist[3:] += rate * move.angle * axis
-        if self.tremor is not None:
-            dp, dv = self.tremor.offset(t)
-            pose[:3, 3] += dp
-            twist[:3] += dv
+        if not moving:
+            self._rest_key, self._rest = key, (pose, twist)
         return pose, twist
+
+
+def _turn(move: Move, axis: np.ndarray, s: float) -> np.ndarray:
+    """The rotation of `move` at progress s; before and after the move it is constant,
+    so that one is computed once."""
+    if 0.0 < s < 1.0:
+        return axis_angle_to_matrix(axis, s * move.angle)
+    cache = move.__dict__.setdefault("_turns", {})
+    if s not in cache:
+        cache[s] = axis_angle_to_matrix(axis, s * move.angle)
+    return cache[s]
 
 
 # Where a person offers an object to the Panda: a box in front of the robot (palm centre,

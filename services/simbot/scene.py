@@ -97,10 +97,15 @@ class HumanScene:
         self.left = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_leftfinger")
         self.right = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_rightfinger")
         self.data.eq_active[self.weld] = 1  # held, at the pose the scene was built with
+        self._rotation: np.ndarray | None = None
 
     def move_hand(self, palm: np.ndarray) -> None:
         self.data.mocap_pos[self.mocap] = palm[:3, 3]
-        self.data.mocap_quat[self.mocap] = _wxyz(matrix_to_quat(palm[:3, :3]))
+        rotation = palm[:3, :3]
+        if self._rotation is None or not np.array_equal(rotation, self._rotation):
+            # A tremor moves the hand every tick but turns it only during a rotation.
+            self._rotation = rotation.copy()
+            self.data.mocap_quat[self.mocap] = _wxyz(matrix_to_quat(rotation))
 
     def release(self) -> None:
         self.data.eq_active[self.weld] = 0
