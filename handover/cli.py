@@ -5,6 +5,7 @@
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
+    handover bench        the paper's experiments (Tables II, IV) against a re-planning baseline
     handover replay       play a headset capture back through the whole system
     handover view         open a session recording (.rrd) in the Rerun viewer
     handover controller   the VMC controller service
@@ -25,6 +26,7 @@ COMMANDS = {
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),
+    "bench": ("handover.bench", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
