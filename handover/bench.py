@@ -97,8 +97,7 @@ def exp2_start_pose(seed: int) -> tuple[float, ...]:
     robot = person.robot
     collides = scene_collision_test(robot.model, robot.ids.robot_bodies, robot.ids.arm_qpos)
     grasp = PALM_START @ lookup(EXP2_OBJECT).grasp_in_palm()
-    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp[:3, 3],
-                                                     collides))
+    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp, collides))
 
 
 def run_trial(job: tuple[TrialSpec, dict]) -> dict:

@@ -12,46 +12,51 @@ seeds above it or beside it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from shared.geometry import rotation_angle
 from shared.robot import PANDA_LIMITS, READY_Q, PandaKinematics
 
 LIMIT_MARGIN = 0.3  # rad: the joint-limit springs' margin (configs/profiles)
-CLEARANCE = 0.04  # m: the gripper starts at least this far from the hand and the object
+CLEARANCE = 0.10  # m: the robot starts at least this far from the hand, the object, the floor
 
 
 @dataclass(frozen=True)
 class StartPoseParams:
     """spread (rad): the largest change of each joint from the ready pose. The TCP stays
     in [x_range] x [-y_abs, y_abs] (m, base frame), below `below_z` for a start below the
-    hand (within `below_xy` horizontally of the palm) and above `above_z` otherwise, and
-    `distance` (m) from the grasp point."""
+    hand (within `below_xy` horizontally of the palm) and above `above_z` otherwise,
+    `distance` (m) from the grasp point, and the gripper turned at most max_angle_deg from
+    the grasp pose (the paper's theta_i: 69 +- 30 degrees; a gripper turned nearly upside
+    down has no preferred way round)."""
 
     spread: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.2, 0.9, 1.2)
     x_range: tuple[float, float] = (0.25, 0.70)
     y_abs: float = 0.40
-    below_z: float = 0.18
-    below_xy: float = 0.18
+    below_z: float = 0.16
+    below_xy: float = 0.25
     above_z: float = 0.40
     distance: tuple[float, float] = (0.25, 0.60)
-    floor_clearance: float = 0.05
+    floor_clearance: float = 0.03
+    max_angle_deg: float = 120.0
 
 
 def is_below_seed(seed: int) -> bool:
     return seed % 2 == 0
 
 
-def sample_start_pose(seed: int, palm: np.ndarray, grasp_point: np.ndarray,
+def sample_start_pose(seed: int, palm: np.ndarray, grasp: np.ndarray,
                       collides: Callable[[np.ndarray], bool],
                       kinematics: PandaKinematics | None = None,
                       params: StartPoseParams = StartPoseParams(),
-                      tries: int = 20000) -> np.ndarray:
-    """Joint angles (7,) for Experiment II's run `seed`: the palm pose (4x4) and grasp
-    point (3,) of the offered object, and `collides(q)` True if the robot at q touches
+                      tries: int = 200000) -> np.ndarray:
+    """Joint angles (7,) for Experiment II's run `seed`: the palm pose and the grasp pose
+    (4x4) of the offered object, and `collides(q)` True if the robot at q touches
     anything. The same seed gives the same pose."""
     kin = kinematics or PandaKinematics()
     rng = np.random.default_rng((seed, 0x5EED))
@@ -71,8 +76,10 @@ def sample_start_pose(seed: int, palm: np.ndarray, grasp_point: np.ndarray,
                 continue
         elif p[2] < params.above_z:
             continue
-        d = float(np.linalg.norm(p - grasp_point))
+        d = float(np.linalg.norm(p - grasp[:3, 3]))
         if not params.distance[0] <= d <= params.distance[1]:
+            continue
+        if math.degrees(rotation_angle(tcp[:3, :3].T @ grasp[:3, :3])) > params.max_angle_deg:
             continue
         if approach[0] < -0.3:  # a gripper facing back toward the robot's own base
             continue
@@ -83,21 +90,25 @@ def sample_start_pose(seed: int, palm: np.ndarray, grasp_point: np.ndarray,
 
 def scene_collision_test(model: mujoco.MjModel, robot_bodies: frozenset[int],
                          arm_qpos: np.ndarray,
-                         clearance: float = CLEARANCE) -> Callable[[np.ndarray], bool]:
-    """collides(q): whether the robot at q comes closer than `clearance` (m) to anything
-    (the hand, the object, the floor). It changes the model's contact margins: pass a
-    model compiled for this test only."""
-    model.geom_margin[:] = 0.5 * clearance  # MuJoCo adds both geoms' margins
+                         clearance: float = CLEARANCE,
+                         floor_clearance: float = 0.02) -> Callable[[np.ndarray], bool]:
+    """collides(q): whether any robot geom at joints q comes closer than `clearance` (m)
+    to any other collidable geom of the scene (the hand, the object), or closer than
+    `floor_clearance` to the floor."""
     data = mujoco.MjData(model)
     body = model.geom_bodyid
+    collidable = [g for g in range(model.ngeom)
+                  if model.geom_contype[g] or model.geom_conaffinity[g]]
+    robot = [g for g in collidable if int(body[g]) in robot_bodies]
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    others = [(g, floor_clearance if g == floor else clearance) for g in collidable
+              if int(body[g]) not in robot_bodies]
+    fromto = np.zeros(6)
 
     def collides(q: np.ndarray) -> bool:
         data.qpos[arm_qpos] = q
         mujoco.mj_forward(model, data)
-        for i in range(data.ncon):
-            c = data.contact[i]
-            if int(body[c.geom1]) in robot_bodies or int(body[c.geom2]) in robot_bodies:
-                return True
-        return False
+        return any(mujoco.mj_geomDistance(model, data, a, b, c, fromto) < c
+                   for a in robot for b, c in others)
 
     return collides

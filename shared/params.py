@@ -119,6 +119,15 @@ class ControllerParams:
     max_initial_energy: refuse a first target storing more virtual energy than this (J).
     target_timeout_s: an older target counts as lost: hold the last one and damp.
     lost_damping: extra damping (N s/m) on each gripper point while the target is lost.
+    repelled_points: robot points (TCP frame, m) that the repulsive spheres push, besides
+        the two finger pads: e.g. the hand's body, which leads when the gripper comes
+        from below the human hand.
+    repel_pads: whether the repulsive spheres push the finger pads (False: only the
+        repelled_points, so that a sphere near the palm does not push the pads off an
+        object that lies low on it).
+    repulsor_fade: scale the repulsive spheres by alpha / alpha (open): full strength
+        while the gripper approaches, none once the gripper module has brought the offset
+        to 0 for the final approach, where the gripper must come near the hand.
     """
 
     spring_main: SaturatedSpringParams
@@ -134,6 +143,9 @@ class ControllerParams:
     max_initial_energy: float = 50.0
     target_timeout_s: float = 0.25
     lost_damping: float = 20.0
+    repelled_points: tuple[tuple[float, float, float], ...] = ()
+    repel_pads: bool = True
+    repulsor_fade: bool = False
 
     def __post_init__(self) -> None:
         _require(self.link_length > 0, "link_length", self.link_length, "must be > 0")

@@ -93,12 +93,52 @@ def test_alpha_moves_the_target_points_toward_the_gripper_base(profile, kinemati
 
 
 def test_repulsor_sits_gamma_in_front_of_the_hand_toward_the_robot(profile):
-    params = profile.controller.repulsors[0]
+    params = dataclasses.replace(profile.controller.repulsors[0], placement="toward_robot")
     palm = np.array([0.6, 0.3, 0.4])
     centre = repulsor_centre(params, palm, np.eye(3))
     assert np.linalg.norm(centre - palm) == pytest.approx(params.gamma)
     assert centre[2] == pytest.approx(palm[2])
     assert np.linalg.norm(centre[:2]) < np.linalg.norm(palm[:2])  # closer to the robot
+
+
+def test_the_tuned_repulsor_sits_under_the_palm(profile):
+    # Palm up (palm frame z = base z): the sphere is gamma below the palm centre.
+    params = profile.controller.repulsors[0]
+    palm = np.array([0.55, 0.0, 0.30])
+    centre = repulsor_centre(params, palm, np.eye(3))
+    assert np.allclose(centre, palm - [0.0, 0.0, params.gamma])
+
+
+def repulsor_tau(controller_params, alpha, tcp_below=True):
+    """Torques of the repulsor alone, the gripper 12 cm under a sphere centre."""
+    c = only(controller_params, "repulsor")
+    c = dataclasses.replace(c, joint_damping=dataclasses.replace(c.joint_damping,
+                                                                 max_torque=(0.0,) * 7))
+    ctrl = VmcController(c)
+    tcp = ctrl.kin.tcp_pose(READY_Q, WIDTH)
+    rep = c.repulsors[0]
+    # Place the palm so that the sphere centre sits 5 cm above the gripper's flange.
+    flange = tcp[:3, 3] - 0.10 * tcp[:3, 2]
+    palm = flange + np.array([0.0, 0.0, 0.05]) + rep.gamma * np.array([0.0, 0.0, 1.0])
+    target = Target(tcp, np.zeros(6), palm, np.eye(3))
+    out = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, alpha, False))
+    return out.tau_request, out.repulsor_forces[0]
+
+
+def test_the_repulsor_pushes_the_hand_body_and_fades_with_alpha(profile):
+    c = profile.controller
+    tau_open, f_open = repulsor_tau(c, c.alpha)
+    assert f_open[2] < -1.0  # the flange, under the sphere, is pushed down
+    tau_half, f_half = repulsor_tau(c, 0.5 * c.alpha)
+    assert np.allclose(f_half, 0.5 * f_open) and np.allclose(tau_half, 0.5 * tau_open)
+    _, f_closed = repulsor_tau(c, 0.0)
+    assert np.allclose(f_closed, 0.0)
+    steady = dataclasses.replace(c, repulsor_fade=False)
+    _, f_steady = repulsor_tau(steady, 0.0)
+    assert np.allclose(f_steady, f_open)
+    no_body = dataclasses.replace(c, repelled_points=(), repel_pads=True)
+    _, f_pads = repulsor_tau(no_body, c.alpha)
+    assert np.linalg.norm(f_pads) < np.linalg.norm(f_open)  # the pads are farther away
 
 
 def test_cooperative_profile_is_authoritative_without_the_snap_spring():

@@ -10,17 +10,18 @@ import pytest
 from handover.bench import exp2_start_pose
 from handover.startpose import LIMIT_MARGIN, is_below_seed, sample_start_pose
 from services.simbot.person import PALM_START, SimulatedPerson
+from shared.catalog import lookup
 from shared.params import SimbotParams
 from shared.robot import PANDA_LIMITS, PandaKinematics
 
 KIN = PandaKinematics()
-GRASP_POINT = np.array([0.55, 0.0, 0.385])
+GRASP = PALM_START @ lookup("cardboard_box").grasp_in_palm()
 
 
 def test_the_same_seed_gives_the_same_pose_and_seeds_differ():
-    a = sample_start_pose(3, PALM_START, GRASP_POINT, lambda q: False, KIN)
-    b = sample_start_pose(3, PALM_START, GRASP_POINT, lambda q: False, KIN)
-    c = sample_start_pose(5, PALM_START, GRASP_POINT, lambda q: False, KIN)
+    a = sample_start_pose(3, PALM_START, GRASP, lambda q: False, KIN)
+    b = sample_start_pose(3, PALM_START, GRASP, lambda q: False, KIN)
+    c = sample_start_pose(5, PALM_START, GRASP, lambda q: False, KIN)
     assert np.array_equal(a, b) and not np.allclose(a, c)
 
 
@@ -40,4 +41,4 @@ def test_poses_are_within_the_limits_and_clear_of_the_scene(seed):
 
 def test_a_scene_with_no_free_pose_is_reported():
     with pytest.raises(RuntimeError, match="seed 1"):
-        sample_start_pose(1, PALM_START, GRASP_POINT, lambda q: True, KIN, tries=50)
+        sample_start_pose(1, PALM_START, GRASP, lambda q: True, KIN, tries=50)

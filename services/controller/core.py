@@ -147,6 +147,7 @@ class VmcController:
         q_min, q_max, _, _ = limits.arrays()
         self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
+        self._repelled = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
         self._tips_width, self._tips = -1.0, np.zeros((2, 3))
         self._target_key: tuple | None = None
         self._target_ref: Target | None = None
@@ -157,17 +158,24 @@ class VmcController:
         tcp = self.kin.tcp_pose(q, width)
         gripper = _points(tcp, self._link_offsets)
         targets = _points(offset_grasp(target.grasp, alpha), self._link_offsets)
-        tips = _points(tcp, fingertip_offsets(width))
-        return self._energy(q, gripper, targets, tips, target)
+        tips = _points(tcp, self._tip_offsets(width))
+        return self._energy(q, gripper, targets, tips, target, alpha)
 
     def _energy(self, q: np.ndarray, gripper: np.ndarray, targets: np.ndarray,
-                tips: np.ndarray, target: Target) -> float:
+                tips: np.ndarray, target: Target, alpha: float) -> float:
         p = targets - gripper
         e = float(self.spring_main.energy(p).sum() + self.spring_snap.energy(p).sum())
+        fade = self._fade(alpha)
         for params, rep in zip(self.params.repulsors, self.repulsors):
             centre = repulsor_centre(params, target.palm_position, target.palm_rotation)
-            e += float(rep.energy(tips - centre).sum())
+            e += fade * float(rep.energy(tips - centre).sum())
         return e + self.joint_limit.energy(q)
+
+    def _fade(self, alpha: float) -> float:
+        """The repulsors' scale: 1, or alpha / alpha (open) with repulsor_fade."""
+        if not self.params.repulsor_fade or self.params.alpha <= 0.0:
+            return 1.0
+        return min(max(alpha / self.params.alpha, 0.0), 1.0)
 
     def step(self, inp: TickInput) -> TickOutput:
         """Torques for one tick. Only what the torque needs is computed here; `summarize`
@@ -203,8 +211,11 @@ class VmcController:
             f_pairs = f_main + f_snap + f_damp
             force += f_pairs.sum(axis=0)
             moment += sum_of_cross(lever, f_pairs)
+            fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
                 f_tips = rep.force(tips - rep_centres[i])
+                if fade != 1.0:
+                    f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
                 force += rep_forces[i]
                 moment += sum_of_cross(tips_lever, f_tips)
@@ -224,8 +235,12 @@ class VmcController:
         )
 
     def _tip_offsets(self, width: float) -> np.ndarray:
+        """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
+        repelled_points."""
         if width != self._tips_width:
-            self._tips_width, self._tips = width, fingertip_offsets(width)
+            self._tips_width = width
+            pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
+            self._tips = np.vstack((pads, self._repelled))
         return self._tips
 
     def _target_side(self, target: Target, alpha: float,
@@ -258,7 +273,7 @@ class VmcController:
         if inp.target is None:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
-                              inp.target)
+                              inp.target, inp.alpha)
         return TickSummary(distances, energy, inp.target.grasp,
                            offset_grasp(inp.target.grasp, inp.alpha))
 

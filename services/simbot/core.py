@@ -122,6 +122,11 @@ class FrankaHandSim:
         return self.target.action in ("move", "grasp") and not self.grasped
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    i = [int(v) for v in index]
+    return slice(i[0], i[-1] + 1) if i == list(range(i[0], i[-1] + 1)) else np.array(i)
+
+
 class SimRobot:
     """A MuJoCo Panda stepped one control tick at a time.
 
@@ -137,6 +142,10 @@ class SimRobot:
         self.data = mujoco.MjData(self.model)
         self.ids = PandaSim(self.model)
         self.tau_max = np.array(PANDA_LIMITS.tau_max)
+        # Basic slices where the indices run contiguously: a view, not a fancy-index copy.
+        self._arm_q, self._arm_v, self._arm_u = (_as_slice(self.ids.arm_qpos),
+                                                 _as_slice(self.ids.arm_dof),
+                                                 _as_slice(self.ids.arm_act))
         self._fingers = tuple(int(i) for i in self.ids.finger_qpos)
         self._finger_dofs = tuple(int(i) for i in self.ids.finger_dof)
         self.hand = FrankaHandSim(params.start_width)
@@ -168,11 +177,11 @@ class SimRobot:
 
     @property
     def q(self) -> np.ndarray:
-        return self.data.qpos[self.ids.arm_qpos].copy()
+        return self.data.qpos[self._arm_q].copy()
 
     @property
     def dq(self) -> np.ndarray:
-        return self.data.qvel[self.ids.arm_dof].copy()
+        return self.data.qvel[self._arm_v].copy()
 
     @property
     def width(self) -> float:
@@ -200,7 +209,7 @@ class SimRobot:
             self.hold_q = None
             limited = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
             clipped = bool((limited != tau).any())
-            d.ctrl[self.ids.arm_act] = limited
+            d.ctrl[self._arm_u] = limited
         d.ctrl[self.ids.finger_act] = self.hand.force(self.width, self.width_rate,
                                                       self.model.opt.timestep)
         mujoco.mj_step(self.model, d)
@@ -211,7 +220,7 @@ class SimRobot:
             mujoco.mj_forward(self.model, d)
             self.applied = np.zeros(7)
         else:
-            self.applied = d.actuator_force[self.ids.arm_act].copy()
+            self.applied = d.actuator_force[self._arm_u].copy()
         return clipped
 
     def gripper(self, action: str, width: float, speed: float, force: float,
