@@ -436,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("bench-out"), help="output directory")
     p.add_argument("--quick", action="store_true",
-                   help=f"{QUICK_RUNS} run per cell instead of {RUNS} (a smoke test)")
+                   help=f"a smoke test: {QUICK_RUNS} run per cell instead of {RUNS}, and only "
+                        "the authoritative profile unless --profile says otherwise")
     p.add_argument("--runs", type=int, default=None, help=f"runs per cell (default {RUNS})")
     p.add_argument("--profile", action="append", default=None,
                    help="profile name or TOML path; repeat for several (default: "
@@ -450,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="worker processes (default: all cores)")
     args = p.parse_args(argv)
     runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
-    profiles = tuple(args.profile or PROFILES)
+    profiles = tuple(args.profile or (PROFILES[:1] if args.quick else PROFILES))
     controllers = tuple(args.controller or CONTROLLERS)
     try:
         overrides = dict(parse_override(s) for s in args.set)

@@ -4,7 +4,12 @@ records."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 from handover.bench import plan_trials, render_report, shortfalls, summarize
+from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 
 
@@ -51,3 +56,22 @@ def test_the_report_puts_the_paper_beside_ours():
     assert "3.14 (0.37)" in text and "2.50 (0.00)" in text  # paper and ours, banana R
     assert "cannot measure" in text  # the AR visuals
 
+
+def test_quick_bench_writes_everything_and_vmc_always_succeeds(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--out",
+                          str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    for name in ("report.md", "trials.json", "fig5_trajectories.png", "ta_sr.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    keys = {"experiment", "controller", "profile", "object", "motion", "seed", "success",
+            "failure", "parameters", *METRICS}
+    assert all(keys <= set(t) for t in trials)
+    assert {t["controller"] for t in trials} == {"vmc", "replan"}
+    assert {t["experiment"] for t in trials} == {"I", "II"}
+    vmc = [t for t in trials if t["controller"] == "vmc"]
+    failed = [(t["object"], t["motion"], t["profile"], t["failure"]) for t in vmc
+              if not t["success"]]
+    assert not failed
+    assert (tmp_path / "fig5_trajectories.png").read_bytes()[:4] == b"\x89PNG"

@@ -44,9 +44,11 @@ class BringParams:
     `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
     person finishes one movement before starting the next."""
 
-    trigger_distance: float = 0.25
-    fraction: float = 0.5
-    duration: float = 0.8
+    # Chosen on 24 cooperative trials (docs/tuning.md): bringing it farther or later
+    # made more grasps slip, none faster.
+    trigger_distance: float = 0.30
+    fraction: float = 0.3
+    duration: float = 0.6
 
     def __post_init__(self) -> None:
         if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0):
