@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import asdict, dataclass
 
@@ -153,7 +154,8 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     target = out_bridge = None
     links = (profile.controller.link_length, profile.controller.base_offset)
     times, grip_points, target_points = [], [], []  # Table I's record, from the first target
-    target_now = None
+    target_now = hand_speed = None
+    tracking = False
     outcome = None
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = k * TICK_S
@@ -165,11 +167,13 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         if lost is not None:
             out_bridge, fresh = lost, True
         if fresh and out_bridge is not None:
+            # The target changes at the headset's rate, not at 1 kHz: so do these.
             target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
                             out_bridge.palm[:3, :3])
             target_now = virtual_link_points(target.grasp, *links)
-        tracking = out_bridge is not None and out_bridge.tracking
-        hand_speed = float(np.linalg.norm(out_bridge.hand_velocity)) if tracking else None
+            tracking = out_bridge.tracking
+            v = out_bridge.hand_velocity
+            hand_speed = math.sqrt(float(v @ v)) if tracking else None
         tau_request, gravity, gripper_points = arm.step(t, target, hand_speed, tracking)
         if target is not None:
             times.append(t)

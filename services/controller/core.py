@@ -182,46 +182,55 @@ class VmcController:
         adds the stored energy and the grasp-pose preview after the command is out."""
         tcp, jac, gravity = self.kin.update(inp.q, inp.width)
         rot, origin = tcp[:3, :3], tcp[:3, 3]
-        twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
         lever = self._link_offsets @ rot.T
         gripper = origin + lever
-
-        n_rep = len(self.repulsors)
-        f_main = f_snap = f_damp = _ZEROS33
-        rep_forces = np.zeros((n_rep, 3))
-        rep_centres = np.zeros((n_rep, 3))
-        targets = gripper
         tips_lever = self._tip_offsets(inp.width) @ rot.T
         tips = origin + tips_lever
-        force = np.zeros(3)
-        moment = np.zeros(3)
 
-        if inp.target is not None:
+        if inp.target is None:
+            n_rep = len(self.repulsors)
+            f_main = f_snap = f_damp = _ZEROS33
+            rep_forces, rep_centres = np.zeros((n_rep, 3)), np.zeros((n_rep, 3))
+            targets = gripper
+            tau_vmc = _ZEROS7
+        else:
             targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
                                                                inp.tracking)
+            twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
             r = norms(p)
             v_gripper = twist[:3] + cross(twist[3:], lever)
             f_main = p * self.spring_main.scale(r)[:, None]
-            f_snap = p * self.spring_snap.scale(r)[:, None]
+            f_pairs = f_main
+            if self.spring_snap.fmax:  # off in the cooperative profile
+                f_snap = p * self.spring_snap.scale(r)[:, None]
+                f_pairs = f_pairs + f_snap
+            else:
+                f_snap = _ZEROS33
             f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
             if not inp.tracking:
                 # Tracking lost: hold the last target, and damp the gripper harder.
                 f_damp = f_damp - self.params.lost_damping * v_gripper
-            f_pairs = f_main + f_snap + f_damp
-            force += f_pairs.sum(axis=0)
-            moment += sum_of_cross(lever, f_pairs)
+            f_pairs = f_pairs + f_damp
+            levers, forces = [lever], [f_pairs]
+            rep_forces = np.empty((len(self.repulsors), 3))
             fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
                 f_tips = rep.force(tips - rep_centres[i])
                 if fade != 1.0:
                     f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
-                force += rep_forces[i]
-                moment += sum_of_cross(tips_lever, f_tips)
+                levers.append(tips_lever)
+                forces.append(f_tips)
+            if len(forces) > 1:
+                levers, forces = np.concatenate(levers), np.concatenate(forces)
+            else:
+                levers, forces = lever, f_pairs
+            # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP:
+            # J_i = Jv - [r_i]x Jw, so the wrench is (sum F_i, sum r_i x F_i).
+            wrench = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
+            tau_vmc = jac.T @ wrench
 
-        # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP: J_i = Jv - [r_i]x Jw.
-        tau_vmc = jac.T @ np.concatenate((force, moment))
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
         tau_limit = self.joint_limit.torque(inp.q)
         tau = tau_vmc + tau_damp + tau_limit
@@ -280,6 +289,8 @@ class VmcController:
 
 _ZEROS33 = np.zeros((3, 3))
 _ZEROS33.flags.writeable = False
+_ZEROS7 = np.zeros(7)
+_ZEROS7.flags.writeable = False
 
 
 def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:
