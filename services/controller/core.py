@@ -148,7 +148,8 @@ class VmcController:
         self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
         self._repelled = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
-        self._tips_width, self._tips = -1.0, np.zeros((2, 3))
+        self._tips_width: float | None = -1.0
+        self._tips = np.zeros((2, 3))
         self._target_key: tuple | None = None
         self._target_ref: Target | None = None
         self._target_values: tuple = ()
@@ -246,8 +247,9 @@ class VmcController:
     def _tip_offsets(self, width: float) -> np.ndarray:
         """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
         repelled_points."""
-        if width != self._tips_width:
-            self._tips_width = width
+        key = width if self.params.repel_pads else None  # without pads: the same every tick
+        if key != self._tips_width:
+            self._tips_width = key
             pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
             self._tips = np.vstack((pads, self._repelled))
         return self._tips

@@ -165,8 +165,9 @@ class ReplanController:
             self.dq_plan = np.zeros(7)
         # Integrate the plan; keep the set-point within reach of the arm so that a blocked
         # arm does not wind the impedance up.
-        self.q_des = np.clip(self.q_des + self.dq_plan * self.tick_s, self.q_lo, self.q_hi)
-        self.q_des = np.clip(self.q_des, q - 0.1, q + 0.1)
+        q_des = np.minimum(np.maximum(self.q_des + self.dq_plan * self.tick_s, self.q_lo),
+                           self.q_hi)
+        self.q_des = np.minimum(np.maximum(q_des, q - 0.1), q + 0.1)
         tau = self.kp * (self.q_des - q) + self.kd * (self.dq_plan - dq) + gravity
         return ReplanOutput(tau, self.q_des.copy(), self.dq_plan.copy(), self.stage, command,
                             replanned, tcp)

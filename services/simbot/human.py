@@ -83,6 +83,12 @@ class HandMotion:
         for move in self.moves:
             if move.start is None and move.trigger == event:
                 move.start = t
+                self._rest_key = None
+
+    def add_move(self, move: Move) -> None:
+        """A move decided on the way (a cooperative person bringing the object)."""
+        self.moves.append(move)
+        self._rest_key = None
 
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(palm pose 4x4, twist (6,): linear m/s, angular rad/s) at time t."""
@@ -98,12 +104,10 @@ class HandMotion:
     def _scripted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The pose and twist of the moves alone. Between moves they stay put: that pose
         is computed once (most ticks of a handover)."""
+        if self._rest_key is not None and self._rest_key[0] <= t < self._rest_key[1]:
+            return self._rest  # between the same two move boundaries as last time
         moving = any(m.start is not None and m.start < t < m.start + m.duration
                      for m in self.moves)
-        key = tuple((id(m), m.start, m.start is not None and t >= m.start + m.duration)
-                    for m in self.moves)
-        if not moving and key == self._rest_key:
-            return self._rest
         pose = self.start_pose.copy()
         twist = np.zeros(6)
         for move in sorted((m for m in self.moves if m.start is not None),
@@ -120,7 +124,14 @@ class HandMotion:
                 pose[:3, :3] = _turn(move, axis, s) @ pose[:3, :3]
                 twist[3:] += rate * move.angle * axis
         if not moving:
-            self._rest_key, self._rest = key, (pose, twist)
+            # Valid until the next boundary of a move (its start or end); a trigger or an
+            # added move resets it.
+            bounds = [b for m in self.moves if m.start is not None
+                      for b in (m.start, m.start + m.duration)]
+            lo = max((b for b in bounds if b <= t), default=-math.inf)
+            hi = min((b for b in bounds if b > t), default=math.inf)
+            if not any(m.start == lo for m in self.moves):  # not at a move's very start
+                self._rest_key, self._rest = (lo, hi), (pose, twist)
         return pose, twist
 
 

@@ -105,8 +105,8 @@ class SimulatedPerson:
         gap = self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
         if float(np.linalg.norm(gap)) < self.bring.trigger_distance:
             self.brought_at = t
-            self.motion.moves.append(Move(self.bring.duration,
-                                          translation=self.bring.fraction * gap, start=t))
+            self.motion.add_move(Move(self.bring.duration,
+                                      translation=self.bring.fraction * gap, start=t))
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()
