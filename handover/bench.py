@@ -282,6 +282,20 @@ def render_report(cells: dict, meta: dict) -> str:
         "",
     ]
     out += [f"- {m}" for m in missed] if missed else ["- none: every VMC cell meets them."]
+    out += ["", "## Where the simulation differs from the paper's setup", "",
+            "- Experiment I starts from the Franka ready pose, whose gripper is turned 90 "
+            "degrees from our catalog's box, banana and spoon grasps and lined up with the "
+            "cup's: theta_i is 90 or 0 degrees where the paper's was 12-17 (box, cup) and "
+            "84-99 (banana, spoon). With 45 cm virtual links a 90-degree turn alone puts the "
+            "outer points 64 cm apart, so d_i, L_r and theta_r are larger than the paper's.",
+            "- The simulated person's translations do not turn the hand (theta_o = 0); a "
+            "real hand turns a little as it moves.",
+            "- The simulated headset places the hand with a per-session offset of about "
+            "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
+            "in the paper the AR preview let the person see and correct the robot's grasp. "
+            "Most drops are such seeds (one finger lands first on a round object, which "
+            "is then squeezed out after the person lets go), for VMC and baseline alike.",
+            ]
     out += ["", "## Experiment I (Table II): one rotation or translation right after the "
             "start", ""] + _table_two(cells)
     out += ["", "## Experiment II (Table IV): random start pose, a move after the gripper "

@@ -23,3 +23,10 @@ def test_the_episode_reports_table_one_up_to_the_fingers_closing():
     assert m["theta_i"] > 60.0  # the banana lies across the palm: the gripper must turn
     assert m["theta_o"] > 10.0  # the person turned it 10-50 degrees
     assert m["L_r"] > 0.0 and m["d_i"] > m["e_d"]
+
+
+def test_the_replanning_baseline_takes_the_box_on_the_same_terms():
+    r = run_episode("cardboard_box", "still", seed=0, controller="replan")
+    assert r.success and r.controller == "replan", r.transitions
+    assert [stage for _, stage, _ in r.transitions] == ["approach", "closing", "hold"]
+    assert r.metrics["e_d"] < 2.0  # it closes only at the grasp pose
