@@ -445,6 +445,20 @@ def plot_ta_sr(cells: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
+    (out / "report.md").write_text(render_report(cells, meta))
+    plot_fig5(records, out / "fig5_trajectories.png")
+    plot_ta_sr(cells, out / "ta_sr.png")
+
+
+def rerender(out: Path) -> int:
+    records = json.loads((out / "trials.json").read_text())
+    meta = json.loads((out / "meta.json").read_text())
+    write_outputs(records, summarize(records), meta, out)
+    print(f"rewrote {out / 'report.md'} and the plots from {len(records)} trials")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -463,7 +477,12 @@ def main(argv: list[str] | None = None) -> int:
                         "controller.spring_main.k=30")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes (default: all cores)")
+    p.add_argument("--rerender", action="store_true",
+                   help="no trials: rewrite report.md and the plots from the trials.json "
+                        "and meta.json already under --out")
     args = p.parse_args(argv)
+    if args.rerender:
+        return rerender(args.out)
     runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
     profiles = tuple(args.profile or (PROFILES[:1] if args.quick else PROFILES))
     controllers = tuple(args.controller or CONTROLLERS)
@@ -487,9 +506,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in records:
         r["parameters"] = parameters[r["profile"]]
     (args.out / "trials.json").write_text(json.dumps(records, indent=1))
-    (args.out / "report.md").write_text(render_report(cells, meta))
-    plot_fig5(records, args.out / "fig5_trajectories.png")
-    plot_ta_sr(cells, args.out / "ta_sr.png")
+    (args.out / "meta.json").write_text(json.dumps(meta, indent=1))
+    write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
     sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
     print(f"{len(records)} trials in {wall:.0f} s; VMC success {sr:.0f}%; "

@@ -75,3 +75,10 @@ def test_quick_bench_writes_everything_and_vmc_always_succeeds(tmp_path):
               if not t["success"]]
     assert not failed
     assert (tmp_path / "fig5_trajectories.png").read_bytes()[:4] == b"\x89PNG"
+    # The report can be rewritten from the records alone (no trials run).
+    (tmp_path / "report.md").unlink()
+    again = subprocess.run([sys.executable, "-m", "handover", "bench", "--rerender", "--out",
+                            str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
+                           timeout=60)
+    assert again.returncode == 0, again.stderr
+    assert "Table II" in (tmp_path / "report.md").read_text()
