@@ -41,7 +41,7 @@ from shared.params import ConfigError, SimbotParams, load_profile, parse_overrid
 
 PROFILES = ("authoritative", "cooperative")
 RUNS = 20
-QUICK_RUNS = 1
+QUICK_RUNS = 2
 EXP2_OBJECT, EXP2_MOTION = "cardboard_box", "after_activation"
 # The trials whose trace the Fig. 5-like plot shows: (a) a cup translation, (b) a start
 # below the hand in Experiment II (even seeds), both VMC authoritative, seed 0.
