@@ -44,8 +44,8 @@ class BringParams:
     `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
     person finishes one movement before starting the next."""
 
-    # Chosen on 24 cooperative trials (docs/tuning.md): bringing it farther or later
-    # made more grasps slip, none faster.
+    # Chosen on 24 cooperative trials (docs/tuning.md): of four variants this one slipped
+    # least; none was faster than a person who does not bring the object at all.
     trigger_distance: float = 0.30
     fraction: float = 0.3
     duration: float = 0.6
@@ -59,8 +59,8 @@ class BringParams:
 class SimulatedPerson:
     def __init__(self, robot: SimRobot, obj: CatalogObject, motion: HandMotion,
                  headset: SimulatedHeadset, seed: int = 0,
-                 judge: HandoverJudge | None = None, bring: BringParams | None = None,
-                 palm: np.ndarray = PALM_START) -> None:
+                 judge: HandoverJudge | None = None,
+                 bring: BringParams | None = None) -> None:
         self.robot, self.object, self.motion, self.headset = robot, obj, motion, headset
         self.seed = seed
         self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies)
@@ -83,7 +83,7 @@ class SimulatedPerson:
         robot = SimRobot(params, spec)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
                                SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
-                               bring=bring, palm=palm)
+                               bring=bring)
 
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the
