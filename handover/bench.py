@@ -41,7 +41,7 @@ from shared.params import ConfigError, SimbotParams, load_profile, parse_overrid
 
 PROFILES = ("authoritative", "cooperative")
 RUNS = 20
-QUICK_RUNS = 1
+QUICK_RUNS = 2
 EXP2_OBJECT, EXP2_MOTION = "cardboard_box", "after_activation"
 # The trials whose trace the Fig. 5-like plot shows: (a) a cup translation, (b) a start
 # below the hand in Experiment II (even seeds), both VMC authoritative, seed 0.
@@ -97,8 +97,7 @@ def exp2_start_pose(seed: int) -> tuple[float, ...]:
     robot = person.robot
     collides = scene_collision_test(robot.model, robot.ids.robot_bodies, robot.ids.arm_qpos)
     grasp = PALM_START @ lookup(EXP2_OBJECT).grasp_in_palm()
-    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp[:3, 3],
-                                                     collides))
+    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp, collides))
 
 
 def run_trial(job: tuple[TrialSpec, dict]) -> dict:
@@ -283,6 +282,20 @@ def render_report(cells: dict, meta: dict) -> str:
         "",
     ]
     out += [f"- {m}" for m in missed] if missed else ["- none: every VMC cell meets them."]
+    out += ["", "## Where the simulation differs from the paper's setup", "",
+            "- Experiment I starts from the Franka ready pose, whose gripper is turned 90 "
+            "degrees from our catalog's box, banana and spoon grasps and lined up with the "
+            "cup's: theta_i is 90 or 0 degrees where the paper's was 12-17 (box, cup) and "
+            "84-99 (banana, spoon). With 45 cm virtual links a 90-degree turn alone puts the "
+            "outer points 64 cm apart, so d_i, L_r and theta_r are larger than the paper's.",
+            "- The simulated person's translations do not turn the hand (theta_o = 0); a "
+            "real hand turns a little as it moves.",
+            "- The simulated headset places the hand with a per-session offset of about "
+            "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
+            "in the paper the AR preview let the person see and correct the robot's grasp. "
+            "Most drops are such seeds (one finger lands first on a round object, which "
+            "is then squeezed out after the person lets go), for VMC and baseline alike.",
+            ]
     out += ["", "## Experiment I (Table II): one rotation or translation right after the "
             "start", ""] + _table_two(cells)
     out += ["", "## Experiment II (Table IV): random start pose, a move after the gripper "
@@ -432,12 +445,27 @@ def plot_ta_sr(cells: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
+    (out / "report.md").write_text(render_report(cells, meta))
+    plot_fig5(records, out / "fig5_trajectories.png")
+    plot_ta_sr(cells, out / "ta_sr.png")
+
+
+def rerender(out: Path) -> int:
+    records = json.loads((out / "trials.json").read_text())
+    meta = json.loads((out / "meta.json").read_text())
+    write_outputs(records, summarize(records), meta, out)
+    print(f"rewrote {out / 'report.md'} and the plots from {len(records)} trials")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("bench-out"), help="output directory")
     p.add_argument("--quick", action="store_true",
-                   help=f"{QUICK_RUNS} run per cell instead of {RUNS} (a smoke test)")
+                   help=f"a smoke test: {QUICK_RUNS} run per cell instead of {RUNS}, and only "
+                        "the authoritative profile unless --profile says otherwise")
     p.add_argument("--runs", type=int, default=None, help=f"runs per cell (default {RUNS})")
     p.add_argument("--profile", action="append", default=None,
                    help="profile name or TOML path; repeat for several (default: "
@@ -449,9 +477,14 @@ def main(argv: list[str] | None = None) -> int:
                         "controller.spring_main.k=30")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes (default: all cores)")
+    p.add_argument("--rerender", action="store_true",
+                   help="no trials: rewrite report.md and the plots from the trials.json "
+                        "and meta.json already under --out")
     args = p.parse_args(argv)
+    if args.rerender:
+        return rerender(args.out)
     runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
-    profiles = tuple(args.profile or PROFILES)
+    profiles = tuple(args.profile or (PROFILES[:1] if args.quick else PROFILES))
     controllers = tuple(args.controller or CONTROLLERS)
     try:
         overrides = dict(parse_override(s) for s in args.set)
@@ -473,9 +506,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in records:
         r["parameters"] = parameters[r["profile"]]
     (args.out / "trials.json").write_text(json.dumps(records, indent=1))
-    (args.out / "report.md").write_text(render_report(cells, meta))
-    plot_fig5(records, args.out / "fig5_trajectories.png")
-    plot_ta_sr(cells, args.out / "ta_sr.png")
+    (args.out / "meta.json").write_text(json.dumps(meta, indent=1))
+    write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
     sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
     print(f"{len(records)} trials in {wall:.0f} s; VMC success {sr:.0f}%; "

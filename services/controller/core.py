@@ -147,7 +147,9 @@ class VmcController:
         q_min, q_max, _, _ = limits.arrays()
         self.joint_limit = JointLimitSpring(params.joint_limits, q_min, q_max)
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
-        self._tips_width, self._tips = -1.0, np.zeros((2, 3))
+        self._repelled = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
+        self._tips_width: float | None = -1.0
+        self._tips = np.zeros((2, 3))
         self._target_key: tuple | None = None
         self._target_ref: Target | None = None
         self._target_values: tuple = ()
@@ -157,60 +159,79 @@ class VmcController:
         tcp = self.kin.tcp_pose(q, width)
         gripper = _points(tcp, self._link_offsets)
         targets = _points(offset_grasp(target.grasp, alpha), self._link_offsets)
-        tips = _points(tcp, fingertip_offsets(width))
-        return self._energy(q, gripper, targets, tips, target)
+        tips = _points(tcp, self._tip_offsets(width))
+        return self._energy(q, gripper, targets, tips, target, alpha)
 
     def _energy(self, q: np.ndarray, gripper: np.ndarray, targets: np.ndarray,
-                tips: np.ndarray, target: Target) -> float:
+                tips: np.ndarray, target: Target, alpha: float) -> float:
         p = targets - gripper
         e = float(self.spring_main.energy(p).sum() + self.spring_snap.energy(p).sum())
+        fade = self._fade(alpha)
         for params, rep in zip(self.params.repulsors, self.repulsors):
             centre = repulsor_centre(params, target.palm_position, target.palm_rotation)
-            e += float(rep.energy(tips - centre).sum())
+            e += fade * float(rep.energy(tips - centre).sum())
         return e + self.joint_limit.energy(q)
+
+    def _fade(self, alpha: float) -> float:
+        """The repulsors' scale: 1, or alpha / alpha (open) with repulsor_fade."""
+        if not self.params.repulsor_fade or self.params.alpha <= 0.0:
+            return 1.0
+        return min(max(alpha / self.params.alpha, 0.0), 1.0)
 
     def step(self, inp: TickInput) -> TickOutput:
         """Torques for one tick. Only what the torque needs is computed here; `summarize`
         adds the stored energy and the grasp-pose preview after the command is out."""
         tcp, jac, gravity = self.kin.update(inp.q, inp.width)
         rot, origin = tcp[:3, :3], tcp[:3, 3]
-        twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
         lever = self._link_offsets @ rot.T
         gripper = origin + lever
-
-        n_rep = len(self.repulsors)
-        f_main = f_snap = f_damp = _ZEROS33
-        rep_forces = np.zeros((n_rep, 3))
-        rep_centres = np.zeros((n_rep, 3))
-        targets = gripper
         tips_lever = self._tip_offsets(inp.width) @ rot.T
         tips = origin + tips_lever
-        force = np.zeros(3)
-        moment = np.zeros(3)
 
-        if inp.target is not None:
+        if inp.target is None:
+            n_rep = len(self.repulsors)
+            f_main = f_snap = f_damp = _ZEROS33
+            rep_forces, rep_centres = np.zeros((n_rep, 3)), np.zeros((n_rep, 3))
+            targets = gripper
+            tau_vmc = _ZEROS7
+        else:
             targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
                                                                inp.tracking)
+            twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
             r = norms(p)
             v_gripper = twist[:3] + cross(twist[3:], lever)
             f_main = p * self.spring_main.scale(r)[:, None]
-            f_snap = p * self.spring_snap.scale(r)[:, None]
+            f_pairs = f_main
+            if self.spring_snap.fmax:  # off in the cooperative profile
+                f_snap = p * self.spring_snap.scale(r)[:, None]
+                f_pairs = f_pairs + f_snap
+            else:
+                f_snap = _ZEROS33
             f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
             if not inp.tracking:
                 # Tracking lost: hold the last target, and damp the gripper harder.
                 f_damp = f_damp - self.params.lost_damping * v_gripper
-            f_pairs = f_main + f_snap + f_damp
-            force += f_pairs.sum(axis=0)
-            moment += sum_of_cross(lever, f_pairs)
+            f_pairs = f_pairs + f_damp
+            levers, forces = [lever], [f_pairs]
+            rep_forces = np.empty((len(self.repulsors), 3))
+            fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
                 f_tips = rep.force(tips - rep_centres[i])
+                if fade != 1.0:
+                    f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
-                force += rep_forces[i]
-                moment += sum_of_cross(tips_lever, f_tips)
+                levers.append(tips_lever)
+                forces.append(f_tips)
+            if len(forces) > 1:
+                levers, forces = np.concatenate(levers), np.concatenate(forces)
+            else:
+                levers, forces = lever, f_pairs
+            # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP:
+            # J_i = Jv - [r_i]x Jw, so the wrench is (sum F_i, sum r_i x F_i).
+            wrench = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
+            tau_vmc = jac.T @ wrench
 
-        # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP: J_i = Jv - [r_i]x Jw.
-        tau_vmc = jac.T @ np.concatenate((force, moment))
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
         tau_limit = self.joint_limit.torque(inp.q)
         tau = tau_vmc + tau_damp + tau_limit
@@ -224,8 +245,13 @@ class VmcController:
         )
 
     def _tip_offsets(self, width: float) -> np.ndarray:
-        if width != self._tips_width:
-            self._tips_width, self._tips = width, fingertip_offsets(width)
+        """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
+        repelled_points."""
+        key = width if self.params.repel_pads else None  # without pads: the same every tick
+        if key != self._tips_width:
+            self._tips_width = key
+            pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
+            self._tips = np.vstack((pads, self._repelled))
         return self._tips
 
     def _target_side(self, target: Target, alpha: float,
@@ -258,13 +284,15 @@ class VmcController:
         if inp.target is None:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
-                              inp.target)
+                              inp.target, inp.alpha)
         return TickSummary(distances, energy, inp.target.grasp,
                            offset_grasp(inp.target.grasp, inp.alpha))
 
 
 _ZEROS33 = np.zeros((3, 3))
 _ZEROS33.flags.writeable = False
+_ZEROS7 = np.zeros(7)
+_ZEROS7.flags.writeable = False
 
 
 def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:

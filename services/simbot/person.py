@@ -46,9 +46,11 @@ class BringParams:
     `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
     person finishes one movement before starting the next."""
 
-    trigger_distance: float = 0.25
-    fraction: float = 0.5
-    duration: float = 0.8
+    # Chosen on 24 cooperative trials (docs/tuning.md): of four variants this one slipped
+    # least; none was faster than a person who does not bring the object at all.
+    trigger_distance: float = 0.30
+    fraction: float = 0.3
+    duration: float = 0.6
 
     def __post_init__(self) -> None:
         if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0):
@@ -59,8 +61,8 @@ class BringParams:
 class SimulatedPerson:
     def __init__(self, robot: SimRobot, obj: CatalogObject, motion: HandMotion,
                  headset: SimulatedHeadset, seed: int = 0,
-                 judge: HandoverJudge | None = None, bring: BringParams | None = None,
-                 palm: np.ndarray = PALM_START) -> None:
+                 judge: HandoverJudge | None = None,
+                 bring: BringParams | None = None) -> None:
         self.robot, self.object, self.motion, self.headset = robot, obj, motion, headset
         self.seed = seed
         self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies)
@@ -83,7 +85,7 @@ class SimulatedPerson:
         robot = SimRobot(params, spec)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
                                SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
-                               bring=bring, palm=palm)
+                               bring=bring)
 
     @staticmethod
     def from_capture(params: SimbotParams, capture: Capture) -> SimulatedPerson:
@@ -117,8 +119,8 @@ class SimulatedPerson:
         gap = self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
         if float(np.linalg.norm(gap)) < self.bring.trigger_distance:
             self.brought_at = t
-            self.motion.moves.append(Move(self.bring.duration,
-                                          translation=self.bring.fraction * gap, start=t))
+            self.motion.add_move(Move(self.bring.duration,
+                                      translation=self.bring.fraction * gap, start=t))
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()
