@@ -21,7 +21,13 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
+from handover.procs import (
+    ServiceGroup,
+    free_port,
+    free_udp_port,
+    wait_for_listener,
+    wait_until,
+)
 from services.simbot.human import MOTION_KINDS
 from shared import messages as m
 from shared.bus import BusConfig, open_session
@@ -118,6 +124,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
             group.start("recorder", "services.recorder.service",
                         client + ["--profile", profile, "--out", str(recording)], logs,
                         grace_s=RECORDER_GRACE_S)
+        wait_for_listener(group, endpoint)  # a client session would wait for ever
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics)
             token = session.liveliness().declare_token(bus.topics.alive("demo"))

@@ -115,6 +115,21 @@ class ServiceGroup:
         self.stop()
 
 
+def wait_for_listener(group: ServiceGroup, endpoint: str, timeout_s: float = 60.0) -> None:
+    """Wait until something listens on `endpoint` ("tcp/host:port"), as a client session
+    would wait for its router forever; fail at once, with the log's tail, if a service of
+    `group` dies meanwhile (a router that crashed at start-up)."""
+    host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+
+    def listening() -> bool:
+        group.check_alive()
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            return s.connect_ex((host, int(port))) == 0
+
+    if not wait_until(listening, timeout_s, poll_s=0.05):
+        raise RuntimeError(f"nothing listens on {endpoint} after {timeout_s:.0f} s")
+
+
 def wait_until(predicate, timeout_s: float, poll_s: float = 0.01) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

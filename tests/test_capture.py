@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from services.simbot.headset import SimulatedHeadset
-from services.simbot.person import ANCHOR_IN_HEADSET, PALM_START
+from services.simbot.person import ANCHOR_IN_HEADSET, PALM_START, SimulatedPerson
 from services.simbot.replay import CapturedHand, CapturedHeadset
 from shared.capture import CaptureError, CaptureWriter, read_capture
 from shared.geometry import make_pose
+from shared.params import SimbotParams
 
 SHIPPED = ["captures/cardboard_box-translation.hcap", "captures/banana-rotation.hcap"]
 
@@ -99,3 +100,20 @@ def test_the_shipped_captures_hold_a_tracked_hand(path):
     cap = read_capture(path)
     assert cap.object in ("cardboard_box", "banana") and cap.duration_s > 3.0
     assert len(CapturedHand(cap).times) > 200
+
+
+def test_a_person_built_from_a_capture_holds_its_object_where_the_headset_saw_it():
+    cap = read_capture(SHIPPED[0])
+    person = SimulatedPerson.from_capture(SimbotParams(), cap)
+    assert person.object.name == cap.object
+    sent, t = 0, 0.0
+    for k in range(1500):
+        t = k * 0.001
+        sent += len(person.before_step(t))
+        person.robot.step(None)
+        assert not person.after_step(t).done
+    # The mocap hand is where the capture says the palm was, and every datagram due by
+    # then (one step ahead) has gone out.
+    palm, _ = person.motion.pose(t)
+    assert np.allclose(person.scene.data.mocap_pos[person.scene.mocap], palm[:3, 3])
+    assert sent == sum(1 for rt, _ in cap.records if rt <= t + 0.001 + 1e-9)

@@ -49,3 +49,11 @@ def test_a_capture_replayed_twice_gives_the_same_handover(tmp_path):
     assert n > 2500
     assert np.array_equal(ta[:n], tb[:n])
     assert np.array_equal(va[:n], vb[:n])  # bit for bit
+
+
+def test_a_damaged_capture_stops_the_session_with_simbots_reason(tmp_path):
+    bad = tmp_path / "damaged.hcap"
+    bad.write_bytes(b"junk")
+    with pytest.raises(RuntimeError, match="damaged capture"):
+        run_handover("cardboard_box", "replay", 0, "authoritative", tmp_path, 60.0,
+                     record=False, replay=bad)

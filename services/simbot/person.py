@@ -96,8 +96,7 @@ class SimulatedPerson:
         spec = build_spec(params)
         add_human(spec, obj, hand.start_pose)
         robot = SimRobot(params, spec)
-        return SimulatedPerson(robot, obj, hand, CapturedHeadset(capture, params.timestep),
-                               palm=hand.start_pose)
+        return SimulatedPerson(robot, obj, hand, CapturedHeadset(capture, params.timestep))
 
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the
