@@ -24,7 +24,6 @@ import json
 import math
 import multiprocessing
 import os
-import platform
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from handover.episode import CONTROLLERS, run_episode
+from handover.procs import machine
 from handover.startpose import sample_start_pose, scene_collision_test
 from services.simbot.person import PALM_START, BringParams, SimulatedPerson
 from shared.catalog import lookup
@@ -315,18 +315,6 @@ def render_report(cells: dict, meta: dict) -> str:
 
 
 # --- I/O: running, plotting, the command line ----------------------------------------------
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()}-core {cpu}, Python {platform.python_version()}"
-
 
 class Progress:
     """A one-line progress bar on stderr."""

@@ -22,6 +22,7 @@ import msgpack
 import numpy as np
 
 from handover.procs import (
+    RECORDER_GRACE_S,
     ServiceGroup,
     free_port,
     free_udp_port,
@@ -37,7 +38,6 @@ from shared.geometry import frame_from_points, rotation_angle
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
 # sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
 WAIT = "sleep"
-RECORDER_GRACE_S = 60.0  # time to write what it still holds and close the file
 DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
                 ("spoon", "translation"), ("plastic_cup", "rotation"))
 

@@ -7,6 +7,7 @@ process group, so that stopping it also stops anything it started.
 from __future__ import annotations
 
 import os
+import platform
 import signal
 import socket
 import subprocess
@@ -15,6 +16,21 @@ import time
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+# How long the recorder may take to write what it still holds and close its file.
+RECORDER_GRACE_S = 60.0
+
+
+def machine() -> str:
+    """The machine, for benchmark reports: CPU model, cores, Python."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def free_port() -> int:

@@ -21,12 +21,11 @@ import threading
 import time
 from pathlib import Path
 
-from handover.procs import ServiceGroup
+from handover.procs import RECORDER_GRACE_S, ServiceGroup
 from shared.bus import stop_on_signals
 from shared.params import CONFIG_DIR
 
 ZENOH = CONFIG_DIR / "zenoh"
-RECORDER_GRACE_S = 60.0  # time to write what it still holds and close the file
 
 
 def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:

@@ -16,8 +16,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from handover.procs import machine  # noqa: E402
 from handover.reach import make_script  # noqa: E402
-from scripts.bench_realtime import machine  # noqa: E402
 from services.controller.core import Target, TickInput, TorqueLimiter, VmcController  # noqa: E402
 from services.simbot.core import SimRobot  # noqa: E402
 from shared.params import SimbotParams, load_profile  # noqa: E402

@@ -15,7 +15,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from handover.episode import run_episode  # noqa: E402
-from scripts.bench_realtime import machine  # noqa: E402
+from handover.procs import machine  # noqa: E402
 
 TRIALS = (("banana", "rotation", 2), ("plastic_cup", "translation", 0),
           ("cardboard_box", "rotation", 1))

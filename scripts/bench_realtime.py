@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -21,21 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from handover.procs import ServiceGroup, free_port  # noqa: E402
+from handover.procs import ServiceGroup, free_port, machine  # noqa: E402
 from handover.reach import ReachMonitor, make_script  # noqa: E402
 from shared.bus import BusConfig, open_session  # noqa: E402
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def run(duration_s: float, profile: str, out: Path, wait: str = "auto") -> dict:

@@ -91,9 +91,9 @@ def read_capture(path: str | Path) -> Capture:
                         or not isinstance(item[0], float) or not isinstance(item[1], bytes)):
                     raise CaptureError(f"{path}: record {len(records)} is not [t, datagram]")
                 records.append((item[0], item[1]))
+    except CaptureError:
+        raise
     except (OSError, EOFError, msgpack.UnpackException, ValueError) as exc:
-        if isinstance(exc, CaptureError):
-            raise
         raise CaptureError(f"{path}: damaged capture ({exc})") from None
     if any(b[0] < a[0] for a, b in zip(records, records[1:])):
         raise CaptureError(f"{path}: records out of time order")

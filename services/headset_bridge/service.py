@@ -95,6 +95,8 @@ class BridgeService:
         self.inbox_sent = Inbox(session, topics.headset_sent, m.HeadsetSent, self.counters,
                                 self.log) if timing == "lockstep" else None
         self._sent: list[m.HeadsetSent] = []
+        self._sim_headset = False  # simbot reports what its headset sent
+        self._sent_count = 0  # datagrams it had sent by the last state answered
         self._queued: list[tuple[bytes, tuple]] = []
         self.received_datagrams = 0
         self._last_out: BridgeOutput | None = None
@@ -142,8 +144,10 @@ class BridgeService:
         the state at `stamp` are all in (bounded: a lost one is not waited for twice), and
         say how many of the queued ones belong to that state (None: all there are)."""
         self._sent += self.inbox_sent.drain()
-        if not self._sent:
-            return None  # no simulated headset in this cell: take what is there
+        if not self._sim_headset:
+            if not self._sent:
+                return None  # no simulated headset in this cell: take what is there
+            self._sim_headset = True
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
         while not any(s.stamp >= stamp for s in self._sent):
             if time.monotonic() > deadline:
@@ -151,8 +155,11 @@ class BridgeService:
                 return None
             self.idle()
             self._sent += self.inbox_sent.drain()
-        expected = max(s.count for s in self._sent if s.stamp <= stamp + 1e-9)
-        self._sent = [s for s in self._sent if s.stamp > stamp + 1e-9] or self._sent[-1:]
+        due = [s.count for s in self._sent if s.stamp <= stamp + 1e-9]
+        if due:  # else a report was lost: the last count still stands
+            self._sent_count = max(due)
+        self._sent = [s for s in self._sent if s.stamp > stamp + 1e-9]
+        expected = self._sent_count
         while self._take_in() + self.received_datagrams < expected:
             if time.monotonic() > deadline:
                 self.counters.add("sync_timeout.headset_datagrams")

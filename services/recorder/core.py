@@ -100,7 +100,7 @@ class SessionRecorder:
         self._last_phase: str | None = None
         self._last_seq: dict[str, int] = {}
         self.gaps: Counter[str] = Counter()
-        self._urdf = None
+        self._joint_columns: dict[str, Callable[[list], rr.ComponentColumnList]] = {}
 
     # --- static content ------------------------------------------------------------------
 
@@ -109,8 +109,10 @@ class SessionRecorder:
         # The URDF names its meshes package://example-robot-data/...: tell Rerun's URDF
         # loader where that package lives.
         os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
-        self._urdf = rr.urdf.UrdfTree.from_file_path(str(panda_urdf_path()))
-        self._urdf.log_urdf_to_recording(self.rec)
+        urdf = rr.urdf.UrdfTree.from_file_path(str(panda_urdf_path()))
+        urdf.log_urdf_to_recording(self.rec)
+        self._joint_columns = {name: _joint_builder(urdf.get_joint_by_name(name))
+                               for name in L.ARM_JOINTS + L.FINGER_JOINTS}
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
                                                    child_frame=L.BASE_LINK), static=True)
         lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.SPRING_MAIN: L.PAIR_NAMES,
@@ -176,10 +178,10 @@ class SessionRecorder:
         t = self._stamp(s.stamp)
         self._check_seq("joint_state", s.seq)
         for i, name in enumerate(L.ARM_JOINTS):
-            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns(name), t, received,
+            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       float(s.q[i]))
         for name in L.FINGER_JOINTS:
-            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns(name), t, received,
+            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       0.5 * s.gripper_width)
         self._scalars(L.TORQUE_APPLIED, t, received, s.tau)
 
@@ -325,10 +327,6 @@ class SessionRecorder:
                                    radii=np.full(len(origins), 0.003)).partition(
             [3] * len(rows))
 
-    def _joint_columns(self, name: str) -> Callable[[list], rr.ComponentColumnList]:
-        joint = self._urdf.get_joint_by_name(name)
-        return lambda values: joint.compute_transform_columns(values, clamp=False)
-
     # --- output --------------------------------------------------------------------------
 
     def _thresholds(self) -> None:
@@ -371,6 +369,10 @@ def _points_columns(rows: list) -> rr.ComponentColumnList:
     colours = np.tile(np.array(_PAIR_COLOURS, dtype=np.uint8), (len(rows), 1))
     return rr.Points3D.columns(positions=pts, colors=colours,
                                radii=np.full(len(pts), 0.008)).partition([3] * len(rows))
+
+
+def _joint_builder(joint) -> Callable[[list], rr.ComponentColumnList]:
+    return lambda values: joint.compute_transform_columns(values, clamp=False)
 
 
 def _norm_columns(rows: list) -> rr.ComponentColumnList:
