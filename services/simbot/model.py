@@ -30,6 +30,7 @@ FINGER_ACTUATOR = "finger_motor"
 TCP_SITE = "tcp"
 FINGER_DAMPING = 5.0  # N s/m: keeps the coupled fingers from ringing
 FINGER_ARMATURE = 0.01
+GRASP_IMPRATIO = 10.0  # frictional / normal constraint impedance: harder friction
 
 
 def _urdf_for_mujoco() -> str:
@@ -46,6 +47,11 @@ def build_spec(params: SimbotParams) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_string(_urdf_for_mujoco())
     spec.option.timestep = params.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Grasps: MuJoCo's default pyramidal cone with impratio 1 lets a squeezed object creep
+    # out of the fingers (soft friction); the elliptic cone with impratio 10 is MuJoCo's
+    # advice for manipulation (docs/tuning.md: most of the bench's drops were this).
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = GRASP_IMPRATIO
     spec.compiler.fusestatic = False
 
     for name, armature, damping in zip(ARM_JOINT_NAMES, params.armature, params.damping):
