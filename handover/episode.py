@@ -87,7 +87,7 @@ class _VmcArm:
             if tr.target in (Phase.ACTIVE, Phase.CLOSING):
                 self.person.notify(f"gripper_{tr.target.value}", t)
         out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
-                                             decision.alpha, True))
+                                             decision.alpha, True, decision.shift))
         self.distances = norms(out.target_points - out.gripper_points) \
             if target is not None else None
         return out.tau_request, out.gravity, out.gripper_points

@@ -170,6 +170,16 @@ class GripperModuleParams:
     at grasp_speed (m/s) with grasp_force (N) and succeeds when the fingers stop on
     something at least min_object_width (m) wide; reopening goes to open_width at
     open_speed.
+
+    A blocked approach (a finger resting on the object instead of beside it): active
+    with alpha at 0 for close_after_s, the hand still, and the largest pair distance above
+    blocked_distance (m) and no more than blocked_progress (m) closer than it was
+    blocked_window_s (s) ago. The module then backs off (alpha back to its open value for
+    backoff_s, s) and approaches again, at most max_backoffs times; after that it closes
+    as before. blocked_distance = 0 turns this off. With search_step (m), each back-off
+    also shifts the target sideways along the finger travel, +search_step then
+    -search_step: an object farther to one side than the headset says (a finger on its
+    edge) is found on one of the two.
     """
 
     activate_speed: float = 0.05
@@ -182,8 +192,17 @@ class GripperModuleParams:
     min_object_width: float = 0.005
     open_width: float = 0.08
     open_speed: float = 0.1
+    blocked_distance: float = 0.0
+    blocked_progress: float = 0.002
+    blocked_window_s: float = 0.25
+    backoff_s: float = 0.5
+    max_backoffs: int = 2
+    search_step: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in ("blocked_distance", "blocked_progress", "blocked_window_s", "backoff_s",
+                     "max_backoffs", "search_step"):
+            _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):
             _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")

@@ -51,7 +51,8 @@ class Target:
 @dataclass(frozen=True)
 class TickInput:
     """Robot state (rad, rad/s), gripper width (m), the target (None before the first),
-    whether it is tracked, the offset alpha (m), and whether to add gravity torques."""
+    whether it is tracked, the offset alpha (m), whether to add gravity torques, and the
+    gripper module's sideways shift (m) along the finger travel."""
 
     q: np.ndarray
     dq: np.ndarray
@@ -60,6 +61,7 @@ class TickInput:
     tracking: bool
     alpha: float
     add_gravity: bool
+    shift: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -105,11 +107,14 @@ def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
     return mode == "on" or (mode == "auto" and not robot_adds_gravity), False
 
 
-def offset_grasp(grasp: np.ndarray, alpha: float) -> np.ndarray:
+def offset_grasp(grasp: np.ndarray, alpha: float, shift: float = 0.0) -> np.ndarray:
     """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
-    backward along its approach (z) axis. The target points ride on this pose."""
+    backward along its approach (z) axis; and by shift (m) along the finger travel (y),
+    the gripper module's sideways search. The target points ride on this pose."""
     out = grasp.copy()
     out[:3, 3] -= alpha * grasp[:3, 2]
+    if shift:
+        out[:3, 3] += shift * grasp[:3, 1]
     return out
 
 
@@ -154,11 +159,12 @@ class VmcController:
         self._target_ref: Target | None = None
         self._target_values: tuple = ()
 
-    def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float) -> float:
+    def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float,
+                       shift: float = 0.0) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
         tcp = self.kin.tcp_pose(q, width)
         gripper = _points(tcp, self._link_offsets)
-        targets = _points(offset_grasp(target.grasp, alpha), self._link_offsets)
+        targets = _points(offset_grasp(target.grasp, alpha, shift), self._link_offsets)
         tips = _points(tcp, self._tip_offsets(width))
         return self._energy(q, gripper, targets, tips, target, alpha)
 
@@ -196,7 +202,7 @@ class VmcController:
             tau_vmc = _ZEROS7
         else:
             targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
-                                                               inp.tracking)
+                                                               inp.tracking, inp.shift)
             twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
             r = norms(p)
@@ -254,16 +260,16 @@ class VmcController:
             self._tips = np.vstack((pads, self._repelled))
         return self._tips
 
-    def _target_side(self, target: Target, alpha: float,
-                     tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _target_side(self, target: Target, alpha: float, tracking: bool,
+                     shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Target points (offset by alpha), their velocities, and the repulsor centres.
 
         They depend on the target alone, which changes at the headset's rate (~90 Hz),
         not at 1 kHz: they are computed once per (target, alpha, tracking).
         """
-        key = (id(target), alpha, tracking)
+        key = (id(target), alpha, tracking, shift)
         if self._target_key != key or self._target_ref is not target:
-            goal = offset_grasp(target.grasp, alpha)
+            goal = offset_grasp(target.grasp, alpha, shift)
             lever = self._link_offsets @ goal[:3, :3].T
             points = goal[:3, 3] + lever
             if tracking:
@@ -286,7 +292,7 @@ class VmcController:
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
                               inp.target, inp.alpha)
         return TickSummary(distances, energy, inp.target.grasp,
-                           offset_grasp(inp.target.grasp, inp.alpha))
+                           offset_grasp(inp.target.grasp, inp.alpha, inp.shift))
 
 
 _ZEROS33 = np.zeros((3, 3))

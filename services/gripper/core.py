@@ -8,6 +8,12 @@ closing -> grasped: the hand reports the object held.
 active or closing -> approach: the hand moved (|v_h| >= 5 cm/s) before the grasp
     completed, or the grasp closed on nothing: alpha goes back to 10 cm and the gripper
     reopens, and the interaction layer carries on.
+active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
+    the target with alpha at 0, as when a finger lands on top of the object instead of
+    beside it (a tracking offset, or a gripper still turning). Closing there would pinch
+    the object's edge; instead alpha goes back to 10 cm for a moment, the gripper lifts
+    off and turns free, and it approaches again (at most max_backoffs times), with the
+    target shifted sideways by search_step, first toward one finger, then the other.
 grasped -> approach: the object slipped out of the fingers.
 
 No clocks and no I/O: `step` takes an observation stamped with its time and returns
@@ -72,10 +78,14 @@ class Transition:
 
 @dataclass(frozen=True)
 class Decision:
+    """alpha (m) toward the gripper base and shift (m) along the finger travel (the grasp
+    frame's y): the offsets of the target the controller pulls toward."""
+
     alpha: float
     phase: Phase
     command: GripperAction | None
     transition: Transition | None
+    shift: float = 0.0
 
 
 class GripperModule:
@@ -88,6 +98,10 @@ class GripperModule:
         self.command_seq = 0  # commands issued so far; the service numbers them 1, 2, ...
         self._grasp_seq = 0
         self._started = False
+        self.backoffs = 0
+        self.shift = 0.0
+        self._backoff_until = -1.0
+        self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -143,7 +157,44 @@ class GripperModule:
         self.phase = target
         if target is Phase.ACTIVE:
             self.active_since = obs.t
+        self._settling.clear()
         return transition
+
+    def _watching_blocked(self, obs: Observation) -> bool:
+        """Whether a blocked approach can still be told from a settling one (and closing
+        waits until the pairs are within blocked_distance, or the approach is blocked)."""
+        p = self.params
+        return (p.blocked_distance > 0.0 and self.backoffs < p.max_backoffs
+                and obs.pair_distances is not None
+                and float(np.max(obs.pair_distances)) > p.blocked_distance)
+
+    def _blocked(self, obs: Observation) -> str | None:
+        """Why the approach counts as blocked now, or None. Fed every active tick."""
+        p = self.params
+        if not self._watching_blocked(obs) or self.alpha(obs.t) > 0.0 or not self._still(obs):
+            return None
+        distance = float(np.max(obs.pair_distances))
+        window = self._settling
+        window.append((obs.t, distance))
+        while len(window) > 1 and window[1][0] <= obs.t - p.blocked_window_s:
+            window.pop(0)
+        then_t, then = window[0]
+        if (obs.t - self.active_since < p.close_after_s or obs.t - then_t < p.blocked_window_s
+                or then - distance > p.blocked_progress):
+            return None
+        return (f"approach blocked: max pair distance {100 * distance:.1f} cm, "
+                f"{100 * (then - distance):.1f} cm closer in {obs.t - then_t:.2f} s")
+
+    def _back_off(self, obs: Observation, why: str) -> Transition:
+        p = self.params
+        self.backoffs += 1
+        self._backoff_until = obs.t + p.backoff_s
+        # Search sideways: +step, -step, +step, ... (the side of the offset is unknown).
+        self.shift = p.search_step * (1.0 if self.backoffs % 2 else -1.0)
+        return self._go(obs, Phase.APPROACH,
+                        f"{why}: back off, alpha {100 * self.alpha_open:.0f} cm for "
+                        f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm (back-off "
+                        f"{self.backoffs} of {p.max_backoffs})")
 
     def step(self, obs: Observation) -> Decision:
         command = transition = None
@@ -153,7 +204,9 @@ class GripperModule:
                 command = self._open()
         p = self.params
         if self.phase is Phase.APPROACH:
-            if self._still(obs) and self._within(obs, p.activate_distance):
+            if obs.t < self._backoff_until:
+                pass  # backing off: let the gripper lift off before approaching again
+            elif self._still(obs) and self._within(obs, p.activate_distance):
                 transition = self._go(obs, Phase.ACTIVE, f"hand still ({self._speed_text(obs)})"
                                       f" and {self._distance_text(obs)} < "
                                       f"{100 * p.activate_distance:.0f} cm")
@@ -162,12 +215,15 @@ class GripperModule:
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
+            elif (blocked := self._blocked(obs)) is not None:
+                transition = self._back_off(obs, blocked)
             elif (self.alpha(obs.t) == 0.0 and obs.t - self.active_since >= p.close_after_s
-                  and self._still(obs) and self._within(obs, p.close_distance)):
+                  and self._still(obs) and self._within(obs, p.close_distance)
+                  and not self._watching_blocked(obs)):
                 transition = self._go(obs, Phase.CLOSING,
                                       f"active {obs.t - self.active_since:.2f} s, alpha 0 and "
                                       f"{self._distance_text(obs)} < "
-                                      f"{100 * p.close_distance:.0f} cm")
+                                      f"{100 * p.close_distance:.1f} cm")
                 command = self._grasp()
         elif self.phase is Phase.CLOSING:
             finished = obs.gripper_seq >= self._grasp_seq and obs.gripper_idle
@@ -188,4 +244,4 @@ class GripperModule:
         elif self.phase is Phase.GRASPED and not obs.gripper_grasped:
             transition = self._go(obs, Phase.APPROACH, "object slipped out: reopen")
             command = self._open()
-        return Decision(self.alpha(obs.t), self.phase, command, transition)
+        return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift)
