@@ -413,11 +413,14 @@ class ObjectSelection(Message):
 
 @dataclass(frozen=True, eq=False)
 class Alpha(Message):
-    """Offset alpha (m) of the target points toward the gripper base (Section III-A)."""
+    """Offset alpha (m) of the target points toward the gripper base (Section III-A), and
+    the gripper module's sideways shift (m) along the finger travel (its search after a
+    blocked approach; 0 otherwise)."""
 
     stamp: float
     alpha: float
-    SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5)}
+    shift: float = 0.0
+    SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5), "shift": Scalar(-0.1, 0.1)}
 
 
 GRIPPER_PHASES = ("approach", "active", "closing", "grasped")

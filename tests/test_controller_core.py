@@ -92,6 +92,19 @@ def test_alpha_moves_the_target_points_toward_the_gripper_base(profile, kinemati
     assert np.allclose(offset_grasp(goal, 0.1)[:3, 3], goal[:3, 3] - 0.1 * approach)
 
 
+def test_the_gripper_modules_shift_moves_the_target_points_along_the_finger_travel(
+        profile, kinematics):
+    ctrl = VmcController(profile.controller, kinematics)
+    goal = offset_goal(kinematics)
+    target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
+    at = {s: ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False, s))
+          for s in (0.0, -0.01)}
+    moved = at[-0.01].target_points - at[0.0].target_points
+    for row in moved:  # the whole target slides sideways, unturned
+        assert np.allclose(row, -0.01 * goal[:3, 1])
+    assert not np.allclose(at[-0.01].tau_request, at[0.0].tau_request)
+
+
 def test_repulsor_sits_gamma_in_front_of_the_hand_toward_the_robot(profile):
     params = dataclasses.replace(profile.controller.repulsors[0], placement="toward_robot")
     palm = np.array([0.6, 0.3, 0.4])

@@ -148,3 +148,55 @@ def test_opens_a_closed_gripper_at_start():
     s.width = 0.01
     s.run(0.001, speed=None, distance=None)
     assert s.last_command.action == "move" and s.module.command_seq == 1
+
+
+BLOCKED = GripperModuleParams(close_distance=0.035, alpha_rate=0.2, blocked_distance=0.015,
+                              search_step=0.01)
+
+
+def test_a_stalled_approach_backs_off_and_searches_sideways_instead_of_closing():
+    s = Stream(BLOCKED)
+    s.run(1.002, speed=0.0, distance=0.027)  # a finger on top of the object: stuck at 2.7 cm
+    _, (source, target, reason) = s.transitions()
+    assert (source, target) == (Phase.ACTIVE, Phase.APPROACH)
+    assert "approach blocked: max pair distance 2.7 cm" in reason and "back-off 1 of 2" in reason
+    assert s.alpha == pytest.approx(0.10) and s.decisions[-1].shift == pytest.approx(0.01)
+    assert s.module.command_seq == 0  # no grasp on the object's edge
+    # It lifts off for backoff_s before approaching again, even though still and near.
+    s.run(0.45, speed=0.0, distance=0.027)
+    assert s.phase is Phase.APPROACH
+    s.run(0.1, speed=0.0, distance=0.027)
+    assert s.phase is Phase.ACTIVE
+    # Blocked again on the shifted side: the other side next.
+    s.run(1.1, speed=0.0, distance=0.027)
+    assert "back-off 2 of 2" in s.transitions()[-1][2]
+    assert s.decisions[-1].shift == pytest.approx(-0.01)
+    # Out of back-offs: it closes as the paper's module does, and keeps the last shift.
+    s.run(0.6, speed=0.0, distance=0.027)
+    s.run(1.1, speed=0.0, distance=0.027)
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+    assert s.decisions[-1].shift == pytest.approx(-0.01)
+
+
+def test_a_settling_approach_is_not_blocked_and_closes_once_within_blocked_distance():
+    s = Stream(BLOCKED)
+    distance = 0.03
+    while distance > 0.012:  # 1 cm/s: 2.5 mm per 0.25 s window, more than 2 mm
+        s.run(0.05, speed=0.0, distance=distance)
+        assert s.phase is not Phase.CLOSING or distance < 0.015
+        distance -= 0.0005
+    assert [t for _, t, _ in s.transitions()] == [Phase.ACTIVE, Phase.CLOSING]
+    assert s.decisions[-1].shift == 0.0
+
+
+def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():
+    s = Stream(GripperModuleParams(close_distance=0.035, alpha_rate=0.2))
+    s.run(1.1, speed=0.0, distance=0.027)
+    assert s.phase is Phase.CLOSING and s.decisions[-1].shift == 0.0
+
+
+def test_blocked_parameters_are_checked():
+    with pytest.raises(ValueError, match="search_step"):
+        GripperModuleParams(search_step=-0.01)
+    with pytest.raises(ValueError, match="max_backoffs"):
+        GripperModuleParams(max_backoffs=-1)

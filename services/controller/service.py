@@ -204,6 +204,7 @@ class ControllerService:
         add_gravity = self._gravity(state)
         alpha_msg = self._input_for("alpha")
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
+        shift = 0.0 if alpha_msg is None else alpha_msg.shift
         msg = self._input_for("hand_target")
         target, tracking = self._held, False
         if msg is not None:
@@ -215,9 +216,9 @@ class ControllerService:
             if not fresh:
                 self.counters.add("stale_target_ticks")
             if not self.armed and target is not None:
-                target = self._arm(state, target, alpha)
+                target = self._arm(state, target, alpha, shift)
         return TickInput(q=state.q, dq=state.dq, width=state.gripper_width, target=target,
-                         tracking=tracking, alpha=alpha, add_gravity=add_gravity)
+                         tracking=tracking, alpha=alpha, add_gravity=add_gravity, shift=shift)
 
     def _target_of(self, msg: m.HandTarget) -> Target:
         # One Target per message (targets come at ~90 Hz): the core reuses its target-side
@@ -227,9 +228,10 @@ class ControllerService:
             self._target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
         return self._target
 
-    def _arm(self, state: m.JointState, target: Target, alpha: float) -> Target | None:
+    def _arm(self, state: m.JointState, target: Target, alpha: float,
+             shift: float) -> Target | None:
         """Refuse a first target whose stored virtual energy is above the bound."""
-        energy = self.core.virtual_energy(state.q, state.gripper_width, target, alpha)
+        energy = self.core.virtual_energy(state.q, state.gripper_width, target, alpha, shift)
         if energy <= self.params.max_initial_energy:
             self.armed = True
             self.events.emit(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")

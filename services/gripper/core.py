@@ -223,7 +223,7 @@ class GripperModule:
                 transition = self._go(obs, Phase.CLOSING,
                                       f"active {obs.t - self.active_since:.2f} s, alpha 0 and "
                                       f"{self._distance_text(obs)} < "
-                                      f"{100 * p.close_distance:.1f} cm")
+                                      f"{100 * p.close_distance:g} cm")
                 command = self._grasp()
         elif self.phase is Phase.CLOSING:
             finished = obs.gripper_seq >= self._grasp_seq and obs.gripper_idle

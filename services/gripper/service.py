@@ -131,7 +131,8 @@ class GripperService:
         obs = self.observe(state)
         decision = self.module.step(obs)
         self._prev_stamp = state.stamp
-        self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha).encode())
+        self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
+                                   shift=decision.shift).encode())
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(

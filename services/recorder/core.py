@@ -125,7 +125,8 @@ class SessionRecorder:
                            (L.HAND_SPEED_THRESHOLD, "activation threshold"),
                            (L.HAND_SPEED_MODULE, "gripper module"),
                            (L.HAND_SPEED_BRIDGE, "bridge (grasp point)"),
-                           (L.ALPHA_COMMANDED, "commanded"), (L.ALPHA_USED, "controller")):
+                           (L.ALPHA_COMMANDED, "commanded"), (L.ALPHA_USED, "controller"),
+                           (L.SHIFT_COMMANDED, "sideways shift")):
             self.rec.log(path, rr.SeriesLines(names=name), static=True)
         self.rec.log(L.PREVIEW_GHOST, rr.LineStrips3D(ghost_gripper(), colors=[120, 200, 255],
                                                        radii=0.002), static=True)
@@ -241,7 +242,9 @@ class SessionRecorder:
         self._add(L.SKELETON_BONES, _skeleton_bones, t, received, (s.joints[:, :3], s.valid))
 
     def _on_alpha(self, a: m.Alpha, received: float) -> None:
-        self._scalars(L.ALPHA_COMMANDED, self._stamp(a.stamp), received, [a.alpha])
+        t = self._stamp(a.stamp)
+        self._scalars(L.ALPHA_COMMANDED, t, received, [a.alpha])
+        self._scalars(L.SHIFT_COMMANDED, t, received, [a.shift])
 
     def _on_gripper_module_state(self, g: m.GripperModuleState, received: float) -> None:
         t = self._stamp(g.stamp)

@@ -42,6 +42,7 @@ REPULSOR_FORCE = "/plots/force/repulsors"
 ENERGY = "/plots/energy/stored"
 ALPHA_COMMANDED = "/plots/alpha/commanded"
 ALPHA_USED = "/plots/alpha/controller"
+SHIFT_COMMANDED = "/plots/alpha/shift"  # the gripper module's sideways search (m)
 MODULE_PHASE = "/plots/gripper_module/phase"
 HAND_SPEED_MODULE = "/plots/hand_speed/module"
 HAND_SPEED_BRIDGE = "/plots/hand_speed/bridge"
