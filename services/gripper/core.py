@@ -172,6 +172,7 @@ class GripperModule:
         """Why the approach counts as blocked now, or None. Fed every active tick."""
         p = self.params
         if not self._watching_blocked(obs) or self.alpha(obs.t) > 0.0 or not self._still(obs):
+            self._settling.clear()  # the window covers one unbroken stretch
             return None
         distance = float(np.max(obs.pair_distances))
         window = self._settling
