@@ -174,7 +174,8 @@ class GripperModuleParams:
     A blocked approach (a finger resting on the object instead of beside it): active
     with alpha at 0 for close_after_s, the hand still, and the largest pair distance above
     blocked_distance (m) and no more than blocked_progress (m) closer than it was
-    blocked_window_s (s) ago. The module then backs off (alpha back to its open value for
+    blocked_window_s (s) ago, with the three pair distances alike (the smallest within
+    blocked_spread of the largest, as a fraction of it). The module then backs off (alpha back to its open value for
     backoff_s, s) and approaches again, at most max_backoffs times; after that it closes
     as before. blocked_distance = 0 turns this off. With search_step (m), each back-off
     also shifts the target sideways along the finger travel, +search_step then
@@ -195,13 +196,14 @@ class GripperModuleParams:
     blocked_distance: float = 0.0
     blocked_progress: float = 0.002
     blocked_window_s: float = 0.25
+    blocked_spread: float = 0.5
     backoff_s: float = 0.5
     max_backoffs: int = 2
     search_step: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("blocked_distance", "blocked_progress", "blocked_window_s", "backoff_s",
-                     "max_backoffs", "search_step"):
+        for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
+                     "blocked_spread", "backoff_s", "max_backoffs", "search_step"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):

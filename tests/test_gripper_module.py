@@ -20,9 +20,10 @@ class Stream:
         self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
         self.decisions = []
 
-    def run(self, seconds: float, speed: float | None, distance: float | None) -> None:
+    def run(self, seconds: float, speed: float | None, distance) -> None:
+        """distance: every pair's (m), or the three pairs' (left, right, base), or None."""
         for _ in range(round(seconds / DT)):
-            d = None if distance is None else np.full(3, distance)
+            d = None if distance is None else np.broadcast_to(distance, (3,)).astype(float)
             obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
                               self.seq)
             decision = self.module.step(obs)
@@ -187,6 +188,13 @@ def test_a_settling_approach_is_not_blocked_and_closes_once_within_blocked_dista
         distance -= 0.0005
     assert [t for _, t, _ in s.transitions()] == [Phase.ACTIVE, Phase.CLOSING]
     assert s.decisions[-1].shift == 0.0
+
+
+def test_a_stall_with_unlike_pairs_is_a_turn_the_arm_cannot_make_and_it_closes():
+    s = Stream(BLOCKED)
+    s.run(1.3, speed=0.0, distance=(0.032, 0.012, 0.02))  # one finger point lags: a turn
+    assert [t for _, t, _ in s.transitions()] == [Phase.ACTIVE, Phase.CLOSING]
+    assert s.module.backoffs == 0
 
 
 def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():

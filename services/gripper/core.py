@@ -160,31 +160,35 @@ class GripperModule:
         self._settling.clear()
         return transition
 
-    def _watching_blocked(self, obs: Observation) -> bool:
-        """Whether a blocked approach can still be told from a settling one (and closing
-        waits until the pairs are within blocked_distance, or the approach is blocked)."""
-        p = self.params
-        return (p.blocked_distance > 0.0 and self.backoffs < p.max_backoffs
-                and obs.pair_distances is not None
-                and float(np.max(obs.pair_distances)) > p.blocked_distance)
+    def _settle(self, obs: Observation) -> tuple[str, str]:
+        """Active with alpha at 0 and the hand still: how the approach is ending, and why.
 
-    def _blocked(self, obs: Observation) -> str | None:
-        """Why the approach counts as blocked now, or None. Fed every active tick."""
+        "settled": every pair within blocked_distance (or the watch is off or used up);
+        "settling": still coming closer, or not watched for blocked_window_s yet;
+        "blocked": no closer, the three pairs alike (within blocked_spread of the largest):
+        the whole gripper is held back, as by a finger on top of the object;
+        "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
+        way (a joint limit, say), which backing off would not change.
+        Fed every such tick: the window covers one unbroken stretch.
+        """
         p = self.params
-        if not self._watching_blocked(obs) or self.alpha(obs.t) > 0.0 or not self._still(obs):
-            self._settling.clear()  # the window covers one unbroken stretch
-            return None
-        distance = float(np.max(obs.pair_distances))
+        d = obs.pair_distances
+        largest = float(np.max(d))
+        if p.blocked_distance <= 0.0 or self.backoffs >= p.max_backoffs \
+                or largest <= p.blocked_distance:
+            self._settling.clear()
+            return "settled", ""
         window = self._settling
-        window.append((obs.t, distance))
+        window.append((obs.t, largest))
         while len(window) > 1 and window[1][0] <= obs.t - p.blocked_window_s:
             window.pop(0)
         then_t, then = window[0]
-        if (obs.t - self.active_since < p.close_after_s or obs.t - then_t < p.blocked_window_s
-                or then - distance > p.blocked_progress):
-            return None
-        return (f"approach blocked: max pair distance {100 * distance:.1f} cm, "
-                f"{100 * (then - distance):.1f} cm closer in {obs.t - then_t:.2f} s")
+        if obs.t - then_t < p.blocked_window_s or then - largest > p.blocked_progress:
+            return "settling", ""
+        spread = (largest - float(np.min(d))) / largest
+        why = (f"max pair distance {100 * largest:.1f} cm, {100 * (then - largest):.1f} cm "
+               f"closer in {obs.t - then_t:.2f} s, pairs within {100 * spread:.0f}%")
+        return ("blocked" if spread <= p.blocked_spread else "stalled"), why
 
     def _back_off(self, obs: Observation, why: str) -> Transition:
         p = self.params
@@ -216,16 +220,20 @@ class GripperModule:
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
-            elif (blocked := self._blocked(obs)) is not None:
-                transition = self._back_off(obs, blocked)
-            elif (self.alpha(obs.t) == 0.0 and obs.t - self.active_since >= p.close_after_s
-                  and self._still(obs) and self._within(obs, p.close_distance)
-                  and not self._watching_blocked(obs)):
-                transition = self._go(obs, Phase.CLOSING,
-                                      f"active {obs.t - self.active_since:.2f} s, alpha 0 and "
-                                      f"{self._distance_text(obs)} < "
-                                      f"{100 * p.close_distance:g} cm")
-                command = self._grasp()
+            elif self.alpha(obs.t) == 0.0 and self._still(obs) and obs.pair_distances is not None:
+                state, why = self._settle(obs)
+                if obs.t - self.active_since < p.close_after_s or state == "settling":
+                    pass
+                elif state == "blocked":
+                    transition = self._back_off(obs, f"approach blocked: {why}")
+                elif self._within(obs, p.close_distance):
+                    transition = self._go(obs, Phase.CLOSING,
+                                          f"active {obs.t - self.active_since:.2f} s, alpha 0"
+                                          f" and {self._distance_text(obs)} < "
+                                          f"{100 * p.close_distance:g} cm")
+                    command = self._grasp()
+            else:
+                self._settling.clear()
         elif self.phase is Phase.CLOSING:
             finished = obs.gripper_seq >= self._grasp_seq and obs.gripper_idle
             if obs.gripper_grasped and obs.gripper_seq >= self._grasp_seq:
