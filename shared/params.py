@@ -175,9 +175,9 @@ class GripperModuleParams:
     with alpha at 0 for close_after_s, the hand still, and the largest pair distance above
     blocked_distance (m) and no more than blocked_progress (m) closer than it was
     blocked_window_s (s) ago, with the three pair distances alike (the smallest within
-    blocked_spread of the largest, as a fraction of it). The module then backs off (alpha back to its open value for
-    backoff_s, s) and approaches again, at most max_backoffs times; after that it closes
-    as before. blocked_distance = 0 turns this off. With search_step (m), each back-off
+    blocked_spread of the largest, as a fraction of it). The module then backs off
+    (alpha back to its open value for backoff_s, s) and approaches again, at most
+    max_backoffs times; after that it closes as before. blocked_distance = 0 turns this off. With search_step (m), each back-off
     also shifts the target sideways along the finger travel, +search_step then
     -search_step: an object farther to one side than the headset says (a finger on its
     edge) is found on one of the two.
