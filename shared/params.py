@@ -177,10 +177,10 @@ class GripperModuleParams:
     blocked_window_s (s) ago, with the three pair distances alike (the smallest within
     blocked_spread of the largest, as a fraction of it). The module then backs off
     (alpha back to its open value for backoff_s, s) and approaches again, at most
-    max_backoffs times; after that it closes as before. blocked_distance = 0 turns this off. With search_step (m), each back-off
-    also shifts the target sideways along the finger travel, +search_step then
-    -search_step: an object farther to one side than the headset says (a finger on its
-    edge) is found on one of the two.
+    max_backoffs times; after that it closes as before. blocked_distance = 0 turns this
+    off. With search_step (m), each back-off also shifts the target sideways along the
+    finger travel, +search_step then -search_step: an object farther to one side than
+    the headset says (a finger on its edge) is found on one of the two.
     """
 
     activate_speed: float = 0.05
