@@ -293,8 +293,9 @@ def render_report(cells: dict, meta: dict) -> str:
             "- The simulated headset places the hand with a per-session offset of about "
             "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
             "in the paper the AR preview let the person see and correct the robot's grasp. "
-            "Most drops are such seeds (one finger lands first on a round object, which "
-            "is then squeezed out after the person lets go), for VMC and baseline alike.",
+            "On such seeds a finger can land on top of the object instead of beside it; "
+            "the VMC's gripper module then backs off and searches 1 cm to either side "
+            "(docs/tuning.md), the baseline closes where it is.",
             ]
     out += ["", "## Experiment I (Table II): one rotation or translation right after the "
             "start", ""] + _table_two(cells)
