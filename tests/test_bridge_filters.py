@@ -66,3 +66,23 @@ def test_low_pass_cuts_tracking_noise(rng, frame_times):
     out = [lp.update(t, make_pose(HOME + rng.normal(0, NOISE, 3), np.eye(3)))[:3, 3]
            for t in frame_times]
     assert np.std(np.array(out[20:]) - HOME) < 0.6 * NOISE
+
+
+def test_the_kalman_filter_gives_filterpys_estimates_to_the_last_bit(rng, frame_times):
+    kalman = pytest.importorskip("filterpy.kalman")
+    kf, ref = HandVelocityKalman(), kalman.KalmanFilter(dim_x=6, dim_z=3)
+    ref.H, ref.R = np.hstack([np.eye(3), np.zeros((3, 3))]), np.eye(3) * 0.005**2
+    for i, t in enumerate(frame_times):
+        z = HOME + rng.normal(0, NOISE, 3)
+        if i == 0:
+            ref.x, ref.P = np.concatenate([z, np.zeros(3)]), np.diag([0.005**2] * 3 + [0.25] * 3)
+            kf.update(t, z)
+            continue
+        dt = t - frame_times[i - 1]
+        ref.F = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+        ref.Q = np.kron(0.5**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]),
+                        np.eye(3))
+        ref.predict()
+        ref.update(z)
+        assert np.array_equal(kf.update(t, z), ref.x[3:])
+    assert np.array_equal(kf.P, ref.P)

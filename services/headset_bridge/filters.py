@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from shared.geometry import matrix_to_quat, quat_normalize, quat_to_matrix
 
@@ -57,13 +56,21 @@ class HandVelocityKalman:
     acceleration); position_std (m) the tracking noise of the palm position. The default
     keeps a still hand under the gripper module's 5 cm/s with 5 mm of tracking noise at
     72-90 Hz (99th percentile 3.8 cm/s), at the price of some lag in fast moves.
+
+    The textbook equations in the 6x6 form, with the same products in the same order as
+    filterpy's KalmanFilter (which this replaced: its per-call set-up cost about 70 us a
+    frame), so that the estimates are the same to the last bit.
     """
 
     def __init__(self, accel_std: float = 0.5, position_std: float = 0.005) -> None:
         self.accel_std, self.position_std = accel_std, position_std
-        self.kf = KalmanFilter(dim_x=6, dim_z=3)
-        self.kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self.kf.R = np.eye(3) * position_std**2
+        self.x = np.zeros(6)
+        self.P = np.eye(6)
+        self._F = np.eye(6)  # its dt block is set per step
+        self._Q = np.zeros((6, 6))
+        self._H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        self._R = np.eye(3) * position_std**2
+        self._I = np.eye(6)
         self.t: float | None = None
 
     def reset(self) -> None:
@@ -71,22 +78,38 @@ class HandVelocityKalman:
 
     def update(self, t: float, position: np.ndarray) -> np.ndarray:
         """Fuse the palm position measured at t (s); returns the velocity (3,), m/s."""
-        kf = self.kf
         if self.t is None or t <= self.t:
-            kf.x = np.concatenate([position, np.zeros(3)])
-            kf.P = np.diag([self.position_std**2] * 3 + [0.5**2] * 3)
+            self.x = np.concatenate([position, np.zeros(3)])
+            self.P = np.diag([self.position_std**2] * 3 + [0.5**2] * 3)
             self.t = t
-            return kf.x[3:].copy()
+            return self.x[3:].copy()
         dt = t - self.t
         self.t = t
-        kf.F = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+        self._predict(dt)
+        self._correct(np.asarray(position, dtype=float))
+        return self.x[3:].copy()
+
+    def _predict(self, dt: float) -> None:
+        F, Q = self._F, self._Q
+        F[0, 3] = F[1, 4] = F[2, 5] = dt
         # Discrete white-acceleration noise, per axis.
-        q = self.accel_std**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-        kf.Q = np.kron(q, np.eye(3))
-        kf.predict()
-        kf.update(np.asarray(position, dtype=float))
-        return kf.x[3:].copy()
+        a = self.accel_std**2
+        pp, pv, vv = a * (dt**4 / 4), a * (dt**3 / 2), a * dt**2
+        for i in range(3):
+            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = pp, pv, pv, vv
+        self.x = np.dot(F, self.x)
+        self.P = np.dot(np.dot(F, self.P), F.T) + Q
+
+    def _correct(self, z: np.ndarray) -> None:
+        H, R, P = self._H, self._R, self.P
+        y = z - np.dot(H, self.x)
+        PHT = np.dot(P, H.T)
+        K = np.dot(PHT, np.linalg.inv(np.dot(H, PHT) + R))
+        self.x = self.x + np.dot(K, y)
+        I_KH = self._I - np.dot(K, H)
+        # Joseph form: (I - KH) P (I - KH)^T + K R K^T.
+        self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
 
     @property
     def velocity(self) -> np.ndarray:
-        return self.kf.x[3:].copy()
+        return self.x[3:].copy()
