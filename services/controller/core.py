@@ -149,10 +149,12 @@ class VmcController:
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
         self._repelled = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
         self._tips_width: float | None = -1.0
-        self._tips = np.zeros((2, 3))
+        self._offsets: tuple[np.ndarray, int] = (np.zeros((0, 3)), 0)
         self._target_key: tuple | None = None
         self._target_ref: Target | None = None
         self._target_values: tuple = ()
+        self._target_lever = np.zeros((3, 3))
+        self._target_alpha = 0.0
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
@@ -182,11 +184,13 @@ class VmcController:
         """Torques for one tick. Only what the torque needs is computed here; `summarize`
         adds the stored energy and the grasp-pose preview after the command is out."""
         tcp, jac, gravity = self.kin.update(inp.q, inp.width)
-        rot, origin = tcp[:3, :3], tcp[:3, 3]
-        lever = self._link_offsets @ rot.T
-        gripper = origin + lever
-        tips_lever = self._tip_offsets(inp.width) @ rot.T
-        tips = origin + tips_lever
+        # Every point the forces act on, placed with one product: the gripper points, then
+        # the repelled points once per repulsor (the levers of the wrench, in its order).
+        offsets, n_tips = self._point_offsets(inp.width)
+        levers = offsets @ tcp[:3, :3].T
+        points = tcp[:3, 3] + levers
+        lever, gripper = levers[:3], points[:3]
+        tips = points[3:3 + n_tips]
 
         if inp.target is None:
             n_rep = len(self.repulsors)
@@ -213,7 +217,7 @@ class VmcController:
                 # Tracking lost: hold the last target, and damp the gripper harder.
                 f_damp = f_damp - self.params.lost_damping * v_gripper
             f_pairs = f_pairs + f_damp
-            levers, forces = [lever], [f_pairs]
+            forces = [f_pairs]
             rep_forces = np.empty((len(self.repulsors), 3))
             fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
@@ -221,10 +225,9 @@ class VmcController:
                 if fade != 1.0:
                     f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
-                levers.append(tips_lever)
                 forces.append(f_tips)
             if len(forces) > 1:
-                levers, forces = np.concatenate(levers), np.concatenate(forces)
+                levers, forces = levers[:3 + n_tips * len(self.repulsors)], np.concatenate(forces)
             else:
                 levers, forces = lever, f_pairs
             # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP:
@@ -247,25 +250,34 @@ class VmcController:
     def _tip_offsets(self, width: float) -> np.ndarray:
         """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
         repelled_points."""
+        pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
+        return np.vstack((pads, self._repelled))
+
+    def _point_offsets(self, width: float) -> tuple[np.ndarray, int]:
+        """(offsets, n): the gripper points, the n points the repulsors push, and these
+        again for every further repulsor (TCP frame); they change with the width only if
+        the pads are pushed."""
         key = width if self.params.repel_pads else None  # without pads: the same every tick
         if key != self._tips_width:
             self._tips_width = key
-            pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
-            self._tips = np.vstack((pads, self._repelled))
-        return self._tips
+            tips = self._tip_offsets(width)
+            repeats = max(len(self.repulsors), 1)
+            self._offsets = np.vstack([self._link_offsets] + [tips] * repeats), len(tips)
+        return self._offsets
 
     def _target_side(self, target: Target, alpha: float,
                      tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Target points (offset by alpha), their velocities, and the repulsor centres.
 
-        They depend on the target alone, which changes at the headset's rate (~90 Hz),
-        not at 1 kHz: they are computed once per (target, alpha, tracking).
+        They depend on the target, which changes at the headset's rate (~90 Hz), not at
+        1 kHz: the levers, velocities and centres are computed once per (target,
+        tracking). While the gripper module is active alpha changes every tick, but the
+        offset only shifts the points along the grasp's approach axis: only that shift
+        is redone.
         """
-        key = (id(target), alpha, tracking)
+        key = (id(target), tracking)
         if self._target_key != key or self._target_ref is not target:
-            goal = offset_grasp(target.grasp, alpha)
-            lever = self._link_offsets @ goal[:3, :3].T
-            points = goal[:3, 3] + lever
+            lever = self._link_offsets @ target.grasp[:3, :3].T
             if tracking:
                 velocities = target.twist[:3] + cross(target.twist[3:], lever)
             else:
@@ -275,6 +287,14 @@ class VmcController:
                 for params in self.params.repulsors
             ]).reshape(-1, 3)
             self._target_key, self._target_ref = key, target
+            self._target_lever = lever
+            self._target_values = (None, velocities, centres)
+        points, velocities, centres = self._target_values
+        if points is None or alpha != self._target_alpha:
+            # As offset_grasp(target.grasp, alpha)[:3, 3] + lever, without the 4x4 copy.
+            grasp = target.grasp
+            points = (grasp[:3, 3] - alpha * grasp[:3, 2]) + self._target_lever
+            self._target_alpha = alpha
             self._target_values = (points, velocities, centres)
         return self._target_values
 
