@@ -20,7 +20,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from services.controller.components import norms
 from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
 from services.gripper.core import GripperModule, Observation, Phase
 from services.headset_bridge.core import BridgeCore
@@ -88,8 +87,7 @@ class _VmcArm:
                 self.person.notify(f"gripper_{tr.target.value}", t)
         out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
                                              decision.alpha, True))
-        self.distances = norms(out.target_points - out.gripper_points) \
-            if target is not None else None
+        self.distances = out.pair_distances if target is not None else None
         return out.tau_request, out.gravity, out.gripper_points
 
 

@@ -64,7 +64,8 @@ class TickInput:
 
 @dataclass(frozen=True)
 class TickOutput:
-    """Requested torques (Nm) and their parts; forces (N) on the gripper points."""
+    """Requested torques (Nm) and their parts; forces (N) on the gripper points; the
+    distances (m) of the gripper-target pairs (zeros before the first target)."""
 
     tau_request: np.ndarray
     gravity: np.ndarray
@@ -79,6 +80,7 @@ class TickOutput:
     target_points: np.ndarray
     tips: np.ndarray
     tcp: np.ndarray
+    pair_distances: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -197,6 +199,7 @@ class VmcController:
             f_main = f_snap = f_damp = _ZEROS33
             rep_forces, rep_centres = np.zeros((n_rep, 3)), np.zeros((n_rep, 3))
             targets = gripper
+            r = _ZEROS3
             tau_vmc = _ZEROS7
         else:
             targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
@@ -244,7 +247,7 @@ class VmcController:
             tau_request=tau, gravity=gravity, joint_damping=tau_damp, joint_limit=tau_limit,
             spring_main=f_main, spring_snap=f_snap, damper=f_damp,
             repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
-            target_points=targets, tips=tips, tcp=tcp,
+            target_points=targets, tips=tips, tcp=tcp, pair_distances=r,
         )
 
     def _tip_offsets(self, width: float) -> np.ndarray:
@@ -300,7 +303,7 @@ class VmcController:
 
     def summarize(self, inp: TickInput, out: TickOutput) -> TickSummary:
         """Pair distances, stored virtual energy and the grasp-pose preview of a tick."""
-        distances = norms(out.target_points - out.gripper_points)
+        distances = out.pair_distances
         if inp.target is None:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
@@ -313,6 +316,8 @@ _ZEROS33 = np.zeros((3, 3))
 _ZEROS33.flags.writeable = False
 _ZEROS7 = np.zeros(7)
 _ZEROS7.flags.writeable = False
+_ZEROS3 = np.zeros(3)
+_ZEROS3.flags.writeable = False
 
 
 def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -330,6 +335,7 @@ class TorqueLimiter:
 
     def __init__(self, limits: FrankaLimits = PANDA_LIMITS) -> None:
         self.tau_max = np.array(limits.tau_max)
+        self._tau_min = -self.tau_max
         self.max_step = limits.dtau_max * limits.tick_s
         self.previous: np.ndarray | None = None
 
@@ -344,8 +350,9 @@ class TorqueLimiter:
         if not math.isfinite(float(request.sum())):
             return prev.copy(), True
         # np.minimum/np.maximum: several times cheaper than np.clip on 7 values.
-        lo = np.maximum(prev - self.max_step, -self.tau_max)
+        lo = np.maximum(prev - self.max_step, self._tau_min)
         hi = np.minimum(prev + self.max_step, self.tau_max)
         tau = np.minimum(np.maximum(request, lo), hi)
         self.previous = tau
-        return tau.copy(), bool((tau != request).any())
+        # Comparing 7 floats as lists: a third of (tau != request).any(), same answer.
+        return tau.copy(), tau.tolist() != request.tolist()

@@ -99,7 +99,10 @@ class GripperModule:
 
     @staticmethod
     def _within(obs: Observation, distance: float) -> bool:
-        return obs.pair_distances is not None and float(np.max(obs.pair_distances)) < distance
+        # Every pair closer than distance, as max(distances) < distance (a NaN is not
+        # closer); over a list of three floats: cheaper than np.max.
+        return obs.pair_distances is not None and all(
+            d < distance for d in np.asarray(obs.pair_distances).tolist())
 
     @staticmethod
     def _speed_text(obs: Observation) -> str:

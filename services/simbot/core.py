@@ -142,12 +142,14 @@ class SimRobot:
         self.data = mujoco.MjData(self.model)
         self.ids = PandaSim(self.model)
         self.tau_max = np.array(PANDA_LIMITS.tau_max)
+        self._tau_min = -self.tau_max
         # Basic slices where the indices run contiguously: a view, not a fancy-index copy.
         self._arm_q, self._arm_v, self._arm_u = (_as_slice(self.ids.arm_qpos),
                                                  _as_slice(self.ids.arm_dof),
                                                  _as_slice(self.ids.arm_act))
         self._fingers = tuple(int(i) for i in self.ids.finger_qpos)
         self._finger_dofs = tuple(int(i) for i in self.ids.finger_dof)
+        self._timestep = float(self.model.opt.timestep)
         self.hand = FrankaHandSim(params.start_width)
         self.hold_q: np.ndarray | None = None
         self.applied = np.zeros(7)
@@ -207,11 +209,11 @@ class SimRobot:
             d.ctrl[self.ids.arm_act] = 0.0
         else:
             self.hold_q = None
-            limited = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
-            clipped = bool((limited != tau).any())
+            limited = np.minimum(np.maximum(tau, self._tau_min), self.tau_max)
+            clipped = limited.tolist() != np.asarray(tau).tolist()  # (limited != tau).any()
             d.ctrl[self._arm_u] = limited
         d.ctrl[self.ids.finger_act] = self.hand.force(self.width, self.width_rate,
-                                                      self.model.opt.timestep)
+                                                      self._timestep)
         mujoco.mj_step(self.model, d)
         if self.hold_q is not None:
             # Brakes: the arm does not move while held.
