@@ -13,6 +13,7 @@ sends them (UDP in simbot). Seeded: the same seed, the same frames.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +80,7 @@ class SimulatedHeadset:
         self.next_capture = 0.0
         self.seq = 0
         self._queue: list[tuple[float, bytes]] = []  # (delivery time, datagram)
+        self._next_delivery = math.inf  # the earliest delivery time in the queue
 
     def skeleton(self, palm: np.ndarray) -> np.ndarray:
         """(26, 4, 4) joint poses in the robot frame; every joint has the palm's axes."""
@@ -106,6 +108,8 @@ class SimulatedHeadset:
     def frames_due(self, t: float, palm: np.ndarray, tracked: bool = True) -> list[bytes]:
         """Capture what the headset would at time t (s), and return the datagrams whose
         delivery time has come."""
+        if self.next_capture > t and self._next_delivery > t:
+            return []  # most 1 ms ticks: nothing to capture, nothing to deliver
         while self.next_capture <= t:
             if self.rng.random() >= self.model.drop_prob:
                 delay = self.model.latency_s + float(self.rng.uniform(
@@ -115,4 +119,5 @@ class SimulatedHeadset:
             self.next_capture += self.period
         due = [d for when, d in self._queue if when <= t]
         self._queue = [(when, d) for when, d in self._queue if when > t]
+        self._next_delivery = min((when for when, _ in self._queue), default=math.inf)
         return due

@@ -65,6 +65,11 @@ class Tremor:
         arg = w * t + phases
         return a * np.sin(arg).sum(axis=0), a * (w * np.cos(arg)).sum(axis=0)
 
+    def position(self, t: float) -> np.ndarray:
+        """The position offset at t alone (offset(t)[0])."""
+        w, phases, a = self._waves
+        return a * np.sin(w * t + phases).sum(axis=0)
+
 
 class HandMotion:
     """The palm pose and twist over time."""
@@ -100,6 +105,15 @@ class HandMotion:
             twist = twist.copy()
             twist[:3] += dv
         return pose, twist
+
+    def palm(self, t: float) -> np.ndarray:
+        """The palm pose at time t (pose(t)[0], without the twist: what the scene and
+        the headset need every tick)."""
+        pose, _ = self._scripted(t)
+        if self.tremor is not None:
+            pose = pose.copy()
+            pose[:3, 3] += self.tremor.position(t)
+        return pose
 
     def _scripted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The pose and twist of the moves alone. Between moves they stay put: that pose

@@ -104,7 +104,7 @@ class SimulatedPerson:
         self.motion.trigger(event, t)
 
     def before_step(self, t: float) -> list[bytes]:
-        palm, _ = self.motion.pose(t)
+        palm = self.motion.palm(t)
         if self.bring is not None and self.brought_at is None and self.scene.held:
             self._maybe_bring(t, palm)
         if self.scene.held:

@@ -78,6 +78,10 @@ class CapturedHand:
     def trigger(self, event: str, t: float) -> None:
         """A recorded person does not react: what they did is in the capture."""
 
+    def palm(self, t: float) -> np.ndarray:
+        """The palm pose at time t (pose(t)[0])."""
+        return self.pose(t)[0]
+
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(palm pose 4x4, twist (6,), linear part only) at time t: linear between frames,
         held before the first and after the last."""

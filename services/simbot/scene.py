@@ -102,7 +102,9 @@ class HumanScene:
     def move_hand(self, palm: np.ndarray) -> None:
         self.data.mocap_pos[self.mocap] = palm[:3, 3]
         rotation = palm[:3, :3]
-        if self._rotation is None or not np.array_equal(rotation, self._rotation):
+        # The bytes first: equal bytes are equal arrays, and cost a tenth of array_equal.
+        if self._rotation is None or (rotation.tobytes() != self._rotation.tobytes()
+                                      and not np.array_equal(rotation, self._rotation)):
             # A tremor moves the hand every tick but turns it only during a rotation.
             self._rotation = rotation.copy()
             self.data.mocap_quat[self.mocap] = _wxyz(matrix_to_quat(rotation))
@@ -122,11 +124,12 @@ class HumanScene:
 
     def contacts(self) -> SceneContacts:
         left = right = touch = False
-        body = self.model.geom_bodyid
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            a, b = int(body[c.geom1]), int(body[c.geom2])
-            pair = {a, b}
+        # The bodies of every contact's two geoms in one lookup: a wrapper per contact
+        # (data.contact[i]) costs more than the rest of the loop.
+        bodies = self.model.geom_bodyid[self.data.contact.geom].tolist() \
+            if self.data.ncon else ()
+        for geom_bodies in bodies:
+            pair = set(geom_bodies)
             if self.object in pair:
                 left |= self.left in pair
                 right |= self.right in pair
