@@ -11,6 +11,7 @@ is adding a class with `force` and `energy`.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
@@ -90,9 +91,11 @@ class GaussianRepulsor:
         self.sigma = params.sigma
         self.fmax = params.fmax
         self.k = params.fmax * math.exp(0.5) / params.sigma
+        self._minus_two_sigma_sq = -(2.0 * self.sigma**2)
 
     def _gauss(self, p: np.ndarray) -> np.ndarray:
-        return np.exp(-np.einsum("ij,ij->i", p, p) / (2.0 * self.sigma**2))
+        # x / -c is -x / c to the bit, one array operation fewer.
+        return np.exp(np.einsum("ij,ij->i", p, p) / self._minus_two_sigma_sq)
 
     def force(self, p: np.ndarray, pdot: np.ndarray | None = None) -> np.ndarray:
         return p * (self.k * self._gauss(p))[:, None]
@@ -107,9 +110,10 @@ class JointCoulombDamper:
     def __init__(self, params: JointDampingParams) -> None:
         self.tau_max = np.array(params.max_torque)
         self.width = params.width
+        self._minus_tau_max = -self.tau_max
 
     def torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        return -self.tau_max * np.tanh(dq / self.width)
+        return self._minus_tau_max * np.tanh(dq / self.width)
 
     def energy(self, q: np.ndarray) -> float:
         return 0.0
@@ -122,9 +126,19 @@ class JointLimitSpring:
         self.stiffness = params.stiffness
         self.lower = np.asarray(q_min) + params.margin
         self.upper = np.asarray(q_max) - params.margin
+        self._bounds = (self.lower.tolist(), self.upper.tolist())
+        self.zero_torque = -self.stiffness * np.zeros(len(self.lower))  # torque(q) inside
+        self.zero_torque.flags.writeable = False
 
     def _excess(self, q: np.ndarray) -> np.ndarray:
         return np.minimum(q - self.lower, 0.0) + np.maximum(q - self.upper, 0.0)
+
+    def inside(self, q: np.ndarray) -> bool:
+        """Every joint strictly inside its dead zone, where the torque is zero_torque (most
+        ticks; cheaper to check on 7 floats than to compute). NaN is not inside."""
+        lower, upper = self._bounds
+        values = q.tolist()
+        return all(map(operator.lt, lower, values)) and all(map(operator.lt, values, upper))
 
     def torque(self, q: np.ndarray, dq: np.ndarray | None = None) -> np.ndarray:
         return -self.stiffness * self._excess(q)

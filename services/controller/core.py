@@ -239,8 +239,12 @@ class VmcController:
             tau_vmc = jac.T @ wrench
 
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
-        tau_limit = self.joint_limit.torque(inp.q)
-        tau = tau_vmc + tau_damp + tau_limit
+        tau = tau_vmc + tau_damp
+        if self.joint_limit.inside(inp.q):
+            tau_limit = self.joint_limit.zero_torque  # adding its -0.0s changes no bit
+        else:
+            tau_limit = self.joint_limit.torque(inp.q)
+            tau = tau + tau_limit
         if inp.add_gravity:
             tau = tau + gravity
         return TickOutput(
