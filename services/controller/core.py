@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.controller.components import (
+    _EPS,
     GaussianRepulsor,
     JointCoulombDamper,
     JointLimitSpring,
@@ -20,7 +21,7 @@ from services.controller.components import (
     VariableDamper,
     norms,
 )
-from shared.geometry import cross, pose_to_matrix, quat_to_matrix, sum_of_cross, unit
+from shared.geometry import cross, pose_to_matrix, quat_to_matrix, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     PANDA_LIMITS,
@@ -207,20 +208,9 @@ class VmcController:
             twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
             r = norms(p)
-            v_gripper = twist[:3] + cross(twist[3:], lever)
-            f_main = p * self.spring_main.scale(r)[:, None]
-            f_pairs = f_main
-            if self.spring_snap.fmax:  # off in the cooperative profile
-                f_snap = p * self.spring_snap.scale(r)[:, None]
-                f_pairs = f_pairs + f_snap
-            else:
-                f_snap = _ZEROS33
-            f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
-            if not inp.tracking:
-                # Tracking lost: hold the last target, and damp the gripper harder.
-                f_damp = f_damp - self.params.lost_damping * v_gripper
-            f_pairs = f_pairs + f_damp
-            forces = [f_pairs]
+            f_main, f_snap, f_damp, f_pairs = self._pair_forces(p, r, twist, lever, v_target,
+                                                                inp.tracking)
+            forces = f_pairs
             rep_forces = np.empty((len(self.repulsors), 3))
             fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
@@ -228,14 +218,10 @@ class VmcController:
                 if fade != 1.0:
                     f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
-                forces.append(f_tips)
-            if len(forces) > 1:
-                levers, forces = levers[:3 + n_tips * len(self.repulsors)], np.concatenate(forces)
-            else:
-                levers, forces = lever, f_pairs
+                forces = forces + f_tips.tolist()
             # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP:
             # J_i = Jv - [r_i]x Jw, so the wrench is (sum F_i, sum r_i x F_i).
-            wrench = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
+            wrench = np.array(_wrench(levers[:len(forces)].tolist(), forces))
             tau_vmc = jac.T @ wrench
 
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
@@ -253,6 +239,54 @@ class VmcController:
             repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
             target_points=targets, tips=tips, tcp=tcp, pair_distances=r,
         )
+
+    def _pair_forces(self, p: np.ndarray, r: np.ndarray, twist: np.ndarray,
+                     lever: np.ndarray, v_target: np.ndarray, tracking: bool
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+        """The two springs' and the damper's forces on the three pairs ((3, 3) each), and
+        their sum per pair (rows, as lists), for displacements p, distances r and the
+        TCP twist.
+
+        Written out on Python floats, three pairs at a time: the same operations in the
+        same order as SaturatedSpring.scale, VariableDamper.coefficient and the array
+        expressions over them, with one np.tanh for all three components, so the same
+        bits; about twenty array operations on 3-vectors cost several times more.
+        """
+        main, snap, damper = self.spring_main, self.spring_snap, self.damper
+        rs = r.tolist()
+        springs = [s for s in (main, snap) if s.fmax]  # fmax = 0: the spring is off
+        args = [s.k * x / s.fmax for s in springs for x in rs]
+        args += [damper.beta * x for x in rs]
+        th = np.tanh(args).tolist()
+        scales = [[s.fmax * t / max(x, _EPS) for t, x in zip(th[3 * i:3 * i + 3], rs)]
+                  for i, s in enumerate(springs)]
+        coefficients = [damper.c1 + damper.c2 * t for t in th[-3:]]
+        v0, v1, v2, w0, w1, w2 = twist.tolist()
+        lost = None if tracking else self.params.lost_damping
+        rows_main, rows_snap, rows_damp, rows_pair = [], [], [], []
+        for i, ((px, py, pz), (x, y, z), (tx, ty, tz)) in enumerate(
+                zip(p.tolist(), lever.tolist(), v_target.tolist())):
+            s_main = scales[0][i] if main.fmax else 0.0
+            fm = [px * s_main, py * s_main, pz * s_main]
+            # The gripper point's velocity: v + w x lever (as shared.geometry.cross).
+            gx, gy, gz = v0 + (w1 * z - w2 * y), v1 + (w2 * x - w0 * z), v2 + (w0 * y - w1 * x)
+            c = coefficients[i]
+            fd = [(tx - gx) * c, (ty - gy) * c, (tz - gz) * c]
+            if lost is not None:
+                # Tracking lost: hold the last target, and damp the gripper harder.
+                fd = [fd[0] - lost * gx, fd[1] - lost * gy, fd[2] - lost * gz]
+            if snap.fmax:  # off in the cooperative profile
+                s_snap = scales[-1][i]
+                fs = [px * s_snap, py * s_snap, pz * s_snap]
+                pair = [fm[0] + fs[0], fm[1] + fs[1], fm[2] + fs[2]]
+                rows_snap.append(fs)
+            else:
+                pair = fm
+            rows_main.append(fm)
+            rows_damp.append(fd)
+            rows_pair.append([pair[0] + fd[0], pair[1] + fd[1], pair[2] + fd[2]])
+        f_snap = np.array(rows_snap) if snap.fmax else _ZEROS33
+        return np.array(rows_main), f_snap, np.array(rows_damp), rows_pair
 
     def _tip_offsets(self, width: float) -> np.ndarray:
         """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
@@ -322,6 +356,19 @@ _ZEROS7 = np.zeros(7)
 _ZEROS7.flags.writeable = False
 _ZEROS3 = np.zeros(3)
 _ZEROS3.flags.writeable = False
+
+
+def _wrench(levers: list, forces: list) -> list[float]:
+    """(sum F_n, sum r_n x F_n) of forces F_n at levers r_n (rows of 3 floats): the sums
+    in the order of forces.sum(axis=0) and shared.geometry.sum_of_cross (which adds the
+    products of each row in turn), so the same bits, without two array calls."""
+    f0 = f1 = f2 = m0 = m1 = m2 = 0.0  # both sums start from +0.0, as numpy's do
+    for (x, y, z), (a, b, c) in zip(levers, forces):
+        f0, f1, f2 = f0 + a, f1 + b, f2 + c
+        m0 = m0 + y * c - z * b
+        m1 = m1 - x * c + z * a
+        m2 = m2 + x * b - y * a
+    return [f0, f1, f2, m0, m1, m2]
 
 
 def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:
