@@ -17,8 +17,9 @@ import numpy as np
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w); raises ValueError on a zero or non-finite input."""
     q = np.asarray(q, dtype=float)
-    n = float(np.linalg.norm(q))
-    if not np.isfinite(n) or n < 1e-9:
+    flat = q.ravel()
+    n = math.sqrt(float(flat.dot(flat)))  # np.linalg.norm's formula, without its overhead
+    if not math.isfinite(n) or n < 1e-9:
         raise ValueError(f"quaternion {q.tolist()} has no direction (norm {n})")
     return q / n
 
@@ -71,10 +72,25 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def axis_angle_to_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation of `angle` radians about `axis` (Rodrigues)."""
+    return rodrigues(*rodrigues_terms(axis), angle)
+
+
+def rodrigues_terms(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """([u]x, [u]x^2) for the unit vector u along `axis`: what every rotation about that
+    axis shares, so that rotations about a fixed axis need only `rodrigues`."""
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis)
     k = skew(axis)
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    return k, k @ k
+
+
+def rodrigues(k: np.ndarray, kk: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation of `angle` radians about the axis whose rodrigues_terms are (k, kk)."""
+    return _EYE3 + np.sin(angle) * k + (1 - np.cos(angle)) * kk
+
+
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 
 
 def rotation_angle(r: np.ndarray) -> float:

@@ -16,7 +16,7 @@ import numpy as np
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from shared.catalog import CatalogObject
-from shared.headset import PALM, HandFrame, relative_to_anchor
+from shared.headset import PALM, HandFrame, unity_pose_to_matrix
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,10 @@ class BridgeCore:
         self.velocity = HandVelocityKalman(params.accel_std, params.position_std)
         self.last: BridgeOutput | None = None
         self.last_frame_t: float | None = None
+        self._anchor_key = b""
+        self._anchor_inv = np.eye(4)
+        self._grasp_object: CatalogObject | None = None
+        self._grasp = np.eye(4)
 
     def set_object(self, obj: CatalogObject) -> None:
         """The operator names another object: the target follows from the next frame."""
@@ -64,9 +68,9 @@ class BridgeCore:
         now = frame.t if now is None else now
         if not frame.tracked or not frame.valid[PALM]:
             return self._lost(now)
-        palm = self.low_pass.update(frame.t, relative_to_anchor(frame.anchor,
-                                                                frame.joints[PALM]))
-        grasp = palm @ self.object.grasp_in_palm()
+        palm = self.low_pass.update(frame.t, self._anchor_inverse(frame.anchor)
+                                    @ unity_pose_to_matrix(frame.joints[PALM]))
+        grasp = palm @ self._grasp_in_palm()
         # The hand's velocity where it matters: at the held object's grasp point, which a
         # turn of the wrist moves even when the palm centre stays put.
         v = self.velocity.update(frame.t, grasp[:3, 3])
@@ -75,6 +79,21 @@ class BridgeCore:
         self.last_frame_t = now
         self.last = BridgeOutput(palm, v, grasp, twist, True, frame.t)
         return self.last
+
+    def _anchor_inverse(self, anchor: np.ndarray) -> np.ndarray:
+        """The inverse of the anchor's headset pose, as relative_to_anchor takes it; the
+        anchor stays put for a session, so it is inverted once per anchor pose."""
+        key = np.asarray(anchor).tobytes()
+        if key != self._anchor_key:
+            self._anchor_key = key
+            self._anchor_inv = np.linalg.inv(unity_pose_to_matrix(anchor))
+        return self._anchor_inv
+
+    def _grasp_in_palm(self) -> np.ndarray:
+        """The held object's grasp pose in the palm frame, once per object."""
+        if self._grasp_object is not self.object:
+            self._grasp_object, self._grasp = self.object, self.object.grasp_in_palm()
+        return self._grasp
 
     def check(self, t: float) -> BridgeOutput | None:
         """Between frames, at `t` on the bridge's clock: after lost_after_s without a
