@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.geometry import axis_angle_to_matrix
+from shared.geometry import rodrigues, rodrigues_terms
 
 MOTION_KINDS = ("still", "translation", "rotation", "after_activation", "pull_away",
                 "random")
@@ -134,8 +134,8 @@ class HandMotion:
             pose[:3, 3] += s * move.translation
             twist[:3] += rate * move.translation
             if move.angle:
-                axis = move.axis / np.linalg.norm(move.axis)
-                pose[:3, :3] = _turn(move, axis, s) @ pose[:3, :3]
+                axis = _axis(move)[0]
+                pose[:3, :3] = _turn(move, s) @ pose[:3, :3]
                 twist[3:] += rate * move.angle * axis
         if not moving:
             # Valid until the next boundary of a move (its start or end); a trigger or an
@@ -149,14 +149,25 @@ class HandMotion:
         return pose, twist
 
 
-def _turn(move: Move, axis: np.ndarray, s: float) -> np.ndarray:
-    """The rotation of `move` at progress s; before and after the move it is constant,
-    so that one is computed once."""
+def _axis(move: Move) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit axis of a rotation move and its rodrigues_terms, computed once per move
+    (a move's axis does not change once it is made)."""
+    cached = move.__dict__.get("_axis")
+    if cached is None:
+        axis = move.axis / np.linalg.norm(move.axis)
+        cached = move.__dict__["_axis"] = (axis, *rodrigues_terms(axis))
+    return cached
+
+
+def _turn(move: Move, s: float) -> np.ndarray:
+    """The rotation of `move` at progress s (axis_angle_to_matrix of its unit axis);
+    before and after the move it is constant, so that one is computed once."""
+    _, k, kk = _axis(move)
     if 0.0 < s < 1.0:
-        return axis_angle_to_matrix(axis, s * move.angle)
+        return rodrigues(k, kk, s * move.angle)
     cache = move.__dict__.setdefault("_turns", {})
     if s not in cache:
-        cache[s] = axis_angle_to_matrix(axis, s * move.angle)
+        cache[s] = rodrigues(k, kk, s * move.angle)
     return cache[s]
 
 
