@@ -100,6 +100,15 @@ def exp2_start_pose(seed: int) -> tuple[float, ...]:
     return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp, collides))
 
 
+def longest_first(spec: TrialSpec) -> tuple[bool, bool, bool]:
+    """Sort key that starts the trials expected to take longest first, so that the pool
+    does not end with one worker busy on a long trial and the other idle: a VMC tick costs
+    more CPU than the baseline's; a cooperative person's trials last longer and time out
+    (13 s) most often; Experiment II's last longer than Experiment I's."""
+    return (spec.controller != "vmc", bring_for(spec.profile) is None,
+            spec.experiment != "II")
+
+
 def run_trial(job: tuple[TrialSpec, dict]) -> dict:
     """One trial -> its record (the worker's function)."""
     spec, overrides = job
@@ -340,8 +349,7 @@ class Progress:
 def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
             progress: Progress | None = None) -> list[dict]:
     """Every trial, on `jobs` worker processes (1: in this process)."""
-    # The slowest trials (Exp II, the baseline) first, so no core idles at the end.
-    order = sorted(specs, key=lambda s: (s.experiment != "II", s.controller == "vmc"))
+    order = sorted(specs, key=longest_first)
     work = [(s, overrides) for s in order]
     records = []
     if jobs <= 1:

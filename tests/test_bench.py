@@ -8,7 +8,7 @@ import json
 import subprocess
 import sys
 
-from handover.bench import plan_trials, render_report, shortfalls, summarize
+from handover.bench import longest_first, plan_trials, render_report, shortfalls, summarize
 from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 
@@ -27,6 +27,13 @@ def test_the_plan_covers_both_experiments_profiles_and_controllers():
     assert len(specs) == 2 * 2 * (4 * 2 * 20 + 20)
     assert {s.seed for s in specs} == set(range(20))
     assert sum(s.experiment == "II" for s in specs) == 2 * 2 * 20
+
+
+def test_the_pool_starts_the_longest_trials_first():
+    order = sorted(plan_trials(runs=2), key=longest_first)
+    first, last = order[0], order[-1]
+    assert (first.controller, first.profile, first.experiment) == ("vmc", "cooperative", "II")
+    assert (last.controller, last.profile, last.experiment) == ("replan", "authoritative", "I")
 
 
 def test_cells_count_failures_and_average_successes_only():
