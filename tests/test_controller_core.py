@@ -7,15 +7,18 @@ import dataclasses
 import numpy as np
 import pytest
 
+from services.controller.components import norms
 from services.controller.core import (
     Target,
     TickInput,
     TorqueLimiter,
     VmcController,
+    _wrench,
     add_gravity,
     offset_grasp,
     repulsor_centre,
 )
+from shared.geometry import cross, sum_of_cross
 from shared.params import load_profile
 from shared.robot import PANDA_LIMITS, READY_Q, virtual_link_points
 from tests.conftest import offset_goal
@@ -208,3 +211,29 @@ def test_gravity_follows_the_robot_and_is_never_added_twice():
     assert add_gravity("off", robot_adds_gravity=False) == (False, False)
     assert add_gravity("on", robot_adds_gravity=False) == (True, False)
     assert add_gravity("on", robot_adds_gravity=True) == (False, True)  # refused, reported
+
+
+@pytest.mark.parametrize("profile_name, tracking",
+                         [("authoritative", True), ("authoritative", False),
+                          ("cooperative", True)])
+def test_the_scalar_pair_forces_are_the_components_array_forms_to_the_last_bit(
+        profile_name, tracking, rng):
+    c = VmcController(load_profile(profile_name).controller)
+    for _ in range(200):
+        p, lever, v_target = (rng.normal(0, 0.3, (3, 3)) for _ in range(3))
+        twist = rng.normal(0, 0.5, 6)
+        r = norms(p)
+        f_main, f_snap, f_damp, pairs = c._pair_forces(p, r, twist, lever, v_target, tracking)
+        v_gripper = twist[:3] + cross(twist[3:], lever)
+        damp = (v_target - v_gripper) * c.damper.coefficient(r)[:, None]
+        if not tracking:
+            damp = damp - c.params.lost_damping * v_gripper
+        snap = p * c.spring_snap.scale(r)[:, None] if c.spring_snap.fmax else np.zeros((3, 3))
+        main = p * c.spring_main.scale(r)[:, None]
+        total = (main + snap if c.spring_snap.fmax else main) + damp
+        for got, want in ((f_main, main), (f_snap, snap), (f_damp, damp),
+                          (np.array(pairs), total)):
+            assert got.tobytes() == want.tobytes()
+        levers, forces = rng.normal(0, 0.3, (6, 3)), rng.normal(0, 5.0, (6, 3))
+        want = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
+        assert np.array(_wrench(levers.tolist(), forces.tolist())).tobytes() == want.tobytes()
