@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.controller.components import (
+    _EPS,
     GaussianRepulsor,
     JointCoulombDamper,
     JointLimitSpring,
@@ -20,7 +21,7 @@ from services.controller.components import (
     VariableDamper,
     norms,
 )
-from shared.geometry import cross, pose_to_matrix, quat_to_matrix, sum_of_cross, unit
+from shared.geometry import cross, pose_to_matrix, quat_to_matrix, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     PANDA_LIMITS,
@@ -66,7 +67,8 @@ class TickInput:
 
 @dataclass(frozen=True)
 class TickOutput:
-    """Requested torques (Nm) and their parts; forces (N) on the gripper points."""
+    """Requested torques (Nm) and their parts; forces (N) on the gripper points; the
+    distances (m) of the gripper-target pairs (zeros before the first target)."""
 
     tau_request: np.ndarray
     gravity: np.ndarray
@@ -81,6 +83,7 @@ class TickOutput:
     target_points: np.ndarray
     tips: np.ndarray
     tcp: np.ndarray
+    pair_distances: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -154,10 +157,12 @@ class VmcController:
         self._link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
         self._repelled = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
         self._tips_width: float | None = -1.0
-        self._tips = np.zeros((2, 3))
+        self._offsets: tuple[np.ndarray, int] = (np.zeros((0, 3)), 0)
         self._target_key: tuple | None = None
         self._target_ref: Target | None = None
         self._target_values: tuple = ()
+        self._target_lever = np.zeros((3, 3))
+        self._target_offset = (0.0, 0.0)  # (alpha, shift) the target points were placed at
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float,
                        shift: float = 0.0) -> float:
@@ -188,17 +193,20 @@ class VmcController:
         """Torques for one tick. Only what the torque needs is computed here; `summarize`
         adds the stored energy and the grasp-pose preview after the command is out."""
         tcp, jac, gravity = self.kin.update(inp.q, inp.width)
-        rot, origin = tcp[:3, :3], tcp[:3, 3]
-        lever = self._link_offsets @ rot.T
-        gripper = origin + lever
-        tips_lever = self._tip_offsets(inp.width) @ rot.T
-        tips = origin + tips_lever
+        # Every point the forces act on, placed with one product: the gripper points, then
+        # the repelled points once per repulsor (the levers of the wrench, in its order).
+        offsets, n_tips = self._point_offsets(inp.width)
+        levers = offsets @ tcp[:3, :3].T
+        points = tcp[:3, 3] + levers
+        lever, gripper = levers[:3], points[:3]
+        tips = points[3:3 + n_tips]
 
         if inp.target is None:
             n_rep = len(self.repulsors)
             f_main = f_snap = f_damp = _ZEROS33
             rep_forces, rep_centres = np.zeros((n_rep, 3)), np.zeros((n_rep, 3))
             targets = gripper
+            r = _ZEROS3
             tau_vmc = _ZEROS7
         else:
             targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
@@ -206,20 +214,9 @@ class VmcController:
             twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
             r = norms(p)
-            v_gripper = twist[:3] + cross(twist[3:], lever)
-            f_main = p * self.spring_main.scale(r)[:, None]
-            f_pairs = f_main
-            if self.spring_snap.fmax:  # off in the cooperative profile
-                f_snap = p * self.spring_snap.scale(r)[:, None]
-                f_pairs = f_pairs + f_snap
-            else:
-                f_snap = _ZEROS33
-            f_damp = (v_target - v_gripper) * self.damper.coefficient(r)[:, None]
-            if not inp.tracking:
-                # Tracking lost: hold the last target, and damp the gripper harder.
-                f_damp = f_damp - self.params.lost_damping * v_gripper
-            f_pairs = f_pairs + f_damp
-            levers, forces = [lever], [f_pairs]
+            f_main, f_snap, f_damp, f_pairs = self._pair_forces(p, r, twist, lever, v_target,
+                                                                inp.tracking)
+            forces = f_pairs
             rep_forces = np.empty((len(self.repulsors), 3))
             fade = self._fade(inp.alpha)
             for i, rep in enumerate(self.repulsors):
@@ -227,51 +224,107 @@ class VmcController:
                 if fade != 1.0:
                     f_tips = fade * f_tips
                 rep_forces[i] = f_tips.sum(axis=0)
-                levers.append(tips_lever)
-                forces.append(f_tips)
-            if len(forces) > 1:
-                levers, forces = np.concatenate(levers), np.concatenate(forces)
-            else:
-                levers, forces = lever, f_pairs
+                forces = forces + f_tips.tolist()
             # tau = sum_i J_i^T F_i, gathered as one wrench at the TCP:
             # J_i = Jv - [r_i]x Jw, so the wrench is (sum F_i, sum r_i x F_i).
-            wrench = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
+            wrench = np.array(_wrench(levers[:len(forces)].tolist(), forces))
             tau_vmc = jac.T @ wrench
 
         tau_damp = self.joint_damper.torque(inp.q, inp.dq)
-        tau_limit = self.joint_limit.torque(inp.q)
-        tau = tau_vmc + tau_damp + tau_limit
+        tau = tau_vmc + tau_damp
+        if self.joint_limit.inside(inp.q):
+            tau_limit = self.joint_limit.zero_torque  # adding its -0.0s changes no bit
+        else:
+            tau_limit = self.joint_limit.torque(inp.q)
+            tau = tau + tau_limit
         if inp.add_gravity:
             tau = tau + gravity
         return TickOutput(
             tau_request=tau, gravity=gravity, joint_damping=tau_damp, joint_limit=tau_limit,
             spring_main=f_main, spring_snap=f_snap, damper=f_damp,
             repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
-            target_points=targets, tips=tips, tcp=tcp,
+            target_points=targets, tips=tips, tcp=tcp, pair_distances=r,
         )
+
+    def _pair_forces(self, p: np.ndarray, r: np.ndarray, twist: np.ndarray,
+                     lever: np.ndarray, v_target: np.ndarray, tracking: bool
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+        """The two springs' and the damper's forces on the three pairs ((3, 3) each), and
+        their sum per pair (rows, as lists), for displacements p, distances r and the
+        TCP twist.
+
+        Written out on Python floats, three pairs at a time: the same operations in the
+        same order as SaturatedSpring.scale, VariableDamper.coefficient and the array
+        expressions over them, with one np.tanh for all three components, so the same
+        bits; about twenty array operations on 3-vectors cost several times more.
+        """
+        main, snap, damper = self.spring_main, self.spring_snap, self.damper
+        rs = r.tolist()
+        springs = [s for s in (main, snap) if s.fmax]  # fmax = 0: the spring is off
+        args = [s.k * x / s.fmax for s in springs for x in rs]
+        args += [damper.beta * x for x in rs]
+        th = np.tanh(args).tolist()
+        scales = [[s.fmax * t / max(x, _EPS) for t, x in zip(th[3 * i:3 * i + 3], rs)]
+                  for i, s in enumerate(springs)]
+        coefficients = [damper.c1 + damper.c2 * t for t in th[-3:]]
+        v0, v1, v2, w0, w1, w2 = twist.tolist()
+        lost = None if tracking else self.params.lost_damping
+        rows_main, rows_snap, rows_damp, rows_pair = [], [], [], []
+        for i, ((px, py, pz), (x, y, z), (tx, ty, tz)) in enumerate(
+                zip(p.tolist(), lever.tolist(), v_target.tolist())):
+            s_main = scales[0][i] if main.fmax else 0.0
+            fm = [px * s_main, py * s_main, pz * s_main]
+            # The gripper point's velocity: v + w x lever (as shared.geometry.cross).
+            gx, gy, gz = v0 + (w1 * z - w2 * y), v1 + (w2 * x - w0 * z), v2 + (w0 * y - w1 * x)
+            c = coefficients[i]
+            fd = [(tx - gx) * c, (ty - gy) * c, (tz - gz) * c]
+            if lost is not None:
+                # Tracking lost: hold the last target, and damp the gripper harder.
+                fd = [fd[0] - lost * gx, fd[1] - lost * gy, fd[2] - lost * gz]
+            if snap.fmax:  # off in the cooperative profile
+                s_snap = scales[-1][i]
+                fs = [px * s_snap, py * s_snap, pz * s_snap]
+                pair = [fm[0] + fs[0], fm[1] + fs[1], fm[2] + fs[2]]
+                rows_snap.append(fs)
+            else:
+                pair = fm
+            rows_main.append(fm)
+            rows_damp.append(fd)
+            rows_pair.append([pair[0] + fd[0], pair[1] + fd[1], pair[2] + fd[2]])
+        f_snap = np.array(rows_snap) if snap.fmax else _ZEROS33
+        return np.array(rows_main), f_snap, np.array(rows_damp), rows_pair
 
     def _tip_offsets(self, width: float) -> np.ndarray:
         """The points the repulsors push (TCP frame): the finger pads (if repel_pads), then
         repelled_points."""
+        pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
+        return np.vstack((pads, self._repelled))
+
+    def _point_offsets(self, width: float) -> tuple[np.ndarray, int]:
+        """(offsets, n): the gripper points, the n points the repulsors push, and these
+        again for every further repulsor (TCP frame); they change with the width only if
+        the pads are pushed."""
         key = width if self.params.repel_pads else None  # without pads: the same every tick
         if key != self._tips_width:
             self._tips_width = key
-            pads = fingertip_offsets(width) if self.params.repel_pads else np.zeros((0, 3))
-            self._tips = np.vstack((pads, self._repelled))
-        return self._tips
+            tips = self._tip_offsets(width)
+            repeats = max(len(self.repulsors), 1)
+            self._offsets = np.vstack([self._link_offsets] + [tips] * repeats), len(tips)
+        return self._offsets
 
     def _target_side(self, target: Target, alpha: float, tracking: bool,
                      shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Target points (offset by alpha), their velocities, and the repulsor centres.
 
-        They depend on the target alone, which changes at the headset's rate (~90 Hz),
-        not at 1 kHz: they are computed once per (target, alpha, tracking).
+        They depend on the target, which changes at the headset's rate (~90 Hz), not at
+        1 kHz: the levers, velocities and centres are computed once per (target,
+        tracking). While the gripper module is active alpha changes every tick, but the
+        offsets (alpha, and the module's sideways shift) only move the points along the
+        grasp's axes: only that is redone.
         """
-        key = (id(target), alpha, tracking, shift)
+        key = (id(target), tracking)
         if self._target_key != key or self._target_ref is not target:
-            goal = offset_grasp(target.grasp, alpha, shift)
-            lever = self._link_offsets @ goal[:3, :3].T
-            points = goal[:3, 3] + lever
+            lever = self._link_offsets @ target.grasp[:3, :3].T
             if tracking:
                 velocities = target.twist[:3] + cross(target.twist[3:], lever)
             else:
@@ -281,12 +334,24 @@ class VmcController:
                 for params in self.params.repulsors
             ]).reshape(-1, 3)
             self._target_key, self._target_ref = key, target
+            self._target_lever = lever
+            self._target_values = (None, velocities, centres)
+        points, velocities, centres = self._target_values
+        if points is None or (alpha, shift) != self._target_offset:
+            # As offset_grasp(target.grasp, alpha, shift)[:3, 3] + lever, without the 4x4
+            # copy.
+            grasp = target.grasp
+            origin = grasp[:3, 3] - alpha * grasp[:3, 2]
+            if shift:
+                origin = origin + shift * grasp[:3, 1]
+            points = origin + self._target_lever
+            self._target_offset = (alpha, shift)
             self._target_values = (points, velocities, centres)
         return self._target_values
 
     def summarize(self, inp: TickInput, out: TickOutput) -> TickSummary:
         """Pair distances, stored virtual energy and the grasp-pose preview of a tick."""
-        distances = norms(out.target_points - out.gripper_points)
+        distances = out.pair_distances
         if inp.target is None:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
@@ -299,6 +364,21 @@ _ZEROS33 = np.zeros((3, 3))
 _ZEROS33.flags.writeable = False
 _ZEROS7 = np.zeros(7)
 _ZEROS7.flags.writeable = False
+_ZEROS3 = np.zeros(3)
+_ZEROS3.flags.writeable = False
+
+
+def _wrench(levers: list, forces: list) -> list[float]:
+    """(sum F_n, sum r_n x F_n) of forces F_n at levers r_n (rows of 3 floats): the sums
+    in the order of forces.sum(axis=0) and shared.geometry.sum_of_cross (which adds the
+    products of each row in turn), so the same bits, without two array calls."""
+    f0 = f1 = f2 = m0 = m1 = m2 = 0.0  # both sums start from +0.0, as numpy's do
+    for (x, y, z), (a, b, c) in zip(levers, forces):
+        f0, f1, f2 = f0 + a, f1 + b, f2 + c
+        m0 = m0 + y * c - z * b
+        m1 = m1 - x * c + z * a
+        m2 = m2 + x * b - y * a
+    return [f0, f1, f2, m0, m1, m2]
 
 
 def _points(tcp: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -316,6 +396,7 @@ class TorqueLimiter:
 
     def __init__(self, limits: FrankaLimits = PANDA_LIMITS) -> None:
         self.tau_max = np.array(limits.tau_max)
+        self._tau_min = -self.tau_max
         self.max_step = limits.dtau_max * limits.tick_s
         self.previous: np.ndarray | None = None
 
@@ -330,8 +411,9 @@ class TorqueLimiter:
         if not math.isfinite(float(request.sum())):
             return prev.copy(), True
         # np.minimum/np.maximum: several times cheaper than np.clip on 7 values.
-        lo = np.maximum(prev - self.max_step, -self.tau_max)
+        lo = np.maximum(prev - self.max_step, self._tau_min)
         hi = np.minimum(prev + self.max_step, self.tau_max)
         tau = np.minimum(np.maximum(request, lo), hi)
         self.previous = tau
-        return tau.copy(), bool((tau != request).any())
+        # Comparing 7 floats as lists: a third of (tau != request).any(), same answer.
+        return tau.copy(), tau.tolist() != request.tolist()
