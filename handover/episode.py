@@ -34,6 +34,8 @@ from shared.robot import virtual_link_offsets, virtual_link_points
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")
 TRACE_EVERY = 10  # ticks between the samples of a recorded trace (100 Hz)
+_NO_GRAVITY = np.zeros(7)  # the baseline's torque request includes gravity
+_NO_GRAVITY.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ class _ReplanArm:
             self.stage = out.stage
         tcp = out.tcp
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
-        return out.tau_request, out.tau_request * 0.0, gripper_points
+        return out.tau_request, _NO_GRAVITY, gripper_points  # gravity is in tau_request
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
