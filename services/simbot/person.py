@@ -8,13 +8,12 @@ once both finger pads hold the object), with t the time since the robot started 
 
 A cooperative person (`BringParams`, the cooperative profile's user-study conditions C
 and D) also watches the gripper: once it has come within `trigger_distance` of the
-object's grasp point and (nearly) stopped, the hand brings the object onto it, turned to
-the gripper's axes, with one minimum-jerk move.
+object's grasp point, the hand brings the object part of the remaining way toward it,
+with one minimum-jerk move.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
@@ -29,7 +28,7 @@ from services.simbot.replay import CapturedHand, CapturedHeadset
 from services.simbot.scene import HumanScene, add_human
 from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
-from shared.geometry import axis_angle_to_matrix, make_pose, rotation_vector
+from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.params import SimbotParams
 
 # The person stands in front of the robot and offers the object on an open palm, palm
@@ -43,27 +42,20 @@ ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
 @dataclass(frozen=True)
 class BringParams:
     """A cooperative person: when the gripper's TCP is within trigger_distance (m) of the
-    object's grasp point and has slowed below wait_speed (m/s) (the paper's participants
-    waited for the robot to approach, then moved the object to it), the hand moves the
-    object `fraction` of the way onto the gripper, in `duration` s (minimum jerk): the
-    grasp point toward the TCP and, with `align`, the grasp's axes toward the gripper's.
-    Only after the hand's own scripted moves have ended: a person finishes one movement
-    before starting the next. wait_speed = 0: bring at once, moving or not."""
+    object's grasp point, the hand moves the object `fraction` of the way toward it, in
+    `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
+    person finishes one movement before starting the next."""
 
-    # Tried on 50 cooperative trials (docs/tuning.md): bringing the object 30% of the way
-    # at once: 47/50, mean t_a 5.1 s; waiting for the robot, then all the way and aligned
-    # (with the gripper module's blocked-approach watch off): 46/50, 4.1 s.
+    # Chosen on 24 cooperative trials (docs/tuning.md): of four variants this one slipped
+    # least; none was faster than a person who does not bring the object at all.
     trigger_distance: float = 0.30
-    fraction: float = 1.0
+    fraction: float = 0.3
     duration: float = 0.6
-    wait_speed: float = 0.02
-    align: bool = True
 
     def __post_init__(self) -> None:
-        if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0
-                and self.wait_speed >= 0):
+        if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0):
             raise ValueError(f"{self}: trigger_distance > 0, fraction in (0, 1], "
-                             "duration > 0, wait_speed >= 0")
+                             "duration > 0")
 
 
 class SimulatedPerson:
@@ -80,8 +72,6 @@ class SimulatedPerson:
         self.brought_at: float | None = None
         self._grasp_in_palm = obj.grasp_in_palm()
         self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
-        self._tcp_last: np.ndarray | None = None
-        self._tcp_speed = math.inf  # m/s, smoothed over about 50 ms; unknown at first
 
     @staticmethod
     def build(params: SimbotParams, object_name: str, motion: str, seed: int,
@@ -121,43 +111,15 @@ class SimulatedPerson:
             self.scene.move_hand(palm)
         return self.headset.frames_due(t, palm)
 
-    def _watch_tcp(self) -> np.ndarray:
-        """The TCP's position, and its speed smoothed over about 50 ms (1 ms ticks)."""
-        tcp = self.robot.data.site_xpos[self._tcp_site].copy()
-        if self._tcp_last is not None:
-            speed = float(np.linalg.norm(tcp - self._tcp_last)) / self.robot.params.timestep
-            if math.isinf(self._tcp_speed):
-                self._tcp_speed = speed
-            else:
-                self._tcp_speed += 0.02 * (speed - self._tcp_speed)
-        self._tcp_last = tcp
-        return tcp
-
     def _maybe_bring(self, t: float, palm: np.ndarray) -> None:
-        tcp = self._watch_tcp()
         if any(m.start is None or t < m.start + m.duration for m in self.motion.moves):
             return  # still busy with (or waiting for) a scripted move
-        b = self.bring
         grasp = palm @ self._grasp_in_palm
-        gap = tcp - grasp[:3, 3]
-        if float(np.linalg.norm(gap)) >= b.trigger_distance or (
-                b.wait_speed > 0.0 and self._tcp_speed >= b.wait_speed):
-            return
-        self.brought_at = t
-        axis, angle = np.array([0.0, 0.0, 1.0]), 0.0
-        if b.align:  # turn the grasp onto the gripper's axes, about the palm centre
-            turn = self.robot.data.site_xmat[self._tcp_site].reshape(3, 3) @ grasp[:3, :3].T
-            vector = b.fraction * rotation_vector(turn)
-            angle = float(np.linalg.norm(vector))
-            if angle > 1e-9:
-                axis = vector / angle
-            rotated = axis_angle_to_matrix(axis, angle) @ (grasp[:3, 3] - palm[:3, 3])
-            gap = b.fraction * (tcp - palm[:3, 3]) + (1 - b.fraction) * (
-                grasp[:3, 3] - palm[:3, 3]) - rotated
-        else:
-            gap = b.fraction * gap
-        self.motion.add_move(Move(b.duration, translation=gap, axis=axis, angle=angle,
-                                  start=t))
+        gap = self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
+        if float(np.linalg.norm(gap)) < self.bring.trigger_distance:
+            self.brought_at = t
+            self.motion.add_move(Move(self.bring.duration,
+                                      translation=self.bring.fraction * gap, start=t))
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()
