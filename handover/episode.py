@@ -66,7 +66,6 @@ class _VmcArm:
         self.sim, self.person = sim, person
         self.controller = VmcController(profile.controller)
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
-        self.alpha = profile.controller.alpha
         self.distances = None
         self.transitions: list = []
 

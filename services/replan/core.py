@@ -120,9 +120,10 @@ class ReplanController:
         p = self.params
         self.plan_times.append(t)
         command = None
-        error = pose_error(tcp, self.goal(grasp))
-        distance, angle = float(np.linalg.norm(error[:3])), math.degrees(
-            rotation_angle(self.goal(grasp)[:3, :3] @ tcp[:3, :3].T))
+        goal = self.goal(grasp)
+        error = pose_error(tcp, goal)
+        distance = float(np.linalg.norm(error[:3]))
+        angle = math.degrees(rotation_angle(goal[:3, :3] @ tcp[:3, :3].T))
         if self.stage is Stage.PREGRASP and distance < self._best[0] - 0.005:
             self._best = (distance, t)
         # A pre-grasp 0.2 m back along a tilted approach axis can lie out of reach: when

@@ -41,6 +41,27 @@ class Move:
     start: float | None = 0.0
     trigger: str = ""  # the event that starts it, when start is None
 
+    @functools.cached_property
+    def axis_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unit axis of a rotation and its rodrigues_terms, once per move (the axis
+        does not change once the move is made)."""
+        axis = self.axis / np.linalg.norm(self.axis)
+        return (axis, *rodrigues_terms(axis))
+
+    @functools.cached_property
+    def _turns(self) -> dict[float, np.ndarray]:
+        return {}
+
+    def turn(self, s: float) -> np.ndarray:
+        """The rotation at progress s (axis_angle_to_matrix of the unit axis); before and
+        after the move it is constant, so that one is computed once."""
+        _, k, kk = self.axis_terms
+        if 0.0 < s < 1.0:
+            return rodrigues(k, kk, s * self.angle)
+        if s not in self._turns:
+            self._turns[s] = rodrigues(k, kk, s * self.angle)
+        return self._turns[s]
+
 
 @dataclass(frozen=True)
 class Tremor:
@@ -134,8 +155,8 @@ class HandMotion:
             pose[:3, 3] += s * move.translation
             twist[:3] += rate * move.translation
             if move.angle:
-                axis = _axis(move)[0]
-                pose[:3, :3] = _turn(move, s) @ pose[:3, :3]
+                axis = move.axis_terms[0]
+                pose[:3, :3] = move.turn(s) @ pose[:3, :3]
                 twist[3:] += rate * move.angle * axis
         if not moving:
             # Valid until the next boundary of a move (its start or end); a trigger or an
@@ -147,28 +168,6 @@ class HandMotion:
             if not any(m.start == lo for m in self.moves):  # not at a move's very start
                 self._rest_key, self._rest = (lo, hi), (pose, twist)
         return pose, twist
-
-
-def _axis(move: Move) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The unit axis of a rotation move and its rodrigues_terms, computed once per move
-    (a move's axis does not change once it is made)."""
-    cached = move.__dict__.get("_axis")
-    if cached is None:
-        axis = move.axis / np.linalg.norm(move.axis)
-        cached = move.__dict__["_axis"] = (axis, *rodrigues_terms(axis))
-    return cached
-
-
-def _turn(move: Move, s: float) -> np.ndarray:
-    """The rotation of `move` at progress s (axis_angle_to_matrix of its unit axis);
-    before and after the move it is constant, so that one is computed once."""
-    _, k, kk = _axis(move)
-    if 0.0 < s < 1.0:
-        return rodrigues(k, kk, s * move.angle)
-    cache = move.__dict__.setdefault("_turns", {})
-    if s not in cache:
-        cache[s] = rodrigues(k, kk, s * move.angle)
-    return cache[s]
 
 
 # Where a person offers an object to the Panda: a box in front of the robot (palm centre,
