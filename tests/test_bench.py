@@ -89,3 +89,28 @@ def test_quick_bench_writes_everything_and_vmc_always_succeeds(tmp_path):
                            timeout=60)
     assert again.returncode == 0, again.stderr
     assert "Table II" in (tmp_path / "report.md").read_text()
+
+
+def test_profile_controller_and_set_choose_what_runs_and_are_recorded(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "handover", "bench", "--runs", "1",
+                          "--profile", "cooperative", "--controller", "vmc", "--jobs", "2",
+                          "--set", "controller.damper.c1=12", "--out", str(tmp_path)],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    assert len(trials) == 4 * 2 + 1  # Experiment I's eight cells and Experiment II, seed 0
+    assert {(t["controller"], t["profile"], t["seed"]) for t in trials} == {
+        ("vmc", "cooperative", 0)}
+    for t in trials:
+        assert t["overrides"] == {"controller.damper.c1": 12.0}
+        assert t["parameters"]["controller"]["damper"]["c1"] == 12.0
+        assert t["parameters"]["controller"]["spring_snap"]["fmax"] == 0.0  # cooperative
+
+
+def test_a_bad_set_key_is_refused_by_name_before_any_trial(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "handover", "bench", "--set",
+                          "controller.damper.c9=1", "--out", str(tmp_path)],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "c9" in out.stderr
+    assert not (tmp_path / "trials.json").exists()
