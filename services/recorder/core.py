@@ -100,6 +100,7 @@ class SessionRecorder:
         self._last_phase: str | None = None
         self._last_seq: dict[str, int] = {}
         self.gaps: Counter[str] = Counter()
+        self.repeats: Counter[str] = Counter()
         self._joint_columns: dict[str, Callable[[list], rr.ComponentColumnList]] = {}
 
     # --- static content ------------------------------------------------------------------
@@ -156,12 +157,19 @@ class SessionRecorder:
         self.last_stamp = max(self.last_stamp, stamp)
         return stamp
 
-    def _check_seq(self, kind: str, seq: int) -> None:
+    def _fresh(self, kind: str, seq: int) -> bool:
+        """Note gaps in `seq`; False for a repeat of the last message (the robot asking
+        again at start-up, and the controller's same answer), kept out of the series so
+        that each tick has one row."""
         last = self._last_seq.get(kind)
+        if seq == last:
+            self.repeats[kind] += 1
+            return False
         if last is not None and seq > last + 1:
             self.gaps[kind] += seq - last - 1
             self.note(f"{kind}: {seq - last - 1} message(s) missing before seq {seq}")
         self._last_seq[kind] = seq
+        return True
 
     def _add(self, path: str, build: Callable[[list], rr.ComponentColumnList], t: float,
              received: float, row) -> None:
@@ -177,7 +185,8 @@ class SessionRecorder:
 
     def _on_joint_state(self, s: m.JointState, received: float) -> None:
         t = self._stamp(s.stamp)
-        self._check_seq("joint_state", s.seq)
+        if not self._fresh("joint_state", s.seq):
+            return
         for i, name in enumerate(L.ARM_JOINTS):
             self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       float(s.q[i]))
@@ -188,12 +197,14 @@ class SessionRecorder:
 
     def _on_torque_command(self, c: m.TorqueCommand, received: float) -> None:
         t = self._stamp(c.stamp)
-        self._check_seq("torque_command", c.seq)
+        if not self._fresh("torque_command", c.seq):
+            return
         self._scalars(L.TORQUE_RATIO, t, received, c.tau / PANDA_LIMITS.tau_max)
 
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
         t = self._stamp(d.stamp)
-        self._check_seq("diagnostics", d.seq)
+        if not self._fresh("diagnostics", d.seq):
+            return
         self._scalars(L.PAIR_DISTANCES, t, received, d.pair_distances)
         # Norms are taken at flush time, over all rows at once.
         self._add(L.SPRING_MAIN, _norm_columns, t, received, d.spring_main)

@@ -127,12 +127,17 @@ class RecorderService:
         self.core.record(kind, msg, received, service)
 
     def _publish_counters(self) -> None:
-        for kind, n in self.core.gaps.items():
-            missing = n - self.counters.get(f"missing.{kind}")
-            if missing:
-                self.counters.add(f"missing.{kind}", missing)
+        self._count_up("missing", self.core.gaps)
+        self._count_up("repeated", self.core.repeats)
         self.core.log_counters(self.counters.snapshot(), time.time())
         self.health.maybe_publish(time.time())
+
+    def _count_up(self, prefix: str, totals) -> None:
+        """Bring counters `prefix.kind` up to the core's running totals."""
+        for kind, n in totals.items():
+            more = n - self.counters.get(f"{prefix}.{kind}")
+            if more:
+                self.counters.add(f"{prefix}.{kind}", more)
 
     def stats(self) -> dict:
         return {"file": str(self.out), "counters": self.counters.snapshot(),

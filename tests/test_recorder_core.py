@@ -1,0 +1,47 @@
+"""The recorder's core on its own, writing a real .rrd read back with Rerun's reader: one
+row per tick even when the robot asks again at start-up, and gaps counted."""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+
+from handover.view import summarize
+from services.recorder import layout as L
+from services.recorder.core import Scale, SessionRecorder
+from shared import messages as m
+from shared.catalog import load_catalog
+
+SCALE = Scale(spring_force_max=70.0, activate_speed=0.1, activate_distance=0.15,
+              close_distance=0.02, repulsor_sigmas=(0.1,))
+
+
+def state(seq: int) -> m.JointState:
+    return m.JointState(stamp=seq * 0.001, seq=seq, q=np.zeros(7), dq=np.zeros(7),
+                        tau=np.zeros(7), gripper_width=0.08, robot_adds_gravity=False,
+                        holding=False)
+
+
+def command(seq: int) -> m.TorqueCommand:
+    return m.TorqueCommand(stamp=seq * 0.001, seq=seq, tau=np.full(7, 0.5))
+
+
+def test_a_repeated_state_and_its_repeated_answer_give_one_row_and_a_gap_is_counted(tmp_path):
+    out = tmp_path / "r.rrd"
+    rec = rr.RecordingStream("recorder-core-test")
+    rec.save(str(out))
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog())
+    core.log_static()
+    # Start-up: the robot repeats state 0 until the controller answers, which it does
+    # each time with the same command; then ticks 1, 2 and (one lost) 4.
+    for seq in (0, 0, 0, 1, 2, 4):
+        core.record("joint_state", state(seq), 0.0)
+        core.record("torque_command", command(seq), 0.0)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    assert core.repeats == {"joint_state": 2, "torque_command": 2}
+    assert core.gaps == {"joint_state": 1, "torque_command": 1}
+    rows = summarize(out)
+    assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] == 4
+    assert rows[L.TORQUE_RATIO] == 4
