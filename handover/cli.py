@@ -20,6 +20,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from shared.params import ConfigError
+
 COMMANDS = {
     "demo": ("handover.demo", "complete simulated handovers, every service over Zenoh"),
     "run": ("handover.run", "a deployment (sim, robot, laptop) as plain processes"),
@@ -55,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"handover: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[command][0])
-    return int(module.main(rest) or 0)
+    try:
+        return int(module.main(rest) or 0)
+    except ConfigError as exc:  # a bad object, profile or --set: named, not a traceback
+        print(f"handover {command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

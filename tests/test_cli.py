@@ -34,3 +34,15 @@ def test_an_unknown_command_is_refused_by_name():
     out = handover("reech")
     assert out.returncode == 2
     assert "unknown command 'reech'" in out.stderr
+
+
+@pytest.mark.parametrize("args, named", [
+    (("episode", "--object", "cup"), "unknown object 'cup'"),
+    (("episode", "--set", "controller.spring_main.kk=3"), "kk: unknown key"),
+    (("tune", "--set", "x=1"), "x: unknown key"),
+])
+def test_a_bad_object_or_setting_is_refused_by_name_without_a_traceback(args, named):
+    out = handover(*args)
+    assert out.returncode == 2
+    assert named in out.stderr
+    assert "Traceback" not in out.stderr
