@@ -159,3 +159,55 @@ class PandaKinematics:
         r = tcp[:3, :3] @ offset_tcp
         # v_point = v_tcp + w x r = v_tcp - [r]x w
         return jac[:3] - skew(r) @ jac[3:]
+
+
+@dataclass(frozen=True)
+class ReachParams:
+    """When a TCP pose counts as within the Panda's reach: an inverse-kinematics solution
+    with every joint at least `joint_margin` rad inside its limits, within `position_tol`
+    m and `rotation_tol` rad of the pose. Damped least squares (damping `damping`) from
+    each start in turn, at most `iterations` steps each."""
+
+    # Loose enough for a local solver near the joint limits, tight enough for the
+    # fingers' 1.5 cm of slack: the unreachable poses seen were 2-7 cm off.
+    joint_margin: float = 0.05
+    position_tol: float = 0.01
+    rotation_tol: float = 0.087  # 5 degrees
+    iterations: int = 200
+    damping: float = 1e-4
+    restarts: int = 6  # extra start poses drawn (a fixed seed) after the given ones
+
+
+def reach_error(kin: PandaKinematics, goal: np.ndarray, q0: np.ndarray,
+                params: ReachParams = ReachParams()) -> tuple[float, float, np.ndarray]:
+    """(position error m, rotation error rad, joints) of the closest TCP pose to `goal`
+    (4x4, base frame) found from joints `q0`, inside the limits less the margin."""
+    pin = kin._pin
+    lo = np.array(PANDA_LIMITS.q_min) + params.joint_margin
+    hi = np.array(PANDA_LIMITS.q_max) - params.joint_margin
+    q = np.clip(np.asarray(q0, dtype=float), lo, hi)
+    eye = params.damping * np.eye(6)
+    for _ in range(params.iterations):
+        tcp, jac, _ = kin.update(q, FRANKA_HAND.max_width)
+        error = np.concatenate([goal[:3, 3] - tcp[:3, 3],
+                                pin.log3(goal[:3, :3] @ tcp[:3, :3].T)])
+        p_err, r_err = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
+        if p_err < params.position_tol and r_err < params.rotation_tol:
+            break
+        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + eye, error), lo, hi)
+    return p_err, r_err, q
+
+
+def within_reach(kin: PandaKinematics, goal: np.ndarray, starts: list[np.ndarray],
+                 params: ReachParams = ReachParams()) -> bool:
+    """Whether `goal` (TCP pose) is within the Panda's reach (ReachParams), trying each of
+    `starts` and then `params.restarts` fixed random poses: a local solver, so more
+    starts make "out of reach" more certain."""
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(PANDA_LIMITS.q_min), np.array(PANDA_LIMITS.q_max)
+    extra = [rng.uniform(lo, hi) for _ in range(params.restarts)]
+    for q0 in list(starts) + extra:
+        p_err, r_err, _ = reach_error(kin, goal, q0, params)
+        if p_err < params.position_tol and r_err < params.rotation_tol:
+            return True
+    return False

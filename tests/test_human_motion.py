@@ -92,3 +92,35 @@ def test_a_pull_away_waits_for_the_fingers_to_start_closing():
     motion.trigger("gripper_closing", 2.0)
     moved = motion.pose(2.0 + motion.moves[0].duration)[0]
     assert np.linalg.norm(moved[:3, 3] - START[:3, 3]) >= 0.15
+
+
+@pytest.mark.parametrize("kind", ["translation", "rotation", "random"])
+def test_a_move_ends_where_the_hand_motion_puts_it(kind):
+    motion = sample_motion(kind, START, seed=5, tremor=False)
+    end = START
+    for move in motion.moves:
+        end = move.end_pose(end)
+    last = max(m.start + m.duration for m in motion.moves)
+    assert np.allclose(motion.pose(last + 0.1)[0], end)
+
+
+def test_a_move_that_fails_the_reach_test_is_drawn_again_and_the_rest_are_kept():
+    seen: list[np.ndarray] = []
+
+    def reachable(palm: np.ndarray) -> bool:  # refuse the first end pose only
+        seen.append(palm)
+        return len(seen) > 1
+
+    free = sample_motion("rotation", START, seed=3, tremor=False).moves[0]
+    kept = sample_motion("rotation", START, seed=3, tremor=False, reachable=lambda p: True)
+    redrawn = sample_motion("rotation", START, seed=3, tremor=False, reachable=reachable)
+    assert kept.moves[0].angle == free.angle  # a passing move: the same draw as without
+    assert len(seen) == 2
+    assert np.allclose(seen[0], free.end_pose(START))
+    assert redrawn.moves[0].angle != free.angle
+    assert np.allclose(seen[1], redrawn.moves[0].end_pose(START))
+
+
+def test_a_start_pose_from_which_nothing_is_reachable_is_refused_by_name():
+    with pytest.raises(ValueError, match="within the robot's reach"):
+        sample_motion("translation", START, seed=0, reachable=lambda p: False)

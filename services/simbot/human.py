@@ -13,11 +13,16 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from shared.geometry import rodrigues, rodrigues_terms
+
+# A test of the palm pose a move ends in (True: keep the move).
+Reachable = Callable[[np.ndarray], bool]
+MAX_DRAWS = 50  # moves drawn at most before a start pose counts as hopeless
 
 MOTION_KINDS = ("still", "translation", "rotation", "after_activation", "pull_away",
                 "random")
@@ -51,6 +56,14 @@ class Move:
     @functools.cached_property
     def _turns(self) -> dict[float, np.ndarray]:
         return {}
+
+    def end_pose(self, pose: np.ndarray) -> np.ndarray:
+        """The palm pose this move leaves `pose` in (as HandMotion applies it at s = 1)."""
+        out = pose.copy()
+        out[:3, 3] += self.translation
+        if self.angle:
+            out[:3, :3] = self.turn(1.0) @ out[:3, :3]
+        return out
 
     def turn(self, s: float) -> np.ndarray:
         """The rotation at progress s (axis_angle_to_matrix of the unit axis); before and
@@ -183,17 +196,32 @@ def _direction(rng: np.random.Generator) -> np.ndarray:
 
 
 def sample_move(kind: str, rng: np.random.Generator, start: float | None = 0.0,
-                trigger: str = "", origin: np.ndarray | None = None) -> Move:
+                trigger: str = "", origin: np.ndarray | None = None,
+                reachable: Reachable | None = None) -> Move:
     """One move of the paper's ranges: translations 15-55 cm, rotations 10-50 degrees,
-    over 0.5-1.5 s. A translation from `origin` (palm position) ends in WORKSPACE."""
+    over 0.5-1.5 s. A translation from `origin` (palm pose) ends in WORKSPACE; with
+    `reachable`, a move is drawn again until the palm pose it ends in passes it (the
+    paper's moves left the object where the robot could grasp it)."""
+    for _ in range(MAX_DRAWS):
+        move = _draw_move(kind, rng, start, trigger, origin)
+        if reachable is None or origin is None or reachable(move.end_pose(origin)):
+            return move
+    raise ValueError(f"no {kind} from palm position {origin[:3, 3]} leaves the object "
+                     f"within the robot's reach in {MAX_DRAWS} draws")
+
+
+def _draw_move(kind: str, rng: np.random.Generator, start: float | None, trigger: str,
+               origin: np.ndarray | None) -> Move:
     duration = float(rng.uniform(0.5, 1.5))
     if kind == "translation":
         lo, hi = WORKSPACE
         for _ in range(1000):
             shift = float(rng.uniform(0.15, 0.55)) * _direction(rng)
-            if origin is None or np.all((origin + shift >= lo) & (origin + shift <= hi)):
+            end = None if origin is None else origin[:3, 3] + shift
+            if end is None or np.all((end >= lo) & (end <= hi)):
                 return Move(duration, translation=shift, start=start, trigger=trigger)
-        raise ValueError(f"no translation of 15-55 cm from {origin} stays in the workspace")
+        raise ValueError(f"no translation of 15-55 cm from {origin[:3, 3]} stays in the "
+                         "workspace")
     if kind == "rotation":
         angle = math.radians(float(rng.uniform(10.0, 50.0))) * float(rng.choice([-1, 1]))
         return Move(duration, axis=_direction(rng), angle=angle, start=start,
@@ -201,29 +229,31 @@ def sample_move(kind: str, rng: np.random.Generator, start: float | None = 0.0,
     raise ValueError(f"move kind {kind!r}: translation or rotation")
 
 
-def sample_motion(kind: str, start_pose: np.ndarray, seed: int,
-                  tremor: bool = True) -> HandMotion:
-    """A motion of one of MOTION_KINDS, drawn from `seed`."""
+def sample_motion(kind: str, start_pose: np.ndarray, seed: int, tremor: bool = True,
+                  reachable: Reachable | None = None) -> HandMotion:
+    """A motion of one of MOTION_KINDS, drawn from `seed`; with `reachable`, every move
+    ends in a palm pose that passes it (sample_move)."""
     if kind not in MOTION_KINDS:
         raise ValueError(f"motion {kind!r}: one of {MOTION_KINDS}")
     rng = np.random.default_rng(seed)
     moves: list[Move] = []
-    origin = start_pose[:3, 3]
+    origin = start_pose
     if kind in ("translation", "rotation"):
-        moves = [sample_move(kind, rng, origin=origin)]  # right after the robot starts
+        # right after the robot starts
+        moves = [sample_move(kind, rng, origin=origin, reachable=reachable)]
     elif kind == "after_activation":
         moves = [sample_move(str(rng.choice(["translation", "rotation"])), rng, start=None,
-                             trigger="gripper_active", origin=origin)]
+                             trigger="gripper_active", origin=origin, reachable=reachable)]
     elif kind == "pull_away":  # the person moves the object as the fingers start closing
         moves = [sample_move("translation", rng, start=None, trigger="gripper_closing",
-                             origin=origin)]
+                             origin=origin, reachable=reachable)]
     elif kind == "random":
         t = 0.0
         for _ in range(int(rng.integers(2, 4))):
             move = sample_move(str(rng.choice(["translation", "rotation"])), rng, start=t,
-                               origin=origin)
+                               origin=origin, reachable=reachable)
             moves.append(move)
-            origin = origin + move.translation
+            origin = move.end_pose(origin)
             t += move.duration + float(rng.uniform(0.3, 1.5))
     shake = Tremor(phases=tuple(rng.uniform(0, 2 * math.pi, 3))) if tremor else None
     return HandMotion(start_pose, moves, shake, kind)

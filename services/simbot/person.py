@@ -14,6 +14,7 @@ with one minimum-jerk move.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import mujoco
@@ -30,6 +31,7 @@ from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.params import SimbotParams
+from shared.robot import PandaKinematics, within_reach
 
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
@@ -37,6 +39,26 @@ PALM_START = make_pose(np.array([0.55, 0.0, 0.30]),
                        np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
 ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
                               axis_angle_to_matrix([0, 0, 1], np.pi))
+
+
+class GraspWithinReach:
+    """Whether a palm pose leaves the object where the Panda can grasp it: the grasp pose
+    within reach (shared.robot.ReachParams), solved from the robot's start joints first.
+    The simulated person's moves end only in such poses, as the paper's did (SR 100% in
+    every rotation cell). Without it, seed 8's 49-degree turn tilted the box's and the
+    cup's grasp 2-3 cm past anything the Panda's joint limits allow: no controller can
+    grasp there (the re-planning baseline timed out on both as well)."""
+
+    def __init__(self, grasp_in_palm: np.ndarray, start_q: np.ndarray) -> None:
+        self.grasp_in_palm, self.start_q = grasp_in_palm, start_q
+
+    def __call__(self, palm: np.ndarray) -> bool:
+        return within_reach(_kinematics(), palm @ self.grasp_in_palm, [self.start_q])
+
+
+@functools.cache
+def _kinematics() -> PandaKinematics:
+    return PandaKinematics()
 
 
 @dataclass(frozen=True)
@@ -83,7 +105,9 @@ class SimulatedPerson:
         spec = build_spec(params)
         add_human(spec, obj, palm)
         robot = SimRobot(params, spec)
-        return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed),
+        reachable = GraspWithinReach(obj.grasp_in_palm(), np.array(params.start_q))
+        return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed,
+                                                         reachable=reachable),
                                SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
                                bring=bring)
 
