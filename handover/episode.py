@@ -67,6 +67,7 @@ class _VmcArm:
         self.controller = VmcController(profile.controller)
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
         self.distances = None
+        self.limit_torque = 0.0
         self.transitions: list = []
 
     def step(self, t: float, target: Target | None, hand_speed: float | None,
@@ -76,7 +77,8 @@ class _VmcArm:
         decision = self.module.step(Observation(
             t=t, hand_speed=hand_speed, pair_distances=self.distances,
             gripper_width=sim.width, gripper_grasped=hand.grasped,
-            gripper_idle=hand.target.action == "idle", gripper_seq=hand.target.seq))
+            gripper_idle=hand.target.action == "idle", gripper_seq=hand.target.seq,
+            joint_limit_torque=self.limit_torque))
         if decision.command is not None:
             c = decision.command
             sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
@@ -89,6 +91,8 @@ class _VmcArm:
         out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
                                              decision.alpha, True, decision.shift))
         self.distances = out.pair_distances if target is not None else None
+        jl = out.joint_limit.tolist()
+        self.limit_torque = max(max(jl), -min(jl))
         return out.tau_request, out.gravity, out.gripper_points
 
 

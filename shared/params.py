@@ -180,7 +180,10 @@ class GripperModuleParams:
     max_backoffs times; after that it closes as before. blocked_distance = 0 turns this
     off. With search_step (m), each back-off also shifts the target sideways along the
     finger travel, +search_step then -search_step: an object farther to one side than
-    the headset says (a finger on its edge) is found on one of the two.
+    the headset says (a finger on its edge) is found on one of the two. A block while the
+    controller's joint-limit springs push with more than limit_torque (Nm) on some joint
+    may be the arm at its limits rather than a finger on the object: the back-off then
+    keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle).
     """
 
     activate_speed: float = 0.05
@@ -200,10 +203,12 @@ class GripperModuleParams:
     backoff_s: float = 0.5
     max_backoffs: int = 2
     search_step: float = 0.0
+    limit_torque: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
-                     "blocked_spread", "backoff_s", "max_backoffs", "search_step"):
+                     "blocked_spread", "backoff_s", "max_backoffs", "search_step",
+                     "limit_torque"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):

@@ -18,6 +18,7 @@ class Stream:
         self.module = GripperModule(params or GripperModuleParams(), alpha_open=0.10)
         self.t = 0.0
         self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
+        self.limit_torque = 0.0  # the controller's largest joint-limit spring torque (Nm)
         self.decisions = []
 
     def run(self, seconds: float, speed: float | None, distance) -> None:
@@ -25,7 +26,7 @@ class Stream:
         for _ in range(round(seconds / DT)):
             d = None if distance is None else np.broadcast_to(distance, (3,)).astype(float)
             obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
-                              self.seq)
+                              self.seq, self.limit_torque)
             decision = self.module.step(obs)
             if decision.command is not None:
                 self.seq = self.module.command_seq  # the hand accepts it at once
@@ -195,6 +196,20 @@ def test_a_stall_with_unlike_pairs_is_a_turn_the_arm_cannot_make_and_it_closes()
     s.run(1.3, speed=0.0, distance=(0.032, 0.012, 0.02))  # one finger point lags: a turn
     assert [t for _, t, _ in s.transitions()] == [Phase.ACTIVE, Phase.CLOSING]
     assert s.module.backoffs == 0
+
+
+def test_a_block_against_a_joint_limit_backs_off_without_moving_sideways():
+    s = Stream(BLOCKED)
+    s.limit_torque = 5.0  # joint 7 in its limit spring's dead zone: the turn stops short
+    s.run(1.002, speed=0.0, distance=0.022)  # pairs alike, as for a finger on the object
+    _, (source, target, reason) = s.transitions()
+    assert (source, target) == (Phase.ACTIVE, Phase.APPROACH)
+    assert "joint limit pushing 5.0 Nm" in reason and "back-off 1 of 2" in reason
+    assert s.alpha == pytest.approx(0.10) and s.decisions[-1].shift == 0.0
+    # Out of back-offs, it closes where it is, still unshifted.
+    s.run(3.5, speed=0.0, distance=0.022)
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+    assert s.module.backoffs == 2 and s.decisions[-1].shift == 0.0
 
 
 def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():

@@ -45,6 +45,8 @@ class Observation:
     activates nor closes, and does not reset either). pair_distances: (3,) m, None before
     the controller has a target. The gripper's report: width (m), grasped, whether it is
     idle (its last command finished), and the seq of the last command it accepted.
+    joint_limit_torque: the largest |torque| (Nm) of the controller's joint-limit
+    springs this tick (0 when every joint is clear of its limits).
     """
 
     t: float
@@ -54,6 +56,7 @@ class Observation:
     gripper_grasped: bool
     gripper_idle: bool
     gripper_seq: int
+    joint_limit_torque: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -170,8 +173,9 @@ class GripperModule:
         "settling": still coming closer, or not watched for blocked_window_s yet;
         "blocked": no closer, the three pairs alike (within blocked_spread of the largest):
         the whole gripper is held back, as by a finger on top of the object;
+        "limited": blocked while a joint-limit spring pushes back (limit_torque);
         "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
-        way (a joint limit, say), which backing off would not change.
+        way, which backing off would not change.
         Fed every such tick: the window covers one unbroken stretch.
         """
         p = self.params
@@ -191,14 +195,17 @@ class GripperModule:
         spread = (largest - float(np.min(d))) / largest
         why = (f"max pair distance {100 * largest:.1f} cm, {100 * (then - largest):.1f} cm "
                f"closer in {obs.t - then_t:.2f} s, pairs within {100 * spread:.0f}%")
+        if obs.joint_limit_torque > p.limit_torque:
+            return "limited", why + f", joint limit pushing {obs.joint_limit_torque:.1f} Nm"
         return ("blocked" if spread <= p.blocked_spread else "stalled"), why
 
-    def _back_off(self, obs: Observation, why: str) -> Transition:
+    def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params
         self.backoffs += 1
         self._backoff_until = obs.t + p.backoff_s
         # Search sideways: +step, -step, +step, ... (the side of the offset is unknown).
-        self.shift = p.search_step * (1.0 if self.backoffs % 2 else -1.0)
+        if search:
+            self.shift = p.search_step * (1.0 if self.backoffs % 2 else -1.0)
         return self._go(obs, Phase.APPROACH,
                         f"{why}: back off, alpha {100 * self.alpha_open:.0f} cm for "
                         f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm (back-off "
@@ -227,8 +234,9 @@ class GripperModule:
                 state, why = self._settle(obs)
                 if obs.t - self.active_since < p.close_after_s or state == "settling":
                     pass
-                elif state == "blocked":
-                    transition = self._back_off(obs, f"approach blocked: {why}")
+                elif state in ("blocked", "limited"):
+                    transition = self._back_off(obs, f"approach blocked: {why}",
+                                                search=state == "blocked")
                 elif self._within(obs, p.close_distance):
                     transition = self._go(obs, Phase.CLOSING,
                                           f"active {obs.t - self.active_since:.2f} s, alpha 0"

@@ -119,12 +119,13 @@ class GripperService:
         if target is not None and target.tracking:
             speed = float(np.linalg.norm(target.twist[:3]))
         distances = diag.pair_distances if diag is not None and diag.tracking else None
+        limit = float(np.max(np.abs(diag.joint_limit))) if diag is not None else 0.0
         return Observation(
             t=state.stamp, hand_speed=speed, pair_distances=distances,
             gripper_width=state.gripper_width,
             gripper_grasped=bool(g and g.grasped), gripper_idle=bool(g is None or
                                                                       g.action == "idle"),
-            gripper_seq=g.command_seq if g is not None else 0,
+            gripper_seq=g.command_seq if g is not None else 0, joint_limit_torque=limit,
         )
 
     def handle(self, state: m.JointState) -> None:
