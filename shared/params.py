@@ -183,7 +183,8 @@ class GripperModuleParams:
     the headset says (a finger on its edge) is found on one of the two. A block while the
     controller's joint-limit springs push with more than limit_torque (Nm) on some joint
     may be the arm at its limits rather than a finger on the object: the back-off then
-    keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle).
+    keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle), and a
+    second such block closes there (the arm's own stop).
     """
 
     activate_speed: float = 0.05

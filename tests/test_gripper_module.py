@@ -206,10 +206,10 @@ def test_a_block_against_a_joint_limit_backs_off_without_moving_sideways():
     assert (source, target) == (Phase.ACTIVE, Phase.APPROACH)
     assert "joint limit pushing 5.0 Nm" in reason and "back-off 1 of 2" in reason
     assert s.alpha == pytest.approx(0.10) and s.decisions[-1].shift == 0.0
-    # Out of back-offs, it closes where it is, still unshifted.
-    s.run(3.5, speed=0.0, distance=0.022)
+    # Held at the limit again: the arm's own stop, so it closes there, still unshifted.
+    s.run(2.0, speed=0.0, distance=0.022)
     assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
-    assert s.module.backoffs == 2 and s.decisions[-1].shift == 0.0
+    assert s.module.backoffs == 1 and s.decisions[-1].shift == 0.0
 
 
 def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():

@@ -102,6 +102,7 @@ class GripperModule:
         self._grasp_seq = 0
         self._started = False
         self.backoffs = 0
+        self.limited_backoffs = 0  # back-offs while a joint limit pushed (no shift)
         self.shift = 0.0
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
@@ -173,7 +174,8 @@ class GripperModule:
         "settling": still coming closer, or not watched for blocked_window_s yet;
         "blocked": no closer, the three pairs alike (within blocked_spread of the largest):
         the whole gripper is held back, as by a finger on top of the object;
-        "limited": blocked while a joint-limit spring pushes back (limit_torque);
+        "limited": blocked while a joint-limit spring pushes back (limit_torque), the
+        first time (the next is "stalled");
         "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
         way, which backing off would not change.
         Fed every such tick: the window covers one unbroken stretch.
@@ -196,7 +198,9 @@ class GripperModule:
         why = (f"max pair distance {100 * largest:.1f} cm, {100 * (then - largest):.1f} cm "
                f"closer in {obs.t - then_t:.2f} s, pairs within {100 * spread:.0f}%")
         if obs.joint_limit_torque > p.limit_torque:
-            return "limited", why + f", joint limit pushing {obs.joint_limit_torque:.1f} Nm"
+            why += f", joint limit pushing {obs.joint_limit_torque:.1f} Nm"
+            # Held at a joint limit again after backing off once: the arm's own stop.
+            return ("stalled" if self.limited_backoffs else "limited"), why
         return ("blocked" if spread <= p.blocked_spread else "stalled"), why
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
@@ -206,6 +210,8 @@ class GripperModule:
         # Search sideways: +step, -step, +step, ... (the side of the offset is unknown).
         if search:
             self.shift = p.search_step * (1.0 if self.backoffs % 2 else -1.0)
+        else:
+            self.limited_backoffs += 1
         return self._go(obs, Phase.APPROACH,
                         f"{why}: back off, alpha {100 * self.alpha_open:.0f} cm for "
                         f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm (back-off "
