@@ -299,6 +299,11 @@ def render_report(cells: dict, meta: dict) -> str:
             "outer points 64 cm apart, so d_i, L_r and theta_r are larger than the paper's.",
             "- The simulated person's translations do not turn the hand (theta_o = 0); a "
             "real hand turns a little as it moves.",
+            "- The simulated person's moves end only where the grasp is within the Panda's "
+            "reach (inverse kinematics on the URDF, joints 0.05 rad inside their limits); "
+            "a move that would put it out of reach is drawn again from the same seed. In "
+            "Experiment I this redraws seed 8's 49-degree turn of the box and of the cup, "
+            "which no controller could grasp (the baseline timed out on both too).",
             "- The simulated headset places the hand with a per-session offset of about "
             "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
             "in the paper the AR preview let the person see and correct the robot's grasp. "
