@@ -71,8 +71,9 @@ class _VmcArm:
         self.transitions: list = []
 
     def step(self, t: float, target: Target | None, hand_speed: float | None,
-             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(torque request, gravity, gripper points (3, 3)) for this tick."""
+             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(torque request, gravity, gripper points (3, 3), the grasp pose it heads to)
+        for this tick."""
         sim, hand = self.sim, self.sim.hand
         decision = self.module.step(Observation(
             t=t, hand_speed=hand_speed, pair_distances=self.distances,
@@ -93,7 +94,7 @@ class _VmcArm:
         self.distances = out.pair_distances if target is not None else None
         jl = out.joint_limit.tolist()
         self.limit_torque = max(max(jl), -min(jl))
-        return out.tau_request, out.gravity, out.gripper_points
+        return out.tau_request, out.gravity, out.gripper_points, out.grasp
 
 
 class _ReplanArm:
@@ -110,7 +111,7 @@ class _ReplanArm:
         self.transitions: list = []
 
     def step(self, t: float, target: Target | None, hand_speed: float | None,
-             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         sim, hand = self.sim, self.sim.hand
         out = self.core.step(t, sim.q, sim.dq, sim.width,
                              None if target is None else target.grasp, hand.grasped,
@@ -134,7 +135,9 @@ class _ReplanArm:
             self.stage = out.stage
         tcp = out.tcp
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
-        return out.tau_request, _NO_GRAVITY, gripper_points  # gravity is in tau_request
+        # gravity is in tau_request
+        return out.tau_request, _NO_GRAVITY, gripper_points, \
+            None if target is None else target.grasp
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
@@ -157,7 +160,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     target = out_bridge = None
     links = (profile.controller.link_length, profile.controller.base_offset)
     times, grip_points, target_points = [], [], []  # Table I's record, from the first target
-    target_now = hand_speed = None
+    target_now = hand_speed = heading = None
     tracking = False
     outcome = None
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
@@ -173,11 +176,15 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
             # The target changes at the headset's rate, not at 1 kHz: so do these.
             target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
                             out_bridge.palm[:3, :3])
-            target_now = virtual_link_points(target.grasp, *links)
             tracking = out_bridge.tracking
             v = out_bridge.hand_velocity
             hand_speed = math.sqrt(float(v @ v)) if tracking else None
-        tau_request, gravity, gripper_points = arm.step(t, target, hand_speed, tracking)
+        tau_request, gravity, gripper_points, grasp = arm.step(t, target, hand_speed,
+                                                               tracking)
+        if grasp is not None and grasp is not heading:
+            # Table I's target points: the grasp the arm heads to, in the finger order it
+            # chose (symmetric_grasp); a new array only when the target changes.
+            heading, target_now = grasp, virtual_link_points(grasp, *links)
         if target is not None:
             times.append(t)
             grip_points.append(gripper_points)

@@ -128,6 +128,9 @@ class ControllerParams:
     repulsor_fade: scale the repulsive spheres by alpha / alpha (open): full strength
         while the gripper approaches, none once the gripper module has brought the offset
         to 0 for the final approach, where the gripper must come near the hand.
+    symmetric_grasp: the hand's two fingers are alike, so a grasp and its half turn
+        about the approach axis are the same grasp: take the one that leaves joint 7 the
+        more room (shared.robot.swap_fingers). Off: the grasp as the catalog gives it.
     """
 
     spring_main: SaturatedSpringParams
@@ -146,6 +149,7 @@ class ControllerParams:
     repelled_points: tuple[tuple[float, float, float], ...] = ()
     repel_pads: bool = True
     repulsor_fade: bool = False
+    symmetric_grasp: bool = False
 
     def __post_init__(self) -> None:
         _require(self.link_length > 0, "link_length", self.link_length, "must be > 0")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import importlib.metadata
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -211,3 +212,40 @@ def within_reach(kin: PandaKinematics, goal: np.ndarray, starts: list[np.ndarray
         if p_err < params.position_tol and r_err < params.rotation_tol:
             return True
     return False
+
+
+# The Franka Hand is symmetric under a half turn about its z axis (the fingers swap): a
+# grasp pose and this turn of it hold the object the same way.
+HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
+SWAP_BELOW = 0.1  # rad: the finger order in use is given up with less room than this ...
+SWAP_ROOM = 0.3  # rad: ... for one that leaves joint 7 at least this much
+
+
+def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
+    """Signed angle (rad, in (-pi, pi]) about the grasp's z axis from the TCP's finger
+    axis (y) to the grasp's: about how far joint 7, whose axis is the hand's z, turns to
+    line the fingers up."""
+    y, target_y, z = tcp_rotation[:, 1], grasp_rotation[:, 1], grasp_rotation[:, 2]
+    return math.atan2(float(np.cross(y, target_y) @ z), float(y @ target_y))
+
+
+def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray,
+                 swapped: bool | None) -> bool:
+    """Whether to take the grasp with the fingers swapped (grasp @ HALF_TURN_Z), for
+    joint 7 at q7 (rad) and the TCP's rotation now. First (swapped None): the order that
+    leaves joint 7 the more room to its limits once turned. Then the order in use is kept
+    unless it would bring joint 7 within SWAP_BELOW of a limit and the other keeps
+    SWAP_ROOM: a swap turns the wrist the other way, which costs time."""
+    turn = wrist_turn(tcp_rotation, grasp_rotation)
+    other = turn - math.pi if turn > 0 else turn + math.pi
+    lo, hi = PANDA_LIMITS.q_min[6], PANDA_LIMITS.q_max[6]
+
+    def room(a: float) -> float:
+        return min(q7 + a - lo, hi - q7 - a)
+
+    if swapped is None:
+        return room(other) > room(turn)
+    now, alternative = (other, turn) if swapped else (turn, other)
+    if room(now) < SWAP_BELOW and room(alternative) > SWAP_ROOM:
+        return not swapped
+    return swapped

@@ -20,7 +20,7 @@ from services.controller.core import (
 )
 from shared.geometry import cross, sum_of_cross
 from shared.params import load_profile
-from shared.robot import PANDA_LIMITS, READY_Q, virtual_link_points
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, virtual_link_points
 from tests.conftest import offset_goal
 
 WIDTH = 0.08
@@ -250,3 +250,30 @@ def test_the_scalar_pair_forces_are_the_components_array_forms_to_the_last_bit(
         levers, forces = rng.normal(0, 0.3, (6, 3)), rng.normal(0, 5.0, (6, 3))
         want = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
         assert np.array(_wrench(levers.tolist(), forces.tolist())).tobytes() == want.tobytes()
+
+
+def test_a_symmetric_grasp_swaps_the_fingers_when_the_wrist_would_run_out_of_range(
+        profile, kinematics):
+    """From the ready pose (joint 7 at 0.79 rad), a grasp turned 2.2 rad about the hand's
+    axis would need joint 7 at 2.99 rad, past its 2.90 limit; its half turn needs -0.95."""
+    q_goal = READY_Q.copy()
+    q_goal[6] += 2.2
+    goal = kinematics.tcp_pose(q_goal, WIDTH)
+    target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
+    inp = TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False)
+    links = profile.controller.link_length, profile.controller.base_offset
+    plain = VmcController(dataclasses.replace(profile.controller, symmetric_grasp=False),
+                          kinematics).step(inp)
+    assert np.allclose(plain.target_points, virtual_link_points(goal, *links))
+    ctrl = VmcController(profile.controller, kinematics)
+    assert profile.controller.symmetric_grasp
+    out = ctrl.step(inp)
+    assert np.allclose(out.grasp, goal @ HALF_TURN_Z)
+    # The same grasp with the fingers' targets swapped; the base point stays.
+    assert np.allclose(out.target_points, plain.target_points[[1, 0, 2]])
+    assert ctrl.summarize(inp, out).grasp_pose is out.grasp  # what the headset shows
+    # The stored energy at arming is the swapped target's, as the torques are.
+    swapped = Target(out.grasp, np.zeros(6), goal[:3, 3], np.eye(3))
+    assert ctrl.virtual_energy(READY_Q, WIDTH, target, 0.0) == pytest.approx(
+        VmcController(dataclasses.replace(profile.controller, symmetric_grasp=False),
+                      kinematics).virtual_energy(READY_Q, WIDTH, swapped, 0.0))

@@ -8,7 +8,7 @@ single exit every torque passes through before it leaves the controller.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,10 +24,12 @@ from services.controller.components import (
 from shared.geometry import cross, pose_to_matrix, quat_to_matrix, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
+    HALF_TURN_Z,
     PANDA_LIMITS,
     FrankaLimits,
     PandaKinematics,
     fingertip_offsets,
+    swap_fingers,
     virtual_link_offsets,
 )
 
@@ -84,6 +86,7 @@ class TickOutput:
     tips: np.ndarray
     tcp: np.ndarray
     pair_distances: np.ndarray
+    grasp: np.ndarray | None = None  # the grasp pulled toward, in the finger order used
 
 
 @dataclass(frozen=True)
@@ -163,11 +166,37 @@ class VmcController:
         self._target_values: tuple = ()
         self._target_lever = np.zeros((3, 3))
         self._target_offset = (0.0, 0.0)  # (alpha, shift) the target points were placed at
+        # The finger order (symmetric_grasp): the target it was chosen for, the choice
+        # (None before the first), and that target with the grasp turned if swapped.
+        self._order_source: Target | None = None
+        self._swapped: bool | None = None
+        self._oriented: Target | None = None
+
+    def reset_grasp(self) -> None:
+        """Forget the finger order (a new session: the next target chooses afresh)."""
+        self._order_source, self._swapped, self._oriented = None, None, None
+
+    def _orient(self, target: Target, q: np.ndarray, tcp: np.ndarray) -> Target:
+        """The target with its grasp in the finger order to use (symmetric_grasp), chosen
+        once per target (the headset's rate) and kept between targets."""
+        if not self.params.symmetric_grasp:
+            return target
+        if target is not self._order_source:
+            self._swapped = swap_fingers(float(q[6]), tcp[:3, :3], target.grasp[:3, :3],
+                                         self._swapped)
+            self._order_source = target
+            self._oriented = replace(target, grasp=target.grasp @ HALF_TURN_Z) \
+                if self._swapped else target
+        return self._oriented
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float,
                        shift: float = 0.0) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
         tcp = self.kin.tcp_pose(q, width)
+        if self.params.symmetric_grasp:  # the order step() would choose, not stored
+            swapped = swap_fingers(float(q[6]), tcp[:3, :3], target.grasp[:3, :3],
+                                   self._swapped)
+            target = replace(target, grasp=target.grasp @ HALF_TURN_Z) if swapped else target
         gripper = _points(tcp, self._link_offsets)
         targets = _points(offset_grasp(target.grasp, alpha, shift), self._link_offsets)
         tips = _points(tcp, self._tip_offsets(width))
@@ -201,7 +230,8 @@ class VmcController:
         lever, gripper = levers[:3], points[:3]
         tips = points[3:3 + n_tips]
 
-        if inp.target is None:
+        target = None if inp.target is None else self._orient(inp.target, inp.q, tcp)
+        if target is None:
             n_rep = len(self.repulsors)
             f_main = f_snap = f_damp = _ZEROS33
             rep_forces, rep_centres = np.zeros((n_rep, 3)), np.zeros((n_rep, 3))
@@ -209,7 +239,7 @@ class VmcController:
             r = _ZEROS3
             tau_vmc = _ZEROS7
         else:
-            targets, v_target, rep_centres = self._target_side(inp.target, inp.alpha,
+            targets, v_target, rep_centres = self._target_side(target, inp.alpha,
                                                                inp.tracking, inp.shift)
             twist = jac @ inp.dq  # (v, w) of the TCP, base-aligned
             p = targets - gripper
@@ -244,6 +274,7 @@ class VmcController:
             spring_main=f_main, spring_snap=f_snap, damper=f_damp,
             repulsor_forces=rep_forces, repulsor_centres=rep_centres, gripper_points=gripper,
             target_points=targets, tips=tips, tcp=tcp, pair_distances=r,
+            grasp=None if target is None else target.grasp,
         )
 
     def _pair_forces(self, p: np.ndarray, r: np.ndarray, twist: np.ndarray,
@@ -356,8 +387,8 @@ class VmcController:
             return TickSummary(distances, self.joint_limit.energy(inp.q), None, None)
         energy = self._energy(inp.q, out.gripper_points, out.target_points, out.tips,
                               inp.target, inp.alpha)
-        return TickSummary(distances, energy, inp.target.grasp,
-                           offset_grasp(inp.target.grasp, inp.alpha, inp.shift))
+        return TickSummary(distances, energy, out.grasp,
+                           offset_grasp(out.grasp, inp.alpha, inp.shift))
 
 
 _ZEROS33 = np.zeros((3, 3))

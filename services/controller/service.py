@@ -183,6 +183,7 @@ class ControllerService:
         self._publish_outputs(state, inp, out, tau, clipped, compute_us)
 
     def _reset(self) -> None:
+        self.core.reset_grasp()
         self.limiter = TorqueLimiter()
         self._last = None
         self._prev_stamp = None
