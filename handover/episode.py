@@ -109,6 +109,7 @@ class _ReplanArm:
         self.stage = self.core.stage
         self.seq = 0
         self.transitions: list = []
+        self._heading: tuple = (None, None, None)  # (target grasp, swapped, grasp used)
 
     def step(self, t: float, target: Target | None, hand_speed: float | None,
              tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -135,9 +136,17 @@ class _ReplanArm:
             self.stage = out.stage
         tcp = out.tcp
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
-        # gravity is in tau_request
-        return out.tau_request, _NO_GRAVITY, gripper_points, \
-            None if target is None else target.grasp
+        return out.tau_request, _NO_GRAVITY, gripper_points, self._grasp_used(target)
+
+    def _grasp_used(self, target: Target | None) -> np.ndarray | None:
+        """The target's grasp in the planner's finger order, made once per target."""
+        if target is None:
+            return None
+        grasp, swapped, used = self._heading
+        if grasp is not target.grasp or swapped != self.core.swapped:
+            used = self.core.oriented(target.grasp)
+            self._heading = (target.grasp, self.core.swapped, used)
+        return used
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",

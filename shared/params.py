@@ -241,6 +241,8 @@ class ReplanParams:
     joint impedance (stiffness Nm/rad, damping Nm s/rad) plus gravity. A stage ends when
     the position error is below its tolerance (m) and the angle below its own (deg); the
     pre-grasp stage also ends when the arm has come no closer to it for stall_s (s).
+    symmetric_grasp: as the controller's, each plan takes the grasp or its half turn
+    about the approach axis, whichever leaves joint 7 the more room.
     """
 
     replan_period_s: float = 0.1
@@ -259,6 +261,7 @@ class ReplanParams:
     nullspace_gain: float = 0.5
     stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
     damping: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
+    symmetric_grasp: bool = False
 
     def __post_init__(self) -> None:
         for name in ("replan_period_s", "pregrasp_distance", "gain", "max_speed",

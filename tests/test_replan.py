@@ -18,7 +18,7 @@ from services.replan.core import (
 )
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
 from shared.params import ReplanParams
-from shared.robot import PANDA_LIMITS, READY_Q, PandaKinematics
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, PandaKinematics
 
 KIN = PandaKinematics()
 # A grasp from above, 25 cm in front of the ready pose's TCP and turned 60 degrees.
@@ -86,3 +86,23 @@ def test_caps_keep_the_direction():
 def test_a_gain_that_would_overshoot_in_one_plan_is_refused():
     with pytest.raises(ValueError, match="gain"):
         ReplanParams(gain=12.0)
+
+
+def test_with_symmetric_grasp_it_heads_for_the_half_turn_that_spares_joint_7():
+    """The finger order is the controller's (shared.robot.swap_fingers)."""
+    # Turned 2.2 rad about the hand's axis from the ready pose: joint 7 would need
+    # 2.99 rad (past 2.90); the half turn needs -0.95 rad.
+    q_goal = READY_Q.copy()
+    q_goal[6] += 2.2
+    grasp = KIN.tcp_pose(q_goal)
+    for symmetric in (True, False):
+        core = ReplanController(ReplanParams(symmetric_grasp=symmetric), KIN)
+        outs = list(follow(core, grasp, 6.0))
+        assert core.swapped is (True if symmetric else None)
+        # At the grasp, fingers closing: half turned, or as given (the other joints
+        # then make up for joint 7, which stops at its limit).
+        heading = grasp @ HALF_TURN_Z if symmetric else grasp
+        assert outs[-1].stage is Stage.CLOSING
+        assert math.degrees(rotation_angle(heading[:3, :3] @ outs[-1].tcp[:3, :3].T)) < 5
+        assert np.linalg.norm(outs[-1].tcp[:3, 3] - grasp[:3, 3]) < 0.01
+        assert max(o.q_des[6] for o in outs) <= PANDA_LIMITS.q_max[6]

@@ -22,7 +22,14 @@ import numpy as np
 
 from shared.geometry import rotation_angle, rotation_vector
 from shared.params import ReplanParams
-from shared.robot import PANDA_LIMITS, READY_Q, FrankaLimits, PandaKinematics
+from shared.robot import (
+    HALF_TURN_Z,
+    PANDA_LIMITS,
+    READY_Q,
+    FrankaLimits,
+    PandaKinematics,
+    swap_fingers,
+)
 
 
 class Stage(str, enum.Enum):
@@ -107,6 +114,11 @@ class ReplanController:
         self.next_plan = 0.0
         self.plan_times: list[float] = []
         self._best = (math.inf, 0.0)  # (closest distance to the pre-grasp so far, when)
+        self.swapped: bool | None = None  # the finger order in use (symmetric_grasp)
+
+    def oriented(self, grasp: np.ndarray) -> np.ndarray:
+        """The grasp in the finger order in use (the catalog's, unless swapped)."""
+        return grasp @ HALF_TURN_Z if self.swapped else grasp
 
     def goal(self, grasp: np.ndarray) -> np.ndarray:
         """The pose the current stage heads to."""
@@ -120,6 +132,10 @@ class ReplanController:
         p = self.params
         self.plan_times.append(t)
         command = None
+        if p.symmetric_grasp:
+            self.swapped = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3],
+                                        self.swapped)
+            grasp = self.oriented(grasp)
         goal = self.goal(grasp)
         error = pose_error(tcp, goal)
         distance = float(np.linalg.norm(error[:3]))
