@@ -89,3 +89,26 @@ def test_watchdog_arms_on_the_first_command_and_trips_after_the_timeout():
     assert dog.stale(1.021) and dog.tripped(1.021)
     dog.feed(1.030)
     assert not dog.tripped(1.031)
+
+
+def test_a_grasp_whose_fingers_stop_closing_ends_even_while_they_are_pushed_about():
+    """A finger on top of the object: the arm pushes it about, so the width never stays
+    still, but it closes no further; the grasp ends within STUCK_TICKS as a real hand's
+    does (here with the width inside the success band: reported held)."""
+    from services.simbot.core import FrankaHandSim
+
+    hand = FrankaHandSim(0.08)
+    hand.command("grasp", 0.0425, 0.1, 20.0, 0.0375, 0.0375, 1, current=0.08)
+    width, ticks = 0.08, 0
+    while width > 0.065:  # closing freely at 0.1 m/s
+        width -= 0.0001
+        hand.force(width, -0.1, 0.001)
+        ticks += 1
+    assert hand.busy
+    for k in range(FrankaHandSim.STUCK_TICKS + 5):
+        wobble = 0.002 * np.sin(2 * np.pi * k / 50)  # +-2 mm at 25 cm/s peaks
+        hand.force(0.066 + wobble, 0.25 * np.cos(2 * np.pi * k / 50), 0.001)
+        if not hand.busy:
+            break
+    assert not hand.busy and hand.grasped
+    assert FrankaHandSim.STUCK_TICKS - 60 <= k <= FrankaHandSim.STUCK_TICKS + 1

@@ -58,18 +58,24 @@ class FrankaHandSim:
     stiff PD follows it with at most 70 N. grasp: the set-point closes at the commanded
     speed and the fingers squeeze with at most the commanded force; when they stall, the
     grasp succeeds if the width is within [width - epsilon_inner, width + epsilon_outer].
+    They also count as stalled after STUCK_TICKS without closing another millimetre: a
+    finger on top of the object, pushed about by the arm, never stops moving, but the
+    hand's firmware ends the grasp once the fingers make no progress.
     """
 
     KP = 3000.0  # N/m on the width error
     KD = 8.0  # N s/m (explicit; MuJoCo adds the joint damping implicitly)
     STALL_SPEED = 0.002  # m/s
     STALL_TICKS = 40
+    STUCK_TICKS = 300  # 0.3 s at 1 kHz
+    PROGRESS = 0.001  # m
 
     def __init__(self, width: float) -> None:
         self.target = GripperTarget("idle", width, 0.0, FRANKA_HAND.max_force, 0.0, 0.0, 0)
         self.setpoint = width
         self.grasped = False
         self._stalled = 0
+        self._narrowest = (width, 0)  # (narrowest width of this grasp, ticks since)
 
     def command(self, action: str, width: float, speed: float, force: float,
                 epsilon_inner: float, epsilon_outer: float, seq: int, current: float) -> None:
@@ -78,6 +84,7 @@ class FrankaHandSim:
         self.target = GripperTarget(action, width, speed, force, epsilon_inner, epsilon_outer,
                                     seq)
         self._stalled = 0
+        self._narrowest = (current, 0)
         if action in ("move", "stop"):
             self.grasped = False
         if action == "stop":
@@ -104,8 +111,11 @@ class FrankaHandSim:
             # Blocked: the fingers lag the closing set-point, and stopped moving.
             blocked = self.setpoint < width - 0.002 and abs(width_rate) < self.STALL_SPEED
             self._stalled = self._stalled + 1 if blocked else 0
+            narrowest, since = self._narrowest
+            self._narrowest = (width, 0) if width < narrowest - self.PROGRESS \
+                else (narrowest, since + 1)
             closed = self.setpoint <= 0.0 and width < 0.001
-            if self._stalled >= self.STALL_TICKS or closed:
+            if self._stalled >= self.STALL_TICKS or closed or since >= self.STUCK_TICKS:
                 self.grasped = self._within(width)
                 if not self.grasped:  # missed: stop where the fingers are
                     self.target = GripperTarget("idle", width, t.speed, t.force, 0, 0, t.seq)
