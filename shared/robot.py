@@ -105,6 +105,18 @@ def virtual_link_offsets(link_length: float,
     return virtual_link_points(np.eye(4), link_length, base_offset)
 
 
+def offset_grasp(grasp: np.ndarray, alpha: float, shift: float = 0.0) -> np.ndarray:
+    """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
+    backward along its approach (z) axis; and by shift (m) along the finger travel (y),
+    the gripper module's sideways search. The controller's target points ride on this
+    pose; the re-planning baseline's pre-grasp is this pose with alpha 0.2 m."""
+    out = grasp.copy()
+    out[:3, 3] -= alpha * grasp[:3, 2]
+    if shift:
+        out[:3, 3] += shift * grasp[:3, 1]
+    return out
+
+
 def fingertip_offsets(width: float) -> np.ndarray:
     """Finger pad centres in the TCP frame, rows (left, right), for an opening `width` (m)."""
     half = 0.5 * width

@@ -15,12 +15,11 @@ from services.controller.core import (
     VmcController,
     _wrench,
     add_gravity,
-    offset_grasp,
     repulsor_centre,
 )
 from shared.geometry import cross, sum_of_cross
 from shared.params import load_profile
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, virtual_link_points
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, offset_grasp, virtual_link_points
 from tests.conftest import offset_goal
 
 WIDTH = 0.08

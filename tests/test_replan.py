@@ -14,11 +14,10 @@ from services.replan.core import (
     Stage,
     cap_joint_velocity,
     cap_twist,
-    pregrasp_pose,
 )
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
 from shared.params import ReplanParams
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, PandaKinematics
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, PandaKinematics, offset_grasp
 
 KIN = PandaKinematics()
 # A grasp from above, 25 cm in front of the ready pose's TCP and turned 60 degrees.
@@ -38,7 +37,7 @@ def follow(core: ReplanController, grasp: np.ndarray, seconds: float):
 
 
 def test_the_pregrasp_lies_back_along_the_approach_axis():
-    pre = pregrasp_pose(GRASP, 0.2)
+    pre = offset_grasp(GRASP, 0.2)
     assert np.allclose(GRASP[:3, 3] - pre[:3, 3], 0.2 * GRASP[:3, 2])
     assert np.allclose(pre[:3, :3], GRASP[:3, :3])
 

@@ -29,6 +29,7 @@ from shared.robot import (
     FrankaLimits,
     PandaKinematics,
     fingertip_offsets,
+    offset_grasp,
     swap_fingers,
     virtual_link_offsets,
 )
@@ -111,17 +112,6 @@ def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
     if mode == "on" and robot_adds_gravity:
         return False, True
     return mode == "on" or (mode == "auto" and not robot_adds_gravity), False
-
-
-def offset_grasp(grasp: np.ndarray, alpha: float, shift: float = 0.0) -> np.ndarray:
-    """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
-    backward along its approach (z) axis; and by shift (m) along the finger travel (y),
-    the gripper module's sideways search. The target points ride on this pose."""
-    out = grasp.copy()
-    out[:3, 3] -= alpha * grasp[:3, 2]
-    if shift:
-        out[:3, 3] += shift * grasp[:3, 1]
-    return out
 
 
 def repulsor_centre(params: RepulsorParams, palm_position: np.ndarray,

@@ -28,6 +28,7 @@ from shared.robot import (
     READY_Q,
     FrankaLimits,
     PandaKinematics,
+    offset_grasp,
     swap_fingers,
 )
 
@@ -52,13 +53,6 @@ class ReplanOutput:
     gripper: str | None
     replanned: bool
     tcp: np.ndarray
-
-
-def pregrasp_pose(grasp: np.ndarray, distance: float) -> np.ndarray:
-    """The grasp pose moved `distance` (m) back along its approach (z) axis."""
-    out = grasp.copy()
-    out[:3, 3] -= distance * grasp[:3, 2]
-    return out
 
 
 def pose_error(tcp: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -123,7 +117,7 @@ class ReplanController:
     def goal(self, grasp: np.ndarray) -> np.ndarray:
         """The pose the current stage heads to."""
         if self.stage is Stage.PREGRASP:
-            return pregrasp_pose(grasp, self.params.pregrasp_distance)
+            return offset_grasp(grasp, self.params.pregrasp_distance)
         return grasp
 
     def _plan(self, t: float, q: np.ndarray, tcp: np.ndarray, jac: np.ndarray,
