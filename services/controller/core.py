@@ -172,21 +172,21 @@ class VmcController:
         if not self.params.symmetric_grasp:
             return target
         if target is not self._order_source:
-            self._swapped = swap_fingers(float(q[6]), tcp[:3, :3], target.grasp[:3, :3],
-                                         self._swapped)
+            self._swapped, self._oriented = self._ordered(target, q, tcp)
             self._order_source = target
-            self._oriented = replace(target, grasp=target.grasp @ HALF_TURN_Z) \
-                if self._swapped else target
         return self._oriented
+
+    def _ordered(self, target: Target, q: np.ndarray, tcp: np.ndarray) -> tuple[bool, Target]:
+        """(swapped, the target in that order) for the arm at q, TCP pose tcp."""
+        swapped = swap_fingers(float(q[6]), tcp[:3, :3], target.grasp[:3, :3], self._swapped)
+        return swapped, replace(target, grasp=target.grasp @ HALF_TURN_Z) if swapped else target
 
     def virtual_energy(self, q: np.ndarray, width: float, target: Target, alpha: float,
                        shift: float = 0.0) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
         tcp = self.kin.tcp_pose(q, width)
         if self.params.symmetric_grasp:  # the order step() would choose, not stored
-            swapped = swap_fingers(float(q[6]), tcp[:3, :3], target.grasp[:3, :3],
-                                   self._swapped)
-            target = replace(target, grasp=target.grasp @ HALF_TURN_Z) if swapped else target
+            _, target = self._ordered(target, q, tcp)
         gripper = _points(tcp, self._link_offsets)
         targets = _points(offset_grasp(target.grasp, alpha, shift), self._link_offsets)
         tips = _points(tcp, self._tip_offsets(width))
