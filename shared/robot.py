@@ -193,19 +193,21 @@ class ReachParams:
 
 def reach_error(kin: PandaKinematics, goal: np.ndarray, q0: np.ndarray,
                 params: ReachParams = ReachParams()) -> tuple[float, float, np.ndarray]:
-    """(position error m, rotation error rad, joints) of the closest TCP pose to `goal`
-    (4x4, base frame) found from joints `q0`, inside the limits less the margin."""
+    """(position error m, rotation error rad, joints) where the solver, started from
+    joints `q0` and kept inside the limits less the margin, ends: within the tolerances,
+    or after `iterations` steps toward `goal` (TCP pose 4x4, base frame)."""
     pin = kin._pin
     lo = np.array(PANDA_LIMITS.q_min) + params.joint_margin
     hi = np.array(PANDA_LIMITS.q_max) - params.joint_margin
     q = np.clip(np.asarray(q0, dtype=float), lo, hi)
     eye = params.damping * np.eye(6)
-    for _ in range(params.iterations):
+    for step in range(params.iterations + 1):
         tcp, jac, _ = kin.update(q, FRANKA_HAND.max_width)
         error = np.concatenate([goal[:3, 3] - tcp[:3, 3],
                                 pin.log3(goal[:3, :3] @ tcp[:3, :3].T)])
         p_err, r_err = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
-        if p_err < params.position_tol and r_err < params.rotation_tol:
+        if (p_err < params.position_tol and r_err < params.rotation_tol) \
+                or step == params.iterations:
             break
         q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + eye, error), lo, hi)
     return p_err, r_err, q
