@@ -304,6 +304,11 @@ def render_report(cells: dict, meta: dict) -> str:
             "a move that would put it out of reach is drawn again from the same seed. In "
             "Experiment I this redraws seed 8's 49-degree turn of the box and of the cup, "
             "which no controller could grasp (the baseline timed out on both too).",
+            "- Both controllers take the catalog's grasp or its half turn about the approach "
+            "axis (the Franka Hand's fingers swapped), whichever leaves joint 7 the more "
+            "room (`symmetric_grasp`, docs/tuning.md); the paper's grasp pose was fixed. "
+            "Turn it off with --set controller.symmetric_grasp=false --set "
+            "replan.symmetric_grasp=false.",
             "- The simulated headset places the hand with a per-session offset of about "
             "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
             "in the paper the AR preview let the person see and correct the robot's grasp. "
