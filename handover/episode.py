@@ -92,8 +92,11 @@ class _VmcArm:
         out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
                                              decision.alpha, True, decision.shift))
         self.distances = out.pair_distances if target is not None else None
-        jl = out.joint_limit.tolist()
-        self.limit_torque = max(max(jl), -min(jl))
+        if out.joint_limit is self.controller.joint_limit.zero_torque:
+            self.limit_torque = 0.0  # every joint clear of its limits: most ticks
+        else:
+            jl = out.joint_limit.tolist()
+            self.limit_torque = max(max(jl), -min(jl))
         return out.tau_request, out.gravity, out.gripper_points, out.grasp
 
 
