@@ -32,7 +32,8 @@ COMMANDS = {
     "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
-    "simbot": ("services.simbot.service", "the MuJoCo Panda service (1 kHz)"),
+    "simbot": ("handover.hosted", "the MuJoCo Panda service (1 kHz; --controller hosted "
+                                  "runs the controller in its loop)"),
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
     "bridge": ("services.headset_bridge.service", "the headset bridge: UDP hand frames in, "
                "hand target out"),

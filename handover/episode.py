@@ -1,41 +1,53 @@
-"""One simulated handover, with every core in one process (no transport).
+"""One simulated handover, in one process, running what the services run.
 
 The simulated person holds a catalog object and moves as a motion script says; the
 simulated headset reports the hand over the real wire protocol (encoded and decoded
-every frame); the bridge core turns it into the grasp target; the gripper module, the VMC
-controller and the torque limiter run as in their services; MuJoCo steps at 1 kHz; the
-HandoverSim judge decides. The re-planning baseline (services.replan) can take the
-controller's and the gripper module's place, on the same seeds. The services over Zenoh
-run the same cores; this path exists so that many trials can run fast (the benchmark) and
-so that a handover can be studied tick by tick.
+every frame); the bridge core turns it into the hand target; the controller stack
+(services.controller.stack: the same per-tick policy, compiled tick and torque limiter
+the services host), the gripper module (services.gripper.core, observing as its service
+does) and MuJoCo at 1 kHz; the HandoverSim judge decides. The re-planning baseline
+(services.replan) can take the controller's and the gripper module's place, on the same
+seeds.
+
+It is the lockstep cell without the transport, and it models the transport's delays tick
+for tick, so that a lockstep run of the services and this episode give the same handover
+(tests/test_episode_matches_services.py). At the joint state of tick k:
+- the bridge has the datagrams the headset sent before the steps of ticks < k, and
+  answers with a hand target stamped t_k;
+- the controller and the gripper module use the hand target, the module's alpha and the
+  controller's status stamped t_(k-1) (they synchronise on the previous state);
+- the module's gripper command and its phase (which the person reacts to) reach simbot
+  for the step of tick k+1;
+- the hand reports its state with every 10th joint state (100 Hz), as simbot does.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
-from services.gripper.core import GripperModule, Observation, Phase
-from services.headset_bridge.core import BridgeCore
+from services.controller.core import TorqueLimiter
+from services.controller.stack import ControlStack, RobotState
+from services.gripper.core import GripperModule, Phase, observe
+from services.headset_bridge.core import BridgeCore, BridgeOutput
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
+from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import decode_hand
 from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
-from shared.robot import virtual_link_offsets, virtual_link_points
+from shared.robot import FRANKA_HAND, virtual_link_offsets, virtual_link_points
 
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")
 TRACE_EVERY = 10  # ticks between the samples of a recorded trace (100 Hz)
-_NO_GRAVITY = np.zeros(7)  # the baseline's torque request includes gravity
-_NO_GRAVITY.flags.writeable = False
+_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -58,50 +70,126 @@ class EpisodeResult:
     trace: dict | None = None  # t, right finger point and its target (m), at 100 Hz
 
 
+class HandTargetView(NamedTuple):
+    """The fields of a HandTarget message the stack and the module read (the values the
+    wire would carry: the bridge's matrices as poses)."""
+
+    stamp: float
+    grasp_pose: np.ndarray
+    twist: np.ndarray
+    palm_pose: np.ndarray
+    tracking: bool
+
+
+class AlphaView(NamedTuple):
+    stamp: float
+    alpha: float
+    shift: float
+
+
+class StatusView(NamedTuple):
+    """The fields of a ControlStatus the gripper module reads."""
+
+    pair_distances: np.ndarray
+    tracking: bool
+    joint_limit_torque: float
+
+
+class GripperView(NamedTuple):
+    """The fields of a GripperState the gripper module reads."""
+
+    grasped: bool
+    action: str
+    command_seq: int
+
+
+def _target_message(out: BridgeOutput | None, stamp: float) -> HandTargetView:
+    if out is None:  # nothing seen yet: the bridge still answers the tick, untracked
+        return HandTargetView(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
+    return HandTargetView(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
+                          matrix_to_pose(out.palm), out.tracking)
+
+
+class _Bridge:
+    """The headset bridge in lockstep: at the state of tick k, the datagrams sent before
+    it, each received at t_k, then the tracking check, then a target stamped t_k."""
+
+    def __init__(self, person: SimulatedPerson) -> None:
+        self.core = BridgeCore(person.object)
+        self.queued: list[bytes] = []
+        self.last: BridgeOutput | None = None
+        self.message: HandTargetView | None = None
+
+    def answer(self, t: float) -> HandTargetView:
+        changed = False
+        for datagram in self.queued:
+            out = self.core.on_frame(decode_hand(datagram), t)
+            if out is not None:
+                self.last, changed = out, True
+        self.queued = []
+        lost = self.core.check(t)
+        if lost is not None:
+            self.last, changed = lost, True
+        if changed or self.message is None:
+            self.message = _target_message(self.last, t)
+        else:  # the same target, stamped with this state's time
+            self.message = self.message._replace(stamp=t)
+        return self.message
+
+
 class _VmcArm:
-    """The VMC interaction layer and the Gripper Control Module, as their services run
-    them."""
+    """The controller stack and the Gripper Control Module, as the lockstep services run
+    them (see the module docstring for the delays)."""
 
     def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
         self.sim, self.person = sim, person
-        self.controller = VmcController(profile.controller)
+        self.stack = ControlStack(profile.controller)
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
-        self.distances = None
-        self.limit_torque = 0.0
         self.transitions: list = []
+        self.previous_target: HandTargetView | None = None
+        self.alpha: AlphaView | None = None
+        self.status: StatusView | None = None
+        self.gripper: GripperView | None = None
+        self.phase: Phase | None = None  # the module's report of the previous state
+        self.command = None  # the module's command of the previous state
 
-    def step(self, t: float, target: Target | None, hand_speed: float | None,
-             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """(torque request, gravity, gripper points (3, 3), the grasp pose it heads to)
-        for this tick."""
+    def before_physics(self, t: float) -> None:
+        """What simbot does before the step at t: the person reacts to the module's last
+        report, and the hand takes the module's last command."""
+        if self.phase in (Phase.ACTIVE, Phase.CLOSING):
+            self.person.notify(f"gripper_{self.phase.value}", t)
+        if self.command is not None:
+            c, seq = self.command
+            self.sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
+                             c.epsilon_outer, seq)
+            self.command = None
+
+    def step(self, k: int, t: float, target: HandTargetView, state: RobotState):
+        """(torque to send, gravity, gripper points (3, 3), the grasp pose it heads to)
+        for the state of tick k, whose bridge answer is `target`."""
         sim, hand = self.sim, self.sim.hand
-        decision = self.module.step(Observation(
-            t=t, hand_speed=hand_speed, pair_distances=self.distances,
-            gripper_width=sim.width, gripper_grasped=hand.grasped,
-            gripper_idle=hand.target.action == "idle", gripper_seq=hand.target.seq,
-            joint_limit_torque=self.limit_torque))
+        if k % SimbotParams().gripper_state_every == 0:  # simbot's 100 Hz hand report
+            self.gripper = GripperView(hand.grasped, hand.target.action, hand.target.seq)
+        previous = self.previous_target
+        tick = self.stack.tick(state, previous, self.alpha)
+        decision = self.module.step(observe(t, state.gripper_width, self.status, previous,
+                                            self.gripper))
         if decision.command is not None:
-            c = decision.command
-            sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
-                        c.epsilon_outer, self.module.command_seq)
+            self.command = (decision.command, self.module.command_seq)
         if decision.transition is not None:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
-            if tr.target in (Phase.ACTIVE, Phase.CLOSING):
-                self.person.notify(f"gripper_{tr.target.value}", t)
-        out = self.controller.step(TickInput(sim.q, sim.dq, sim.width, target, tracking,
-                                             decision.alpha, True, decision.shift))
-        self.distances = out.pair_distances if target is not None else None
-        if out.joint_limit is self.controller.joint_limit.zero_torque:
-            self.limit_torque = 0.0  # every joint clear of its limits: most ticks
-        else:
-            jl = out.joint_limit.tolist()
-            self.limit_torque = max(max(jl), -min(jl))
-        return out.tau_request, out.gravity, out.gripper_points, out.grasp
+        self.phase = decision.phase
+        self.alpha = AlphaView(t, decision.alpha, decision.shift)
+        out = tick.out
+        self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
+        self.previous_target = target
+        return tick.tau, out.gripper_points, out.grasp
 
 
 class _ReplanArm:
-    """The re-planning baseline: it commands the gripper itself (services.replan.core)."""
+    """The re-planning baseline: it commands the gripper itself (services.replan.core),
+    from the same hand targets the controller would see."""
 
     def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
         self.sim, self.person = sim, person
@@ -112,13 +200,27 @@ class _ReplanArm:
         self.stage = self.core.stage
         self.seq = 0
         self.transitions: list = []
+        self.previous_target: HandTargetView | None = None
+        self._grasp: tuple = (None, None)  # (message it came from, its grasp)
         self._heading: tuple = (None, None, None)  # (target grasp, swapped, grasp used)
+        self.limiter: TorqueLimiter | None = None
 
-    def step(self, t: float, target: Target | None, hand_speed: float | None,
-             tracking: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    def before_physics(self, t: float) -> None:
+        return None
+
+    def _target_grasp(self) -> np.ndarray | None:
+        """The grasp of the last tracked target (None before the first)."""
+        msg = self.previous_target
+        if msg is not None and msg.tracking:
+            key = msg.grasp_pose.tobytes()
+            if key != self._grasp[0]:
+                self._grasp = (key, pose_to_matrix(msg.grasp_pose))
+        return self._grasp[1]
+
+    def step(self, k: int, t: float, target: HandTargetView, state: RobotState):
         sim, hand = self.sim, self.sim.hand
-        out = self.core.step(t, sim.q, sim.dq, sim.width,
-                             None if target is None else target.grasp, hand.grasped,
+        grasp = self._target_grasp()
+        out = self.core.step(t, state.q, state.dq, sim.width, grasp, hand.grasped,
                              hand.target.action == "idle")
         if out.gripper is not None:
             self.seq += 1
@@ -137,18 +239,23 @@ class _ReplanArm:
             elif out.stage is Stage.CLOSING:
                 self.person.notify("gripper_closing", t)
             self.stage = out.stage
+        if self.limiter is None:  # its first torque is what it asks for: no jump
+            self.limiter = TorqueLimiter()
+            self.limiter.reset(out.tau_request)
+        tau, _ = self.limiter.limit(out.tau_request)
         tcp = out.tcp
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
-        return out.tau_request, _NO_GRAVITY, gripper_points, self._grasp_used(target)
+        self.previous_target = target
+        return tau, gripper_points, self._grasp_used(grasp)
 
-    def _grasp_used(self, target: Target | None) -> np.ndarray | None:
+    def _grasp_used(self, grasp: np.ndarray | None) -> np.ndarray | None:
         """The target's grasp in the planner's finger order, made once per target."""
-        if target is None:
+        if grasp is None:
             return None
-        grasp, swapped, used = self._heading
-        if grasp is not target.grasp or swapped != self.core.swapped:
-            used = self.core.oriented(target.grasp)
-            self._heading = (target.grasp, self.core.swapped, used)
+        seen, swapped, used = self._heading
+        if seen is not grasp or swapped != self.core.swapped:
+            used = self.core.oriented(grasp)
+            self._heading = (grasp, self.core.swapped, used)
         return used
 
 
@@ -166,44 +273,28 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         SimbotParams(start_q=tuple(float(v) for v in start_q))
     person = SimulatedPerson.build(params, object_name, motion, seed, bring=bring)
     sim = person.robot
-    bridge = BridgeCore(person.object)
+    bridge = _Bridge(person)
     arm = (_VmcArm if controller == "vmc" else _ReplanArm)(profile, sim, person)
-    limiter = TorqueLimiter()
-    target = out_bridge = None
     links = (profile.controller.link_length, profile.controller.base_offset)
     times, grip_points, target_points = [], [], []  # Table I's record, from the first target
-    target_now = hand_speed = heading = None
-    tracking = False
+    target_now = heading = None
     outcome = None
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = k * TICK_S
-        fresh = False
-        for datagram in person.before_step(t):
-            out_bridge = bridge.on_frame(decode_hand(datagram)) or out_bridge
-            fresh = True
-        lost = bridge.check(t)
-        if lost is not None:
-            out_bridge, fresh = lost, True
-        if fresh and out_bridge is not None:
-            # The target changes at the headset's rate, not at 1 kHz: so do these.
-            target = Target(out_bridge.grasp, out_bridge.grasp_twist, out_bridge.palm[:3, 3],
-                            out_bridge.palm[:3, :3])
-            tracking = out_bridge.tracking
-            v = out_bridge.hand_velocity
-            hand_speed = math.sqrt(float(v @ v)) if tracking else None
-        tau_request, gravity, gripper_points, grasp = arm.step(t, target, hand_speed,
-                                                               tracking)
+        target = bridge.answer(t)
+        state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
+                           False)
+        tau, gripper_points, grasp = arm.step(k, t, target, state)
         if grasp is not None and grasp is not heading:
             # Table I's target points: the grasp the arm heads to, in the finger order it
             # chose (symmetric_grasp); a new array only when the target changes.
             heading, target_now = grasp, virtual_link_points(grasp, *links)
-        if target is not None:
+        if heading is not None:
             times.append(t)
             grip_points.append(gripper_points)
             target_points.append(target_now)
-        if limiter.previous is None:
-            limiter.reset(gravity if controller == "vmc" else tau_request)
-        tau, _ = limiter.limit(tau_request)
+        arm.before_physics(t)
+        bridge.queued += person.before_step(t)
         sim.step(tau)
         outcome = person.after_step(t)
         if outcome.done:

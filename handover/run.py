@@ -6,6 +6,11 @@ robot   the robot PC: simbot (a real robot driver later) as the cell's Zenoh rou
         controller and the gripper module; headsets connect to the laptop's bridge.
 laptop  the laptop: the headset bridge, connecting to the robot PC's router.
 
+--controller hosted (the default) runs the controller stack inside simbot's 1 kHz loop,
+as a real robot's loop hosts it: no torque waits on Zenoh. --controller standalone runs
+it as its own service one Zenoh hop away (a controller on another machine, or to study
+the transport).
+
 Zenoh endpoints come from bus files (configs/zenoh/: robot.toml for the robot side,
 loopback.toml for services beside it, laptop.example.toml for another machine). Ctrl-C
 (or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
@@ -33,7 +38,9 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     local_bus = ["--bus", str(args.bus)]
     timing = ["--timing", "realtime"]
     profile = ["--profile", args.profile]
-    simbot = ["simbot", "services.simbot.service", robot_bus + timing]
+    hosted = args.controller == "hosted"
+    simbot = ["simbot", "handover.hosted", robot_bus + timing
+              + (["--controller", "hosted"] + profile if hosted else [])]
     if args.deployment == "sim":
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
                       str(args.seed), "--headset-udp", args.udp]
@@ -41,10 +48,11 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
               local_bus + ["--udp", args.udp, "--object", args.object])
     controller = ("controller", "services.controller.service", local_bus + timing + profile)
     gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
+    robot_side = [tuple(simbot)] + ([] if hosted else [controller]) + [gripper]
     if args.deployment == "sim":
-        chosen = [tuple(simbot), bridge, controller, gripper]
+        chosen = robot_side[:1] + [bridge] + robot_side[1:]
     elif args.deployment == "robot":
-        chosen = [tuple(simbot), controller, gripper]
+        chosen = robot_side
     else:
         chosen = [bridge]
     if not args.no_record:  # last, so that it is stopped last and sees every message
@@ -66,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
     p.add_argument("--profile", default="authoritative")
+    p.add_argument("--controller", choices=("hosted", "standalone"), default="hosted",
+                   help="hosted: the controller stack in simbot's loop; standalone: the "
+                        "controller service over Zenoh")
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--no-record", action="store_true",

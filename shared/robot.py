@@ -159,6 +159,16 @@ class PandaKinematics:
         gravity = pin.computeGeneralizedGravity(self.model, self.data, qf)
         return tcp.copy(), jac[:, :N_ARM_JOINTS].copy(), gravity[:N_ARM_JOINTS].copy()
 
+    def compute(self, q: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As `update`, without the copies, for the 1 kHz tick: the Jacobian (6, 9) and
+        gravity (9,) of every joint, fingers last; the arrays are valid until the next
+        call."""
+        pin = self._pin
+        qf = self._config(q, width)
+        jac = pin.computeFrameJacobian(self.model, self.data, qf, self.tcp_frame, self._rf)
+        gravity = pin.computeGeneralizedGravity(self.model, self.data, qf)
+        return self.data.oMf[self.tcp_frame].homogeneous, jac, gravity
+
     def tcp_pose(self, q: np.ndarray, width: float = FRANKA_HAND.max_width) -> np.ndarray:
         """TCP pose (4x4, base frame) at arm joints q."""
         pin = self._pin

@@ -79,7 +79,11 @@ class Topics:
         return self._k("controller/grasp_preview")
 
     @property
-    def diagnostics(self) -> str:  # ControllerDiagnostics, 1 kHz
+    def control_status(self) -> str:  # ControlStatus, 1 kHz (what the gripper module reads)
+        return self._k("controller/status")
+
+    @property
+    def diagnostics(self) -> str:  # ControllerDiagnostics, every 10th tick by default
         return self._k("controller/diagnostics")
 
     # the simulated person (simbot only)
@@ -118,6 +122,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "alpha": m.Alpha,
     "gripper_module_state": m.GripperModuleState,
     "grasp_preview": m.GraspPreview,
+    "control_status": m.ControlStatus,
     "diagnostics": m.ControllerDiagnostics,
     "handover_outcome": m.HandoverOutcome,
     "headset_sent": m.HeadsetSent,

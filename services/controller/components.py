@@ -1,19 +1,23 @@
-"""The virtual components of the VMC interaction layer (Section III-A), as pure functions.
+"""The virtual components of the VMC interaction layer (Section III-A), one implementation.
 
-Every Cartesian component maps displacements P (n, 3) and their rates Pdot (n, 3) to the
-forces (n, 3) it applies, and reports its stored energy (n,). Sign convention: for the
-attractive pair components P = target - gripper, and the force acts on the gripper point
-(so it pulls toward the target); for the repulsor P = point - centre and the force pushes
-the point away. Joint-space components map (q, dq) to torques (7,). Adding a component
-is adding a class with `force` and `energy`.
+Each component's law is a small compiled function (numba) of one displacement or one
+joint; the 1 kHz tick (services.controller.kernel) calls these same functions inside its
+compiled loop, and the classes below apply them to rows of displacements for tools and
+tests. Every class has the same interface, as in VMRobotControl.jl: `force(p, pdot)` (or
+`torque(q, dq)` for joint-space components) and the stored `energy(p)`; adding a
+component is adding a law and a class.
+
+Sign convention: for the attractive pair components P = target - gripper and the force
+acts on the gripper point (it pulls toward the target); for the repulsor P = point -
+centre and the force pushes the point away.
 """
 
 from __future__ import annotations
 
 import math
-import operator
 
 import numpy as np
+from numba import njit
 
 from shared.params import (
     DamperParams,
@@ -23,46 +27,149 @@ from shared.params import (
     SaturatedSpringParams,
 )
 
-_EPS = 1e-12
+EPS = 1e-12
 _LOG2 = math.log(2.0)
+_JIT = {"cache": True, "nogil": True}
 
 
-def norms(p: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", p, p))
+# --- the laws, on scalars (compiled; called from the tick kernel and from the classes) --
 
 
-def _log_cosh(x: np.ndarray) -> np.ndarray:
-    # log(cosh(x)) without overflow for large x.
-    ax = np.abs(x)
-    return ax + np.log1p(np.exp(-2.0 * ax)) - _LOG2
+@njit(**_JIT)
+def spring_scale(k: float, fmax: float, r: float) -> float:
+    """Eq. (1) as |F| / |p| at distance r: F = Fmax tanh(k r / Fmax) p / r. Fmax = 0 is
+    a spring switched off (the cooperative profile's second spring)."""
+    if fmax == 0.0:
+        return 0.0
+    return fmax * math.tanh(k * r / fmax) / max(r, EPS)
 
 
-class SaturatedSpring:
-    """Eq. (1): F = Fmax tanh(k |p| / Fmax) p / |p|.
+@njit(**_JIT)
+def spring_energy(k: float, fmax: float, r: float) -> float:
+    """(Fmax^2 / k) log cosh(k r / Fmax) (J), whose gradient is eq. (1)'s force; log cosh
+    written so that it cannot overflow."""
+    if fmax == 0.0:
+        return 0.0
+    x = abs(k * r / fmax)
+    return (fmax * fmax / k) * (x + math.log1p(math.exp(-2.0 * x)) - _LOG2)
 
-    Energy: (Fmax^2 / k) log cosh(k |p| / Fmax), whose gradient is the force. Fmax = 0
-    switches the spring off (the cooperative profile's second spring).
-    """
+
+@njit(**_JIT)
+def damper_coefficient(c1: float, c2: float, beta: float, r: float) -> float:
+    """Eq. (2): c(r) = c1 + c2 tanh(beta r) (N s/m); F = c(r) pdot, no stored energy."""
+    return c1 + c2 * math.tanh(beta * r)
+
+
+@njit(**_JIT)
+def repulsor_gain(k: float, sigma: float, r_sq: float) -> float:
+    """Eq. (3) as |F| / |p|: F = k_r p exp(-|p|^2 / 2 sigma^2), pushing away."""
+    return k * math.exp(-r_sq / (2.0 * sigma * sigma))
+
+
+@njit(**_JIT)
+def repulsor_energy(k: float, sigma: float, r_sq: float) -> float:
+    """Eq. (3)'s energy k_r sigma^2 exp(-|p|^2 / 2 sigma^2) (J)."""
+    return k * sigma * sigma * math.exp(-r_sq / (2.0 * sigma * sigma))
+
+
+@njit(**_JIT)
+def joint_damper_torque(tau_max: float, width: float, dq: float) -> float:
+    """Coulomb-like joint damping: -tau_max tanh(dq / width) (Nm); no stored energy."""
+    return -tau_max * math.tanh(dq / width)
+
+
+@njit(**_JIT)
+def limit_excess(lower: float, upper: float, q: float) -> float:
+    """How far q is past the dead zone [lower, upper] (rad; negative below, 0 inside)."""
+    return min(q - lower, 0.0) + max(q - upper, 0.0)
+
+
+# --- the same laws over rows (compiled loops, for the classes) ---------------------------
+
+
+@njit(**_JIT)
+def _spring_rows(k, fmax, p, out_force, out_energy):
+    for i in range(p.shape[0]):
+        r = math.sqrt(p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2)
+        s = spring_scale(k, fmax, r)
+        for j in range(3):
+            out_force[i, j] = s * p[i, j]
+        out_energy[i] = spring_energy(k, fmax, r)
+
+
+@njit(**_JIT)
+def _damper_rows(c1, c2, beta, p, pdot, out_force):
+    for i in range(p.shape[0]):
+        r = math.sqrt(p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2)
+        c = damper_coefficient(c1, c2, beta, r)
+        for j in range(3):
+            out_force[i, j] = c * pdot[i, j]
+
+
+@njit(**_JIT)
+def _repulsor_rows(k, sigma, p, out_force, out_energy):
+    for i in range(p.shape[0]):
+        r_sq = p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2
+        g = repulsor_gain(k, sigma, r_sq)
+        for j in range(3):
+            out_force[i, j] = g * p[i, j]
+        out_energy[i] = repulsor_energy(k, sigma, r_sq)
+
+
+@njit(**_JIT)
+def _joint_damper_rows(tau_max, width, dq, out):
+    for i in range(dq.shape[0]):
+        out[i] = joint_damper_torque(tau_max[i], width, dq[i])
+
+
+@njit(**_JIT)
+def _joint_limit_rows(stiffness, lower, upper, q, out):
+    energy = 0.0
+    for i in range(q.shape[0]):
+        e = limit_excess(lower[i], upper[i], q[i])
+        out[i] = -stiffness * e
+        energy += 0.5 * stiffness * e * e
+    return energy
+
+
+def _rows(p: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1, 3))
+
+
+# --- the components ----------------------------------------------------------------------
+
+
+class Component:
+    """A virtual component: the force (n, 3) it applies for displacements p (n, 3) and
+    their rates pdot (n, 3), and the energy (n,) it stores."""
+
+    def force(self, p: np.ndarray, pdot: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def energy(self, p: np.ndarray) -> np.ndarray:
+        return np.zeros(len(_rows(p)))
+
+
+class SaturatedSpring(Component):
+    """Eq. (1): F = Fmax tanh(k |p| / Fmax) p / |p|; energy (Fmax^2/k) log cosh(k|p|/Fmax)."""
 
     def __init__(self, params: SaturatedSpringParams) -> None:
         self.k, self.fmax = params.k, params.fmax
 
-    def scale(self, r: np.ndarray) -> np.ndarray:
-        """|F| / |p| at distances r, so that F = scale * p (the 1 kHz path uses this)."""
-        if self.fmax == 0.0:
-            return np.zeros_like(r)
-        return self.fmax * np.tanh(self.k * r / self.fmax) / np.maximum(r, _EPS)
+    def _both(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = _rows(p)
+        force, energy = np.empty_like(p), np.empty(len(p))
+        _spring_rows(self.k, self.fmax, p, force, energy)
+        return force, energy
 
-    def force(self, p: np.ndarray, pdot: np.ndarray | None = None) -> np.ndarray:
-        return p * self.scale(norms(p))[:, None]
+    def force(self, p, pdot=None):
+        return self._both(p)[0]
 
-    def energy(self, p: np.ndarray) -> np.ndarray:
-        if self.fmax == 0.0:
-            return np.zeros(len(p))
-        return (self.fmax**2 / self.k) * _log_cosh(self.k * norms(p) / self.fmax)
+    def energy(self, p):
+        return self._both(p)[1]
 
 
-class VariableDamper:
+class VariableDamper(Component):
     """Eq. (2): F = c(|p|) pdot with c(|p|) = c1 + c2 tanh(beta |p|); stores no energy."""
 
     def __init__(self, params: DamperParams) -> None:
@@ -70,16 +177,18 @@ class VariableDamper:
 
     def coefficient(self, r: np.ndarray) -> np.ndarray:
         """c(|p|) (N s/m) at distances r."""
-        return self.c1 + self.c2 * np.tanh(self.beta * r)
+        return np.array([damper_coefficient(self.c1, self.c2, self.beta, float(x))
+                         for x in np.ravel(r)])
 
-    def force(self, p: np.ndarray, pdot: np.ndarray) -> np.ndarray:
-        return pdot * self.coefficient(norms(p))[:, None]
+    def force(self, p, pdot=None):
+        p = _rows(p)
+        pdot = np.zeros_like(p) if pdot is None else _rows(pdot)
+        out = np.empty_like(p)
+        _damper_rows(self.c1, self.c2, self.beta, p, pdot, out)
+        return out
 
-    def energy(self, p: np.ndarray) -> np.ndarray:
-        return np.zeros(len(p))
 
-
-class GaussianRepulsor:
+class GaussianRepulsor(Component):
     """Eq. (3): a repulsive sphere of energy k_r sigma^2 exp(-|p|^2 / 2 sigma^2).
 
     The force on a point at displacement p from the centre is k_r p exp(-|p|^2/2sigma^2),
@@ -91,29 +200,31 @@ class GaussianRepulsor:
         self.sigma = params.sigma
         self.fmax = params.fmax
         self.k = params.fmax * math.exp(0.5) / params.sigma
-        self._minus_two_sigma_sq = -(2.0 * self.sigma**2)
 
-    def _gauss(self, p: np.ndarray) -> np.ndarray:
-        # x / -c is -x / c to the bit, one array operation fewer.
-        return np.exp(np.einsum("ij,ij->i", p, p) / self._minus_two_sigma_sq)
+    def _both(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = _rows(p)
+        force, energy = np.empty_like(p), np.empty(len(p))
+        _repulsor_rows(self.k, self.sigma, p, force, energy)
+        return force, energy
 
-    def force(self, p: np.ndarray, pdot: np.ndarray | None = None) -> np.ndarray:
-        return p * (self.k * self._gauss(p))[:, None]
+    def force(self, p, pdot=None):
+        return self._both(p)[0]
 
-    def energy(self, p: np.ndarray) -> np.ndarray:
-        return self.k * self.sigma**2 * self._gauss(p)
+    def energy(self, p):
+        return self._both(p)[1]
 
 
 class JointCoulombDamper:
     """Coulomb-like joint damping: tau = -tau_max tanh(dq / width); stores no energy."""
 
     def __init__(self, params: JointDampingParams) -> None:
-        self.tau_max = np.array(params.max_torque)
+        self.tau_max = np.array(params.max_torque, dtype=float)
         self.width = params.width
-        self._minus_tau_max = -self.tau_max
 
     def torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        return self._minus_tau_max * np.tanh(dq / self.width)
+        out = np.empty(len(self.tau_max))
+        _joint_damper_rows(self.tau_max, self.width, np.asarray(dq, dtype=float), out)
+        return out
 
     def energy(self, q: np.ndarray) -> float:
         return 0.0
@@ -124,25 +235,21 @@ class JointLimitSpring:
 
     def __init__(self, params: JointLimitParams, q_min: np.ndarray, q_max: np.ndarray) -> None:
         self.stiffness = params.stiffness
-        self.lower = np.asarray(q_min) + params.margin
-        self.upper = np.asarray(q_max) - params.margin
-        self._bounds = (self.lower.tolist(), self.upper.tolist())
-        self.zero_torque = -self.stiffness * np.zeros(len(self.lower))  # torque(q) inside
-        self.zero_torque.flags.writeable = False
+        self.lower = np.asarray(q_min, dtype=float) + params.margin
+        self.upper = np.asarray(q_max, dtype=float) - params.margin
 
-    def _excess(self, q: np.ndarray) -> np.ndarray:
-        return np.minimum(q - self.lower, 0.0) + np.maximum(q - self.upper, 0.0)
-
-    def inside(self, q: np.ndarray) -> bool:
-        """Every joint strictly inside its dead zone, where the torque is zero_torque (most
-        ticks; cheaper to check on 7 floats than to compute). NaN is not inside."""
-        lower, upper = self._bounds
-        values = q.tolist()
-        return all(map(operator.lt, lower, values)) and all(map(operator.lt, values, upper))
+    def _both(self, q: np.ndarray) -> tuple[np.ndarray, float]:
+        out = np.empty(len(self.lower))
+        energy = _joint_limit_rows(self.stiffness, self.lower, self.upper,
+                                   np.asarray(q, dtype=float), out)
+        return out, energy
 
     def torque(self, q: np.ndarray, dq: np.ndarray | None = None) -> np.ndarray:
-        return -self.stiffness * self._excess(q)
+        return self._both(q)[0]
 
     def energy(self, q: np.ndarray) -> float:
-        e = self._excess(q)
-        return float(0.5 * self.stiffness * np.dot(e, e))
+        return self._both(q)[1]
+
+
+def norms(p: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", p, p))

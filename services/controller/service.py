@@ -1,9 +1,12 @@
 """The controller service: joint state + hand target + alpha in, torques out, each tick.
 
-One event loop on one thread: poll the inboxes (each message validated there), compute,
-send. Every torque leaves through `TorqueLimiter`. Per tick it publishes the torque
-command, the grasp-pose preview and the diagnostics (the last two only when someone
-subscribes).
+The standalone host of the controller stack (services.controller.stack), one Zenoh hop
+from the robot: for lockstep runs, tools, and a controller on another machine. At 1 kHz
+on a real robot the robot process hosts the same stack in its own loop instead
+(services.controller.host). One event loop on one thread: poll the inboxes (each message
+validated there), run the stack, send. Every torque leaves through the stack's limiter.
+Per tick it publishes the torque command and the ControlStatus; the diagnostics and the
+grasp preview at their own rates (only when someone subscribes).
 """
 
 from __future__ import annotations
@@ -13,17 +16,9 @@ import collections
 import logging
 import threading
 import time
-from array import array
 
-import numpy as np
-
-from services.controller.core import (
-    Target,
-    TickInput,
-    TorqueLimiter,
-    VmcController,
-    add_gravity,
-)
+from services.controller.host import ControllerOutputs
+from services.controller.stack import ControlStack
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -31,15 +26,14 @@ from shared.bus import (
     Health,
     Idle,
     Inbox,
-    Outlet,
     add_bus_arguments,
     bus_from_args,
     control_publisher,
     run_service,
     setup_logging,
 )
-from shared.geometry import matrix_to_pose
 from shared.params import ControllerParams, add_profile_arguments, profile_from_args
+from shared.stats import LatencyStats
 from shared.sync import StampedInput
 from shared.topics import Topics
 
@@ -51,7 +45,7 @@ SPIN_BEFORE_S, SPIN_UNTIL_S = 0.0007, 0.003
 
 
 class ControllerService:
-    """Wires VmcController to the topics. `timing` is "lockstep" or "realtime".
+    """Wires the ControlStack to the topics. `timing` is "lockstep" or "realtime".
 
     One loop on one thread, as a dora node: poll the inboxes, compute a tick when its
     inputs are complete, send. In realtime only the newest joint state is kept and
@@ -62,33 +56,27 @@ class ControllerService:
 
     def __init__(self, session, topics: Topics, params: ControllerParams, timing: str,
                  sync: tuple[str, ...] = (), lockstep_timeout_s: float = 2.0,
-                 wait: str = "auto", logger: logging.Logger | None = None) -> None:
+                 wait: str = "auto", logger: logging.Logger | None = None,
+                 diagnostics_every: int = 10, preview_every: int = 10) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.params, self.timing = params, timing
         self.sync = sync if timing == "lockstep" else ()
         self.lockstep_timeout_s = lockstep_timeout_s
         self.idle = Idle.for_timing(timing, wait)
-        self.core = VmcController(params)
-        self.limiter = TorqueLimiter()
         self.counters = Counters()
+        self.events = Events(session, topics, SERVICE, self.log)
+        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit)
         self.inputs = {"hand_target": StampedInput("hand_target"),
                        "alpha": StampedInput("alpha")}
-        self.compute_us = array("d")
-        self.send_us = array("d")
-        self.armed = False
+        self.compute_us = LatencyStats()
+        self.send_us = LatencyStats()
         self._pending: collections.deque[tuple[float, m.JointState]] = collections.deque()
         self._last: tuple[int, float, bytes] | None = None  # (seq, stamp, command bytes)
         self._prev_stamp: float | None = None
-        self._warned_gravity = False
         self._last_state_at = 0.0
-        self._target_msg: m.HandTarget | None = None
-        self._target: Target | None = None
-        self._held: Target | None = None  # the last tracked target
 
         self.pub_tau = control_publisher(session, topics.torque_command)
-        self.pub_diag = Outlet(session, topics.diagnostics)
-        self.pub_preview = Outlet(session, topics.grasp_preview)
-        self.events = Events(session, topics, SERVICE, self.log)
+        self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
         self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
                                  self.log)
         self.inbox_inputs = {
@@ -97,6 +85,10 @@ class ControllerService:
             "alpha": Inbox(session, topics.alpha, m.Alpha, self.counters, self.log),
         }
         self.health = Health(session, topics, SERVICE, self.counters)
+
+    @property
+    def armed(self) -> bool:
+        return self.stack.armed
 
     # --- the loop ----------------------------------------------------------------------
 
@@ -164,31 +156,22 @@ class ControllerService:
                 self.log.warning("joint state seq went back (%d -> %d): robot restarted",
                                  seq, state.seq)
                 self._reset()
-        inp = self._tick_input(state)
-        out = self.core.step(inp)
-        if self.limiter.previous is None:
-            self.limiter.reset(out.gravity if inp.add_gravity else np.zeros(7))
-        tau, clipped = self.limiter.limit(out.tau_request)
+        tick = self.stack.tick(state, self._input_for("hand_target"), self._input_for("alpha"))
         t1 = time.perf_counter()
-        payload = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tau).encode()
+        payload = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tick.tau).encode()
         self.pub_tau.put(payload)
         # compute: state in hand to torque out of the limiter; send: encode and hand over.
         compute_us = (t1 - t0) * 1e6
-        self.compute_us.append(compute_us)
-        self.send_us.append((time.perf_counter() - t1) * 1e6)
+        self.compute_us.add(compute_us)
+        self.send_us.add((time.perf_counter() - t1) * 1e6)
         self._last = (state.seq, state.stamp, payload)
         self._prev_stamp = state.stamp
-        if clipped:
-            self.counters.add("torque_clipped")
-        self._publish_outputs(state, inp, out, tau, clipped, compute_us)
+        self.outputs.publish(state, tick, compute_us)
 
     def _reset(self) -> None:
-        self.core.reset_grasp()
-        self.limiter = TorqueLimiter()
+        self.stack.reset()
         self._last = None
         self._prev_stamp = None
-        self.armed = False
-        self._held = None
         for track in self.inputs.values():
             track.clear()
 
@@ -201,92 +184,9 @@ class ControllerService:
             item = track.latest()
         return None if item is None else item[1]
 
-    def _tick_input(self, state: m.JointState) -> TickInput:
-        add_gravity = self._gravity(state)
-        alpha_msg = self._input_for("alpha")
-        alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
-        shift = 0.0 if alpha_msg is None else alpha_msg.shift
-        msg = self._input_for("hand_target")
-        target, tracking = self._held, False
-        if msg is not None:
-            fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
-            tracking = msg.tracking and fresh
-            if msg.tracking:
-                target = self._held = self._target_of(msg)
-            # Untracked: hold the last tracked target (none yet: no target at all).
-            if not fresh:
-                self.counters.add("stale_target_ticks")
-            if not self.armed and target is not None:
-                target = self._arm(state, target, alpha, shift)
-        return TickInput(q=state.q, dq=state.dq, width=state.gripper_width, target=target,
-                         tracking=tracking, alpha=alpha, add_gravity=add_gravity, shift=shift)
-
-    def _target_of(self, msg: m.HandTarget) -> Target:
-        # One Target per message (targets come at ~90 Hz): the core reuses its target-side
-        # computations for as long as the same Target object comes back.
-        if msg is not self._target_msg:
-            self._target_msg = msg
-            self._target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
-        return self._target
-
-    def _arm(self, state: m.JointState, target: Target, alpha: float,
-             shift: float) -> Target | None:
-        """Refuse a first target whose stored virtual energy is above the bound."""
-        energy = self.core.virtual_energy(state.q, state.gripper_width, target, alpha, shift)
-        if energy <= self.params.max_initial_energy:
-            self.armed = True
-            self.events.emit(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
-            return target
-        self.counters.add("refused_target_energy")
-        if self.counters.get("refused_target_energy") % 1000 == 1:
-            self.events.emit(state.stamp, "target_refused", "warning",
-                        f"virtual energy {energy:.1f} J exceeds max_initial_energy "
-                        f"{self.params.max_initial_energy:.1f} J: move the target closer")
-        return None
-
-    def _gravity(self, state: m.JointState) -> bool:
-        add, conflict = add_gravity(self.params.gravity, state.robot_adds_gravity)
-        if conflict:
-            self.counters.add("gravity_conflict")
-            if not self._warned_gravity:
-                self._warned_gravity = True
-                self.events.emit(state.stamp, "gravity_conflict", "error",
-                            "gravity = 'on' but the robot compensates gravity itself: "
-                            "not adding it a second time")
-        return add
-
-    def _publish_outputs(self, state, inp, out, tau, clipped, compute_us) -> None:
-        if not (self.pub_diag.wanted or self.pub_preview.wanted):
-            return  # nobody listens: do not build what nobody reads
-        summary = self.core.summarize(inp, out)
-        diag = m.ControllerDiagnostics(
-            stamp=state.stamp, seq=state.seq, pair_distances=summary.pair_distances,
-            spring_main=out.spring_main, spring_snap=out.spring_snap, damper=out.damper,
-            repulsor_forces=out.repulsor_forces, repulsor_centres=out.repulsor_centres,
-            gripper_points=out.gripper_points, target_points=out.target_points,
-            joint_damping=out.joint_damping, joint_limit=out.joint_limit,
-            gravity=out.gravity, tau_request=out.tau_request, tau=tau,
-            energy=summary.energy, alpha=inp.alpha, compute_us=compute_us,
-            tracking=inp.tracking, clipped=clipped,
-        )
-        if self.pub_diag.wanted:
-            self.pub_diag.put(diag.encode())
-        if summary.grasp_pose is not None and self.pub_preview.wanted:
-            preview = m.GraspPreview(
-                stamp=state.stamp, grasp_pose=matrix_to_pose(summary.grasp_pose),
-                heading_pose=matrix_to_pose(summary.heading_pose), alpha=inp.alpha,
-                tracking=inp.tracking,
-            )
-            self.pub_preview.put(preview.encode())
-
     def stats(self) -> dict:
-        out: dict = {"ticks": len(self.compute_us), "counters": self.counters.snapshot()}
-        for name, samples in (("compute_us", self.compute_us), ("send_us", self.send_us)):
-            a = np.frombuffer(samples, dtype=float) if len(samples) else np.zeros(1)
-            out.update({f"{name}_p50": float(np.percentile(a, 50)),
-                        f"{name}_p99": float(np.percentile(a, 99)),
-                        f"{name}_max": float(a.max())})
-        return out
+        return {"ticks": self.compute_us.count, "counters": self.counters.snapshot(),
+                **self.compute_us.summary("compute_us"), **self.send_us.summary("send_us")}
 
     def close(self) -> None:
         for inbox in (self.inbox_state, *self.inbox_inputs.values()):
@@ -300,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_profile_arguments(p)
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
+    p.add_argument("--diagnostics-every", type=int, default=10, metavar="N",
+                   help="publish the full diagnostics every N ticks (the status: every tick)")
     p.add_argument("--stats-json", help="write compute-time statistics here on exit")
     return p
 
@@ -316,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     return run_service(
         SERVICE, bus,
         lambda session: ControllerService(session, bus.topics, profile.controller,
-                                          args.timing, sync, wait=args.wait, logger=log),
+                                          args.timing, sync, wait=args.wait, logger=log,
+                                          diagnostics_every=args.diagnostics_every),
         log, args.stats_json, f"profile {profile.name}, {args.timing}")
 
 

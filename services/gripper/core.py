@@ -23,6 +23,7 @@ alpha, the phase, and at most one gripper command and one transition (with its r
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,25 @@ class Observation:
     gripper_idle: bool
     gripper_seq: int
     joint_limit_torque: float = 0.0
+
+
+def observe(t: float, gripper_width: float, status=None, hand_target=None,
+            gripper=None) -> Observation:
+    """What the module sees at t from the messages its hosts receive: the controller's
+    ControlStatus (pair distances count only while it tracks the hand), the HandTarget
+    (the hand's speed, None while untracked) and the hand's GripperState (None before its
+    first report: idle, nothing grasped)."""
+    speed = None
+    if hand_target is not None and hand_target.tracking:
+        v = hand_target.twist
+        speed = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+    distances = status.pair_distances if status is not None and status.tracking else None
+    return Observation(
+        t=t, hand_speed=speed, pair_distances=distances, gripper_width=gripper_width,
+        gripper_grasped=bool(gripper is not None and gripper.grasped),
+        gripper_idle=gripper is None or gripper.action == "idle",
+        gripper_seq=gripper.command_seq if gripper is not None else 0,
+        joint_limit_torque=status.joint_limit_torque if status is not None else 0.0)
 
 
 @dataclass(frozen=True)

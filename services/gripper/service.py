@@ -1,11 +1,11 @@
 """The gripper module service: the Gripper Control Module wired to the topics.
 
 Each joint state is one tick of the module: it observes the hand's speed (from the hand
-target), the pair distances (from the controller's diagnostics) and the hand's report,
+target), the pair distances (from the controller's ControlStatus) and the hand's report,
 then publishes alpha for the controller, a gripper command when it decides one, its state,
 and an event for every transition with the reason.
 
-In lockstep the tick at state t uses the diagnostics and hand target stamped at or before
+In lockstep the tick at state t uses the controller's status and the hand target stamped at or before
 the previous state (waiting for them, as shared.sync describes), and its alpha carries
 stamp t: the controller, run with `--sync alpha`, then sees the same alpha at the same
 tick in every run.
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from services.gripper.core import Decision, GripperModule, Observation
+from services.gripper.core import Decision, GripperModule, Observation, observe
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -50,7 +50,7 @@ class GripperService:
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
         self.idle = Idle.for_timing(timing, wait)
         self.counters = Counters()
-        self.tracks = {name: StampedInput(name) for name in ("diagnostics", "hand_target")}
+        self.tracks = {name: StampedInput(name) for name in ("status", "hand_target")}
         self.gripper: m.GripperState | None = None
         self._prev_stamp: float | None = None
         self._reason = "start"
@@ -65,8 +65,8 @@ class GripperService:
         self.inbox_gripper = Inbox(session, topics.gripper_state, m.GripperState,
                                    self.counters, self.log)
         self.inboxes = {
-            "diagnostics": Inbox(session, topics.diagnostics, m.ControllerDiagnostics,
-                                 self.counters, self.log),
+            "status": Inbox(session, topics.control_status, m.ControlStatus,
+                            self.counters, self.log),
             "hand_target": Inbox(session, topics.hand_target, m.HandTarget, self.counters,
                                  self.log),
         }
@@ -114,19 +114,8 @@ class GripperService:
         return None if item is None else item[1]
 
     def observe(self, state: m.JointState) -> Observation:
-        diag, target, g = self._input("diagnostics"), self._input("hand_target"), self.gripper
-        speed = None
-        if target is not None and target.tracking:
-            speed = float(np.linalg.norm(target.twist[:3]))
-        distances = diag.pair_distances if diag is not None and diag.tracking else None
-        limit = float(np.max(np.abs(diag.joint_limit))) if diag is not None else 0.0
-        return Observation(
-            t=state.stamp, hand_speed=speed, pair_distances=distances,
-            gripper_width=state.gripper_width,
-            gripper_grasped=bool(g and g.grasped), gripper_idle=bool(g is None or
-                                                                      g.action == "idle"),
-            gripper_seq=g.command_seq if g is not None else 0, joint_limit_torque=limit,
-        )
+        return observe(state.stamp, state.gripper_width, self._input("status"),
+                       self._input("hand_target"), self.gripper)
 
     def handle(self, state: m.JointState) -> None:
         obs = self.observe(state)

@@ -5,6 +5,11 @@ Deterministic for a seed and faster than real time; the clock does not start unt
 first command (and the services named by --wait-for) are there.
 realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
 watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
+hosted (realtime only): the controller stack runs inside this loop, as a real robot's
+control loop hosts it; a composition root (handover.hosted) builds it and passes it in,
+so this service never imports the controller. Each tick: the stack computes the torque
+for the newest state, the physics steps, the new state goes out, and only then does the
+stack publish its status, diagnostics and preview.
 """
 
 from __future__ import annotations
@@ -14,7 +19,6 @@ import logging
 import socket
 import threading
 import time
-from array import array
 from dataclasses import replace
 
 import numpy as np
@@ -38,6 +42,7 @@ from shared.bus import (
 )
 from shared.capture import CaptureError, read_capture
 from shared.params import ConfigError, SimbotParams, load_simbot_params
+from shared.stats import LatencyStats
 from shared.topics import Topics
 
 SERVICE = "simbot"
@@ -54,7 +59,7 @@ class SimbotService:
                  wait_for: tuple[str, ...] = (), wait: str = "auto",
                  logger: logging.Logger | None = None, robot: SimRobot | None = None,
                  person: SimulatedPerson | None = None,
-                 headset_udp: tuple[str, int] | None = None) -> None:
+                 headset_udp: tuple[str, int] | None = None, controller=None) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
@@ -71,7 +76,15 @@ class SimbotService:
         self.seq = 0
         self._command: m.TorqueCommand | None = None
         self._published_at: dict[int, float] = {}
-        self.round_trip_us = array("d")
+        self.round_trip_us = LatencyStats()
+        # Wall-clock period of the realtime loop (tick start to tick start), with the
+        # ticks longer than 1.5 ms counted exactly.
+        self.period_us = LatencyStats(thresholds=(1500.0,))
+        self.controller = controller  # a hosted controller stack, or None
+        if controller is not None and timing != "realtime":
+            raise ValueError("a hosted controller runs in realtime only (lockstep uses "
+                             "the standalone controller service)")
+        self._last_state: m.JointState | None = None
         self.late_ticks = 0
         self.answered = 0
         self._hold_reported = False
@@ -102,7 +115,7 @@ class SimbotService:
             sent = self._published_at.pop(cmd.seq, None)
             if sent is not None:
                 rtt = now - sent
-                self.round_trip_us.append(rtt * 1e6)
+                self.round_trip_us.add(rtt * 1e6)
                 self.answered += 1
                 if rtt > LATE_S:
                     self.late_ticks += 1
@@ -144,7 +157,8 @@ class SimbotService:
         if self.pub_headset_sent is not None:
             self.pub_headset_sent.put(m.HeadsetSent(stamp=stamp,
                                                     count=self.headset_sent).encode())
-        payload = self._state(stamp).encode()
+        state = self._last_state = self._state(stamp)
+        payload = state.encode()
         self._published_at[self.seq] = time.perf_counter()
         if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
             for seq in sorted(self._published_at)[:-100]:
@@ -271,32 +285,61 @@ class SimbotService:
         dt = self.params.timestep
         t_start = time.monotonic()
         t_next = t_start
+        last_tick = None
+        if self.controller is not None:
+            self._publish_state(time.time())  # the state the first hosted tick answers
         while not stop.is_set():
             now = time.monotonic()
             if duration_s is not None and now - t_start >= duration_s:
                 break
-            if self.watchdog.stale(now):
-                # Before the first command the arm simply waits on its brakes; after it,
-                # a stale command is a fault that the watchdog reports.
-                age = "never" if self.watchdog.last_command is None else \
-                    f"{(now - self.watchdog.last_command) * 1e3:.1f} ms ago"
-                self._step(None, time.time(), f"last command {age}",
-                           report=self.watchdog.tripped(now))
+            if last_tick is not None:
+                self.period_us.add((now - last_tick) * 1e6)
+            last_tick = now
+            if self.controller is not None:
+                self._hosted_tick(now)
             else:
-                self._step(self._command.tau, time.time())
-            self._publish_state(time.time())
+                self._commanded_tick(now)
             self.health.maybe_publish(time.time())
             t_next += dt
             if time.monotonic() - t_next > 5 * dt:
                 self.counters.add("overruns")
                 t_next = time.monotonic()
-            published, answered = time.monotonic(), False
-            while (now := time.monotonic()) < t_next:
-                if self._take_commands() is not None and self._command.seq == self.seq:
-                    answered = True
-                # Spin while the answer is due and just before the next tick; else sleep.
-                self.idle(hot=(not answered and now - published < ANSWER_WINDOW_S)
-                          or t_next - now < TICK_WARMUP_S)
+            self._wait_until(t_next)
+
+    def _commanded_tick(self, now: float) -> None:
+        """Step with the newest command (the brakes if it is stale), publish the state."""
+        if self.watchdog.stale(now):
+            # Before the first command the arm simply waits on its brakes; after it, a
+            # stale command is a fault that the watchdog reports.
+            age = "never" if self.watchdog.last_command is None else \
+                f"{(now - self.watchdog.last_command) * 1e3:.1f} ms ago"
+            self._step(None, time.time(), f"last command {age}",
+                       report=self.watchdog.tripped(now))
+        else:
+            self._step(self._command.tau, time.time())
+        self._publish_state(time.time())
+
+    def _hosted_tick(self, now: float) -> None:
+        """The hosted stack's torque for the newest state, the step, the new state; then
+        the stack's own messages, off the torque's path."""
+        tau = self.controller.torque(self._last_state)
+        self.watchdog.feed(now)
+        self._published_at.clear()  # no command comes back over the bus
+        self._step(tau, time.time())
+        self._publish_state(time.time())
+        self.controller.publish()
+
+    def _wait_until(self, t_next: float) -> None:
+        """Until the next tick: take commands as they come; spin while an answer is due
+        and just before the tick, sleep otherwise."""
+        published, answered = time.monotonic(), self.controller is not None
+        while (now := time.monotonic()) < t_next:
+            if not answered and self._take_commands() is not None \
+                    and self._command.seq == self.seq:
+                answered = True
+            self.idle(hot=(not answered and now - published < ANSWER_WINDOW_S)
+                      or t_next - now < TICK_WARMUP_S)
+        if self.controller is None:
             self._take_commands()
 
     def run(self, stop: threading.Event) -> None:
@@ -307,24 +350,24 @@ class SimbotService:
         self.health.publish(self.robot.time)
 
     def stats(self) -> dict:
-        rtt = np.frombuffer(self.round_trip_us, dtype=float)
         published = self.seq
-        answered = self.answered
-        missing = max(published - answered, 0)
-        pct = (lambda q: float(np.percentile(rtt, q))) if len(rtt) else (lambda q: float("nan"))
-        return {
-            "ticks": published, "answered": answered,
-            "round_trip_us_p50": pct(50), "round_trip_us_p99": pct(99),
-            "round_trip_us_max": float(rtt.max()) if len(rtt) else float("nan"),
-            "late_ticks": self.late_ticks + missing,
-            "late_share": (self.late_ticks + missing) / published if published else 0.0,
-            "counters": self.counters.snapshot(),
-        }
+        out = {"ticks": published, "hosted": self.controller is not None,
+               "counters": self.counters.snapshot(), **self.period_us.summary("period_us"),
+               "period_over_1500us": self.period_us.count_above(1500.0)}
+        if self.controller is not None:
+            return {**out, "controller": self.controller.stats()}
+        missing = max(published - self.answered, 0)
+        late = self.late_ticks + missing
+        return {**out, "answered": self.answered,
+                **self.round_trip_us.summary("round_trip_us"),
+                "late_ticks": late, "late_share": late / published if published else 0.0}
 
     def close(self) -> None:
         for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_module):
             if inbox is not None:
                 inbox.close()
+        if self.controller is not None:
+            self.controller.close()
         self.health.close()
 
 
@@ -351,7 +394,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    return run(build_parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace, controller_factory=None) -> int:
+    """simbot from parsed arguments. `controller_factory(session, topics, logger)`, if
+    given, builds the controller stack this loop hosts (see handover.hosted)."""
     log = setup_logging(SERVICE, args.log_level)
     try:
         params = load_simbot_params(args.config)
@@ -371,13 +419,19 @@ def main(argv: list[str] | None = None) -> int:
             udp = (host or "127.0.0.1", int(port))
     except (ConfigError, CaptureError, ValueError) as exc:
         raise SystemExit(f"{SERVICE}: {exc}") from None
+    if controller_factory is not None and args.timing != "realtime":
+        raise SystemExit(f"{SERVICE}: a hosted controller needs --timing realtime")
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
-    return run_service(
-        SERVICE, bus,
-        lambda session: SimbotService(session, bus.topics, params, args.timing, wait_for,
-                                      wait=args.wait, logger=log, robot=robot,
-                                      person=person, headset_udp=udp),
-        log, args.stats_json, args.timing)
+
+    def build(session) -> SimbotService:
+        hosted = None if controller_factory is None else \
+            controller_factory(session, bus.topics, log)
+        return SimbotService(session, bus.topics, params, args.timing, wait_for,
+                             wait=args.wait, logger=log, robot=robot, person=person,
+                             headset_udp=udp, controller=hosted)
+
+    banner = args.timing + (", hosting the controller" if controller_factory else "")
+    return run_service(SERVICE, bus, build, log, args.stats_json, banner)
 
 
 def _joint_angles(text: str) -> tuple[float, ...]:

@@ -1,0 +1,143 @@
+"""The controller stack on the bus: its outputs, and hosting it in a robot's own loop.
+
+`ControllerOutputs` publishes what a tick decided, at the rates its readers need: the
+ControlStatus every tick (the gripper module reads it: pair distances, tracking, the
+joint-limit torque), the full ControllerDiagnostics every `diagnostics_every` ticks (plots,
+the recorder) and the grasp preview every `preview_every` ticks (the headset draws it at
+its own 72-90 Hz). Both hosts use it: the standalone controller service and
+`HostedController`.
+
+`HostedController` is the stack inside a robot's 1 kHz loop, as ros2_control loads a
+controller into the hardware loop: the robot process (simbot in realtime, the Franka
+driver) calls `torque(state)` every tick and sends the result to its motors itself, so no
+tick waits on a Zenoh round trip. Hand targets and alpha are taken from Zenoh as they
+arrive (the newest wins). A composition root builds it and hands it to the robot process;
+the robot service never imports the controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from services.controller.stack import ControlStack, RobotState, StackTick
+from shared import messages as m
+from shared.bus import Counters, Events, Health, Inbox, Outlet
+from shared.geometry import matrix_to_pose
+from shared.params import ControllerParams
+from shared.stats import LatencyStats
+from shared.topics import Topics
+
+SERVICE = "controller"
+
+
+class ControllerOutputs:
+    """Publishes a stack's ticks (status, diagnostics, preview); builds only what someone
+    subscribes to."""
+
+    def __init__(self, session, topics: Topics, diagnostics_every: int = 10,
+                 preview_every: int = 10) -> None:
+        self.diagnostics_every = max(int(diagnostics_every), 1)
+        self.preview_every = max(int(preview_every), 1)
+        self.pub_status = Outlet(session, topics.control_status)
+        self.pub_diag = Outlet(session, topics.diagnostics)
+        self.pub_preview = Outlet(session, topics.grasp_preview)
+
+    def publish(self, state, tick: StackTick, compute_us: float) -> None:
+        out = tick.out
+        if self.pub_status.wanted:
+            self.pub_status.put(m.ControlStatus(
+                stamp=state.stamp, seq=state.seq, pair_distances=out.pair_distances,
+                gripper_points=out.gripper_points, target_points=out.target_points,
+                tracking=tick.tracking, has_target=tick.has_target, alpha=tick.alpha,
+                joint_limit_torque=out.joint_limit_max, clipped=tick.clipped,
+                compute_us=compute_us).encode())
+        if state.seq % self.diagnostics_every == 0 and self.pub_diag.wanted:
+            self.pub_diag.put(m.ControllerDiagnostics(
+                stamp=state.stamp, seq=state.seq, pair_distances=out.pair_distances,
+                spring_main=out.spring_main, spring_snap=out.spring_snap, damper=out.damper,
+                repulsor_forces=out.repulsor_forces, repulsor_centres=out.repulsor_centres,
+                gripper_points=out.gripper_points, target_points=out.target_points,
+                joint_damping=out.joint_damping, joint_limit=out.joint_limit,
+                gravity=out.gravity, tau_request=out.tau_request, tau=tick.tau,
+                energy=out.energy, alpha=tick.alpha, compute_us=compute_us,
+                tracking=tick.tracking, clipped=tick.clipped).encode())
+        if tick.has_target and state.seq % self.preview_every == 0 and self.pub_preview.wanted:
+            self.pub_preview.put(m.GraspPreview(
+                stamp=state.stamp, grasp_pose=matrix_to_pose(out.grasp),
+                heading_pose=matrix_to_pose(out.heading_pose(tick.alpha, tick.shift)),
+                alpha=tick.alpha, tracking=tick.tracking).encode())
+
+
+class HostedController:
+    """The controller stack inside a robot process's loop (see module docstring).
+
+    `torque(state)` returns the limited torque for a JointState-like state (Nm; gravity
+    included when the robot lacks it), or None when the stack must not drive the arm
+    (never, today: without a target it damps and holds). Counters and events are the
+    controller's own (`health/controller` is published by the host's Health if it is
+    given `counters`)."""
+
+    def __init__(self, session, topics: Topics, params: ControllerParams,
+                 logger: logging.Logger | None = None, diagnostics_every: int = 10,
+                 preview_every: int = 10) -> None:
+        self.log = logger or logging.getLogger(SERVICE)
+        self.counters = Counters()
+        self.events = Events(session, topics, SERVICE, self.log)
+        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit)
+        self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
+        self.inbox_target = Inbox(session, topics.hand_target, m.HandTarget, self.counters,
+                                  self.log)
+        self.inbox_alpha = Inbox(session, topics.alpha, m.Alpha, self.counters, self.log)
+        self.target: m.HandTarget | None = None
+        self.alpha: m.Alpha | None = None
+        self.health = Health(session, topics, SERVICE, self.counters)
+        self.compute_us = LatencyStats()
+        self.publish_us = LatencyStats()
+        self.last_tick: StackTick | None = None
+        self.last_stamp = 0.0
+        self._pending: tuple | None = None  # (state, tick, compute us) not yet published
+
+    def _take_inputs(self) -> None:
+        for msg in self.inbox_target.drain():
+            self.target = msg
+        for msg in self.inbox_alpha.drain():
+            self.alpha = msg
+
+    def torque(self, state: RobotState) -> np.ndarray:
+        """The torque for this tick, from the newest inputs (called by the robot loop)."""
+        t0 = time.perf_counter()
+        self._take_inputs()
+        tick = self.stack.tick(state, self.target, self.alpha)
+        t1 = time.perf_counter()
+        self.last_tick, self.last_stamp = tick, state.stamp
+        self.compute_us.add((t1 - t0) * 1e6)
+        self._pending = (state, tick, (t1 - t0) * 1e6)
+        return tick.tau
+
+    def publish(self) -> None:
+        """Publish the last tick's outputs; the robot loop calls it after it has sent the
+        torque to the motors, so that publishing never delays a torque."""
+        if self._pending is None:
+            return
+        t0 = time.perf_counter()
+        self.outputs.publish(*self._pending)
+        self.health.maybe_publish(self._pending[0].stamp)
+        self._pending = None
+        self.publish_us.add((time.perf_counter() - t0) * 1e6)
+
+    def reset(self) -> None:
+        self.stack.reset()
+
+    def stats(self) -> dict:
+        return {**self.compute_us.summary("compute_us"),
+                **self.publish_us.summary("publish_us"),
+                "counters": self.counters.snapshot()}
+
+    def close(self) -> None:
+        self.health.publish(self.last_stamp)
+        self.health.close()
+        self.inbox_target.close()
+        self.inbox_alpha.close()

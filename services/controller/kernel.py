@@ -1,0 +1,257 @@
+"""The compiled 1 kHz tick of the VMC interaction layer (Section III-A/B).
+
+`vmc_tick` is one numba function over flat arrays that allocates nothing: it places the
+gripper points, target points and repelled points, applies every component's law from
+services.controller.components (the only implementation of each), gathers
+tau = sum_i J_i^T F_i as one wrench at the TCP, adds joint damping, the joint-limit
+springs and (if asked) gravity, and writes the stored virtual energy, all into one output
+buffer whose layout `Layout` names. The headset-rate work (the grasp pose in its finger
+order, the target points' levers and velocities, the repulsor centres) is done once per
+hand frame by VmcController.prepare and comes in as arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from numba import njit
+
+from services.controller.components import (
+    damper_coefficient,
+    joint_damper_torque,
+    limit_excess,
+    repulsor_energy,
+    repulsor_gain,
+    spring_energy,
+    spring_scale,
+)
+
+_JIT = {"cache": True, "nogil": True}
+
+# Indices into the parameter vector (see pack_params in core.py).
+P_K_MAIN, P_F_MAIN, P_K_SNAP, P_F_SNAP, P_C1, P_C2, P_BETA = range(7)
+P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA, P_REPEL_PADS = range(7, 12)
+N_PARAMS = 12
+_FIXED = 94  # Layout.FIXED, as a plain global for the kernel
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each quantity sits in the tick's output buffer, for n_rep repulsors and
+    n_tips repelled points (slices of a flat float64 array)."""
+
+    n_rep: int
+    n_tips: int
+
+    TAU_REQUEST = slice(0, 7)
+    GRAVITY = slice(7, 14)
+    JOINT_DAMPING = slice(14, 21)
+    JOINT_LIMIT = slice(21, 28)
+    SPRING_MAIN = slice(28, 37)
+    SPRING_SNAP = slice(37, 46)
+    DAMPER = slice(46, 55)
+    GRIPPER_POINTS = slice(55, 64)
+    TARGET_POINTS = slice(64, 73)
+    PAIR_DISTANCES = slice(73, 76)
+    ENERGY = 76
+    JOINT_LIMIT_MAX = 77
+    TCP = slice(78, 94)
+    FIXED = _FIXED
+
+    @property
+    def repulsor_forces(self) -> slice:
+        return slice(self.FIXED, self.FIXED + 3 * self.n_rep)
+
+    @property
+    def repulsor_centres(self) -> slice:
+        return slice(self.FIXED + 3 * self.n_rep, self.FIXED + 6 * self.n_rep)
+
+    @property
+    def tips(self) -> slice:
+        start = self.FIXED + 6 * self.n_rep
+        return slice(start, start + 3 * self.n_tips)
+
+    @property
+    def size(self) -> int:
+        return self.FIXED + 6 * self.n_rep + 3 * self.n_tips
+
+
+@njit(**_JIT)
+def _rotate(tcp, offset_row, out3):
+    """out3 = R offset (the TCP-frame offset in base-aligned axes)."""
+    for a in range(3):
+        out3[a] = (tcp[a, 0] * offset_row[0] + tcp[a, 1] * offset_row[1]
+                   + tcp[a, 2] * offset_row[2])
+
+
+@njit(**_JIT)
+def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift,
+             add_gravity, params, jd_tau_max, jl_lower, jl_upper, link_offsets,
+             fixed_tips, repulsors, grasp, target_lever, target_velocity, centres,
+             scratch, out):
+    """One tick into `out` (Layout). Arrays: tcp (4, 4) TCP pose, jac (6, >=7) its
+    base-aligned Jacobian (linear rows first), gravity (>=7,) torques (Nm), q (7,) rad,
+    dq (7,) rad/s; width (m); alpha, shift (m); params (N_PARAMS,); jd_tau_max, jl_lower,
+    jl_upper (7,); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP frame; repulsors
+    (n_rep, 2) rows (k_r, sigma); the prepared target: grasp (4, 4) in the finger order
+    used, target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the
+    target points while tracked, centres (n_rep, 3); scratch (12,) working space."""
+    n_rep = repulsors.shape[0]
+    n_fixed = fixed_tips.shape[0]
+    n_pads = 2 if params[P_REPEL_PADS] > 0.0 else 0
+    n_tips = n_pads + n_fixed
+    rf0 = _FIXED
+    rc0 = rf0 + 3 * n_rep
+    tp0 = rc0 + 3 * n_rep
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for a in range(4):
+        for b in range(4):
+            out[78 + 4 * a + b] = tcp[a, b]
+    wrench, lever, offset = scratch[0:6], scratch[6:9], scratch[9:12]
+    for c in range(6):
+        wrench[c] = 0.0
+
+    # The TCP twist (v, w), base-aligned.
+    v0 = v1 = v2 = w0 = w1 = w2 = 0.0
+    for j in range(7):
+        v0 += jac[0, j] * dq[j]
+        v1 += jac[1, j] * dq[j]
+        v2 += jac[2, j] * dq[j]
+        w0 += jac[3, j] * dq[j]
+        w1 += jac[4, j] * dq[j]
+        w2 += jac[5, j] * dq[j]
+
+    energy = 0.0
+    # --- the three gripper-target pairs: two saturated springs and a damper each -------
+    for i in range(3):
+        _rotate(tcp, link_offsets[i], lever)
+        for a in range(3):
+            out[55 + 3 * i + a] = tcp[a, 3] + lever[a]
+        if has_target:
+            px = py = pz = 0.0
+            for a in range(3):
+                t_a = (grasp[a, 3] - alpha * grasp[a, 2] + shift * grasp[a, 1]
+                       + target_lever[i, a])
+                out[64 + 3 * i + a] = t_a
+            px = out[64 + 3 * i] - out[55 + 3 * i]
+            py = out[65 + 3 * i] - out[56 + 3 * i]
+            pz = out[66 + 3 * i] - out[57 + 3 * i]
+            r = math.sqrt(px * px + py * py + pz * pz)
+            out[73 + i] = r
+            s_main = spring_scale(params[P_K_MAIN], params[P_F_MAIN], r)
+            s_snap = spring_scale(params[P_K_SNAP], params[P_F_SNAP], r)
+            energy += spring_energy(params[P_K_MAIN], params[P_F_MAIN], r)
+            energy += spring_energy(params[P_K_SNAP], params[P_F_SNAP], r)
+            c = damper_coefficient(params[P_C1], params[P_C2], params[P_BETA], r)
+            # The gripper point's velocity: v + w x lever.
+            gx = v0 + (w1 * lever[2] - w2 * lever[1])
+            gy = v1 + (w2 * lever[0] - w0 * lever[2])
+            gz = v2 + (w0 * lever[1] - w1 * lever[0])
+            if tracking:
+                tx, ty, tz = target_velocity[i, 0], target_velocity[i, 1], target_velocity[i, 2]
+            else:
+                tx = ty = tz = 0.0
+            fd0, fd1, fd2 = (tx - gx) * c, (ty - gy) * c, (tz - gz) * c
+            if not tracking:  # tracking lost: hold the last target, and damp harder
+                lost = params[P_LOST]
+                fd0, fd1, fd2 = fd0 - lost * gx, fd1 - lost * gy, fd2 - lost * gz
+            f = (px * s_main + px * s_snap + fd0, py * s_main + py * s_snap + fd1,
+                 pz * s_main + pz * s_snap + fd2)
+            out[28 + 3 * i], out[29 + 3 * i], out[30 + 3 * i] = px * s_main, py * s_main, pz * s_main
+            out[37 + 3 * i], out[38 + 3 * i], out[39 + 3 * i] = px * s_snap, py * s_snap, pz * s_snap
+            out[46 + 3 * i], out[47 + 3 * i], out[48 + 3 * i] = fd0, fd1, fd2
+            _add_wrench(wrench, lever, f[0], f[1], f[2])
+        else:
+            for a in range(3):
+                out[64 + 3 * i + a] = out[55 + 3 * i + a]
+
+    # --- the repelled points (finger pads, then fixed points) and the spheres ---------
+    for t in range(n_tips):
+        if t < n_pads:
+            offset[0], offset[1], offset[2] = 0.0, (0.5 if t == 0 else -0.5) * width, 0.0
+        else:
+            for a in range(3):
+                offset[a] = fixed_tips[t - n_pads, a]
+        _rotate(tcp, offset, lever)
+        for a in range(3):
+            out[tp0 + 3 * t + a] = tcp[a, 3] + lever[a]
+    if has_target:
+        fade = 1.0
+        if params[P_FADE_ALPHA] > 0.0:
+            fade = min(max(alpha / params[P_FADE_ALPHA], 0.0), 1.0)
+        for j in range(n_rep):
+            k, sigma = repulsors[j, 0], repulsors[j, 1]
+            for a in range(3):
+                out[rc0 + 3 * j + a] = centres[j, a]
+            for t in range(n_tips):
+                dx = out[tp0 + 3 * t] - centres[j, 0]
+                dy = out[tp0 + 3 * t + 1] - centres[j, 1]
+                dz = out[tp0 + 3 * t + 2] - centres[j, 2]
+                r_sq = dx * dx + dy * dy + dz * dz
+                g = fade * repulsor_gain(k, sigma, r_sq)
+                energy += fade * repulsor_energy(k, sigma, r_sq)
+                out[rf0 + 3 * j] += g * dx
+                out[rf0 + 3 * j + 1] += g * dy
+                out[rf0 + 3 * j + 2] += g * dz
+                for a in range(3):
+                    lever[a] = out[tp0 + 3 * t + a] - tcp[a, 3]
+                _add_wrench(wrench, lever, g * dx, g * dy, g * dz)
+
+    # --- joint space: tau = J^T wrench, damping, limit springs, gravity ----------------
+    limit_max = 0.0
+    for j in range(7):
+        tau_vmc = 0.0
+        for c in range(6):
+            tau_vmc += jac[c, j] * wrench[c]
+        damping = joint_damper_torque(jd_tau_max[j], params[P_JD_WIDTH], dq[j])
+        excess = limit_excess(jl_lower[j], jl_upper[j], q[j])
+        limit = -params[P_JL_STIFFNESS] * excess
+        energy += 0.5 * params[P_JL_STIFFNESS] * excess * excess
+        limit_max = max(limit_max, abs(limit))
+        tau = tau_vmc + damping + limit
+        if add_gravity:
+            tau += gravity[j]
+        out[j] = tau
+        out[7 + j] = gravity[j]
+        out[14 + j] = damping
+        out[21 + j] = limit
+    out[76] = energy
+    out[77] = limit_max
+
+
+@njit(**_JIT)
+def _add_wrench(wrench, lever, fx, fy, fz):
+    """Adds force F at lever r to the wrench (sum F, sum r x F)."""
+    wrench[0] += fx
+    wrench[1] += fy
+    wrench[2] += fz
+    wrench[3] += lever[1] * fz - lever[2] * fy
+    wrench[4] += lever[2] * fx - lever[0] * fz
+    wrench[5] += lever[0] * fy - lever[1] * fx
+
+
+@njit(**_JIT)
+def limit_torque(previous, request, tau_max, max_step, out):
+    """The torque limiter's law: out = request clipped to +-tau_max and to within
+    max_step of previous; a non-finite request keeps previous. Returns 0 (unchanged),
+    1 (clipped) or 2 (non-finite request refused)."""
+    n = request.shape[0]
+    finite = True
+    for j in range(n):
+        if not math.isfinite(request[j]):
+            finite = False
+    if not finite:
+        for j in range(n):
+            out[j] = previous[j]
+        return 2
+    changed = 0
+    for j in range(n):
+        lo = max(previous[j] - max_step, -tau_max[j])
+        hi = min(previous[j] + max_step, tau_max[j])
+        v = min(max(request[j], lo), hi)
+        if v != request[j]:
+            changed = 1
+        out[j] = v
+    return changed

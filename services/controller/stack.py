@@ -1,0 +1,173 @@
+"""The controller stack: the per-tick policy around the VMC tick, in one place.
+
+Every host runs this same stack: the standalone controller service (one Zenoh hop from
+the robot), the robot-side process that hosts the controller in its own 1 kHz loop
+(simbot in realtime, a Franka driver), the in-process episode and bench, `handover tune`
+and the benchmark scripts. Per tick it takes the robot's state and the newest inputs as
+the wire carries them (a HandTarget, an Alpha) and decides, in this order:
+
+1. gravity: add it iff the robot does not (never twice, a conflict is an event);
+2. alpha and shift from the gripper module (the profile's alpha until it speaks);
+3. the target: a fresh tracked target is prepared once per hand frame; an untracked or
+   stale one (older than target_timeout_s) holds the last tracked target, with the
+   lost-tracking damping;
+4. arming: the first target is refused while its stored virtual energy exceeds
+   max_initial_energy (the arm then only damps and holds);
+5. the compiled tick, then the torque limiter, the one exit of every torque.
+
+No Zenoh, no clocks: time is the state's stamp. What it decided comes back as a
+`StackTick`; counters and events go to the sinks the host gives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.controller.core import (
+    PreparedTarget,
+    Target,
+    TickOutput,
+    TorqueLimiter,
+    VmcController,
+    add_gravity,
+)
+from shared.params import ControllerParams
+from shared.robot import PANDA_LIMITS, FrankaLimits, PandaKinematics
+
+
+@dataclass(frozen=True, eq=False)
+class RobotState:
+    """What the stack needs of the robot each tick: stamp (s), q (rad), dq (rad/s),
+    gripper width (m), whether the robot compensates gravity itself, and its tick
+    counter. A JointState message has these fields."""
+
+    stamp: float
+    seq: int
+    q: np.ndarray
+    dq: np.ndarray
+    gripper_width: float
+    robot_adds_gravity: bool
+
+
+@dataclass(frozen=True, eq=False)
+class StackTick:
+    """One tick of the stack: the torque to send (Nm, limited) and whether the limiter
+    changed the request; the tick's output; the inputs it used (tracking, alpha, shift,
+    whether gravity was added); and whether the arm is armed."""
+
+    tau: np.ndarray
+    clipped: bool
+    out: TickOutput
+    tracking: bool
+    alpha: float
+    shift: float
+    gravity_added: bool
+    armed: bool
+
+    @property
+    def has_target(self) -> bool:
+        return self.out.grasp is not None
+
+
+def _ignore(*_args) -> None:
+    return None
+
+
+class ControlStack:
+    """The VMC controller with its per-tick policy and its torque limiter (see module
+    docstring). `count(name)` receives counter increments (stale_target_ticks,
+    refused_target_energy, torque_clipped, gravity_conflict, torque_refused_non_finite);
+    `event(stamp, code, severity, detail)` the events (armed, target_refused,
+    gravity_conflict)."""
+
+    def __init__(self, params: ControllerParams, kinematics: PandaKinematics | None = None,
+                 limits: FrankaLimits = PANDA_LIMITS,
+                 count: Callable[[str], None] = _ignore,
+                 event: Callable[[float, str, str, str], None] = _ignore) -> None:
+        self.params = params
+        self.limits = limits
+        self.core = VmcController(params, kinematics, limits)
+        self.count, self.event = count, event
+        self.reset()
+
+    def reset(self) -> None:
+        """A new session (the robot restarted): forget the target, arming, finger order
+        and the limiter's previous torque."""
+        self.limiter = TorqueLimiter(self.limits)
+        self.armed = False
+        self.refusals = 0
+        self._warned_gravity = False
+        self._key: tuple | None = None  # the hand frame `_prepared` was made from
+        self._prepared: PreparedTarget | None = None  # the last tracked target, prepared
+
+    # --- inputs ------------------------------------------------------------------------
+
+    def _gravity(self, state: RobotState) -> bool:
+        add, conflict = add_gravity(self.params.gravity, state.robot_adds_gravity)
+        if conflict:
+            self.count("gravity_conflict")
+            if not self._warned_gravity:
+                self._warned_gravity = True
+                self.event(state.stamp, "gravity_conflict", "error",
+                           "gravity = 'on' but the robot compensates gravity itself: "
+                           "not adding it a second time")
+        return add
+
+    def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool]:
+        """(the prepared target to pull toward, tracked?) for a HandTarget (or None)."""
+        if msg is None:
+            return None, False
+        fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
+        if not fresh:
+            self.count("stale_target_ticks")
+        if msg.tracking:
+            key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes())
+            if key != self._key:  # a new hand frame: the headset-rate work, once
+                self._key = key
+                target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+                previous = None if self._prepared is None else self._prepared.swapped
+                self._prepared = self.core.prepare(target, state.q, previous)
+        # Untracked or stale: hold the last tracked target (none yet: no target at all).
+        return self._prepared, msg.tracking and fresh
+
+    # --- the tick ----------------------------------------------------------------------
+
+    def tick(self, state: RobotState, hand_target=None, alpha_msg=None) -> StackTick:
+        """One tick for `state`, with the newest HandTarget and Alpha (None: none yet)."""
+        gravity = self._gravity(state)
+        alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
+        shift = 0.0 if alpha_msg is None else alpha_msg.shift
+        target, tracking = self._target(state, hand_target)
+        out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
+                             alpha, shift, gravity)
+        if target is not None and not self.armed:
+            out = self._arm(state, out, alpha, shift, gravity)
+            tracking = tracking and self.armed
+        if self.limiter.previous is None:
+            # The first command starts from what the robot already holds: gravity here.
+            self.limiter.reset(out.gravity if gravity else np.zeros(7))
+        tau, clipped = self.limiter.limit(out.tau_request)
+        if clipped:
+            self.count("torque_clipped")
+        return StackTick(tau, clipped, out, tracking, alpha, shift, gravity, self.armed)
+
+    def _arm(self, state: RobotState, out: TickOutput, alpha: float, shift: float,
+             gravity: bool) -> TickOutput:
+        """Refuse a first target whose stored virtual energy is above the bound: the
+        tick is then made again without a target."""
+        energy = out.energy
+        if energy <= self.params.max_initial_energy:
+            self.armed = True
+            self.event(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
+            return out
+        self.count("refused_target_energy")
+        self.refusals += 1
+        if self.refusals % 1000 == 1:
+            self.event(state.stamp, "target_refused", "warning",
+                       f"virtual energy {energy:.1f} J exceeds max_initial_energy "
+                       f"{self.params.max_initial_energy:.1f} J: move the target closer")
+        return self.core.step(state.q, state.dq, state.gripper_width, None, False, alpha,
+                              shift, gravity)
