@@ -18,7 +18,6 @@ import time
 import uuid
 from pathlib import Path
 
-import msgpack
 import numpy as np
 
 from handover.procs import (
@@ -48,11 +47,11 @@ class Watcher:
     def __init__(self, session, topics) -> None:
         self.lock = threading.Lock()
         self.outcome: m.HandoverOutcome | None = None
-        self.diag: dict | None = None
-        self.at_closing: dict | None = None
+        self.diag: m.ControlStatus | None = None
+        self.at_closing: m.ControlStatus | None = None
         self.subs = [
             session.declare_subscriber(topics.handover_outcome, self._on_outcome),
-            session.declare_subscriber(topics.diagnostics, self._on_diag),
+            session.declare_subscriber(topics.control_status, self._on_status),
             session.declare_subscriber(topics.events("gripper"), self._on_event),
         ]
 
@@ -60,10 +59,10 @@ class Watcher:
         with self.lock:
             self.outcome = m.HandoverOutcome.decode(sample.payload.to_bytes())
 
-    def _on_diag(self, sample) -> None:
-        body = msgpack.unpackb(sample.payload.to_bytes())  # 1 kHz: keep only what is needed
+    def _on_status(self, sample) -> None:
+        status = m.ControlStatus.decode(sample.payload.to_bytes())
         with self.lock:
-            self.diag = body
+            self.diag = status
 
     def _on_event(self, sample) -> None:
         event = m.Event.decode(sample.payload.to_bytes())
@@ -77,8 +76,7 @@ class Watcher:
             d = self.at_closing
         if d is None:
             return None, None
-        g = np.frombuffer(d["gripper_points"], "<f8").reshape(3, 3)
-        t = np.frombuffer(d["target_points"], "<f8").reshape(3, 3)
+        g, t = d.gripper_points, d.target_points  # one message carries both
         e_d = float(np.linalg.norm(g - t, axis=1).max())
         rg, rt = frame_from_points(*g)[1], frame_from_points(*t)[1]
         return 100 * e_d, math.degrees(rotation_angle(rg.T @ rt))

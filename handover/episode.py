@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from services.controller.core import TorqueLimiter
-from services.controller.stack import ControlStack, RobotState
+from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
 from services.gripper.core import GripperModule, Phase, observe
 from services.headset_bridge.core import BridgeCore, BridgeOutput
 from services.replan.core import ReplanController, Stage
@@ -47,6 +47,7 @@ from shared.robot import FRANKA_HAND, virtual_link_offsets, virtual_link_points
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")
 TRACE_EVERY = 10  # ticks between the samples of a recorded trace (100 Hz)
+GRIPPER_STATE_EVERY = SimbotParams().gripper_state_every  # simbot's hand report, 100 Hz
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
@@ -70,23 +71,6 @@ class EpisodeResult:
     trace: dict | None = None  # t, right finger point and its target (m), at 100 Hz
 
 
-class HandTargetView(NamedTuple):
-    """The fields of a HandTarget message the stack and the module read (the values the
-    wire would carry: the bridge's matrices as poses)."""
-
-    stamp: float
-    grasp_pose: np.ndarray
-    twist: np.ndarray
-    palm_pose: np.ndarray
-    tracking: bool
-
-
-class AlphaView(NamedTuple):
-    stamp: float
-    alpha: float
-    shift: float
-
-
 class StatusView(NamedTuple):
     """The fields of a ControlStatus the gripper module reads."""
 
@@ -103,10 +87,10 @@ class GripperView(NamedTuple):
     command_seq: int
 
 
-def _target_message(out: BridgeOutput | None, stamp: float) -> HandTargetView:
+def _target_message(out: BridgeOutput | None, stamp: float) -> TargetInput:
     if out is None:  # nothing seen yet: the bridge still answers the tick, untracked
-        return HandTargetView(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
-    return HandTargetView(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
+        return TargetInput(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
+    return TargetInput(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
                           matrix_to_pose(out.palm), out.tracking)
 
 
@@ -118,9 +102,9 @@ class _Bridge:
         self.core = BridgeCore(person.object)
         self.queued: list[bytes] = []
         self.last: BridgeOutput | None = None
-        self.message: HandTargetView | None = None
+        self.message: TargetInput | None = None
 
-    def answer(self, t: float) -> HandTargetView:
+    def answer(self, t: float) -> TargetInput:
         changed = False
         for datagram in self.queued:
             out = self.core.on_frame(decode_hand(datagram), t)
@@ -146,8 +130,8 @@ class _VmcArm:
         self.stack = ControlStack(profile.controller)
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
         self.transitions: list = []
-        self.previous_target: HandTargetView | None = None
-        self.alpha: AlphaView | None = None
+        self.previous_target: TargetInput | None = None
+        self.alpha: AlphaInput | None = None
         self.status: StatusView | None = None
         self.gripper: GripperView | None = None
         self.phase: Phase | None = None  # the module's report of the previous state
@@ -164,11 +148,11 @@ class _VmcArm:
                              c.epsilon_outer, seq)
             self.command = None
 
-    def step(self, k: int, t: float, target: HandTargetView, state: RobotState):
+    def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         """(torque to send, gravity, gripper points (3, 3), the grasp pose it heads to)
         for the state of tick k, whose bridge answer is `target`."""
-        sim, hand = self.sim, self.sim.hand
-        if k % SimbotParams().gripper_state_every == 0:  # simbot's 100 Hz hand report
+        hand = self.sim.hand
+        if k % GRIPPER_STATE_EVERY == 0:  # simbot's 100 Hz hand report
             self.gripper = GripperView(hand.grasped, hand.target.action, hand.target.seq)
         previous = self.previous_target
         tick = self.stack.tick(state, previous, self.alpha)
@@ -180,7 +164,7 @@ class _VmcArm:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
         self.phase = decision.phase
-        self.alpha = AlphaView(t, decision.alpha, decision.shift)
+        self.alpha = AlphaInput(t, decision.alpha, decision.shift)
         out = tick.out
         self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target
@@ -200,7 +184,7 @@ class _ReplanArm:
         self.stage = self.core.stage
         self.seq = 0
         self.transitions: list = []
-        self.previous_target: HandTargetView | None = None
+        self.previous_target: TargetInput | None = None
         self._grasp: tuple = (None, None)  # (message it came from, its grasp)
         self._heading: tuple = (None, None, None)  # (target grasp, swapped, grasp used)
         self.limiter: TorqueLimiter | None = None
@@ -217,7 +201,7 @@ class _ReplanArm:
                 self._grasp = (key, pose_to_matrix(msg.grasp_pose))
         return self._grasp[1]
 
-    def step(self, k: int, t: float, target: HandTargetView, state: RobotState):
+    def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         sim, hand = self.sim, self.sim.hand
         grasp = self._target_grasp()
         out = self.core.step(t, state.q, state.dq, sim.width, grasp, hand.grasped,

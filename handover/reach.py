@@ -18,7 +18,6 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
 import numpy as np
 
 from handover.procs import ServiceGroup, free_port, wait_until
@@ -108,7 +107,6 @@ class ReachMonitor:
         self.tau: list[np.ndarray] = []
         self.diag_t: list[float] = []
         self.dist: list[np.ndarray] = []
-        self.commanded: list[np.ndarray] = []
         self.tracking: list[bool] = []
         self.events: list[str] = []
         self.last_t = -1.0
@@ -120,7 +118,7 @@ class ReachMonitor:
         else:
             self.t0 = time.time()  # realtime stamps are wall-clock times
         if record:
-            self.subs += [session.declare_subscriber(topics.diagnostics, self._on_diag),
+            self.subs += [session.declare_subscriber(topics.control_status, self._on_status),
                           session.declare_subscriber(topics.events("*"), self._on_event)]
         self.token = session.liveliness().declare_token(topics.alive("reach"))
         self._stop = threading.Event()
@@ -161,16 +159,14 @@ class ReachMonitor:
                 self.tau.append(s.tau.copy())
                 self.last_t = t
 
-    def _on_diag(self, sample) -> None:
-        # Only two fields are needed, at 1 kHz: read them without decoding the rest.
-        body = msgpack.unpackb(sample.payload.to_bytes())
+    def _on_status(self, sample) -> None:
+        status = m.ControlStatus.decode(sample.payload.to_bytes())
         if self.t0 is None:
             return
         with self.lock:
-            self.tracking.append(bool(body["tracking"]))
-            self.diag_t.append(body["stamp"] - self.t0)
-            self.dist.append(np.frombuffer(body["pair_distances"], dtype="<f8").copy())
-            self.commanded.append(np.frombuffer(body["tau"], dtype="<f8").copy())
+            self.tracking.append(status.tracking)
+            self.diag_t.append(status.stamp - self.t0)
+            self.dist.append(status.pair_distances.copy())
 
     def _on_event(self, sample) -> None:
         e = m.Event.decode(sample.payload.to_bytes())
@@ -191,7 +187,6 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
         dt = np.array(mon.diag_t)
         tracking = np.array(mon.tracking, dtype=bool)
         dist = np.array(mon.dist).reshape(-1, 3)
-        commanded = np.array(mon.commanded).reshape(-1, 7)
         q = np.array(mon.q).reshape(-1, 7)
         tau = np.array(mon.tau).reshape(-1, 7)
         st = np.array(mon.state_t)
@@ -207,11 +202,11 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     re_hit = np.flatnonzero(after & (worst < CONVERGED_M))
     q_min, q_max, _, tau_max = PANDA_LIMITS.arrays()
     violations = int(np.sum((q < q_min) | (q > q_max)))
-    # Largest |tau| / limit, applied or commanded; the rate is that of the commands.
-    ratio = max(float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0,
-                float(np.max(np.abs(commanded) / tau_max)) if len(commanded) else 0.0)
-    rate = float(np.max(np.abs(np.diff(commanded, axis=0)))) / PANDA_LIMITS.tick_s \
-        if len(commanded) > 1 else 0.0
+    # What reached the robot: the torque simbot applied, tick by tick.
+    ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
+    steps = np.diff(st)
+    rate = float(np.max(np.abs(np.diff(tau, axis=0)).max(axis=1) / np.maximum(steps, 1e-9))) \
+        if len(tau) > 1 else 0.0
     return {
         "converged": convergence is not None,
         "convergence_s": convergence,

@@ -19,30 +19,33 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from handover.reach import CONVERGED_M, ReachScript, make_script
-from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
+from services.controller.stack import ControlStack, RobotState, TargetInput
 from services.simbot.core import SimRobot
+from shared.geometry import matrix_to_pose
 from shared.params import SimbotParams, load_profile, parse_override
 from shared.robot import PANDA_LIMITS
+
+TARGET_EVERY = 10  # ticks between scripted targets (100 Hz, as a headset)
 
 
 def simulate_reach(profile_name: str, overrides: dict, script: ReachScript,
                    duration_s: float) -> dict:
-    """Run the reach with the cores in-process; the same figures as `handover reach`."""
+    """Run the reach with the controller stack in-process (the stack the services run),
+    the target renewed at 100 Hz as `handover reach` publishes it; the same figures."""
     params = load_profile(profile_name, overrides).controller
-    ctrl, limiter, sim = VmcController(params), TorqueLimiter(), SimRobot(SimbotParams())
+    stack, sim = ControlStack(params), SimRobot(SimbotParams())
     tau_max = np.array(PANDA_LIMITS.tau_max)
     q_min, q_max, _, _ = PANDA_LIMITS.arrays()
     worst, ratio, violations, prev = [], 0.0, 0, None
     rate = 0.0
     for k in range(int(duration_s * 1000)):
         t = k * PANDA_LIMITS.tick_s
-        grasp, twist = script.grasp(t)
-        target = Target(grasp, twist, script.palm(grasp)[:3, 3], np.eye(3))
-        inp = TickInput(sim.q, sim.dq, sim.width, target, True, params.alpha, True)
-        out = ctrl.step(inp)
-        if prev is None:
-            limiter.reset(out.gravity)
-        tau, _ = limiter.limit(out.tau_request)
+        if k % TARGET_EVERY == 0:
+            grasp, twist = script.grasp(t)
+            target = TargetInput(t, matrix_to_pose(grasp), twist,
+                                 matrix_to_pose(script.palm(grasp)), True)
+        tick = stack.tick(RobotState(t, k, sim.q, sim.dq, sim.width, False), target)
+        tau, out = tick.tau, tick.out
         if prev is not None:
             rate = max(rate, float(np.abs(tau - prev).max()) / PANDA_LIMITS.tick_s)
         prev = tau

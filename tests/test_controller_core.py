@@ -7,22 +7,25 @@ import dataclasses
 import numpy as np
 import pytest
 
-from services.controller.components import norms
+from services.controller.components import VariableDamper
 from services.controller.core import (
     Target,
-    TickInput,
     TorqueLimiter,
     VmcController,
-    _wrench,
     add_gravity,
     repulsor_centre,
 )
-from shared.geometry import cross, sum_of_cross
 from shared.params import load_profile
 from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, offset_grasp, virtual_link_points
 from tests.conftest import offset_goal
 
 WIDTH = 0.08
+
+
+def tick(ctrl, q, dq, target, tracking, alpha, add_gravity, shift=0.0):
+    """One tick with `target` prepared at q (as the stack does once per hand frame)."""
+    prepared = None if target is None else ctrl.prepare(target, q)
+    return ctrl.step(q, dq, WIDTH, prepared, tracking, alpha, shift, add_gravity)
 
 
 def only(params, keep: str):
@@ -38,6 +41,7 @@ def only(params, keep: str):
 
 
 def joint_gradient(ctrl, q, target, alpha, h=1e-6):
+    target = ctrl.prepare(target, q)
     grad = np.zeros(7)
     for i in range(7):
         dq = np.zeros(7)
@@ -61,7 +65,7 @@ def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
         tcp = kinematics.tcp_pose(q, WIDTH)
         palm = tcp[:3, 3] + np.array([0.25, 0.05, 0.02])
         target = Target(goal, np.zeros(6), palm, np.eye(3))
-        out = ctrl.step(TickInput(q, np.zeros(7), WIDTH, target, True, 0.1, False))
+        out = tick(ctrl, q, np.zeros(7), target, True, 0.1, False)
         tau = out.tau_request - out.joint_damping
         grad = joint_gradient(ctrl, q, target, 0.1)
         assert np.abs(grad).max() > 1e-3, "the component under test exerts no torque"
@@ -72,7 +76,7 @@ def test_pair_distances_and_points_follow_the_link_geometry(profile, kinematics)
     ctrl = VmcController(profile.controller, kinematics)
     goal = offset_goal(kinematics)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
-    out = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False))
+    out = tick(ctrl, READY_Q, np.zeros(7), target, True, 0.0, False)
     tcp = kinematics.tcp_pose(READY_Q, WIDTH)
     links = profile.controller.link_length, profile.controller.base_offset
     assert np.allclose(out.gripper_points, virtual_link_points(tcp, *links))
@@ -85,7 +89,7 @@ def test_alpha_moves_the_target_points_toward_the_gripper_base(profile, kinemati
     ctrl = VmcController(profile.controller, kinematics)
     goal = offset_goal(kinematics)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
-    at = {a: ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, a, False))
+    at = {a: tick(ctrl, READY_Q, np.zeros(7), target, True, a, False)
           for a in (0.0, 0.1)}
     shift = at[0.1].target_points - at[0.0].target_points
     approach = goal[:3, 2]  # the gripper's z axis points from its base to the fingers
@@ -99,7 +103,7 @@ def test_the_gripper_modules_shift_moves_the_target_points_along_the_finger_trav
     ctrl = VmcController(profile.controller, kinematics)
     goal = offset_goal(kinematics)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
-    at = {s: ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False, s))
+    at = {s: tick(ctrl, READY_Q, np.zeros(7), target, True, 0.0, False, s)
           for s in (0.0, -0.01)}
     moved = at[-0.01].target_points - at[0.0].target_points
     for row in moved:  # the whole target slides sideways, unturned
@@ -136,7 +140,8 @@ def repulsor_tau(controller_params, alpha, tcp_below=True):
     flange = tcp[:3, 3] - 0.10 * tcp[:3, 2]
     palm = flange + np.array([0.0, 0.0, 0.05]) + rep.gamma * np.array([0.0, 0.0, 1.0])
     target = Target(tcp, np.zeros(6), palm, np.eye(3))
-    out = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, target, True, alpha, False))
+    out = ctrl.step(READY_Q, np.zeros(7), WIDTH, ctrl.prepare(target, READY_Q), True, alpha,
+                    0.0, False)
     return out.tau_request, out.repulsor_forces[0]
 
 
@@ -169,16 +174,16 @@ def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):
     twist = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
     target = Target(goal, twist, goal[:3, 3], np.eye(3))
     dq = np.full(7, 0.2)
-    tracked = ctrl.step(TickInput(READY_Q, dq, WIDTH, target, True, 0.1, False))
-    lost = ctrl.step(TickInput(READY_Q, dq, WIDTH, target, False, 0.1, False))
+    tracked = tick(ctrl, READY_Q, dq, target, True, 0.1, False)
+    lost = tick(ctrl, READY_Q, dq, target, False, 0.1, False)
     assert np.allclose(tracked.target_points, lost.target_points)  # the same target held
     assert np.allclose(tracked.spring_main, lost.spring_main)
-    offsets = ctrl._link_offsets
+    offsets = ctrl.link_offsets
     v_gripper = np.array([kinematics.point_jacobian(READY_Q, o, WIDTH) @ dq for o in offsets])
     # Lost: the damper ignores the target's velocity and resists the gripper's own motion
     # with c(|p|) + lost_damping.
-    c = ctrl.damper.coefficient(np.linalg.norm(lost.target_points - lost.gripper_points,
-                                               axis=1))
+    damper = VariableDamper(profile.controller.damper)
+    c = damper.coefficient(np.linalg.norm(lost.target_points - lost.gripper_points, axis=1))
     expected = -(c + profile.controller.lost_damping)[:, None] * v_gripper
     assert np.allclose(lost.damper, expected)
     assert np.allclose(tracked.damper, c[:, None] * (twist[:3] - v_gripper))
@@ -186,8 +191,8 @@ def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):
 
 def test_gravity_is_added_only_when_asked(profile, kinematics):
     ctrl = VmcController(profile.controller, kinematics)
-    with_g = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, None, False, 0.1, True))
-    without = ctrl.step(TickInput(READY_Q, np.zeros(7), WIDTH, None, False, 0.1, False))
+    with_g = tick(ctrl, READY_Q, np.zeros(7), None, False, 0.1, True)
+    without = tick(ctrl, READY_Q, np.zeros(7), None, False, 0.1, False)
     assert np.allclose(with_g.tau_request - without.tau_request, with_g.gravity)
     assert np.abs(with_g.gravity).max() > 10.0  # joint 4 carries the arm
 
@@ -225,32 +230,6 @@ def test_gravity_follows_the_robot_and_is_never_added_twice():
     assert add_gravity("on", robot_adds_gravity=True) == (False, True)  # refused, reported
 
 
-@pytest.mark.parametrize("profile_name, tracking",
-                         [("authoritative", True), ("authoritative", False),
-                          ("cooperative", True)])
-def test_the_scalar_pair_forces_are_the_components_array_forms_to_the_last_bit(
-        profile_name, tracking, rng):
-    c = VmcController(load_profile(profile_name).controller)
-    for _ in range(200):
-        p, lever, v_target = (rng.normal(0, 0.3, (3, 3)) for _ in range(3))
-        twist = rng.normal(0, 0.5, 6)
-        r = norms(p)
-        f_main, f_snap, f_damp, pairs = c._pair_forces(p, r, twist, lever, v_target, tracking)
-        v_gripper = twist[:3] + cross(twist[3:], lever)
-        damp = (v_target - v_gripper) * c.damper.coefficient(r)[:, None]
-        if not tracking:
-            damp = damp - c.params.lost_damping * v_gripper
-        snap = p * c.spring_snap.scale(r)[:, None] if c.spring_snap.fmax else np.zeros((3, 3))
-        main = p * c.spring_main.scale(r)[:, None]
-        total = (main + snap if c.spring_snap.fmax else main) + damp
-        for got, want in ((f_main, main), (f_snap, snap), (f_damp, damp),
-                          (np.array(pairs), total)):
-            assert got.tobytes() == want.tobytes()
-        levers, forces = rng.normal(0, 0.3, (6, 3)), rng.normal(0, 5.0, (6, 3))
-        want = np.concatenate((forces.sum(axis=0), sum_of_cross(levers, forces)))
-        assert np.array(_wrench(levers.tolist(), forces.tolist())).tobytes() == want.tobytes()
-
-
 def test_a_symmetric_grasp_swaps_the_fingers_when_the_wrist_would_run_out_of_range(
         profile, kinematics):
     """From the ready pose (joint 7 at 0.79 rad), a grasp turned 2.2 rad about the hand's
@@ -259,20 +238,21 @@ def test_a_symmetric_grasp_swaps_the_fingers_when_the_wrist_would_run_out_of_ran
     q_goal[6] += 2.2
     goal = kinematics.tcp_pose(q_goal, WIDTH)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
-    inp = TickInput(READY_Q, np.zeros(7), WIDTH, target, True, 0.0, False)
     links = profile.controller.link_length, profile.controller.base_offset
-    plain = VmcController(dataclasses.replace(profile.controller, symmetric_grasp=False),
-                          kinematics).step(inp)
+    plain_ctrl = VmcController(dataclasses.replace(profile.controller, symmetric_grasp=False),
+                               kinematics)
+    plain = tick(plain_ctrl, READY_Q, np.zeros(7), target, True, 0.0, False)
     assert np.allclose(plain.target_points, virtual_link_points(goal, *links))
     ctrl = VmcController(profile.controller, kinematics)
     assert profile.controller.symmetric_grasp
-    out = ctrl.step(inp)
+    prepared = ctrl.prepare(target, READY_Q)
+    assert prepared.swapped
+    out = ctrl.step(READY_Q, np.zeros(7), WIDTH, prepared, True, 0.0, 0.0, False)
     assert np.allclose(out.grasp, goal @ HALF_TURN_Z)
     # The same grasp with the fingers' targets swapped; the base point stays.
     assert np.allclose(out.target_points, plain.target_points[[1, 0, 2]])
-    assert ctrl.summarize(inp, out).grasp_pose is out.grasp  # what the headset shows
+    assert np.allclose(out.heading_pose(0.0), out.grasp)  # what the headset shows
     # The stored energy at arming is the swapped target's, as the torques are.
     swapped = Target(out.grasp, np.zeros(6), goal[:3, 3], np.eye(3))
-    assert ctrl.virtual_energy(READY_Q, WIDTH, target, 0.0) == pytest.approx(
-        VmcController(dataclasses.replace(profile.controller, symmetric_grasp=False),
-                      kinematics).virtual_energy(READY_Q, WIDTH, swapped, 0.0))
+    assert ctrl.virtual_energy(READY_Q, WIDTH, prepared, 0.0) == pytest.approx(
+        plain_ctrl.virtual_energy(READY_Q, WIDTH, plain_ctrl.prepare(swapped, READY_Q), 0.0))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from services.controller.core import Target, TickInput, TorqueLimiter, VmcController
+from services.controller.core import Target, TorqueLimiter, VmcController
 from services.simbot.core import SimRobot
 from shared.params import SimbotParams
 from tests.conftest import offset_goal
@@ -31,15 +31,14 @@ def test_kinetic_plus_virtual_energy_never_increases(profile, kinematics):
     sim = SimRobot(SimbotParams())
     goal = offset_goal(kinematics)
     palm = goal[:3, 3] + np.array([0.05, 0.0, -0.05])  # repulsor close enough to act
-    target = Target(goal, np.zeros(6), palm, np.eye(3))
+    target = ctrl.prepare(Target(goal, np.zeros(6), palm, np.eye(3)), sim.q)
     energy = []
     for k in range(5000):  # 5 s at 1 kHz
-        inp = TickInput(sim.q, sim.dq, sim.width, target, True, 0.1, True)
-        out = ctrl.step(inp)
+        out = ctrl.step(sim.q, sim.dq, sim.width, target, True, 0.1, 0.0, True)
         if k == 0:
             limiter.reset(out.gravity)
         tau, _ = limiter.limit(out.tau_request)
-        energy.append(sim.kinetic_energy() + ctrl.summarize(inp, out).energy)
+        energy.append(sim.kinetic_energy() + out.energy)
         sim.step(tau)
     energy = np.array(energy)
     rises = np.diff(energy)

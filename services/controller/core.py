@@ -40,8 +40,8 @@ from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
     PANDA_LIMITS,
-    FrankaLimits,
     READY_Q,
+    FrankaLimits,
     PandaKinematics,
     offset_grasp,
     swap_fingers,
@@ -231,7 +231,7 @@ class VmcController:
                                    dtype=float).reshape(-1, 2)
         n_rep = len(params.repulsors)
         self.layout = Layout(n_rep, (2 if params.repel_pads else 0) + len(self._fixed_tips))
-        self._scratch = np.zeros(12)
+        self._scratch = np.zeros(21)
         self._none = (np.eye(4), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n_rep, 3)))
         self.warm_up()
 

@@ -96,7 +96,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     jl_upper (7,); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP frame; repulsors
     (n_rep, 2) rows (k_r, sigma); the prepared target: grasp (4, 4) in the finger order
     used, target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the
-    target points while tracked, centres (n_rep, 3); scratch (12,) working space."""
+    target points while tracked, centres (n_rep, 3); scratch (21,) working space."""
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
     n_pads = 2 if params[P_REPEL_PADS] > 0.0 else 0
@@ -110,6 +110,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         for b in range(4):
             out[78 + 4 * a + b] = tcp[a, b]
     wrench, lever, offset = scratch[0:6], scratch[6:9], scratch[9:12]
+    p, g, force = scratch[12:15], scratch[15:18], scratch[18:21]
     for c in range(6):
         wrench[c] = 0.0
 
@@ -130,15 +131,11 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         for a in range(3):
             out[55 + 3 * i + a] = tcp[a, 3] + lever[a]
         if has_target:
-            px = py = pz = 0.0
             for a in range(3):
-                t_a = (grasp[a, 3] - alpha * grasp[a, 2] + shift * grasp[a, 1]
-                       + target_lever[i, a])
-                out[64 + 3 * i + a] = t_a
-            px = out[64 + 3 * i] - out[55 + 3 * i]
-            py = out[65 + 3 * i] - out[56 + 3 * i]
-            pz = out[66 + 3 * i] - out[57 + 3 * i]
-            r = math.sqrt(px * px + py * py + pz * pz)
+                out[64 + 3 * i + a] = (grasp[a, 3] - alpha * grasp[a, 2]
+                                       + shift * grasp[a, 1] + target_lever[i, a])
+                p[a] = out[64 + 3 * i + a] - out[55 + 3 * i + a]
+            r = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
             out[73 + i] = r
             s_main = spring_scale(params[P_K_MAIN], params[P_F_MAIN], r)
             s_snap = spring_scale(params[P_K_SNAP], params[P_F_SNAP], r)
@@ -146,23 +143,19 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
             energy += spring_energy(params[P_K_SNAP], params[P_F_SNAP], r)
             c = damper_coefficient(params[P_C1], params[P_C2], params[P_BETA], r)
             # The gripper point's velocity: v + w x lever.
-            gx = v0 + (w1 * lever[2] - w2 * lever[1])
-            gy = v1 + (w2 * lever[0] - w0 * lever[2])
-            gz = v2 + (w0 * lever[1] - w1 * lever[0])
-            if tracking:
-                tx, ty, tz = target_velocity[i, 0], target_velocity[i, 1], target_velocity[i, 2]
-            else:
-                tx = ty = tz = 0.0
-            fd0, fd1, fd2 = (tx - gx) * c, (ty - gy) * c, (tz - gz) * c
-            if not tracking:  # tracking lost: hold the last target, and damp harder
-                lost = params[P_LOST]
-                fd0, fd1, fd2 = fd0 - lost * gx, fd1 - lost * gy, fd2 - lost * gz
-            f = (px * s_main + px * s_snap + fd0, py * s_main + py * s_snap + fd1,
-                 pz * s_main + pz * s_snap + fd2)
-            out[28 + 3 * i], out[29 + 3 * i], out[30 + 3 * i] = px * s_main, py * s_main, pz * s_main
-            out[37 + 3 * i], out[38 + 3 * i], out[39 + 3 * i] = px * s_snap, py * s_snap, pz * s_snap
-            out[46 + 3 * i], out[47 + 3 * i], out[48 + 3 * i] = fd0, fd1, fd2
-            _add_wrench(wrench, lever, f[0], f[1], f[2])
+            g[0] = v0 + (w1 * lever[2] - w2 * lever[1])
+            g[1] = v1 + (w2 * lever[0] - w0 * lever[2])
+            g[2] = v2 + (w0 * lever[1] - w1 * lever[0])
+            for a in range(3):
+                v_target = target_velocity[i, a] if tracking else 0.0
+                damp = (v_target - g[a]) * c
+                if not tracking:  # tracking lost: hold the last target, and damp harder
+                    damp -= params[P_LOST] * g[a]
+                out[28 + 3 * i + a] = p[a] * s_main
+                out[37 + 3 * i + a] = p[a] * s_snap
+                out[46 + 3 * i + a] = damp
+                force[a] = p[a] * s_main + p[a] * s_snap + damp
+            _add_wrench(wrench, lever, force[0], force[1], force[2])
         else:
             for a in range(3):
                 out[64 + 3 * i + a] = out[55 + 3 * i + a]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,6 +37,26 @@ from services.controller.core import (
 )
 from shared.params import ControllerParams
 from shared.robot import PANDA_LIMITS, FrankaLimits, PandaKinematics
+
+
+class TargetInput(NamedTuple):
+    """A hand target as the stack reads it: the fields of a HandTarget message (stamp s;
+    grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,)), for hosts
+    that have the values without the message (the episode, tools)."""
+
+    stamp: float
+    grasp_pose: np.ndarray
+    twist: np.ndarray
+    palm_pose: np.ndarray
+    tracking: bool
+
+
+class AlphaInput(NamedTuple):
+    """The gripper module's offset as the stack reads it: an Alpha message's fields."""
+
+    stamp: float
+    alpha: float
+    shift: float
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,8 +5,8 @@ target), the pair distances (from the controller's ControlStatus) and the hand's
 then publishes alpha for the controller, a gripper command when it decides one, its state,
 and an event for every transition with the reason.
 
-In lockstep the tick at state t uses the controller's status and the hand target stamped at or before
-the previous state (waiting for them, as shared.sync describes), and its alpha carries
+In lockstep the tick at state t uses the controller's status and the hand target stamped
+at or before the previous state (waiting for them, as shared.sync describes), and its alpha carries
 stamp t: the controller, run with `--sync alpha`, then sees the same alpha at the same
 tick in every run.
 """

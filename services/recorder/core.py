@@ -157,15 +157,15 @@ class SessionRecorder:
         self.last_stamp = max(self.last_stamp, stamp)
         return stamp
 
-    def _fresh(self, kind: str, seq: int) -> bool:
-        """Note gaps in `seq`; False for a repeat of the last message (the robot asking
-        again at start-up, and the controller's same answer), kept out of the series so
-        that each tick has one row."""
+    def _fresh(self, kind: str, seq: int, every_tick: bool = True) -> bool:
+        """Note gaps in `seq` (for streams sent `every_tick`); False for a repeat of the
+        last message (the robot asking again at start-up, and the controller's same
+        answer), kept out of the series so that each tick has one row."""
         last = self._last_seq.get(kind)
         if seq == last:
             self.repeats[kind] += 1
             return False
-        if last is not None and seq > last + 1:
+        if every_tick and last is not None and seq > last + 1:
             self.gaps[kind] += seq - last - 1
             self.note(f"{kind}: {seq - last - 1} message(s) missing before seq {seq}")
         self._last_seq[kind] = seq
@@ -203,7 +203,8 @@ class SessionRecorder:
 
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
         t = self._stamp(d.stamp)
-        if not self._fresh("diagnostics", d.seq):
+        # Diagnostics come every few ticks (--diagnostics-every): no gaps to count.
+        if not self._fresh("diagnostics", d.seq, every_tick=False):
             return
         self._scalars(L.PAIR_DISTANCES, t, received, d.pair_distances)
         # Norms are taken at flush time, over all rows at once.

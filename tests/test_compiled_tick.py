@@ -1,0 +1,154 @@
+"""The compiled tick equals the interaction layer written plainly, component by component.
+
+The reference below is the paper's Section III-A written once, in numpy, straight from
+the equations: eq. (1) springs, eq. (2) dampers, eq. (3) Gaussian repulsors, each force
+mapped to the joints through its own point Jacobian (J_i = Jv - [r_i]x Jw, tau = sum
+J_i^T F_i), plus the joint damping, the joint-limit springs and gravity. The inputs are
+those the controller saw in real episodes (recorded from run_episode), both profiles.
+"""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from handover.episode import run_episode
+from services.controller.core import Target, VmcController
+from shared.params import load_profile
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, PandaKinematics
+
+TOLERANCE = 1e-9
+
+
+def skew(r):
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, shift,
+                   add_gravity):
+    """tau_request (7,) and the stored energy (J) of one tick, from the equations."""
+    tcp, jac, gravity = kin.update(q, width)
+    rot, origin = tcp[:3, :3], tcp[:3, 3]
+    links = np.array([[0.0, params.link_length, 0.0], [0.0, -params.link_length, 0.0],
+                      [0.0, 0.0, -params.base_offset]])
+    tau, energy = np.zeros(7), 0.0
+
+    def add_force(point, force):
+        r = point - origin
+        j_point = jac[:3] - skew(r) @ jac[3:]
+        return j_point.T @ force
+
+    if target is not None:
+        grasp = target.grasp @ HALF_TURN_Z if swapped else target.grasp
+        base = grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
+        for offset in links:
+            gripper = origin + rot @ offset
+            lever_target = grasp[:3, :3] @ offset
+            goal = base + lever_target
+            p = goal - gripper
+            d = np.linalg.norm(p)
+            force = np.zeros(3)
+            for spring in (params.spring_main, params.spring_snap):
+                if spring.fmax > 0:
+                    force += spring.fmax * math.tanh(spring.k * d / spring.fmax) * p / d
+                    x = spring.k * d / spring.fmax
+                    energy += spring.fmax ** 2 / spring.k * math.log(math.cosh(x))
+            v_gripper = jac[:3] @ dq + np.cross(jac[3:] @ dq, rot @ offset)
+            v_goal = target.twist[:3] + np.cross(target.twist[3:], lever_target) \
+                if tracking else np.zeros(3)
+            c = params.damper.c1 + params.damper.c2 * math.tanh(params.damper.beta * d)
+            force += c * (v_goal - v_gripper)
+            if not tracking:
+                force -= params.lost_damping * v_gripper
+            tau += add_force(gripper, force)
+        fade = 1.0
+        if params.repulsor_fade and params.alpha > 0:
+            fade = min(max(alpha / params.alpha, 0.0), 1.0)
+        pads = [[0.0, width / 2, 0.0], [0.0, -width / 2, 0.0]] if params.repel_pads else []
+        points = [origin + rot @ np.array(o) for o in pads + list(params.repelled_points)]
+        for rep in params.repulsors:
+            if rep.placement == "toward_robot":
+                direction = -np.array([target.palm_position[0], target.palm_position[1], 0.0])
+                direction /= np.linalg.norm(direction)
+            else:
+                direction = target.palm_rotation @ (np.array(rep.axis)
+                                                   / np.linalg.norm(rep.axis))
+            centre = target.palm_position + rep.gamma * direction
+            k = rep.fmax * math.exp(0.5) / rep.sigma
+            for point in points:
+                p = point - centre
+                g = math.exp(-(p @ p) / (2 * rep.sigma ** 2))
+                tau += add_force(point, fade * k * g * p)
+                energy += fade * k * rep.sigma ** 2 * g
+    tau += -np.array(params.joint_damping.max_torque) * np.tanh(dq / params.joint_damping.width)
+    lower = np.array(PANDA_LIMITS.q_min) + params.joint_limits.margin
+    upper = np.array(PANDA_LIMITS.q_max) - params.joint_limits.margin
+    excess = np.minimum(q - lower, 0.0) + np.maximum(q - upper, 0.0)
+    tau += -params.joint_limits.stiffness * excess
+    energy += 0.5 * params.joint_limits.stiffness * float(excess @ excess)
+    if add_gravity:
+        tau += gravity
+    return tau, energy
+
+
+def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
+    """(inputs, output) of every `every`-th controller tick of a real episode."""
+    seen = []
+    original = VmcController.step
+
+    def recording(self, q, dq, width, target, tracking, alpha, shift, add_gravity):
+        out = original(self, q, dq, width, target, tracking, alpha, shift, add_gravity)
+        seen.append(((q.copy(), dq.copy(), width, target, tracking, alpha, shift,
+                      add_gravity), out))
+        return out
+
+    monkeypatch.setattr(VmcController, "step", recording)
+    result = run_episode(obj, motion, seed, profile_name)
+    monkeypatch.undo()
+    assert result.success, "the recorded episode should be a whole handover"
+    return seen[::every]
+
+
+@pytest.mark.parametrize("profile_name, obj, motion, seed", [
+    ("authoritative", "cardboard_box", "translation", 1),
+    ("authoritative", "banana", "after_activation", 3),
+    ("cooperative", "spoon", "rotation", 2),
+])
+def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
+        monkeypatch, profile_name, obj, motion, seed):
+    params = load_profile(profile_name).controller
+    kin = PandaKinematics()
+    ticks = recorded_ticks(monkeypatch, profile_name, obj, motion, seed)
+    kinds = {(inp[3] is not None, inp[4], inp[5] < params.alpha) for inp, _ in ticks}
+    assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in
+    for (q, dq, width, prepared, tracking, alpha, shift, add_gravity), out in ticks:
+        target = None if prepared is None else prepared.target
+        swapped = prepared is not None and prepared.swapped
+        tau, energy = reference_tick(params, kin, q, dq, width, target, swapped, tracking,
+                                     alpha, shift, add_gravity)
+        scale = max(1.0, float(np.abs(tau).max()))
+        assert np.allclose(out.tau_request, tau, rtol=0.0, atol=TOLERANCE * scale)
+        assert out.energy == pytest.approx(energy, rel=0.0, abs=TOLERANCE * max(1.0, energy))
+
+
+def test_ticks_keep_no_memory():
+    """Five thousand ticks leave the traced Python heap where it was: nothing is cached
+    or appended per tick (a service runs for days)."""
+
+    ctrl = VmcController(load_profile().controller)
+    kin = ctrl.kin
+    q = np.array([0.1, -0.7, 0.0, -2.3, 0.0, 1.6, 0.8])
+    target = ctrl.prepare(Target(kin.tcp_pose(q) @ np.eye(4), np.zeros(6),
+                                 np.array([0.5, 0.0, 0.3]), np.eye(3)), q)
+    tracemalloc.start()
+    for _ in range(50):
+        ctrl.step(q, np.zeros(7), 0.08, target, True, 0.1, 0.0, True)
+    before = tracemalloc.get_traced_memory()[0]
+    for _ in range(5000):
+        ctrl.step(q, np.zeros(7), 0.08, target, True, 0.1, 0.0, True)
+    after = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    assert after - before < 20_000  # bytes: nothing kept per tick
