@@ -88,10 +88,15 @@ class Watcher:
 
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
-                 capture: bool = False, replay: Path | None = None) -> dict:
+                 capture: bool = False, replay: Path | None = None,
+                 controller: str = "standalone") -> dict:
     """One handover with every service its own process. `capture`: the bridge writes the
     headset stream to <logs>/headset.hcap. `replay`: the person and the headset do what
-    that capture holds, instead of `motion` and `seed`."""
+    that capture holds, instead of `motion` and `seed`. `controller`: "standalone" (the
+    controller service, one Zenoh hop from simbot) or "hosted" (the controller stack in
+    simbot's loop; realtime only)."""
+    if controller == "hosted" and timing != "realtime":
+        raise ValueError("the hosted controller runs in realtime only")
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
@@ -103,18 +108,21 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
     recording = logs / "session.rrd" if record else None
     with ServiceGroup() as group:
         waited = "controller,gripper,headset_bridge,demo" + (",recorder" if record else "")
+        hosted = ["--controller", "hosted", "--profile", profile] \
+            if controller == "hosted" else []
         waits = ["--wait-for", waited] if lockstep else []
         person = ["--human", obj, "--motion", motion, "--seed", str(seed)] if replay is None \
             else ["--replay", str(replay)]
-        group.start("simbot", "services.simbot.service",
+        group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint, *person,
-                              "--headset-udp", f"127.0.0.1:{udp}"] + waits, logs)
+                              "--headset-udp", f"127.0.0.1:{udp}"] + waits + hosted, logs)
         group.start("bridge", "services.headset_bridge.service",
                     client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT]
                     + (["--capture", str(logs / "headset.hcap")] if capture else []), logs)
-        group.start("controller", "services.controller.service",
-                    client + ["--profile", profile]
-                    + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
+        if controller == "standalone":
+            group.start("controller", "services.controller.service",
+                        client + ["--profile", profile]
+                        + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
         group.start("gripper", "services.gripper.service",
                     client + ["--profile", profile, "--wait", WAIT],
                     logs)
@@ -141,7 +149,8 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         "success": bool(o and o.success),
         "failure": (o.failure or None) if o else "no verdict",
         "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
-        "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "logs": str(logs),
+        "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "controller": controller,
+        "logs": str(logs),
         "recording": str(recording) if recording else None,
         "capture": str(logs / "headset.hcap") if capture else None,
     }
@@ -174,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", help="output folder (default: out/demo-<time>)")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: deterministic for a seed; realtime: wall clock")
+    p.add_argument("--controller", choices=("auto", "standalone", "hosted"), default="auto",
+                   help="where the controller runs: its own service (standalone) or "
+                        "simbot's loop (hosted, realtime only); auto: hosted in realtime")
     p.add_argument("--timeout-s", type=float, default=120.0,
                    help="wall-clock limit per handover")
     p.add_argument("--no-record", action="store_true",
@@ -193,11 +205,16 @@ def main(argv: list[str] | None = None) -> int:
         plan = [(o, args.motion or mo) for o, mo in DEFAULT_PLAN]
     out = Path(args.out or f"out/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
+    controller = args.controller if args.controller != "auto" else \
+        ("hosted" if args.timing == "realtime" else "standalone")
+    if controller == "hosted" and args.timing != "realtime":
+        raise SystemExit("--controller hosted runs in realtime only (--timing realtime)")
     rows = []
     for obj, motion in plan:
         print(f"handing over {obj} ({motion}) ...", flush=True)
         rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s,
-                                 args.timing, not args.no_record, args.capture))
+                                 args.timing, not args.no_record, args.capture,
+                                 controller=controller))
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     print()
     print(format_table(rows))

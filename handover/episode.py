@@ -134,19 +134,23 @@ class _VmcArm:
         self.alpha: AlphaInput | None = None
         self.status: StatusView | None = None
         self.gripper: GripperView | None = None
-        self.phase: Phase | None = None  # the module's report of the previous state
-        self.command = None  # the module's command of the previous state
+        # The module's report and command for the previous state (what simbot acts on
+        # before this tick's step), and for this state (acted on at the next tick's).
+        self.phase: Phase | None = None
+        self.command = None
+        self.next_phase: Phase | None = None
+        self.next_command = None
 
     def before_physics(self, t: float) -> None:
-        """What simbot does before the step at t: the person reacts to the module's last
-        report, and the hand takes the module's last command."""
+        """What simbot does before the step at t: the person reacts to the module's report
+        of the previous state, and the hand takes the module's command of that state."""
         if self.phase in (Phase.ACTIVE, Phase.CLOSING):
             self.person.notify(f"gripper_{self.phase.value}", t)
         if self.command is not None:
             c, seq = self.command
             self.sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
                              c.epsilon_outer, seq)
-            self.command = None
+        self.phase, self.command = self.next_phase, self.next_command
 
     def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         """(torque to send, gravity, gripper points (3, 3), the grasp pose it heads to)
@@ -158,12 +162,12 @@ class _VmcArm:
         tick = self.stack.tick(state, previous, self.alpha)
         decision = self.module.step(observe(t, state.gripper_width, self.status, previous,
                                             self.gripper))
-        if decision.command is not None:
-            self.command = (decision.command, self.module.command_seq)
+        self.next_command = None if decision.command is None else \
+            (decision.command, self.module.command_seq)
         if decision.transition is not None:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
-        self.phase = decision.phase
+        self.next_phase = decision.phase
         self.alpha = AlphaInput(t, decision.alpha, decision.shift)
         out = tick.out
         self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
@@ -264,7 +268,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     target_now = heading = None
     outcome = None
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        t = k * TICK_S
+        t = sim.time  # simbot's clock (MuJoCo's, summed tick by tick), as its stamps
         target = bridge.answer(t)
         state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
                            False)
@@ -280,7 +284,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         arm.before_physics(t)
         bridge.queued += person.before_step(t)
         sim.step(tau)
-        outcome = person.after_step(t)
+        outcome = person.after_step(sim.time)  # the contacts after the step, as simbot
         if outcome.done:
             break
     # Table I's trial ends when the fingers close on the object (the judge's t_a).

@@ -1,94 +1,199 @@
 #!/usr/bin/env python3
-"""Benchmark the 1 kHz loop in realtime mode: simbot and the controller as two processes
-over Zenoh on loopback, with a scripted target published at 100 Hz (as a headset would).
+"""Benchmark the 1 kHz loop in realtime, on the wall clock, with a scripted target
+published at 100 Hz (as a headset would) and a recorder listening to every stream.
 
-Prints, and with --json writes: controller compute per tick (p50/p99), the
-state-to-command round trip over Zenoh as simbot measures it (p50/p99), and the share of
-ticks whose command arrived late (more than 1 ms after the state) or never.
+--mode hosted (default): simbot hosts the controller stack in its own loop, as a real
+robot's loop does; the figures are the loop's period (tick start to tick start) and the
+stack's compute per tick.
+--mode standalone: simbot and the controller service as two processes over Zenoh; the
+figures add the state-to-command round trip as simbot measures it and the share of ticks
+whose command came late (more than 1 ms after the state) or never. In the same run a bare
+Zenoh ping-pong between two Python processes, with the payload of a joint state, gives
+the transport's own round trip for comparison.
+
+Prints the figures; --json FILE also writes them (keys: mode, late_share, period_us_p99,
+compute_us_p99, round_trip_us_p99, bare_round_trip_us_p99, ...).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
 import uuid
 from pathlib import Path
 
+import numpy as np
+import zenoh
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from handover.procs import ServiceGroup, free_port, machine  # noqa: E402
 from handover.reach import ReachMonitor, make_script  # noqa: E402
+from shared import messages as m  # noqa: E402
 from shared.bus import BusConfig, open_session  # noqa: E402
+from shared.stats import LatencyStats  # noqa: E402
+
+PERIOD_LIMIT_US = 1500.0
 
 
-def run(duration_s: float, profile: str, out: Path, wait: str = "auto") -> dict:
+def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -> dict:
     script = make_script(0.40, 20.0, 0.30, 0.30, duration_s / 2, 0.10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/bench/{uuid.uuid4().hex[:8]}")
     common = ["--prefix", bus.prefix, "--timing", "realtime", "--wait", wait,
               "--log-level", "WARNING"]
+    client = common + ["--mode", "client", "--connect", endpoint]
     sim_stats, ctrl_stats = out / "simbot_stats.json", out / "controller_stats.json"
+    hosted = ["--controller", "hosted", "--profile", profile] if mode == "hosted" else []
     with ServiceGroup() as group:
         # The robot is the cell's Zenoh router: everyone connects to it as a client.
-        group.start("simbot", "services.simbot.service",
+        group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint,
-                              "--stats-json", str(sim_stats)], out)
-        group.start("controller", "services.controller.service",
-                    common + ["--mode", "client", "--connect", endpoint, "--profile", profile,
-                              "--stats-json", str(ctrl_stats)], out)
+                              "--stats-json", str(sim_stats)] + hosted, out)
+        if mode == "standalone":
+            group.start("controller", "services.controller.service",
+                        client + ["--profile", profile, "--stats-json", str(ctrl_stats)], out)
+        group.start("recorder", "services.recorder.service",
+                    client + ["--profile", profile, "--out", str(out / "session.rrd")], out,
+                    grace_s=30.0)
         with open_session(bus) as session:  # returns once simbot's router is up
             mon = ReachMonitor(session, bus.topics, script, answer_states=False,
                                record=False)
-            time.sleep(2.0)  # start-up: let the loop settle before measuring
+            time.sleep(3.0)  # start-up: let the loop settle before measuring
             t_end = time.monotonic() + duration_s
             while time.monotonic() < t_end:
                 group.check_alive()
                 time.sleep(0.2)
             mon.close()
     sim = json.loads(sim_stats.read_text())
-    ctrl = json.loads(ctrl_stats.read_text())
-    return {
-        "machine": machine(),
-        "wait": wait,
-        "duration_s": duration_s,
-        "ticks": sim["ticks"],
-        "compute_us_p50": ctrl["compute_us_p50"],
-        "compute_us_p99": ctrl["compute_us_p99"],
-        "send_us_p50": ctrl["send_us_p50"],
-        "send_us_p99": ctrl["send_us_p99"],
-        "round_trip_us_p50": sim["round_trip_us_p50"],
-        "round_trip_us_p99": sim["round_trip_us_p99"],
-        "late_share": sim["late_share"],
-        "late_ticks": sim["late_ticks"],
-        "simbot_counters": sim["counters"],
-        "controller_counters": ctrl["counters"],
-    }
+    r = {"mode": mode, "machine": machine(), "wait": wait, "duration_s": duration_s,
+         "ticks": sim["ticks"], "period_us_p50": sim["period_us_p50"],
+         "period_us_p99": sim["period_us_p99"], "period_us_max": sim["period_us_max"],
+         "period_over_1500us": sim["period_over_1500us"],
+         "period_over_1500us_share": sim["period_over_1500us"] / max(sim["ticks"], 1),
+         "simbot_counters": sim["counters"]}
+    if mode == "hosted":
+        ctrl = sim["controller"]
+        r.update({"compute_us_p50": ctrl["compute_us_p50"],
+                  "compute_us_p99": ctrl["compute_us_p99"],
+                  "publish_us_p50": ctrl["publish_us_p50"],
+                  "publish_us_p99": ctrl["publish_us_p99"],
+                  # In the loop: a tick is late when its period overran.
+                  "late_ticks": sim["period_over_1500us"],
+                  "late_share": sim["period_over_1500us"] / max(sim["ticks"], 1),
+                  "controller_counters": ctrl["counters"]})
+    else:
+        ctrl = json.loads(ctrl_stats.read_text())
+        r.update({"compute_us_p50": ctrl["compute_us_p50"],
+                  "compute_us_p99": ctrl["compute_us_p99"],
+                  "send_us_p50": ctrl["send_us_p50"], "send_us_p99": ctrl["send_us_p99"],
+                  "round_trip_us_p50": sim["round_trip_us_p50"],
+                  "round_trip_us_p99": sim["round_trip_us_p99"],
+                  "late_share": sim["late_share"], "late_ticks": sim["late_ticks"],
+                  "controller_counters": ctrl["counters"]})
+    return r
+
+
+def _payload() -> bytes:
+    """A joint state's bytes: the bare ping-pong carries what the loop carries."""
+    return m.JointState(stamp=time.time(), seq=1, q=np.zeros(7), dq=np.zeros(7),
+                        tau=np.zeros(7), gripper_width=0.08, robot_adds_gravity=False,
+                        holding=False).encode()
+
+
+def echo(endpoint: str, prefix: str) -> None:
+    """The far end of the ping-pong: a Zenoh router that sends back what it receives."""
+    bus = BusConfig(mode="router", listen=(endpoint,), prefix=prefix)
+    with open_session(bus) as session:
+        pub = session.declare_publisher(f"{prefix}/pong", express=True)
+        sub = session.declare_subscriber(f"{prefix}/ping",
+                                         lambda s: pub.put(s.payload.to_bytes()))
+        sys.stdin.read()  # until the parent closes the pipe
+        sub.undeclare()
+
+
+def bare_ping_pong(duration_s: float) -> dict:
+    """Round trip of a joint-state-sized payload between two Python processes over
+    Zenoh on loopback, one ping per millisecond."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    prefix = f"handover/pingpong/{uuid.uuid4().hex[:8]}"
+    far = subprocess.Popen([sys.executable, __file__, "--echo", endpoint, prefix],
+                           stdin=subprocess.PIPE)
+    stats = LatencyStats()
+    try:
+        bus = BusConfig(mode="client", connect=(endpoint,), prefix=prefix)
+        time.sleep(1.0)
+        with open_session(bus) as session:
+            pongs = session.declare_subscriber(f"{prefix}/pong", zenoh.handlers.FifoChannel(64))
+            pub = session.declare_publisher(f"{prefix}/ping", express=True)
+            payload = _payload()
+            t_end = time.monotonic() + duration_s
+            lost, t_next = 0, time.perf_counter()
+            while time.monotonic() < t_end:
+                sent = time.perf_counter()
+                pub.put(payload)
+                while (sample := pongs.try_recv()) is None:
+                    if time.perf_counter() - sent > 0.05:
+                        lost += 1
+                        break
+                if sample is not None:
+                    stats.add((time.perf_counter() - sent) * 1e6)
+                t_next += 0.001
+                while time.perf_counter() < t_next:
+                    pass
+    finally:
+        far.stdin.close()
+        far.wait(timeout=10)
+    return {"bare_round_trip_us_p50": stats.percentile(50),
+            "bare_round_trip_us_p99": stats.percentile(99), "bare_lost": lost,
+            "bare_payload_bytes": len(payload)}
+
+
+def report(r: dict) -> None:
+    print(f"machine: {r['machine']}")
+    print(f"mode {r['mode']}: {r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, "
+          f"1 kHz, wait {r['wait']}, scripted target at 100 Hz, recorder listening)")
+    print(f"loop period                  p50 {r['period_us_p50']:7.1f} us   "
+          f"p99 {r['period_us_p99']:7.1f} us   max {r['period_us_max']:8.1f} us   "
+          f"(target p99 <= 1200 us)")
+    print(f"ticks with period > 1.5 ms   {100 * r['period_over_1500us_share']:.3f} % "
+          f"({r['period_over_1500us']} ticks)   (target <= 0.1 %)")
+    print(f"controller compute per tick  p50 {r['compute_us_p50']:7.1f} us   "
+          f"p99 {r['compute_us_p99']:7.1f} us")
+    if r["mode"] == "standalone":
+        print(f"state->command round trip    p50 {r['round_trip_us_p50']:7.1f} us   "
+              f"p99 {r['round_trip_us_p99']:7.1f} us   (target p99 <= 2x the bare one)")
+        print(f"bare Zenoh ping-pong         p50 {r['bare_round_trip_us_p50']:7.1f} us   "
+              f"p99 {r['bare_round_trip_us_p99']:7.1f} us   ({r['bare_payload_bytes']} B)")
+        print(f"late ticks (> 1 ms or none)  {100 * r['late_share']:.3f} % "
+              f"({r['late_ticks']} ticks)   (target <= 1 %)")
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    if len(sys.argv) == 4 and sys.argv[1] == "--echo":
+        echo(sys.argv[2], sys.argv[3])
+        return 0
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mode", choices=("hosted", "standalone"), default="hosted")
     p.add_argument("--duration", type=float, default=60.0, help="seconds of realtime loop")
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--wait", default="auto", choices=("auto", "spin", "sleep", "hybrid"),
                    help="the services' wait policy (auto = hybrid in realtime)")
+    p.add_argument("--bare-s", type=float, default=10.0,
+                   help="seconds of bare ping-pong (standalone mode)")
     p.add_argument("--json", help="also write the figures to this file")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(args.duration, args.profile, Path(tmp), args.wait)
-    print(f"machine: {r['machine']}")
-    print(f"{r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, 1 kHz, wait {r['wait']})")
-    print(f"controller compute per tick  p50 {r['compute_us_p50']:7.1f} us   "
-          f"p99 {r['compute_us_p99']:7.1f} us   (target p99 <= 100 us)")
-    print(f"controller send per tick     p50 {r['send_us_p50']:7.1f} us   "
-          f"p99 {r['send_us_p99']:7.1f} us   (encode + Zenoh put of the command)")
-    print(f"state->command round trip    p50 {r['round_trip_us_p50']:7.1f} us   "
-          f"p99 {r['round_trip_us_p99']:7.1f} us   (target p99 <= 300 us)")
-    print(f"late ticks (> 1 ms or none)  {100 * r['late_share']:.3f} % "
-          f"({r['late_ticks']} ticks)   (target <= 0.1 %)")
+        r = run_loop(args.mode, args.duration, args.profile, Path(tmp), args.wait)
+    if args.mode == "standalone":
+        r.update(bare_ping_pong(args.bare_s))
+    report(r)
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
     return 0

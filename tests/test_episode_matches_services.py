@@ -1,0 +1,36 @@
+"""The bench measures what users run: the in-process episode and the services over Zenoh
+(lockstep, every service its own process) give the same handover, to the tick.
+
+The episode runs the same controller stack, gripper module and bridge core as the
+services and models the transport's delays tick for tick (handover/episode.py); if either
+side's per-tick policy drifts from the other's, the outcome or t_a moves and this fails.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from handover.demo import run_handover
+from handover.episode import run_episode
+
+TICK_S = 0.001
+
+CASES = [
+    ("authoritative", "cardboard_box", "translation", 1),
+    ("authoritative", "banana", "after_activation", 3),
+    ("cooperative", "plastic_cup", "rotation", 2),
+    ("cooperative", "spoon", "translation", 4),
+]
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("profile, obj, motion, seed", CASES)
+def test_the_episode_and_the_lockstep_services_give_the_same_handover_to_the_tick(
+        tmp_path, profile, obj, motion, seed):
+    episode = run_episode(obj, motion, seed, profile)
+    services = run_handover(obj, motion, seed, profile, tmp_path, 300.0, "lockstep",
+                            record=False)
+    assert services["success"] == episode.success
+    assert services["failure"] == episode.failure
+    assert episode.t_a_s is not None and services["t_a_s"] is not None
+    assert round(services["t_a_s"] / TICK_S) == round(episode.t_a_s / TICK_S)
