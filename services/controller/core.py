@@ -319,3 +319,14 @@ class TorqueLimiter:
                                self.tau_max, self.max_step, tau)
         self.previous = tau
         return tau.copy(), changed != 0
+
+
+def compile_ahead() -> None:
+    """Compile the tick and the limiter for both profiles' shapes into numba's cache
+    (scripts/setup runs this once; later processes load the cache in well under 1 s)."""
+    from shared.params import load_profile
+
+    for name in ("authoritative", "cooperative"):
+        VmcController(load_profile(name).controller)
+    limiter = TorqueLimiter()
+    limiter.limit(np.zeros(7))
