@@ -202,11 +202,14 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     re_hit = np.flatnonzero(after & (worst < CONVERGED_M))
     q_min, q_max, _, tau_max = PANDA_LIMITS.arrays()
     violations = int(np.sum((q < q_min) | (q > q_max)))
-    # What reached the robot: the torque simbot applied, tick by tick.
+    # What reached the robot: the torque simbot applied, tick by tick, while the motors
+    # drive the arm (a tick on the brakes applies none; the release starts at gravity).
     ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
-    steps = np.diff(st)
-    rate = float(np.max(np.abs(np.diff(tau, axis=0)).max(axis=1) / np.maximum(steps, 1e-9))) \
-        if len(tau) > 1 else 0.0
+    driven = np.abs(tau).max(axis=1) > 0.0 if len(tau) else np.zeros(0, dtype=bool)
+    both = driven[1:] & driven[:-1]
+    steps = np.maximum(np.diff(st), 1e-9)
+    rate = float(np.max(np.abs(np.diff(tau, axis=0)).max(axis=1)[both] / steps[both])) \
+        if both.any() else 0.0
     return {
         "converged": convergence is not None,
         "convergence_s": convergence,

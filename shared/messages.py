@@ -9,29 +9,60 @@ Units are SI (m, rad, s, N, Nm); positions and poses are in the robot base frame
 
 `decode` refuses anything that is not exactly a valid message of the expected type
 (wrong type, version, missing or extra field, wrong size, non-finite number) with a
-MessageError whose text names the field and the problem. `encode` checks the same, so a
-service cannot publish a message its peers would reject.
+MessageError whose text names the field and the problem. Constructing a message checks
+the same, so a service cannot publish a message its peers would reject.
+
+How: each message class is a frozen msgspec.Struct built from its SCHEMA, one spec per
+field. Decoding is msgspec's (one cached msgspec.msgpack.Decoder per type): in C it checks
+the type and version tags, that every field is there and no other, and each number's type
+and bounds (NaN and inf fall outside every bound); then the arrays' sizes and finiteness
+are checked, all arrays at once, and they become read-only float64 numpy arrays over
+their bytes. Construction checks the numbers, flags and strings with the specs in Python
+(the metaclass's `__call__`, which decoding does not go through) and the arrays the same
+way as decoding (`__post_init__`, which both run); a constructed message keeps copies of
+the arrays it was given. When msgspec refuses a payload, the specs word the reason.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import sys
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-import msgpack
+import msgspec
 import numpy as np
 
 MAX_MESSAGE_BYTES = 16 * 1024  # the largest message (a hand skeleton) is about 2 KiB
+
+_FMAX = sys.float_info.max  # msgspec's bounds for "finite": NaN and +-inf fall outside
+_F8 = np.dtype("<f8")
 
 
 class MessageError(ValueError):
     """A message failed validation; the text says which field and why."""
 
 
+# --- field specs -------------------------------------------------------------------------
+
+
+class _Spec:
+    """A field's rules: `check` a value given to a constructor (returning it normalised),
+    `check_wire` a decoded one (to word why msgspec refused it), and `wire_type`, the type
+    msgspec decodes it as."""
+
+    def check(self, name: str, v: Any) -> Any:
+        raise NotImplementedError
+
+    def check_wire(self, name: str, v: Any) -> Any:
+        return self.check(name, v)
+
+    def wire_type(self) -> Any:
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
-class Scalar:
+class Scalar(_Spec):
     """A finite float, optionally bounded."""
 
     lo: float = -math.inf
@@ -47,12 +78,12 @@ class Scalar:
             raise MessageError(f"{name}: {v} outside [{self.lo}, {self.hi}]")
         return v
 
-    def wire(self, v: float) -> float:
-        return float(v)
+    def wire_type(self) -> Any:
+        return Annotated[float, msgspec.Meta(ge=max(self.lo, -_FMAX), le=min(self.hi, _FMAX))]
 
 
 @dataclass(frozen=True)
-class Count:
+class Count(_Spec):
     """A non-negative integer."""
 
     def check(self, name: str, v: Any) -> int:
@@ -60,23 +91,23 @@ class Count:
             raise MessageError(f"{name}: expected a non-negative integer, got {v!r}")
         return int(v)
 
-    def wire(self, v: int) -> int:
-        return int(v)
+    def wire_type(self) -> Any:
+        return Annotated[int, msgspec.Meta(ge=0)]
 
 
 @dataclass(frozen=True)
-class Flag:
+class Flag(_Spec):
     def check(self, name: str, v: Any) -> bool:
         if not isinstance(v, bool):
             raise MessageError(f"{name}: expected true/false, got {v!r}")
         return v
 
-    def wire(self, v: bool) -> bool:
-        return bool(v)
+    def wire_type(self) -> Any:
+        return bool
 
 
 @dataclass(frozen=True)
-class Text:
+class Text(_Spec):
     max_len: int = 256
     choices: tuple[str, ...] = ()
 
@@ -87,15 +118,44 @@ class Text:
             raise MessageError(f"{name}: longer than {self.max_len} characters")
         if self.choices and v not in self.choices:
             raise MessageError(f"{name}: {v!r} is not one of {list(self.choices)}")
-        return v
+        return str(v)
 
-    def wire(self, v: str) -> str:
-        return v
+    def wire_type(self) -> Any:
+        if self.choices:
+            if max(map(len, self.choices)) > self.max_len:
+                raise ValueError(f"a choice of {self.choices} is longer than {self.max_len}")
+            return Literal[self.choices]
+        return Annotated[str, msgspec.Meta(max_length=self.max_len)]
 
 
 @dataclass(frozen=True)
-class Array:
-    """A float64 array of shape `shape`; a leading -1 means 0..max_rows rows."""
+class Counters(_Spec):
+    """A map of counter names to non-negative integers (service health)."""
+
+    max_items: int = 64
+
+    def check(self, name: str, v: Any) -> dict[str, int]:
+        if not isinstance(v, dict) or len(v) > self.max_items:
+            raise MessageError(f"{name}: expected a map of at most {self.max_items} counters")
+        out = {}
+        for key, count in v.items():
+            if not isinstance(key, str) or len(key) > 64:
+                raise MessageError(f"{name}: counter names must be short strings")
+            out[str(key)] = Count().check(f"{name}.{key}", count)
+        return out
+
+    def wire_type(self) -> Any:
+        key = Annotated[str, msgspec.Meta(max_length=64)]
+        return Annotated[dict[key, Count().wire_type()], msgspec.Meta(max_length=self.max_items)]
+
+
+@dataclass(frozen=True)
+class Array(_Spec):
+    """A float64 array of shape `shape`; a leading -1 means 0..max_rows rows.
+
+    On the wire: its raw little-endian float64 bytes, in C order. In a message: a
+    read-only numpy array over such bytes (decoded, or copied from the constructor's value).
+    """
 
     shape: tuple[int, ...]
     max_rows: int = 64
@@ -105,7 +165,18 @@ class Array:
                            else 1)
         object.__setattr__(self, "_size", int(np.prod(self.shape)))
 
-    def _check_shape(self, name: str, a: np.ndarray) -> None:
+    def raw(self, name: str, v: Any) -> tuple[bytes, tuple[int, ...]]:
+        """The value's float64 bytes and shape, once its size is right (the message checks
+        finiteness, of all its arrays at once)."""
+        if type(v) is bytes or isinstance(v, bytes | bytearray | memoryview):
+            raw = v if type(v) is bytes else bytes(v)
+            return raw, self._shape_of(name, len(raw))
+        try:
+            a = np.asarray(v, dtype=_F8)
+        except (TypeError, ValueError):
+            raise MessageError(f"{name}: not a numeric array") from None
+        if a.ndim == 1 and len(self.shape) == 2 and self.shape[0] == -1 and a.size == 0:
+            a = a.reshape(0, self.shape[1])
         want = self.shape
         if want[0] == -1:
             ok = a.shape[1:] == want[1:] and a.shape[0] <= self.max_rows
@@ -113,55 +184,37 @@ class Array:
             ok = a.shape == want
         if not ok:
             raise MessageError(f"{name}: shape {a.shape}, expected {_shape_text(want)}")
+        return a.tobytes(), a.shape
 
-    def check(self, name: str, v: Any) -> np.ndarray:
-        if isinstance(v, bytes | bytearray | memoryview):
-            return self._from_bytes(name, bytes(v))
-        try:
-            a = np.asarray(v, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise MessageError(f"{name}: not a numeric array") from None
-        if a.ndim == 1 and len(self.shape) == 2 and self.shape[0] == -1 and a.size == 0:
-            a = a.reshape(0, self.shape[1])
-        self._check_shape(name, a)
-        return _finite(name, a)
-
-    def _from_bytes(self, name: str, raw: bytes) -> np.ndarray:
-        if len(raw) % 8:
-            raise MessageError(f"{name}: {len(raw)} bytes is not a whole number of float64")
-        n = len(raw) // 8
+    def _shape_of(self, name: str, nbytes: int) -> tuple[int, ...]:
+        if nbytes % 8:
+            raise MessageError(f"{name}: {nbytes} bytes is not a whole number of float64")
+        n = nbytes // 8
         if self.shape[0] == -1:
             if n % self._row or n // self._row > self.max_rows:
                 raise MessageError(f"{name}: {n} values do not fill at most {self.max_rows} "
                                    f"rows of {self._row}")
-            shape = (n // self._row, *self.shape[1:])
-        else:
-            shape = self.shape
-            if n != self._size:
-                raise MessageError(f"{name}: {n} values, expected {_shape_text(shape)}")
-        return _finite(name, np.frombuffer(raw, dtype="<f8").reshape(shape))
+            return (n // self._row, *self.shape[1:])
+        if n != self._size:
+            raise MessageError(f"{name}: {n} values, expected {_shape_text(self.shape)}")
+        return self.shape
 
-    def wire(self, v: np.ndarray) -> bytes:
-        return np.ascontiguousarray(v, dtype="<f8").tobytes()
+    finish: ClassVar[Any] = None  # optional check(name, array) after finiteness
 
+    def check(self, name: str, v: Any) -> np.ndarray:
+        raw, shape = self.raw(name, v)
+        a = _finite(name, np.frombuffer(raw, _F8).reshape(shape))
+        if self.finish is not None:
+            self.finish(name, a)
+        return a
 
-@dataclass(frozen=True)
-class Counters:
-    """A map of counter names to non-negative integers (service health)."""
+    def check_wire(self, name: str, v: Any) -> Any:
+        if not isinstance(v, bytes | bytearray):
+            raise MessageError(f"{name}: expected float64 bytes, got {type(v).__name__}")
+        return self.check(name, v)
 
-    max_items: int = 64
-
-    def check(self, name: str, v: Any) -> dict[str, int]:
-        if not isinstance(v, dict) or len(v) > self.max_items:
-            raise MessageError(f"{name}: expected a map of at most {self.max_items} counters")
-        for key, count in v.items():
-            if not isinstance(key, str) or len(key) > 64:
-                raise MessageError(f"{name}: counter names must be short strings")
-            Count().check(f"{name}.{key}", count)
-        return dict(v)
-
-    def wire(self, v: dict[str, int]) -> dict[str, int]:
-        return {str(k): int(c) for k, c in v.items()}
+    def wire_type(self) -> Any:
+        return bytes
 
 
 @dataclass(frozen=True)
@@ -170,17 +223,14 @@ class Pose(Array):
 
     shape: tuple[int, ...] = (7,)
 
-    def check(self, name: str, v: Any) -> np.ndarray:
-        a = super().check(name, v)
-        n = float(np.linalg.norm(a[3:]))
+    def finish(self, name: str, a: np.ndarray) -> None:
+        n = math.hypot(*a[3:].tolist())  # no overflow (nor warning) for huge values
         if abs(n - 1.0) > 0.01:
             raise MessageError(f"{name}: quaternion norm {n:.4g}, expected 1")
-        return a
 
 
 def _finite(name: str, a: np.ndarray) -> np.ndarray:
-    # Summing is cheaper than isfinite().all() and is NaN/inf exactly when an element is.
-    if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
+    if not np.isfinite(a).all():
         raise MessageError(f"{name}: contains non-finite values")
     return a
 
@@ -189,51 +239,207 @@ def _shape_text(shape: tuple[int, ...]) -> str:
     return "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ")"
 
 
-class Message:
-    """Base of every wire message: a frozen dataclass with a SCHEMA of field specs."""
+# --- the message base --------------------------------------------------------------------
+
+
+class _MessageMeta(msgspec.StructMeta):
+    """Turns a class with a SCHEMA into the msgspec.Struct of its wire form, and checks
+    every construction.
+
+    The struct's fields are "_t" (Literal type name) and "_v" (Literal version), then the
+    SCHEMA's fields with the wire types of their specs, all required on the wire: field
+    defaults apply to construction only. The class body annotates the same fields, in the
+    same order, with the types a reader sees (np.ndarray for an array).
+    """
+
+    def __new__(mcls, name: str, bases: tuple, ns: dict[str, Any], **config: Any):
+        schema = ns.get("SCHEMA")
+        if schema is None:
+            if any(getattr(b, "_FIELDS", ()) for b in bases):
+                raise TypeError(f"{name}: a message subclass needs its own SCHEMA")
+            return super().__new__(mcls, name, bases, ns, **config)
+        declared = [n for n, t in ns.get("__annotations__", {}).items()
+                    if not str(t).startswith(("ClassVar", "typing.ClassVar"))]
+        if declared != list(schema):
+            raise TypeError(f"{name}: fields {declared} differ from its SCHEMA {list(schema)}")
+        version = ns.get("VERSION", next((b.VERSION for b in bases if hasattr(b, "VERSION")), 1))
+        defaults = {n: ns.pop(n) for n in schema if n in ns}
+        ns["__annotations__"] = {"_t": Literal[name], "_v": Literal[version],
+                                 **{n: spec.wire_type() for n, spec in schema.items()}}
+        cls = super().__new__(mcls, name, bases, ns, **config)
+        cls._FIELDS = tuple(schema)
+        cls._DEFAULTS = defaults
+        cls._FLOATS = tuple((n, max(s.lo, -_FMAX), min(s.hi, _FMAX), s)
+                            for n, s in schema.items() if type(s) is Scalar)
+        cls._INTS = tuple((n, s) for n, s in schema.items() if type(s) is Count)
+        cls._FLAGS = tuple((n, s) for n, s in schema.items() if type(s) is Flag)
+        cls._OTHERS = tuple((n, s) for n, s in schema.items()
+                            if type(s) not in (Scalar, Count, Flag) and not isinstance(s, Array))
+        cls._ARRAYS = tuple((n, s, s.shape, -1 if s.shape[0] == -1 else 8 * s._size)
+                            for n, s in schema.items() if isinstance(s, Array))
+        cls._FINISH = tuple((n, s) for n, s in schema.items()
+                            if isinstance(s, Array) and s.finish is not None)
+        cls._DECODER = msgspec.msgpack.Decoder(cls)
+        return cls
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        # Construction (decoding does not come here): the non-array fields are checked
+        # here, the arrays in __post_init__. Each loop lets a well-typed value through at
+        # once and has its spec word a refusal (or convert: an int given for a float).
+        if args:
+            if len(args) > len(cls._FIELDS):
+                raise TypeError(f"{cls.__name__}() takes at most {len(cls._FIELDS)} "
+                                f"positional arguments ({len(args)} given)")
+            for name, v in zip(cls._FIELDS, args):
+                if name in kwargs:
+                    raise TypeError(f"{cls.__name__}() got multiple values for {name!r}")
+                kwargs[name] = v
+        if cls._DEFAULTS:
+            kwargs = {**cls._DEFAULTS, **kwargs}
+        try:
+            for name, lo, hi, spec in cls._FLOATS:
+                v = kwargs[name]
+                if type(v) is not float or not lo <= v <= hi:  # NaN fails both comparisons
+                    kwargs[name] = spec.check(name, v)
+            for name, spec in cls._INTS:
+                v = kwargs[name]
+                if type(v) is not int or v < 0:
+                    kwargs[name] = spec.check(name, v)
+            for name, spec in cls._FLAGS:
+                v = kwargs[name]
+                if v is not True and v is not False:
+                    spec.check(name, v)
+            for name, spec in cls._OTHERS:
+                kwargs[name] = spec.check(name, kwargs[name])
+        except KeyError as exc:
+            raise TypeError(f"{cls.__name__}() missing required argument {exc}") from None
+        return super().__call__(cls.__name__, cls.VERSION, **kwargs)
+
+
+class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
+              forbid_unknown_fields=True):
+    """Base of every wire message: a frozen msgspec.Struct with a SCHEMA of field specs.
+
+    Build one with keyword arguments (`JointState(stamp=..., q=...)`); `msg.encode()` is
+    its payload, `JointState.decode(payload)` the message back, `msg.replace(q=...)` a
+    checked copy with some fields changed.
+    """
 
     SCHEMA: ClassVar[dict[str, Any]]
     VERSION: ClassVar[int] = 1
+    _FIELDS: ClassVar[tuple[str, ...]] = ()
+    _DEFAULTS: ClassVar[dict[str, Any]] = {}
+    _FLOATS: ClassVar[tuple] = ()
+    _INTS: ClassVar[tuple] = ()
+    _FLAGS: ClassVar[tuple] = ()
+    _OTHERS: ClassVar[tuple] = ()
+    _ARRAYS: ClassVar[tuple] = ()
+    _FINISH: ClassVar[tuple] = ()
+    _DECODER: ClassVar[msgspec.msgpack.Decoder]
 
     def __post_init__(self) -> None:
-        # Validate on construction so a bad value is caught where it is made.
-        for name, spec in self.SCHEMA.items():
-            object.__setattr__(self, name, spec.check(name, getattr(self, name)))
+        # Both decoding and construction: the arrays, as read-only arrays over their bytes.
+        arrays = self._ARRAYS
+        if not arrays:
+            return
+        raws = []
+        for name, spec, shape, nbytes in arrays:
+            v = getattr(self, name)
+            if type(v) is bytes and len(v) == nbytes:  # decoded
+                raw = v
+            elif type(v) is np.ndarray and v.dtype is _F8 and v.shape == shape:
+                raw = v.tobytes()  # a copy: the message owns its values
+            else:
+                raw, shape = spec.raw(name, v)  # anything else, and every refusal
+            msgspec.structs.force_setattr(self, name, np.ndarray(shape, _F8, raw))
+            raws.append(raw)
+        # Finiteness of every value at once: a NaN or an inf makes their sum non-finite.
+        # (So, rarely, does an overflow; the exact check then finds nothing.) A Python sum
+        # over the bytes is cheaper than any numpy reduction at these sizes, and silent.
+        if not math.isfinite(sum(memoryview(b"".join(raws)).cast("d"))):
+            for name, *_ in arrays:
+                _finite(name, getattr(self, name))
+        for name, spec in self._FINISH:
+            spec.finish(name, getattr(self, name))
 
     def encode(self) -> bytes:
-        body: dict[str, Any] = {"_t": type(self).__name__, "_v": self.VERSION}
-        for name, spec in self.SCHEMA.items():
-            body[name] = spec.wire(getattr(self, name))
-        return msgpack.packb(body, use_bin_type=True)
+        return _ENCODER.encode(self)
 
     @classmethod
-    def decode(cls, data: bytes) -> Message:
+    def decode(cls: type[_M], data: bytes) -> _M:
         if not isinstance(data, bytes | bytearray | memoryview):
             raise MessageError(f"{cls.__name__}: payload is {type(data).__name__}, not bytes")
-        if len(data) > MAX_MESSAGE_BYTES:
-            raise MessageError(f"{cls.__name__}: {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        size = data.nbytes if isinstance(data, memoryview) else len(data)
+        if size > MAX_MESSAGE_BYTES:
+            raise MessageError(f"{cls.__name__}: {size} bytes exceeds {MAX_MESSAGE_BYTES}")
         try:
-            body = msgpack.unpackb(data, raw=False, strict_map_key=True)
-        except Exception as exc:  # msgpack raises several unrelated exception types
-            raise MessageError(f"{cls.__name__}: not msgpack ({type(exc).__name__})") from None
-        if not isinstance(body, dict):
-            raise MessageError(f"{cls.__name__}: expected a map, got {type(body).__name__}")
-        kind, version = body.pop("_t", None), body.pop("_v", None)
-        if kind != cls.__name__:
-            raise MessageError(f"{cls.__name__}: message type is {kind!r}")
-        if version != cls.VERSION:
-            raise MessageError(f"{cls.__name__}: schema version {version!r}, expected "
-                               f"{cls.VERSION}")
-        missing = [n for n in cls.SCHEMA if n not in body]
-        if missing:
-            raise MessageError(f"{cls.__name__}: missing field {missing[0]}")
-        extra = sorted(str(k) for k in body if k not in cls.SCHEMA)
-        if extra:
-            raise MessageError(f"{cls.__name__}: unknown field {extra[0]}")
-        return cls(**body)
+            return cls._DECODER.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _refusal(cls, data, exc) from None
+        except (msgspec.DecodeError, RecursionError) as exc:  # RecursionError: nested deep
+            raise MessageError(f"{cls.__name__}: not msgpack ({exc})") from None
 
-    def replace(self, **changes: Any) -> Message:
-        return dataclasses.replace(self, **changes)
+    def replace(self: _M, **changes: Any) -> _M:
+        fields = {name: getattr(self, name) for name in self._FIELDS}
+        fields.update(changes)
+        return type(self)(**fields)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
+        return f"{type(self).__name__}({fields})"
+
+    def __reduce__(self) -> tuple:  # pickle and copy through the checked constructor
+        return _rebuild, (type(self), {name: getattr(self, name) for name in self._FIELDS})
+
+
+_M = TypeVar("_M", bound=Message)
+
+
+def _rebuild(cls: type[_M], fields: dict[str, Any]) -> _M:
+    return cls(**fields)
+
+
+def _enc_hook(obj: Any) -> Any:
+    # A message's arrays are read-only views of their own float64 bytes: send those.
+    if type(obj) is np.ndarray:
+        base = obj.base
+        if type(base) is bytes and len(base) == obj.nbytes:
+            return base
+        return np.ascontiguousarray(obj, _F8).tobytes()
+    raise NotImplementedError(f"cannot encode a {type(obj).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+
+
+def _refusal(cls: type[Message], data: Any, exc: msgspec.ValidationError) -> MessageError:
+    """Why msgspec refused `data` as a `cls`, in the specs' words."""
+    if isinstance(exc.__cause__, MessageError):  # raised by __post_init__: an array
+        return exc.__cause__
+    try:
+        body = msgspec.msgpack.decode(data)
+    except (msgspec.DecodeError, RecursionError) as err:
+        return MessageError(f"{cls.__name__}: not msgpack ({err})")
+    if not isinstance(body, dict):
+        return MessageError(f"{cls.__name__}: expected a map, got {type(body).__name__}")
+    kind, version = body.pop("_t", None), body.pop("_v", None)
+    if kind != cls.__name__:
+        return MessageError(f"{cls.__name__}: message type is {kind!r}")
+    if type(version) is not int or version != cls.VERSION:
+        return MessageError(f"{cls.__name__}: schema version {version!r}, expected "
+                            f"{cls.VERSION}")
+    missing = [n for n in cls.SCHEMA if n not in body]
+    if missing:
+        return MessageError(f"{cls.__name__}: missing field {missing[0]}")
+    extra = sorted(str(k) for k in body if k not in cls.SCHEMA)
+    if extra:
+        return MessageError(f"{cls.__name__}: unknown field {extra[0]}")
+    try:
+        for name, spec in cls.SCHEMA.items():
+            spec.check_wire(name, body[name])
+    except MessageError as reason:
+        return reason
+    return MessageError(f"{cls.__name__}: {exc}")  # msgspec's words, should the specs miss it
 
 
 def _vec(n: int) -> Array:
@@ -247,7 +453,6 @@ POSE = Pose()
 # --- robot side: the contract that simbot and a real Franka driver both implement -------
 
 
-@dataclass(frozen=True, eq=False)
 class JointState(Message):
     """State of the 7 arm joints, once per control tick (1 kHz).
 
@@ -274,7 +479,6 @@ class JointState(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class TorqueCommand(Message):
     """Joint torques (Nm) for the 7 arm joints, answering JointState `seq`.
 
@@ -292,7 +496,6 @@ class TorqueCommand(Message):
 GRIPPER_ACTIONS = ("move", "grasp", "stop")
 
 
-@dataclass(frozen=True, eq=False)
 class GripperCommand(Message):
     """A Franka Hand command (as franky/libfranka offer them).
 
@@ -317,7 +520,6 @@ class GripperCommand(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class GripperState(Message):
     """Franka Hand state: opening width (m), finger speed (m/s, width rate), grasped flag.
 
@@ -340,7 +542,6 @@ class GripperState(Message):
 SEVERITIES = ("info", "warning", "error")
 
 
-@dataclass(frozen=True, eq=False)
 class Event(Message):
     """Something a service reports once, not every tick: a watchdog hold or release, a
     refused target, limit clipping. code is a stable machine-readable name
@@ -360,7 +561,6 @@ class Event(Message):
 # --- hand and targets --------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
 class HandTarget(Message):
     """Where the robot should grasp, and the hand that holds the object.
 
@@ -384,7 +584,6 @@ class HandTarget(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class HandSkeleton(Message):
     """The tracked hand's 26 OpenXR joints in the robot base frame, as the headset saw
     them (calibrated, not filtered): joints (26, 7) poses, valid (26,) 1.0 or 0.0,
@@ -402,7 +601,6 @@ class HandSkeleton(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class ObjectSelection(Message):
     """The operator names the object the person holds (a catalog name)."""
 
@@ -411,7 +609,6 @@ class ObjectSelection(Message):
     SCHEMA: ClassVar = {"stamp": STAMP, "object": Text(64)}
 
 
-@dataclass(frozen=True, eq=False)
 class Alpha(Message):
     """Offset alpha (m) of the target points toward the gripper base (Section III-A), and
     the gripper module's sideways shift (m) along the finger travel (its search after a
@@ -426,7 +623,6 @@ class Alpha(Message):
 GRIPPER_PHASES = ("approach", "active", "closing", "grasped")
 
 
-@dataclass(frozen=True, eq=False)
 class GripperModuleState(Message):
     """The Gripper Control Module's view each tick (Section III-C).
 
@@ -451,7 +647,6 @@ class GripperModuleState(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class HeadsetSent(Message):
     """Simulation only: simbot's simulated (or replayed) headset had sent `count` datagrams
     in all before the state stamped `stamp`. In lockstep the bridge takes in exactly those
@@ -465,7 +660,6 @@ class HeadsetSent(Message):
 FAILURES = ("", "contact", "drop", "timeout")
 
 
-@dataclass(frozen=True, eq=False)
 class HandoverOutcome(Message):
     """The verdict on a simulated handover (HandoverSim's rules), published once.
 
@@ -490,7 +684,6 @@ class HandoverOutcome(Message):
 # --- controller outputs ------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
 class GraspPreview(Message):
     """Where the robot will grasp, for the headset to show.
 
@@ -510,7 +703,39 @@ class GraspPreview(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
+class ControlStatus(Message):
+    """The controller's compact view of each tick (1 kHz), for the gripper module and the
+    tools; ControllerDiagnostics has everything, less often.
+
+    seq: the JointState tick it answers. Per pair (rows left, right, base):
+    pair_distances (m) from gripper point to target point (zeros without a target);
+    gripper_points, target_points (m; targets offset by alpha). tracking: the hand target
+    is tracked (false while the controller holds a lost target). has_target: the
+    controller has a target at all. alpha (m): the offset it used. joint_limit_torque
+    (Nm): the largest |joint-limit spring torque| of the tick (0 with every joint clear of
+    its limits). clipped: the torque limiter changed the request. compute_us (us): time to
+    compute the tick.
+    """
+
+    stamp: float
+    seq: int
+    pair_distances: np.ndarray
+    gripper_points: np.ndarray
+    target_points: np.ndarray
+    tracking: bool
+    has_target: bool
+    alpha: float
+    joint_limit_torque: float
+    clipped: bool
+    compute_us: float
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "seq": Count(), "pair_distances": _vec(3),
+        "gripper_points": Array((3, 3)), "target_points": Array((3, 3)), "tracking": Flag(),
+        "has_target": Flag(), "alpha": Scalar(0.0, 0.5), "joint_limit_torque": Scalar(0.0),
+        "clipped": Flag(), "compute_us": Scalar(0.0),
+    }
+
+
 class ControllerDiagnostics(Message):
     """Everything the controller computed in one tick, for plots and tests.
 
@@ -553,7 +778,6 @@ class ControllerDiagnostics(Message):
     }
 
 
-@dataclass(frozen=True, eq=False)
 class ServiceHealth(Message):
     """A service's counters (received, rejected by reason, ...) and its last error, ~1 Hz."""
 

@@ -12,6 +12,7 @@ import importlib.metadata
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -64,6 +65,45 @@ class FrankaHand:
 
 PANDA_LIMITS = FrankaLimits()
 FRANKA_HAND = FrankaHand()
+
+
+class RobotInterface(Protocol):
+    """The narrow interface a robot-side process drives, in the spirit of lerobot's Robot:
+    state in, torque out, gripper commands. simbot's SimRobot implements it; a Franka
+    driver implements it over franky. The robot loop (services/simbot/service.py) reads
+    the state, asks its controller (hosted stack, or the newest TorqueCommand) for a
+    torque, and applies it, once per 1 ms tick.
+
+    q (rad), dq (rad/s): the arm's 7 joints now; applied: the torque (Nm) applied in the
+    last tick, gravity excluded iff robot_adds_gravity; width: the hand's opening (m);
+    holding: the arm is on its brakes (no torque is applied)."""
+
+    robot_adds_gravity: bool
+
+    @property
+    def q(self) -> np.ndarray: ...
+
+    @property
+    def dq(self) -> np.ndarray: ...
+
+    @property
+    def applied(self) -> np.ndarray: ...
+
+    @property
+    def width(self) -> float: ...
+
+    @property
+    def holding(self) -> bool: ...
+
+    def step(self, tau: np.ndarray | None) -> bool:
+        """Apply tau (Nm) for one tick, or hold still on the brakes (None); True if the
+        robot had to clip tau to its limits."""
+        ...
+
+    def gripper(self, action: str, width: float, speed: float, force: float,
+                epsilon_inner: float, epsilon_outer: float, seq: int) -> None:
+        """A Franka Hand command (move, grasp, stop), as libfranka and franky take it."""
+        ...
 
 
 @functools.cache

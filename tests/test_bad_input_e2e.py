@@ -74,7 +74,9 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
                            answer_states=False, record=False)
         subs = [session.declare_subscriber(topics.health("*"), on_health),
                 session.declare_subscriber(topics.joint_state, on_state)]
-        assert wait_until(lambda: len(states) > 300, 30.0)
+        # The controller must be up (it reports health) and driving the arm.
+        assert wait_until(lambda: len(states) > 300 and "controller" in health
+                          and not states[-1].holding, 30.0)
         pubs = {name: session.declare_publisher(  # BLOCK: every bad message must arrive
             getattr(topics, name), congestion_control=zenoh.CongestionControl.BLOCK)
             for name in good}

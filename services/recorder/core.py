@@ -201,23 +201,30 @@ class SessionRecorder:
             return
         self._scalars(L.TORQUE_RATIO, t, received, c.tau / PANDA_LIMITS.tau_max)
 
+    def _on_control_status(self, c: m.ControlStatus, received: float) -> None:
+        """The controller's every-tick status: what the gripper module decides on."""
+        t = self._stamp(c.stamp)
+        if not self._fresh("control_status", c.seq):
+            return
+        self._scalars(L.PAIR_DISTANCES, t, received, c.pair_distances)
+        self._scalars(L.ALPHA_USED, t, received, [c.alpha])
+        self._scalars(L.TICK_LATENCY, t, received, [c.compute_us])
+        self._scalars(L.CLIPPED, t, received, [float(c.clipped)])
+        self._add(L.GRIPPER_POINTS, _points_columns, t, received, c.gripper_points)
+        self._add(L.TARGET_POINTS, _points_columns, t, received, c.target_points)
+
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
+        """The controller's full diagnostics, every few ticks: forces and energy."""
         t = self._stamp(d.stamp)
         # Diagnostics come every few ticks (--diagnostics-every): no gaps to count.
         if not self._fresh("diagnostics", d.seq, every_tick=False):
             return
-        self._scalars(L.PAIR_DISTANCES, t, received, d.pair_distances)
         # Norms are taken at flush time, over all rows at once.
         self._add(L.SPRING_MAIN, _norm_columns, t, received, d.spring_main)
         self._add(L.SPRING_SNAP, _norm_columns, t, received, d.spring_snap)
         self._add(L.DAMPER, _norm_columns, t, received, d.damper)
         self._add(L.REPULSOR_FORCE, _total_norm_columns, t, received, d.repulsor_forces)
         self._scalars(L.ENERGY, t, received, [d.energy])
-        self._scalars(L.ALPHA_USED, t, received, [d.alpha])
-        self._scalars(L.TICK_LATENCY, t, received, [d.compute_us])
-        self._scalars(L.CLIPPED, t, received, [float(d.clipped)])
-        self._add(L.GRIPPER_POINTS, _points_columns, t, received, d.gripper_points)
-        self._add(L.TARGET_POINTS, _points_columns, t, received, d.target_points)
         self._add(L.SPRINGS, self._springs_columns, t, received,
                   (d.gripper_points, d.target_points - d.gripper_points,
                    d.spring_main + d.spring_snap))

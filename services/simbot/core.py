@@ -143,7 +143,10 @@ class SimRobot:
     `step(tau)` applies arm torques (Nm, clipped to the Franka limits) for one physics step;
     `step(None)` holds the arm still with its brakes. Gravity is not compensated here: the
     controller adds it, as the JointState contract says (robot_adds_gravity = false).
+    Implements shared.robot.RobotInterface.
     """
+
+    robot_adds_gravity = False
 
     def __init__(self, params: SimbotParams, spec: mujoco.MjSpec | None = None) -> None:
         self.params = params

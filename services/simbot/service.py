@@ -143,7 +143,7 @@ class SimbotService:
         r = self.robot
         return m.JointState(stamp=stamp, seq=self.seq, q=r.q, dq=r.dq, tau=r.applied,
                             gripper_width=min(max(r.width, 0.0), 0.08),
-                            robot_adds_gravity=False, holding=r.holding)
+                            robot_adds_gravity=r.robot_adds_gravity, holding=r.holding)
 
     def _publish_state(self, stamp: float) -> None:
         # The gripper state goes first: a service that reads both sees, with the joint
