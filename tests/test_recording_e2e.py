@@ -24,10 +24,13 @@ pytestmark = pytest.mark.e2e
 TICK_S = 0.001
 # One row per message of these streams (the joint entities: one per joint state).
 PER_TICK = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
-    L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.SPRING_MAIN, L.SPRING_SNAP,
-    L.DAMPER, L.REPULSOR_FORCE, L.ENERGY, L.ALPHA_USED, L.TICK_LATENCY, L.GRIPPER_POINTS,
-    L.TARGET_POINTS, L.SPRINGS, L.REPULSORS, L.MODULE_PHASE, L.GRASP_TARGET, L.PALM,
+    L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.ALPHA_USED, L.TICK_LATENCY,
+    L.CLIPPED, L.GRIPPER_POINTS, L.TARGET_POINTS, L.MODULE_PHASE, L.GRASP_TARGET, L.PALM,
     L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED, L.SHIFT_COMMANDED]
+# One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick.
+DIAGNOSTICS_EVERY = 10
+PER_DIAGNOSTICS = [L.SPRING_MAIN, L.SPRING_SNAP, L.DAMPER, L.REPULSOR_FORCE, L.ENERGY,
+                   L.SPRINGS, L.REPULSORS]
 SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SPEED_MODULE,
              L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
              L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
@@ -59,7 +62,7 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     assert r["success"], r
     rrd = tmp_path / "cardboard_box-translation-1" / "session.rrd"
     rows = summarize(rrd)
-    for entity in PER_TICK + SOMETIMES:
+    for entity in PER_TICK + PER_DIAGNOSTICS + SOMETIMES:
         assert rows.get(entity, 0) > 0, f"{entity} has no data"
     # The robot's state: one row per 1 ms tick from the first to the last, none missing.
     t = sim_times(rrd, f"{L.ROBOT_JOINTS}/panda_joint1")
@@ -71,6 +74,9 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     n = len(t)
     for entity in PER_TICK:
         assert abs(rows[entity] - n) <= 2, (entity, rows[entity], n)
+    # The diagnostics, at the rate their readers need: every 10th tick, none missing.
+    for entity in PER_DIAGNOSTICS:
+        assert abs(rows[entity] - n / DIAGNOSTICS_EVERY) <= 2, (entity, rows[entity], n)
     # The recorder's own counters of invalid and missing messages: zero to the end.
     totals = scalars(rrd, f"{L.COUNTERS}/recorder/total")
     assert len(totals) > 2 and not totals.any()

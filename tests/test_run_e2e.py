@@ -35,16 +35,20 @@ def alive(pid: int) -> bool:
         return False
 
 
-def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path):
+@pytest.mark.parametrize("controller, names", [
+    ("hosted", ("simbot", "gripper", "recorder")),  # the controller runs inside simbot
+    ("standalone", ("simbot", "controller", "gripper", "recorder")),
+])
+def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path, controller, names):
     run = subprocess.Popen([sys.executable, "-m", "handover", "run", "robot", "--logs",
-                            str(tmp_path)], cwd=REPO_ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True)
+                            str(tmp_path), "--controller", controller], cwd=REPO_ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
-        while len(children(run.pid)) < 4 and time.monotonic() < deadline:
+        while len(children(run.pid)) < len(names) and time.monotonic() < deadline:
             time.sleep(0.2)
         services = children(run.pid)
-        assert len(services) == 4, "simbot, controller, gripper and recorder should be running"
+        assert len(services) == len(names), f"{names} should be running"
         log = tmp_path / "recorder.log"
         while "recorder up" not in (log.read_text() if log.exists() else ""):
             assert time.monotonic() < deadline, "the recorder never came up"
@@ -58,8 +62,10 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path):
             run.kill()
     assert not [p for p in services if alive(p)]
     assert "all services stopped" in run.stdout.read()
-    for name in ("simbot", "controller", "gripper", "recorder"):
+    for name in names:
         assert (tmp_path / f"{name}.log").exists()
+    if controller == "hosted":
+        assert "hosting the controller" in (tmp_path / "simbot.log").read_text()
     # The recorder closed its file: it reads back, with the robot's 1 kHz state in it.
     rows = summarize(tmp_path / "session.rrd")
     assert rows["/robot/joints/panda_joint1"] > 300
