@@ -26,7 +26,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of the unit quaternion q = (x, y, z, w)."""
-    x, y, z, w = quat_normalize(q)
+    x, y, z, w = quat_normalize(q).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -153,7 +153,8 @@ def make_pose(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 def pose_to_matrix(pose7: np.ndarray) -> np.ndarray:
     """4x4 transform of a wire pose (px, py, pz, qx, qy, qz, qw)."""
     pose7 = np.asarray(pose7, dtype=float)
-    return make_pose(pose7[:3], quat_to_matrix(pose7[3:]))
+    (r0, r1, r2), p = quat_to_matrix(pose7[3:]).tolist(), pose7[:3].tolist()
+    return np.array([r0 + [p[0]], r1 + [p[1]], r2 + [p[2]], [0.0, 0.0, 0.0, 1.0]])
 
 
 def matrix_to_pose(t: np.ndarray) -> np.ndarray:

@@ -289,8 +289,13 @@ def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
     """Signed angle (rad, in (-pi, pi]) about the grasp's z axis from the TCP's finger
     axis (y) to the grasp's: about how far joint 7, whose axis is the hand's z, turns to
     line the fingers up."""
-    y, target_y, z = tcp_rotation[:, 1], grasp_rotation[:, 1], grasp_rotation[:, 2]
-    return math.atan2(float(np.cross(y, target_y) @ z), float(y @ target_y))
+    # On floats: this runs once per hand frame inside the 1 kHz loop.
+    r, g = tcp_rotation.tolist(), grasp_rotation.tolist()
+    y0, y1, y2 = r[0][1], r[1][1], r[2][1]
+    t0, t1, t2 = g[0][1], g[1][1], g[2][1]
+    z0, z1, z2 = g[0][2], g[1][2], g[2][2]
+    sine = (y1 * t2 - y2 * t1) * z0 + (y2 * t0 - y0 * t2) * z1 + (y0 * t1 - y1 * t0) * z2
+    return math.atan2(sine, y0 * t0 + y1 * t1 + y2 * t2)
 
 
 def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray,

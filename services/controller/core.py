@@ -35,7 +35,7 @@ from services.controller.kernel import (
     limit_torque,
     vmc_tick,
 )
-from shared.geometry import cross, pose_to_matrix, quat_to_matrix, unit
+from shared.geometry import pose_to_matrix, quat_to_matrix, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
@@ -259,12 +259,13 @@ class VmcController:
             if order:
                 grasp = grasp @ HALF_TURN_Z
         lever = self.link_offsets @ grasp[:3, :3].T
-        velocity = target.twist[:3] + cross(target.twist[3:], lever)
+        twist = target.twist
+        velocity = twist[:3] + np.cross(twist[3:], lever) if twist[3:].any() else \
+            np.broadcast_to(twist[:3], (3, 3))
         centres = np.array([repulsor_centre(r, target.palm_position, target.palm_rotation)
                             for r in self.params.repulsors], dtype=float).reshape(-1, 3)
-        return PreparedTarget(target, np.ascontiguousarray(grasp), order,
-                              np.ascontiguousarray(lever), np.ascontiguousarray(velocity),
-                              centres)
+        return PreparedTarget(target, np.ascontiguousarray(grasp), order, lever,
+                              np.ascontiguousarray(velocity), centres)
 
     # --- 1 kHz -------------------------------------------------------------------------
 
