@@ -39,8 +39,11 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     timing = ["--timing", "realtime"]
     profile = ["--profile", args.profile]
     hosted = args.controller == "hosted"
+    # A realtime thread helps the hosted loop; beside a standalone controller on a small
+    # machine it would starve the controller instead (docs/performance.md).
     simbot = ["simbot", "handover.hosted", robot_bus + timing
-              + (["--controller", "hosted"] + profile if hosted else [])]
+              + (["--controller", "hosted", "--rt-priority", str(args.rt_priority)]
+                 + profile if hosted else [])]
     if args.deployment == "sim":
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
                       str(args.seed), "--headset-udp", args.udp]
@@ -77,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", choices=("hosted", "standalone"), default="hosted",
                    help="hosted: the controller stack in simbot's loop; standalone: the "
                         "controller service over Zenoh")
+    p.add_argument("--rt-priority", type=int, default=80, metavar="N",
+                   help="hosted: the robot loop's SCHED_FIFO priority (needs root or "
+                        "CAP_SYS_NICE; refused: it runs at normal priority and says so; "
+                        "0: off)")
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--no-record", action="store_true",

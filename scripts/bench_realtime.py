@@ -37,10 +37,11 @@ from shared import messages as m  # noqa: E402
 from shared.bus import BusConfig, open_session  # noqa: E402
 from shared.stats import LatencyStats  # noqa: E402
 
-PERIOD_LIMIT_US = 1500.0
+WARMUP_S = 5.0  # the services start (the recorder loads the robot's meshes) before this
 
 
-def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -> dict:
+def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
+             rt_priority: int = 0) -> dict:
     script = make_script(0.40, 20.0, 0.30, 0.30, duration_s / 2, 0.10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
@@ -54,7 +55,9 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -
         # The robot is the cell's Zenoh router: everyone connects to it as a client.
         group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint,
-                              "--stats-json", str(sim_stats)] + hosted, out)
+                              "--stats-json", str(sim_stats),
+                              "--rt-priority", str(rt_priority),
+                              "--stats-after", str(WARMUP_S)] + hosted, out)
         if mode == "standalone":
             group.start("controller", "services.controller.service",
                         client + ["--profile", profile, "--stats-json", str(ctrl_stats)], out)
@@ -64,7 +67,7 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -
         with open_session(bus) as session:  # returns once simbot's router is up
             mon = ReachMonitor(session, bus.topics, script, answer_states=False,
                                record=False)
-            time.sleep(3.0)  # start-up: let the loop settle before measuring
+            time.sleep(WARMUP_S)  # start-up: simbot measures its period after this
             t_end = time.monotonic() + duration_s
             while time.monotonic() < t_end:
                 group.check_alive()
@@ -72,10 +75,12 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -
             mon.close()
     sim = json.loads(sim_stats.read_text())
     r = {"mode": mode, "machine": machine(), "wait": wait, "duration_s": duration_s,
+         "rt_priority": rt_priority,
          "ticks": sim["ticks"], "period_us_p50": sim["period_us_p50"],
          "period_us_p99": sim["period_us_p99"], "period_us_max": sim["period_us_max"],
          "period_over_1500us": sim["period_over_1500us"],
-         "period_over_1500us_share": sim["period_over_1500us"] / max(sim["ticks"], 1),
+         "period_ticks": sim["period_us_count"],
+         "period_over_1500us_share": sim["period_over_1500us"] / max(sim["period_us_count"], 1),
          "simbot_counters": sim["counters"]}
     if mode == "hosted":
         ctrl = sim["controller"]
@@ -85,7 +90,7 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str) -
                   "publish_us_p99": ctrl["publish_us_p99"],
                   # In the loop: a tick is late when its period overran.
                   "late_ticks": sim["period_over_1500us"],
-                  "late_share": sim["period_over_1500us"] / max(sim["ticks"], 1),
+                  "late_share": sim["period_over_1500us"] / max(sim["period_us_count"], 1),
                   "controller_counters": ctrl["counters"]})
     else:
         ctrl = json.loads(ctrl_stats.read_text())
@@ -157,12 +162,13 @@ def bare_ping_pong(duration_s: float) -> dict:
 def report(r: dict) -> None:
     print(f"machine: {r['machine']}")
     print(f"mode {r['mode']}: {r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, "
-          f"1 kHz, wait {r['wait']}, scripted target at 100 Hz, recorder listening)")
+          f"1 kHz, wait {r['wait']}, SCHED_FIFO {r['rt_priority'] or 'off'}, scripted "
+          f"target at 100 Hz, recorder listening)")
     print(f"loop period                  p50 {r['period_us_p50']:7.1f} us   "
           f"p99 {r['period_us_p99']:7.1f} us   max {r['period_us_max']:8.1f} us   "
           f"(target p99 <= 1200 us)")
     print(f"ticks with period > 1.5 ms   {100 * r['period_over_1500us_share']:.3f} % "
-          f"({r['period_over_1500us']} ticks)   (target <= 0.1 %)")
+          f"({r['period_over_1500us']} of {r['period_ticks']} ticks)   (target <= 0.1 %)")
     print(f"controller compute per tick  p50 {r['compute_us_p50']:7.1f} us   "
           f"p99 {r['compute_us_p99']:7.1f} us")
     if r["mode"] == "standalone":
@@ -185,12 +191,15 @@ def main() -> int:
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--wait", default="auto", choices=("auto", "spin", "sleep", "hybrid"),
                    help="the services' wait policy (auto = hybrid in realtime)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="simbot's loop under SCHED_FIFO at priority N (0: normal)")
     p.add_argument("--bare-s", type=float, default=10.0,
                    help="seconds of bare ping-pong (standalone mode)")
     p.add_argument("--json", help="also write the figures to this file")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = run_loop(args.mode, args.duration, args.profile, Path(tmp), args.wait)
+        r = run_loop(args.mode, args.duration, args.profile, Path(tmp), args.wait,
+                     args.rt_priority)
     if args.mode == "standalone":
         r.update(bare_ping_pong(args.bare_s))
     report(r)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import socket
 import threading
 import time
@@ -50,6 +51,7 @@ LATE_S = 0.001  # a command later than one tick is late
 # Realtime hybrid wait: spin for the answer up to 0.6 ms after a state, and in the last
 # 0.1 ms before the next tick; sleep otherwise.
 ANSWER_WINDOW_S, TICK_WARMUP_S = 0.0006, 0.0001
+RT_SLEEP_S = 0.00005  # the loop's sleep between looks under SCHED_FIFO
 
 
 class SimbotService:
@@ -59,7 +61,8 @@ class SimbotService:
                  wait_for: tuple[str, ...] = (), wait: str = "auto",
                  logger: logging.Logger | None = None, robot: SimRobot | None = None,
                  person: SimulatedPerson | None = None,
-                 headset_udp: tuple[str, int] | None = None, controller=None) -> None:
+                 headset_udp: tuple[str, int] | None = None, controller=None,
+                 rt_priority: int = 0, stats_after_s: float = 0.0) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
@@ -81,6 +84,8 @@ class SimbotService:
         # ticks longer than 1.5 ms counted exactly.
         self.period_us = LatencyStats(thresholds=(1500.0,))
         self.controller = controller  # a hosted controller stack, or None
+        self.rt_priority = rt_priority
+        self.stats_after_s = stats_after_s  # realtime: the loop's period from then on
         if controller is not None and timing != "realtime":
             raise ValueError("a hosted controller runs in realtime only (lockstep uses "
                              "the standalone controller service)")
@@ -281,7 +286,24 @@ class SimbotService:
 
     # --- realtime ------------------------------------------------------------------------
 
+    def _enter_realtime(self) -> None:
+        """Run this loop's thread under SCHED_FIFO at rt_priority, as a robot PC runs its
+        control loop (Zenoh's threads keep their normal priority); refused: say so."""
+        if self.rt_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+        except (PermissionError, OSError) as exc:
+            self.log.warning("--rt-priority %d refused (%s): the loop runs at normal "
+                             "priority", self.rt_priority, exc)
+            return
+        # Under SCHED_FIFO a yield gives the core to no normal thread (Zenoh's, the
+        # controller's): sleep instead, which a realtime thread wakes from promptly.
+        self.idle = Idle("sleep", RT_SLEEP_S)
+        self.log.info("realtime loop at SCHED_FIFO priority %d", self.rt_priority)
+
     def run_realtime(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        self._enter_realtime()
         dt = self.params.timestep
         t_start = time.monotonic()
         t_next = t_start
@@ -292,7 +314,7 @@ class SimbotService:
             now = time.monotonic()
             if duration_s is not None and now - t_start >= duration_s:
                 break
-            if last_tick is not None:
+            if last_tick is not None and now - t_start >= self.stats_after_s:
                 self.period_us.add((now - last_tick) * 1e6)
             last_tick = now
             if self.controller is not None:
@@ -380,7 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-for", default="",
                    help="comma-separated services to wait for before starting the clock")
     p.add_argument("--start-q", help="7 comma-separated joint angles (rad) to start from")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="realtime: run the loop thread under SCHED_FIFO at priority N "
+                        "(1-99; needs root or CAP_SYS_NICE; 0: normal priority)")
     p.add_argument("--stats-json", help="write round-trip statistics here on exit")
+    p.add_argument("--stats-after", type=float, default=0.0, metavar="S",
+                   help="realtime: measure the loop's period only after S s (warm-up)")
     p.add_argument("--human", metavar="OBJECT",
                    help="add a simulated person holding this catalog object")
     p.add_argument("--motion", default="still", choices=MOTION_KINDS,
@@ -428,7 +455,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
             controller_factory(session, bus.topics, log)
         return SimbotService(session, bus.topics, params, args.timing, wait_for,
                              wait=args.wait, logger=log, robot=robot, person=person,
-                             headset_udp=udp, controller=hosted)
+                             headset_udp=udp, controller=hosted,
+                             rt_priority=args.rt_priority, stats_after_s=args.stats_after)
 
     banner = args.timing + (", hosting the controller" if controller_factory else "")
     return run_service(SERVICE, bus, build, log, args.stats_json, banner)
