@@ -26,7 +26,12 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of the unit quaternion q = (x, y, z, w)."""
-    x, y, z, w = quat_normalize(q).tolist()
+    # On floats: the controller turns every hand frame's poses into matrices in its loop.
+    x, y, z, w = np.asarray(q, dtype=float).ravel().tolist()
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion {[x, y, z, w]} has no direction (norm {n})")
+    x, y, z, w = x / n, y / n, z / n, w / n
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

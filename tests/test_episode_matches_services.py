@@ -15,6 +15,8 @@ from handover.episode import run_episode
 
 TICK_S = 0.001
 
+# Both profiles, every object; with tests/test_handover_e2e.py every object after both
+# kinds of move.
 CASES = [
     ("authoritative", "cardboard_box", "translation", 1),
     ("authoritative", "banana", "after_activation", 3),
@@ -30,7 +32,7 @@ def test_the_episode_and_the_lockstep_services_give_the_same_handover_to_the_tic
     episode = run_episode(obj, motion, seed, profile)
     services = run_handover(obj, motion, seed, profile, tmp_path, 300.0, "lockstep",
                             record=False)
-    assert services["success"] == episode.success
+    assert services["success"] and episode.success, (services, episode)
     assert services["failure"] == episode.failure
     assert episode.t_a_s is not None and services["t_a_s"] is not None
     assert round(services["t_a_s"] / TICK_S) == round(episode.t_a_s / TICK_S)

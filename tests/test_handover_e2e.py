@@ -1,8 +1,10 @@
 """Complete handovers end to end over Zenoh, in lockstep: simbot with the simulated person
 and headset, the headset bridge, the controller and the gripper module, each its own
 process. Each of the paper's four objects, after a translation and after a rotation, is
-handed over with no contact with the hand; a pull-away as the fingers close (Experiment
-II style) still ends in success."""
+handed over with no contact with the hand (box translation, spoon translation and cup
+rotation run in tests/test_episode_matches_services.py, which also checks them against
+the episode); a pull-away as the fingers close (Experiment II style) still ends in
+success."""
 
 from __future__ import annotations
 
@@ -12,11 +14,10 @@ from handover.demo import run_handover
 
 pytestmark = pytest.mark.e2e
 
-OBJECTS = ("cardboard_box", "banana", "spoon", "plastic_cup")
 
-
-@pytest.mark.parametrize("motion", ["translation", "rotation"])
-@pytest.mark.parametrize("obj", OBJECTS)
+@pytest.mark.parametrize("obj, motion", [
+    ("cardboard_box", "rotation"), ("banana", "translation"), ("banana", "rotation"),
+    ("spoon", "rotation"), ("plastic_cup", "translation")])
 def test_every_object_is_handed_over_after_a_move(obj, motion, tmp_path):
     r = run_handover(obj, motion, seed=1, profile="authoritative", out=tmp_path,
                      timeout_s=180.0, record=False)  # recording: tests/test_recording_e2e.py
