@@ -153,8 +153,8 @@ class _VmcArm:
         self.phase, self.command = self.next_phase, self.next_command
 
     def step(self, k: int, t: float, target: TargetInput, state: RobotState):
-        """(torque to send, gravity, gripper points (3, 3), the grasp pose it heads to)
-        for the state of tick k, whose bridge answer is `target`."""
+        """(torque to send, gripper points (3, 3), the grasp pose it heads to) for the
+        state of tick k, whose bridge answer is `target`."""
         hand = self.sim.hand
         if k % GRIPPER_STATE_EVERY == 0:  # simbot's 100 Hz hand report
             self.gripper = GripperView(hand.grasped, hand.target.action, hand.target.seq)
@@ -189,7 +189,7 @@ class _ReplanArm:
         self.seq = 0
         self.transitions: list = []
         self.previous_target: TargetInput | None = None
-        self._grasp: tuple = (None, None)  # (message it came from, its grasp)
+        self._grasp: tuple = (None, None)  # (the pose's bytes, its 4x4 grasp)
         self._heading: tuple = (None, None, None)  # (target grasp, swapped, grasp used)
         self.limiter: TorqueLimiter | None = None
 
