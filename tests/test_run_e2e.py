@@ -49,10 +49,11 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path, controller
             time.sleep(0.2)
         services = children(run.pid)
         assert len(services) == len(names), f"{names} should be running"
-        log = tmp_path / "recorder.log"
-        while "recorder up" not in (log.read_text() if log.exists() else ""):
-            assert time.monotonic() < deadline, "the recorder never came up"
-            time.sleep(0.2)
+        for name in ("recorder", "simbot"):  # simbot's loop starts once it is up
+            log = tmp_path / f"{name}.log"
+            while f"{name} up" not in (log.read_text() if log.exists() else ""):
+                assert time.monotonic() < deadline, f"{name} never came up"
+                time.sleep(0.2)
         time.sleep(1.0)
         assert run.poll() is None, run.stdout.read()
         run.send_signal(signal.SIGINT)
