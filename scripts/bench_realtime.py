@@ -41,7 +41,7 @@ WARMUP_S = 5.0  # the services start (the recorder loads the robot's meshes) bef
 
 
 def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
-             rt_priority: int = 0) -> dict:
+             rt_priority: int = 0, recorder: bool = True) -> dict:
     script = make_script(0.40, 20.0, 0.30, 0.30, duration_s / 2, 0.10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
@@ -61,9 +61,10 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
         if mode == "standalone":
             group.start("controller", "services.controller.service",
                         client + ["--profile", profile, "--stats-json", str(ctrl_stats)], out)
-        group.start("recorder", "services.recorder.service",
-                    client + ["--profile", profile, "--out", str(out / "session.rrd")], out,
-                    grace_s=30.0)
+        if recorder:
+            group.start("recorder", "services.recorder.service",
+                        client + ["--profile", profile, "--out", str(out / "session.rrd")],
+                        out, grace_s=30.0)
         with open_session(bus) as session:  # returns once simbot's router is up
             mon = ReachMonitor(session, bus.topics, script, answer_states=False,
                                record=False)
@@ -75,7 +76,7 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
             mon.close()
     sim = json.loads(sim_stats.read_text())
     r = {"mode": mode, "machine": machine(), "wait": wait, "duration_s": duration_s,
-         "rt_priority": rt_priority,
+         "rt_priority": rt_priority, "recorder": recorder,
          "ticks": sim["ticks"], "period_us_p50": sim["period_us_p50"],
          "period_us_p99": sim["period_us_p99"], "period_us_max": sim["period_us_max"],
          "period_over_1500us": sim["period_over_1500us"],
@@ -163,7 +164,7 @@ def report(r: dict) -> None:
     print(f"machine: {r['machine']}")
     print(f"mode {r['mode']}: {r['ticks']} ticks in {r['duration_s']:.0f} s (realtime, "
           f"1 kHz, wait {r['wait']}, SCHED_FIFO {r['rt_priority'] or 'off'}, scripted "
-          f"target at 100 Hz, recorder listening)")
+          f"target at 100 Hz, recorder {'listening' if r['recorder'] else 'off'})")
     print(f"loop period                  p50 {r['period_us_p50']:7.1f} us   "
           f"p99 {r['period_us_p99']:7.1f} us   max {r['period_us_max']:8.1f} us   "
           f"(target p99 <= 1200 us)")
@@ -193,13 +194,15 @@ def main() -> int:
                    help="the services' wait policy (auto = hybrid in realtime)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="simbot's loop under SCHED_FIFO at priority N (0: normal)")
+    p.add_argument("--no-recorder", action="store_true",
+                   help="run the loop without the recorder listening")
     p.add_argument("--bare-s", type=float, default=10.0,
                    help="seconds of bare ping-pong (standalone mode)")
     p.add_argument("--json", help="also write the figures to this file")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         r = run_loop(args.mode, args.duration, args.profile, Path(tmp), args.wait,
-                     args.rt_priority)
+                     args.rt_priority, not args.no_recorder)
     if args.mode == "standalone":
         r.update(bare_ping_pong(args.bare_s))
     report(r)
