@@ -2,7 +2,8 @@
 """Benchmark the pure cores, without transport: one tick of the controller stack (the
 per-tick policy, the compiled VMC tick, the torque limiter: what every host runs) and one
 MuJoCo physics step, in a tight loop on a reaching Panda; the target renewed at 100 Hz as
-from a headset (each new one prepared once, inside the tick that first sees it).
+from a headset, each new hand frame prepared once after the tick's torque went out, as
+the hosted loop does (timed on its own).
 
 Compare with scripts/bench_realtime.py, which measures the same stack inside the loops.
 """
@@ -30,13 +31,10 @@ def main() -> int:
     stack = ControlStack(load_profile().controller)  # compiles (or loads) and warms up
     sim = SimRobot(SimbotParams())
     script = make_script(0.40, 20.0, 0.30, 0.30, 4.0, 0.10)
-    tick_us, step_us = [], []
+    tick_us, step_us, prepare_us = [], [], []
+    target = None
     for k in range(ticks):
         t = k * 0.001
-        if k % 10 == 0:  # a new target at 100 Hz, as from a headset
-            grasp, twist = script.grasp(t)
-            target = TargetInput(t, matrix_to_pose(grasp), twist,
-                                 matrix_to_pose(script.palm(grasp)), True)
         t0 = time.perf_counter()
         tau = stack.tick(RobotState(t, k, sim.q, sim.dq, sim.width, False), target).tau
         t1 = time.perf_counter()
@@ -44,11 +42,19 @@ def main() -> int:
         t2 = time.perf_counter()
         tick_us.append((t1 - t0) * 1e6)
         step_us.append((t2 - t1) * 1e6)
+        if k % 10 == 0:  # a new hand frame at 100 Hz, prepared after the torque went out
+            grasp, twist = script.grasp(t)
+            target = TargetInput(t, matrix_to_pose(grasp), twist,
+                                 matrix_to_pose(script.palm(grasp)), True)
+            t3 = time.perf_counter()
+            stack.prepare_target(target, sim.q)
+            prepare_us.append((time.perf_counter() - t3) * 1e6)
     print(f"machine: {machine()}")
     for name, v in (("controller stack tick", tick_us),
+                    ("hand-frame preparation (100 Hz)", prepare_us),
                     ("simbot physics step (MuJoCo)", step_us)):
-        p50, p99, worst = np.percentile(v[500:], [50, 99, 100])
-        print(f"{name:30s} p50 {p50:6.1f} us   p99 {p99:6.1f} us   max {worst:7.1f} us"
+        p50, p99, worst = np.percentile(v[50:], [50, 99, 100])
+        print(f"{name:32s} p50 {p50:6.1f} us   p99 {p99:6.1f} us   max {worst:7.1f} us"
               + ("   (target p99 <= 50 us)" if "controller" in name else ""))
     return 0
 

@@ -10,8 +10,9 @@ its own 72-90 Hz). Both hosts use it: the standalone controller service and
 `HostedController` is the stack inside a robot's 1 kHz loop, as ros2_control loads a
 controller into the hardware loop: the robot process (simbot in realtime, the Franka
 driver) calls `torque(state)` every tick and sends the result to its motors itself, so no
-tick waits on a Zenoh round trip. Hand targets and alpha are taken from Zenoh as they
-arrive (the newest wins). A composition root builds it and hands it to the robot process;
+tick waits on a Zenoh round trip; then `publish()`, which sends the stack's outputs, takes
+in the newest hand target and alpha from Zenoh and prepares a new hand frame, all after
+the torque went out. A composition root builds it and hands it to the robot process;
 the robot service never imports the controller.
 """
 
@@ -91,7 +92,7 @@ class HostedController:
         self.inbox_target = Inbox(session, topics.hand_target, m.HandTarget, self.counters,
                                   self.log)
         self.inbox_alpha = Inbox(session, topics.alpha, m.Alpha, self.counters, self.log)
-        self.target: m.HandTarget | None = None
+        self.target: m.HandTarget | None = None  # the newest, taken in after each tick
         self.alpha: m.Alpha | None = None
         self.health = Health(session, topics, SERVICE, self.counters)
         self.compute_us = LatencyStats()
@@ -107,9 +108,9 @@ class HostedController:
             self.alpha = msg
 
     def torque(self, state: RobotState) -> np.ndarray:
-        """The torque for this tick, from the newest inputs (called by the robot loop)."""
+        """The torque for this tick, from the inputs taken in after the last one (called
+        by the robot loop)."""
         t0 = time.perf_counter()
-        self._take_inputs()
         tick = self.stack.tick(state, self.target, self.alpha)
         t1 = time.perf_counter()
         self.last_tick, self.last_stamp = tick, state.stamp
@@ -118,14 +119,18 @@ class HostedController:
         return tick.tau
 
     def publish(self) -> None:
-        """Publish the last tick's outputs; the robot loop calls it after it has sent the
-        torque to the motors, so that publishing never delays a torque."""
+        """Publish the last tick's outputs, then take in the newest hand target and alpha
+        and prepare a new hand frame for the next tick; the robot loop calls it after it
+        has sent the torque to the motors, so that none of this delays a torque."""
         if self._pending is None:
             return
         t0 = time.perf_counter()
+        state = self._pending[0]
         self.outputs.publish(*self._pending)
-        self.health.maybe_publish(self._pending[0].stamp)
+        self.health.maybe_publish(state.stamp)
         self._pending = None
+        self._take_inputs()
+        self.stack.prepare_target(self.target, state.q)
         self.publish_us.add((time.perf_counter() - t0) * 1e6)
 
     def reset(self) -> None:

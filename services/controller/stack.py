@@ -137,6 +137,20 @@ class ControlStack:
                            "not adding it a second time")
         return add
 
+    def prepare_target(self, msg, q: np.ndarray) -> None:
+        """The headset-rate work for a HandTarget, once per hand frame: a tracked frame
+        not seen before becomes the prepared target (for the arm at joints q). The tick
+        calls this itself; a host with time between ticks (a robot loop, after the torque
+        went out) calls it there, so that no tick waits on it."""
+        if msg is None or not msg.tracking:
+            return
+        key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes())
+        if key != self._key:
+            self._key = key
+            target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+            previous = None if self._prepared is None else self._prepared.swapped
+            self._prepared = self.core.prepare(target, q, previous)
+
     def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool]:
         """(the prepared target to pull toward, tracked?) for a HandTarget (or None)."""
         if msg is None:
@@ -144,13 +158,7 @@ class ControlStack:
         fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
         if not fresh:
             self.count("stale_target_ticks")
-        if msg.tracking:
-            key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes())
-            if key != self._key:  # a new hand frame: the headset-rate work, once
-                self._key = key
-                target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
-                previous = None if self._prepared is None else self._prepared.swapped
-                self._prepared = self.core.prepare(target, state.q, previous)
+        self.prepare_target(msg, state.q)
         # Untracked or stale: hold the last tracked target (none yet: no target at all).
         return self._prepared, msg.tracking and fresh
 
