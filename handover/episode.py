@@ -42,7 +42,12 @@ from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import decode_hand
 from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
-from shared.robot import FRANKA_HAND, virtual_link_offsets, virtual_link_points
+from shared.robot import (
+    FRANKA_HAND,
+    GripperReading,
+    virtual_link_offsets,
+    virtual_link_points,
+)
 
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")
@@ -77,14 +82,6 @@ class StatusView(NamedTuple):
     pair_distances: np.ndarray
     tracking: bool
     joint_limit_torque: float
-
-
-class GripperView(NamedTuple):
-    """The fields of a GripperState the gripper module reads."""
-
-    grasped: bool
-    action: str
-    command_seq: int
 
 
 def _target_message(out: BridgeOutput | None, stamp: float) -> TargetInput:
@@ -133,7 +130,7 @@ class _VmcArm:
         self.previous_target: TargetInput | None = None
         self.alpha: AlphaInput | None = None
         self.status: StatusView | None = None
-        self.gripper: GripperView | None = None
+        self.gripper: GripperReading | None = None
         # The module's report and command for the previous state (what simbot acts on
         # before this tick's step), and for this state (acted on at the next tick's).
         self.phase: Phase | None = None
@@ -155,9 +152,8 @@ class _VmcArm:
     def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         """(torque to send, gripper points (3, 3), the grasp pose it heads to) for the
         state of tick k, whose bridge answer is `target`."""
-        hand = self.sim.hand
         if k % GRIPPER_STATE_EVERY == 0:  # simbot's 100 Hz hand report
-            self.gripper = GripperView(hand.grasped, hand.target.action, hand.target.seq)
+            self.gripper = self.sim.gripper_reading()
         previous = self.previous_target
         tick = self.stack.tick(state, previous, self.alpha)
         decision = self.module.step(observe(t, state.gripper_width, self.status, previous,

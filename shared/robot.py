@@ -67,9 +67,23 @@ PANDA_LIMITS = FrankaLimits()
 FRANKA_HAND = FrankaHand()
 
 
+@dataclass(frozen=True)
+class GripperReading:
+    """The hand's report: opening width (m), its rate (m/s), whether the last grasp holds
+    an object, the action it is doing ("idle", "move", "grasp", "stop") and the seq of
+    the last command it accepted."""
+
+    width: float
+    speed: float
+    grasped: bool
+    action: str
+    command_seq: int
+
+
 class RobotInterface(Protocol):
     """The narrow interface a robot-side process drives, in the spirit of lerobot's Robot:
-    state in, torque out, gripper commands. simbot's SimRobot implements it; a Franka
+    state in, torque out, gripper commands and the hand's reading. simbot's SimRobot
+    implements it; a Franka
     driver implements it over franky. The robot loop (services/simbot/service.py) reads
     the state, asks its controller (hosted stack, or the newest TorqueCommand) for a
     torque, and applies it, once per 1 ms tick.
@@ -103,6 +117,10 @@ class RobotInterface(Protocol):
     def gripper(self, action: str, width: float, speed: float, force: float,
                 epsilon_inner: float, epsilon_outer: float, seq: int) -> None:
         """A Franka Hand command (move, grasp, stop), as libfranka and franky take it."""
+        ...
+
+    def gripper_reading(self) -> GripperReading:
+        """The hand's state now."""
         ...
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from services.simbot.model import PandaSim, build_spec
 from shared.params import SimbotParams
-from shared.robot import FRANKA_HAND, PANDA_LIMITS
+from shared.robot import FRANKA_HAND, PANDA_LIMITS, GripperReading
 
 
 class Watchdog:
@@ -242,6 +242,11 @@ class SimRobot:
                 epsilon_inner: float, epsilon_outer: float, seq: int) -> None:
         self.hand.command(action, width, speed, force, epsilon_inner, epsilon_outer, seq,
                           self.width)
+
+    def gripper_reading(self) -> GripperReading:
+        h = self.hand
+        return GripperReading(min(max(self.width, 0.0), FRANKA_HAND.max_width),
+                              self.width_rate, h.grasped, h.target.action, h.target.seq)
 
     def kinetic_energy(self) -> float:
         """Kinetic energy (J) of the whole model, armature included (M from MuJoCo)."""

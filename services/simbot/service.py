@@ -154,11 +154,10 @@ class SimbotService:
         # The gripper state goes first: a service that reads both sees, with the joint
         # state of a tick, the gripper state of that tick already (one link, in order).
         if self.seq % self.params.gripper_state_every == 0:
-            h = self.robot.hand
+            g = self.robot.gripper_reading()
             self.pub_gripper.put(m.GripperState(
-                stamp=stamp, width=min(max(self.robot.width, 0.0), 0.08),
-                speed=self.robot.width_rate, grasped=h.grasped, action=h.target.action,
-                command_seq=h.target.seq).encode())
+                stamp=stamp, width=g.width, speed=g.speed, grasped=g.grasped,
+                action=g.action, command_seq=g.command_seq).encode())
         if self.pub_headset_sent is not None:
             self.pub_headset_sent.put(m.HeadsetSent(stamp=stamp,
                                                     count=self.headset_sent).encode())
