@@ -53,6 +53,7 @@ class GripperService:
         self.tracks = {name: StampedInput(name) for name in ("status", "hand_target")}
         self.gripper: m.GripperState | None = None
         self._prev_stamp: float | None = None
+        self._last_tick: tuple[int, float] | None = None  # (seq, stamp) last handled
         self._reason = "start"
         self._pending: list[tuple[float, m.JointState]] = []
 
@@ -118,6 +119,11 @@ class GripperService:
                        self._input("hand_target"), self.gripper)
 
     def handle(self, state: m.JointState) -> None:
+        if (state.seq, state.stamp) == self._last_tick:
+            # The robot asking again (start-up): one tick of the module per robot tick.
+            self.counters.add("repeated_states")
+            return
+        self._last_tick = (state.seq, state.stamp)
         obs = self.observe(state)
         decision = self.module.step(obs)
         self._prev_stamp = state.stamp
