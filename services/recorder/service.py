@@ -42,7 +42,6 @@ SERVICE = "recorder"
 # Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
 # a second of a 1 kHz stream, or every 2 s at the latest.
 FLUSH_ROWS, FLUSH_EVERY_S = 1000, 2.0
-FLUSH_WAIT_S = 5.0  # the longest wait for Rerun's writer at a flush
 POLL_S = 0.002
 NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
@@ -94,20 +93,11 @@ class RecorderService:
             got = self.drain()
             if time.monotonic() >= next_flush or self.core.pending() >= FLUSH_ROWS:
                 self.core.flush()
-                # Wait until Rerun has written what it was given: its pipeline otherwise
-                # holds encoded chunks in memory when the file writer falls behind.
-                self._wait_written()
                 self._publish_counters()
                 next_flush = time.monotonic() + FLUSH_EVERY_S
             if not got:
                 time.sleep(POLL_S)
         self.drain()
-
-    def _wait_written(self) -> None:
-        try:
-            self.rec.flush(timeout_sec=FLUSH_WAIT_S)
-        except Exception as exc:  # Rerun raises on a timeout; the next flush tries again
-            self.counters.error("flush_timeout", f"Rerun's writer: {exc}")
 
     def drain(self) -> int:
         n = 0
