@@ -29,12 +29,15 @@ def skew(r):
 
 def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, shift,
                    add_gravity):
-    """tau_request (7,) and the stored energy (J) of one tick, from the equations."""
+    """tau_request (7,), the stored energy (J), the gripper points (3, 3) and the pair
+    distances (3,) of one tick, from the equations."""
     tcp, jac, gravity = kin.update(q, width)
     rot, origin = tcp[:3, :3], tcp[:3, 3]
     links = np.array([[0.0, params.link_length, 0.0], [0.0, -params.link_length, 0.0],
                       [0.0, 0.0, -params.base_offset]])
     tau, energy = np.zeros(7), 0.0
+    gripper_points = np.array([origin + rot @ offset for offset in links])
+    distances = np.zeros(3)
 
     def add_force(point, force):
         r = point - origin
@@ -44,12 +47,13 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
     if target is not None:
         grasp = target.grasp @ HALF_TURN_Z if swapped else target.grasp
         base = grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
-        for offset in links:
+        for i, offset in enumerate(links):
             gripper = origin + rot @ offset
             lever_target = grasp[:3, :3] @ offset
             goal = base + lever_target
             p = goal - gripper
             d = np.linalg.norm(p)
+            distances[i] = d
             force = np.zeros(3)
             for spring in (params.spring_main, params.spring_snap):
                 if spring.fmax > 0:
@@ -91,7 +95,7 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
     energy += 0.5 * params.joint_limits.stiffness * float(excess @ excess)
     if add_gravity:
         tau += gravity
-    return tau, energy
+    return tau, energy, gripper_points, distances
 
 
 def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
@@ -127,11 +131,13 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     for (q, dq, width, prepared, tracking, alpha, shift, add_gravity), out in ticks:
         target = None if prepared is None else prepared.target
         swapped = prepared is not None and prepared.swapped
-        tau, energy = reference_tick(params, kin, q, dq, width, target, swapped, tracking,
-                                     alpha, shift, add_gravity)
+        tau, energy, points, distances = reference_tick(
+            params, kin, q, dq, width, target, swapped, tracking, alpha, shift, add_gravity)
         scale = max(1.0, float(np.abs(tau).max()))
         assert np.allclose(out.tau_request, tau, rtol=0.0, atol=TOLERANCE * scale)
         assert out.energy == pytest.approx(energy, rel=0.0, abs=TOLERANCE * max(1.0, energy))
+        assert np.allclose(out.gripper_points, points, rtol=0.0, atol=TOLERANCE)
+        assert np.allclose(out.pair_distances, distances, rtol=0.0, atol=TOLERANCE)
 
 
 def test_ticks_keep_no_memory():

@@ -97,6 +97,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     (n_rep, 2) rows (k_r, sigma); the prepared target: grasp (4, 4) in the finger order
     used, target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the
     target points while tracked, centres (n_rep, 3); scratch (21,) working space."""
+    # The literal offsets into `out` below are Layout's (numba cannot read the class).
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
     n_pads = 2 if params[P_REPEL_PADS] > 0.0 else 0
@@ -183,14 +184,14 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
                 dy = out[tp0 + 3 * t + 1] - centres[j, 1]
                 dz = out[tp0 + 3 * t + 2] - centres[j, 2]
                 r_sq = dx * dx + dy * dy + dz * dz
-                g = fade * repulsor_gain(k, sigma, r_sq)
+                gain = fade * repulsor_gain(k, sigma, r_sq)
                 energy += fade * repulsor_energy(k, sigma, r_sq)
-                out[rf0 + 3 * j] += g * dx
-                out[rf0 + 3 * j + 1] += g * dy
-                out[rf0 + 3 * j + 2] += g * dz
+                out[rf0 + 3 * j] += gain * dx
+                out[rf0 + 3 * j + 1] += gain * dy
+                out[rf0 + 3 * j + 2] += gain * dz
                 for a in range(3):
                     lever[a] = out[tp0 + 3 * t + a] - tcp[a, 3]
-                _add_wrench(wrench, lever, g * dx, g * dy, g * dz)
+                _add_wrench(wrench, lever, gain * dx, gain * dy, gain * dz)
 
     # --- joint space: tau = J^T wrench, damping, limit springs, gravity ----------------
     limit_max = 0.0
