@@ -202,13 +202,13 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     re_hit = np.flatnonzero(after & (worst < CONVERGED_M))
     q_min, q_max, _, tau_max = PANDA_LIMITS.arrays()
     violations = int(np.sum((q < q_min) | (q > q_max)))
-    # What reached the robot: the torque simbot applied, tick by tick, while the motors
-    # drive the arm (a tick on the brakes applies none; the release starts at gravity).
+    # What reached the robot: the torque simbot applied, per 1 ms tick as the Franka
+    # checks it, while the motors drive the arm (a tick on the brakes applies none; the
+    # release starts at gravity).
     ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
     driven = np.abs(tau).max(axis=1) > 0.0 if len(tau) else np.zeros(0, dtype=bool)
     both = driven[1:] & driven[:-1]
-    steps = np.maximum(np.diff(st), 1e-9)
-    rate = float(np.max(np.abs(np.diff(tau, axis=0)).max(axis=1)[both] / steps[both])) \
+    rate = float(np.abs(np.diff(tau, axis=0)).max(axis=1)[both].max()) / PANDA_LIMITS.tick_s \
         if both.any() else 0.0
     return {
         "converged": convergence is not None,
