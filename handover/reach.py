@@ -231,6 +231,8 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
 
 
 def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
+    if args.controller == "hosted" and args.timing != "realtime":
+        raise SystemExit("handover reach: --controller hosted runs in realtime only")
     profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
     script = make_script(args.distance, args.yaw, args.move_distance, args.move_speed,
                          args.static_s, profile.controller.alpha, args.seed)
@@ -243,15 +245,20 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
     wall0 = time.monotonic()
     with ServiceGroup() as group:
         # The robot is the cell's Zenoh router: everyone connects to it as a client.
-        waits = "controller,reach,gripper" if args.gripper else "controller,reach"
+        hosted = args.controller == "hosted"
+        waits = ",".join((["reach"] if hosted else ["controller", "reach"])
+                         + (["gripper"] if args.gripper else []))
+        profile_args = ["--profile", args.profile] + [f"--set={s}" for s in args.set]
         simbot_args = common + ["--mode", "router", "--listen", endpoint, "--wait-for", waits]
-        client = common + ["--mode", "client", "--connect", endpoint, "--profile",
-                           args.profile] + [f"--set={s}" for s in args.set]
+        if hosted:
+            simbot_args += ["--controller", "hosted"] + profile_args
+        client = common + ["--mode", "client", "--connect", endpoint] + profile_args
         ctrl_args = list(client)
         if args.timing == "lockstep":
             ctrl_args += ["--sync", "hand_target,alpha" if args.gripper else "hand_target"]
-        group.start("simbot", "services.simbot.service", simbot_args, out_dir)
-        group.start("controller", "services.controller.service", ctrl_args, out_dir)
+        group.start("simbot", "handover.hosted", simbot_args, out_dir)
+        if not hosted:
+            group.start("controller", "services.controller.service", ctrl_args, out_dir)
         if args.gripper:
             group.start("gripper", "services.gripper.service", client, out_dir)
         with open_session(bus) as session:  # returns once simbot's router is up
@@ -267,6 +274,7 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
     result = analyse(mon, script)
     result["finished"] = finished
     result["timing"] = args.timing
+    result["controller"] = args.controller
     result["wall_s"] = time.monotonic() - wall0
     result["profile"] = profile.name
     if args.record_q:
@@ -278,6 +286,9 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--profile", default="authoritative")
+    p.add_argument("--controller", choices=("standalone", "hosted"), default="standalone",
+                   help="the controller service over Zenoh, or the stack in simbot's loop "
+                        "(realtime only)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--distance", type=float, default=0.40, help="static target offset (m)")
     p.add_argument("--yaw", type=float, default=20.0, help="static target yaw (deg)")
