@@ -75,11 +75,10 @@ class ControllerOutputs:
 class HostedController:
     """The controller stack inside a robot process's loop (see module docstring).
 
-    `torque(state)` returns the limited torque for a JointState-like state (Nm; gravity
-    included when the robot lacks it), or None when the stack must not drive the arm
-    (never, today: without a target it damps and holds). Counters and events are the
-    controller's own (`health/controller` is published by the host's Health if it is
-    given `counters`)."""
+    `torque(state)` returns the limited torque (Nm) for a JointState-like state, gravity
+    included when the robot lacks it; without a target the stack only damps the joints.
+    Its counters, events and health are the controller's own (`health/controller`,
+    `events/controller`), published from the robot's process."""
 
     def __init__(self, session, topics: Topics, params: ControllerParams,
                  logger: logging.Logger | None = None, diagnostics_every: int = 10,
