@@ -210,11 +210,7 @@ class PandaKinematics:
 
     def update(self, q: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(TCP pose 4x4, TCP Jacobian 6x7, gravity torques (7,)) at (q, width)."""
-        pin = self._pin
-        qf = self._config(q, width)
-        jac = pin.computeFrameJacobian(self.model, self.data, qf, self.tcp_frame, self._rf)
-        tcp = self.data.oMf[self.tcp_frame].homogeneous
-        gravity = pin.computeGeneralizedGravity(self.model, self.data, qf)
+        tcp, jac, gravity = self.compute(q, width)
         return tcp.copy(), jac[:, :N_ARM_JOINTS].copy(), gravity[:N_ARM_JOINTS].copy()
 
     def compute(self, q: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

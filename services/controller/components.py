@@ -136,6 +136,14 @@ def _rows(p: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(p, dtype=float).reshape(-1, 3))
 
 
+def _force_and_energy(law, p: np.ndarray, *params: float) -> tuple[np.ndarray, np.ndarray]:
+    """(forces (n, 3), energies (n,)) of a compiled row law over displacements p."""
+    p = _rows(p)
+    force, energy = np.empty_like(p), np.empty(len(p))
+    law(*params, p, force, energy)
+    return force, energy
+
+
 # --- the components ----------------------------------------------------------------------
 
 
@@ -156,17 +164,11 @@ class SaturatedSpring(Component):
     def __init__(self, params: SaturatedSpringParams) -> None:
         self.k, self.fmax = params.k, params.fmax
 
-    def _both(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = _rows(p)
-        force, energy = np.empty_like(p), np.empty(len(p))
-        _spring_rows(self.k, self.fmax, p, force, energy)
-        return force, energy
-
     def force(self, p, pdot=None):
-        return self._both(p)[0]
+        return _force_and_energy(_spring_rows, p, self.k, self.fmax)[0]
 
     def energy(self, p):
-        return self._both(p)[1]
+        return _force_and_energy(_spring_rows, p, self.k, self.fmax)[1]
 
 
 class VariableDamper(Component):
@@ -201,17 +203,11 @@ class GaussianRepulsor(Component):
         self.fmax = params.fmax
         self.k = params.fmax * math.exp(0.5) / params.sigma
 
-    def _both(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = _rows(p)
-        force, energy = np.empty_like(p), np.empty(len(p))
-        _repulsor_rows(self.k, self.sigma, p, force, energy)
-        return force, energy
-
     def force(self, p, pdot=None):
-        return self._both(p)[0]
+        return _force_and_energy(_repulsor_rows, p, self.k, self.sigma)[0]
 
     def energy(self, p):
-        return self._both(p)[1]
+        return _force_and_energy(_repulsor_rows, p, self.k, self.sigma)[1]
 
 
 class JointCoulombDamper:
@@ -250,6 +246,3 @@ class JointLimitSpring:
     def energy(self, q: np.ndarray) -> float:
         return self._both(q)[1]
 
-
-def norms(p: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", p, p))

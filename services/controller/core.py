@@ -81,6 +81,13 @@ class PreparedTarget:
     centres: np.ndarray
 
 
+def _view(part: slice, shape: tuple[int, ...] | None = None) -> property:
+    """A TickOutput field: the `part` of its buffer, shaped `shape`."""
+    if shape is None:
+        return property(lambda self: self.values[part])
+    return property(lambda self: self.values[part].reshape(shape))
+
+
 @dataclass(frozen=True, eq=False)
 class TickOutput:
     """What one tick computed, as views into its own flat buffer (services.controller.
@@ -92,48 +99,17 @@ class TickOutput:
     layout: Layout
     grasp: np.ndarray | None = None
 
-    def _v(self, s: slice, shape: tuple[int, ...]) -> np.ndarray:
-        return self.values[s].reshape(shape)
-
-    @property
-    def tau_request(self) -> np.ndarray:
-        return self.values[Layout.TAU_REQUEST]
-
-    @property
-    def gravity(self) -> np.ndarray:
-        return self.values[Layout.GRAVITY]
-
-    @property
-    def joint_damping(self) -> np.ndarray:
-        return self.values[Layout.JOINT_DAMPING]
-
-    @property
-    def joint_limit(self) -> np.ndarray:
-        return self.values[Layout.JOINT_LIMIT]
-
-    @property
-    def spring_main(self) -> np.ndarray:
-        return self._v(Layout.SPRING_MAIN, (3, 3))
-
-    @property
-    def spring_snap(self) -> np.ndarray:
-        return self._v(Layout.SPRING_SNAP, (3, 3))
-
-    @property
-    def damper(self) -> np.ndarray:
-        return self._v(Layout.DAMPER, (3, 3))
-
-    @property
-    def gripper_points(self) -> np.ndarray:
-        return self._v(Layout.GRIPPER_POINTS, (3, 3))
-
-    @property
-    def target_points(self) -> np.ndarray:
-        return self._v(Layout.TARGET_POINTS, (3, 3))
-
-    @property
-    def pair_distances(self) -> np.ndarray:
-        return self.values[Layout.PAIR_DISTANCES]
+    tau_request = _view(Layout.TAU_REQUEST)
+    gravity = _view(Layout.GRAVITY)
+    joint_damping = _view(Layout.JOINT_DAMPING)
+    joint_limit = _view(Layout.JOINT_LIMIT)
+    spring_main = _view(Layout.SPRING_MAIN, (3, 3))
+    spring_snap = _view(Layout.SPRING_SNAP, (3, 3))
+    damper = _view(Layout.DAMPER, (3, 3))
+    gripper_points = _view(Layout.GRIPPER_POINTS, (3, 3))
+    target_points = _view(Layout.TARGET_POINTS, (3, 3))
+    pair_distances = _view(Layout.PAIR_DISTANCES)
+    tcp = _view(Layout.TCP, (4, 4))
 
     @property
     def energy(self) -> float:
@@ -145,20 +121,16 @@ class TickOutput:
         return float(self.values[Layout.JOINT_LIMIT_MAX])
 
     @property
-    def tcp(self) -> np.ndarray:
-        return self._v(Layout.TCP, (4, 4))
-
-    @property
     def repulsor_forces(self) -> np.ndarray:
-        return self._v(self.layout.repulsor_forces, (self.layout.n_rep, 3))
+        return self.values[self.layout.repulsor_forces].reshape(-1, 3)
 
     @property
     def repulsor_centres(self) -> np.ndarray:
-        return self._v(self.layout.repulsor_centres, (self.layout.n_rep, 3))
+        return self.values[self.layout.repulsor_centres].reshape(-1, 3)
 
     @property
     def tips(self) -> np.ndarray:
-        return self._v(self.layout.tips, (self.layout.n_tips, 3))
+        return self.values[self.layout.tips].reshape(-1, 3)
 
     def heading_pose(self, alpha: float, shift: float = 0.0) -> np.ndarray | None:
         """The pose the gripper heads to: the grasp offset by alpha and shift."""

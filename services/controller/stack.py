@@ -100,7 +100,8 @@ def _ignore(*_args) -> None:
 class ControlStack:
     """The VMC controller with its per-tick policy and its torque limiter (see module
     docstring). `count(name)` receives counter increments (stale_target_ticks,
-    refused_target_energy, torque_clipped, gravity_conflict, torque_refused_non_finite);
+    refused_target_energy, torque_clipped (a non-finite request included),
+    gravity_conflict);
     `event(stamp, code, severity, detail)` the events (armed, target_refused,
     gravity_conflict)."""
 

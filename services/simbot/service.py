@@ -163,10 +163,11 @@ class SimbotService:
                                                     count=self.headset_sent).encode())
         state = self._last_state = self._state(stamp)
         payload = state.encode()
-        self._published_at[self.seq] = time.perf_counter()
-        if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
-            for seq in sorted(self._published_at)[:-100]:
-                del self._published_at[seq]
+        if self.controller is None:  # hosted, no command comes back over the bus
+            self._published_at[self.seq] = time.perf_counter()
+            if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
+                for seq in sorted(self._published_at)[:-100]:
+                    del self._published_at[seq]
         self.pub_state.put(payload)
 
     def _step(self, tau: np.ndarray | None, stamp: float, why: str = "",
@@ -345,7 +346,6 @@ class SimbotService:
         the stack's own messages, off the torque's path."""
         tau = self.controller.torque(self._last_state)
         self.watchdog.feed(now)
-        self._published_at.clear()  # no command comes back over the bus
         self._step(tau, time.time())
         self._publish_state(time.time())
         self.controller.publish()
