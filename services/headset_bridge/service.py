@@ -100,6 +100,7 @@ class BridgeService:
         self._queued: list[tuple[bytes, tuple]] = []
         self.received_datagrams = 0
         self._last_out: BridgeOutput | None = None
+        self._last_tick: tuple[int, float] | None = None  # lockstep: (seq, stamp) answered
         self.health = Health(session, topics, SERVICE, self.counters)
 
     def run(self, stop: threading.Event) -> None:
@@ -126,6 +127,11 @@ class BridgeService:
     def _tick_lockstep(self) -> bool:
         states = self.inbox_state.drain()
         for state in states:
+            if (state.seq, state.stamp) == self._last_tick:
+                # The robot asking again (start-up): one answer per robot tick.
+                self.counters.add("repeated_states")
+                continue
+            self._last_tick = (state.seq, state.stamp)
             self._receive(state.stamp, self._await_datagrams(state.stamp))
             lost = self.core.check(state.stamp)
             if lost is not None:
