@@ -16,6 +16,7 @@ import sys
 from services.controller.host import HostedController
 from services.simbot import service as simbot
 from shared.params import add_profile_arguments, profile_from_args
+from shared.robot import robot_model
 
 
 def build_parser():
@@ -38,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def controller(session, topics, log):
         return HostedController(session, topics, profile.controller, log,
-                                diagnostics_every=args.diagnostics_every)
+                                diagnostics_every=args.diagnostics_every,
+                                robot=robot_model(args.robot))
 
     return simbot.run(args, controller)
 

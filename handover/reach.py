@@ -25,7 +25,7 @@ from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, matrix_to_pose
 from shared.params import load_profile, parse_override
-from shared.robot import PANDA_LIMITS, READY_Q, PandaKinematics
+from shared.robot import PANDA_LIMITS, READY_Q, FrankaKinematics
 
 CONVERGED_M = 0.01
 
@@ -70,7 +70,7 @@ class ReachScript:
 
 def make_script(distance: float, yaw_deg: float, move_distance: float, speed: float,
                 static_s: float, alpha: float, seed: int | None = None) -> ReachScript:
-    start = PandaKinematics().tcp_pose(READY_Q)
+    start = FrankaKinematics().tcp_pose(READY_Q)
     direction = np.array([0.15, 0.30, -0.20])
     move_dir = np.array([0.0, -1.0, 0.0])
     if seed is not None:

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from shared.geometry import rotation_angle
-from shared.robot import PANDA_LIMITS, READY_Q, PandaKinematics
+from shared.robot import PANDA_LIMITS, READY_Q, FrankaKinematics
 
 LIMIT_MARGIN = 0.3  # rad: the joint-limit springs' margin (configs/profiles)
 CLEARANCE = 0.10  # m: the robot starts at least this far from the hand, the object, the floor
@@ -52,13 +52,13 @@ def is_below_seed(seed: int) -> bool:
 
 def sample_start_pose(seed: int, palm: np.ndarray, grasp: np.ndarray,
                       collides: Callable[[np.ndarray], bool],
-                      kinematics: PandaKinematics | None = None,
+                      kinematics: FrankaKinematics | None = None,
                       params: StartPoseParams = StartPoseParams(),
                       tries: int = 200000) -> np.ndarray:
     """Joint angles (7,) for Experiment II's run `seed`: the palm pose and the grasp pose
     (4x4) of the offered object, and `collides(q)` True if the robot at q touches
     anything. The same seed gives the same pose."""
-    kin = kinematics or PandaKinematics()
+    kin = kinematics or FrankaKinematics()
     rng = np.random.default_rng((seed, 0x5EED))
     q_min, q_max, _, _ = PANDA_LIMITS.arrays()
     lo, hi = q_min + LIMIT_MARGIN, q_max - LIMIT_MARGIN

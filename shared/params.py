@@ -308,6 +308,7 @@ class SimbotParams:
                                   0.7853981634)
     start_width: float = 0.08
     gripper_state_every: int = 10
+    robot: str = "panda"  # the model simulated (shared.robot.ROBOT_MODELS)
 
     def __post_init__(self) -> None:
         for name in ("armature", "damping", "start_q"):
@@ -320,6 +321,7 @@ class SimbotParams:
         _require(0 <= self.start_width <= 0.08, "start_width", self.start_width, "in [0, 0.08]")
         _require(self.gripper_state_every >= 1, "gripper_state_every", self.gripper_state_every,
                  ">= 1")
+        _require(self.robot in ("panda", "fr3"), "robot", self.robot, "is panda or fr3")
 
 
 def _require(ok: bool, key: str, value: Any, why: str) -> None:

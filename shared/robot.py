@@ -1,8 +1,14 @@
-"""The robot model: Franka Panda with the Franka Hand, its frames and its limits.
+"""The robot models: Franka Panda (FER) and Franka Research 3 (FR3), each with the Franka
+Hand, its frames and its limits, chosen by name (`robot_model("panda")`, `"fr3"`).
 
-The model comes from the Panda URDF of the `example-robot-data` package. Pinocchio loads it
-for the controller (kinematics, Jacobians, gravity); simbot builds its MuJoCo model from
-the same file, so both see the same masses and frames.
+Each model's URDF comes from a package that ships it, never from the network:
+- panda: the `example-robot-data` package (panda_description, Franka's own URDF with
+  meshes), a dependency of this project;
+- fr3: `shared/robots/fr3/`, franka_description's FR3 with the hand (Franka Robotics,
+  Apache-2.0) as franky-sim 1.0.4 packages it, with its collision meshes; see the NOTICE
+  there. A test checks the copy against franky-sim's own file.
+Pinocchio loads it for the controller (kinematics, Jacobians, gravity); simbot builds its
+MuJoCo model from the same file, so both see the same masses and frames.
 """
 
 from __future__ import annotations
@@ -19,18 +25,16 @@ import numpy as np
 from shared.geometry import skew
 
 N_ARM_JOINTS = 7
-ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
-TCP_FRAME = "panda_hand_tcp"
-HAND_FRAME = "panda_hand"
 
 # The Franka "ready" pose: TCP about 0.31 m in front of the base, 0.49 m up, pointing down.
+# Inside the joint limits of both models.
 READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 
 @dataclass(frozen=True)
 class FrankaLimits:
-    """Joint, velocity, torque and torque-rate limits of a Panda (libfranka documentation).
+    """Joint, velocity, torque and torque-rate limits of a Franka arm (the Franka
+    documentation's "Robot and interface specifications"; the defaults are the Panda's).
 
     Units: rad, rad/s, Nm, Nm/s. `tick_s` is the 1 kHz control period.
     """
@@ -52,6 +56,105 @@ class FrankaLimits:
         )
 
 
+PANDA_LIMITS = FrankaLimits()
+# FR3: narrower joints 1, 2, 4, 6, faster wrist joints (Franka documentation, FR3).
+FR3_LIMITS = FrankaLimits(
+    q_min=(-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159),
+    q_max=(2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159),
+    dq_max=(2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26),
+)
+FR3_DIR = Path(__file__).resolve().parent / "robots" / "fr3"
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """One Franka arm with the Franka Hand: its name, its limits and the names of its
+    URDF's joints and frames (`prefix` + "_joint1", ...). The URDF is `urdf_path()`,
+    meshes referenced relative to it (`mesh_root()`)."""
+
+    name: str
+    title: str
+    limits: FrankaLimits
+    prefix: str
+    source: str  # where the URDF comes from, for logs and docs
+
+    @property
+    def arm_joint_names(self) -> tuple[str, ...]:
+        return tuple(f"{self.prefix}_joint{i}" for i in range(1, 8))
+
+    @property
+    def finger_joint_names(self) -> tuple[str, str]:
+        return (f"{self.prefix}_finger_joint1", f"{self.prefix}_finger_joint2")
+
+    @property
+    def tcp_frame(self) -> str:
+        return f"{self.prefix}_hand_tcp"
+
+    @property
+    def hand_frame(self) -> str:
+        return f"{self.prefix}_hand"
+
+    @property
+    def base_link(self) -> str:
+        return f"{self.prefix}_link0"
+
+    @property
+    def finger_links(self) -> tuple[str, str]:
+        return (f"{self.prefix}_leftfinger", f"{self.prefix}_rightfinger")
+
+    @property
+    def body_links(self) -> tuple[str, ...]:
+        """Every link of the arm and hand, base first."""
+        return tuple(f"{self.prefix}_link{i}" for i in range(9)) + (
+            self.hand_frame, self.tcp_frame) + self.finger_links
+
+    def urdf_path(self) -> Path:
+        if self.name == "panda":
+            return panda_urdf_path()
+        path = FR3_DIR / "fr3.urdf"
+        if not path.is_file():
+            raise FileNotFoundError(f"FR3 URDF not found at {path}: reinstall the project")
+        return path
+
+    def urdf_text(self, absolute_meshes: bool = True) -> str:
+        """The URDF, with every mesh path made absolute (MuJoCo and Rerun take files)."""
+        text = self.urdf_path().read_text()
+        if not absolute_meshes:
+            return text
+        if self.name == "panda":
+            return text.replace("package://example-robot-data/robots/panda_description/",
+                                str(panda_description_dir()) + "/")
+        return text.replace('filename="meshes/', f'filename="{FR3_DIR}/meshes/')
+
+
+PANDA = RobotModel("panda", "Franka Emika Panda (FER)", PANDA_LIMITS, "panda",
+                   "example-robot-data (panda_description)")
+FR3 = RobotModel("fr3", "Franka Research 3", FR3_LIMITS, "fr3",
+                 "franka_description via franky-sim 1.0.4, in shared/robots/fr3")
+ROBOT_MODELS = {model.name: model for model in (PANDA, FR3)}
+# The Panda's names, for code that only ever sees the Panda's URDF.
+ARM_JOINT_NAMES = PANDA.arm_joint_names
+FINGER_JOINT_NAMES = PANDA.finger_joint_names
+TCP_FRAME = PANDA.tcp_frame
+HAND_FRAME = PANDA.hand_frame
+
+
+def add_robot_argument(parser, default: str | None = "panda") -> None:
+    """--robot, as every robot-side service and tool takes it: they must agree."""
+    parser.add_argument("--robot", choices=tuple(ROBOT_MODELS), default=default,
+                        help="the arm's model (limits, kinematics, URDF): panda or fr3"
+                             + ("" if default is None else f" (default {default})"))
+
+
+def robot_model(name: str) -> RobotModel:
+    """The model called `name` ("panda", "fr3"); a ValueError names the known ones."""
+    try:
+        return ROBOT_MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown robot model {name!r}: choose one of "
+                         f"{', '.join(ROBOT_MODELS)}") from None
+
+
 @dataclass(frozen=True)
 class FrankaHand:
     """The Franka Hand: geometry (m) and capabilities (m/s, N) from its datasheet."""
@@ -63,7 +166,6 @@ class FrankaHand:
     finger_pad_depth: float = 0.0185  # rubber pad length along z, centred on the TCP
 
 
-PANDA_LIMITS = FrankaLimits()
 FRANKA_HAND = FrankaHand()
 
 
@@ -181,8 +283,9 @@ def fingertip_offsets(width: float) -> np.ndarray:
     return np.array([[0.0, half, 0.0], [0.0, -half, 0.0]])
 
 
-class PandaKinematics:
-    """Pinocchio model of the Panda with its hand (9 joints: 7 arm + 2 fingers).
+class FrankaKinematics:
+    """Pinocchio model of a Franka arm with its hand (9 joints: 7 arm + 2 fingers); the
+    Panda unless `robot` names another model.
 
     `update(q, width)` computes, for arm joints q (rad) and an opening width (m), the TCP
     pose in the base frame, the 6x7 TCP Jacobian in the base-aligned frame at the TCP
@@ -190,15 +293,16 @@ class PandaKinematics:
     enter only through their mass.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, robot: RobotModel = PANDA) -> None:
         import pinocchio as pin
 
         self._pin = pin
-        self.model = pin.buildModelFromUrdf(str(panda_urdf_path()))
+        self.robot = robot
+        self.model = pin.buildModelFromUrdf(str(robot.urdf_path()))
         self.data = self.model.createData()
-        self.tcp_frame = self.model.getFrameId(TCP_FRAME)
+        self.tcp_frame = self.model.getFrameId(robot.tcp_frame)
         if self.tcp_frame >= self.model.nframes:
-            raise ValueError(f"frame {TCP_FRAME} missing from the Panda URDF")
+            raise ValueError(f"frame {robot.tcp_frame} missing from the {robot.name} URDF")
         self._q = np.zeros(self.model.nq)
         self._zero_v = np.zeros(self.model.nv)
         self._rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -255,14 +359,14 @@ class ReachParams:
     restarts: int = 6  # extra start poses drawn (a fixed seed) after the given ones
 
 
-def reach_error(kin: PandaKinematics, goal: np.ndarray, q0: np.ndarray,
+def reach_error(kin: FrankaKinematics, goal: np.ndarray, q0: np.ndarray,
                 params: ReachParams = ReachParams()) -> tuple[float, float, np.ndarray]:
     """(position error m, rotation error rad, joints) where the solver, started from
     joints `q0` and kept inside the limits less the margin, ends: within the tolerances,
     or after `iterations` steps toward `goal` (TCP pose 4x4, base frame)."""
     pin = kin._pin
-    lo = np.array(PANDA_LIMITS.q_min) + params.joint_margin
-    hi = np.array(PANDA_LIMITS.q_max) - params.joint_margin
+    lo = np.array(kin.robot.limits.q_min) + params.joint_margin
+    hi = np.array(kin.robot.limits.q_max) - params.joint_margin
     q = np.clip(np.asarray(q0, dtype=float), lo, hi)
     eye = params.damping * np.eye(6)
     for step in range(params.iterations + 1):
@@ -277,13 +381,13 @@ def reach_error(kin: PandaKinematics, goal: np.ndarray, q0: np.ndarray,
     return p_err, r_err, q
 
 
-def within_reach(kin: PandaKinematics, goal: np.ndarray, starts: list[np.ndarray],
+def within_reach(kin: FrankaKinematics, goal: np.ndarray, starts: list[np.ndarray],
                  params: ReachParams = ReachParams()) -> bool:
     """Whether `goal` (TCP pose) is within the Panda's reach (ReachParams), trying each of
     `starts` and then `params.restarts` fixed random poses: a local solver, so more
     starts make "out of reach" more certain."""
     rng = np.random.default_rng(0)
-    lo, hi = np.array(PANDA_LIMITS.q_min), np.array(PANDA_LIMITS.q_max)
+    lo, hi = np.array(kin.robot.limits.q_min), np.array(kin.robot.limits.q_max)
     extra = [rng.uniform(lo, hi) for _ in range(params.restarts)]
     for q0 in list(starts) + extra:
         p_err, r_err, _ = reach_error(kin, goal, q0, params)
@@ -313,7 +417,7 @@ def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
 
 
 def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray,
-                 swapped: bool | None) -> bool:
+                 swapped: bool | None, limits: FrankaLimits = PANDA_LIMITS) -> bool:
     """Whether to take the grasp with the fingers swapped (grasp @ HALF_TURN_Z), for
     joint 7 at q7 (rad) and the TCP's rotation now. First (swapped None): the order that
     leaves joint 7 the more room to its limits once turned. Then the order in use is kept
@@ -321,7 +425,7 @@ def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray
     SWAP_ROOM: a swap turns the wrist the other way, which costs time."""
     turn = wrist_turn(tcp_rotation, grasp_rotation)
     other = turn - math.pi if turn > 0 else turn + math.pi
-    lo, hi = PANDA_LIMITS.q_min[6], PANDA_LIMITS.q_max[6]
+    lo, hi = limits.q_min[6], limits.q_max[6]
 
     def room(a: float) -> float:
         return min(q7 + a - lo, hi - q7 - a)

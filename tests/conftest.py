@@ -7,12 +7,12 @@ import pytest
 
 from shared.geometry import axis_angle_to_matrix
 from shared.params import load_profile
-from shared.robot import READY_Q, PandaKinematics
+from shared.robot import READY_Q, FrankaKinematics
 
 
 @pytest.fixture(scope="session")
-def kinematics() -> PandaKinematics:
-    return PandaKinematics()
+def kinematics() -> FrankaKinematics:
+    return FrankaKinematics()
 
 
 @pytest.fixture(scope="session")
@@ -25,7 +25,7 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(7)
 
 
-def offset_goal(kin: PandaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4) -> np.ndarray:
+def offset_goal(kin: FrankaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4) -> np.ndarray:
     """A TCP pose displaced and turned from the ready pose's TCP."""
     goal = kin.tcp_pose(READY_Q)
     goal[:3, 3] += np.asarray(shift)

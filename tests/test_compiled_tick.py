@@ -18,7 +18,7 @@ import pytest
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
 from shared.params import load_profile
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, PandaKinematics
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, FrankaKinematics
 
 TOLERANCE = 1e-9
 
@@ -124,7 +124,7 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
 def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
         monkeypatch, profile_name, obj, motion, seed):
     params = load_profile(profile_name).controller
-    kin = PandaKinematics()
+    kin = FrankaKinematics()
     ticks = recorded_ticks(monkeypatch, profile_name, obj, motion, seed)
     kinds = {(inp[3] is not None, inp[4], inp[5] < params.alpha) for inp, _ in ticks}
     assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in

@@ -17,9 +17,9 @@ from services.replan.core import (
 )
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
 from shared.params import ReplanParams
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, PandaKinematics, offset_grasp
+from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, FrankaKinematics, offset_grasp
 
-KIN = PandaKinematics()
+KIN = FrankaKinematics()
 # A grasp from above, 25 cm in front of the ready pose's TCP and turned 60 degrees.
 GRASP = make_pose(np.array([0.55, 0.1, 0.35]),
                   axis_angle_to_matrix([0, 0, 1], math.radians(60))

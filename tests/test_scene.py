@@ -7,12 +7,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.simbot.model import PandaSim, build_spec
+from services.simbot.model import ArmSim, build_spec
 from services.simbot.scene import HumanScene, add_human
 from shared.catalog import load_catalog
 from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.params import SimbotParams
-from shared.robot import PandaKinematics
+from shared.robot import PANDA, FrankaKinematics
 
 
 def scene(palm: np.ndarray, name: str = "cardboard_box"):
@@ -21,7 +21,7 @@ def scene(palm: np.ndarray, name: str = "cardboard_box"):
     add_human(spec, obj, palm)
     model = spec.compile()
     data = mujoco.MjData(model)
-    ids = PandaSim(model)
+    ids = ArmSim(model, PANDA)
     data.qpos[ids.arm_qpos] = SimbotParams().start_q
     data.qpos[ids.finger_qpos] = 0.04
     mujoco.mj_forward(model, data)
@@ -59,7 +59,7 @@ def test_a_released_object_falls():
 
 
 def test_the_robot_touching_the_hand_is_seen():
-    tcp = PandaKinematics().tcp_pose(np.array(SimbotParams().start_q))
+    tcp = FrankaKinematics().tcp_pose(np.array(SimbotParams().start_q))
     far = make_pose(np.array([0.6, 0.3, 0.3]), np.eye(3))
     model, data, ids, human, _ = scene(far)
     step(model, data, ids, 5)

@@ -12,9 +12,9 @@ from handover.startpose import LIMIT_MARGIN, is_below_seed, sample_start_pose
 from services.simbot.person import PALM_START, SimulatedPerson
 from shared.catalog import lookup
 from shared.params import SimbotParams
-from shared.robot import PANDA_LIMITS, PandaKinematics
+from shared.robot import PANDA_LIMITS, FrankaKinematics
 
-KIN = PandaKinematics()
+KIN = FrankaKinematics()
 GRASP = PALM_START @ lookup("cardboard_box").grasp_in_palm()
 
 

@@ -9,9 +9,9 @@ from services.simbot.human import sample_motion
 from services.simbot.person import PALM_START, GraspWithinReach
 from shared.catalog import lookup
 from shared.params import SimbotParams
-from shared.robot import PANDA_LIMITS, PandaKinematics, within_reach
+from shared.robot import PANDA_LIMITS, FrankaKinematics, within_reach
 
-KIN = PandaKinematics()
+KIN = FrankaKinematics()
 START_Q = np.array(SimbotParams().start_q)
 
 

@@ -39,10 +39,12 @@ from shared.geometry import pose_to_matrix, quat_to_matrix, unit
 from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
+    PANDA,
     PANDA_LIMITS,
     READY_Q,
+    FrankaKinematics,
     FrankaLimits,
-    PandaKinematics,
+    RobotModel,
     offset_grasp,
     swap_fingers,
     virtual_link_offsets,
@@ -187,13 +189,14 @@ class VmcController:
     so that no compilation lands in a robot's first ticks.
     """
 
-    def __init__(self, params: ControllerParams, kinematics: PandaKinematics | None = None,
-                 limits: FrankaLimits = PANDA_LIMITS) -> None:
+    def __init__(self, params: ControllerParams, kinematics: FrankaKinematics | None = None,
+                 limits: FrankaLimits | None = None, robot: RobotModel = PANDA) -> None:
         self.params = params
-        self.kin = kinematics or PandaKinematics()
+        self.kin = kinematics or FrankaKinematics(robot)
+        self.limits = limits or self.kin.robot.limits
         self._p = pack_params(params)
         self._jd_tau_max = np.array(params.joint_damping.max_torque, dtype=float)
-        q_min, q_max, _, _ = limits.arrays()
+        q_min, q_max, _, _ = self.limits.arrays()
         self._jl_lower = q_min + params.joint_limits.margin
         self._jl_upper = q_max - params.joint_limits.margin
         self.link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
@@ -227,7 +230,8 @@ class VmcController:
         grasp, order = target.grasp, False
         if self.params.symmetric_grasp:
             tcp = self.kin.tcp_pose(q)
-            order = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3], swapped)
+            order = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3], swapped,
+                                 self.limits)
             if order:
                 grasp = grasp @ HALF_TURN_Z
         lever = self.link_offsets @ grasp[:3, :3].T

@@ -28,6 +28,7 @@ from shared import messages as m
 from shared.bus import Counters, Events, Health, Inbox, Outlet
 from shared.geometry import matrix_to_pose
 from shared.params import ControllerParams
+from shared.robot import PANDA, RobotModel
 from shared.stats import LatencyStats
 from shared.topics import Topics
 
@@ -82,11 +83,12 @@ class HostedController:
 
     def __init__(self, session, topics: Topics, params: ControllerParams,
                  logger: logging.Logger | None = None, diagnostics_every: int = 10,
-                 preview_every: int = 10) -> None:
+                 preview_every: int = 10, robot: RobotModel = PANDA) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.counters = Counters()
         self.events = Events(session, topics, SERVICE, self.log)
-        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit)
+        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit,
+                                  robot=robot)
         self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
         self.inbox_target = Inbox(session, topics.hand_target, m.HandTarget, self.counters,
                                   self.log)

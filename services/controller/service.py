@@ -33,6 +33,7 @@ from shared.bus import (
     setup_logging,
 )
 from shared.params import ControllerParams, add_profile_arguments, profile_from_args
+from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
 from shared.stats import LatencyStats
 from shared.sync import StampedInput
 from shared.topics import Topics
@@ -57,7 +58,8 @@ class ControllerService:
     def __init__(self, session, topics: Topics, params: ControllerParams, timing: str,
                  sync: tuple[str, ...] = (), lockstep_timeout_s: float = 2.0,
                  wait: str = "auto", logger: logging.Logger | None = None,
-                 diagnostics_every: int = 10, preview_every: int = 10) -> None:
+                 diagnostics_every: int = 10, preview_every: int = 10,
+                 robot: RobotModel = PANDA) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.params, self.timing = params, timing
         self.sync = sync if timing == "lockstep" else ()
@@ -65,7 +67,8 @@ class ControllerService:
         self.idle = Idle.for_timing(timing, wait)
         self.counters = Counters()
         self.events = Events(session, topics, SERVICE, self.log)
-        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit)
+        self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit,
+                                  robot=robot)
         self.inputs = {"hand_target": StampedInput("hand_target"),
                        "alpha": StampedInput("alpha")}
         self.compute_us = LatencyStats()
@@ -198,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover controller", description=__doc__)
     add_bus_arguments(p)
     add_profile_arguments(p)
+    add_robot_argument(p)
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--sync", default="", help=f"lockstep inputs to await: {SYNC_CHOICES}")
     p.add_argument("--diagnostics-every", type=int, default=10, metavar="N",
@@ -219,8 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         SERVICE, bus,
         lambda session: ControllerService(session, bus.topics, profile.controller,
                                           args.timing, sync, wait=args.wait, logger=log,
-                                          diagnostics_every=args.diagnostics_every),
-        log, args.stats_json, f"profile {profile.name}, {args.timing}")
+                                          diagnostics_every=args.diagnostics_every,
+                                          robot=robot_model(args.robot)),
+        log, args.stats_json, f"profile {profile.name}, {args.robot}, {args.timing}")
 
 
 if __name__ == "__main__":

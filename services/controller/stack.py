@@ -36,7 +36,7 @@ from services.controller.core import (
     add_gravity,
 )
 from shared.params import ControllerParams
-from shared.robot import PANDA_LIMITS, FrankaLimits, PandaKinematics
+from shared.robot import PANDA, FrankaKinematics, FrankaLimits, RobotModel
 
 
 class TargetInput(NamedTuple):
@@ -105,13 +105,14 @@ class ControlStack:
     `event(stamp, code, severity, detail)` the events (armed, target_refused,
     gravity_conflict)."""
 
-    def __init__(self, params: ControllerParams, kinematics: PandaKinematics | None = None,
-                 limits: FrankaLimits = PANDA_LIMITS,
+    def __init__(self, params: ControllerParams, kinematics: FrankaKinematics | None = None,
+                 limits: FrankaLimits | None = None,
                  count: Callable[[str], None] = _ignore,
-                 event: Callable[[float, str, str, str], None] = _ignore) -> None:
+                 event: Callable[[float, str, str, str], None] = _ignore,
+                 robot: RobotModel = PANDA) -> None:
         self.params = params
-        self.limits = limits
-        self.core = VmcController(params, kinematics, limits)
+        self.core = VmcController(params, kinematics, limits, robot)
+        self.limits = self.core.limits
         self.count, self.event = count, event
         self.reset()
 

@@ -23,7 +23,7 @@ from shared import messages as m
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
 from shared.params import Profile
-from shared.robot import PANDA_LIMITS, panda_description_dir, panda_urdf_path
+from shared.robot import PANDA, RobotModel, panda_description_dir
 
 # OpenXR hand bones: wrist to each finger's metacarpal, then along each finger.
 _BONES = [(1, 2), (2, 3), (3, 4), (4, 5)] + [
@@ -87,7 +87,8 @@ class SessionRecorder:
     """Turns every handover message into rows of the recording `rec`."""
 
     def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
-                 catalog: dict[str, CatalogObject]) -> None:
+                 catalog: dict[str, CatalogObject], robot: RobotModel = PANDA) -> None:
+        self.robot = robot
         if timing not in ("lockstep", "realtime"):
             raise ValueError(f"timing {timing!r}: lockstep or realtime")
         self.rec, self.timing, self.scale, self.catalog = rec, timing, scale, catalog
@@ -107,15 +108,16 @@ class SessionRecorder:
 
     def log_static(self) -> None:
         """The robot model, the frame that ties it to /world, series names and the ghost."""
-        # The URDF names its meshes package://example-robot-data/...: tell Rerun's URDF
-        # loader where that package lives.
+        # The Panda's URDF names its meshes package://example-robot-data/...: tell Rerun's
+        # URDF loader where that package lives (the FR3's are relative to its file).
         os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
-        urdf = rr.urdf.UrdfTree.from_file_path(str(panda_urdf_path()))
+        urdf = rr.urdf.UrdfTree.from_file_path(str(self.robot.urdf_path()))
         urdf.log_urdf_to_recording(self.rec)
         self._joint_columns = {name: _joint_builder(urdf.get_joint_by_name(name))
-                               for name in L.ARM_JOINTS + L.FINGER_JOINTS}
+                               for name in self._joint_names()}
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
-                                                   child_frame=L.BASE_LINK), static=True)
+                                                   child_frame=self.robot.base_link),
+                     static=True)
         lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.SPRING_MAIN: L.PAIR_NAMES,
                  L.SPRING_SNAP: L.PAIR_NAMES, L.DAMPER: L.PAIR_NAMES,
                  L.TORQUE_RATIO: L.JOINT_SERIES, L.TORQUE_APPLIED: L.JOINT_SERIES,
@@ -183,14 +185,17 @@ class SessionRecorder:
     def _scalars(self, path: str, t: float, received: float, values) -> None:
         self._add(path, _scalar_columns, t, received, values)
 
+    def _joint_names(self) -> tuple[str, ...]:
+        return self.robot.arm_joint_names + self.robot.finger_joint_names
+
     def _on_joint_state(self, s: m.JointState, received: float) -> None:
         t = self._stamp(s.stamp)
         if not self._fresh("joint_state", s.seq):
             return
-        for i, name in enumerate(L.ARM_JOINTS):
+        for i, name in enumerate(self.robot.arm_joint_names):
             self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       float(s.q[i]))
-        for name in L.FINGER_JOINTS:
+        for name in self.robot.finger_joint_names:
             self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       0.5 * s.gripper_width)
         self._scalars(L.TORQUE_APPLIED, t, received, s.tau)
@@ -199,7 +204,7 @@ class SessionRecorder:
         t = self._stamp(c.stamp)
         if not self._fresh("torque_command", c.seq):
             return
-        self._scalars(L.TORQUE_RATIO, t, received, c.tau / PANDA_LIMITS.tau_max)
+        self._scalars(L.TORQUE_RATIO, t, received, c.tau / self.robot.limits.tau_max)
 
     def _on_control_status(self, c: m.ControlStatus, received: float) -> None:
         """The controller's every-tick status: what the gripper module decides on."""

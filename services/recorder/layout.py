@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from shared.robot import PANDA
+
 PAIR_NAMES = ["left finger", "right finger", "hand base"]
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+ARM_JOINTS = PANDA.arm_joint_names  # the recorder takes its robot's own (--robot)
+FINGER_JOINTS = PANDA.finger_joint_names
 JOINT_SERIES = [f"joint {i}" for i in range(1, 8)]
 
-BASE_LINK = "panda_link0"
+BASE_LINK = PANDA.base_link
 ROBOT_JOINTS = "/robot/joints"
 
 # 3D scene

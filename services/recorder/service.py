@@ -36,6 +36,7 @@ from shared.bus import (
 )
 from shared.catalog import load_catalog
 from shared.params import add_profile_arguments, profile_from_args
+from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
 from shared.topics import MESSAGE_TYPES, Topics
 
 SERVICE = "recorder"
@@ -68,7 +69,7 @@ class Router:
 
 class RecorderService:
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
-                 logger: logging.Logger | None = None) -> None:
+                 logger: logging.Logger | None = None, robot: RobotModel = PANDA) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.out = out
         self.counters = Counters()
@@ -76,7 +77,7 @@ class RecorderService:
         out.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
         self.rec.save(str(out), default_blueprint=blueprint())
-        self.core = SessionRecorder(self.rec, timing, scale, load_catalog())
+        self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot)
         self.core.log_static()
         # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
         # arrive in bursts when the host is busy; nothing may be lost).
@@ -159,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     add_profile_arguments(p)
+    add_robot_argument(p)
     p.add_argument("--out", required=True, help="the .rrd file to write")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
                    help="lockstep: stamps are simulation time; realtime: wall time")
@@ -176,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     bus = bus_from_args(args)
     return run_service(
         SERVICE, bus,
-        lambda session: RecorderService(session, bus.topics, out, args.timing, scale, log),
+        lambda session: RecorderService(session, bus.topics, out, args.timing, scale, log,
+                                        robot_model(args.robot)),
         log, args.stats_json, f"{args.timing}, to {out}")
 
 

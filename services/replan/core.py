@@ -26,8 +26,8 @@ from shared.robot import (
     HALF_TURN_Z,
     PANDA_LIMITS,
     READY_Q,
+    FrankaKinematics,
     FrankaLimits,
-    PandaKinematics,
     offset_grasp,
     swap_fingers,
 )
@@ -91,11 +91,11 @@ def cap_joint_velocity(dq: np.ndarray, dq_max: np.ndarray) -> np.ndarray:
 class ReplanController:
     """The baseline's planner and joint impedance, one 1 kHz tick at a time."""
 
-    def __init__(self, params: ReplanParams, kinematics: PandaKinematics | None = None,
+    def __init__(self, params: ReplanParams, kinematics: FrankaKinematics | None = None,
                  limits: FrankaLimits = PANDA_LIMITS, rest_q: np.ndarray = READY_Q,
                  tick_s: float = 0.001) -> None:
         self.params, self.tick_s = params, tick_s
-        self.kin = kinematics or PandaKinematics()
+        self.kin = kinematics or FrankaKinematics()
         q_min, q_max, dq_max, _ = limits.arrays()
         margin = 0.05  # rad: plans stop short of the joint limits
         self.q_lo, self.q_hi = q_min + margin, q_max - margin

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from services.simbot.model import PandaSim, build_spec
+from services.simbot.model import ArmSim, build_spec
 from shared.params import SimbotParams
-from shared.robot import FRANKA_HAND, PANDA_LIMITS, GripperReading
+from shared.robot import FRANKA_HAND, GripperReading, robot_model
 
 
 class Watchdog:
@@ -153,8 +153,9 @@ class SimRobot:
         self.spec = spec or build_spec(params)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
-        self.ids = PandaSim(self.model)
-        self.tau_max = np.array(PANDA_LIMITS.tau_max)
+        self.robot = robot_model(params.robot)
+        self.ids = ArmSim(self.model, self.robot)
+        self.tau_max = np.array(self.robot.limits.tau_max)
         self._tau_min = -self.tau_max
         # Basic slices where the indices run contiguously: a view, not a fancy-index copy.
         self._arm_q, self._arm_v, self._arm_u = (_as_slice(self.ids.arm_qpos),
@@ -169,7 +170,7 @@ class SimRobot:
         self.reset(np.array(params.start_q), params.start_width)
 
     def reset(self, q: np.ndarray, width: float) -> None:
-        q_min, q_max, _, _ = PANDA_LIMITS.arrays()
+        q_min, q_max, _, _ = self.robot.limits.arrays()
         q = np.asarray(q, dtype=float)
         if q.shape != (7,) or not np.isfinite(q).all():
             raise ValueError(f"start pose {q.tolist()}: expected 7 finite joint angles")

@@ -31,7 +31,7 @@ from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.params import SimbotParams
-from shared.robot import PandaKinematics, within_reach
+from shared.robot import FrankaKinematics, robot_model, within_reach
 
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
@@ -49,16 +49,18 @@ class GraspWithinReach:
     cup's grasp 2-3 cm past anything the Panda's joint limits allow: no controller can
     grasp there (the re-planning baseline timed out on both as well)."""
 
-    def __init__(self, grasp_in_palm: np.ndarray, start_q: np.ndarray) -> None:
-        self.grasp_in_palm, self.start_q = grasp_in_palm, start_q
+    def __init__(self, grasp_in_palm: np.ndarray, start_q: np.ndarray,
+                 robot: str = "panda") -> None:
+        self.grasp_in_palm, self.start_q, self.robot = grasp_in_palm, start_q, robot
 
     def __call__(self, palm: np.ndarray) -> bool:
-        return within_reach(_kinematics(), palm @ self.grasp_in_palm, [self.start_q])
+        return within_reach(_kinematics(self.robot), palm @ self.grasp_in_palm,
+                            [self.start_q])
 
 
 @functools.cache
-def _kinematics() -> PandaKinematics:
-    return PandaKinematics()
+def _kinematics(robot: str) -> FrankaKinematics:
+    return FrankaKinematics(robot_model(robot))
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,8 @@ class SimulatedPerson:
                  bring: BringParams | None = None) -> None:
         self.robot, self.object, self.motion, self.headset = robot, obj, motion, headset
         self.seed = seed
-        self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies)
+        self.scene = HumanScene(robot.model, robot.data, robot.ids.robot_bodies,
+                                robot.ids.robot.finger_links)
         self.judge = judge or HandoverJudge()
         self.outcome: Outcome | None = None
         self.bring = bring
@@ -105,7 +108,8 @@ class SimulatedPerson:
         spec = build_spec(params)
         add_human(spec, obj, palm)
         robot = SimRobot(params, spec)
-        reachable = GraspWithinReach(obj.grasp_in_palm(), np.array(params.start_q))
+        reachable = GraspWithinReach(obj.grasp_in_palm(), np.array(params.start_q),
+                                     params.robot)
         return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed,
                                                          reachable=reachable),
                                SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,

@@ -87,15 +87,18 @@ class HumanScene:
     """Handles into a compiled model with the human added (see `add_human`)."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
-                 robot_bodies: frozenset[int]) -> None:
+                 robot_bodies: frozenset[int],
+                 finger_links: tuple[str, str] = ("panda_leftfinger", "panda_rightfinger"),
+                 ) -> None:
         self.model, self.data = model, data
         self.hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
         self.mocap = int(model.body_mocapid[self.hand])
         self.object = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
         self.weld = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, HOLD_WELD)
         self.robot_bodies = robot_bodies
-        self.left = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_leftfinger")
-        self.right = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_rightfinger")
+        left, right = finger_links
+        self.left = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, left)
+        self.right = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, right)
         self.data.eq_active[self.weld] = 1  # held, at the pose the scene was built with
         self._rotation: np.ndarray | None = None
 

@@ -43,6 +43,7 @@ from shared.bus import (
 )
 from shared.capture import CaptureError, read_capture
 from shared.params import ConfigError, SimbotParams, load_simbot_params
+from shared.robot import add_robot_argument
 from shared.stats import LatencyStats
 from shared.topics import Topics
 
@@ -401,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-for", default="",
                    help="comma-separated services to wait for before starting the clock")
     p.add_argument("--start-q", help="7 comma-separated joint angles (rad) to start from")
+    add_robot_argument(p, default=None)  # None: the config's (panda by default)
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="realtime: run the loop thread under SCHED_FIFO at priority N "
                         "(1-99; needs root or CAP_SYS_NICE; 0: normal priority)")
@@ -431,6 +433,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         params = load_simbot_params(args.config)
         if args.start_q:
             params = replace(params, start_q=_joint_angles(args.start_q))
+        if args.robot:
+            params = replace(params, robot=args.robot)
         bus = bus_from_args(args)
         person = robot = None
         if args.replay:
