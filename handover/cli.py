@@ -10,6 +10,8 @@
     handover view         open a session recording (.rrd) in the Rerun viewer
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
+    handover franka       the Franka driver (franky-control)
+    handover robot        recover the robot after a reflex, or stop it
     handover gripper      the Gripper Control Module service
     handover bridge       the headset bridge: UDP hand frames in, hand target out
     handover recorder     every stream of the cell into a Rerun .rrd
@@ -34,6 +36,9 @@ COMMANDS = {
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("handover.hosted", "the MuJoCo Panda service (1 kHz; --controller hosted "
                                   "runs the controller in its loop)"),
+    "franka": ("handover.driver", "the Franka driver on franky-control (1 kHz; --controller "
+                                  "hosted runs the controller in its loop)"),
+    "robot": ("handover.robot", "ask the robot driver to recover (after a reflex) or stop"),
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
     "bridge": ("services.headset_bridge.service", "the headset bridge: UDP hand frames in, "
                "hand target out"),

@@ -558,6 +558,23 @@ class Event(Message):
     }
 
 
+ROBOT_REQUESTS = ("recover", "stop")
+
+
+class RobotRequest(Message):
+    """A person's request to the robot driver: "recover" clears a reflex or error and
+    starts torque control again (with the safe-start checks and the ramp); "stop" ends
+    torque control and leaves the arm on its brakes. `requested_by` names who asked (a
+    user, a tool), for the event log."""
+
+    stamp: float
+    action: str
+    requested_by: str
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "action": Text(16, ROBOT_REQUESTS), "requested_by": Text(64),
+    }
+
+
 # --- hand and targets --------------------------------------------------------------------
 
 

@@ -51,6 +51,10 @@ class Topics:
         return self._k("robot/gripper/state")
 
 
+    @property
+    def robot_request(self) -> str:  # RobotRequest (handover robot recover|stop)
+        return self._k("robot/request")
+
     # hand and targets (headset bridge, or a scripted target)
     @property
     def hand_target(self) -> str:  # HandTarget
@@ -116,6 +120,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "torque_command": m.TorqueCommand,
     "gripper_command": m.GripperCommand,
     "gripper_state": m.GripperState,
+    "robot_request": m.RobotRequest,
     "hand_target": m.HandTarget,
     "object_selection": m.ObjectSelection,
     "hand_skeleton": m.HandSkeleton,

@@ -293,6 +293,11 @@ class SessionRecorder:
             f"#{c.seq} {c.action} width {c.width * 100:.1f} cm, speed {c.speed:.2f} m/s, "
             f"force {c.force:.0f} N", level=rr.TextLogLevel.INFO))
 
+    def _on_robot_request(self, r: m.RobotRequest, received: float) -> None:
+        self._set_time(self._service_time(r.stamp), received)
+        self.rec.log(L.EVENTS, rr.TextLog(f"robot request: {r.action} (by {r.requested_by})",
+                                          level=rr.TextLogLevel.INFO))
+
     def _on_handover_outcome(self, o: m.HandoverOutcome, received: float) -> None:
         self._set_time(self._stamp(o.stamp), received)
         verdict = "success" if o.success else f"failure ({o.failure})"
