@@ -1,5 +1,11 @@
-"""`handover reach`: simbot and the controller as two processes over Zenoh, with a scripted
+"""`handover reach`: a robot and the controller as processes over Zenoh, with a scripted
 target: static first (a pose 40 cm from the gripper), then moving (30 cm at 0.3 m/s).
+
+The robot is simbot (`--robot simbot`, the default; `--model panda|fr3`), or the Franka
+driver on franky-control against franky-sim (`--robot franky-sim`: an FR3 simulated
+behind the real robot's network protocol, started on a loopback address of its own),
+which adds the torque age at the robot, franky-sim's real-time factor and the
+watchdog trips to the figures.
 
 This process is the scripted target: it answers every joint state with a HandTarget for
 that stamp, and it watches the joint states and the controller's diagnostics to measure
@@ -12,6 +18,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -20,14 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from handover.procs import ServiceGroup, free_port, wait_until
+from handover.procs import ServiceGroup, free_port, wait_for_listener, wait_until
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, matrix_to_pose
 from shared.params import load_profile, parse_override
-from shared.robot import PANDA_LIMITS, READY_Q, FrankaKinematics
+from shared.robot import PANDA, READY_Q, FrankaKinematics, RobotModel, robot_model
 
 CONVERGED_M = 0.01
+# franky-sim's start pose (franky_sim.constants.DEFAULT_INITIAL_JOINT_POS)
+FRANKY_SIM_START_Q = np.array([0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785])
+FRANKY_SIM_PORT = 1337  # the robot's FCI port, which franky-sim serves
 
 
 @dataclass(frozen=True)
@@ -69,8 +79,9 @@ class ReachScript:
 
 
 def make_script(distance: float, yaw_deg: float, move_distance: float, speed: float,
-                static_s: float, alpha: float, seed: int | None = None) -> ReachScript:
-    start = FrankaKinematics().tcp_pose(READY_Q)
+                static_s: float, alpha: float, seed: int | None = None,
+                robot: RobotModel = PANDA, start_q: np.ndarray = READY_Q) -> ReachScript:
+    start = FrankaKinematics(robot).tcp_pose(start_q)
     direction = np.array([0.15, 0.30, -0.20])
     move_dir = np.array([0.0, -1.0, 0.0])
     if seed is not None:
@@ -182,7 +193,7 @@ class ReachMonitor:
         self.token.undeclare()
 
 
-def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
+def analyse(mon: ReachMonitor, script: ReachScript, robot: RobotModel = PANDA) -> dict:
     with mon.lock:
         dt = np.array(mon.diag_t)
         tracking = np.array(mon.tracking, dtype=bool)
@@ -200,7 +211,8 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     moving = (dt > script.static_s) & (dt <= script.static_s + script.move_s)
     after = dt > script.static_s + script.move_s
     re_hit = np.flatnonzero(after & (worst < CONVERGED_M))
-    q_min, q_max, _, tau_max = PANDA_LIMITS.arrays()
+    limits = robot.limits
+    q_min, q_max, _, tau_max = limits.arrays()
     violations = int(np.sum((q < q_min) | (q > q_max)))
     # What reached the robot: the torque simbot applied, per 1 ms tick as the Franka
     # checks it, while the motors drive the arm (a tick on the brakes applies none; the
@@ -208,7 +220,7 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
     driven = np.abs(tau).max(axis=1) > 0.0 if len(tau) else np.zeros(0, dtype=bool)
     both = driven[1:] & driven[:-1]
-    rate = float(np.abs(np.diff(tau, axis=0)).max(axis=1)[both].max()) / PANDA_LIMITS.tick_s \
+    rate = float(np.abs(np.diff(tau, axis=0)).max(axis=1)[both].max()) / limits.tick_s \
         if both.any() else 0.0
     return {
         "converged": convergence is not None,
@@ -230,12 +242,42 @@ def analyse(mon: ReachMonitor, script: ReachScript) -> dict:
     }
 
 
+def loopback_host() -> str:
+    """A loopback address of its own (127.0.x.y) for a franky-sim server: its ports are
+    the robot's fixed ones, so two servers need two addresses."""
+    rng = np.random.default_rng()
+    return f"127.0.{int(rng.integers(1, 255))}.{int(rng.integers(2, 255))}"
+
+
+def start_franky_sim(group: ServiceGroup, out_dir: Path | None,
+                     host: str | None = None) -> str:
+    """Start franky-sim (MuJoCo) on a loopback address; return it once it listens."""
+    host = host or loopback_host()
+    group.start("franky-sim", "franky_sim.run_server",
+                ["--simulator", "mujoco", "--hostname", host], out_dir, grace_s=5.0)
+    wait_for_listener(group, f"tcp/{host}:{FRANKY_SIM_PORT}", timeout_s=60.0)
+    return host
+
+
 def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
+    if args.robot == "franky-sim":
+        if args.timing != "realtime":
+            raise SystemExit("handover reach --robot franky-sim: a real robot's protocol "
+                             "runs in realtime only (--timing realtime)")
+        with ServiceGroup() as sim:  # stopped after the driver, which it outlives
+            return _run_reach(args, out_dir, start_franky_sim(sim, out_dir))
+    return _run_reach(args, out_dir)
+
+
+def _run_reach(args: argparse.Namespace, out_dir: Path | None,
+               fci_host: str | None = None) -> dict:
     if args.controller == "hosted" and args.timing != "realtime":
         raise SystemExit("handover reach: --controller hosted runs in realtime only")
+    model = robot_model("fr3" if fci_host else args.model)
     profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
     script = make_script(args.distance, args.yaw, args.move_distance, args.move_speed,
-                         args.static_s, profile.controller.alpha, args.seed)
+                         args.static_s, profile.controller.alpha, args.seed, model,
+                         FRANKY_SIM_START_Q if fci_host else READY_Q)
     duration = script.static_s + script.move_s + args.settle_s
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -249,14 +291,26 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
         waits = ",".join((["reach"] if hosted else ["controller", "reach"])
                          + (["gripper"] if args.gripper else []))
         profile_args = ["--profile", args.profile] + [f"--set={s}" for s in args.set]
-        simbot_args = common + ["--mode", "router", "--listen", endpoint, "--wait-for", waits]
-        if hosted:
-            simbot_args += ["--controller", "hosted"] + profile_args
-        client = common + ["--mode", "client", "--connect", endpoint] + profile_args
+        robot_args = ["--mode", "router", "--listen", endpoint, "--robot", model.name]
+        client = common + ["--mode", "client", "--connect", endpoint, "--robot", model.name] \
+            + profile_args
         ctrl_args = list(client)
         if args.timing == "lockstep":
             ctrl_args += ["--sync", "hand_target,alpha" if args.gripper else "hand_target"]
-        group.start("simbot", "handover.hosted", simbot_args, out_dir)
+        driver_stats = None
+        if fci_host:
+            driver_stats = Path(out_dir or tempfile.gettempdir()) / \
+                f"franka-{uuid.uuid4().hex[:8]}.json"
+            group.start("franka", "handover.driver",
+                        ["--prefix", bus.prefix, "--log-level", args.log_level, "--fci-host",
+                         fci_host, "--friction", "franky-sim", "--controller",
+                         args.controller, "--stats-json",
+                         str(driver_stats)] + robot_args + profile_args, out_dir)
+        else:
+            simbot_args = common + robot_args + ["--wait-for", waits]
+            if hosted:
+                simbot_args += ["--controller", "hosted"] + profile_args
+            group.start("simbot", "handover.hosted", simbot_args, out_dir)
         if not hosted:
             group.start("controller", "services.controller.service", ctrl_args, out_dir)
         if args.gripper:
@@ -271,7 +325,11 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
 
             finished = wait_until(done, timeout_s=args.timeout_s, poll_s=0.02)
             mon.close()
-    result = analyse(mon, script)
+    result = analyse(mon, script, model)
+    result["robot"] = "franky-sim" if fci_host else "simbot"
+    result["model"] = model.name
+    if driver_stats is not None:
+        result.update(_driver_figures(driver_stats))
     result["finished"] = finished
     result["timing"] = args.timing
     result["controller"] = args.controller
@@ -283,7 +341,28 @@ def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
     return result
 
 
+def _driver_figures(path: Path) -> dict:
+    """The driver's own figures, written when it stopped."""
+    try:
+        stats = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return {"driver_stats_error": f"{path}: {exc}"}
+    keys = ("torque_age_ms_p50", "torque_age_ms_p99", "torque_age_ms_max",
+            "torque_age_over_2ms", "real_time_factor", "watchdog_trips",
+            "max_sent_torque_ratio", "max_sent_torque_step_nm", "period_us_p99")
+    out = {k: stats.get(k) for k in keys}
+    out["driver_counters"] = stats.get("counters", {})
+    out["driver_mode"] = stats.get("mode")
+    path.unlink(missing_ok=True)
+    return out
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", choices=("simbot", "franky-sim"), default="simbot",
+                   help="simbot, or the Franka driver against franky-sim (an FR3 behind "
+                        "the real robot's protocol; realtime only)")
+    p.add_argument("--model", choices=("panda", "fr3"), default="panda",
+                   help="the arm simbot simulates (franky-sim: always fr3)")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--controller", choices=("standalone", "hosted"), default="standalone",
@@ -344,6 +423,11 @@ def format_result(r: dict) -> str:
         f"  simulated {r['simulated_s']:.2f} s in {r['wall_s']:.2f} s wall "
         f"({r['ticks']} ticks)",
     ]
+    if r.get("robot") == "franky-sim":
+        lines.append(f"  torque age at the robot   p50 {r['torque_age_ms_p50']:.2f} ms, "
+                     f"p99 {r['torque_age_ms_p99']:.2f} ms, max {r['torque_age_ms_max']:.0f} ms")
+        lines.append(f"  franky-sim real-time factor {r['real_time_factor']:.3f}, "
+                     f"watchdog trips {r['watchdog_trips']}")
     if r["events"]:
         lines.append(f"  events: {', '.join(r['events'])}")
     return "\n".join(lines)

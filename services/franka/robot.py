@@ -31,13 +31,15 @@ class FrankyArm:
 
     robot_adds_gravity = True
 
-    def __init__(self, host: str, signal_timeout_s: float, realtime: bool = False) -> None:
+    def __init__(self, host: str, signal_timeout_s: float, realtime: bool = False,
+                 friction: tuple[float, ...] = (0.0,) * 7) -> None:
         import franky
 
         self._franky = franky
         config = franky.RealtimeConfig.Enforce if realtime else franky.RealtimeConfig.Ignore
         self.robot = franky.Robot(host, realtime_config=config)
         self.signal_timeout_s = signal_timeout_s
+        self.friction = tuple(float(f) for f in friction)
         self.motion = None
         self._seen_running = False
         self.q = np.zeros(7)
@@ -68,9 +70,13 @@ class FrankyArm:
         """Start torque control at zero torque (the robot floats on its own gravity
         compensation) with franky's 1 Nm per cycle rate limit and signal watchdog."""
         franky = self._franky
+        friction = None
+        if any(self.friction):  # franky's smooth Coulomb feedforward, clamped per joint
+            friction = franky.FrictionCompensationParams(
+                coulomb=list(self.friction), max_torque=[max(f, 1e-6) for f in self.friction])
         motion = franky.SimpleTorqueMotion(initial_torque=np.zeros(7),
                                            signal_timeout=self.signal_timeout_s,
-                                           max_delta_tau=1.0)
+                                           max_delta_tau=1.0, friction=friction)
         self.robot.move(motion, asynchronous=True)
         self.motion, self._seen_running = motion, False
 

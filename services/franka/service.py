@@ -59,6 +59,11 @@ POLL_S = 0.0001  # between looks at the robot's state while torque control runs
 ERROR_POLL_EVERY = 10  # ticks between looks for a reflex or error
 REFUSAL_REPEAT_S = 5.0  # the same refusal is reported again after this long
 DIAGNOSTICS_FRESH_S = 0.2  # a standalone controller's energy older than this is unknown
+# Coulomb friction (Nm per joint) to feed forward. A real Franka's torque commands are
+# "without gravity and friction" (libfranka's Torques): the robot compensates both.
+# franky-sim's FR3 (mujoco_menagerie's fr3.xml) has joint frictionloss that it does not.
+FRICTION_PRESETS = {"none": (0.0,) * 7,
+                    "franky-sim": (1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248)}
 
 
 class FrankaDriver:
@@ -344,6 +349,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="require a realtime kernel (libfranka's RealtimeConfig.Enforce); "
                         "without it the loop runs at normal priority")
     p.add_argument("--no-hand", action="store_true", help="the arm has no Franka Hand")
+    p.add_argument("--friction", choices=tuple(FRICTION_PRESETS), default="none",
+                   help="Coulomb friction feedforward: none for a real arm (its joint "
+                        "torque control compensates friction); franky-sim for its MuJoCo "
+                        "FR3, whose joints have friction that nothing compensates")
     p.add_argument("--max-start-energy", type=float, default=d.max_start_energy,
                    metavar="J", help="refuse torque control above this virtual energy")
     p.add_argument("--max-start-torque", type=float, default=d.max_start_torque,
@@ -371,7 +380,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
     bus = bus_from_args(args)
 
     def build(session) -> FrankaDriver:
-        arm = FrankyArm(args.fci_host, params.signal_timeout_s, realtime=args.realtime)
+        arm = FrankyArm(args.fci_host, params.signal_timeout_s, realtime=args.realtime,
+                        friction=FRICTION_PRESETS[args.friction])
         hand = None if args.no_hand else FrankyHand(args.fci_host, log)
         if hand is not None:
             hand.start()
