@@ -41,8 +41,10 @@ class DriverParams:
 
     command_timeout_s: float = 0.020
     ramp_s: float = 0.5
-    max_start_energy: float = 2.0
-    max_start_torque: float = 10.0
+    # Torque control starts with (nearly) nothing pulling: at most a 10 cm reach's worth
+    # of stored spring energy, and a first torque a person could hold back by hand.
+    max_start_energy: float = 5.0
+    max_start_torque: float = 20.0
     hold_damping: tuple[float, ...] = (10.0, 10.0, 10.0, 10.0, 3.0, 3.0, 1.0)
     signal_timeout_s: float = 0.050
     gripper_state_every: int = 10

@@ -1,0 +1,305 @@
+"""The Franka driver against franky-sim: the real robot's network protocol, franky-control's
+real 1 kHz loop, an FR3 simulated in MuJoCo. Every test starts (and stops) its own
+franky-sim on a loopback address of its own, the driver as the cell's router, and what
+else it needs, as real processes over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+import time
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handover import robot as robot_cli
+from handover.procs import ServiceGroup, free_port, wait_until
+from handover.reach import (
+    FRANKY_SIM_START_Q,
+    ReachMonitor,
+    make_script,
+    run_reach,
+    start_franky_sim,
+)
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+from shared.robot import FR3
+from tests.test_bad_input_e2e import bad_payloads
+
+pytest.importorskip("franky")
+pytestmark = pytest.mark.e2e
+TAU_MAX = np.array(FR3.limits.tau_max)
+
+
+class Watch:
+    """What the test sees of the cell: joint states (holding, the torque franky applied),
+    events, and the newest health of each service."""
+
+    def __init__(self, session, topics) -> None:
+        self.lock = threading.Lock()
+        self.states: list[m.JointState] = []
+        self.events: list[m.Event] = []
+        self.health: dict[str, m.ServiceHealth] = {}
+        self.subs = [
+            session.declare_subscriber(topics.joint_state, self._on_state),
+            session.declare_subscriber(topics.events("*"), self._on_event),
+            session.declare_subscriber(topics.health("*"), self._on_health),
+        ]
+
+    def _on_state(self, sample) -> None:
+        s = m.JointState.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.states.append(s)
+
+    def _on_event(self, sample) -> None:
+        e = m.Event.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.events.append(e)
+
+    def _on_health(self, sample) -> None:
+        h = m.ServiceHealth.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.health[h.service] = h
+
+    def codes(self) -> list[str]:
+        with self.lock:
+            return [e.code for e in self.events]
+
+    def event(self, code: str) -> m.Event | None:
+        with self.lock:
+            return next((e for e in self.events if e.code == code), None)
+
+    def wait_for(self, code: str, timeout_s: float = 10.0) -> m.Event:
+        assert wait_until(lambda: self.event(code) is not None, timeout_s), \
+            f"no {code} event within {timeout_s} s; events: {self.codes()}"
+        return self.event(code)
+
+    def since(self, t: float) -> list[m.JointState]:
+        with self.lock:
+            return [s for s in self.states if s.stamp >= t]
+
+    def counter(self, service: str, name: str) -> int:
+        with self.lock:
+            h = self.health.get(service)
+        return 0 if h is None else int(h.counters.get(name, 0))
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+
+
+@contextmanager
+def franka_cell(log_dir: Path, controller: str, driver_args: tuple[str, ...] = (),
+                standalone_controller: bool = True, friction: str = "franky-sim"):
+    """franky-sim, the driver (router) and, standalone, the controller service; yields
+    (session, topics, services by name, bus)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    with ServiceGroup() as sim:
+        host = start_franky_sim(sim, log_dir)
+        with ServiceGroup() as group:
+            common = ["--prefix", bus.prefix, "--log-level", "INFO", "--robot", "fr3"]
+            services = {"franka": group.start(
+                "franka", "handover.driver",
+                common + ["--mode", "router", "--listen", endpoint, "--fci-host", host,
+                          "--friction", friction, "--controller", controller,
+                          *driver_args], log_dir)}
+            if controller == "standalone" and standalone_controller:
+                services["controller"] = group.start(
+                    "controller", "services.controller.service",
+                    common + ["--mode", "client", "--connect", endpoint,
+                              "--timing", "realtime"], log_dir)
+            with open_session(bus) as session:
+                yield session, bus.topics, services, bus
+
+
+def _reach_args(controller: str, logs: Path) -> argparse.Namespace:
+    return argparse.Namespace(
+        robot="franky-sim", model="fr3", timing="realtime", profile="authoritative",
+        controller=controller, set=[], distance=0.40, yaw=20.0, static_s=4.0,
+        move_distance=0.30, move_speed=0.30, settle_s=2.0, seed=None, gripper=False,
+        timeout_s=90.0, record_q=None, logs=str(logs), json=True, log_level="INFO")
+
+
+def test_reach_against_franky_sim_converges_within_limits_without_a_watchdog_trip(tmp_path):
+    r = run_reach(_reach_args("hosted", tmp_path), tmp_path)
+    assert r["finished"] and r["robot"] == "franky-sim" and r["model"] == "fr3"
+    assert r["converged"], r
+    assert r["reconvergence_s"] is not None, "lost the target after it moved"
+    # What reached the robot: franky's applied torque (tau_J_d) in every joint state.
+    assert r["max_torque_ratio"] < 1.0 and r["max_torque_rate_nm_s"] <= 1000.0 + 1e-6
+    assert r["joint_limit_violations"] == 0
+    assert r["watchdog_trips"] == 0 and r["driver_mode"] == "running"
+    assert r["torque_age_ms_p50"] == pytest.approx(1.0, abs=0.05)
+    assert 0.2 < r["real_time_factor"] <= 1.05
+
+
+def _send_for(pub, make, seconds: float, period: float = 0.001) -> None:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        pub.put(make())
+        time.sleep(period)
+
+
+def test_a_stalled_stream_is_reported_with_the_robots_reason_and_recovered_on_request(
+        tmp_path):
+    with franka_cell(tmp_path, "hosted") as (session, topics, services, bus):
+        watch = Watch(session, topics)
+        try:
+            watch.wait_for("torque_enabled", 20.0)
+            time.sleep(0.5)
+            # The driver process stops for 150 ms (a page fault storm, a debugger): its
+            # torque stream stops, franky's 50 ms signal watchdog ends torque control.
+            pid = services["franka"].pid
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.15)
+            os.kill(pid, signal.SIGCONT)
+            fault = watch.wait_for("torque_watchdog", 5.0)
+            assert "did not receive a new torque signal" in fault.detail
+            assert "handover robot recover" in fault.detail
+            t_fault = time.time() + 0.1
+            time.sleep(0.5)
+            assert all(s.holding for s in watch.since(t_fault)), "torque after a fault"
+            assert watch.event("recovered") is None  # never on its own
+            code = robot_cli.main(["recover", "--by", "test", "--prefix", bus.prefix,
+                                   "--mode", "client", "--connect", *bus.connect])
+            assert code == 0
+            watch.wait_for("recovered", 5.0)
+            assert wait_until(lambda: watch.codes().count("torque_enabled") == 2, 10.0)
+            time.sleep(0.3)
+            assert not watch.since(time.time() - 0.1)[-1].holding
+        finally:
+            watch.close()
+
+
+def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_franky(
+        tmp_path):
+    with franka_cell(tmp_path, "standalone") as (session, topics, services, bus):
+        watch = Watch(session, topics)
+        script = make_script(0.3, 20.0, 0.0, 0.3, 60.0, 0.1, robot=FR3,
+                             start_q=FRANKY_SIM_START_Q)
+        mon = None
+        try:
+            # The safe start enables torque with no target pulling; then the target.
+            watch.wait_for("torque_enabled", 20.0)
+            mon = ReachMonitor(session, topics, script, answer_states=False, record=False)
+            assert wait_until(lambda: watch.event("armed") is not None, 5.0)
+            time.sleep(1.5)  # moving toward the target
+            services["controller"].kill()
+            t_kill = time.time()
+            hold = watch.wait_for("watchdog_hold", 2.0)
+            assert hold.stamp - t_kill < 0.1
+            time.sleep(1.0)
+            held = watch.since(t_kill + 0.05)
+            assert held and all(s.holding for s in held)
+            assert np.abs(held[-1].dq).max() < 0.05, "the held arm did not come to rest"
+            # A rogue sender's torque jumps, and a NaN, on the command topic: the gate
+            # lets out at most 1 Nm per tick and never past the limits.
+            pub = session.declare_publisher(topics.torque_command)
+            seq = held[-1].seq
+            jump = np.array([80.0, -80.0, 80.0, -80.0, 12.0, -12.0, 12.0]) * 1.5
+            _send_for(pub, lambda: m.TorqueCommand(stamp=time.time(), seq=seq,
+                                                   tau=jump).encode(), 0.3)
+            pub.put(b"\x93\xcb\x7f\xf8" + b"\x00" * 20)  # not a TorqueCommand
+            time.sleep(1.5)  # the health report comes about once a second
+            applied = np.array([s.tau for s in watch.since(t_kill - 2.0)])
+            assert np.abs(applied / TAU_MAX).max() <= 1.0 + 1e-9
+            assert np.abs(np.diff(applied, axis=0)).max() <= 1.0 + 1e-6  # per tick
+            assert watch.counter("franka", "rejected.TorqueCommand") >= 1
+            assert services["franka"].alive()
+        finally:
+            if mon is not None:
+                mon.close()
+            watch.close()
+
+
+def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
+    # No friction feedforward: franky then applies exactly what the driver sends.
+    with franka_cell(tmp_path, "standalone", standalone_controller=False,
+                     friction="none") as (session, topics, services, bus):
+        watch = Watch(session, topics)
+        try:
+            pubs = {key: session.declare_publisher(getattr(topics, key))
+                    for key in ("torque_command", "gripper_command", "robot_request",
+                                "diagnostics")}
+            assert wait_until(lambda: len(watch.states) > 10, 10.0)
+            good = {
+                "torque_command": m.TorqueCommand(stamp=1.0, seq=1, tau=np.zeros(7)),
+                "gripper_command": m.GripperCommand(stamp=1.0, seq=1, action="move",
+                                                    width=0.04, speed=0.05, force=10.0),
+                "robot_request": m.RobotRequest(stamp=1.0, action="recover",
+                                                requested_by="test"),
+                "diagnostics": m.ControllerDiagnostics.decode(_diagnostics(0.1)),
+            }
+            bad = {key: [p for p in bad_payloads(msg) if _invalid(type(msg), p)]
+                   for key, msg in good.items()}
+            for key, payloads in bad.items():
+                for payload in payloads:
+                    pubs[key].put(payload)
+
+            def command(tau):
+                return lambda: m.TorqueCommand(stamp=time.time(), seq=watch.states[-1].seq,
+                                               tau=tau).encode()
+
+            def energy(joules):
+                return _diagnostics(joules)
+
+            # Too much stored energy: refused, saying how much over.
+            pubs["diagnostics"].put(energy(8.0))
+            _send_for(pubs["torque_command"], command(np.zeros(7)), 0.1)
+            refused = watch.wait_for("start_refused", 5.0)
+            assert "virtual energy at start 8.00 J exceeds the bound 5.00 J by 3.00 J" \
+                in refused.detail
+            # Too large a first torque: refused, naming the joint.
+            pubs["diagnostics"].put(energy(0.1))
+            big = np.array([0.0, 35.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            _send_for(pubs["torque_command"], command(big), 0.1)
+            assert wait_until(lambda: any("35.00 Nm at joint 2" in e.detail
+                                          for e in watch.events), 5.0), watch.codes()
+            assert watch.event("torque_enabled") is None
+            assert all(not s.tau.any() for s in watch.states)  # no torque went out
+            # Within bounds: enabled, and the torque ramps in from zero.
+            small = np.array([0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            for _ in range(3):
+                pubs["diagnostics"].put(energy(0.1))
+                _send_for(pubs["torque_command"], command(small), 0.1)
+            enabled = watch.wait_for("torque_enabled", 5.0)
+            _send_for(pubs["torque_command"], command(small), 0.8)
+            after = np.array([s.tau[1] for s in watch.since(enabled.stamp)])
+            assert after[0] < 0.05 and np.abs(np.diff(after)).max() < 0.02
+            assert after[-1] == pytest.approx(2.0, abs=0.05)
+            time.sleep(1.3)
+            for key, msg_type in (("torque_command", "TorqueCommand"),
+                                  ("gripper_command", "GripperCommand"),
+                                  ("robot_request", "RobotRequest"),
+                                  ("diagnostics", "ControllerDiagnostics")):
+                assert watch.counter("franka", f"rejected.{msg_type}") >= len(bad[key]), \
+                    msg_type
+            assert services["franka"].alive()
+        finally:
+            watch.close()
+
+
+def _invalid(msg_type, payload: bytes) -> bool:
+    try:
+        msg_type.decode(payload)
+    except m.MessageError:
+        return True
+    return False
+
+
+def _diagnostics(energy: float) -> bytes:
+    z3 = np.zeros((3, 3))
+    return m.ControllerDiagnostics(
+        stamp=time.time(), seq=0, pair_distances=np.zeros(3), spring_main=z3,
+        spring_snap=z3, damper=z3, repulsor_forces=np.zeros((0, 3)),
+        repulsor_centres=np.zeros((0, 3)), gripper_points=z3, target_points=z3,
+        joint_damping=np.zeros(7), joint_limit=np.zeros(7), gravity=np.zeros(7),
+        tau_request=np.zeros(7), tau=np.zeros(7), energy=energy, alpha=0.1,
+        compute_us=10.0, tracking=True, clipped=False).encode()
