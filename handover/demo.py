@@ -33,6 +33,7 @@ from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.catalog import load_catalog
 from shared.geometry import frame_from_points, rotation_angle
+from shared.robot import add_robot_argument
 
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
 # sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
@@ -89,12 +90,12 @@ class Watcher:
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
                  capture: bool = False, replay: Path | None = None,
-                 controller: str = "standalone") -> dict:
-    """One handover with every service its own process. `capture`: the bridge writes the
-    headset stream to <logs>/headset.hcap. `replay`: the person and the headset do what
-    that capture holds, instead of `motion` and `seed`. `controller`: "standalone" (the
-    controller service, one Zenoh hop from simbot) or "hosted" (the controller stack in
-    simbot's loop; realtime only)."""
+                 controller: str = "standalone", robot: str = "panda") -> dict:
+    """One handover with every service its own process, on the arm `robot` (panda, fr3).
+    `capture`: the bridge writes the headset stream to <logs>/headset.hcap. `replay`: the
+    person and the headset do what that capture holds, instead of `motion` and `seed`.
+    `controller`: "standalone" (the controller service, one Zenoh hop from simbot) or
+    "hosted" (the controller stack in simbot's loop; realtime only)."""
     if controller == "hosted" and timing != "realtime":
         raise ValueError("the hosted controller runs in realtime only")
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
@@ -102,6 +103,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
     common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", timing]
     client = common + ["--mode", "client", "--connect", endpoint]
+    model = ["--robot", robot]
     lockstep = timing == "lockstep"
     logs = out / (f"{obj}-{motion}-{seed}" if replay is None else f"replay-{replay.stem}")
     logs.mkdir(parents=True, exist_ok=True)
@@ -115,20 +117,22 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
             else ["--replay", str(replay)]
         group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint, *person,
-                              "--headset-udp", f"127.0.0.1:{udp}"] + waits + hosted, logs)
+                              "--headset-udp", f"127.0.0.1:{udp}"] + waits + hosted + model,
+                    logs)
         group.start("bridge", "services.headset_bridge.service",
                     client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT]
                     + (["--capture", str(logs / "headset.hcap")] if capture else []), logs)
         if controller == "standalone":
             group.start("controller", "services.controller.service",
-                        client + ["--profile", profile]
+                        client + ["--profile", profile] + model
                         + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
         group.start("gripper", "services.gripper.service",
                     client + ["--profile", profile, "--wait", WAIT],
                     logs)
         if recording is not None:  # started last, so stopped last: it sees every message
             group.start("recorder", "services.recorder.service",
-                        client + ["--profile", profile, "--out", str(recording)], logs,
+                        client + ["--profile", profile, "--out", str(recording)] + model,
+                        logs,
                         grace_s=RECORDER_GRACE_S)
         wait_for_listener(group, endpoint)  # a client session would wait for ever
         with open_session(bus) as session:
@@ -150,6 +154,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         "failure": (o.failure or None) if o else "no verdict",
         "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
         "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "controller": controller,
+        "robot": robot,
         "logs": str(logs),
         "recording": str(recording) if recording else None,
         "capture": str(logs / "headset.hcap") if capture else None,
@@ -186,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", choices=("auto", "standalone", "hosted"), default="auto",
                    help="where the controller runs: its own service (standalone) or "
                         "simbot's loop (hosted, realtime only); auto: hosted in realtime")
+    add_robot_argument(p)
     p.add_argument("--timeout-s", type=float, default=120.0,
                    help="wall-clock limit per handover")
     p.add_argument("--no-record", action="store_true",
@@ -214,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"handing over {obj} ({motion}) ...", flush=True)
         rows.append(run_handover(obj, motion, args.seed, args.profile, out, args.timeout_s,
                                  args.timing, not args.no_record, args.capture,
-                                 controller=controller))
+                                 controller=controller, robot=args.robot))
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
     print()
     print(format_table(rows))

@@ -239,6 +239,32 @@ class SimRobot:
             self.applied = d.actuator_force[self._arm_u].copy()
         return clipped
 
+    def follow(self, q: np.ndarray, dq: np.ndarray, width: float) -> None:
+        """Advance one tick with the arm and the fingers where another robot reports its
+        own (a real or franky-sim arm): they are set, not simulated, and what they touch
+        is found at those joints; the scene (the person's hand, the object) steps on."""
+        d = self.data
+        d.qpos[self._arm_q], d.qvel[self._arm_v] = q, dq
+        half = 0.5 * min(max(width, 0.0), FRANKA_HAND.max_width)
+        for i in self._fingers:
+            d.qpos[i] = half
+        for i in self._finger_dofs:
+            d.qvel[i] = 0.0
+        d.ctrl[:] = 0.0
+        mujoco.mj_step(self.model, d)
+        self.applied = np.zeros(7)
+
+    def sense_finger_contacts_within(self, margin: float) -> None:
+        """Report a finger pad as touching whatever lies within `margin` (m) of it, with
+        no force (MuJoCo's margin = gap): for following another simulator, whose soft
+        contacts stop the fingers a fraction of a millimetre into the object, not here."""
+        left, right = (mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+                       for name in self.robot.finger_links)
+        for g in range(self.model.ngeom):
+            if self.model.geom_bodyid[g] in (left, right):
+                self.model.geom_margin[g] = margin
+                self.model.geom_gap[g] = margin
+
     def gripper(self, action: str, width: float, speed: float, force: float,
                 epsilon_inner: float, epsilon_outer: float, seq: int) -> None:
         self.hand.command(action, width, speed, force, epsilon_inner, epsilon_outer, seq,

@@ -95,6 +95,9 @@ class SimulatedPerson:
         self.outcome: Outcome | None = None
         self.bring = bring
         self.brought_at: float | None = None
+        # Following another simulator's arm (simbot --follow), the object is fixed there:
+        # the hand keeps it here too, released or not.
+        self.keep_hold = False
         self._grasp_in_palm = obj.grasp_in_palm()
         self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
 
@@ -153,6 +156,6 @@ class SimulatedPerson:
         c = self.scene.contacts()
         self.outcome = self.judge.step(Contacts(t, c.left_on_object, c.right_on_object,
                                                 c.robot_touches_hand, c.object_height))
-        if self.judge.released and self.scene.held:
+        if self.judge.released and self.scene.held and not self.keep_hold:
             self.scene.release()
         return self.outcome

@@ -5,6 +5,9 @@ Deterministic for a seed and faster than real time; the clock does not start unt
 first command (and the services named by --wait-for) are there.
 realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
 watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
+follow (realtime only): the arm is another robot's (the Franka driver's, on a real arm or
+franky-sim): its joint states and hand width set simbot's arm every tick, and simbot only
+runs the person, the headset and the judge around it (see `--follow`).
 hosted (realtime only): the controller stack runs inside this loop, as a real robot's
 control loop hosts it; a composition root (handover.hosted) builds it and passes it in,
 so this service never imports the controller. Each tick: the stack computes the torque
@@ -53,6 +56,9 @@ LATE_S = 0.001  # a command later than one tick is late
 # 0.1 ms before the next tick; sleep otherwise.
 ANSWER_WINDOW_S, TICK_WARMUP_S = 0.0006, 0.0001
 RT_SLEEP_S = 0.00005  # the loop's sleep between looks under SCHED_FIFO
+# Following another simulator's arm, a pad within this distance of the object touches it:
+# that simulator's fingers stopped on the object by its own contact model.
+FOLLOW_CONTACT_MARGIN_M = 0.002
 
 
 class SimbotService:
@@ -63,7 +69,8 @@ class SimbotService:
                  logger: logging.Logger | None = None, robot: SimRobot | None = None,
                  person: SimulatedPerson | None = None,
                  headset_udp: tuple[str, int] | None = None, controller=None,
-                 rt_priority: int = 0, stats_after_s: float = 0.0) -> None:
+                 rt_priority: int = 0, stats_after_s: float = 0.0,
+                 follow: bool = False) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
@@ -91,6 +98,16 @@ class SimbotService:
             raise ValueError("a hosted controller runs in realtime only (lockstep uses "
                              "the standalone controller service)")
         self._last_state: m.JointState | None = None
+        self.follow = follow
+        if follow and (person is None or controller is not None or timing != "realtime"):
+            raise ValueError("--follow needs a person (--human or --replay), realtime "
+                             "timing and no hosted controller (the robot's own runs)")
+        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+                                 self.log) if follow else None
+        self._followed: m.JointState | None = None
+        if follow:
+            person.keep_hold = True  # the object stays where the other simulator has it
+            self.robot.sense_finger_contacts_within(FOLLOW_CONTACT_MARGIN_M)
         self.late_ticks = 0
         self.answered = 0
         self._hold_reported = False
@@ -318,7 +335,9 @@ class SimbotService:
             if last_tick is not None and now - t_start >= self.stats_after_s:
                 self.period_us.add((now - last_tick) * 1e6)
             last_tick = now
-            if self.controller is not None:
+            if self.follow:
+                self._follow_tick()
+            elif self.controller is not None:
                 self._hosted_tick(now)
             else:
                 self._commanded_tick(now)
@@ -341,6 +360,19 @@ class SimbotService:
         else:
             self._step(self._command.tau, time.time())
         self._publish_state(time.time())
+
+    def _follow_tick(self) -> None:
+        """The other robot's newest joint state sets the arm; the person acts around it.
+        The clock starts with that robot's first state."""
+        for state in self.inbox_state.drain():
+            self._followed = state
+        if self._followed is None:
+            return
+        s, t = self._followed, self.robot.time
+        self._person_before(t)
+        self.robot.follow(s.q, s.dq, s.gripper_width)
+        self._person_after(self.robot.time)
+        self.seq += 1
 
     def _hosted_tick(self, now: float) -> None:
         """The hosted stack's torque for the newest state, the step, the new state; then
@@ -385,7 +417,8 @@ class SimbotService:
                 "late_ticks": late, "late_share": late / published if published else 0.0}
 
     def close(self) -> None:
-        for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_module):
+        for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_module,
+                      self.inbox_state):
             if inbox is not None:
                 inbox.close()
         if self.controller is not None:
@@ -418,6 +451,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add a person who does what a headset capture saw (instead of --human)")
     p.add_argument("--headset-udp", metavar="HOST:PORT",
                    help="where the simulated headset sends its frames (the bridge)")
+    p.add_argument("--follow", action="store_true",
+                   help="realtime, with a person: do not simulate the arm, follow another "
+                        "robot's joint states (robot/joint_state: the Franka driver on a "
+                        "real arm or franky-sim) and run only the person, the headset and "
+                        "the judge around it; the object stays where the person holds it")
     return p
 
 
@@ -459,7 +497,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         return SimbotService(session, bus.topics, params, args.timing, wait_for,
                              wait=args.wait, logger=log, robot=robot, person=person,
                              headset_udp=udp, controller=hosted,
-                             rt_priority=args.rt_priority, stats_after_s=args.stats_after)
+                             rt_priority=args.rt_priority, stats_after_s=args.stats_after,
+                             follow=args.follow)
 
     banner = args.timing + (", hosting the controller" if controller_factory else "")
     return run_service(SERVICE, bus, build, log, args.stats_json, banner)

@@ -1,0 +1,107 @@
+"""A whole handover against franky-sim's arm and hand.
+
+Real: franky-sim's FR3 and Franka Hand behind the real robot's network protocol (MuJoCo,
+its own joint friction and armature), franky-control's 1 kHz loop, the Franka driver with
+the controller stack in its loop, the headset bridge, the gripper module, Zenoh between
+real processes. The hand's grasp is franky-sim's: its fingers close on the catalog
+object, which tests/franky_scene.py puts into franky-sim's scene where the person holds
+it, and its hand reports the width and whether the grasp holds.
+Bridged: the person and the headset. simbot --follow sets its own FR3 from the driver's
+joint states and hand width every tick and runs the simulated person, the headset (UDP
+frames to the bridge) and the HandoverSim judge around it; the object stays fixed where
+the person holds it (it is fixed in franky-sim), so a drop cannot happen here.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+
+import pytest
+
+from handover.demo import run_handover
+from handover.procs import ServiceGroup, free_port, free_udp_port, wait_for_listener, wait_until
+from handover.reach import FRANKY_SIM_PORT, loopback_host
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+from shared.catalog import lookup
+
+pytest.importorskip("franky")
+pytestmark = pytest.mark.e2e
+OBJECT, SEED = "cardboard_box", 0
+
+
+def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
+    endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    common = ["--prefix", bus.prefix, "--log-level", "INFO"]
+    client = common + ["--mode", "client", "--connect", endpoint]
+    fr3 = ["--robot", "fr3"]
+    lock = threading.Lock()
+    outcomes: list[m.HandoverOutcome] = []
+    hand: list[m.GripperState] = []
+    events: list[str] = []
+
+    def on(kind, sink):
+        def handler(sample):
+            msg = kind.decode(sample.payload.to_bytes())
+            with lock:
+                sink.append(msg)
+        return handler
+
+    with ServiceGroup() as sim:
+        host = loopback_host()
+        sim.start("franky-scene", "tests.franky_scene",
+                  ["--hostname", host, "--object", OBJECT], tmp_path)
+        wait_for_listener(sim, f"tcp/{host}:{FRANKY_SIM_PORT}")
+        with ServiceGroup() as group:
+            group.start("franka", "handover.driver",
+                        common + fr3 + ["--mode", "router", "--listen", endpoint,
+                                        "--fci-host", host,
+                                  "--friction", "franky-sim", "--controller", "hosted"],
+                        tmp_path)
+            wait_for_listener(group, endpoint)
+            with open_session(bus) as session:
+                subs = [session.declare_subscriber(bus.topics.handover_outcome,
+                                                   on(m.HandoverOutcome, outcomes)),
+                        session.declare_subscriber(bus.topics.gripper_state,
+                                                   on(m.GripperState, hand)),
+                        session.declare_subscriber(
+                            bus.topics.events("*"),
+                            lambda s: events.append(m.Event.decode(s.payload.to_bytes()).code))]
+                # The robot is enabled first; then the person comes (the safe start
+                # refuses torque with a target already pulling the arm).
+                assert wait_until(lambda: "torque_enabled" in events, 20.0), events
+                group.start("simbot", "handover.hosted",
+                            client + fr3 + ["--timing", "realtime", "--follow",
+                                            "--human", OBJECT,
+                                      "--motion", "still", "--seed", str(SEED),
+                                      "--headset-udp", f"127.0.0.1:{udp}"], tmp_path)
+                group.start("bridge", "services.headset_bridge.service",
+                            client + ["--udp", f"127.0.0.1:{udp}", "--object", OBJECT],
+                            tmp_path)
+                group.start("gripper", "services.gripper.service",
+                            client + ["--timing", "realtime"], tmp_path)
+
+                def decided() -> bool:
+                    group.check_alive()
+                    return bool(outcomes)
+
+                assert wait_until(decided, 60.0, poll_s=0.05), f"no verdict; events {events}"
+                for sub in subs:
+                    sub.undeclare()
+    outcome = outcomes[0]
+    assert outcome.success, f"{outcome.failure} at t_a {outcome.t_a}; events {events}"
+    assert 0.0 < outcome.t_a < 13.0
+    # franky-sim's own hand closed on the object and says the grasp holds.
+    obj = lookup(OBJECT)
+    held = [g for g in hand if g.grasped]
+    assert held, "franky-sim's hand never reported a grasp"
+    assert abs(held[-1].width - 2 * obj.size[0]) < 0.005  # the box's 5 cm side
+    assert "watchdog_hold" not in events and "torque_watchdog" not in events
+
+    # The same object and seed succeed on simbot's own FR3.
+    sim_run = run_handover(OBJECT, "still", SEED, "authoritative", tmp_path / "simbot",
+                           120.0, timing="lockstep", record=False, robot="fr3")
+    assert sim_run["success"], sim_run
