@@ -2,11 +2,16 @@
 
 sim     everything on this machine: simbot with a simulated person and headset, the
         headset bridge, the controller and the gripper module.
-robot   the robot PC: simbot (a real robot driver later) as the cell's Zenoh router, the
-        controller and the gripper module; headsets connect to the laptop's bridge.
+robot   the robot PC: the robot as the cell's Zenoh router (simbot, or with --fci-host the
+        Franka driver on the real arm), the controller and the gripper module; headsets
+        connect to the laptop's bridge.
 laptop  the laptop: the headset bridge, connecting to the robot PC's router.
 
---controller hosted (the default) runs the controller stack inside simbot's 1 kHz loop,
+--fci-host ADDRESS is the one flag between simulation and the real robot: the Franka
+driver (franky-control) takes simbot's place, on the arm at that FCI address, with the
+model --robot names (fr3 by default; panda). Everything else stays the same.
+
+--controller hosted (the default) runs the controller stack inside the robot's 1 kHz loop,
 as a real robot's loop hosts it: no torque waits on Zenoh. --controller standalone runs
 it as its own service one Zenoh hop away (a controller on another machine, or to study
 the transport).
@@ -39,17 +44,23 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     timing = ["--timing", "realtime"]
     profile = ["--profile", args.profile]
     hosted = args.controller == "hosted"
+    model = ["--robot", args.robot]
     # A realtime thread helps the hosted loop; beside a standalone controller on a small
     # machine it would starve the controller instead (docs/performance.md).
-    simbot = ["simbot", "handover.hosted", robot_bus + timing
+    simbot = ["simbot", "handover.hosted", robot_bus + timing + model
               + (["--controller", "hosted", "--rt-priority", str(args.rt_priority)]
                  + profile if hosted else [])]
+    if args.fci_host:  # the real arm: the driver in simbot's place
+        simbot = ["franka", "handover.driver", robot_bus + model + profile
+                  + ["--fci-host", args.fci_host, "--controller", args.controller]
+                  + (["--realtime"] if args.realtime_kernel else [])]
     if args.deployment == "sim":
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
                       str(args.seed), "--headset-udp", args.udp]
     bridge = ("bridge", "services.headset_bridge.service",
               local_bus + ["--udp", args.udp, "--object", args.object])
-    controller = ("controller", "services.controller.service", local_bus + timing + profile)
+    controller = ("controller", "services.controller.service",
+                  local_bus + timing + profile + model)
     gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
     robot_side = [tuple(simbot)] + ([] if hosted else [controller]) + [gripper]
     if args.deployment == "sim":
@@ -60,11 +71,11 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
         chosen = [bridge]
     if not args.no_record:  # last, so that it is stopped last and sees every message
         chosen.append(("recorder", "services.recorder.service", local_bus + timing + profile
-                       + ["--out", str(Path(args.logs) / "session.rrd")]))
+                       + model + ["--out", str(Path(args.logs) / "session.rrd")]))
     return chosen
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("deployment", choices=("sim", "robot", "laptop"))
@@ -84,14 +95,34 @@ def main(argv: list[str] | None = None) -> int:
                    help="hosted: the robot loop's SCHED_FIFO priority (needs root or "
                         "CAP_SYS_NICE; refused: it runs at normal priority and says so; "
                         "0: off)")
+    p.add_argument("--fci-host", metavar="ADDRESS",
+                   help="robot: drive the real Franka at this FCI address (the Franka "
+                        "driver instead of simbot)")
+    p.add_argument("--robot", choices=("panda", "fr3"), default=None,
+                   help="the arm's model (default: panda for simbot, fr3 with --fci-host)")
+    p.add_argument("--realtime-kernel", action="store_true",
+                   help="with --fci-host: require a realtime kernel, as libfranka advises")
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--no-record", action="store_true",
                    help="do not record the session in Rerun (<logs>/session.rrd)")
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = build_parser()
     args = p.parse_args(argv)
+    if args.fci_host and args.deployment != "robot":
+        p.error("--fci-host drives a real arm: it belongs to the robot deployment")
+    args.robot = args.robot or ("fr3" if args.fci_host else "panda")
     if args.bus is None:
         args.bus = str(ZENOH / ("laptop.example.toml" if args.deployment == "laptop"
                                 else "loopback.toml"))
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     logs = Path(args.logs or f"out/run-{args.deployment}-{time.strftime('%Y%m%d-%H%M%S')}")
     logs.mkdir(parents=True, exist_ok=True)
     args.logs = str(logs)

@@ -46,3 +46,30 @@ def test_a_bad_object_or_setting_is_refused_by_name_without_a_traceback(args, na
     assert out.returncode == 2
     assert named in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_one_flag_puts_the_franka_driver_in_simbots_place():
+    from handover.run import parse_args, services_for
+
+    def plan(*argv):
+        args = parse_args(["robot", "--logs", "out/x", *argv])
+        return {name: (module, service_args) for name, module, service_args
+                in services_for(args)}
+
+    sim = plan()
+    assert "simbot" in sim and "franka" not in sim
+    assert sim["simbot"][1][sim["simbot"][1].index("--robot") + 1] == "panda"
+    real = plan("--fci-host", "172.16.0.2")
+    assert "simbot" not in real and real["franka"][0] == "handover.driver"
+    driver = real["franka"][1]
+    assert driver[driver.index("--fci-host") + 1] == "172.16.0.2"
+    # Every service that knows the arm's model is told the same one.
+    for name in ("franka", "recorder"):
+        argv = real[name][1]
+        assert argv[argv.index("--robot") + 1] == "fr3", name
+    standalone = plan("--fci-host", "172.16.0.2", "--controller", "standalone",
+                      "--robot", "panda")
+    assert standalone["controller"][1][standalone["controller"][1].index("--robot") + 1] \
+        == "panda"
+    with pytest.raises(SystemExit):
+        parse_args(["sim", "--fci-host", "172.16.0.2"])
