@@ -11,6 +11,7 @@ import argparse
 import gc
 import json
 import logging
+import math
 import os
 import signal
 import threading
@@ -284,6 +285,22 @@ class Events:
                      code, detail)
         self._pub.put(Event(stamp=max(stamp, 0.0), source=self.service, code=code,
                             severity=severity, detail=detail[:512]).encode())
+
+
+class Periodic:
+    """Publishes the message `make()` returns on `key` about every `period_s` (a robot's
+    RobotInfo): for what a late joiner must learn without asking."""
+
+    def __init__(self, session: zenoh.Session, key: str, period_s: float = 1.0) -> None:
+        self._pub = session.declare_publisher(key)
+        self.period_s = period_s
+        self._last = -math.inf
+
+    def maybe_publish(self, make: Callable[[], Message]) -> None:
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            self._pub.put(make().encode())
 
 
 class Health:

@@ -558,6 +558,25 @@ class Event(Message):
     }
 
 
+ROBOT_MODEL_NAMES = ("panda", "fr3")
+
+
+class RobotInfo(Message):
+    """What the robot side is, about once a second: the arm's `model` (its limits,
+    kinematics and URDF: shared.robot.ROBOT_MODELS), who drives it (`driver`: "simbot",
+    "franka") and the torque-control `mode` ("waiting", "running", "fault", "stopped";
+    simbot: "running"). A controller built for another model must not drive it."""
+
+    stamp: float
+    model: str
+    driver: str
+    mode: str
+    SCHEMA: ClassVar = {
+        "stamp": STAMP, "model": Text(16, ROBOT_MODEL_NAMES), "driver": Text(32),
+        "mode": Text(16, ("waiting", "running", "fault", "stopped")),
+    }
+
+
 ROBOT_REQUESTS = ("recover", "stop")
 
 

@@ -52,6 +52,10 @@ class Topics:
 
 
     @property
+    def robot_info(self) -> str:  # RobotInfo, ~1 Hz
+        return self._k("robot/info")
+
+    @property
     def robot_request(self) -> str:  # RobotRequest (handover robot recover|stop)
         return self._k("robot/request")
 
@@ -121,6 +125,7 @@ MESSAGE_TYPES: dict[str, type[m.Message]] = {
     "gripper_command": m.GripperCommand,
     "gripper_state": m.GripperState,
     "robot_request": m.RobotRequest,
+    "robot_info": m.RobotInfo,
     "hand_target": m.HandTarget,
     "object_selection": m.ObjectSelection,
     "hand_skeleton": m.HandSkeleton,

@@ -45,3 +45,27 @@ def test_a_repeated_state_and_its_repeated_answer_give_one_row_and_a_gap_is_coun
     rows = summarize(out)
     assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] == 4
     assert rows[L.TORQUE_RATIO] == 4
+
+
+def test_an_fr3_session_is_drawn_with_the_fr3s_urdf_and_a_model_mismatch_is_noted(tmp_path):
+    from shared.robot import FR3
+
+    out = tmp_path / "fr3.rrd"
+    rec = rr.RecordingStream("recorder-core-fr3")
+    rec.save(str(out))
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog(), FR3)
+    core.log_static()
+    for seq in range(3):
+        core.record("joint_state", state(seq), 0.0)
+    core.record("robot_info", m.RobotInfo(stamp=1.0, model="panda", driver="simbot",
+                                          mode="running"), 0.0)
+    core.record("robot_info", m.RobotInfo(stamp=2.0, model="panda", driver="simbot",
+                                          mode="running"), 0.0)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    rows = summarize(out)
+    # The joint transforms come from the FR3's own URDF joints (fr3_joint1 ...).
+    assert rows[f"{L.ROBOT_JOINTS}/fr3_joint1"] == 3
+    assert f"{L.ROBOT_JOINTS}/panda_joint1" not in rows
+    assert rows[L.RECORDER_LOG] == 1  # the mismatch, noted once

@@ -69,3 +69,42 @@ def test_simbot_simulates_either_model_with_its_own_limits(name):
             robot.reset(bad, 0.08)
     else:
         robot.reset(bad, 0.08)
+
+
+@pytest.mark.e2e
+def test_a_controller_built_for_another_arm_sends_no_torque(tmp_path):
+    """simbot simulates a Panda; a controller started with the FR3's limits hears the
+    robot's RobotInfo, says so, and never answers: the arm stays on its brakes."""
+    import threading
+    import time
+
+    from handover.procs import wait_until
+    from shared import messages as m
+    from tests.cell import cell
+
+    events: list[m.Event] = []
+    commands: list[m.TorqueCommand] = []
+    lock = threading.Lock()
+
+    def keep(kind, sink):
+        def handler(sample):
+            with lock:
+                sink.append(kind.decode(sample.payload.to_bytes()))
+        return handler
+
+    with cell("realtime", tmp_path, controller_args=("--robot", "fr3")) as (session, topics,
+                                                                           group):
+        subs = [session.declare_subscriber(topics.events("*"), keep(m.Event, events)),
+                session.declare_subscriber(topics.torque_command,
+                                           keep(m.TorqueCommand, commands))]
+        assert wait_until(lambda: any(e.code == "robot_model_mismatch" for e in events),
+                          15.0), [e.code for e in events]
+        with lock:
+            commands.clear()
+        time.sleep(0.5)
+        with lock:
+            assert not commands, "a mismatched controller sent torques"
+        mismatch = next(e for e in events if e.code == "robot_model_mismatch")
+        assert "panda" in mismatch.detail and "--robot panda" in mismatch.detail
+        for sub in subs:
+            sub.undeclare()

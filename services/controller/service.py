@@ -87,6 +87,10 @@ class ControllerService:
                                  self.log),
             "alpha": Inbox(session, topics.alpha, m.Alpha, self.counters, self.log),
         }
+        self.inbox_info = Inbox(session, topics.robot_info, m.RobotInfo, self.counters,
+                                self.log)
+        self.robot = robot
+        self.robot_model: str | None = None  # what the robot says it is
         self.health = Health(session, topics, SERVICE, self.counters)
 
     @property
@@ -107,6 +111,8 @@ class ControllerService:
         for name, inbox in self.inbox_inputs.items():
             for msg in inbox.drain():
                 self.inputs[name].push(msg.stamp, msg)
+        for info in self.inbox_info.drain():
+            self._robot_info(info)
         if self.timing == "realtime":
             # Only the newest state is worth answering: the robot has moved on.
             states = self.inbox_state.drain()
@@ -147,7 +153,20 @@ class ControllerService:
         self.log.warning("lockstep: no %s for t=%.3f s within %.1f s: going on without",
                          ", ".join(missing), self._prev_stamp or 0.0, self.lockstep_timeout_s)
 
+    def _robot_info(self, info: m.RobotInfo) -> None:
+        if info.model == self.robot_model:
+            return
+        self.robot_model = info.model
+        if info.model != self.robot.name:
+            self.events.emit(info.stamp, "robot_model_mismatch", "error",
+                             f"the robot is a {info.model} ({info.driver}), this controller "
+                             f"has the {self.robot.name}'s limits and kinematics: it sends "
+                             f"no torque (start it with --robot {info.model})")
+
     def handle(self, state: m.JointState) -> None:
+        if self.robot_model is not None and self.robot_model != self.robot.name:
+            self.counters.add("robot_model_mismatch_ticks")  # no answer: the robot holds
+            return
         t0 = time.perf_counter()
         if self._last is not None:
             seq, stamp, payload = self._last
@@ -192,7 +211,7 @@ class ControllerService:
                 **self.compute_us.summary("compute_us"), **self.send_us.summary("send_us")}
 
     def close(self) -> None:
-        for inbox in (self.inbox_state, *self.inbox_inputs.values()):
+        for inbox in (self.inbox_state, self.inbox_info, *self.inbox_inputs.values()):
             inbox.close()
         self.health.close()
 

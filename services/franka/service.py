@@ -44,6 +44,7 @@ from shared.bus import (
     Events,
     Health,
     Inbox,
+    Periodic,
     add_bus_arguments,
     bus_from_args,
     control_publisher,
@@ -81,6 +82,7 @@ class FrankaDriver:
         self.counters = Counters()
         self.events = Events(session, topics, SERVICE, self.log)
         self.health = Health(session, topics, SERVICE, self.counters)
+        self.info = Periodic(session, topics.robot_info)
         self.gate = TorqueGate(robot.limits)
         self.ramp = TorqueRamp(params.ramp_s)
         self.age = TorqueAge()
@@ -277,6 +279,8 @@ class FrankaDriver:
         if self.mode == "running" and self.seq % ERROR_POLL_EVERY == 0:
             self._check_errors(stamp)
         self.health.maybe_publish(stamp)
+        self.info.maybe_publish(lambda: m.RobotInfo(stamp=stamp, model=self.robot.name,
+                                                    driver=SERVICE, mode=self.mode))
         self.seq += 1
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:

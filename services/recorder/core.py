@@ -89,6 +89,7 @@ class SessionRecorder:
     def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
                  catalog: dict[str, CatalogObject], robot: RobotModel = PANDA) -> None:
         self.robot = robot
+        self._model_noted = False
         if timing not in ("lockstep", "realtime"):
             raise ValueError(f"timing {timing!r}: lockstep or realtime")
         self.rec, self.timing, self.scale, self.catalog = rec, timing, scale, catalog
@@ -292,6 +293,13 @@ class SessionRecorder:
         self.rec.log(L.COMMANDS, rr.TextLog(
             f"#{c.seq} {c.action} width {c.width * 100:.1f} cm, speed {c.speed:.2f} m/s, "
             f"force {c.force:.0f} N", level=rr.TextLogLevel.INFO))
+
+    def _on_robot_info(self, r: m.RobotInfo, received: float) -> None:
+        """Once per model: a recording drawn with another arm's URDF would mislead."""
+        if r.model != self.robot.name and not self._model_noted:
+            self._model_noted = True
+            self.note(f"the robot is a {r.model} ({r.driver}), this recording draws a "
+                      f"{self.robot.name}: start the recorder with --robot {r.model}")
 
     def _on_robot_request(self, r: m.RobotRequest, received: float) -> None:
         self._set_time(self._service_time(r.stamp), received)

@@ -37,6 +37,7 @@ from shared.bus import (
     Health,
     Idle,
     Inbox,
+    Periodic,
     add_bus_arguments,
     bus_from_args,
     control_publisher,
@@ -127,6 +128,7 @@ class SimbotService:
             if person is not None and headset_udp is not None and timing == "lockstep" \
             else None
         self.health = Health(session, topics, SERVICE, self.counters)
+        self.info = Periodic(session, topics.robot_info)
 
     # --- inputs ------------------------------------------------------------------------
 
@@ -301,8 +303,15 @@ class SimbotService:
                 self._step(cmd.tau, self.robot.time)
             self._publish_state(self.robot.time)
             self.health.maybe_publish(self.robot.time)
+            self._publish_info()
 
     # --- realtime ------------------------------------------------------------------------
+
+    def _publish_info(self) -> None:
+        if not self.follow:  # following, the robot it follows says what it is
+            self.info.maybe_publish(lambda: m.RobotInfo(
+                stamp=max(time.time(), 0.0), model=self.robot.robot.name, driver=SERVICE,
+                mode="running"))
 
     def _enter_realtime(self) -> None:
         """Run this loop's thread under SCHED_FIFO at rt_priority, as a robot PC runs its
@@ -342,6 +351,7 @@ class SimbotService:
             else:
                 self._commanded_tick(now)
             self.health.maybe_publish(time.time())
+            self._publish_info()
             t_next += dt
             if time.monotonic() - t_next > 5 * dt:
                 self.counters.add("overruns")
