@@ -316,6 +316,8 @@ def _run_reach(args: argparse.Namespace, out_dir: Path | None,
         if args.gripper:
             group.start("gripper", "services.gripper.service", client, out_dir)
         with open_session(bus) as session:  # returns once simbot's router is up
+            if fci_host:
+                wait_torque_enabled(session, bus.topics, group)
             mon = ReachMonitor(session, bus.topics, script,
                                answer_states=args.timing == "lockstep")
 
@@ -339,6 +341,26 @@ def _run_reach(args: argparse.Namespace, out_dir: Path | None,
         with mon.lock:
             np.savez(args.record_q, t=np.array(mon.state_t), q=np.array(mon.q))
     return result
+
+
+def wait_torque_enabled(session, topics, group: ServiceGroup, timeout_s: float = 30.0) -> None:
+    """Until the driver runs torque control (its RobotInfo says so). The target comes
+    only then, as a person would: the safe start refuses torque with a target already
+    pulling the arm."""
+    modes: list[str] = []
+    sub = session.declare_subscriber(
+        topics.robot_info, lambda s: modes.append(m.RobotInfo.decode(s.payload.to_bytes()).mode))
+
+    def running() -> bool:
+        group.check_alive()
+        return "running" in modes
+
+    try:
+        if not wait_until(running, timeout_s, poll_s=0.02):
+            raise RuntimeError(f"the Franka driver did not enable torque control within "
+                               f"{timeout_s:.0f} s (modes seen: {sorted(set(modes))})")
+    finally:
+        sub.undeclare()
 
 
 def _driver_figures(path: Path) -> dict:
