@@ -73,3 +73,14 @@ def test_one_flag_puts_the_franka_driver_in_simbots_place():
         == "panda"
     with pytest.raises(SystemExit):
         parse_args(["sim", "--fci-host", "172.16.0.2"])
+
+
+def test_a_driver_with_no_robot_at_its_address_says_so_without_a_traceback():
+    pytest.importorskip("franky")
+    from handover.procs import free_port
+
+    out = handover("franka", "--fci-host", "127.0.9.9", "--mode", "router", "--listen",
+                   f"tcp/127.0.0.1:{free_port()}", "--prefix", "handover/test/nobody")
+    assert out.returncode != 0
+    assert "cannot connect to the arm at 127.0.9.9" in out.stderr
+    assert "Traceback" not in out.stderr

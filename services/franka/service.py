@@ -323,7 +323,8 @@ class FrankaDriver:
                "real_time_factor": robot_s / wall if wall > 0 else None,
                "watchdog_trips": self.watchdog_trips,
                "max_sent_torque_ratio": self.max_sent_ratio,
-               "max_sent_torque_step_nm": self.max_sent_step}
+               "max_sent_torque_step_nm": self.max_sent_step,
+               "hand_failures": self.hand.failures if self.hand is not None else 0}
         if self.controller is not None:
             out["controller"] = self.controller.stats()
         return out
@@ -384,9 +385,18 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
     bus = bus_from_args(args)
 
     def build(session) -> FrankaDriver:
-        arm = FrankyArm(args.fci_host, params.signal_timeout_s, realtime=args.realtime,
-                        friction=FRICTION_PRESETS[args.friction])
-        hand = None if args.no_hand else FrankyHand(args.fci_host, log)
+        try:
+            arm = FrankyArm(args.fci_host, params.signal_timeout_s, realtime=args.realtime,
+                            friction=FRICTION_PRESETS[args.friction])
+        except Exception as exc:  # franky's NetworkException, IncompatibleVersion, ...
+            raise SystemExit(f"{SERVICE}: cannot connect to the arm at {args.fci_host}: "
+                             f"{type(exc).__name__}: {exc}") from None
+        try:
+            hand = None if args.no_hand else FrankyHand(args.fci_host, log)
+        except Exception as exc:
+            raise SystemExit(f"{SERVICE}: cannot connect to the Franka Hand at "
+                             f"{args.fci_host} ({type(exc).__name__}: {exc}); "
+                             "--no-hand drives the arm alone") from None
         if hand is not None:
             hand.start()
         hosted = None if controller_factory is None else \
