@@ -260,7 +260,10 @@ def start_franky_sim(group: ServiceGroup, out_dir: Path | None,
 
 
 def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
-    if args.robot == "franky-sim":
+    real = args.robot == "franky-sim"
+    args.timing = args.timing or ("realtime" if real else "lockstep")
+    args.controller = args.controller or ("hosted" if real else "standalone")
+    if real:
         if args.timing != "realtime":
             raise SystemExit("handover reach --robot franky-sim: a real robot's protocol "
                              "runs in realtime only (--timing realtime)")
@@ -385,11 +388,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the real robot's protocol; realtime only)")
     p.add_argument("--model", choices=("panda", "fr3"), default="panda",
                    help="the arm simbot simulates (franky-sim: always fr3)")
-    p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default=None,
+                   help="default: lockstep for simbot, realtime for franky-sim")
     p.add_argument("--profile", default="authoritative")
-    p.add_argument("--controller", choices=("standalone", "hosted"), default="standalone",
-                   help="the controller service over Zenoh, or the stack in simbot's loop "
-                        "(realtime only)")
+    p.add_argument("--controller", choices=("standalone", "hosted"), default=None,
+                   help="the controller service over Zenoh, or the stack in the robot's "
+                        "loop (realtime only); default: standalone for simbot, hosted for "
+                        "franky-sim")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--distance", type=float, default=0.40, help="static target offset (m)")
     p.add_argument("--yaw", type=float, default=20.0, help="static target yaw (deg)")
