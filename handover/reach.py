@@ -295,9 +295,8 @@ def _run_reach(args: argparse.Namespace, out_dir: Path | None,
                          + (["gripper"] if args.gripper else []))
         profile_args = ["--profile", args.profile] + [f"--set={s}" for s in args.set]
         robot_args = ["--mode", "router", "--listen", endpoint, "--robot", model.name]
-        client = common + ["--mode", "client", "--connect", endpoint, "--robot", model.name] \
-            + profile_args
-        ctrl_args = list(client)
+        client = common + ["--mode", "client", "--connect", endpoint] + profile_args
+        ctrl_args = client + ["--robot", model.name]
         if args.timing == "lockstep":
             ctrl_args += ["--sync", "hand_target,alpha" if args.gripper else "hand_target"]
         driver_stats = None
