@@ -483,6 +483,7 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
             params = replace(params, start_q=_joint_angles(args.start_q))
         if args.robot:
             params = replace(params, robot=args.robot)
+        args.robot = params.robot  # a hosted controller takes the arm simbot simulates
         bus = bus_from_args(args)
         person = robot = None
         if args.replay:
