@@ -500,6 +500,11 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     if controller_factory is not None and args.timing != "realtime":
         raise SystemExit(f"{SERVICE}: a hosted controller needs --timing realtime")
+    if args.follow and (person is None or args.timing != "realtime"
+                        or controller_factory is not None):
+        raise SystemExit(f"{SERVICE}: --follow needs a person (--human or --replay), "
+                         "--timing realtime and no hosted controller (the followed robot "
+                         "runs its own)")
     wait_for = tuple(s for s in args.wait_for.split(",") if s)
 
     def build(session) -> SimbotService:
