@@ -57,7 +57,8 @@ class FrankaLimits:
 
 
 PANDA_LIMITS = FrankaLimits()
-# FR3: narrower joints 1, 2, 4, 6, faster wrist joints (Franka documentation, FR3).
+# FR3 (Franka documentation, FR3): other joint ranges (joint 6 only from 0.5445 rad),
+# faster wrist joints; the same torques.
 FR3_LIMITS = FrankaLimits(
     q_min=(-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159),
     q_max=(2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159),
@@ -69,8 +70,8 @@ FR3_DIR = Path(__file__).resolve().parent / "robots" / "fr3"
 @dataclass(frozen=True)
 class RobotModel:
     """One Franka arm with the Franka Hand: its name, its limits and the names of its
-    URDF's joints and frames (`prefix` + "_joint1", ...). The URDF is `urdf_path()`,
-    meshes referenced relative to it (`mesh_root()`)."""
+    URDF's joints and frames (`prefix` + "_joint1", ...). The URDF is `urdf_path()`;
+    `urdf_text()` gives it with absolute mesh paths."""
 
     name: str
     title: str
