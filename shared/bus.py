@@ -404,8 +404,14 @@ def run_service(name: str, bus: BusConfig, build: Callable[[zenoh.Session], Any]
                 banner: str = "") -> int:
     """Open the session, build the service, run its loop until SIGINT or SIGTERM, then
     close it (and write its `stats()` to `stats_json`). The tail of every service main."""
+    # A client waits inside Zenoh (Rust) for its router, where no Python signal handler
+    # runs: until the session is open, SIGINT and SIGTERM end the process at once (there
+    # is nothing to clean up yet), instead of waiting for a SIGKILL.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    session = open_session(bus)
     stop = stop_on_signals()
-    with open_session(bus) as session:
+    with session:
         service = build(session)
         quiet_garbage_collector()
         logger.info("%s up: %s, prefix %s", name, banner, bus.prefix)

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from handover import cli
 from handover.cli import COMMANDS
 from handover.procs import REPO_ROOT
 
@@ -24,10 +25,12 @@ def test_top_level_help_lists_every_command():
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
-def test_every_command_has_help(command):
-    out = handover(command, "--help")
-    assert out.returncode == 0, out.stderr
-    assert "usage:" in out.stdout
+def test_every_command_has_help(command, capsys):
+    # In this process: the `handover` entry point itself is run as a process above.
+    with pytest.raises(SystemExit) as done:
+        cli.main([command, "--help"])
+    assert done.value.code == 0
+    assert "usage:" in capsys.readouterr().out
 
 
 def test_an_unknown_command_is_refused_by_name():
