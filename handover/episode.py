@@ -44,7 +44,9 @@ from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
 from shared.robot import (
     FRANKA_HAND,
+    FrankaKinematics,
     GripperReading,
+    add_robot_argument,
     virtual_link_offsets,
     virtual_link_points,
 )
@@ -124,7 +126,7 @@ class _VmcArm:
 
     def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
         self.sim, self.person = sim, person
-        self.stack = ControlStack(profile.controller)
+        self.stack = ControlStack(profile.controller, robot=sim.robot)
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
         self.transitions: list = []
         self.previous_target: TargetInput | None = None
@@ -177,7 +179,8 @@ class _ReplanArm:
 
     def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
         self.sim, self.person = sim, person
-        self.core = ReplanController(profile.replan)
+        self.core = ReplanController(profile.replan, FrankaKinematics(sim.robot),
+                                     sim.robot.limits)
         self.grip = profile.gripper
         self.links = virtual_link_offsets(profile.controller.link_length,
                                           profile.controller.base_offset)
@@ -246,15 +249,16 @@ class _ReplanArm:
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
                 overrides: dict | None = None, *, controller: str = "vmc",
                 start_q: np.ndarray | None = None, bring: BringParams | None = None,
-                trace: bool = False) -> EpisodeResult:
+                trace: bool = False, robot: str = "panda") -> EpisodeResult:
     """One handover of `object_name` moved as `motion` (drawn from `seed`), by the VMC
     controller ("vmc") or the re-planning baseline ("replan"), from the robot pose
-    `start_q` (default: SimbotParams.start_q), with a cooperative person if `bring`."""
+    `start_q` (default: SimbotParams.start_q), with a cooperative person if `bring`, on
+    the arm `robot` (panda, fr3)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r}: one of {CONTROLLERS}")
     profile = load_profile(profile_name, overrides)
-    params = SimbotParams() if start_q is None else \
-        SimbotParams(start_q=tuple(float(v) for v in start_q))
+    params = SimbotParams(robot=robot) if start_q is None else \
+        SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
     person = SimulatedPerson.build(params, object_name, motion, seed, bring=bring)
     sim = person.robot
     bridge = _Bridge(person)
@@ -314,11 +318,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cooperative", action="store_true",
                    help="a person who brings the object toward the approaching gripper")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    add_robot_argument(p)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     r = run_episode(args.object, args.motion, args.seed, args.profile,
                     dict(parse_override(s) for s in args.set), controller=args.controller,
-                    bring=BringParams() if args.cooperative else None)
+                    bring=BringParams() if args.cooperative else None, robot=args.robot)
     if args.json:
         print(json.dumps(asdict(r)))
     else:

@@ -271,8 +271,12 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
                 _send_for(pubs["torque_command"], command(small), 0.1)
             enabled = watch.wait_for("torque_enabled", 5.0)
             _send_for(pubs["torque_command"], command(small), 0.8)
-            after = np.array([s.tau[1] for s in watch.since(enabled.stamp)])
-            assert after[0] < 0.05 and np.abs(np.diff(after)).max() < 0.02
+            states = watch.since(enabled.stamp)
+            after = np.array([s.tau[1] for s in states])
+            assert after[0] < 0.05  # the first tick does not jump
+            assert np.all(np.diff(after) >= -1e-9)  # a ramp, not an overshoot
+            reached = next(s.stamp for s in states if s.tau[1] >= 1.9)
+            assert reached - enabled.stamp >= 0.3  # over the 0.5 s ramp, not at 1 Nm/tick
             assert after[-1] == pytest.approx(2.0, abs=0.05)
             time.sleep(1.3)
             for key, msg_type in (("torque_command", "TorqueCommand"),

@@ -19,7 +19,7 @@ import uuid
 
 import pytest
 
-from handover.demo import run_handover
+from handover.episode import run_episode
 from handover.procs import ServiceGroup, free_port, free_udp_port, wait_for_listener, wait_until
 from handover.reach import FRANKY_SIM_PORT, loopback_host
 from shared import messages as m
@@ -101,7 +101,8 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
     assert abs(held[-1].width - 2 * obj.size[0]) < 0.005  # the box's 5 cm side
     assert "watchdog_hold" not in events and "torque_watchdog" not in events
 
-    # The same object and seed succeed on simbot's own FR3.
-    sim_run = run_handover(OBJECT, "still", SEED, "authoritative", tmp_path / "simbot",
-                           120.0, timing="lockstep", record=False, robot="fr3")
-    assert sim_run["success"], sim_run
+    # The same object and seed succeed on simbot's own FR3 (the episode: the services'
+    # cores in one process, the same handover to the tick as the lockstep services,
+    # tests/test_episode_matches_services.py).
+    sim_run = run_episode(OBJECT, "still", SEED, robot="fr3")
+    assert sim_run.success, sim_run
