@@ -1,6 +1,9 @@
 """`handover robot recover|stop`: ask the robot driver to recover from a reflex or error
 (and start torque control again, through the safe start and the ramp), or to end torque
 control. Recovery happens only when a person asks: this is how they ask.
+
+On the robot PC it reaches the cell's router through configs/zenoh/loopback.toml; from
+another machine give that machine's bus file (--bus) or the router (--connect).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import time
 
 from shared import messages as m
 from shared.bus import add_bus_arguments, bus_from_args, open_session
+from shared.params import CONFIG_DIR
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="how long to wait for the driver's answer (events/franka)")
     add_bus_arguments(p)
     args = p.parse_args(argv)
+    if args.bus is None and not args.connect:  # on the robot PC: its own router
+        args.bus = str(CONFIG_DIR / "zenoh" / "loopback.toml")
     bus = bus_from_args(args)
     who = args.by or getpass.getuser()
     answers: list[m.Event] = []
