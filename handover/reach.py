@@ -294,7 +294,8 @@ def _run_reach(args: argparse.Namespace, out_dir: Path | None,
         waits = ",".join((["reach"] if hosted else ["controller", "reach"])
                          + (["gripper"] if args.gripper else []))
         profile_args = ["--profile", args.profile] + [f"--set={s}" for s in args.set]
-        robot_args = ["--mode", "router", "--listen", endpoint, "--robot", model.name]
+        robot_args = ["--mode", "router", "--listen", endpoint, "--robot", model.name] \
+            + (["--rt-priority", str(args.rt_priority)] if args.timing == "realtime" else [])
         client = common + ["--mode", "client", "--connect", endpoint] + profile_args
         ctrl_args = client + ["--robot", model.name]
         if args.timing == "lockstep":
@@ -385,6 +386,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", choices=("simbot", "franky-sim"), default="simbot",
                    help="simbot, or the Franka driver against franky-sim (an FR3 behind "
                         "the real robot's protocol; realtime only)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="realtime: the robot loop's SCHED_FIFO priority (simbot's or the "
+                        "driver's; 0: normal priority)")
     p.add_argument("--model", choices=("panda", "fr3"), default="panda",
                    help="the arm simbot simulates (franky-sim: always fr3)")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default=None,

@@ -52,7 +52,8 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
                  + profile if hosted else [])]
     if args.fci_host:  # the real arm: the driver in simbot's place
         simbot = ["franka", "handover.driver", robot_bus + model + profile
-                  + ["--fci-host", args.fci_host, "--controller", args.controller]
+                  + ["--fci-host", args.fci_host, "--controller", args.controller,
+                     "--rt-priority", str(args.rt_priority if hosted else 0)]
                   + (["--realtime"] if args.realtime_kernel else [])]
     if args.deployment == "sim":
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",

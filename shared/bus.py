@@ -360,6 +360,22 @@ def bus_from_args(args: argparse.Namespace) -> BusConfig:
         raise SystemExit(f"bus: {exc}") from None
 
 
+def enter_realtime(priority: int, logger: logging.Logger) -> bool:
+    """Run the calling thread under SCHED_FIFO at `priority` (1-99), as a robot PC runs its
+    control loop (Zenoh's threads keep their normal priority). 0: stay as it is. Refused
+    (no root, no CAP_SYS_NICE, no such policy): say so and go on at normal priority."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        logger.warning("realtime priority %d refused (%s): the loop runs at normal "
+                       "priority", priority, exc)
+        return False
+    logger.info("realtime loop at SCHED_FIFO priority %d", priority)
+    return True
+
+
 def stop_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM, so a service's loop can end cleanly."""
     stop = threading.Event()

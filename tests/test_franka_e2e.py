@@ -124,7 +124,8 @@ def _reach_args(controller: str, logs: Path) -> argparse.Namespace:
         robot="franky-sim", model="fr3", timing="realtime", profile="authoritative",
         controller=controller, set=[], distance=0.40, yaw=20.0, static_s=4.0,
         move_distance=0.30, move_speed=0.30, settle_s=2.0, seed=None, gripper=False,
-        timeout_s=90.0, record_q=None, logs=str(logs), json=True, log_level="INFO")
+        timeout_s=90.0, record_q=None, logs=str(logs), json=True, log_level="INFO",
+        rt_priority=0)
 
 
 def test_reach_against_franky_sim_converges_within_limits_without_a_watchdog_trip(tmp_path):

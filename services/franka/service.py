@@ -48,6 +48,7 @@ from shared.bus import (
     add_bus_arguments,
     bus_from_args,
     control_publisher,
+    enter_realtime,
     run_service,
     setup_logging,
 )
@@ -75,10 +76,12 @@ class FrankaDriver:
 
     def __init__(self, session, topics: Topics, arm, hand, params: DriverParams,
                  robot: RobotModel = PANDA, controller=None,
-                 logger: logging.Logger | None = None, auto_enable: bool = True) -> None:
+                 logger: logging.Logger | None = None, auto_enable: bool = True,
+                 rt_priority: int = 0) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.arm, self.hand, self.params, self.robot = arm, hand, params, robot
         self.controller = controller
+        self.rt_priority = rt_priority
         self.counters = Counters()
         self.events = Events(session, topics, SERVICE, self.log)
         self.health = Health(session, topics, SERVICE, self.counters)
@@ -284,6 +287,7 @@ class FrankaDriver:
         self.seq += 1
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        enter_realtime(self.rt_priority, self.log)
         t_start = time.monotonic()
         last_wall = None
         while not stop.is_set():
@@ -353,6 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true",
                    help="require a realtime kernel (libfranka's RealtimeConfig.Enforce); "
                         "without it the loop runs at normal priority")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the driver's loop thread under SCHED_FIFO at priority N (1-99; "
+                        "needs root or CAP_SYS_NICE; 0: normal priority). franky's own "
+                        "1 kHz thread is libfranka's, see --realtime")
     p.add_argument("--no-hand", action="store_true", help="the arm has no Franka Hand")
     p.add_argument("--friction", choices=tuple(FRICTION_PRESETS), default="none",
                    help="Coulomb friction feedforward: none for a real arm (its joint "
@@ -402,7 +410,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         hosted = None if controller_factory is None else \
             controller_factory(session, bus.topics, log)
         return FrankaDriver(session, bus.topics, arm, hand, params, robot, hosted, log,
-                            auto_enable=not args.no_auto_enable)
+                            auto_enable=not args.no_auto_enable,
+                            rt_priority=args.rt_priority)
 
     banner = f"{robot.title} at {args.fci_host}" + \
         (", hosting the controller" if controller_factory else "")

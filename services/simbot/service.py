@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import socket
 import threading
 import time
@@ -41,6 +40,7 @@ from shared.bus import (
     add_bus_arguments,
     bus_from_args,
     control_publisher,
+    enter_realtime,
     run_service,
     setup_logging,
     wait_for_services,
@@ -314,20 +314,11 @@ class SimbotService:
                 mode="running"))
 
     def _enter_realtime(self) -> None:
-        """Run this loop's thread under SCHED_FIFO at rt_priority, as a robot PC runs its
-        control loop (Zenoh's threads keep their normal priority); refused: say so."""
-        if self.rt_priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-        except (PermissionError, OSError) as exc:
-            self.log.warning("--rt-priority %d refused (%s): the loop runs at normal "
-                             "priority", self.rt_priority, exc)
-            return
-        # Under SCHED_FIFO a yield gives the core to no normal thread (Zenoh's, the
-        # controller's): sleep instead, which a realtime thread wakes from promptly.
-        self.idle = Idle("sleep", RT_SLEEP_S)
-        self.log.info("realtime loop at SCHED_FIFO priority %d", self.rt_priority)
+        """Run this loop's thread under SCHED_FIFO at rt_priority (shared.bus)."""
+        if enter_realtime(self.rt_priority, self.log):
+            # Under SCHED_FIFO a yield gives the core to no normal thread (Zenoh's, the
+            # controller's): sleep instead, which a realtime thread wakes from promptly.
+            self.idle = Idle("sleep", RT_SLEEP_S)
 
     def run_realtime(self, stop: threading.Event, duration_s: float | None = None) -> None:
         self._enter_realtime()
