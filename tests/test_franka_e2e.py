@@ -45,7 +45,9 @@ class Watch:
         self.states: list[m.JointState] = []
         self.events: list[m.Event] = []
         self.health: dict[str, m.ServiceHealth] = {}
+        self.hand: list[m.GripperState] = []
         self.subs = [
+            session.declare_subscriber(topics.gripper_state, self._on_hand),
             session.declare_subscriber(topics.joint_state, self._on_state),
             session.declare_subscriber(topics.events("*"), self._on_event),
             session.declare_subscriber(topics.health("*"), self._on_health),
@@ -55,6 +57,15 @@ class Watch:
         s = m.JointState.decode(sample.payload.to_bytes())
         with self.lock:
             self.states.append(s)
+
+    def _on_hand(self, sample) -> None:
+        g = m.GripperState.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.hand.append(g)
+
+    def hand_now(self) -> m.GripperState | None:
+        with self.lock:
+            return self.hand[-1] if self.hand else None
 
     def _on_event(self, sample) -> None:
         e = m.Event.decode(sample.payload.to_bytes())
@@ -257,9 +268,12 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
             refused = watch.wait_for("start_refused", 5.0)
             assert "virtual energy at start 8.00 J exceeds the bound 5.00 J by 3.00 J" \
                 in refused.detail
-            # Too large a first torque: refused, naming the joint.
-            pubs["diagnostics"].put(energy(0.1))
+            # Too large a first torque: refused, naming the joint. (The zero commands go
+            # stale first, and the large ones are there before the energy drops.)
+            time.sleep(0.05)
             big = np.array([0.0, 35.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            _send_for(pubs["torque_command"], command(big), 0.05)
+            pubs["diagnostics"].put(energy(0.1))
             _send_for(pubs["torque_command"], command(big), 0.1)
             assert wait_until(lambda: any("35.00 Nm at joint 2" in e.detail
                                           for e in watch.events), 5.0), watch.codes()
@@ -279,7 +293,7 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
             reached = next(s.stamp for s in states if s.tau[1] >= 1.9)
             assert reached - enabled.stamp >= 0.3  # over the 0.5 s ramp, not at 1 Nm/tick
             assert after[-1] == pytest.approx(2.0, abs=0.05)
-            time.sleep(1.3)
+            _hand_commands_reach_franky_sims_hand(watch, pubs["gripper_command"])
             for key, msg_type in (("torque_command", "TorqueCommand"),
                                   ("gripper_command", "GripperCommand"),
                                   ("robot_request", "RobotRequest"),
@@ -289,6 +303,36 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
             assert services["franka"].alive()
         finally:
             watch.close()
+
+
+def _hand_commands_reach_franky_sims_hand(watch: Watch, pub) -> None:
+    """move, grasp and stop, as libfranka's gripper takes them, and its report back."""
+
+    def send(seq, action, width, speed=0.05, force=0.0, eps=0.005):
+        pub.put(m.GripperCommand(stamp=time.time(), seq=seq, action=action, width=width,
+                                 speed=speed, force=force, epsilon_inner=eps,
+                                 epsilon_outer=eps).encode())
+
+    send(11, "move", 0.04)
+    assert wait_until(lambda: (g := watch.hand_now()) is not None and g.command_seq == 11
+                      and g.action == "idle" and abs(g.width - 0.04) < 0.002, 10.0), \
+        watch.hand_now()
+    # franky-sim's grasp closes to the width asked (a real hand closes until it meets
+    # something): here it ends at 3 cm and reports the grasp held.
+    send(12, "grasp", 0.03, force=20.0)
+    assert wait_until(lambda: watch.hand_now().command_seq == 12
+                      and watch.hand_now().action == "idle", 10.0), watch.hand_now()
+    assert watch.hand_now().grasped and abs(watch.hand_now().width - 0.03) < 0.005
+    # A stop while the hand opens: it stays where it was stopped.
+    send(13, "move", 0.08, speed=0.05)
+    assert wait_until(lambda: watch.hand_now().action == "move"
+                      and watch.hand_now().width > 0.04, 5.0), watch.hand_now()
+    send(14, "stop", 0.0)
+    assert wait_until(lambda: watch.hand_now().command_seq == 14
+                      and watch.hand_now().action == "idle", 5.0), watch.hand_now()
+    stopped = watch.hand_now().width
+    time.sleep(0.5)
+    assert stopped < 0.075 and abs(watch.hand_now().width - stopped) < 0.003
 
 
 def _invalid(msg_type, payload: bytes) -> bool:

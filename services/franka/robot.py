@@ -162,7 +162,12 @@ class FrankyHand(threading.Thread):
         elif action == "grasp":
             self._future = g.grasp_async(width, speed, force, eps_in, eps_out)
         else:
-            self._future = g.stop_async()
+            # Synchronous, so that it interrupts a move or grasp under way (franky's
+            # asynchronous calls run one after the other); the interrupted call's result
+            # is not waited for.
+            g.stop()
+            self._future = None
+            action = "idle"
         self._action, self._seq = action, seq
 
     def run(self) -> None:
