@@ -49,17 +49,22 @@ def test_a_wall_clock_capture_starts_at_zero(tmp_path):
     assert [t for t, _ in read_capture(tmp_path / "w.hcap").records] == pytest.approx([0, 0.1])
 
 
+def _gz(*records) -> bytes:
+    # mtime 0: the same bytes every time, so that every test worker collects the same ids
+    return gzip.compress(b"".join(msgpack.packb(r) for r in records), mtime=0)
+
+
+HEADER = {"format": "vmc-handover headset capture", "version": 1, "clock": "sim",
+          "object": "x"}
+
+
 @pytest.mark.parametrize("content, reason", [
     (b"not gzip at all", "damaged"),
-    (gzip.compress(msgpack.packb({"format": "something else"})), "not a headset capture"),
-    (gzip.compress(msgpack.packb({"format": "vmc-handover headset capture", "version": 9,
-                                  "clock": "sim", "object": "x"})), "version 9"),
-    (gzip.compress(msgpack.packb({"format": "vmc-handover headset capture", "version": 1,
-                                  "clock": "sim", "object": "x"}) + msgpack.packb([1, 2])),
-     "record 0"),
-    (gzip.compress(msgpack.packb({"format": "vmc-handover headset capture", "version": 1,
-                                  "clock": "sim", "object": "x"}))[:-6], "damaged"),
-])
+    (_gz({"format": "something else"}), "not a headset capture"),
+    (_gz({**HEADER, "version": 9}), "version 9"),
+    (_gz(HEADER, [1, 2]), "record 0"),
+    (_gz(HEADER)[:-6], "damaged"),
+], ids=["not gzip", "another format", "version 9", "bad record", "truncated"])
 def test_a_damaged_capture_is_refused_with_its_reason(tmp_path, content, reason):
     path = tmp_path / "bad.hcap"
     path.write_bytes(content)

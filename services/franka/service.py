@@ -148,10 +148,12 @@ class FrankaDriver:
         if self.mode == "running":
             return
         if self.mode == "fault":
-            ok = self.arm.recover()
+            try:
+                ok, why = self.arm.recover(), "the robot refused to recover"
+            except Exception as exc:  # franky's CommandException, NetworkException, ...
+                ok, why = False, f"{type(exc).__name__}: {exc}"
             self.events.emit(stamp, "recovered" if ok else "recovery_failed",
-                             "info" if ok else "error",
-                             f"after {self.fault}" if ok else "the robot refused to recover")
+                             "info" if ok else "error", f"after {self.fault}" if ok else why)
             if not ok:
                 return
         self.fault, self.mode, self._refusal = None, "waiting", None
@@ -189,7 +191,14 @@ class FrankaDriver:
                 self.events.emit(stamp, "start_refused", "warning",
                                  f"torque control not enabled: {why}")
             return
-        self.arm.enable()
+        try:
+            self.arm.enable()
+        except Exception as exc:  # the robot refuses to start a motion (e.g. in a reflex)
+            self.mode, self.fault = "fault", "enable_failed"
+            self.events.emit(stamp, "enable_failed", "error",
+                             f"{type(exc).__name__}: {exc} (`handover robot recover` tries "
+                             "again)")
+            return
         self.gate.reset()
         self._last_sent = np.zeros(7)
         self.ramp.start(self.arm.tick * 1e-3)
