@@ -173,7 +173,9 @@ def test_a_stalled_stream_is_reported_with_the_robots_reason_and_recovered_on_re
             time.sleep(0.15)
             os.kill(pid, signal.SIGCONT)
             fault = watch.wait_for("torque_watchdog", 5.0)
-            assert "did not receive a new torque signal" in fault.detail
+            # franky's watchdog, or the driver's own check of it, whichever saw it first
+            assert "did not receive a new torque signal" in fault.detail \
+                or "the torque was not updated for" in fault.detail, fault.detail
             assert "handover robot recover" in fault.detail
             t_fault = time.time() + 0.1
             time.sleep(0.5)

@@ -106,7 +106,21 @@ class FrankyArm:
         return tuple(n.strip(" []'\"") for n in text.replace(",", " ").split()
                      if "_" in n)
 
+    def halt(self) -> None:
+        """End torque control at once, without waiting: franky ramps the last torque into
+        joint damping (TorqueStopMotion). An error the motion already died of is taken."""
+        self.motion = None
+        try:
+            self.robot.move(self._franky.TorqueStopMotion(), asynchronous=True)
+        except Exception:  # the motion had already stopped on an error: it is reported
+            pass
+
     def recover(self) -> bool:
+        """Take any error a motion left behind, then franky's automatic recovery."""
+        try:
+            self.robot.join_motion(timeout=1.0)
+        except Exception:  # already reported when it happened
+            pass
         return bool(self.robot.recover_from_errors())
 
     def stop(self) -> None:

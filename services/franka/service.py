@@ -238,6 +238,29 @@ class FrankaDriver:
         self._last_sent = sent
         self._applied_source = source
 
+    def _check_stall(self, last_tick: int, stamp: float) -> None:
+        """franky's signal watchdog, checked here too: when this loop stalls (a page-fault
+        storm, a stopped process), franky's thread may see the next torque arrive before
+        it sees the time jump. The robot ran on one torque for too long: stop, report."""
+        stale_ms = self.arm.tick - self._applied_source
+        if stale_ms * 1e-3 <= self.params.signal_timeout_s:
+            return
+        self.arm.halt()
+        self.watchdog_trips += 1
+        self._fault(stamp, "torque_watchdog", "driver_stall",
+                    f"the torque was not updated for {stale_ms} ms of robot time (robot "
+                    f"ticks {self._applied_source} to {self.arm.tick}): the driver's loop "
+                    f"stalled past the {self.params.signal_timeout_s * 1e3:.0f} ms signal "
+                    "timeout")
+
+    def _fault(self, stamp: float, code: str, reason: str, message: str) -> None:
+        self.counters.add(f"fault.{code}")
+        self.mode, self.fault = "fault", code
+        self._applied_source, self._last_sent = None, None
+        self.events.emit(stamp, code, "error",
+                         f"{reason}: {message} (torque control ended; "
+                         "`handover robot recover` restarts it)")
+
     def _check_errors(self, stamp: float) -> None:
         got = self.arm.poll()
         if got is None:
@@ -246,13 +269,7 @@ class FrankaDriver:
         error = classify_error(kind, message, names)
         if error.code == "torque_watchdog":
             self.watchdog_trips += 1
-        self.counters.add(f"fault.{error.code}")
-        self.mode, self.fault = "fault", error.code
-        self._applied_source, self._last_sent = None, None
-        reason = ", ".join(error.names) or kind
-        self.events.emit(stamp, error.code, "error",
-                         f"{reason}: {error.reason} (torque control ended; "
-                         "`handover robot recover` restarts it)")
+        self._fault(stamp, error.code, ", ".join(error.names) or kind, error.reason)
 
     # --- the loop ------------------------------------------------------------------------
 
@@ -267,6 +284,8 @@ class FrankaDriver:
         """One robot tick: the arm's state has just been read (robot tick arm.tick)."""
         stamp = time.time()
         self.age.cover(last_tick, self.arm.tick, self._applied_source)
+        if self.mode == "running" and self._applied_source is not None:
+            self._check_stall(last_tick, stamp)
         self._take_inputs()
         state = self.last_state = self._state(stamp)
         if self.controller is None:
