@@ -46,7 +46,9 @@ class Watch:
         self.events: list[m.Event] = []
         self.health: dict[str, m.ServiceHealth] = {}
         self.hand: list[m.GripperState] = []
+        self.modes: list[str] = []
         self.subs = [
+            session.declare_subscriber(topics.robot_info, self._on_info),
             session.declare_subscriber(topics.gripper_state, self._on_hand),
             session.declare_subscriber(topics.joint_state, self._on_state),
             session.declare_subscriber(topics.events("*"), self._on_event),
@@ -57,6 +59,18 @@ class Watch:
         s = m.JointState.decode(sample.payload.to_bytes())
         with self.lock:
             self.states.append(s)
+
+    def _on_info(self, sample) -> None:
+        info = m.RobotInfo.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.modes.append(info.mode)
+
+    def wait_running(self, timeout_s: float = 20.0) -> None:
+        """Until the driver runs torque control. Its RobotInfo (about 1 Hz) says so even
+        when the torque_enabled event came before this watch subscribed."""
+        assert wait_until(lambda: "running" in self.modes or
+                          self.event("torque_enabled") is not None, timeout_s), \
+            f"torque control not enabled within {timeout_s} s; events {self.codes()}"
 
     def _on_hand(self, sample) -> None:
         g = m.GripperState.decode(sample.payload.to_bytes())
@@ -81,14 +95,16 @@ class Watch:
         with self.lock:
             return [e.code for e in self.events]
 
-    def event(self, code: str) -> m.Event | None:
+    def event(self, code: str, after: float = 0.0) -> m.Event | None:
+        """The first `code` event stamped after `after`."""
         with self.lock:
-            return next((e for e in self.events if e.code == code), None)
+            return next((e for e in self.events if e.code == code and e.stamp > after),
+                        None)
 
-    def wait_for(self, code: str, timeout_s: float = 10.0) -> m.Event:
-        assert wait_until(lambda: self.event(code) is not None, timeout_s), \
+    def wait_for(self, code: str, timeout_s: float = 10.0, after: float = 0.0) -> m.Event:
+        assert wait_until(lambda: self.event(code, after) is not None, timeout_s), \
             f"no {code} event within {timeout_s} s; events: {self.codes()}"
-        return self.event(code)
+        return self.event(code, after)
 
     def since(self, t: float) -> list[m.JointState]:
         with self.lock:
@@ -164,7 +180,7 @@ def test_a_stalled_stream_is_reported_with_the_robots_reason_and_recovered_on_re
     with franka_cell(tmp_path, "hosted") as (session, topics, services, bus):
         watch = Watch(session, topics)
         try:
-            watch.wait_for("torque_enabled", 20.0)
+            watch.wait_running()
             time.sleep(0.5)
             # The driver process stops for 150 ms (a page fault storm, a debugger): its
             # torque stream stops, franky's 50 ms signal watchdog ends torque control.
@@ -185,7 +201,7 @@ def test_a_stalled_stream_is_reported_with_the_robots_reason_and_recovered_on_re
                                    "--mode", "client", "--connect", *bus.connect])
             assert code == 0
             watch.wait_for("recovered", 5.0)
-            assert wait_until(lambda: watch.codes().count("torque_enabled") == 2, 10.0)
+            watch.wait_for("torque_enabled", 10.0, after=t_fault)
             time.sleep(0.3)
             assert not watch.since(time.time() - 0.1)[-1].holding
         finally:
@@ -194,14 +210,17 @@ def test_a_stalled_stream_is_reported_with_the_robots_reason_and_recovered_on_re
 
 def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_franky(
         tmp_path):
-    with franka_cell(tmp_path, "standalone") as (session, topics, services, bus):
+    # No friction feedforward: franky adds it after its rate limit (it flips with the
+    # joints' speed), so only without it is franky's applied torque the driver's own.
+    with franka_cell(tmp_path, "standalone", friction="none") as (session, topics,
+                                                                 services, bus):
         watch = Watch(session, topics)
         script = make_script(0.3, 20.0, 0.0, 0.3, 60.0, 0.1, robot=FR3,
                              start_q=FRANKY_SIM_START_Q)
         mon = None
         try:
             # The safe start enables torque with no target pulling; then the target.
-            watch.wait_for("torque_enabled", 20.0)
+            watch.wait_running()
             mon = ReachMonitor(session, topics, script, answer_states=False, record=False)
             assert wait_until(lambda: watch.event("armed") is not None, 5.0)
             time.sleep(1.5)  # moving toward the target
@@ -215,16 +234,26 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
             assert np.abs(held[-1].dq).max() < 0.05, "the held arm did not come to rest"
             # A rogue sender's torque jumps, and a NaN, on the command topic: the gate
             # lets out at most 1 Nm per tick and never past the limits.
+            # It answers the newest joint state, as a controller would.
             pub = session.declare_publisher(topics.torque_command)
-            seq = held[-1].seq
             jump = np.array([80.0, -80.0, 80.0, -80.0, 12.0, -12.0, 12.0]) * 1.5
-            _send_for(pub, lambda: m.TorqueCommand(stamp=time.time(), seq=seq,
+            _send_for(pub, lambda: m.TorqueCommand(stamp=time.time(), seq=watch.states[-1].seq,
                                                    tau=jump).encode(), 0.3)
             pub.put(b"\x93\xcb\x7f\xf8" + b"\x00" * 20)  # not a TorqueCommand
             time.sleep(1.5)  # the health report comes about once a second
-            applied = np.array([s.tau for s in watch.since(t_kill - 2.0)])
+            states = watch.since(t_kill - 2.0)
+            applied = np.array([s.tau for s in states])
             assert np.abs(applied / TAU_MAX).max() <= 1.0 + 1e-9
-            assert np.abs(np.diff(applied, axis=0)).max() <= 1.0 + 1e-6  # per tick
+            # At most 1 Nm per robot tick (1000 Nm/s): the samples are the driver's, a
+            # busy loop's a few ticks apart, so the bound is per millisecond between
+            # them, with one tick to spare.
+            gaps_ms = np.diff([s.stamp for s in states]) * 1e3
+            steps = np.abs(np.diff(applied, axis=0)).max(axis=1)
+            bad = np.flatnonzero(steps > np.ceil(gaps_ms) + 1.0 + 1e-6)
+            assert not bad.size, [(float(states[i].stamp - t_kill), float(gaps_ms[i]),
+                                   applied[i].round(2).tolist(),
+                                   applied[i + 1].round(2).tolist(), states[i].holding,
+                                   states[i + 1].holding) for i in bad[:3]]
             assert watch.counter("franka", "rejected.TorqueCommand") >= 1
             assert services["franka"].alive()
         finally:

@@ -72,7 +72,11 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
                             lambda s: events.append(m.Event.decode(s.payload.to_bytes()).code))]
                 # The robot is enabled first; then the person comes (the safe start
                 # refuses torque with a target already pulling the arm).
-                assert wait_until(lambda: "torque_enabled" in events, 20.0), events
+                modes: list[str] = []
+                subs.append(session.declare_subscriber(
+                    bus.topics.robot_info,
+                    lambda s: modes.append(m.RobotInfo.decode(s.payload.to_bytes()).mode)))
+                assert wait_until(lambda: "running" in modes, 20.0), (modes, events)
                 group.start("simbot", "handover.hosted",
                             client + fr3 + ["--timing", "realtime", "--follow",
                                             "--human", OBJECT,

@@ -117,6 +117,7 @@ class FrankaDriver:
         self.max_sent_ratio = 0.0
         self.max_sent_step = 0.0  # Nm per tick, between torques sent in a row
         self._last_sent: np.ndarray | None = None
+        self._set_tick: int | None = None  # robot tick of the last torque sent
         self.watchdog_trips = 0
         self._t0_wall: float | None = None
         self._t0_tick: int | None = None
@@ -168,7 +169,12 @@ class FrankaDriver:
         if self._command is None or \
                 time.monotonic() - self._command_at > self.params.command_timeout_s:
             return None, None
-        return self._command.tau, self._seq_tick.get(self._command.seq, self.arm.tick)
+        # Fresh on arrival is not enough: it must answer a recent state of this robot.
+        source = self._seq_tick.get(self._command.seq)
+        if source is None or (self.arm.tick - source) * 1e-3 > self.params.command_timeout_s:
+            self.counters.add("stale_command_state")
+            return None, None
+        return self._command.tau, source
 
     def _energy_now(self) -> float | None:
         if self.controller is not None:
@@ -203,7 +209,7 @@ class FrankaDriver:
         self._last_sent = np.zeros(7)
         self.ramp.start(self.arm.tick * 1e-3)
         self.mode, self._held, self._refusal = "running", False, None
-        self._applied_source = None
+        self._applied_source, self._set_tick = None, None
         self.events.emit(stamp, "torque_enabled", "info",
                          f"ramping in over {self.params.ramp_s:.2f} s")
 
@@ -230,6 +236,7 @@ class FrankaDriver:
         if self.gate.last_clipped:
             self.counters.add("torque_clipped")
         self.arm.set_torque(sent)
+        self._set_tick = self.arm.tick
         self.max_sent_ratio = max(self.max_sent_ratio,
                                   float(np.max(np.abs(sent) / self.gate.tau_max)))
         if self._last_sent is not None:
@@ -238,25 +245,25 @@ class FrankaDriver:
         self._last_sent = sent
         self._applied_source = source
 
-    def _check_stall(self, last_tick: int, stamp: float) -> None:
+    def _check_stall(self, stamp: float) -> None:
         """franky's signal watchdog, checked here too: when this loop stalls (a page-fault
         storm, a stopped process), franky's thread may see the next torque arrive before
         it sees the time jump. The robot ran on one torque for too long: stop, report."""
-        stale_ms = self.arm.tick - self._applied_source
+        stale_ms = self.arm.tick - self._set_tick
         if stale_ms * 1e-3 <= self.params.signal_timeout_s:
             return
         self.arm.halt()
         self.watchdog_trips += 1
         self._fault(stamp, "torque_watchdog", "driver_stall",
                     f"the torque was not updated for {stale_ms} ms of robot time (robot "
-                    f"ticks {self._applied_source} to {self.arm.tick}): the driver's loop "
+                    f"ticks {self._set_tick} to {self.arm.tick}): the driver's loop "
                     f"stalled past the {self.params.signal_timeout_s * 1e3:.0f} ms signal "
                     "timeout")
 
     def _fault(self, stamp: float, code: str, reason: str, message: str) -> None:
         self.counters.add(f"fault.{code}")
         self.mode, self.fault = "fault", code
-        self._applied_source, self._last_sent = None, None
+        self._applied_source, self._last_sent, self._set_tick = None, None, None
         self.events.emit(stamp, code, "error",
                          f"{reason}: {message} (torque control ended; "
                          "`handover robot recover` restarts it)")
@@ -284,8 +291,8 @@ class FrankaDriver:
         """One robot tick: the arm's state has just been read (robot tick arm.tick)."""
         stamp = time.time()
         self.age.cover(last_tick, self.arm.tick, self._applied_source)
-        if self.mode == "running" and self._applied_source is not None:
-            self._check_stall(last_tick, stamp)
+        if self.mode == "running" and self._set_tick is not None:
+            self._check_stall(stamp)
         self._take_inputs()
         state = self.last_state = self._state(stamp)
         if self.controller is None:
