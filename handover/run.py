@@ -90,8 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--controller", choices=("hosted", "standalone"), default="hosted",
-                   help="hosted: the controller stack in simbot's loop; standalone: the "
-                        "controller service over Zenoh")
+                   help="hosted: the controller stack in the robot's loop (simbot's or "
+                        "the driver's); standalone: the controller service over Zenoh")
     p.add_argument("--rt-priority", type=int, default=80, metavar="N",
                    help="hosted: the robot loop's SCHED_FIFO priority (needs root or "
                         "CAP_SYS_NICE; refused: it runs at normal priority and says so; "

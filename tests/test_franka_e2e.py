@@ -149,7 +149,7 @@ def franka_cell(log_dir: Path, controller: str, driver_args: tuple[str, ...] = (
 def _reach_args(controller: str, logs: Path) -> argparse.Namespace:
     return argparse.Namespace(
         robot="franky-sim", model="fr3", timing="realtime", profile="authoritative",
-        controller=controller, set=[], distance=0.40, yaw=20.0, static_s=4.0,
+        controller=controller, set=[], distance=0.40, yaw=20.0, static_s=3.0,
         move_distance=0.30, move_speed=0.30, settle_s=2.0, seed=None, gripper=False,
         timeout_s=90.0, record_q=None, logs=str(logs), json=True, log_level="INFO",
         rt_priority=0)
@@ -223,7 +223,7 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
             watch.wait_running()
             mon = ReachMonitor(session, topics, script, answer_states=False, record=False)
             assert wait_until(lambda: watch.event("armed") is not None, 5.0)
-            time.sleep(1.5)  # moving toward the target
+            time.sleep(1.0)  # moving toward the target
             services["controller"].kill()
             t_kill = time.time()
             hold = watch.wait_for("watchdog_hold", 2.0)
@@ -240,7 +240,8 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
             _send_for(pub, lambda: m.TorqueCommand(stamp=time.time(), seq=watch.states[-1].seq,
                                                    tau=jump).encode(), 0.3)
             pub.put(b"\x93\xcb\x7f\xf8" + b"\x00" * 20)  # not a TorqueCommand
-            time.sleep(1.5)  # the health report comes about once a second
+            # (the health report comes about once a second)
+            assert wait_until(lambda: watch.counter("franka", "rejected.TorqueCommand"), 3.0)
             states = watch.since(t_kill - 2.0)
             applied = np.array([s.tau for s in states])
             assert np.abs(applied / TAU_MAX).max() <= 1.0 + 1e-9
@@ -254,7 +255,6 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
                                    applied[i].round(2).tolist(),
                                    applied[i + 1].round(2).tolist(), states[i].holding,
                                    states[i + 1].holding) for i in bad[:3]]
-            assert watch.counter("franka", "rejected.TorqueCommand") >= 1
             assert services["franka"].alive()
         finally:
             if mon is not None:

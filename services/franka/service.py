@@ -391,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the robot's FCI address (franky-sim: its loopback address)")
     p.add_argument("--realtime", action="store_true",
                    help="require a realtime kernel (libfranka's RealtimeConfig.Enforce); "
-                        "without it the loop runs at normal priority")
+                        "without it libfranka runs on any kernel")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the driver's loop thread under SCHED_FIFO at priority N (1-99; "
                         "needs root or CAP_SYS_NICE; 0: normal priority). franky's own "
