@@ -186,10 +186,11 @@ class GripperReading:
 class RobotInterface(Protocol):
     """The narrow interface a robot-side process drives, in the spirit of lerobot's Robot:
     state in, torque out, gripper commands and the hand's reading. simbot's SimRobot
-    implements it; a Franka
-    driver implements it over franky. The robot loop (services/simbot/service.py) reads
-    the state, asks its controller (hosted stack, or the newest TorqueCommand) for a
-    torque, and applies it, once per 1 ms tick.
+    implements it, and simbot's loop (services/simbot/service.py) reads the state, asks
+    its controller (hosted stack, or the newest TorqueCommand) for a torque and applies
+    it, once per 1 ms tick. On a real arm franky runs the 1 kHz loop itself: the Franka
+    driver (services/franka) follows the robot's clock with franky's own torque motion
+    (services.franka.robot.FrankyArm, FrankyHand) behind the same topics.
 
     q (rad), dq (rad/s): the arm's 7 joints now; applied: the torque (Nm) applied in the
     last tick, gravity excluded iff robot_adds_gravity; width: the hand's opening (m);
