@@ -6,32 +6,32 @@ import pytest
 from services.franka.core import (
     DriverParams,
     TorqueAge,
-    TorqueGate,
     TorqueRamp,
     classify_error,
     hold_torque,
     start_refusal,
 )
 from shared.robot import FR3_LIMITS, PANDA_LIMITS
+from shared.torque import TorqueLimiter
 
 
-def test_the_gate_clips_to_the_limits_and_one_newton_metre_per_tick():
-    gate = TorqueGate(FR3_LIMITS)
-    sent = [gate(np.array([80.0, -80.0, 0.0, 0.0, 30.0, 0.0, 0.0])) for _ in range(100)]
-    steps = np.abs(np.diff(np.vstack([np.zeros(7)] + sent), axis=0))
+def test_the_drivers_limiter_clips_to_the_fr3s_limits_and_one_newton_metre_per_tick():
+    limiter = TorqueLimiter(FR3_LIMITS)  # what the driver sends every torque through
+    sent = [limiter.limit(np.array([80.0, -80.0, 0.0, 0.0, 30.0, 0.0, 0.0]))
+            for _ in range(100)]
+    steps = np.abs(np.diff(np.vstack([np.zeros(7)] + [tau for tau, _ in sent]), axis=0))
     assert steps.max() <= 1.0 + 1e-12  # dtau_max 1000 Nm/s at 1 kHz
-    assert sent[-1][0] == 80.0 and sent[-1][1] == -80.0
-    assert sent[-1][4] == 12.0  # the wrist's 12 Nm, not the 30 asked
-    assert gate.last_clipped
+    assert sent[-1][0][0] == 80.0 and sent[-1][0][1] == -80.0
+    assert sent[-1][0][4] == 12.0 and sent[-1][1]  # the wrist's 12 Nm, not the 30 asked
 
 
 def test_a_non_finite_request_holds_the_last_torque_sent():
-    gate = TorqueGate(PANDA_LIMITS)
-    gate(np.full(7, 0.5))
-    held = gate(np.array([np.nan, 0, 0, 0, 0, 0, 0]))
-    assert gate.last_refused and np.array_equal(held, np.full(7, 0.5))
-    wrong_size = gate(np.zeros(3))
-    assert gate.last_refused and np.array_equal(wrong_size, np.full(7, 0.5))
+    limiter = TorqueLimiter(PANDA_LIMITS)
+    limiter.limit(np.full(7, 0.5))
+    held, changed = limiter.limit(np.array([np.nan, 0, 0, 0, 0, 0, 0]))
+    assert changed and limiter.refused and np.array_equal(held, np.full(7, 0.5))
+    limiter.limit(np.full(7, 0.4))
+    assert not limiter.refused
 
 
 def test_the_ramp_starts_at_zero_and_reaches_the_command_smoothly():

@@ -232,7 +232,7 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
             held = watch.since(t_kill + 0.05)
             assert held and all(s.holding for s in held)
             assert np.abs(held[-1].dq).max() < 0.05, "the held arm did not come to rest"
-            # A rogue sender's torque jumps, and a NaN, on the command topic: the gate
+            # A rogue sender's torque jumps, and a NaN, on the command topic: the limiter
             # lets out at most 1 Nm per tick and never past the limits.
             # It answers the newest joint state, as a controller would.
             pub = session.declare_publisher(topics.torque_command)

@@ -7,7 +7,8 @@ No Zenoh, no clocks. Two rates, as the data arrive:
 - `VmcController.step(...)`, every 1 ms: the compiled tick (services.controller.kernel)
   from the robot state and the prepared target to the requested torques, with everything
   it computed, and no hidden state.
-`TorqueLimiter` is the single exit every torque passes through before it leaves.
+`TorqueLimiter` (shared.torque) is the single exit every torque passes through before
+it leaves; the Franka driver sends its torques through the same one.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ from services.controller.kernel import (
     P_LOST,
     P_REPEL_PADS,
     Layout,
-    limit_torque,
     vmc_tick,
 )
 from shared.geometry import pose_to_matrix, quat_to_matrix, unit
@@ -40,7 +40,6 @@ from shared.params import ControllerParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
     PANDA,
-    PANDA_LIMITS,
     READY_Q,
     FrankaKinematics,
     FrankaLimits,
@@ -49,6 +48,7 @@ from shared.robot import (
     swap_fingers,
     virtual_link_offsets,
 )
+from shared.torque import TorqueLimiter
 
 
 @dataclass(frozen=True)
@@ -268,34 +268,6 @@ class VmcController:
                        alpha: float, shift: float = 0.0) -> float:
         """Stored energy (J) of every spring and repulsor at joints q for this target."""
         return self.step(q, np.zeros(7), width, target, True, alpha, shift, False).energy
-
-
-class TorqueLimiter:
-    """The one exit for torques: clip to the Franka torque limits and rate limit.
-
-    The rate limit (1000 Nm/s, so 1 Nm per 1 ms tick) applies between consecutive
-    commands; `reset(tau)` seeds the previous command (the torque the robot already
-    holds, e.g. gravity at start-up) so the first command does not jump. Non-finite
-    requests are replaced by the previous command and reported.
-    """
-
-    def __init__(self, limits: FrankaLimits = PANDA_LIMITS) -> None:
-        self.tau_max = np.array(limits.tau_max, dtype=float)
-        self.max_step = limits.dtau_max * limits.tick_s
-        self.previous: np.ndarray | None = None
-
-    def reset(self, tau: np.ndarray) -> None:
-        self.previous = np.clip(np.asarray(tau, dtype=float), -self.tau_max, self.tau_max)
-
-    def limit(self, request: np.ndarray) -> tuple[np.ndarray, bool]:
-        """(torque to send, whether the request was changed)."""
-        if self.previous is None:
-            self.reset(np.zeros_like(self.tau_max))
-        tau = np.empty_like(self.tau_max)
-        changed = limit_torque(self.previous, np.asarray(request, dtype=float),
-                               self.tau_max, self.max_step, tau)
-        self.previous = tau
-        return tau.copy(), changed != 0
 
 
 def compile_ahead() -> None:

@@ -224,28 +224,3 @@ def _add_wrench(wrench, lever, fx, fy, fz):
     wrench[3] += lever[1] * fz - lever[2] * fy
     wrench[4] += lever[2] * fx - lever[0] * fz
     wrench[5] += lever[0] * fy - lever[1] * fx
-
-
-@njit(**_JIT)
-def limit_torque(previous, request, tau_max, max_step, out):
-    """The torque limiter's law: out = request clipped to +-tau_max and to within
-    max_step of previous; a non-finite request keeps previous. Returns 0 (unchanged),
-    1 (clipped) or 2 (non-finite request refused)."""
-    n = request.shape[0]
-    finite = True
-    for j in range(n):
-        if not math.isfinite(request[j]):
-            finite = False
-    if not finite:
-        for j in range(n):
-            out[j] = previous[j]
-        return 2
-    changed = 0
-    for j in range(n):
-        lo = max(previous[j] - max_step, -tau_max[j])
-        hi = min(previous[j] + max_step, tau_max[j])
-        v = min(max(request[j], lo), hi)
-        if v != request[j]:
-            changed = 1
-        out[j] = v
-    return changed

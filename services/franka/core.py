@@ -1,9 +1,6 @@
 """The Franka driver's decisions, without franky: pure, so that they are tested alone.
 
 - `DriverParams`: the driver's limits and timings.
-- `TorqueGate`: the one exit of every torque toward franky: non-finite requests hold,
-  then the Franka torque limits and the per-tick rate limit (the robot's own reflex
-  threshold is 1000 Nm/s; franky's torque motion ramps at 1 Nm per tick on top).
 - `TorqueRamp`: torque control starts from zero and reaches the commanded torque over
   `ramp_s` (a smooth step), so the first tick never jumps, after a start or a recovery.
 - `start_refusal`: the safe start, refusing to enable torque when the virtual energy at
@@ -23,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.robot import FrankaLimits
 from shared.stats import LatencyStats
 
 
@@ -64,33 +60,6 @@ class DriverParams:
             raise ValueError(f"driver parameter {bad[0]} = {getattr(self, bad[0])!r} is out "
                              "of range (command_timeout_s < signal_timeout_s, bounds > 0, "
                              "7 damping values >= 0)")
-
-
-class TorqueGate:
-    """Every torque the driver sends passes here: a request with a non-finite value is
-    replaced by the last torque sent (counted by the caller through `last_refused`), then
-    clipped to the torque limits and to `dtau_max * tick_s` per tick from the last one."""
-
-    def __init__(self, limits: FrankaLimits) -> None:
-        self.tau_max = np.array(limits.tau_max, dtype=float)
-        self.max_step = limits.dtau_max * limits.tick_s
-        self.last = np.zeros(7)
-        self.last_refused = False
-        self.last_clipped = False
-
-    def reset(self, tau: np.ndarray | None = None) -> None:
-        """Start again from `tau` (what the robot applies now; zero by default)."""
-        self.last = np.zeros(7) if tau is None else np.array(tau, dtype=float)
-
-    def __call__(self, tau: np.ndarray) -> np.ndarray:
-        tau = np.asarray(tau, dtype=float)
-        self.last_refused = tau.shape != (7,) or not np.isfinite(tau).all()
-        request = self.last if self.last_refused else tau
-        limited = np.clip(request, -self.tau_max, self.tau_max)
-        limited = np.clip(limited, self.last - self.max_step, self.last + self.max_step)
-        self.last_clipped = bool(np.any(limited != request))
-        self.last = limited
-        return limited.copy()
 
 
 class TorqueRamp:

@@ -8,7 +8,8 @@ Each robot tick (the loop follows the robot's own clock, about 1 kHz):
    standalone, the newest TorqueCommand, if fresh (a command older than 20 ms holds the
    arm with joint damping, reported as watchdog_hold / watchdog_release);
 3. while torque control starts, a ramp scales it in from zero; every torque leaves
-   through one gate (finite, within the Franka torque limits, at most 1 Nm per tick);
+   through one limiter, the controller's (shared.torque: finite, within the arm's torque
+   limits, at most 1 Nm per tick);
 4. publish the JointState (robot_adds_gravity = true), the hand's state at 100 Hz, and,
    hosted, the stack's own messages after the torque went out.
 
@@ -32,7 +33,6 @@ import numpy as np
 from services.franka.core import (
     DriverParams,
     TorqueAge,
-    TorqueGate,
     TorqueRamp,
     classify_error,
     hold_torque,
@@ -55,6 +55,7 @@ from shared.bus import (
 from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
 from shared.stats import LatencyStats
 from shared.topics import Topics
+from shared.torque import TorqueLimiter
 
 SERVICE = "franka"
 POLL_S = 0.0001  # between looks at the robot's state while torque control runs
@@ -86,7 +87,9 @@ class FrankaDriver:
         self.events = Events(session, topics, SERVICE, self.log)
         self.health = Health(session, topics, SERVICE, self.counters)
         self.info = Periodic(session, topics.robot_info)
-        self.gate = TorqueGate(robot.limits)
+        # The one exit toward franky, the controller stack's own: the arm's torque
+        # limits, 1 Nm per tick, a non-finite request keeps the last torque.
+        self.limiter = TorqueLimiter(robot.limits)
         self.ramp = TorqueRamp(params.ramp_s)
         self.age = TorqueAge()
         self.period_us = LatencyStats(thresholds=(1500.0,))
@@ -205,7 +208,7 @@ class FrankaDriver:
                              f"{type(exc).__name__}: {exc} (`handover robot recover` tries "
                              "again)")
             return
-        self.gate.reset()
+        self.limiter.reset(np.zeros(7))
         self._last_sent = np.zeros(7)
         self.ramp.start(self.arm.tick * 1e-3)
         self.mode, self._held, self._refusal = "running", False, None
@@ -230,15 +233,15 @@ class FrankaDriver:
                 self.events.emit(stamp, "watchdog_release", "info",
                                  "fresh commands: ramping back in")
             tau = self.ramp.scale(t) * np.asarray(wanted, dtype=float)
-        sent = self.gate(tau)
-        if self.gate.last_refused:
+        sent, changed = self.limiter.limit(tau)
+        if self.limiter.refused:
             self.counters.add("torque_refused_nonfinite")
-        if self.gate.last_clipped:
+        elif changed:
             self.counters.add("torque_clipped")
         self.arm.set_torque(sent)
         self._set_tick = self.arm.tick
         self.max_sent_ratio = max(self.max_sent_ratio,
-                                  float(np.max(np.abs(sent) / self.gate.tau_max)))
+                                  float(np.max(np.abs(sent) / self.limiter.tau_max)))
         if self._last_sent is not None:
             self.max_sent_step = max(self.max_sent_step,
                                      float(np.max(np.abs(sent - self._last_sent))))
