@@ -46,24 +46,27 @@ class Watch:
         self.events: list[m.Event] = []
         self.health: dict[str, m.ServiceHealth] = {}
         self.hand: list[m.GripperState] = []
-        self.modes: list[str] = []
+        self.modes: list[str] = []  # RobotInfo.mode, in order
         self.subs = [
-            session.declare_subscriber(topics.robot_info, self._on_info),
-            session.declare_subscriber(topics.gripper_state, self._on_hand),
-            session.declare_subscriber(topics.joint_state, self._on_state),
-            session.declare_subscriber(topics.events("*"), self._on_event),
-            session.declare_subscriber(topics.health("*"), self._on_health),
+            session.declare_subscriber(topics.robot_info, self._keeper(
+                m.RobotInfo, lambda info: self.modes.append(info.mode))),
+            session.declare_subscriber(topics.gripper_state,
+                                       self._keeper(m.GripperState, self.hand.append)),
+            session.declare_subscriber(topics.joint_state,
+                                       self._keeper(m.JointState, self.states.append)),
+            session.declare_subscriber(topics.events("*"),
+                                       self._keeper(m.Event, self.events.append)),
+            session.declare_subscriber(topics.health("*"), self._keeper(
+                m.ServiceHealth, lambda h: self.health.__setitem__(h.service, h))),
         ]
 
-    def _on_state(self, sample) -> None:
-        s = m.JointState.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.states.append(s)
-
-    def _on_info(self, sample) -> None:
-        info = m.RobotInfo.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.modes.append(info.mode)
+    def _keeper(self, kind, keep):
+        """A subscriber callback: decode a `kind` message and `keep` it, under the lock."""
+        def handler(sample) -> None:
+            msg = kind.decode(sample.payload.to_bytes())
+            with self.lock:
+                keep(msg)
+        return handler
 
     def wait_running(self, timeout_s: float = 20.0) -> None:
         """Until the driver runs torque control. Its RobotInfo (about 1 Hz) says so even
@@ -72,24 +75,9 @@ class Watch:
                           self.event("torque_enabled") is not None, timeout_s), \
             f"torque control not enabled within {timeout_s} s; events {self.codes()}"
 
-    def _on_hand(self, sample) -> None:
-        g = m.GripperState.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.hand.append(g)
-
     def hand_now(self) -> m.GripperState | None:
         with self.lock:
             return self.hand[-1] if self.hand else None
-
-    def _on_event(self, sample) -> None:
-        e = m.Event.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.events.append(e)
-
-    def _on_health(self, sample) -> None:
-        h = m.ServiceHealth.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.health[h.service] = h
 
     def codes(self) -> list[str]:
         with self.lock:
