@@ -24,6 +24,7 @@ from shared.geometry import make_pose, matrix_to_quat, quat_to_matrix
 PROTOCOL_VERSION = 1
 N_JOINTS = 26  # OpenXR hand joints: 0 palm, 1 wrist, 2-5 thumb, 6-10 index, ... 21-25 little
 PALM, WRIST = 0, 1
+THUMB_TIP, INDEX_TIP = 5, 10
 MAX_DATAGRAM = 4096
 HANDS = ("left", "right")
 

@@ -103,6 +103,10 @@ class BridgeCore:
             return self._lost(t)
         return None
 
+    def lose(self, t: float) -> BridgeOutput:
+        """The headset left: tracking is lost now (after the hand was seen)."""
+        return self._lost(t)
+
     def _lost(self, t: float) -> BridgeOutput | None:
         self.low_pass.reset()
         self.velocity.reset()
@@ -111,3 +115,83 @@ class BridgeCore:
         self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
                                  False, t)
         return self.last
+
+
+# --- the headset the bridge listens to -------------------------------------------------------
+
+@dataclass(frozen=True)
+class PairingParams:
+    """release_after_s: a paired headset silent this long gives its place to another.
+    rate_hz, burst: the most messages a peer may send per second (a Quest sends at most
+    90 frames per second per hand, plus a few control messages), and in one burst."""
+
+    release_after_s: float = 2.0
+    rate_hz: float = 250.0
+    burst: float = 60.0
+
+
+class HeadsetPairing:
+    """One headset at a time: the first peer whose message is good owns the stream; good
+    messages from any other peer are refused until the owner leaves or falls silent."""
+
+    def __init__(self, params: PairingParams = PairingParams()) -> None:
+        self.params = params
+        self.peer: str | None = None
+        self.last_heard = -float("inf")
+
+    def admit(self, peer: str, now: float) -> bool:
+        if self.peer is not None and peer != self.peer \
+                and now - self.last_heard <= self.params.release_after_s:
+            return False
+        self.peer, self.last_heard = peer, now
+        return True
+
+    def release(self, peer: str) -> bool:
+        """The peer left (its socket closed); True if it was the paired one."""
+        if peer == self.peer:
+            self.peer = None
+            return True
+        return False
+
+
+class FloodGuard:
+    """A token bucket per peer: messages beyond the rate are refused before decoding."""
+
+    def __init__(self, params: PairingParams = PairingParams(), max_peers: int = 64) -> None:
+        self.params = params
+        self.max_peers = max_peers
+        self._buckets: dict[str, tuple[float, float]] = {}
+
+    def allow(self, peer: str, now: float) -> bool:
+        tokens, last = self._buckets.get(peer, (self.params.burst, now))
+        tokens = min(self.params.burst, tokens + (now - last) * self.params.rate_hz)
+        if len(self._buckets) >= self.max_peers and peer not in self._buckets:
+            # A spray of source addresses: forget the quietest, never grow without bound.
+            self._buckets.pop(min(self._buckets, key=lambda k: self._buckets[k][1]))
+        if tokens < 1.0:
+            self._buckets[peer] = (tokens, now)
+            return False
+        self._buckets[peer] = (tokens - 1.0, now)
+        return True
+
+
+HANDOVER_STATES = ("not calibrated", "calibrating", "waiting", "approaching", "grasping",
+                   "done", "tracking lost")
+
+
+def handover_state(calibrated: bool, calibrating: bool, tracking: bool | None,
+                   has_preview: bool, gripper_phase: str | None) -> str:
+    """What the person is shown: the first that holds of calibration, the gripper
+    module's phase (closing: grasping, grasped: done), lost tracking, and the preview.
+    tracking: None before the hand was ever seen."""
+    if calibrating:
+        return "calibrating"
+    if not calibrated:
+        return "not calibrated"
+    if gripper_phase == "grasped":
+        return "done"
+    if gripper_phase == "closing":
+        return "grasping"
+    if tracking is False:
+        return "tracking lost"
+    return "approaching" if has_preview and tracking else "waiting"

@@ -16,6 +16,13 @@ sent (simbot sends a tick's frames before it publishes the tick's state, and loo
 UDP delivers at once), then answers with a target stamped with that state's time, so
 that the controller and the gripper module, synchronised on it, see the same target at
 the same tick in every run.
+
+Beside our UDP protocol it speaks to headsets that exist today (realtime only): the WebXR
+page it serves itself (`--web HOST:PORT`), and Hand Tracking Streamer (`--client hts`).
+One headset at a time is heard: the first good sender is paired, any other is refused
+and counted until the paired one leaves or falls silent; every peer is rate-limited.
+Those clients have no spatial anchor: their anchor comes from a calibration (pinches at
+known points, calibration.py), stored per robot and client in `--calibration FILE`.
 """
 
 from __future__ import annotations
@@ -25,10 +32,36 @@ import logging
 import socket
 import threading
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from services.headset_bridge.core import BridgeCore, BridgeOutput
+from services.headset_bridge import hts
+from services.headset_bridge.clients import Arrival, HtsClient, WebClient
+from services.headset_bridge.core import (
+    BridgeCore,
+    BridgeOutput,
+    FloodGuard,
+    HeadsetPairing,
+    handover_state,
+)
+from services.headset_bridge.headsets import (
+    ClientOptions,
+    HeadsetCalibration,
+    default_calibration_file,
+)
+from services.headset_bridge.web import WebConfig, ensure_certificate, is_loopback
+from services.headset_bridge.webxr import (
+    CalibrateMessage,
+    DrawnMessage,
+    HandsMessage,
+    SessionMessage,
+    encode_to_page,
+    matrix_to_pose7,
+    page_hand_to_frame,
+    robot_axes_to_webxr,
+)
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -46,17 +79,34 @@ from shared.capture import CaptureWriter
 from shared.catalog import load_catalog, lookup
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import (
+    INDEX_TIP,
+    N_JOINTS,
+    THUMB_TIP,
+    HandFrame,
     HeadsetError,
     PreviewFrame,
     decode_hand,
     encode_preview,
+    matrix_to_unity_pose,
     relative_to_anchor,
     robot_to_headset,
+    unity_to_robot_vector,
 )
 from shared.params import ConfigError
+from shared.robot import add_robot_argument, robot_model
 from shared.topics import Topics
 
 SERVICE = "headset_bridge"
+PAGE_PREVIEW_HZ = 60.0
+STATE_TEXT = {
+    "not calibrated": "Not calibrated: press a calibrate button",
+    "calibrating": "Calibrating",
+    "waiting": "Waiting for the robot",
+    "approaching": "The robot is coming for the object",
+    "grasping": "Grasping: hold still",
+    "done": "Done: let go",
+    "tracking lost": "Tracking lost: show your hand",
+}
 LOCKSTEP_WAIT_S = 0.5  # longest wait for simbot's headset report or its datagrams
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
@@ -64,8 +114,9 @@ _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 class BridgeService:
     def __init__(self, session, topics: Topics, object_name: str, udp: tuple[str, int],
                  timing: str = "realtime", logger: logging.Logger | None = None,
-                 capture: str | None = None) -> None:
+                 capture: str | None = None, options: ClientOptions | None = None) -> None:
         self.timing = timing
+        self.options = options or ClientOptions()
         # The raw stream, as it arrives (bad datagrams included), for `handover replay`.
         self.capture = CaptureWriter(capture, object_name,
                                      "sim" if timing == "lockstep" else "wall") \
@@ -82,6 +133,18 @@ class BridgeService:
         self.headset_addr: tuple[str, int] | None = None
         self.anchor: np.ndarray | None = None
         self.preview_seq = 0
+        self.pairing = HeadsetPairing()
+        self.flood = FloodGuard()
+        self.clients = self._open_clients()
+        self.calibration = HeadsetCalibration(self.options, self.log, self._event)
+        self.paired_client = None  # the client of the paired peer (None: our UDP protocol)
+        self.gripper_phase: str | None = None
+        self.last_preview: m.GraspPreview | None = None
+        self._page_state = ""
+        self._page_preview_t = 0.0
+        self._client_seq = 0
+        self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
+                                  self.counters, self.log) if self.clients else None
         self.pub_target = session.declare_publisher(topics.hand_target)
         self.pub_skeleton = Outlet(session, topics.hand_skeleton)
         self.events = Events(session, topics, SERVICE, self.log)
@@ -117,11 +180,20 @@ class BridgeService:
 
     def _tick_realtime(self) -> bool:
         busy = self._receive(time.monotonic())
+        for client in self.clients:
+            for arrival in client.poll():
+                busy = True
+                self._on_arrival(client, arrival, time.monotonic())
+        if self.inbox_module is not None:
+            for state in self.inbox_module.drain():
+                self.gripper_phase = state.phase
         lost = self.core.check(time.monotonic())
         if lost is not None:
             self._lost(lost)
         if (busy or lost is not None) and self._last_out is not None:
             self._publish(self._last_out, time.time())
+        if self.clients:
+            self._update_page()
         return busy
 
     def _tick_lockstep(self) -> bool:
@@ -195,25 +267,154 @@ class BridgeService:
         for data, addr in queued:
             if self.capture is not None:
                 self.capture.write(now, data)
+            peer = f"udp:{addr[0]}:{addr[1]}"
+            if not self.flood.allow(peer, now):
+                self._reject("flood", peer, "more messages than a headset sends")
+                continue
             try:
                 frame = decode_hand(data)
             except HeadsetError as exc:
-                self.counters.error("rejected.headset", f"{addr[0]}:{addr[1]}: {exc}")
-                if self.counters.get("rejected.headset") % 100 == 1:
-                    self.log.warning("rejected headset datagram from %s: %s", addr, exc)
+                self._reject("headset", peer, str(exc))
+                continue
+            if not self._admit(None, peer, now):
                 continue
             self.counters.add("received.headset")
             self.headset_addr, self.anchor = addr, frame.anchor
-            if self.pub_skeleton.wanted:
-                self._publish_skeleton(frame, now)
-            was_tracking = self.core.last is not None and self.core.last.tracking
-            out = self.core.on_frame(frame, now)
-            if out is not None:
-                if out.tracking and not was_tracking:
-                    self._event("tracking", "info",
-                                f"tracking the hand holding {self.object_name}")
-                self._last_out = out
+            self._on_frame(frame, now)
         return bool(queued)
+
+    def _reject(self, reason: str, peer: str, text: str) -> None:
+        """Count a refused message by reason and log the first of each hundred."""
+        name = f"rejected.{reason}"
+        self.counters.error(name, f"{peer}: {text}")
+        if self.counters.get(name) % 100 == 1:
+            self.log.warning("refused a message from %s (%s): %s", peer, reason, text)
+
+    def _admit(self, client, peer: str, now: float) -> bool:
+        """Is `peer` the headset this bridge listens to? The first good one is paired."""
+        before = self.pairing.peer
+        if not self.pairing.admit(peer, now):
+            self._reject("second_client", peer, f"{before} is the paired headset")
+            if client is not None and client.can_preview:
+                client.refuse(peer, encode_to_page(
+                    "refused", reason=f"another headset ({before}) is connected"))
+            return False
+        if peer != before:
+            self.paired_client = client
+            self._event("headset_paired", "info", f"listening to {peer}")
+            self._page_state = ""
+        return True
+
+    def _on_frame(self, frame, now: float) -> None:
+        """A good hand frame of the paired headset: skeleton, core, tracking events."""
+        if self.pub_skeleton.wanted:
+            self._publish_skeleton(frame, now)
+        if frame.hand != self.options.hand:
+            return  # the other hand is drawn, not followed
+        was_tracking = self.core.last is not None and self.core.last.tracking
+        out = self.core.on_frame(frame, now)
+        if out is not None:
+            if out.tracking and not was_tracking:
+                self._event("tracking", "info",
+                            f"tracking the hand holding {self.object_name}")
+            self._last_out = out
+
+    # --- the page and the streamer apps --------------------------------------------------
+
+    def _open_clients(self) -> list:
+        o = self.options
+        clients = []
+        if o.web is not None:
+            clients.append(WebClient(o.web, self.log))
+        if o.hts_udp is not None or o.hts_tcp is not None:
+            clients.append(HtsClient(o.hts_udp, o.hts_tcp, self.log))
+        for client in clients:
+            self.log.info("%s client on %s", client.kind, client.address)
+        return clients
+
+    def _on_arrival(self, client, a: Arrival, now: float) -> None:
+        if a.closed:
+            if a.error:
+                self._reject("second_client", a.peer, a.error)
+            elif self.pairing.release(a.peer):
+                self._headset_left(a.peer, now)
+            return
+        if not self.flood.allow(a.peer, now):
+            self._reject("flood", a.peer, "more messages than a headset sends")
+            return
+        if a.error:
+            self._reject(client.kind, a.peer, a.error)
+            return
+        if isinstance(a.message, DrawnMessage):
+            self.counters.add("page.drawn")
+            return
+        if not self._admit(client, a.peer, now):
+            return
+        self.counters.add(f"received.{client.kind}")
+        msg = a.message
+        if isinstance(msg, HandsMessage):
+            self._on_page_hands(client, msg, now)
+        elif isinstance(msg, hts.HtsHand):
+            self._on_hts_hand(client, msg, now)
+        elif isinstance(msg, SessionMessage):
+            self._event("headset_session", "info", f"{a.peer}: immersive session {msg.state}")
+            if msg.state == "ended":
+                self._headset_left(a.peer, now)
+        elif isinstance(msg, CalibrateMessage):
+            self._send_page(self.calibration.request(client.kind, msg.action, msg.method))
+
+    def _headset_left(self, peer: str, now: float) -> None:
+        """The paired headset closed its session or its socket: tracking is lost now,
+        not after the silence timeout."""
+        self.pairing.release(peer)
+        if self.core.last is not None and self.core.last.tracking:
+            lost = self.core.lose(now)
+            self._lost(lost)
+            self._publish(lost, time.time())
+        self._event("headset_left", "warning", f"{peer} left")
+
+    def _on_page_hands(self, client, msg: HandsMessage, now: float) -> None:
+        for hand in msg.hands:
+            if hand.hand == self.options.hand and hand.tracked:
+                self._send_page(self.calibration.on_fingertips(client.kind, now,
+                                                               *hand.fingertips()))
+        anchor = self.calibration.anchor(client.kind)
+        if anchor is None:
+            self.counters.add("uncalibrated.web")
+            return
+        for hand in msg.hands:
+            self._on_frame(page_hand_to_frame(hand, msg.seq, msg.t, anchor), now)
+        if not msg.hands and self.core.last is not None:
+            self._on_frame(self._untracked_frame(anchor, msg.seq, msg.t), now)
+
+    def _untracked_frame(self, anchor: np.ndarray, seq: int, t: float) -> HandFrame:
+        """The page sees no hand at all: the holding hand is not tracked."""
+        return HandFrame(seq=seq, t=t, hand=self.options.hand, tracked=False,
+                         anchor=matrix_to_unity_pose(anchor),
+                         joints=np.tile(_IDENTITY_POSE, (N_JOINTS, 1)),
+                         radii=np.zeros(N_JOINTS), valid=np.zeros(N_JOINTS, dtype=bool))
+
+    def _on_hts_hand(self, client, hand: hts.HtsHand, now: float) -> None:
+        anchor = self.calibration.anchor(client.kind)
+        t = now if hand.send_time_ns is None else hand.send_time_ns * 1e-9
+        frame = hts.hts_to_hand_frame(hand, self._client_seq, t, matrix_to_unity_pose(
+            np.eye(4) if anchor is None else anchor))
+        self._client_seq += 1
+        if hand.hand == self.options.hand:
+            thumb, index = (unity_to_robot_vector(frame.joints[j, :3])
+                            for j in (THUMB_TIP, INDEX_TIP))
+            self.calibration.on_fingertips(client.kind, now, thumb, index)
+        if anchor is None:
+            self.counters.add("uncalibrated.hts")
+            return
+        self._on_frame(frame, now)
+
+    def _send_page(self, message: bytes | None) -> None:
+        """To the paired page, if the paired headset is one."""
+        client = self.paired_client
+        if message is not None and client is not None and client.can_preview \
+                and self.pairing.peer is not None:
+            client.send(self.pairing.peer, message)
 
     def _publish_skeleton(self, frame, now: float) -> None:
         joints = np.array([matrix_to_pose(relative_to_anchor(frame.anchor, j))
@@ -241,6 +442,10 @@ class BridgeService:
         self._event("object", "info", f"the person holds {name}")
 
     def _send_preview(self, p: m.GraspPreview) -> None:
+        self.last_preview = p
+        if self.paired_client is not None:
+            self._send_page_preview(p)
+            return
         if self.headset_addr is None or self.anchor is None:
             return
         self.preview_seq += 1
@@ -251,6 +456,43 @@ class BridgeService:
             alpha=p.alpha, tracking=p.tracking)
         self.sock.sendto(encode_preview(frame), self.headset_addr)
 
+    def _send_page_preview(self, p: m.GraspPreview) -> None:
+        """The preview in the page's space, at most PAGE_PREVIEW_HZ (the page draws at
+        the headset's rate and keeps the last one)."""
+        anchor = self.calibration.anchor(self.paired_client.kind)
+        now = time.monotonic()
+        if anchor is None or now - self._page_preview_t < 1.0 / PAGE_PREVIEW_HZ:
+            return
+        self._page_preview_t = now
+        state = self._handover_state()
+        self._page_state = state
+        self.preview_seq += 1
+        self._send_page(encode_to_page(
+            "preview", seq=self.preview_seq, t=p.stamp, alpha=float(p.alpha),
+            tracking=bool(p.tracking), state=state, text=STATE_TEXT[state],
+            grasp_pose=matrix_to_pose7(robot_axes_to_webxr(anchor @ pose_to_matrix(
+                p.grasp_pose))),
+            heading_pose=matrix_to_pose7(robot_axes_to_webxr(anchor @ pose_to_matrix(
+                p.heading_pose)))))
+
+    def _handover_state(self) -> str:
+        kind = self.paired_client.kind if self.paired_client is not None else "web"
+        tracking = None if self.core.last is None else self.core.last.tracking
+        return handover_state(self.calibration.anchor(kind) is not None,
+                              self.calibration.calibrating, tracking,
+                              self.last_preview is not None, self.gripper_phase)
+
+    def _update_page(self) -> None:
+        """Tell the page when the state changes without a preview to carry it (lost
+        tracking, calibration, no robot yet)."""
+        if self.paired_client is None or not self.paired_client.can_preview:
+            return
+        state = self._handover_state()
+        if state != self._page_state:
+            self._page_state = state
+            self._send_page(encode_to_page("status", state=state, text=STATE_TEXT[state],
+                                           keep_preview=state in ("grasping", "done")))
+
     def _event(self, code: str, severity: str, detail: str) -> None:
         self.events.emit(time.time(), code, severity, detail)
 
@@ -258,9 +500,12 @@ class BridgeService:
         return {"counters": self.counters.snapshot()}
 
     def close(self) -> None:
-        for inbox in (self.inbox_preview, self.inbox_object, self.inbox_state):
+        for inbox in (self.inbox_preview, self.inbox_object, self.inbox_state,
+                      self.inbox_module):
             if inbox is not None:
                 inbox.close()
+        for client in self.clients:
+            client.close()
         self.health.close()
         self.sock.close()
         if self.capture is not None:
@@ -274,28 +519,111 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     p.add_argument("--object", default="cardboard_box", help="catalog name of the object")
-    p.add_argument("--udp", default="127.0.0.1:5005", help="host:port for headset frames")
+    p.add_argument("--udp", default="127.0.0.1:5005",
+                   help="host:port for headset frames of our own protocol (always on)")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
     p.add_argument("--stats-json", help="write the counters here on exit")
     p.add_argument("--capture", metavar="FILE",
                    help="write the raw headset stream here (replay: handover replay FILE)")
+    p.add_argument("--client", choices=("udp", "web", "hts"), default="udp",
+                   help="the headset client besides our UDP protocol: web (the WebXR page "
+                        "served on --web) or hts (Hand Tracking Streamer on --hts-udp and "
+                        "--hts-tcp); realtime only (see docs/headset.md)")
+    p.add_argument("--web", metavar="HOST:PORT",
+                   help="serve the headset page here (implies --client web; default "
+                        f"{DEFAULT_WEB}: USB with adb reverse)")
+    p.add_argument("--tls", choices=("auto", "on", "off"), default="auto",
+                   help="the page over HTTPS (auto: unless HOST is a loopback address)")
+    p.add_argument("--cert", metavar="PEM", help="the page's certificate (chain), e.g. "
+                   "issued by the lab CA; with --key. Default: a self-signed one made once")
+    p.add_argument("--key", metavar="PEM", help="the private key of --cert")
+    p.add_argument("--hts-udp", default="0.0.0.0:9000", metavar="HOST:PORT",
+                   help="HTS datagrams (Wi-Fi; the app's default port); 'off' to not listen")
+    p.add_argument("--hts-tcp", default="127.0.0.1:8000", metavar="HOST:PORT",
+                   help="HTS over TCP (USB: adb reverse tcp:8000 tcp:8000); 'off' to not "
+                        "listen")
+    p.add_argument("--hand", choices=("right", "left"), default="right",
+                   help="the hand that holds the object (both are drawn)")
+    add_robot_argument(p)
+    p.add_argument("--calibration", metavar="FILE",
+                   help="the calibration store (default: "
+                        "$XDG_CONFIG_HOME/vmc-handover/calibration.json)")
+    p.add_argument("--calibrate", choices=("touch",),
+                   help="start a calibration at once (for HTS, which has no screen: the "
+                        "steps are logged)")
     return p
+
+
+DEFAULT_WEB = "127.0.0.1:8080"
+
+
+def _address(text: str, what: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise ConfigError(f"{what} {text!r}: expected HOST:PORT") from None
+    if not 0 <= number <= 65535:
+        raise ConfigError(f"{what} {text!r}: port out of range")
+    return host or "127.0.0.1", number
+
+
+def client_options(args: argparse.Namespace, log: logging.Logger) -> ClientOptions:
+    """The clients' options from the command line; ConfigError names a bad one."""
+    client = "web" if args.web else args.client
+    if client != "udp" and args.timing == "lockstep":
+        raise ConfigError(f"--client {client}: a real headset runs on the wall clock "
+                          "(--timing realtime)")
+    robot_model(args.robot)
+    options = ClientOptions(hand=args.hand, robot=args.robot, calibrate=args.calibrate,
+                            calibration_file=Path(args.calibration) if args.calibration
+                            else None)
+    if client == "web":
+        return replace(options, web=_web_config(args, log))
+    if client == "hts":
+        udp = None if args.hts_udp == "off" else _address(args.hts_udp, "--hts-udp")
+        tcp = None if args.hts_tcp == "off" else _address(args.hts_tcp, "--hts-tcp")
+        if udp is None and tcp is None:
+            raise ConfigError("--client hts with --hts-udp off and --hts-tcp off: "
+                              "nothing to listen on")
+        return replace(options, hts_udp=udp, hts_tcp=tcp)
+    return options
+
+
+def _web_config(args: argparse.Namespace, log: logging.Logger) -> WebConfig:
+    host, port = _address(args.web or DEFAULT_WEB, "--web")
+    tls = args.tls == "on" or (args.tls == "auto" and not is_loopback(host))
+    if bool(args.cert) != bool(args.key):
+        raise ConfigError("--cert and --key go together")
+    if not tls:
+        return WebConfig(host, port)
+    if args.cert:
+        for name in (args.cert, args.key):
+            if not Path(name).is_file():
+                raise ConfigError(f"no such certificate file: {name}")
+        return WebConfig(host, port, Path(args.cert), Path(args.key))
+    cert, key = ensure_certificate(default_tls_dir(), host, log)
+    return WebConfig(host, port, cert, key)
+
+
+def default_tls_dir() -> Path:
+    return default_calibration_file().parent / "tls"
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(SERVICE, args.log_level)
-    host, _, port = args.udp.rpartition(":")
     try:
         lookup(args.object)
-        udp = (host or "127.0.0.1", int(port))
+        udp = _address(args.udp, "--udp")
+        options = client_options(args, log)
     except (ConfigError, ValueError) as exc:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     bus = bus_from_args(args)
     return run_service(
         SERVICE, bus,
         lambda session: BridgeService(session, bus.topics, args.object, udp, args.timing, log,
-                                      args.capture),
+                                      args.capture, options),
         log, args.stats_json, f"udp {udp[0]}:{udp[1]}, object {args.object}")
 
 

@@ -32,7 +32,7 @@ if (params.get('emulate') === 'quest3') {
 
 const view = {
   state: 'waiting', text: 'waiting for the robot', preview: null, calibration: null,
-  drawnFrames: 0, lastDrawn: null,
+  drawnFrames: 0, lastDrawn: null, lastJoints: {},
 };
 
 function gripperGhost(opacity, wire) {
@@ -115,10 +115,12 @@ function onBridge(msg) {
   if (msg.type === 'preview') {
     view.preview = msg;
     view.state = msg.state;
-    view.text = msg.state;
+    view.text = msg.text;
   } else if (msg.type === 'status') {
     view.state = msg.state;
-    view.text = msg.text;
+    const c = view.calibration;
+    view.text = msg.text + (c && c.done && c.residual_mm !== null
+      ? `\ncalibration residual ${c.residual_mm} mm` : '');
     if (msg.state !== 'approaching') view.preview = msg.keep_preview ? view.preview : null;
   } else if (msg.type === 'calibration') {
     view.calibration = msg;
@@ -151,6 +153,8 @@ async function start(mode = 'immersive-ar') {
   renderer.setClearColor(0x000000, 0);  // passthrough shows where nothing is drawn
   renderer.xr.enabled = true;
   renderer.xr.setReferenceSpaceType('local-floor');
+  // The XR view fills the window (what a screenshot of the emulator shows).
+  Object.assign(renderer.domElement.style, { position: 'fixed', inset: '0', zIndex: '1' });
   document.body.appendChild(renderer.domElement);
   session = await navigator.xr.requestSession(mode, {
     requiredFeatures: ['hand-tracking', 'local-floor'],
@@ -175,6 +179,7 @@ function handsOf(frame, space) {
     const radii = radiiBuffers[source.handedness];
     const tracked = frame.fillPoses(hand.values(), space, poses)
       && frame.fillJointRadii(hand.values(), radii);
+    if (emulator) view.lastJoints[source.handedness] = Array.from(poses);  // for tests
     hands.push({
       hand: source.handedness, tracked,
       poses: new Uint8Array(poses.buffer.slice(0)),

@@ -1,0 +1,188 @@
+"""The bridge's headset clients' options and their calibration (the glue, not the math).
+
+The page and Hand Tracking Streamer have no spatial anchor. Each client's anchor is the
+stored calibration for (robot, client) in the calibration file; a calibration is made by
+pinching at known points (calibration.py: the procedures, the pinch detector, the fit),
+started from the page (or `--calibrate` for a client with no screen), and stored when
+done. The page is told each step, each refusal and the residual.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from services.headset_bridge.calibration import (
+    CalibrationError,
+    CalibrationSession,
+    CalibrationStatus,
+    PinchDetector,
+    calibration_key,
+    load_calibration,
+    robot_assisted,
+    save_calibration,
+    touch_points,
+)
+from services.headset_bridge.web import WebConfig
+from services.headset_bridge.webxr import encode_to_page, robot_axes_to_webxr
+
+PAGE_METHODS = {"touch": "touch_points", "robot": "robot_assisted"}
+CLIENT_FRAMES = {"web": "webxr", "hts": "hts"}  # the store's client names
+
+
+def default_calibration_file() -> Path:
+    base = os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config"
+    return Path(base) / "vmc-handover" / "calibration.json"
+
+
+@dataclass(frozen=True)
+class ClientOptions:
+    """web: the page's server (None: no page). hts_udp / hts_tcp: Hand Tracking
+    Streamer's ports (None: not listened on). hand: the hand that holds the object.
+    robot: the arm's model (calibrations are per robot). calibration_file: the store."""
+
+    web: WebConfig | None = None
+    hts_udp: tuple[str, int] | None = None
+    hts_tcp: tuple[str, int] | None = None
+    hand: str = "right"
+    robot: str = "panda"
+    calibration_file: Path | None = None
+    calibrate: str | None = None  # start this method at once (a client with no screen)
+
+
+class HeadsetCalibration:
+    """Per client: its anchor (from the store), and the calibration under way."""
+
+    def __init__(self, options: ClientOptions, log: logging.Logger,
+                 emit: Callable[[str, str, str], None] | None = None) -> None:
+        self.options = options
+        self.log = log
+        self.emit = emit or (lambda code, severity, detail: None)
+        self.path = options.calibration_file or default_calibration_file()
+        self.anchors: dict[str, np.ndarray] = {}
+        self.session: CalibrationSession | None = None
+        self.session_client = ""
+        self.pinch = PinchDetector()
+        self.points: list[np.ndarray] = []  # accepted pinches, headset frame (robot axes)
+        for kind in CLIENT_FRAMES:
+            self._load(kind)
+        if options.calibrate is not None:
+            kind = "hts" if options.hts_udp or options.hts_tcp else "web"
+            self.request(kind, "start", options.calibrate)
+
+    def _key(self, kind: str) -> str:
+        return calibration_key(self.options.robot, CLIENT_FRAMES[kind])
+
+    def _load(self, kind: str) -> None:
+        try:
+            stored = load_calibration(self.path, self._key(kind))
+        except CalibrationError as exc:
+            self.log.error("%s", exc)
+            return
+        if stored is not None:
+            self.anchors[kind] = stored.fit.anchor
+            self.log.info("%s: calibrated %s by %s, residual rms %.1f mm", self._key(kind),
+                          stored.created.isoformat(timespec="seconds"), stored.method,
+                          stored.fit.rms_m * 1000)
+
+    def anchor(self, kind: str) -> np.ndarray | None:
+        """The robot base's pose in this client's headset frame (robot axes), if known."""
+        return self.anchors.get(kind)
+
+    @property
+    def calibrating(self) -> bool:
+        return self.session is not None
+
+    def request(self, kind: str, action: str, method: str) -> bytes | None:
+        """The person asks to start (again), undo the last point, or cancel."""
+        if action == "cancel":
+            self.session = None
+            return self._page(kind, None, "calibration cancelled")
+        if action == "undo" and self.session is not None:
+            self.points = self.points[:-1]
+            return self._page(kind, self.session.undo())
+        name = PAGE_METHODS.get(method, method)
+        if name == "robot_assisted":
+            # The arm must hold each pose while a person pinches at its fingers: that needs
+            # the robot side to move it (not yet wired into the bridge; touch points work).
+            return self._page(kind, None, "robot-assisted calibration is not available in "
+                                          "the bridge yet: use touch points")
+        self.session = CalibrationSession(touch_points() if name == "touch_points"
+                                          else robot_assisted())
+        self.session_client = kind
+        self.points = []
+        self.pinch.reset()
+        self.emit("calibration_started", "info", f"{self._key(kind)}: {name}")
+        self.log.info("calibration of %s: %s", self._key(kind), self.session.status().instruction)
+        return self._page(kind, self.session.status())
+
+    def on_fingertips(self, kind: str, now: float, thumb, index) -> bytes | None:
+        """A frame of the holding hand's fingertips (headset frame, robot axes)."""
+        if self.session is None or kind != self.session_client:
+            return None
+        event = self.pinch.update(now, thumb, index)
+        if event is None:
+            return None
+        status = self.session.on_pinch(event.index_tip)
+        if not status.accepted:
+            self.log.warning("calibration pinch refused: %s", status.reason)
+            return self._page(kind, status)
+        self.points.append(event.index_tip)
+        if status.done:
+            self._finish(kind, status)
+        else:
+            self.log.info("calibration point %d/%d taken; next: %s", status.step_index,
+                          status.steps_total, status.instruction)
+        return self._page(kind, status)
+
+    def _finish(self, kind: str, status: CalibrationStatus) -> None:
+        fit = status.fit
+        self.anchors[kind] = fit.anchor
+        method = self.session.procedure.method
+        self.session = None
+        try:
+            save_calibration(self.path, self._key(kind), fit, method,
+                             datetime.now(timezone.utc))
+        except (OSError, CalibrationError) as exc:
+            self.log.error("could not store the calibration in %s: %s", self.path, exc)
+        detail = (f"{self._key(kind)} by {method}: residual rms {fit.rms_m * 1000:.1f} mm, "
+                  f"max {fit.max_m * 1000:.1f} mm" + (f"; {status.warning}"
+                                                      if status.warning else ""))
+        self.emit("calibrated", "warning" if status.warning else "info", detail)
+        self.log.info("calibrated %s", detail)
+
+    def _page(self, kind: str, status: CalibrationStatus | None, text: str = ""
+              ) -> bytes | None:
+        """The calibration message for the page (None for a client with no screen)."""
+        if kind != "web":
+            return None
+        if status is None:
+            return encode_to_page("calibration", step=0, total=0, text=text, done=True,
+                                  accepted=False, residual_mm=None, points=[])
+        done = status.done
+        if done:
+            text = (f"Calibrated: residual {status.fit.rms_m * 1000:.1f} mm rms, "
+                    f"{status.fit.max_m * 1000:.1f} mm max" +
+                    (f"\n{status.warning}" if status.warning else ""))
+        else:
+            refused = "" if status.accepted else f"Refused: {status.reason}\n"
+            text = (f"{refused}Step {status.step_index + 1} of {status.steps_total}: "
+                    f"{status.instruction}")
+        points = [[float(x) for x in robot_axes_to_webxr(_translation(p))[:3, 3]]
+                  for p in self.points]
+        return encode_to_page(
+            "calibration", step=status.step_index, total=status.steps_total, text=text,
+            done=done, accepted=status.accepted, points=points,
+            residual_mm=None if not done else round(status.fit.rms_m * 1000, 2))
+
+
+def _translation(p) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, 3] = p
+    return t

@@ -1,0 +1,148 @@
+"""The headset page in a real browser with Meta's WebXR emulator as a Quest 3.
+
+Headless Chromium (Debian's chromium-headless-shell, which scripts/setup installs) driven
+by playwright opens the page the bridge serves with ?emulate=quest3: the page loads iwer
+(from the bridge, like every library it uses), which stands in for the headset's WebXR
+runtime. A test moves the emulated hands and pinches; everything from the page to the
+bridge is the real thing.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.headset_bridge.webxr import WEBXR_TO_ROBOT, webxr_point_to_robot_axes
+
+CHROMIUM_FLAGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
+                  "--disable-background-networking", "--disable-component-update",
+                  "--no-first-run", "--disable-sync"]
+MIDDLE_METACARPAL, MIDDLE_PROXIMAL, INDEX_TIP = 10, 11, 9  # WebXR joint indices
+
+
+def chromium() -> str:
+    path = shutil.which("chromium-headless-shell") or shutil.which("chromium")
+    if path is None:
+        raise RuntimeError("no chromium-headless-shell: run scripts/setup (it installs it)")
+    return path
+
+
+class EmulatedQuest:
+    """One browser page with the emulated Quest 3; hand positions in the emulator's
+    global space (m, WebXR axes), joints read back in the page's reference space."""
+
+    def __init__(self, browser, url: str) -> None:
+        self.page = browser.new_page(viewport={"width": 800, "height": 600})
+        self.errors: list[str] = []
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.goto(url + "?emulate=quest3")
+        self.page.wait_for_function("window.handoverPage && window.handoverPage.connected",
+                                    timeout=20000)
+
+    def start(self) -> None:
+        self.page.evaluate("window.handoverPage.start()")
+        self.page.wait_for_function("window.handoverPage.view.lastJoints.right",
+                                    timeout=10000)
+
+    def end(self) -> None:
+        self.page.evaluate("window.handoverPage.end()")
+
+    def calibrate(self, method: str = "touch") -> None:
+        self.page.evaluate(f"window.handoverPage.calibrate('{method}')")
+
+    def set_hand(self, position, quaternion=(0.0, 0.0, 0.0, 1.0), hand: str = "right") -> None:
+        x, y, z = (float(v) for v in position)
+        qx, qy, qz, qw = (float(v) for v in quaternion)
+        self.page.evaluate(f"""() => {{
+            const h = window.handoverPage.emulator.hands.{hand};
+            h.position.set({x}, {y}, {z});
+            h.quaternion.set({qx}, {qy}, {qz}, {qw});
+        }}""")
+
+    def set_pinch(self, value: float, hand: str = "right") -> None:
+        self.page.evaluate(
+            f"window.handoverPage.emulator.hands.{hand}.updatePinchValue({float(value)})")
+
+    def joints(self, hand: str = "right") -> np.ndarray:
+        """(25, 4, 4) the page's last joints of `hand`, WebXR axes, reference space."""
+        flat = self.page.evaluate(f"window.handoverPage.view.lastJoints.{hand}")
+        return np.array(flat, dtype=float).reshape(25, 4, 4).transpose(0, 2, 1)
+
+    def settle(self, seconds: float = 0.15) -> None:
+        """Let the page render (and send) a few frames."""
+        self.page.wait_for_timeout(seconds * 1000)
+
+    def view(self) -> dict:
+        return self.page.evaluate("window.handoverPage.view.lastDrawn")
+
+    def calibration(self) -> dict | None:
+        """The bridge's last calibration message, as the page holds it."""
+        return self.page.evaluate("window.handoverPage.view.calibration")
+
+    def text(self) -> str:
+        return self.page.evaluate("window.handoverPage.view.text")
+
+
+def palm_of(joints: np.ndarray) -> np.ndarray:
+    """The OpenXR palm's position (WebXR axes): the middle metacarpal bone's centre."""
+    return 0.5 * (joints[MIDDLE_METACARPAL, :3, 3] + joints[MIDDLE_PROXIMAL, :3, 3])
+
+
+def webxr_point(robot_axes_point) -> np.ndarray:
+    return WEBXR_TO_ROBOT.T @ np.asarray(robot_axes_point, dtype=float)
+
+
+class HandPlacer:
+    """Where to put the emulated hand so that one of its points lands somewhere: the
+    offset between the emulator's hand position and that point, measured once (the hand
+    keeps its orientation and pose)."""
+
+    def __init__(self, quest: EmulatedQuest, pinch: float, quaternion=(0, 0, 0, 1.0)) -> None:
+        self.quest, self.quaternion = quest, quaternion
+        quest.set_pinch(pinch)
+        self.origin = np.array([0.0, 1.2, -0.4])
+        quest.set_hand(self.origin, quaternion)
+        quest.settle(0.3)
+        joints = quest.joints()
+        self.tip = joints[INDEX_TIP, :3, 3] - self.origin
+        self.palm = palm_of(joints) - self.origin
+        self.pinch_gap = float(np.linalg.norm(joints[INDEX_TIP, :3, 3] - joints[4, :3, 3]))
+
+    def hand_for_tip(self, target_webxr) -> np.ndarray:
+        return np.asarray(target_webxr) - self.tip
+
+    def palm_robot_axes(self, hand_position) -> np.ndarray:
+        """The palm (page space, robot axes) with the hand at `hand_position`."""
+        return webxr_point_to_robot_axes(np.asarray(hand_position) + self.palm)
+
+
+def pinch_at(quest: EmulatedQuest, placer: HandPlacer, target_webxr, hold_s: float = 0.4
+             ) -> None:
+    """Bring the index fingertip to a point and pinch there, then open the hand."""
+    quest.set_hand(placer.hand_for_tip(target_webxr), placer.quaternion)
+    quest.settle(0.1)
+    quest.set_pinch(1.0)
+    quest.settle(hold_s)
+    quest.set_pinch(0.0)
+    quest.settle(0.25)
+
+
+def save_screenshot(quest: EmulatedQuest, name: str) -> Path:
+    """A screenshot kept as a test artifact (out/test-artifacts/)."""
+    out = Path(__file__).resolve().parents[1] / "out" / "test-artifacts"
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / name
+    quest.page.screenshot(path=str(path))
+    return path
+
+
+def wait_for(predicate, timeout_s: float, poll_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return bool(predicate())

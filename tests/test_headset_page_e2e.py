@@ -1,0 +1,196 @@
+"""The WebXR page end to end: the bridge serves it, headless Chromium runs it with Meta's
+WebXR emulator as a Quest 3, and nothing is mocked between the page and the bridge.
+
+The operator calibrates by pinching at the touch marks; the emulated right hand moved
+along a known path then arrives on Zenoh in the robot frame; a preview published on Zenoh
+is drawn by the page (it reports what it drew; a screenshot is kept); closing the
+session puts the bridge into tracking lost at once.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from handover.procs import ServiceGroup, free_port, free_udp_port
+from services.headset_bridge.calibration import TouchMarks
+from services.headset_bridge.webxr import robot_axes_to_webxr
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
+from tests.headset_page import (
+    CHROMIUM_FLAGS,
+    EmulatedQuest,
+    HandPlacer,
+    chromium,
+    pinch_at,
+    save_screenshot,
+    wait_for,
+    webxr_point,
+)
+
+pytestmark = pytest.mark.e2e
+
+# The robot base in the page's space (robot axes: x forward, y left, z up): on a table
+# 0.75 m high, 1 m in front of where the headset starts, facing the person.
+TRUE_ANCHOR = make_pose(np.array([1.0, 0.1, 0.75]), axis_angle_to_matrix([0, 0, 1], np.pi))
+
+
+class Recorder:
+    """What the bridge publishes on Zenoh, kept by type."""
+
+    def __init__(self, session, topics) -> None:
+        self.lock = threading.Lock()
+        self.targets: list[m.HandTarget] = []
+        self.skeletons: list[m.HandSkeleton] = []
+        self.events: list[m.Event] = []
+        self.health: dict = {}
+        self.subs = [
+            session.declare_subscriber(topics.hand_target, self._add(self.targets, m.HandTarget)),
+            session.declare_subscriber(topics.hand_skeleton,
+                                       self._add(self.skeletons, m.HandSkeleton)),
+            session.declare_subscriber(topics.events("*"), self._add(self.events, m.Event)),
+            session.declare_subscriber(topics.health("*"), self._on_health),
+        ]
+
+    def _add(self, into: list, kind):
+        def on_sample(sample):
+            with self.lock:
+                into.append(kind.decode(sample.payload.to_bytes()))
+        return on_sample
+
+    def _on_health(self, sample) -> None:
+        h = m.ServiceHealth.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.health[h.service] = h.counters
+
+    def last(self, kind: str, hand: str | None = None):
+        with self.lock:
+            items = [x for x in getattr(self, kind) if hand is None or x.hand == hand]
+            return items[-1] if items else None
+
+    def codes(self) -> list[str]:
+        with self.lock:
+            return [e.code for e in self.events]
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+
+
+def start_bridge(group: ServiceGroup, bus: BusConfig, endpoint: str, web_port: int, log_dir,
+                 calibration, extra=()) -> str:
+    group.start("bridge", "services.headset_bridge.service",
+                ["--mode", "client", "--connect", endpoint, "--prefix", bus.prefix,
+                 "--udp", f"127.0.0.1:{free_udp_port()}", "--object", "cardboard_box",
+                 "--web", f"127.0.0.1:{web_port}", "--calibration", str(calibration),
+                 *extra], log_dir)
+    return f"http://127.0.0.1:{web_port}/"
+
+
+@pytest.fixture
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium(), args=CHROMIUM_FLAGS)
+        yield b
+        b.close()
+
+
+def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, browser):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(mode="router", listen=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    calibration = tmp_path / "calibration.json"
+    with open_session(bus) as session, ServiceGroup() as group:
+        seen = Recorder(session, bus.topics)
+        url = start_bridge(group, bus, endpoint, free_port(), tmp_path, calibration)
+        quest = wait_for_page(browser, url, group)
+        quest.start()
+        assert wait_for(lambda: quest.text().startswith("Not calibrated"), 5.0), quest.text()
+
+        # Calibration: pinch at the three marks, where the true anchor puts them.
+        placer = HandPlacer(quest, pinch=1.0)
+        assert placer.pinch_gap < 0.015, "the emulator's pinch must close the fingers"
+        quest.set_pinch(0.0)
+        quest.calibrate("touch")
+        marks = TouchMarks()
+        for mark in (marks.base_front, marks.ahead, marks.left):
+            pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]))
+        assert wait_for(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
+        assert quest.calibration()["residual_mm"] < 2.0
+        stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
+        assert stored["max_m"] < 0.002, stored  # the emulator has no tracking noise
+        assert "calibrated" in seen.codes()
+
+        # The hand along a known path: its palm on Zenoh, in the robot frame, within 5 mm.
+        quest.set_pinch(0.0)
+        placer = HandPlacer(quest, pinch=0.0)
+        path = [placer.origin + np.array([0.05 * k, 0.02 * k, -0.03 * k]) for k in range(6)]
+        inverse = np.linalg.inv(TRUE_ANCHOR)
+        errors_skeleton, errors_target = [], []
+        for position in path:
+            quest.set_hand(position)
+            quest.settle(0.6)  # the target's low-pass filter settles (5 Hz cut-off)
+            expected = inverse[:3, :3] @ placer.palm_robot_axes(position) + inverse[:3, 3]
+            skeleton, target = seen.last("skeletons", "right"), seen.last("targets")
+            errors_skeleton.append(np.linalg.norm(skeleton.joints[0, :3] - expected))
+            errors_target.append(np.linalg.norm(target.palm_pose[:3] - expected))
+            assert target.tracking
+        assert max(errors_skeleton) < 0.005, errors_skeleton
+        assert max(errors_target) < 0.005, errors_target
+
+        # A preview published on Zenoh is drawn where the robot will grasp.
+        grasp = make_pose(np.array([0.55, 0.05, 0.3]), axis_angle_to_matrix([1, 0, 0], np.pi))
+        heading = grasp.copy()
+        heading[2, 3] += 0.1
+        publisher = session.declare_publisher(bus.topics.grasp_preview)
+        for _ in range(20):
+            publisher.put(m.GraspPreview(stamp=time.time(), grasp_pose=matrix_to_pose(grasp),
+                                         heading_pose=matrix_to_pose(heading), alpha=0.1,
+                                         tracking=True).encode())
+            quest.settle(0.05)
+        drawn = quest.view()
+        assert drawn["ghost"] and drawn["heading"], drawn
+        assert drawn["state"] == "approaching", drawn
+        expected_ghost = robot_axes_to_webxr(TRUE_ANCHOR @ grasp)[:3, 3]
+        assert np.linalg.norm(np.array(drawn["ghost_position"]) - expected_ghost) < 1e-3
+        save_screenshot(quest, "headset-page-preview.png")
+
+        # Closing the session: tracking lost at once, not after the silence timeout.
+        assert seen.last("targets").tracking
+        ended = time.monotonic()
+        quest.end()
+        assert wait_for(lambda: not seen.last("targets").tracking, 2.0)
+        lost_after = time.monotonic() - ended
+        assert wait_for(lambda: "headset_left" in seen.codes(), 2.0), seen.codes()
+        time.sleep(1.2)  # a health report
+        group.check_alive()
+        seen.close()
+    assert lost_after < 1.0, lost_after
+    assert not quest.errors, quest.errors
+    counters = seen.health["headset_bridge"]
+    assert counters.get("received.web", 0) > 100
+    assert counters.get("page.drawn", 0) > 5
+
+
+def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
+    """The page, once the bridge serves it."""
+    import urllib.request
+
+    def serving() -> bool:
+        group.check_alive()
+        try:
+            with urllib.request.urlopen(url, timeout=1.0) as response:
+                return response.status == 200
+        except OSError:
+            return False
+
+    assert wait_for(serving, 30.0, 0.2), "the bridge does not serve its page"
+    return EmulatedQuest(browser, url)
