@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from decimal import ROUND_HALF_UP, Decimal
+from decimal import ROUND_HALF_UP, Context, Decimal
 
 import numpy as np
 
@@ -35,7 +35,7 @@ MAX_DATAGRAM = 4096
 MAX_LINE = 2048  # bytes; a packet's longer (landmarks) line is under 700
 MAX_QUAT_NORM_ERROR = 0.01  # the app's 3 decimals leave norms within about 0.002 of 1
 MAX_LANDMARK_DISTANCE = 0.35  # m from the wrist: farther is no hand
-MAX_WRIST_DISTANCE = 20.0  # m from the headset's origin: farther is no hand (and no float32)
+MAX_WRIST_DISTANCE = 20.0  # m from the headset's origin: farther is no hand
 MIN_PALM_LENGTH = 0.02  # m, wrist to middle knuckle (an adult's is 8-11 cm)
 MIN_PALM_WIDTH = 0.01  # m, index+middle knuckles to ring+little, across the hand
 JOINT_RADIUS = 0.008  # m; HTS sends no radii
@@ -48,6 +48,8 @@ _LANDMARK_ROW = {joint: row for row, joint in enumerate(STREAMED_JOINTS)}
 _KNUCKLE_ROWS = [_LANDMARK_ROW[j] for j in KNUCKLES]
 _VALUES = {"wrist": 7, "landmarks": 3 * len(STREAMED_JOINTS)}
 _SIDES = {"Right": "right", "Left": "left"}
+_DECIMAL = Context(prec=80, rounding=ROUND_HALF_UP)  # room for any float32 to 4 decimals
+_MAX_ENCODED = 1e6  # m: far beyond any hand, well within a float32
 
 # The palm in the landmark frame of a right hand, from Meta's hand skeleton (the relaxed,
 # pinch and point poses of iwer 2.5.0, node_modules/iwer/lib/device/configs/hand), as
@@ -55,7 +57,8 @@ _SIDES = {"Right": "right", "Left": "left"}
 # knuckle length, the rotation as a quaternion (x, y, z, w). A left hand is the mirror.
 PALM_OFFSET_RIGHT = np.array([0.683631, 0.000885157, 0.0393365])
 PALM_ROTATION_RIGHT = np.array([-0.0708417, 0.0138951, 0.00805452, 0.997358])
-_MIRROR = np.diag([1.0, -1.0, 1.0])  # a left hand's landmark frame is a right hand's, y flipped
+# A left hand is a mirrored right hand: in the landmark frame the mirror flips y.
+_MIRROR = np.diag([1.0, -1.0, 1.0])
 
 
 class HtsError(ValueError):
@@ -147,7 +150,7 @@ def _check_landmarks(name: str, values: np.ndarray) -> np.ndarray:
 
 def _parse_line(raw: bytes) -> _Line:
     if len(raw) > MAX_LINE:
-        raise HtsError(f"line of {len(raw)} bytes exceeds {MAX_LINE}")
+        raise HtsError(f"line of {len(raw)} bytes exceeds {MAX_LINE} bytes")
     try:
         text = raw.decode("utf-8").strip()
     except UnicodeDecodeError as exc:
@@ -207,7 +210,7 @@ class _Pairer:
 def parse_datagram(data: bytes) -> list[HtsHand]:
     """The hands in one UDP datagram (normally one); HtsError at the first bad line."""
     if len(data) > MAX_DATAGRAM:
-        raise HtsError(f"datagram of {len(data)} bytes exceeds {MAX_DATAGRAM}")
+        raise HtsError(f"datagram of {len(data)} bytes exceeds {MAX_DATAGRAM} bytes")
     pairer = _Pairer()
     hands = []
     for raw in data.split(b"\n"):
@@ -241,7 +244,7 @@ class HtsStream:
             return
         self._partial += piece[:MAX_LINE + 1 - len(self._partial)]  # never grows past this
         if len(self._partial) > MAX_LINE:
-            out.append(HtsError(f"line longer than {MAX_LINE} bytes, skipped to the next "
+            out.append(HtsError(f"line exceeds {MAX_LINE} bytes; skipped to the next "
                                 "newline"))
             self._partial.clear()
             self._skipping = True
@@ -346,10 +349,13 @@ def hts_to_hand_frame(hand: HtsHand, seq: int, t: float, anchor_unity) -> HandFr
 # --- what the app sends (for tests and a simulated HTS) ------------------------------------
 
 def _csharp_fixed(value: float, decimals: int) -> str:
-    """value as the app prints it, a C# float with "F<decimals>": the float32 value rounded
-    half away from zero, and no minus sign on a zero (as .NET Framework / Mono print)."""
-    d = Decimal(float(np.float32(value))).quantize(Decimal(1).scaleb(-decimals),
-                                                   rounding=ROUND_HALF_UP)
+    """value as the app prints a C# float with "F<decimals>" (the .NET Framework / Mono
+    formatter that Unity builds on): the float32 value to 7 significant digits, then to the
+    decimals, half away from zero, and no minus sign on a zero."""
+    exact = Decimal(float(np.float32(value)))
+    if exact:
+        exact = _DECIMAL.quantize(exact, Decimal(1).scaleb(exact.adjusted() - 6))
+    d = _DECIMAL.quantize(exact, Decimal(1).scaleb(-decimals))
     return f"{abs(d) if d == 0 else d:f}"
 
 
@@ -375,8 +381,9 @@ def encode_hts(hand: str, wrist_unity7, world_positions_unity, frame_id: int | N
         world = world[list(STREAMED_JOINTS)]
     if wrist.shape != (7,) or world.shape != (len(STREAMED_JOINTS), 3):
         raise ValueError("expected a (7,) wrist pose and (26, 3) or (21, 3) positions")
-    if not (np.isfinite(wrist).all() and np.isfinite(world).all()):
-        raise ValueError("non-finite wrist pose or positions")
+    if not (np.abs(wrist[:3]).max(initial=0) < _MAX_ENCODED
+            and np.abs(world).max(initial=0) < _MAX_ENCODED and np.isfinite(wrist).all()):
+        raise ValueError(f"wrist pose or positions not finite or beyond {_MAX_ENCODED:g} m")
     local = (world - wrist[:3]) @ quat_to_matrix(wrist[3:])  # rows: R^T (p - wrist)
     side = hand.capitalize()
     wrist_values = [_csharp_fixed(v, 4) for v in wrist[:3]] + \

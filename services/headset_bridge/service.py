@@ -530,8 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "served on --web) or hts (Hand Tracking Streamer on --hts-udp and "
                         "--hts-tcp); realtime only (see docs/headset.md)")
     p.add_argument("--web", metavar="HOST:PORT",
-                   help="serve the headset page here (implies --client web; default "
-                        f"{DEFAULT_WEB}: USB with adb reverse)")
+                   help="serve the headset page here (with --client web the default is "
+                        f"{DEFAULT_WEB}: USB with adb reverse; may go with --client hts)")
     p.add_argument("--tls", choices=("auto", "on", "off"), default="auto",
                    help="the page over HTTPS (auto: unless HOST is a loopback address)")
     p.add_argument("--cert", metavar="PEM", help="the page's certificate (chain), e.g. "
@@ -569,24 +569,25 @@ def _address(text: str, what: str) -> tuple[str, int]:
 
 
 def client_options(args: argparse.Namespace, log: logging.Logger) -> ClientOptions:
-    """The clients' options from the command line; ConfigError names a bad one."""
-    client = "web" if args.web else args.client
-    if client != "udp" and args.timing == "lockstep":
-        raise ConfigError(f"--client {client}: a real headset runs on the wall clock "
-                          "(--timing realtime)")
+    """The clients' options from the command line; ConfigError names a bad one. `--web`
+    serves the page beside `--client hts`, so one bridge can take either app."""
+    web = bool(args.web) or args.client == "web"
+    if (web or args.client == "hts") and args.timing == "lockstep":
+        raise ConfigError(f"--client {'web' if web else 'hts'}: a real headset runs on the "
+                          "wall clock (--timing realtime)")
     robot_model(args.robot)
     options = ClientOptions(hand=args.hand, robot=args.robot, calibrate=args.calibrate,
                             calibration_file=Path(args.calibration) if args.calibration
                             else None)
-    if client == "web":
-        return replace(options, web=_web_config(args, log))
-    if client == "hts":
+    if web:
+        options = replace(options, web=_web_config(args, log))
+    if args.client == "hts":
         udp = None if args.hts_udp == "off" else _address(args.hts_udp, "--hts-udp")
         tcp = None if args.hts_tcp == "off" else _address(args.hts_tcp, "--hts-tcp")
         if udp is None and tcp is None:
             raise ConfigError("--client hts with --hts-udp off and --hts-tcp off: "
                               "nothing to listen on")
-        return replace(options, hts_udp=udp, hts_tcp=tcp)
+        options = replace(options, hts_udp=udp, hts_tcp=tcp)
     return options
 
 

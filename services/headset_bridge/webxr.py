@@ -53,16 +53,19 @@ class PageError(ValueError):
 # --- frames ------------------------------------------------------------------------------
 
 def webxr_to_robot_axes(t_webxr: np.ndarray) -> np.ndarray:
-    """A WebXR 4x4 pose (page space) as a 4x4 in robot axes (same space, other axes)."""
+    """A WebXR 4x4 pose (page space) as a 4x4 in robot axes: the same body frame, its
+    position and axes written in the other axes of the same space."""
     out = np.eye(4)
-    out[:3, :3] = WEBXR_TO_ROBOT @ t_webxr[:3, :3] @ WEBXR_TO_ROBOT.T
+    out[:3, :3] = WEBXR_TO_ROBOT @ t_webxr[:3, :3]
     out[:3, 3] = WEBXR_TO_ROBOT @ t_webxr[:3, 3]
     return out
 
 
 def robot_axes_to_webxr(t_robot: np.ndarray) -> np.ndarray:
+    """The inverse: a body frame given in robot axes (the ghost gripper's TCP frame), as
+    the page's three.js places it."""
     out = np.eye(4)
-    out[:3, :3] = WEBXR_TO_ROBOT.T @ t_robot[:3, :3] @ WEBXR_TO_ROBOT
+    out[:3, :3] = WEBXR_TO_ROBOT.T @ t_robot[:3, :3]
     out[:3, 3] = WEBXR_TO_ROBOT.T @ t_robot[:3, 3]
     return out
 
@@ -77,10 +80,11 @@ def matrix_to_pose7(t: np.ndarray) -> list[float]:
 
 
 def _orthonormal(r: np.ndarray) -> np.ndarray:
-    """The rotation nearest to r (float32 matrices are a little off)."""
+    """The rotations nearest to r (n, 3, 3) (float32 matrices are a little off)."""
     u, _, vt = np.linalg.svd(r)
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+    fix = np.ones((len(r), 3))
+    fix[:, 2] = np.sign(np.linalg.det(u @ vt))
+    return (u * fix[:, None, :]) @ vt
 
 
 def joint_matrices(poses: np.ndarray) -> np.ndarray:
@@ -88,9 +92,8 @@ def joint_matrices(poses: np.ndarray) -> np.ndarray:
     axes turned into the bridge's hand convention."""
     m = poses.reshape(WEBXR_JOINTS, 4, 4).transpose(0, 2, 1)
     out = np.repeat(np.eye(4)[None], WEBXR_JOINTS, axis=0)
-    for i in range(WEBXR_JOINTS):
-        r = _orthonormal(m[i, :3, :3]) @ JOINT_TO_HAND_AXES
-        out[i] = webxr_to_robot_axes(make_pose(m[i, :3, 3], r))
+    out[:, :3, :3] = WEBXR_TO_ROBOT @ _orthonormal(m[:, :3, :3]) @ JOINT_TO_HAND_AXES
+    out[:, :3, 3] = m[:, :3, 3] @ WEBXR_TO_ROBOT.T
     return out
 
 
