@@ -26,7 +26,7 @@ import msgpack
 import numpy as np
 
 from shared import headset as hs
-from shared.geometry import make_pose, matrix_to_quat
+from shared.geometry import matrix_to_quat
 
 PAGE_PROTOCOL = 1
 WEBXR_JOINTS = 25
