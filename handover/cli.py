@@ -13,7 +13,7 @@
     handover franka       the Franka driver (franky-control)
     handover robot        recover the robot after a reflex, or stop it
     handover gripper      the Gripper Control Module service
-    handover bridge       the headset bridge: UDP hand frames in, hand target out
+    handover bridge       the headset bridge: hands in (UDP, the WebXR page, HTS), target out
     handover recorder     every stream of the cell into a Rerun .rrd
 """
 
@@ -40,8 +40,8 @@ COMMANDS = {
                                   "hosted runs the controller in its loop)"),
     "robot": ("handover.robot", "ask the robot driver to recover (after a reflex) or stop"),
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
-    "bridge": ("services.headset_bridge.service", "the headset bridge: UDP hand frames in, "
-               "hand target out"),
+    "bridge": ("services.headset_bridge.service", "the headset bridge: hands in (UDP, the "
+               "WebXR page, HTS), hand target out"),
     "recorder": ("services.recorder.service", "every stream of the cell into a Rerun .rrd"),
 }
 

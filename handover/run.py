@@ -58,8 +58,11 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     if args.deployment == "sim":
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
                       str(args.seed), "--headset-udp", args.udp]
+    headset = (["--web", args.web] if args.web else []) \
+        + (["--client", "hts"] if args.hts else []) \
+        + (["--calibration", args.calibration] if args.calibration else [])
     bridge = ("bridge", "services.headset_bridge.service",
-              local_bus + ["--udp", args.udp, "--object", args.object])
+              local_bus + ["--udp", args.udp, "--object", args.object] + model + headset)
     controller = ("controller", "services.controller.service",
                   local_bus + timing + profile + model)
     gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
@@ -88,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default="still")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
+    p.add_argument("--web", metavar="HOST:PORT",
+                   help="the bridge serves the WebXR headset page here (docs/headset.md)")
+    p.add_argument("--hts", action="store_true",
+                   help="the bridge listens for Hand Tracking Streamer (UDP 9000, TCP 8000)")
+    p.add_argument("--calibration", metavar="FILE",
+                   help="the bridge's headset calibration store (default: the user's)")
     p.add_argument("--profile", default="authoritative")
     p.add_argument("--controller", choices=("hosted", "standalone"), default="hosted",
                    help="hosted: the controller stack in the robot's loop (simbot's or "

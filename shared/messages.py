@@ -597,6 +597,11 @@ class RobotRequest(Message):
 # --- hand and targets --------------------------------------------------------------------
 
 
+# HandTarget.object of the bridge's robot-assisted calibration: a TCP pose to hold with the
+# fingers open (the gripper module never grasps it), not an object in a hand.
+CALIBRATION_TARGET = "calibration"
+
+
 class HandTarget(Message):
     """Where the robot should grasp, and the hand that holds the object.
 

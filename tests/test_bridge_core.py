@@ -69,3 +69,41 @@ def test_frames_that_stop_mean_tracking_lost_and_a_fresh_start_on_return(catalog
     back = core.on_frame(frame(1.5, moved))
     assert back.tracking and np.allclose(back.palm, moved, atol=1e-6)
     assert np.linalg.norm(back.hand_velocity) < 1e-9
+
+
+def test_one_headset_is_paired_until_it_leaves_or_falls_silent():
+    from services.headset_bridge.core import HeadsetPairing, PairingParams
+
+    pairing = HeadsetPairing(PairingParams(release_after_s=2.0))
+    assert pairing.admit("web:1", 0.0)
+    assert not pairing.admit("udp:10.0.0.9:5000", 1.0)  # a second headset
+    assert pairing.admit("web:1", 1.5)
+    assert not pairing.admit("udp:10.0.0.9:5000", 3.4)  # web:1 spoke 1.9 s ago
+    assert pairing.admit("udp:10.0.0.9:5000", 3.6)  # silent 2.1 s: the place is free
+    assert not pairing.release("web:1") and pairing.release("udp:10.0.0.9:5000")
+    assert pairing.admit("hts-udp:10.0.0.7:9000", 3.7)
+
+
+def test_the_flood_guard_passes_a_headset_rate_and_refuses_a_flood():
+    from services.headset_bridge.core import FloodGuard, PairingParams
+
+    guard = FloodGuard(PairingParams(rate_hz=250.0, burst=60.0))
+    passed = sum(guard.allow("a", k / 180.0) for k in range(900))  # 180 Hz for 5 s
+    assert passed == 900
+    flood = sum(guard.allow("b", 10.0 + k * 1e-5) for k in range(1000))  # 100 kHz
+    assert 55 <= flood <= 65  # the burst, then nothing
+    for k in range(500):  # a spray of source addresses does not grow the table
+        guard.allow(f"peer{k}", 20.0)
+    assert len(guard._buckets) <= guard.max_peers
+
+
+def test_the_handover_state_the_person_is_shown():
+    from services.headset_bridge.core import handover_state
+
+    assert handover_state(False, False, None, False, None) == "not calibrated"
+    assert handover_state(False, True, None, False, None) == "calibrating"
+    assert handover_state(True, False, None, False, None) == "waiting"
+    assert handover_state(True, False, True, True, "approach") == "approaching"
+    assert handover_state(True, False, True, True, "closing") == "grasping"
+    assert handover_state(True, False, False, True, "grasped") == "done"
+    assert handover_state(True, False, False, True, "active") == "tracking lost"

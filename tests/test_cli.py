@@ -87,3 +87,34 @@ def test_a_driver_with_no_robot_at_its_address_says_so_without_a_traceback():
     assert out.returncode != 0
     assert "cannot connect to the arm at 127.0.9.9" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_the_laptop_bridge_serves_the_page_or_hts_when_asked():
+    from handover.run import parse_args, services_for
+
+    def bridge(*argv):
+        args = parse_args(["laptop", "--logs", "out/x", *argv])
+        return {name: a for name, _, a in services_for(args)}["bridge"]
+
+    assert "--web" not in bridge() and "--client" not in bridge()
+    web = bridge("--web", "0.0.0.0:8443", "--calibration", "cal.json", "--robot", "fr3")
+    assert web[web.index("--web") + 1] == "0.0.0.0:8443"
+    assert web[web.index("--calibration") + 1] == "cal.json"
+    assert web[web.index("--robot") + 1] == "fr3"  # calibrations are stored per robot
+    hts = bridge("--hts")
+    assert hts[hts.index("--client") + 1] == "hts"
+
+
+@pytest.mark.parametrize("args, named", [
+    (("--client", "web", "--timing", "lockstep"), "wall clock"),
+    (("--web", "127.0.0.1:notaport"), "expected HOST:PORT"),
+    (("--client", "hts", "--hts-udp", "off", "--hts-tcp", "off"), "nothing to listen on"),
+    (("--web", "10.0.0.1:8443", "--cert", "missing.pem", "--key", "missing.key"),
+     "no such certificate file"),
+    (("--web", "10.0.0.1:8443", "--cert", "only.pem"), "--cert and --key go together"),
+])
+def test_bad_headset_client_options_are_refused_by_name(args, named):
+    out = handover("bridge", *args)
+    assert out.returncode != 0
+    assert named in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr

@@ -223,3 +223,35 @@ def test_blocked_parameters_are_checked():
         GripperModuleParams(search_step=-0.01)
     with pytest.raises(ValueError, match="max_backoffs"):
         GripperModuleParams(max_backoffs=-1)
+
+
+def test_a_calibration_target_is_held_open_and_never_grasped():
+    """The bridge's robot-assisted calibration: alpha 0 (the arm goes to the pose), the
+    fingers open once, no closing however still and close the target is; afterwards the
+    module starts from approach."""
+    s = Stream()
+    s.run(0.3, speed=0.0, distance=0.02)  # still and close: active
+    assert s.phase is Phase.ACTIVE
+    decisions = []
+    for _ in range(3000):
+        obs = Observation(s.t, 0.0, np.full(3, 0.001), s.width, False, True, s.seq, 0.0,
+                          calibration=True)
+        decisions.append(s.module.step(obs))
+        s.t += DT
+    assert all(d.alpha == 0.0 for d in decisions)
+    assert s.module.phase is Phase.APPROACH
+    assert [d.command.action for d in decisions if d.command is not None] == ["move"]
+    s.run(0.05, speed=0.2, distance=0.3)  # a hand again
+    assert s.phase is Phase.APPROACH and s.alpha == pytest.approx(0.10)
+
+
+def test_a_calibration_target_does_not_open_a_gripper_holding_an_object():
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    s.width, s.grasped = 0.045, True
+    s.run(0.01, speed=0.0, distance=0.02)
+    assert s.phase is Phase.GRASPED
+    obs = Observation(s.t, 0.0, np.full(3, 0.001), s.width, True, True, s.seq, 0.0,
+                      calibration=True)
+    decision = s.module.step(obs)
+    assert decision.command is None and s.module.phase is Phase.GRASPED

@@ -194,3 +194,106 @@ def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
 
     assert wait_for(serving, 30.0, 0.2), "the bridge does not serve its page"
     return EmulatedQuest(browser, url)
+
+
+def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, browser):
+    """The arm (simbot, the controller hosted in its loop) holds its hand at each pose of
+    the robot-assisted procedure; the operator pinches between its fingertips; the fit
+    recovers the anchor, and the gripper module never closes on the fingers."""
+    from handover.demo import WAIT
+    from handover.procs import wait_for_listener
+    from services.headset_bridge.calibration import RobotAssistedPoses
+    from shared.robot import FrankaKinematics
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(mode="client", connect=(endpoint,),
+                    prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+    common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", "realtime"]
+    client = common + ["--mode", "client", "--connect", endpoint]
+    calibration = tmp_path / "calibration.json"
+    web_port = free_port()
+    kinematics = FrankaKinematics()
+    with ServiceGroup() as group:
+        group.start("simbot", "handover.hosted",
+                    common + ["--mode", "router", "--listen", endpoint, "--controller",
+                              "hosted", "--profile", "authoritative"], tmp_path)
+        group.start("bridge", "services.headset_bridge.service",
+                    client + ["--udp", f"127.0.0.1:{free_udp_port()}", "--wait", WAIT,
+                              "--web", f"127.0.0.1:{web_port}", "--calibration",
+                              str(calibration)], tmp_path)
+        group.start("gripper", "services.gripper.service",
+                    client + ["--profile", "authoritative", "--wait", WAIT], tmp_path)
+        wait_for_listener(group, endpoint)
+        quest = wait_for_page(browser, f"http://127.0.0.1:{web_port}/", group)
+        with open_session(bus) as session:
+            arm = ArmWatch(session, bus.topics)
+            quest.start()
+            placer = HandPlacer(quest, pinch=1.0)
+            quest.set_pinch(0.0)
+            quest.calibrate("robot")
+            arrivals = []
+            for position in RobotAssistedPoses().positions:
+                assert wait_for(lambda p=position: arm.still_at(kinematics, p), 20.0), \
+                    f"the arm did not hold its hand at {position}: {arm.tcp(kinematics)}"
+                tcp = arm.tcp(kinematics)
+                arrivals.append(np.linalg.norm(tcp - position))
+                quest.set_hand([0.0, 1.0, 0.3])  # out of the way first: one pinch each
+                quest.settle(0.1)
+                pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ tcp
+                                                    + TRUE_ANCHOR[:3, 3]))
+            assert wait_for(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
+            phases = set(arm.phases)
+            commands = set(arm.commands)
+            arm.close()
+        group.check_alive()
+    stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
+    anchor = np.array(stored["anchor"])
+    assert np.linalg.norm(anchor[:3] - TRUE_ANCHOR[:3, 3]) < 0.003, (anchor, arrivals)
+    assert stored["method"] == "robot_assisted" and stored["max_m"] < 0.003, stored
+    assert "closing" not in phases and "grasped" not in phases, phases
+    assert commands <= {"move"}, commands  # the fingers only ever opened
+
+
+class ArmWatch:
+    """The arm's joint states (the newest), the gripper module's phases and commands."""
+
+    def __init__(self, session, topics) -> None:
+        self.lock = threading.Lock()
+        self.state: m.JointState | None = None
+        self.history: list[tuple[float, np.ndarray]] = []
+        self.phases: list[str] = []
+        self.commands: list[str] = []
+        self.subs = [
+            session.declare_subscriber(topics.joint_state, self._on_state),
+            session.declare_subscriber(topics.gripper_module_state, lambda s: self.phases
+                                       .append(m.GripperModuleState.decode(
+                                           s.payload.to_bytes()).phase)),
+            session.declare_subscriber(topics.gripper_command, lambda s: self.commands
+                                       .append(m.GripperCommand.decode(
+                                           s.payload.to_bytes()).action)),
+        ]
+
+    def _on_state(self, sample) -> None:
+        state = m.JointState.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.state = state
+            if state.seq % 20 == 0:
+                self.history = self.history[-50:] + [(state.stamp, state.q.copy())]
+
+    def tcp(self, kinematics) -> np.ndarray:
+        with self.lock:
+            state = self.state
+        return kinematics.tcp_pose(state.q, state.gripper_width)[:3, 3]
+
+    def still_at(self, kinematics, position, tol: float = 0.015) -> bool:
+        with self.lock:
+            history = list(self.history)
+        if self.state is None or len(history) < 10:
+            return False
+        recent = [kinematics.tcp_pose(q)[:3, 3] for t, q in history[-10:]]
+        moved = max(np.linalg.norm(p - recent[-1]) for p in recent)
+        return moved < 0.002 and np.linalg.norm(recent[-1] - np.asarray(position)) < tol
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.messages import CALIBRATION_TARGET
 from shared.params import GripperModuleParams
 
 
@@ -58,6 +59,7 @@ class Observation:
     gripper_idle: bool
     gripper_seq: int
     joint_limit_torque: float = 0.0
+    calibration: bool = False  # the target is the bridge's calibration pose, no object
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
@@ -76,7 +78,8 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         gripper_grasped=bool(gripper is not None and gripper.grasped),
         gripper_idle=gripper is None or gripper.action == "idle",
         gripper_seq=gripper.command_seq if gripper is not None else 0,
-        joint_limit_torque=status.joint_limit_torque if status is not None else 0.0)
+        joint_limit_torque=status.joint_limit_torque if status is not None else 0.0,
+        calibration=hand_target is not None and hand_target.object == CALIBRATION_TARGET)
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,7 @@ class GripperModule:
         self.shift = 0.0
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
+        self._calibrating = False
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -171,6 +175,21 @@ class GripperModule:
         return action
 
     # --- the machine -------------------------------------------------------------------
+
+    def _hold_for_calibration(self, obs: Observation) -> Decision:
+        """The bridge's robot-assisted calibration: the arm holds its hand at the pose the
+        target gives (alpha 0) with the fingers open, and nothing is ever grasped, since
+        a person pinches between the fingertips. With nothing in the fingers only: a
+        closing or holding gripper keeps its phase. Afterwards it starts from approach."""
+        command = None
+        transition = None
+        if not self._calibrating:
+            self._calibrating = True
+            command = self._open()
+            if self.phase is not Phase.APPROACH:
+                transition = self._go(obs, Phase.APPROACH, "calibration: hold the pose open")
+            self._started = True
+        return Decision(0.0, self.phase, command, transition)
 
     def alpha(self, t: float) -> float:
         if self.phase is Phase.APPROACH:
@@ -238,6 +257,9 @@ class GripperModule:
                         f"{self.backoffs} of {p.max_backoffs})")
 
     def step(self, obs: Observation) -> Decision:
+        if obs.calibration and self.phase in (Phase.APPROACH, Phase.ACTIVE):
+            return self._hold_for_calibration(obs)
+        self._calibrating = False
         command = transition = None
         if not self._started:
             self._started = True

@@ -27,6 +27,7 @@ from services.headset_bridge.calibration import (
     load_calibration,
     robot_assisted,
     save_calibration,
+    tcp_target,
     touch_points,
 )
 from services.headset_bridge.web import WebConfig
@@ -70,6 +71,8 @@ class HeadsetCalibration:
         self.session_client = ""
         self.pinch = PinchDetector()
         self.points: list[np.ndarray] = []  # accepted pinches, headset frame (robot axes)
+        self._joints: tuple[np.ndarray, float] | None = None
+        self._kinematics = None  # built on the first robot-assisted pinch
         for kind in CLIENT_FRAMES:
             self._load(kind)
         if options.calibrate is not None:
@@ -108,11 +111,6 @@ class HeadsetCalibration:
             self.points = self.points[:-1]
             return self._page(kind, self.session.undo())
         name = PAGE_METHODS.get(method, method)
-        if name == "robot_assisted":
-            # The arm must hold each pose while a person pinches at its fingers: that needs
-            # the robot side to move it (not yet wired into the bridge; touch points work).
-            return self._page(kind, None, "robot-assisted calibration is not available in "
-                                          "the bridge yet: use touch points")
         self.session = CalibrationSession(touch_points() if name == "touch_points"
                                           else robot_assisted())
         self.session_client = kind
@@ -129,7 +127,13 @@ class HeadsetCalibration:
         event = self.pinch.update(now, thumb, index)
         if event is None:
             return None
-        status = self.session.on_pinch(event.index_tip)
+        measured = None
+        if self.session.current_step.measured:
+            measured = self.measured_tcp()
+            if measured is None:
+                return self._page(kind, self.session.status(
+                    False, "no joint state from the robot: is the arm on?"))
+        status = self.session.on_pinch(event.index_tip, measured)
         if not status.accepted:
             self.log.warning("calibration pinch refused: %s", status.reason)
             return self._page(kind, status)
@@ -140,6 +144,27 @@ class HeadsetCalibration:
             self.log.info("calibration point %d/%d taken; next: %s", status.step_index,
                           status.steps_total, status.instruction)
         return self._page(kind, status)
+
+    # --- the robot-assisted procedure ----------------------------------------------------
+
+    def robot_pose(self) -> np.ndarray | None:
+        """The TCP pose (4x4, base frame) the arm is to hold now, during a robot-assisted
+        calibration; None otherwise."""
+        step = self.session.current_step if self.session is not None else None
+        return tcp_target(step) if step is not None and step.measured else None
+
+    def on_joint_state(self, q: np.ndarray, width: float) -> None:
+        self._joints = (np.array(q, dtype=float), float(width))
+
+    def measured_tcp(self) -> np.ndarray | None:
+        """Where the TCP is, by forward kinematics of the last joint state."""
+        if self._joints is None:
+            return None
+        if self._kinematics is None:
+            from shared.robot import FrankaKinematics, robot_model
+            self._kinematics = FrankaKinematics(robot_model(self.options.robot))
+        q, width = self._joints
+        return self._kinematics.tcp_pose(q, width)[:3, 3]
 
     def _finish(self, kind: str, status: CalibrationStatus) -> None:
         fit = status.fit

@@ -98,6 +98,7 @@ from shared.topics import Topics
 
 SERVICE = "headset_bridge"
 PAGE_PREVIEW_HZ = 60.0
+CALIBRATION_TARGET_PERIOD_S = 0.01
 STATE_TEXT = {
     "not calibrated": "Not calibrated: press a calibrate button",
     "calibrating": "Calibrating",
@@ -145,6 +146,10 @@ class BridgeService:
         self._client_seq = 0
         self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
                                   self.counters, self.log) if self.clients else None
+        self.session, self.topics = session, topics
+        self.inbox_arm: Inbox | None = None  # joint states, during a robot calibration
+        self._calibration_target_t = 0.0
+        self._calibration_pose = _IDENTITY_POSE
         self.pub_target = session.declare_publisher(topics.hand_target)
         self.pub_skeleton = Outlet(session, topics.hand_skeleton)
         self.events = Events(session, topics, SERVICE, self.log)
@@ -190,11 +195,43 @@ class BridgeService:
         lost = self.core.check(time.monotonic())
         if lost is not None:
             self._lost(lost)
-        if (busy or lost is not None) and self._last_out is not None:
+        if self._robot_calibration():
+            pass  # the arm holds calibration poses: the hand's targets wait
+        elif (busy or lost is not None) and self._last_out is not None:
             self._publish(self._last_out, time.time())
         if self.clients:
             self._update_page()
         return busy
+
+    def _robot_calibration(self) -> bool:
+        """During a robot-assisted calibration: the arm's TCP is sent to each step's pose
+        (a HandTarget the gripper module never grasps), and its joint states measure
+        where the TCP is at each pinch. True while it runs."""
+        pose = self.calibration.robot_pose()
+        if pose is None:
+            if self.inbox_arm is not None:  # just ended: the arm holds, the hand is next
+                self.inbox_arm.close()
+                self.inbox_arm = None
+                self.pub_target.put(m.HandTarget(
+                    stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
+                    palm_pose=self._calibration_pose, tracking=False,
+                    object=m.CALIBRATION_TARGET).encode())
+            return False
+        self._calibration_pose = matrix_to_pose(pose)
+        if self.inbox_arm is None:
+            self.inbox_arm = Inbox(self.session, self.topics.joint_state, m.JointState,
+                                   self.counters, self.log)
+        states = self.inbox_arm.drain()
+        if states:
+            self.calibration.on_joint_state(states[-1].q, states[-1].gripper_width)
+        now = time.monotonic()
+        if now - self._calibration_target_t >= CALIBRATION_TARGET_PERIOD_S:
+            self._calibration_target_t = now
+            self.pub_target.put(m.HandTarget(
+                stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
+                palm_pose=self._calibration_pose, tracking=True,
+                object=m.CALIBRATION_TARGET).encode())
+        return True
 
     def _tick_lockstep(self) -> bool:
         states = self.inbox_state.drain()
@@ -501,7 +538,7 @@ class BridgeService:
 
     def close(self) -> None:
         for inbox in (self.inbox_preview, self.inbox_object, self.inbox_state,
-                      self.inbox_module):
+                      self.inbox_module, self.inbox_arm):
             if inbox is not None:
                 inbox.close()
         for client in self.clients:

@@ -57,9 +57,9 @@ function gripperGhost(opacity, wire) {
 
 function textPanel() {
   const canvas = document.createElement('canvas');
-  canvas.width = 512; canvas.height = 128;
+  canvas.width = 1024; canvas.height = 320;
   const texture = new THREE.CanvasTexture(canvas);
-  const mesh = new THREE.Mesh(new THREE.PlaneGeometry(0.4, 0.1),
+  const mesh = new THREE.Mesh(new THREE.PlaneGeometry(0.48, 0.15),
     new THREE.MeshBasicMaterial({ map: texture, transparent: true, depthWrite: false }));
   mesh.userData = { canvas, texture, text: '' };
   return mesh;
@@ -74,10 +74,29 @@ function writePanel(panel, text, colour) {
   ctx.fillStyle = 'rgba(0, 0, 0, 0.55)';
   ctx.fillRect(0, 0, canvas.width, canvas.height);
   ctx.fillStyle = '#' + colour.toString(16).padStart(6, '0');
-  ctx.font = '34px sans-serif';
-  const lines = text.split('\n');
-  lines.forEach((line, i) => ctx.fillText(line, 16, 48 + 40 * i));
+  ctx.font = '40px sans-serif';
+  wrap(ctx, text, canvas.width - 32).slice(0, 6)
+    .forEach((line, i) => ctx.fillText(line, 16, 52 + 50 * i));
   texture.needsUpdate = true;
+}
+
+function wrap(ctx, text, width) {
+  // Instructions are sentences: break them into lines that fit the panel.
+  const lines = [];
+  for (const paragraph of text.split('\n')) {
+    let line = '';
+    for (const word of paragraph.split(' ')) {
+      const next = line ? `${line} ${word}` : word;
+      if (ctx.measureText(next).width > width && line) {
+        lines.push(line);
+        line = word;
+      } else {
+        line = next;
+      }
+    }
+    lines.push(line);
+  }
+  return lines;
 }
 
 function setPose(object, pose) {
