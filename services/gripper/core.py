@@ -79,7 +79,8 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         gripper_idle=gripper is None or gripper.action == "idle",
         gripper_seq=gripper.command_seq if gripper is not None else 0,
         joint_limit_torque=status.joint_limit_torque if status is not None else 0.0,
-        calibration=hand_target is not None and hand_target.object == CALIBRATION_TARGET)
+        # (an in-process episode's target names no object: never a calibration)
+        calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET)
 
 
 @dataclass(frozen=True)
