@@ -176,13 +176,16 @@ def _pose(name: str, v) -> np.ndarray:
     return a
 
 
-def _floats(name: str, v, count: int) -> np.ndarray:
+def float32s(name: str, v, count: int, error: type[ValueError] = HeadsetError
+             ) -> np.ndarray:
+    """`count` finite little-endian float32 from a msgpack bin field, or `error` saying
+    what is wrong (the page's codec shares it with its own error type)."""
     if not isinstance(v, bytes) or len(v) != 4 * count:
         size = len(v) if isinstance(v, bytes) else type(v).__name__
-        raise HeadsetError(f"{name}: expected {4 * count} bytes of float32, got {size}")
+        raise error(f"{name}: expected {4 * count} bytes of float32, got {size}")
     a = np.frombuffer(v, dtype="<f4").astype(float)
     if not np.isfinite(a).all():
-        raise HeadsetError(f"{name}: contains non-finite values")
+        raise error(f"{name}: contains non-finite values")
     return a
 
 
@@ -196,7 +199,7 @@ def decode_hand(data: bytes) -> HandFrame:
         raise HeadsetError(f"hand: {body['hand']!r} is not one of {list(HANDS)}")
     if not isinstance(body["tracked"], bool):
         raise HeadsetError("tracked: expected true/false")
-    joints = _floats("joints", body["joints"], N_JOINTS * 7).reshape(N_JOINTS, 7)
+    joints = float32s("joints", body["joints"], N_JOINTS * 7).reshape(N_JOINTS, 7)
     valid = body["valid"]
     if not isinstance(valid, bytes) or len(valid) != N_JOINTS:
         raise HeadsetError(f"valid: expected {N_JOINTS} bytes of flags")
@@ -208,7 +211,7 @@ def decode_hand(data: bytes) -> HandFrame:
                            f"{norms[bad[0]]:.4g}")
     return HandFrame(seq=seq, t=_number(body, "t"), hand=body["hand"],
                      tracked=body["tracked"], anchor=_pose("anchor", body["anchor"]),
-                     joints=joints, radii=_floats("radii", body["radii"], N_JOINTS),
+                     joints=joints, radii=float32s("radii", body["radii"], N_JOINTS),
                      valid=valid_flags)
 
 

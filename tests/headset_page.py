@@ -10,7 +10,6 @@ bridge is the real thing.
 from __future__ import annotations
 
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -137,12 +136,3 @@ def save_screenshot(quest: EmulatedQuest, name: str) -> Path:
     path = out / name
     quest.page.screenshot(path=str(path))
     return path
-
-
-def wait_for(predicate, timeout_s: float, poll_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return bool(predicate())

@@ -18,7 +18,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from handover.procs import ServiceGroup, free_port, free_udp_port
+from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.headset_bridge import hts
 from services.headset_bridge.webxr import (
     PageHand,
@@ -35,7 +35,6 @@ from shared.geometry import (
     pose_to_matrix,
     rotation_angle,
 )
-from tests.headset_page import wait_for
 from tests.test_headset_page_e2e import (
     TRUE_ANCHOR,
     Recorder,
@@ -79,7 +78,7 @@ def palm_of(skeleton) -> np.ndarray:
 
 def settled_palm(seen: Recorder, after: float) -> np.ndarray:
     """The right hand's last skeleton palm received after `after` (time.time())."""
-    assert wait_for(lambda: any(s.hand == "right" and s.stamp > after
+    assert wait_until(lambda: any(s.hand == "right" and s.stamp > after
                                 for s in list(seen.skeletons)), 3.0), "no skeleton"
     return palm_of(seen.last("skeletons", "right"))
 
@@ -106,7 +105,7 @@ def test_the_same_hand_through_the_page_hts_and_udp_gives_the_same_palm(tmp_path
         through_page = settled_palm(seen, time.time() - 0.1)
         joints = quest.joints()
         quest.end()
-        assert wait_for(lambda: "headset_left" in seen.codes(), 3.0)
+        assert wait_until(lambda: "headset_left" in seen.codes(), 3.0)
 
         # The same joints as a Unity app would send them in our protocol (the palm as the
         # runtime gives it), then as HTS's lines.
@@ -183,7 +182,7 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
         quest = wait_for_page(browser, url, group)
         quest.start()
         quest.set_hand([0.0, 1.2, -0.4])
-        assert wait_for(lambda: (seen.last("targets") or False) and seen.last("targets")
+        assert wait_until(lambda: (seen.last("targets") or False) and seen.last("targets")
                         .tracking, 5.0), "the good page is not followed"
         good = quest.joints().transpose(0, 2, 1).reshape(25, 16)
         frame = page_hand_to_frame(PageHand("right", True, good, np.full(25, 0.01),
@@ -239,7 +238,7 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
         raw.send_all([b"y" * 100000])  # beyond the server's own limit: that socket is closed
         second = wait_for_page(browser, url, group)
         second.start()
-        assert wait_for(lambda: second.text().startswith("refused"), 5.0), second.text()
+        assert wait_until(lambda: second.text().startswith("refused"), 5.0), second.text()
 
         time.sleep(1.5)  # a health report
         group.check_alive()

@@ -17,7 +17,7 @@ import uuid
 import numpy as np
 import pytest
 
-from handover.procs import ServiceGroup, free_port, free_udp_port
+from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.headset_bridge.calibration import TouchMarks
 from services.headset_bridge.webxr import robot_axes_to_webxr
 from shared import messages as m
@@ -30,7 +30,6 @@ from tests.headset_page import (
     chromium,
     pinch_at,
     save_screenshot,
-    wait_for,
     webxr_point,
 )
 
@@ -113,7 +112,7 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         url = start_bridge(group, bus, endpoint, free_port(), tmp_path, calibration)
         quest = wait_for_page(browser, url, group)
         quest.start()
-        assert wait_for(lambda: quest.text().startswith("Not calibrated"), 5.0), quest.text()
+        assert wait_until(lambda: quest.text().startswith("Not calibrated"), 5.0), quest.text()
 
         # Calibration: pinch at the three marks, where the true anchor puts them.
         placer = HandPlacer(quest, pinch=1.0)
@@ -123,7 +122,7 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         marks = TouchMarks()
         for mark in (marks.base_front, marks.ahead, marks.left):
             pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]))
-        assert wait_for(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
+        assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
         assert quest.calibration()["residual_mm"] < 2.0
         stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
         assert stored["max_m"] < 0.002, stored  # the emulator has no tracking noise
@@ -167,9 +166,9 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         assert seen.last("targets").tracking
         ended = time.monotonic()
         quest.end()
-        assert wait_for(lambda: not seen.last("targets").tracking, 2.0)
+        assert wait_until(lambda: not seen.last("targets").tracking, 2.0)
         lost_after = time.monotonic() - ended
-        assert wait_for(lambda: "headset_left" in seen.codes(), 2.0), seen.codes()
+        assert wait_until(lambda: "headset_left" in seen.codes(), 2.0), seen.codes()
         time.sleep(1.2)  # a health report
         group.check_alive()
         seen.close()
@@ -192,7 +191,7 @@ def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
         except OSError:
             return False
 
-    assert wait_for(serving, 30.0, 0.2), "the bridge does not serve its page"
+    assert wait_until(serving, 30.0, 0.2), "the bridge does not serve its page"
     return EmulatedQuest(browser, url)
 
 
@@ -233,7 +232,7 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
             quest.calibrate("robot")
             arrivals = []
             for position in RobotAssistedPoses().positions:
-                assert wait_for(lambda p=position: arm.still_at(kinematics, p), 20.0), \
+                assert wait_until(lambda p=position: arm.still_at(kinematics, p), 20.0), \
                     f"the arm did not hold its hand at {position}: {arm.tcp(kinematics)}"
                 tcp = arm.tcp(kinematics)
                 arrivals.append(np.linalg.norm(tcp - position))
@@ -241,7 +240,7 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
                 quest.settle(0.1)
                 pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ tcp
                                                     + TRUE_ANCHOR[:3, 3]))
-            assert wait_for(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
+            assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
             phases = set(arm.phases)
             commands = set(arm.commands)
             arm.close()

@@ -47,6 +47,24 @@ def test_the_skeleton_has_26_joints_with_the_fingers_ahead_of_the_palm():
     assert offsets.shape == (hs.N_JOINTS, 3)
     tips = offsets[[5, 10, 15, 20, 25]]
     assert np.all(tips[1:, 0] > 0.05) and offsets[hs.WRIST, 0] < 0
+    # A right hand: thumb and index on the palm frame's -y side, the little finger on +y.
+    assert offsets[5, 1] < 0 and offsets[10, 1] < 0 < offsets[25, 1]
+
+
+def test_hts_rebuilds_the_simulated_hands_palm_axes_from_its_landmarks():
+    """The simulated right hand through HTS's lines: the palm the adapter rebuilds from
+    the knuckles has the palm's axes (a mirrored hand would turn z over)."""
+    from services.headset_bridge import hts
+
+    headset = SimulatedHeadset(np.eye(4), HeadsetModel(jitter_std=0.0, offset_std=0.0))
+    joints = headset.skeleton(PALM)
+    unity = np.array([hs.matrix_to_unity_pose(j) for j in joints])
+    packet = hts.encode_hts("right", unity[hs.WRIST], unity[:, :3])
+    frame = hts.hts_to_hand_frame(hts.parse_datagram(packet)[0], 0, 0.0,
+                                  hs.matrix_to_unity_pose(np.eye(4)))
+    palm = hs.unity_pose_to_matrix(frame.joints[hs.PALM])
+    for axis in range(3):
+        assert np.dot(palm[:3, axis], PALM[:3, axis]) > np.cos(np.radians(20))
 
 
 @pytest.mark.parametrize("seed", [0, 5])

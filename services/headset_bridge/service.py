@@ -212,10 +212,7 @@ class BridgeService:
             if self.inbox_arm is not None:  # just ended: the arm holds, the hand is next
                 self.inbox_arm.close()
                 self.inbox_arm = None
-                self.pub_target.put(m.HandTarget(
-                    stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
-                    palm_pose=self._calibration_pose, tracking=False,
-                    object=m.CALIBRATION_TARGET).encode())
+                self._publish_calibration_target(tracking=False)
             return False
         self._calibration_pose = matrix_to_pose(pose)
         if self.inbox_arm is None:
@@ -227,11 +224,14 @@ class BridgeService:
         now = time.monotonic()
         if now - self._calibration_target_t >= CALIBRATION_TARGET_PERIOD_S:
             self._calibration_target_t = now
-            self.pub_target.put(m.HandTarget(
-                stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
-                palm_pose=self._calibration_pose, tracking=True,
-                object=m.CALIBRATION_TARGET).encode())
+            self._publish_calibration_target(tracking=True)
         return True
+
+    def _publish_calibration_target(self, tracking: bool) -> None:
+        self.pub_target.put(m.HandTarget(
+            stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
+            palm_pose=self._calibration_pose, tracking=tracking,
+            object=m.CALIBRATION_TARGET).encode())
 
     def _tick_lockstep(self) -> bool:
         states = self.inbox_state.drain()
@@ -382,13 +382,13 @@ class BridgeService:
         if a.error:
             self._reject(client.kind, a.peer, a.error)
             return
-        if isinstance(a.message, DrawnMessage):
-            self.counters.add("page.drawn")
-            return
         if not self._admit(client, a.peer, now):
             return
-        self.counters.add(f"received.{client.kind}")
         msg = a.message
+        if isinstance(msg, DrawnMessage):
+            self.counters.add("page.drawn")
+            return
+        self.counters.add(f"received.{client.kind}")
         if isinstance(msg, HandsMessage):
             self._on_page_hands(client, msg, now)
         elif isinstance(msg, hts.HtsHand):

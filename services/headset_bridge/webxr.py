@@ -263,13 +263,7 @@ def _check_matrices(name: str, m: np.ndarray) -> None:
 
 
 def _floats(name: str, v, count: int) -> np.ndarray:
-    if not isinstance(v, bytes) or len(v) != 4 * count:
-        size = len(v) if isinstance(v, bytes) else type(v).__name__
-        raise PageError(f"{name}: expected {4 * count} bytes of float32, got {size}")
-    a = np.frombuffer(v, dtype="<f4").astype(float)
-    if not np.isfinite(a).all():
-        raise PageError(f"{name}: contains non-finite values")
-    return a
+    return hs.float32s(name, v, count, PageError)
 
 
 def _count(body: dict, name: str) -> int:
