@@ -69,3 +69,21 @@ def test_an_fr3_session_is_drawn_with_the_fr3s_urdf_and_a_model_mismatch_is_note
     assert rows[f"{L.ROBOT_JOINTS}/fr3_joint1"] == 3
     assert f"{L.ROBOT_JOINTS}/panda_joint1" not in rows
     assert rows[L.RECORDER_LOG] == 1  # the mismatch, noted once
+
+
+def test_each_hand_of_a_real_headset_is_drawn_as_its_own_skeleton(tmp_path):
+    out = tmp_path / "r.rrd"
+    rec = rr.RecordingStream("recorder-core-hands")
+    rec.save(str(out))
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog())
+    core.log_static()
+    joints = np.tile([0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0], (26, 1))
+    for k, hand in enumerate(["right", "left", "right"]):
+        core.record("hand_skeleton", m.HandSkeleton(
+            stamp=1.0 + k * 0.01, joints=joints, valid=np.ones(26), radii=np.full(26, 0.01),
+            tracking=True, hand=hand), 0.0)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    rows = summarize(out)
+    assert rows[L.SKELETON_JOINTS] == 2 and rows[L.LEFT_SKELETON_JOINTS] == 1

@@ -263,8 +263,10 @@ class SessionRecorder:
 
     def _on_hand_skeleton(self, s: m.HandSkeleton, received: float) -> None:
         t = self._stamp(s.stamp)
-        self._add(L.SKELETON_JOINTS, _skeleton_points, t, received, (s.joints[:, :3], s.valid))
-        self._add(L.SKELETON_BONES, _skeleton_bones, t, received, (s.joints[:, :3], s.valid))
+        joints, bones = (L.LEFT_SKELETON_JOINTS, L.LEFT_SKELETON_BONES) if s.hand == "left" \
+            else (L.SKELETON_JOINTS, L.SKELETON_BONES)
+        self._add(joints, _skeleton_points, t, received, (s.joints[:, :3], s.valid))
+        self._add(bones, _skeleton_bones, t, received, (s.joints[:, :3], s.valid))
 
     def _on_alpha(self, a: m.Alpha, received: float) -> None:
         t = self._stamp(a.stamp)
