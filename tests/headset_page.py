@@ -34,7 +34,10 @@ class EmulatedQuest:
     global space (m, WebXR axes), joints read back in the page's reference space."""
 
     def __init__(self, browser, url: str) -> None:
-        self.page = browser.new_page(viewport={"width": 800, "height": 600})
+        """browser: a playwright Browser, or a BrowserContext (e.g. one trusting a
+        certificate)."""
+        self.page = browser.new_page()
+        self.page.set_viewport_size({"width": 800, "height": 600})
         self.errors: list[str] = []
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
         self.page.goto(url + "?emulate=quest3")
