@@ -106,27 +106,28 @@ def test_the_page_over_https_with_the_lab_cas_certificate_streams_over_wss(tmp_p
         seen.close()
 
 
+def served_over_https(group: ServiceGroup, url: str, cert) -> bool:
+    group.check_alive()
+    try:
+        return cert.is_file() and fetch(url, cert) == 200
+    except OSError:
+        return False
+
+
 def test_a_self_signed_certificate_is_made_once_and_kept(tmp_path):
     env_dir = tmp_path / "config"
+    cert = env_dir / "vmc-handover" / "tls" / "bridge-cert.pem"
     os.environ["XDG_CONFIG_HOME"] = str(env_dir)  # the bridge process inherits it
     try:
-        for run in range(2):
+        made = []
+        for _ in range(2):
             bus, args, url = run_bridge(tmp_path, [])
             with open_session(bus), ServiceGroup() as group:
                 group.start("bridge", "services.headset_bridge.service", args, tmp_path)
-                cert = env_dir / "vmc-handover" / "tls" / "bridge-cert.pem"
-
-                def served() -> bool:
-                    group.check_alive()
-                    try:
-                        return cert.is_file() and fetch(url, cert) == 200
-                    except OSError:
-                        return False
-
-                assert wait_until(served, 30.0, 0.2), "no HTTPS with the made certificate"
-                if run == 0:
-                    first = cert.read_bytes()
-        assert cert.read_bytes() == first  # kept: the browser's exception stays valid
+                assert wait_until(lambda g=group, u=url: served_over_https(g, u, cert),
+                                  30.0, 0.2), "no HTTPS with the made certificate"
+                made.append(cert.read_bytes())
+        assert made[0] == made[1]  # kept: the browser's exception stays valid
         assert oct(cert.with_name("bridge-key.pem").stat().st_mode & 0o777) == "0o600"
     finally:
         del os.environ["XDG_CONFIG_HOME"]
