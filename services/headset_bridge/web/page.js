@@ -12,6 +12,7 @@ import { encode, decode } from '@msgpack/msgpack';
 const PROTOCOL = 1;
 const JOINTS = 25;
 const REPORT_EVERY_MS = 200;
+const MAX_BUFFERED = 16384;  // bytes waiting in the WebSocket: about five frames
 const STATE_COLOURS = {
   'approaching': 0x33ccff, 'grasping': 0xffcc33, 'done': 0x33ff66,
   'tracking lost': 0xff4444, 'waiting': 0x999999, 'calibrating': 0xcc66ff,
@@ -32,7 +33,7 @@ if (params.get('emulate') === 'quest3') {
 
 const view = {
   state: 'waiting', text: 'waiting for the robot', preview: null, calibration: null,
-  drawnFrames: 0, lastDrawn: null, lastJoints: {},
+  drawnFrames: 0, lastDrawn: null, lastJoints: {}, framesDropped: 0,
 };
 
 function gripperGhost(opacity, wire) {
@@ -119,15 +120,20 @@ function connect() {
   };
   socket.onclose = (event) => {
     statusBox.textContent = `bridge connection closed (${event.code} ${event.reason}); retrying`;
-    setTimeout(connect, 1000);
+    // Refused (another headset is paired): ask again now and then, not every second.
+    setTimeout(connect, event.code === 4000 ? 5000 : 1000);
   };
   socket.onmessage = (event) => onBridge(decode(new Uint8Array(event.data)));
 }
 
 function send(message) {
-  if (socket && socket.readyState === WebSocket.OPEN) {
-    socket.send(encode({ v: PROTOCOL, ...message }));
+  if (!socket || socket.readyState !== WebSocket.OPEN) return;
+  // A slow link: drop hand frames rather than queue them (a late hand is a wrong target).
+  if (message.type === 'hands' && socket.bufferedAmount > MAX_BUFFERED) {
+    view.framesDropped += 1;
+    return;
   }
+  socket.send(encode({ v: PROTOCOL, ...message }));
 }
 
 function onBridge(msg) {
