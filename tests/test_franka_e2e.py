@@ -342,8 +342,9 @@ def _hand_commands_reach_franky_sims_hand(watch: Watch, pub) -> None:
     assert wait_until(lambda: watch.hand_now().command_seq == 12
                       and watch.hand_now().action == "idle", 10.0), watch.hand_now()
     assert watch.hand_now().grasped and abs(watch.hand_now().width - 0.03) < 0.005
-    # A stop while the hand opens: it stays where it was stopped.
-    send(13, "move", 0.08, speed=0.05)
+    # A stop while the hand opens: it stays where it was stopped. (Slowly, 2.5 s for the
+    # move: on a loaded machine the stop took up to 0.7 s to land.)
+    send(13, "move", 0.08, speed=0.02)
     assert wait_until(lambda: watch.hand_now().action == "move"
                       and watch.hand_now().width > 0.04, 5.0), watch.hand_now()
     send(14, "stop", 0.0)

@@ -22,7 +22,7 @@ from services.headset_bridge.calibration import TouchMarks
 from services.headset_bridge.webxr import robot_axes_to_webxr
 from shared import messages as m
 from shared.bus import BusConfig, open_session
-from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
+from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose, pose_to_matrix
 from tests.headset_page import (
     CHROMIUM_FLAGS,
     EmulatedQuest,
@@ -145,6 +145,21 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         assert max(errors_skeleton) < 0.005, errors_skeleton
         assert max(errors_target) < 0.005, errors_target
 
+        # A later check of the stored calibration: one pinch at the base-front mark. Then
+        # the same with the headset's frame moved by 5 cm: told to recalibrate.
+        placer = HandPlacer(quest, pinch=1.0)
+        quest.set_pinch(0.0)
+        mark = TRUE_ANCHOR[:3, :3] @ marks.base_front + TRUE_ANCHOR[:3, 3]
+        for shift, verdict in ((0.0, "good"), (0.05, "recalibrate")):
+            quest.page.evaluate("window.handoverPage.check()")
+            assert wait_until(lambda: quest.text().startswith("Check"), 3.0), quest.text()
+            pinch_at(quest, placer, webxr_point(mark + [0.0, shift, 0.0]))
+            assert wait_until(lambda: quest.text().startswith("Calibration check"), 3.0), \
+                quest.text()
+            assert quest.text().endswith(verdict), quest.text()
+            assert abs(quest.calibration()["check_mm"] - 1000 * shift) < 2.0
+        quest.set_pinch(0.0)
+
         # A preview published on Zenoh is drawn where the robot will grasp.
         grasp = make_pose(np.array([0.55, 0.05, 0.3]), axis_angle_to_matrix([1, 0, 0], np.pi))
         heading = grasp.copy()
@@ -246,9 +261,15 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
             arm.close()
         group.check_alive()
     stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
-    anchor = np.array(stored["anchor"])
-    assert np.linalg.norm(anchor[:3] - TRUE_ANCHOR[:3, 3]) < 0.003, (anchor, arrivals)
     assert stored["method"] == "robot_assisted" and stored["max_m"] < 0.003, stored
+    # Where it matters, among the poses (the handover volume), the anchor is within 3 mm;
+    # at the base, half a metre away, the lever arm leaves a few millimetres more.
+    fitted = pose_to_matrix(np.array(stored["anchor"]))
+    centroid = np.mean(RobotAssistedPoses().positions, axis=0)
+    at_centroid = (fitted[:3, :3] - TRUE_ANCHOR[:3, :3]) @ centroid \
+        + fitted[:3, 3] - TRUE_ANCHOR[:3, 3]
+    assert np.linalg.norm(at_centroid) < 0.003, (at_centroid, arrivals)
+    assert np.linalg.norm(fitted[:3, 3] - TRUE_ANCHOR[:3, 3]) < 0.008, fitted
     assert "closing" not in phases and "grasped" not in phases, phases
     assert commands <= {"move"}, commands  # the fingers only ever opened
 
@@ -291,7 +312,7 @@ class ArmWatch:
             return False
         recent = [kinematics.tcp_pose(q)[:3, 3] for t, q in history[-10:]]
         moved = max(np.linalg.norm(p - recent[-1]) for p in recent)
-        return moved < 0.002 and np.linalg.norm(recent[-1] - np.asarray(position)) < tol
+        return moved < 0.0005 and np.linalg.norm(recent[-1] - np.asarray(position)) < tol
 
     def close(self) -> None:
         for sub in self.subs:

@@ -23,6 +23,7 @@ from services.headset_bridge.calibration import (
     CalibrationSession,
     CalibrationStatus,
     PinchDetector,
+    TouchMarks,
     calibration_key,
     load_calibration,
     robot_assisted,
@@ -35,6 +36,7 @@ from services.headset_bridge.webxr import encode_to_page, robot_axes_to_webxr
 
 PAGE_METHODS = {"touch": "touch_points", "robot": "robot_assisted"}
 CLIENT_FRAMES = {"web": "webxr", "hts": "hts"}  # the store's client names
+CHECK_TOLERANCE_M = 0.02  # a check pinch this far off the mark: the frame has moved
 
 
 def default_calibration_file() -> Path:
@@ -71,6 +73,7 @@ class HeadsetCalibration:
         self.session_client = ""
         self.pinch = PinchDetector()
         self.points: list[np.ndarray] = []  # accepted pinches, headset frame (robot axes)
+        self.checking: str | None = None  # the client whose calibration is being checked
         self._joints: tuple[np.ndarray, float] | None = None
         self._kinematics = None  # built on the first robot-assisted pinch
         for kind in CLIENT_FRAMES:
@@ -103,10 +106,18 @@ class HeadsetCalibration:
         return self.session is not None
 
     def request(self, kind: str, action: str, method: str) -> bytes | None:
-        """The person asks to start (again), undo the last point, or cancel."""
+        """The person asks to start (again), undo the last point, cancel, or check the
+        stored calibration (a frame from an earlier headset session may have moved)."""
         if action == "cancel":
-            self.session = None
+            self.session = self.checking = None
             return self._page(kind, None, "calibration cancelled")
+        if action == "check":
+            if self.anchor(kind) is None:
+                return self._page(kind, None, "Nothing to check: calibrate first")
+            self.checking, self.session = kind, None
+            self.pinch.reset()
+            return self._page(kind, None, "Check: touch the table mark at the front of the "
+                                          "base and pinch on it", done=False)
         if action == "undo" and self.session is not None:
             self.points = self.points[:-1]
             return self._page(kind, self.session.undo())
@@ -122,6 +133,9 @@ class HeadsetCalibration:
 
     def on_fingertips(self, kind: str, now: float, thumb, index) -> bytes | None:
         """A frame of the holding hand's fingertips (headset frame, robot axes)."""
+        if self.checking == kind:
+            event = self.pinch.update(now, thumb, index)
+            return None if event is None else self._check(kind, event.index_tip)
         if self.session is None or kind != self.session_client:
             return None
         event = self.pinch.update(now, thumb, index)
@@ -144,6 +158,20 @@ class HeadsetCalibration:
             self.log.info("calibration point %d/%d taken; next: %s", status.step_index,
                           status.steps_total, status.instruction)
         return self._page(kind, status)
+
+    def _check(self, kind: str, tip: np.ndarray) -> bytes | None:
+        """How far the stored anchor puts the base-front mark from where it was pinched."""
+        self.checking = None
+        anchor = self.anchor(kind)
+        in_robot = np.linalg.inv(anchor) @ np.append(tip, 1.0)
+        error = float(np.linalg.norm(in_robot[:3] - np.asarray(TouchMarks().base_front)))
+        off = error > CHECK_TOLERANCE_M
+        text = (f"Calibration check: the mark is {error * 1000:.0f} mm from where the "
+                f"calibration puts it" + (": recalibrate" if off else ": good"))
+        self.emit("calibration_checked", "warning" if off else "info",
+                  f"{self._key(kind)}: {text}")
+        self.log.info("%s", text)
+        return self._page(kind, None, text, check_mm=round(error * 1000, 1))
 
     # --- the robot-assisted procedure ----------------------------------------------------
 
@@ -182,14 +210,15 @@ class HeadsetCalibration:
         self.emit("calibrated", "warning" if status.warning else "info", detail)
         self.log.info("calibrated %s", detail)
 
-    def _page(self, kind: str, status: CalibrationStatus | None, text: str = ""
-              ) -> bytes | None:
+    def _page(self, kind: str, status: CalibrationStatus | None, text: str = "",
+              done: bool = True, check_mm: float | None = None) -> bytes | None:
         """The calibration message for the page (None for a client with no screen)."""
         if kind != "web":
             return None
         if status is None:
-            return encode_to_page("calibration", step=0, total=0, text=text, done=True,
-                                  accepted=False, residual_mm=None, points=[])
+            return encode_to_page("calibration", step=0, total=0, text=text, done=done,
+                                  accepted=False, residual_mm=None, points=[],
+                                  check_mm=check_mm)
         done = status.done
         if done:
             text = (f"Calibrated: residual {status.fit.rms_m * 1000:.1f} mm rms, "
@@ -203,7 +232,7 @@ class HeadsetCalibration:
                   for p in self.points]
         return encode_to_page(
             "calibration", step=status.step_index, total=status.steps_total, text=text,
-            done=done, accepted=status.accepted, points=points,
+            done=done, accepted=status.accepted, points=points, check_mm=None,
             residual_mm=None if not done else round(status.fit.rms_m * 1000, 2))
 
 

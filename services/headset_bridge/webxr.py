@@ -36,7 +36,7 @@ MAX_MESSAGE = 8192
 MAX_HANDS = 2
 MAX_REACH_M = 20.0  # a joint farther than this from the space's origin is not a hand
 CALIBRATION_METHODS = ("touch", "robot")
-CALIBRATION_ACTIONS = ("start", "undo", "cancel")
+CALIBRATION_ACTIONS = ("start", "undo", "cancel", "check")
 SESSION_STATES = ("started", "ended")
 
 # A WebXR vector (x right, y up, z backward) in robot axes (x forward, y left, z up).
@@ -157,7 +157,7 @@ class SessionMessage:
 
 @dataclass(frozen=True)
 class CalibrateMessage:
-    action: str  # start | undo | cancel
+    action: str  # start | undo | cancel | check
     method: str  # touch | robot
 
 

@@ -114,7 +114,7 @@ function connect() {
   socket.binaryType = 'arraybuffer';
   socket.onopen = () => {
     statusBox.textContent = 'connected to the bridge';
-    for (const id of ['start', 'calibrate-touch', 'calibrate-robot']) {
+    for (const id of ['start', 'calibrate-touch', 'calibrate-robot', 'check']) {
       document.getElementById(id).disabled = false;
     }
   };
@@ -280,13 +280,21 @@ function calibrate(method) {
   return start();
 }
 
+function check() {
+  // A stored calibration holds only while the headset keeps its frame: one pinch at the
+  // base-front mark says whether it still does.
+  send({ type: 'calibrate', action: 'check', method: 'touch' });
+  return start();
+}
+
 document.getElementById('start').onclick = () => start();
 document.getElementById('calibrate-touch').onclick = () => calibrate('touch');
 document.getElementById('calibrate-robot').onclick = () => calibrate('robot');
+document.getElementById('check').onclick = () => check();
 
 // For tests and for a developer driving the emulator from the console.
 window.handoverPage = {
-  start, calibrate, view, emulator,
+  start, calibrate, check, view, emulator,
   undo: () => send({ type: 'calibrate', action: 'undo', method: 'touch' }),
   end: () => (session ? session.end() : null),
   get connected() { return Boolean(socket && socket.readyState === WebSocket.OPEN); },
