@@ -20,8 +20,10 @@ import pytest
 from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.headset_bridge.calibration import TouchMarks
 from services.headset_bridge.webxr import robot_axes_to_webxr
+from shared import headset as hs
 from shared import messages as m
 from shared.bus import BusConfig, open_session
+from shared.capture import read_capture
 from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose, pose_to_matrix
 from tests.headset_page import (
     CHROMIUM_FLAGS,
@@ -109,7 +111,8 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
     calibration = tmp_path / "calibration.json"
     with open_session(bus) as session, ServiceGroup() as group:
         seen = Recorder(session, bus.topics)
-        url = start_bridge(group, bus, endpoint, free_port(), tmp_path, calibration)
+        url = start_bridge(group, bus, endpoint, free_port(), tmp_path, calibration,
+                           ["--capture", str(tmp_path / "page.hcap")])
         quest = wait_for_page(browser, url, group)
         quest.start()
         assert wait_until(lambda: quest.text().startswith("Not calibrated"), 5.0), quest.text()
@@ -189,6 +192,12 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         seen.close()
     assert lost_after < 1.0, lost_after
     assert not quest.errors, quest.errors
+    # The session's capture holds the page's hand as our protocol, for `handover replay`.
+    capture = read_capture(tmp_path / "page.hcap")
+    frames = [hs.decode_hand(d) for _, d in capture.records]
+    assert len(frames) > 100 and {f.hand for f in frames} == {"right"}
+    palm = hs.relative_to_anchor(frames[-1].anchor, frames[-1].joints[hs.PALM])
+    assert np.linalg.norm(palm[:3, 3] - seen.last("skeletons", "right").joints[0, :3]) < 0.01
     counters = seen.health["headset_bridge"]
     assert counters.get("received.web", 0) > 100
     assert counters.get("page.drawn", 0) > 5

@@ -8,7 +8,8 @@ calibrated 26-joint skeleton as a HandSkeleton. The
 controller's grasp preview goes back to the headset that sent the last good frame, in the
 headset's own frame. The held object is named on the command line and can be changed at
 run time by an ObjectSelection message. With --capture FILE it also writes every datagram
-as it arrived to a capture file (shared/capture.py), which `handover replay` plays back.
+as it arrived to a capture file (shared/capture.py), which `handover replay` plays back
+(from the page or HTS: the holding hand's frames, converted to our protocol).
 
 In realtime the targets carry wall-clock stamps. In lockstep (simulation) the bridge
 follows the simulator's clock: at each joint state it takes in every datagram already
@@ -86,6 +87,7 @@ from shared.headset import (
     HeadsetError,
     PreviewFrame,
     decode_hand,
+    encode_hand,
     encode_preview,
     matrix_to_unity_pose,
     relative_to_anchor,
@@ -420,7 +422,7 @@ class BridgeService:
             self.counters.add("uncalibrated.web")
             return
         for hand in msg.hands:
-            self._on_frame(page_hand_to_frame(hand, msg.seq, msg.t, anchor), now)
+            self._on_client_frame(page_hand_to_frame(hand, msg.seq, msg.t, anchor), now)
         if not msg.hands and self.core.last is not None:
             self._on_frame(self._untracked_frame(anchor, msg.seq, msg.t), now)
 
@@ -444,6 +446,14 @@ class BridgeService:
         if anchor is None:
             self.counters.add("uncalibrated.hts")
             return
+        self._on_client_frame(frame, now)
+
+    def _on_client_frame(self, frame: HandFrame, now: float) -> None:
+        """A page's or HTS's hand, converted: into a capture as our protocol's datagram
+        (the holding hand's, calibrated), so that `handover replay` plays a real headset's
+        session back like a simulated one; then as any frame."""
+        if self.capture is not None and frame.hand == self.options.hand:
+            self.capture.write(now, encode_hand(frame))
         self._on_frame(frame, now)
 
     def _send_page(self, message: bytes | None) -> None:

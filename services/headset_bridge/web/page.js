@@ -181,8 +181,6 @@ async function start(mode = 'immersive-ar') {
   // The emulator renders a Quest 3's 2064 x 2208 per eye in software: a fifth of that
   // keeps it at the headset's frame rate on a laptop (a real Quest renders in full).
   renderer.xr.setFramebufferScaleFactor(emulator ? 0.2 : 1.0);
-  // The XR view fills the window (what a screenshot of the emulator shows).
-  Object.assign(renderer.domElement.style, { position: 'fixed', inset: '0', zIndex: '1' });
   document.body.appendChild(renderer.domElement);
   session = await navigator.xr.requestSession(mode, {
     requiredFeatures: ['hand-tracking', 'local-floor'],
