@@ -220,8 +220,12 @@ def analyse(mon: ReachMonitor, script: ReachScript, robot: RobotModel = PANDA) -
     ratio = float(np.max(np.abs(tau) / tau_max)) if len(tau) else 0.0
     driven = np.abs(tau).max(axis=1) > 0.0 if len(tau) else np.zeros(0, dtype=bool)
     both = driven[1:] & driven[:-1]
-    rate = float(np.abs(np.diff(tau, axis=0)).max(axis=1)[both].max()) / limits.tick_s \
-        if both.any() else 0.0
+    # Per robot tick: two states that are two ticks apart (a driver that read the robot
+    # once for two of its ticks) may differ by two ticks' worth of change.
+    ticks = np.maximum(np.round(np.diff(st) / limits.tick_s), 1.0) if len(st) > 1 \
+        else np.ones(0)
+    step = np.abs(np.diff(tau, axis=0)).max(axis=1) / ticks if len(tau) > 1 else np.zeros(0)
+    rate = float(step[both].max()) / limits.tick_s if both.any() else 0.0
     return {
         "converged": convergence is not None,
         "convergence_s": convergence,
