@@ -10,6 +10,7 @@ bridge is the real thing.
 from __future__ import annotations
 
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -130,6 +131,22 @@ def pinch_at(quest: EmulatedQuest, placer: HandPlacer, target_webxr, hold_s: flo
     quest.settle(hold_s)
     quest.set_pinch(0.0)
     quest.settle(0.25)
+
+
+def pinch_until(quest: EmulatedQuest, placer: HandPlacer, target_webxr, taken,
+                tries: int = 3) -> None:
+    """Pinch at a point until the bridge has taken it (`taken()`), as an operator pinches
+    again when the headset missed it: on two busy cores the emulated page can stall for
+    longer than a pinch is held."""
+    for _ in range(tries):
+        pinch_at(quest, placer, target_webxr)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            if taken():
+                return
+            quest.settle(0.05)
+    raise AssertionError(f"no pinch taken at {target_webxr} after {tries} tries: "
+                         f"{quest.text()}")
 
 
 def save_screenshot(quest: EmulatedQuest, name: str) -> Path:

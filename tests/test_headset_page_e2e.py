@@ -31,6 +31,7 @@ from tests.headset_page import (
     HandPlacer,
     chromium,
     pinch_at,
+    pinch_until,
     save_screenshot,
     webxr_point,
 )
@@ -123,8 +124,10 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         quest.set_pinch(0.0)
         quest.calibrate("touch")
         marks = TouchMarks()
-        for mark in (marks.base_front, marks.ahead, marks.left):
-            pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]))
+        for k, mark in enumerate((marks.base_front, marks.ahead, marks.left)):
+            pinch_until(quest, placer,
+                        webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]),
+                        lambda k=k: steps_taken(quest) > k)
         assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
         assert quest.calibration()["residual_mm"] < 2.0
         stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
@@ -203,6 +206,14 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
     assert counters.get("page.drawn", 0) > 5
 
 
+def steps_taken(quest: EmulatedQuest) -> int:
+    """How many calibration points the bridge has taken, as the page was told."""
+    c = quest.calibration() or {}
+    if c.get("done") and c.get("residual_mm") is not None:
+        return c["total"]
+    return len(c.get("points", []))
+
+
 def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
     """The page, once the bridge serves it."""
     import urllib.request
@@ -262,8 +273,10 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
                 arrivals.append(np.linalg.norm(tcp - position))
                 quest.set_hand([0.0, 1.0, 0.3])  # out of the way first: one pinch each
                 quest.settle(0.1)
-                pinch_at(quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ tcp
-                                                    + TRUE_ANCHOR[:3, 3]))
+                k = len(arrivals) - 1
+                pinch_until(quest, placer,
+                            webxr_point(TRUE_ANCHOR[:3, :3] @ tcp + TRUE_ANCHOR[:3, 3]),
+                            lambda k=k: steps_taken(quest) > k)
             assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
             phases = set(arm.phases)
             commands = set(arm.commands)
