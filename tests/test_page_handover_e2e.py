@@ -97,6 +97,9 @@ def test_a_handover_fed_through_the_page_succeeds(tmp_path, browser):  # noqa: F
                     client + ["--profile", "authoritative", "--wait", WAIT], tmp_path)
         wait_for_listener(group, endpoint)
         quest = wait_for_page(browser, f"http://127.0.0.1:{web_port}/", group)
+        # Paused until the emulated hand is where the person's is: its default place
+        # must not steer the arm.
+        quest.page.evaluate("window.handoverPage.pause(true)")
         quest.start()
         driver = HandDriver(quest)
         with open_session(bus) as session:
@@ -113,6 +116,7 @@ def test_a_handover_fed_through_the_page_succeeds(tmp_path, browser):  # noqa: F
                         quest.settle(0.2)
                         placement_error = np.linalg.norm(driver.palm_now()[:3, 3]
                                                          - placed[:3, 3])
+                        quest.page.evaluate("window.handoverPage.pause(false)")
                 quest.settle(0.01)
             outcome = watcher.outcome
             shown = quest.view()["state"]

@@ -33,7 +33,7 @@ if (params.get('emulate') === 'quest3') {
 
 const view = {
   state: 'waiting', text: 'waiting for the robot', preview: null, calibration: null,
-  drawnFrames: 0, lastDrawn: null, lastJoints: {}, framesDropped: 0,
+  drawnFrames: 0, lastDrawn: null, lastJoints: {}, framesDropped: 0, paused: false,
 };
 
 function gripperGhost(opacity, wire) {
@@ -114,7 +114,7 @@ function connect() {
   socket.binaryType = 'arraybuffer';
   socket.onopen = () => {
     statusBox.textContent = 'connected to the bridge';
-    for (const id of ['start', 'calibrate-touch', 'calibrate-robot', 'check']) {
+    for (const id of ['start', 'calibrate-touch', 'calibrate-robot', 'check', 'pause']) {
       document.getElementById(id).disabled = false;
     }
   };
@@ -220,7 +220,10 @@ function onFrame(time, frame) {
   const space = renderer.xr.getReferenceSpace();
   if (frame && space) {
     frameSeq += 1;
-    send({ type: 'hands', seq: frameSeq, t: time / 1000, hands: handsOf(frame, space) });
+    const hands = handsOf(frame, space);
+    // Paused, the robot is not steered (the bridge sees the hand lost); the page still
+    // draws what the robot intends.
+    if (!view.paused) send({ type: 'hands', seq: frameSeq, t: time / 1000, hands });
   }
   draw();
   renderer.render(scene, renderer.xr.getCamera());
@@ -289,12 +292,17 @@ document.getElementById('start').onclick = () => start();
 document.getElementById('calibrate-touch').onclick = () => calibrate('touch');
 document.getElementById('calibrate-robot').onclick = () => calibrate('robot');
 document.getElementById('check').onclick = () => check();
+document.getElementById('pause').onclick = (event) => {
+  view.paused = !view.paused;
+  event.target.textContent = view.paused ? 'Resume streaming' : 'Pause streaming';
+};
 
 // For tests and for a developer driving the emulator from the console.
 window.handoverPage = {
   start, calibrate, check, view, emulator,
   undo: () => send({ type: 'calibrate', action: 'undo', method: 'touch' }),
   end: () => (session ? session.end() : null),
+  pause: (paused = true) => { view.paused = paused; },
   get connected() { return Boolean(socket && socket.readyState === WebSocket.OPEN); },
   get inSession() { return Boolean(session); },
 };
