@@ -134,17 +134,25 @@ def encode_preview(frame: PreviewFrame) -> bytes:
     }, use_bin_type=True)
 
 
-def _body(data: bytes, kind: str, fields: set[str]) -> dict:
-    if len(data) > MAX_DATAGRAM:
-        raise HeadsetError(f"datagram of {len(data)} bytes exceeds {MAX_DATAGRAM}")
+def versioned_map(data: bytes, limit: int, version: int, error: type[ValueError] = HeadsetError,
+                  what: str = "datagram") -> dict:
+    """A msgpack map of at most `limit` bytes whose `v` is `version`, or `error` saying what
+    is wrong (the page's codec shares it with its own error type)."""
+    if len(data) > limit:
+        raise error(f"{what} of {len(data)} bytes exceeds {limit}")
     try:
         body = msgpack.unpackb(data, raw=False)
     except Exception as exc:  # msgpack raises several unrelated exception types
-        raise HeadsetError(f"not msgpack ({type(exc).__name__})") from None
+        raise error(f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(body, dict):
-        raise HeadsetError(f"expected a map, got {type(body).__name__}")
-    if body.get("v") != PROTOCOL_VERSION:
-        raise HeadsetError(f"protocol version {body.get('v')!r}, expected {PROTOCOL_VERSION}")
+        raise error(f"expected a map, got {type(body).__name__}")
+    if body.get("v") != version:
+        raise error(f"protocol version {body.get('v')!r}, expected {version}")
+    return body
+
+
+def _body(data: bytes, kind: str, fields: set[str]) -> dict:
+    body = versioned_map(data, MAX_DATAGRAM, PROTOCOL_VERSION)
     if body.get("type") != kind:
         raise HeadsetError(f"message type {body.get('type')!r}, expected {kind!r}")
     missing = sorted(fields - set(body))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.headset_bridge.webxr import WEBXR_TO_ROBOT, webxr_point_to_robot_axes
+from services.headset_bridge.webxr import webxr_point_to_robot_axes
 
 CHROMIUM_FLAGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
                   "--disable-background-networking", "--disable-component-update",
@@ -92,10 +92,6 @@ class EmulatedQuest:
 def palm_of(joints: np.ndarray) -> np.ndarray:
     """The OpenXR palm's position (WebXR axes): the middle metacarpal bone's centre."""
     return 0.5 * (joints[MIDDLE_METACARPAL, :3, 3] + joints[MIDDLE_PROXIMAL, :3, 3])
-
-
-def webxr_point(robot_axes_point) -> np.ndarray:
-    return WEBXR_TO_ROBOT.T @ np.asarray(robot_axes_point, dtype=float)
 
 
 class HandPlacer:

@@ -19,7 +19,7 @@ import pytest
 
 from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
 from services.headset_bridge.calibration import TouchMarks
-from services.headset_bridge.webxr import robot_axes_to_webxr
+from services.headset_bridge.webxr import robot_axes_to_webxr, webxr_point
 from shared import headset as hs
 from shared import messages as m
 from shared.bus import BusConfig, open_session
@@ -30,10 +30,8 @@ from tests.headset_page import (
     EmulatedQuest,
     HandPlacer,
     chromium,
-    pinch_at,
     pinch_until,
     save_screenshot,
-    webxr_point,
 )
 
 pytestmark = pytest.mark.e2e
@@ -159,9 +157,8 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         for shift, verdict in ((0.0, "good"), (0.05, "recalibrate")):
             quest.page.evaluate("window.handoverPage.check()")
             assert wait_until(lambda: quest.text().startswith("Check"), 3.0), quest.text()
-            pinch_at(quest, placer, webxr_point(mark + [0.0, shift, 0.0]))
-            assert wait_until(lambda: quest.text().startswith("Calibration check"), 3.0), \
-                quest.text()
+            pinch_until(quest, placer, webxr_point(mark + [0.0, shift, 0.0]),
+                        lambda: quest.text().startswith("Calibration check"))
             assert quest.text().endswith(verdict), quest.text()
             assert abs(quest.calibration()["check_mm"] - 1000 * shift) < 2.0
         quest.set_pinch(0.0)

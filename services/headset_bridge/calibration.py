@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.geometry import make_pose, matrix_to_pose, pose_to_matrix, quat_to_matrix
-from shared.headset import HandFrame, unity_to_robot_vector
+from shared.headset import INDEX_TIP, THUMB_TIP, HandFrame, unity_to_robot_vector
 
 # Three points pin down a rigid transform only if they span a plane: their rms spread
 # across the line that fits them best must be at least this (m).
@@ -349,8 +349,6 @@ class CalibrationSession:
 
 
 # --- pinch detection ---------------------------------------------------------------------
-
-THUMB_TIP, INDEX_TIP = 5, 10  # OpenXR hand joints
 
 
 def fingertips(frame: HandFrame) -> tuple[np.ndarray, np.ndarray] | None:

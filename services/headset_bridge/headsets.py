@@ -32,7 +32,7 @@ from services.headset_bridge.calibration import (
     touch_points,
 )
 from services.headset_bridge.web import WebConfig
-from services.headset_bridge.webxr import encode_to_page, robot_axes_to_webxr
+from services.headset_bridge.webxr import encode_to_page, webxr_point
 
 PAGE_METHODS = {"touch": "touch_points", "robot": "robot_assisted"}
 CLIENT_FRAMES = {"web": "webxr", "hts": "hts"}  # the store's client names
@@ -228,15 +228,8 @@ class HeadsetCalibration:
             refused = "" if status.accepted else f"Refused: {status.reason}\n"
             text = (f"{refused}Step {status.step_index + 1} of {status.steps_total}: "
                     f"{status.instruction}")
-        points = [[float(x) for x in robot_axes_to_webxr(_translation(p))[:3, 3]]
-                  for p in self.points]
+        points = [[float(x) for x in webxr_point(p)] for p in self.points]
         return encode_to_page(
             "calibration", step=status.step_index, total=status.steps_total, text=text,
             done=done, accepted=status.accepted, points=points, check_mm=None,
             residual_mm=None if not done else round(status.fit.rms_m * 1000, 2))
-
-
-def _translation(p) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, 3] = p
-    return t

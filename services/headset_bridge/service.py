@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from services.headset_bridge import hts
+from services.headset_bridge.calibration import fingertips
 from services.headset_bridge.clients import Arrival, HtsClient, WebClient
 from services.headset_bridge.core import (
     BridgeCore,
@@ -80,9 +81,7 @@ from shared.capture import CaptureWriter
 from shared.catalog import load_catalog, lookup
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import (
-    INDEX_TIP,
     N_JOINTS,
-    THUMB_TIP,
     HandFrame,
     HeadsetError,
     PreviewFrame,
@@ -92,7 +91,6 @@ from shared.headset import (
     matrix_to_unity_pose,
     relative_to_anchor,
     robot_to_headset,
-    unity_to_robot_vector,
 )
 from shared.params import ConfigError
 from shared.robot import add_robot_argument, robot_model
@@ -439,10 +437,9 @@ class BridgeService:
         frame = hts.hts_to_hand_frame(hand, self._client_seq, t, matrix_to_unity_pose(
             np.eye(4) if anchor is None else anchor))
         self._client_seq += 1
-        if hand.hand == self.options.hand:
-            thumb, index = (unity_to_robot_vector(frame.joints[j, :3])
-                            for j in (THUMB_TIP, INDEX_TIP))
-            self.calibration.on_fingertips(client.kind, now, thumb, index)
+        tips = fingertips(frame) if hand.hand == self.options.hand else None
+        if tips is not None:
+            self.calibration.on_fingertips(client.kind, now, *tips)
         if anchor is None:
             self.counters.add("uncalibrated.hts")
             return

@@ -31,7 +31,7 @@ from shared.geometry import matrix_to_quat
 PAGE_PROTOCOL = 1
 WEBXR_JOINTS = 25
 MIDDLE_METACARPAL, MIDDLE_PROXIMAL = 10, 11  # WebXR indices
-THUMB_TIP, INDEX_TIP = 4, 9  # WebXR indices (OpenXR 5 and 10)
+THUMB_TIP, INDEX_TIP = hs.THUMB_TIP - 1, hs.INDEX_TIP - 1  # WebXR indices
 MAX_MESSAGE = 8192
 MAX_HANDS = 2
 MAX_REACH_M = 20.0  # a joint farther than this from the space's origin is not a hand
@@ -72,6 +72,11 @@ def robot_axes_to_webxr(t_robot: np.ndarray) -> np.ndarray:
 
 def webxr_point_to_robot_axes(p) -> np.ndarray:
     return WEBXR_TO_ROBOT @ np.asarray(p, dtype=float)
+
+
+def webxr_point(p_robot_axes) -> np.ndarray:
+    """A point given in robot axes, in the page's WebXR axes."""
+    return WEBXR_TO_ROBOT.T @ np.asarray(p_robot_axes, dtype=float)
 
 
 def matrix_to_pose7(t: np.ndarray) -> list[float]:
@@ -184,16 +189,7 @@ def decode_page_message(data: bytes):
     """A message from the page, validated; PageError says what is wrong."""
     if not isinstance(data, bytes | bytearray):
         raise PageError("text message: the page sends binary msgpack")
-    if len(data) > MAX_MESSAGE:
-        raise PageError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE}")
-    try:
-        body = msgpack.unpackb(bytes(data), raw=False)
-    except Exception as exc:  # msgpack raises several unrelated exception types
-        raise PageError(f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(body, dict):
-        raise PageError(f"expected a map, got {type(body).__name__}")
-    if body.get("v") != PAGE_PROTOCOL:
-        raise PageError(f"protocol version {body.get('v')!r}, expected {PAGE_PROTOCOL}")
+    body = hs.versioned_map(bytes(data), MAX_MESSAGE, PAGE_PROTOCOL, PageError, "message")
     kind = body.get("type")
     if kind not in _FIELDS:
         raise PageError(f"message type {kind!r} is not one of {sorted(_FIELDS)}")
