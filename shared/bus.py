@@ -321,8 +321,10 @@ class Health:
         self.publish(stamp)
 
     def publish(self, stamp: float) -> None:
+        # Every counter that fits in a health message (thousands), the rest counted.
         msg = ServiceHealth(stamp=max(stamp, 0.0), service=self.service,
-                            counters=self.counters.snapshot(),
+                            counters=ServiceHealth.SCHEMA["counters"].fitting(
+                                self.counters.snapshot()),
                             last_error=self.counters.last_error)
         self._pub.put(msg.encode())
 

@@ -34,6 +34,10 @@ import msgspec
 import numpy as np
 
 MAX_MESSAGE_BYTES = 16 * 1024  # the largest message (a hand skeleton) is about 2 KiB
+# A service's health may carry any number of counters (one per reason a bad input was
+# refused, ...): its own, generous, bound (about 14 000 counters of 64 ASCII characters).
+HEALTH_MAX_BYTES = 1024 * 1024
+COUNTER_NAME_MAX = 64
 
 _FMAX = sys.float_info.max  # msgspec's bounds for "finite": NaN and +-inf fall outside
 _F8 = np.dtype("<f8")
@@ -130,23 +134,56 @@ class Text(_Spec):
 
 @dataclass(frozen=True)
 class Counters(_Spec):
-    """A map of counter names to non-negative integers (service health)."""
+    """A map of counter names (at most COUNTER_NAME_MAX characters) to non-negative
+    integers (service health). As many counters as fit in `max_bytes` of msgpack; on the
+    wire the message's own size limit (MAX_BYTES) bounds them."""
 
-    max_items: int = 64
+    max_bytes: int = HEALTH_MAX_BYTES - 4096  # the rest of a health message fits in 4 KiB
 
     def check(self, name: str, v: Any) -> dict[str, int]:
-        if not isinstance(v, dict) or len(v) > self.max_items:
-            raise MessageError(f"{name}: expected a map of at most {self.max_items} counters")
+        if not isinstance(v, dict):
+            raise MessageError(f"{name}: expected a map of counters, got {type(v).__name__}")
         out = {}
+        size = 5  # an upper bound of the encoded size: the map's header, then per counter
         for key, count in v.items():
-            if not isinstance(key, str) or len(key) > 64:
-                raise MessageError(f"{name}: counter names must be short strings")
+            if not isinstance(key, str) or len(key) > COUNTER_NAME_MAX:
+                raise MessageError(f"{name}: counter names must be strings of at most "
+                                   f"{COUNTER_NAME_MAX} characters, got {key!r:.80}")
             out[str(key)] = Count().check(f"{name}.{key}", count)
+            size += _counter_bytes(key)
+        if size > self.max_bytes:
+            raise MessageError(f"{name}: {len(out)} counters take up to {size} bytes, more "
+                               f"than the {self.max_bytes} a health message carries")
+        return out
+
+    def fitting(self, v: dict[str, int], left_out: str = "health.counters_left_out"
+                ) -> dict[str, int]:
+        """The counters of `v` this field takes, first come first: the others (too many,
+        or a name too long) are only counted, as `left_out`, so that a service's health
+        is always published."""
+        out: dict[str, int] = {}
+        size = 5 + _counter_bytes(left_out)
+        dropped = 0
+        for key, count in v.items():
+            if isinstance(key, str) and len(key) <= COUNTER_NAME_MAX and key != left_out:
+                size += _counter_bytes(key)
+                if size <= self.max_bytes:
+                    out[key] = count
+                    continue
+            dropped += 1
+        if dropped:
+            out[left_out] = dropped
         return out
 
     def wire_type(self) -> Any:
-        key = Annotated[str, msgspec.Meta(max_length=64)]
-        return Annotated[dict[key, Count().wire_type()], msgspec.Meta(max_length=self.max_items)]
+        key = Annotated[str, msgspec.Meta(max_length=COUNTER_NAME_MAX)]
+        return dict[key, Count().wire_type()]
+
+
+def _counter_bytes(key: str) -> int:
+    """At most how many msgpack bytes one counter takes: its name (a str16 header and
+    UTF-8), a uint64."""
+    return 3 + len(key.encode("utf-8", "surrogatepass")) + 9
 
 
 @dataclass(frozen=True)
@@ -327,6 +364,7 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
 
     SCHEMA: ClassVar[dict[str, Any]]
     VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_MESSAGE_BYTES  # decode refuses a larger payload
     _FIELDS: ClassVar[tuple[str, ...]] = ()
     _DEFAULTS: ClassVar[dict[str, Any]] = {}
     _FLOATS: ClassVar[tuple] = ()
@@ -370,8 +408,9 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
         if not isinstance(data, bytes | bytearray | memoryview):
             raise MessageError(f"{cls.__name__}: payload is {type(data).__name__}, not bytes")
         size = data.nbytes if isinstance(data, memoryview) else len(data)
-        if size > MAX_MESSAGE_BYTES:
-            raise MessageError(f"{cls.__name__}: {size} bytes exceeds {MAX_MESSAGE_BYTES}")
+        if size > cls.MAX_BYTES:
+            raise MessageError(f"{cls.__name__}: {size} bytes exceeds the {cls.MAX_BYTES} "
+                               f"bytes a {cls.__name__} may take")
         try:
             return cls._DECODER.decode(data)
         except msgspec.ValidationError as exc:
@@ -820,7 +859,8 @@ class ControllerDiagnostics(Message):
 
 
 class ServiceHealth(Message):
-    """A service's counters (received, rejected by reason, ...) and its last error, ~1 Hz."""
+    """A service's counters (received, rejected by reason, ...) and its last error, ~1 Hz.
+    Any number of counters that fit in HEALTH_MAX_BYTES."""
 
     stamp: float
     service: str
@@ -829,3 +869,4 @@ class ServiceHealth(Message):
     SCHEMA: ClassVar = {
         "stamp": STAMP, "service": Text(64), "counters": Counters(), "last_error": Text(512),
     }
+    MAX_BYTES = HEALTH_MAX_BYTES
