@@ -26,6 +26,7 @@ import zenoh
 
 from shared.messages import Event, Message, MessageError, ServiceHealth
 from shared.params import ConfigError, build
+from shared.ports import PortInUse, endpoint_in_use
 from shared.topics import DEFAULT_PREFIX, Topics
 
 log = logging.getLogger(__name__)
@@ -110,8 +111,15 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
 
 
 def open_session(cfg: BusConfig) -> zenoh.Session:
-    """Open a Zenoh session; use it as a context manager so it closes on exit."""
-    return zenoh.open(zenoh_config(cfg))
+    """Open a Zenoh session; use it as a context manager so it closes on exit. A listen
+    port another process holds raises shared.ports.PortInUse, naming the holder."""
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except zenoh.ZError as exc:
+        taken = endpoint_in_use(str(exc), cfg.listen, f"the Zenoh {cfg.mode}'s listen port")
+        if taken is None:
+            raise
+        raise taken from None
 
 
 def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
@@ -427,10 +435,17 @@ def run_service(name: str, bus: BusConfig, build: Callable[[zenoh.Session], Any]
     # is nothing to clean up yet), instead of waiting for a SIGKILL.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
-    session = open_session(bus)
+    # A port in use ends the service with one line that names it and its holder.
+    try:
+        session = open_session(bus)
+    except PortInUse as exc:
+        raise SystemExit(f"{name}: {exc}") from None
     stop = stop_on_signals()
     with session:
-        service = build(session)
+        try:
+            service = build(session)
+        except PortInUse as exc:
+            raise SystemExit(f"{name}: {exc}") from None
         quiet_garbage_collector()
         logger.info("%s up: %s, prefix %s", name, banner, bus.prefix)
         try:

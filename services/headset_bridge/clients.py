@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from services.headset_bridge import hts
 from services.headset_bridge.web import PageServer, WebConfig
 from services.headset_bridge.webxr import PageError, decode_page_message
+from shared.ports import bind as bind_port
 
 MAX_HTS_DATAGRAM = 4096
 
@@ -87,12 +88,12 @@ class HtsClient:
         if udp is not None:
             self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.udp.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
-            self.udp.bind(udp)
+            bind_port(self.udp, udp, "the bridge's HTS UDP port")
             self.udp.setblocking(False)
         if tcp is not None:
             self.tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self.tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.tcp.bind(tcp)
+            bind_port(self.tcp, tcp, "the bridge's HTS TCP port")
             self.tcp.listen(2)
             self.tcp.setblocking(False)
         self.connection: socket.socket | None = None

@@ -93,6 +93,7 @@ from shared.headset import (
     robot_to_headset,
 )
 from shared.params import ConfigError
+from shared.ports import bind as bind_port
 from shared.robot import add_robot_argument, robot_model
 from shared.topics import Topics
 
@@ -129,7 +130,7 @@ class BridgeService:
         self.counters = Counters()
         self.idle = Idle.for_timing(timing) if timing == "lockstep" else Idle("sleep", 0.0005)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(udp)
+        bind_port(self.sock, udp, "the bridge's headset UDP port")
         self.sock.setblocking(False)
         self.headset_addr: tuple[str, int] | None = None
         self.anchor: np.ndarray | None = None

@@ -26,6 +26,8 @@ from pathlib import Path
 
 from aiohttp import WSMsgType, web
 
+from shared.ports import in_use
+
 PAGE_DIR = Path(__file__).with_name("web")
 # URL prefix -> the folder of an npm package the page imports (see the page's import map).
 LIBRARIES = {"three": "three/build", "iwer": "iwer/build", "msgpack": "@msgpack/msgpack/dist.esm"}
@@ -129,6 +131,10 @@ class PageServer:
         self._thread.start()
         self._ready.wait(10.0)
         if self._error is not None:
+            taken = in_use(self._error, "tcp", (self.config.host, self.config.port),
+                           "the bridge's headset page port")
+            if taken is not None:
+                raise taken from None
             raise RuntimeError(f"web server on {self.config.host}:{self.config.port}: "
                                f"{self._error}") from self._error
 
