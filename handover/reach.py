@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from handover.procs import ServiceGroup, free_port, wait_for_listener, wait_until
+from shared import clock
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, matrix_to_pose
@@ -127,7 +128,7 @@ class ReachMonitor:
         if answer_states or record:
             self.subs.append(session.declare_subscriber(topics.joint_state, self._on_state))
         else:
-            self.t0 = time.time()  # realtime stamps are wall-clock times
+            self.t0 = clock.now()  # realtime stamps: this process's clock
         if record:
             self.subs += [session.declare_subscriber(topics.control_status, self._on_status),
                           session.declare_subscriber(topics.events("*"), self._on_event)]
@@ -149,7 +150,7 @@ class ReachMonitor:
     def _publish_loop(self, period: float) -> None:
         while not self._stop.wait(period):
             if self.t0 is not None:
-                self._publish(time.time())
+                self._publish(clock.now())
 
     def _on_state(self, sample) -> None:
         s = m.JointState.decode(sample.payload.to_bytes())

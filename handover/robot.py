@@ -13,6 +13,7 @@ import getpass
 import sys
 import time
 
+from shared import clock
 from shared import messages as m
 from shared.bus import add_bus_arguments, bus_from_args, open_session
 from shared.params import CONFIG_DIR
@@ -37,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
             lambda s: answers.append(m.Event.decode(s.payload.to_bytes())))
         pub = session.declare_publisher(bus.topics.robot_request)
         time.sleep(0.3)  # let the subscription reach the router before asking
-        pub.put(m.RobotRequest(stamp=time.time(), action=args.action,
+        pub.put(m.RobotRequest(stamp=clock.now(), action=args.action,
                                requested_by=who[:64]).encode())
         deadline = time.monotonic() + args.wait_s
         wanted = {"recover": ("recovered", "recovery_failed", "torque_enabled",

@@ -14,6 +14,11 @@ tick waits on a Zenoh round trip; then `publish()`, which sends the stack's outp
 in the newest hand target and alpha from Zenoh and prepares a new hand frame, all after
 the torque went out. A composition root builds it and hands it to the robot process;
 the robot service never imports the controller.
+
+Hand targets come from the bridge, which may run on another machine with another clock:
+each is taken in with its stamp mapped into this process's clock (shared.clock), the
+clock the robot stamps its states with, so that the stack's freshness test compares two
+stamps of one clock.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import time
 import numpy as np
 
 from services.controller.stack import ControlStack, RobotState, StackTick
+from shared import clock
 from shared import messages as m
 from shared.bus import Counters, Events, Health, Inbox, Outlet
 from shared.geometry import matrix_to_pose
@@ -33,6 +39,8 @@ from shared.stats import LatencyStats
 from shared.topics import Topics
 
 SERVICE = "controller"
+# An offset estimate that moves by more than this is reported again (a sender restarted).
+OFFSET_REPORT_S = 0.05
 
 
 class ControllerOutputs:
@@ -94,6 +102,8 @@ class HostedController:
                                   self.log)
         self.inbox_alpha = Inbox(session, topics.alpha, m.Alpha, self.counters, self.log)
         self.target: m.HandTarget | None = None  # the newest, taken in after each tick
+        self.target_clock = clock.RemoteClock()  # the bridge's clock, seen from here
+        self._reported_offset: float | None = None
         self.alpha: m.Alpha | None = None
         self.health = Health(session, topics, SERVICE, self.counters)
         self.compute_us = LatencyStats()
@@ -103,10 +113,24 @@ class HostedController:
         self._pending: tuple | None = None  # (state, tick, compute us) not yet published
 
     def _take_inputs(self) -> None:
+        now = clock.now()
         for msg in self.inbox_target.drain():
-            self.target = msg
+            self.target = self.target_clock.restamp(msg, now)
+        self._report_offset(now)
         for msg in self.inbox_alpha.drain():
             self.alpha = msg
+
+    def _report_offset(self, now: float) -> None:
+        """An event when the hand targets' clock offset is first known, and when it moves
+        (the bridge restarted): on a robot PC without NTP it is the first thing to see."""
+        offset = self.target_clock.offset
+        if offset is None or (self._reported_offset is not None
+                              and abs(offset - self._reported_offset) < OFFSET_REPORT_S):
+            return
+        self._reported_offset = offset
+        self.events.emit(now, "clock_offset", "info",
+                         f"the hand targets' clock reads {-offset:+.3f} s against this one "
+                         "(less their fastest crossing); their stamps are mapped into it")
 
     def torque(self, state: RobotState) -> np.ndarray:
         """The torque for this tick, from the inputs taken in after the last one (called
@@ -140,7 +164,8 @@ class HostedController:
     def stats(self) -> dict:
         return {**self.compute_us.summary("compute_us"),
                 **self.publish_us.summary("publish_us"),
-                "counters": self.counters.snapshot()}
+                "counters": self.counters.snapshot(),
+                "target_clock_offset_s": self.target_clock.offset}
 
     def close(self) -> None:
         self.health.publish(self.last_stamp)

@@ -7,6 +7,11 @@ on a real robot the robot process hosts the same stack in its own loop instead
 validated there), run the stack, send. Every torque leaves through the stack's limiter.
 Per tick it publishes the torque command and the ControlStatus; the diagnostics and the
 grasp preview at their own rates (only when someone subscribes).
+
+In realtime the hand targets are stamped by the bridge's clock, the joint states by the
+robot's, maybe on two machines: each target is taken in with its stamp mapped into the
+robot's clock (shared.clock, both clocks estimated from what arrives here), so that the
+stack's freshness test compares two stamps of one clock.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import time
 
 from services.controller.host import ControllerOutputs
 from services.controller.stack import ControlStack
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -77,6 +83,9 @@ class ControllerService:
         self._last: tuple[int, float, bytes] | None = None  # (seq, stamp, command bytes)
         self._prev_stamp: float | None = None
         self._last_state_at = 0.0
+        # realtime: the robot's and the bridge's clocks, as seen from this process
+        self.robot_clock = clock.RemoteClock()
+        self.target_clock = clock.RemoteClock()
 
         self.pub_tau = control_publisher(session, topics.torque_command)
         self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
@@ -108,14 +117,19 @@ class ControllerService:
 
     def poll_once(self) -> bool:
         """Take in what arrived and compute at most one tick; True if a tick was done."""
+        now = clock.now() if self.timing == "realtime" else None
         for name, inbox in self.inbox_inputs.items():
             for msg in inbox.drain():
+                if now is not None and name == "hand_target":
+                    msg = self.target_clock.restamp(msg, now, into=self.robot_clock)
                 self.inputs[name].push(msg.stamp, msg)
         for info in self.inbox_info.drain():
             self._robot_info(info)
         if self.timing == "realtime":
             # Only the newest state is worth answering: the robot has moved on.
             states = self.inbox_state.drain()
+            for state in states:
+                self.robot_clock.observe(state.stamp, now)
             if len(states) > 1:
                 self.counters.add("skipped_states", len(states) - 1)
             if states:
@@ -192,6 +206,7 @@ class ControllerService:
 
     def _reset(self) -> None:
         self.stack.reset()
+        self.robot_clock = clock.RemoteClock()  # a restarted robot: maybe another base
         self._last = None
         self._prev_stamp = None
         for track in self.inputs.values():

@@ -15,8 +15,10 @@ the wire carries them (a HandTarget, an Alpha) and decides, in this order:
    max_initial_energy (the arm then only damps and holds);
 5. the compiled tick, then the torque limiter, the one exit of every torque.
 
-No Zenoh, no clocks: time is the state's stamp. What it decided comes back as a
-`StackTick`; counters and events go to the sinks the host gives.
+No Zenoh, no clocks: time is the state's stamp, and a target's stamp must be of the same
+clock (in realtime the hosts map the bridge's stamps into it on receipt, shared.clock).
+What it decided comes back as a `StackTick`; counters and events go to the sinks the host
+gives.
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ Each robot tick (the loop follows the robot's own clock, about 1 kHz):
    limits, at most 1 Nm per tick);
 4. publish the JointState (robot_adds_gravity = true), the hand's state at 100 Hz, and,
    hosted, the stack's own messages after the torque went out.
+Stamps are this process's clock (shared.clock.now: no wall-clock step shows in it); the
+watchdogs measure ages on the monotonic clock or in robot ticks.
 
 Torque control starts only through the safe start: the driver refuses to enable it while
 the virtual energy at start or the first commanded torque is past its bound, says which
@@ -38,6 +40,7 @@ from services.franka.core import (
     hold_torque,
     start_refusal,
 )
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -142,7 +145,7 @@ class FrankaDriver:
             self._request(r)
 
     def _request(self, r: m.RobotRequest) -> None:
-        stamp = time.time()
+        stamp = clock.now()
         self.events.emit(stamp, f"request_{r.action}", "info", f"asked by {r.requested_by}")
         if r.action == "stop":
             self.arm.stop()
@@ -292,7 +295,7 @@ class FrankaDriver:
 
     def tick(self, last_tick: int) -> None:
         """One robot tick: the arm's state has just been read (robot tick arm.tick)."""
-        stamp = time.time()
+        stamp = clock.now()
         self.age.cover(last_tick, self.arm.tick, self._applied_source)
         if self.mode == "running" and self._set_tick is not None:
             self._check_stall(stamp)
@@ -352,7 +355,7 @@ class FrankaDriver:
     def _connection_lost(self, exc: Exception) -> None:
         self.counters.add("read_failures")
         if self.counters.get("read_failures") % 1000 == 1:
-            self.events.emit(time.time(), "communication_lost", "error",
+            self.events.emit(clock.now(), "communication_lost", "error",
                              f"{type(exc).__name__}: {exc}")
         time.sleep(0.01)
 
@@ -380,7 +383,7 @@ class FrankaDriver:
             self.controller.close()
         if self.hand is not None:
             self.hand.close()
-        self.health.publish(time.time())
+        self.health.publish(clock.now())
         self.health.close()
 
 

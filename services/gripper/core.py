@@ -63,13 +63,14 @@ class Observation:
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
-            gripper=None) -> Observation:
+            gripper=None, hand_fresh: bool = True) -> Observation:
     """What the module sees at t from the messages its hosts receive: the controller's
     ControlStatus (pair distances count only while it tracks the hand), the HandTarget
-    (the hand's speed, None while untracked) and the hand's GripperState (None before its
-    first report: idle, nothing grasped)."""
+    (the hand's speed, None while untracked, or while not `hand_fresh`: its sender fell
+    silent) and the hand's GripperState (None before its first report: idle, nothing
+    grasped)."""
     speed = None
-    if hand_target is not None and hand_target.tracking:
+    if hand_target is not None and hand_target.tracking and hand_fresh:
         v = hand_target.twist
         speed = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
     distances = status.pair_distances if status is not None and status.tracking else None

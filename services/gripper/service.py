@@ -9,6 +9,11 @@ In lockstep the tick at state t uses the controller's status and the hand target
 at or before the previous state (waiting for them, as shared.sync describes), and its alpha carries
 stamp t: the controller, run with `--sync alpha`, then sees the same alpha at the same
 tick in every run.
+
+In realtime each hand target is taken in with its stamp mapped into this process's clock
+(the bridge may run on another machine, with another clock: shared.clock), and a target
+older than the controller's target_timeout_s counts as an untracked hand: a bridge that
+fell silent leaves the module no hand to activate or close on.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 import numpy as np
 
 from services.gripper.core import Decision, GripperModule, Observation, observe
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -48,6 +54,8 @@ class GripperService:
         self.log = logger or logging.getLogger(SERVICE)
         self.timing, self.lockstep_timeout_s = timing, lockstep_timeout_s
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
+        self.target_timeout_s = profile.controller.target_timeout_s
+        self.target_clock = clock.RemoteClock()  # realtime: the bridge's, seen from here
         self.idle = Idle.for_timing(timing, wait)
         self.counters = Counters()
         self.tracks = {name: StampedInput(name) for name in ("status", "hand_target")}
@@ -89,8 +97,11 @@ class GripperService:
         # Read the hand's report after the joint states: what came with a state is here.
         for g in self.inbox_gripper.drain():
             self.gripper = g
+        now = clock.now() if self.timing == "realtime" else None
         for name, inbox in self.inboxes.items():
             for msg in inbox.drain():
+                if now is not None and name == "hand_target":
+                    msg = self.target_clock.restamp(msg, now)
                 self.tracks[name].push(msg.stamp, msg)
         if not self._pending:
             return False
@@ -115,8 +126,11 @@ class GripperService:
         return None if item is None else item[1]
 
     def observe(self, state: m.JointState) -> Observation:
-        return observe(state.stamp, state.gripper_width, self._input("status"),
-                       self._input("hand_target"), self.gripper)
+        target = self._input("hand_target")
+        fresh = self.timing != "realtime" or target is None \
+            or clock.now() - target.stamp <= self.target_timeout_s
+        return observe(state.stamp, state.gripper_width, self._input("status"), target,
+                       self.gripper, fresh)
 
     def handle(self, state: m.JointState) -> None:
         if (state.seq, state.stamp) == self._last_tick:

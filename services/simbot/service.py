@@ -5,6 +5,7 @@ Deterministic for a seed and faster than real time; the clock does not start unt
 first command (and the services named by --wait-for) are there.
 realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
 watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
+Its stamps are this process's clock (shared.clock.now: no wall-clock step shows in it).
 follow (realtime only): the arm is another robot's (the Franka driver's, on a real arm or
 franky-sim): its joint states and hand width set simbot's arm every tick, and simbot only
 runs the person, the headset and the judge around it (see `--follow`).
@@ -29,6 +30,7 @@ import numpy as np
 from services.simbot.core import SimRobot, Watchdog
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import SimulatedPerson
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -310,7 +312,7 @@ class SimbotService:
     def _publish_info(self) -> None:
         if not self.follow:  # following, the robot it follows says what it is
             self.info.maybe_publish(lambda: m.RobotInfo(
-                stamp=max(time.time(), 0.0), model=self.robot.robot.name, driver=SERVICE,
+                stamp=max(clock.now(), 0.0), model=self.robot.robot.name, driver=SERVICE,
                 mode="running"))
 
     def _enter_realtime(self) -> None:
@@ -327,7 +329,7 @@ class SimbotService:
         t_next = t_start
         last_tick = None
         if self.controller is not None:
-            self._publish_state(time.time())  # the state the first hosted tick answers
+            self._publish_state(clock.now())  # the state the first hosted tick answers
         while not stop.is_set():
             now = time.monotonic()
             if duration_s is not None and now - t_start >= duration_s:
@@ -341,7 +343,7 @@ class SimbotService:
                 self._hosted_tick(now)
             else:
                 self._commanded_tick(now)
-            self.health.maybe_publish(time.time())
+            self.health.maybe_publish(clock.now())
             self._publish_info()
             t_next += dt
             if time.monotonic() - t_next > 5 * dt:
@@ -356,11 +358,11 @@ class SimbotService:
             # stale command is a fault that the watchdog reports.
             age = "never" if self.watchdog.last_command is None else \
                 f"{(now - self.watchdog.last_command) * 1e3:.1f} ms ago"
-            self._step(None, time.time(), f"last command {age}",
+            self._step(None, clock.now(), f"last command {age}",
                        report=self.watchdog.tripped(now))
         else:
-            self._step(self._command.tau, time.time())
-        self._publish_state(time.time())
+            self._step(self._command.tau, clock.now())
+        self._publish_state(clock.now())
 
     def _follow_tick(self) -> None:
         """The other robot's newest joint state sets the arm; the person acts around it.
@@ -380,8 +382,8 @@ class SimbotService:
         the stack's own messages, off the torque's path."""
         tau = self.controller.torque(self._last_state)
         self.watchdog.feed(now)
-        self._step(tau, time.time())
-        self._publish_state(time.time())
+        self._step(tau, clock.now())
+        self._publish_state(clock.now())
         self.controller.publish()
 
     def _wait_until(self, t_next: float) -> None:
