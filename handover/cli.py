@@ -14,6 +14,7 @@
     handover robot        recover the robot after a reflex, or stop it
     handover gripper      the Gripper Control Module service
     handover bridge       the headset bridge: hands in (UDP, the WebXR page, HTS), target out
+    handover pair         pair a headset of our UDP protocol with a bridge (its one-time code)
     handover recorder     every stream of the cell into a Rerun .rrd
 """
 
@@ -42,6 +43,8 @@ COMMANDS = {
     "gripper": ("services.gripper.service", "the Gripper Control Module service"),
     "bridge": ("services.headset_bridge.service", "the headset bridge: hands in (UDP, the "
                "WebXR page, HTS), hand target out"),
+    "pair": ("handover.pair", "pair a headset of our UDP protocol with a bridge (one-time "
+             "code)"),
     "recorder": ("services.recorder.service", "every stream of the cell into a Rerun .rrd"),
 }
 

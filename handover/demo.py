@@ -33,6 +33,7 @@ from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.catalog import load_catalog
 from shared.geometry import frame_from_points, rotation_angle
+from shared.pairing import preshared_pair
 from shared.robot import add_robot_argument
 
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
@@ -115,12 +116,17 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         waits = ["--wait-for", waited] if lockstep else []
         person = ["--human", obj, "--motion", motion, "--seed", str(seed)] if replay is None \
             else ["--replay", str(replay)]
+        # The simulated headset is paired with the bridge beforehand, by a key in the logs.
+        pairing, headset_key = logs / "pairing.json", logs / "headset.key"
+        preshared_pair(pairing, headset_key, "simulated-headset")
         group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint, *person,
-                              "--headset-udp", f"127.0.0.1:{udp}"] + waits + hosted + model,
+                              "--headset-udp", f"127.0.0.1:{udp}",
+                              "--headset-key", str(headset_key)] + waits + hosted + model,
                     logs)
         group.start("bridge", "services.headset_bridge.service",
-                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT]
+                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT,
+                              "--pairing", str(pairing)]
                     + (["--capture", str(logs / "headset.hcap")] if capture else []), logs)
         if controller == "standalone":
             group.start("controller", "services.controller.service",

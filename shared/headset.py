@@ -234,3 +234,17 @@ def decode_preview(data: bytes) -> PreviewFrame:
                         grasp_pose=_pose("grasp_pose", body["grasp_pose"]),
                         heading_pose=_pose("heading_pose", body["heading_pose"]),
                         alpha=_number(body, "alpha"), tracking=body["tracking"])
+
+
+def encode_bye() -> bytes:
+    """The headset leaves (its app closes): the bridge frees its place at once."""
+    return msgpack.packb({"v": PROTOCOL_VERSION, "type": "bye"}, use_bin_type=True)
+
+
+def is_bye(data: bytes) -> bool:
+    """Is this a valid "bye" message? (Anything else goes to decode_hand.)"""
+    try:
+        _body(data, "bye", set())
+    except HeadsetError:
+        return False
+    return True

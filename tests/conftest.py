@@ -2,12 +2,27 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 from shared.geometry import axis_angle_to_matrix
 from shared.params import load_profile
 from shared.robot import READY_Q, FrankaKinematics
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_config_home(tmp_path_factory):
+    """Every process of the tests keeps its stores (pairing keys, calibrations, the
+    page's certificate) in a folder of the test run, never in the user's."""
+    before = os.environ.get("XDG_CONFIG_HOME")
+    os.environ["XDG_CONFIG_HOME"] = str(tmp_path_factory.mktemp("config"))
+    yield
+    if before is None:
+        os.environ.pop("XDG_CONFIG_HOME", None)
+    else:
+        os.environ["XDG_CONFIG_HOME"] = before
 
 
 @pytest.fixture(scope="session")

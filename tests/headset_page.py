@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from services.headset_bridge.webxr import webxr_point_to_robot_axes
+from shared.pairing import PairingStore, default_store_dir
 
 CHROMIUM_FLAGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
                   "--disable-background-networking", "--disable-component-update",
@@ -30,18 +31,24 @@ def chromium() -> str:
     return path
 
 
+def page_token() -> str:
+    """The token of the page link of a bridge started here without --pairing (its store is
+    the user's: in the tests, the test run's own, see conftest.py)."""
+    return PairingStore(default_store_dir() / "pairing.json").page_token
+
+
 class EmulatedQuest:
     """One browser page with the emulated Quest 3; hand positions in the emulator's
     global space (m, WebXR axes), joints read back in the page's reference space."""
 
-    def __init__(self, browser, url: str) -> None:
+    def __init__(self, browser, url: str, token: str | None = None) -> None:
         """browser: a playwright Browser, or a BrowserContext (e.g. one trusting a
-        certificate)."""
+        certificate). token: the page link's (default: that of the user's store)."""
         self.page = browser.new_page()
         self.page.set_viewport_size({"width": 800, "height": 600})
         self.errors: list[str] = []
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
-        self.page.goto(url + "?emulate=quest3")
+        self.page.goto(f"{url}?token={token or page_token()}&emulate=quest3")
         self.page.wait_for_function("window.handoverPage && window.handoverPage.connected",
                                     timeout=20000)
 

@@ -71,17 +71,16 @@ def test_frames_that_stop_mean_tracking_lost_and_a_fresh_start_on_return(catalog
     assert np.linalg.norm(back.hand_velocity) < 1e-9
 
 
-def test_one_headset_is_paired_until_it_leaves_or_falls_silent():
-    from services.headset_bridge.core import HeadsetPairing, PairingParams
+def test_one_headset_is_paired_until_it_leaves_and_silence_never_frees_its_place():
+    from services.headset_bridge.core import HeadsetPairing
 
-    pairing = HeadsetPairing(PairingParams(release_after_s=2.0))
-    assert pairing.admit("web:1", 0.0)
-    assert not pairing.admit("udp:10.0.0.9:5000", 1.0)  # a second headset
-    assert pairing.admit("web:1", 1.5)
-    assert not pairing.admit("udp:10.0.0.9:5000", 3.4)  # web:1 spoke 1.9 s ago
-    assert pairing.admit("udp:10.0.0.9:5000", 3.6)  # silent 2.1 s: the place is free
-    assert not pairing.release("web:1") and pairing.release("udp:10.0.0.9:5000")
-    assert pairing.admit("hts-udp:10.0.0.7:9000", 3.7)
+    pairing = HeadsetPairing()
+    assert pairing.admit("web:1")
+    assert not pairing.admit("udp:lab-quest")  # a second headset, paired or not
+    # However long web:1 is silent, nobody else takes its place.
+    assert not pairing.admit("udp:lab-quest") and pairing.peer == "web:1"
+    assert not pairing.release("udp:lab-quest") and pairing.release("web:1")
+    assert pairing.admit("hts-tcp:127.0.0.1:40000")  # web:1 left: the place is free
 
 
 def test_the_flood_guard_passes_a_headset_rate_and_refuses_a_flood():

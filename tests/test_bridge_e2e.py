@@ -1,10 +1,14 @@
-"""The headset bridge as a process: UDP hand frames from a (simulated) headset in, hand
-targets out on Zenoh; bad datagrams refused and counted while good ones keep flowing;
-the object renamed at run time; the grasp preview sent back to the headset."""
+"""The headset bridge as a process: a headset paired with the one-time code the bridge
+logs (`handover pair`); its sealed UDP hand frames in, hand targets out on Zenoh; bad,
+unsealed, forged and replayed datagrams refused and counted by reason while good ones
+keep flowing; the object renamed at run time; the grasp preview sent back sealed."""
 
 from __future__ import annotations
 
+import re
 import socket
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -12,12 +16,13 @@ import uuid
 import numpy as np
 import pytest
 
-from handover.procs import ServiceGroup, free_port, free_udp_port, wait_until
+from handover.procs import REPO_ROOT, ServiceGroup, free_port, free_udp_port, wait_until
 from services.simbot.headset import SimulatedHeadset
 from shared import headset as hs
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
+from shared.pairing import Sealer, load_client_key, unseal
 
 pytestmark = pytest.mark.e2e
 
@@ -59,21 +64,36 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
         subs = [session.declare_subscriber(bus.topics.hand_target, on_target),
                 session.declare_subscriber(bus.topics.hand_skeleton, on_skeleton),
                 session.declare_subscriber(bus.topics.health("*"), on_health)]
-        group.start("bridge", "services.headset_bridge.service",
-                    ["--mode", "client", "--connect", endpoint, "--prefix", bus.prefix,
-                     "--udp", f"127.0.0.1:{udp_port}", "--object", "cardboard_box"], tmp_path)
-        sent_good = sent_bad = 0
+        bridge = group.start("bridge", "services.headset_bridge.service",
+                             ["--mode", "client", "--connect", endpoint, "--prefix",
+                              bus.prefix, "--udp", f"127.0.0.1:{udp_port}", "--object",
+                              "cardboard_box", "--pairing", str(tmp_path / "pairing.json")],
+                             tmp_path)
+        key = pair_with_logged_code(bridge, udp_port, tmp_path)
+        sealer = Sealer(key)
+        # Someone else on the network, with well-formed frames: never heard.
+        stranger = SimulatedHeadset(ANCHOR, seed=2)
+        forged = Sealer(bytes(32))
+        sent_good = sent_bad = sent_stranger = 0
 
         def stream(seconds: float, start: float) -> None:
-            nonlocal sent_good, sent_bad
+            nonlocal sent_good, sent_bad, sent_stranger
             for k in range(int(seconds * 1000)):
                 t = start + k / 1000
                 for datagram in headset.frames_due(t, PALM):
-                    sock.sendto(datagram, ("127.0.0.1", udp_port))
+                    sealed = sealer.seal(datagram)
+                    sock.sendto(sealed, ("127.0.0.1", udp_port))
                     sent_good += 1
                     if sent_good % 10 == 0:
-                        sock.sendto(bad[sent_good // 10 % len(bad)], ("127.0.0.1", udp_port))
+                        sock.sendto(sealer.seal(bad[sent_good // 10 % len(bad)]),
+                                    ("127.0.0.1", udp_port))
+                        sock.sendto(sealed, ("127.0.0.1", udp_port))  # sent again
                         sent_bad += 1
+                far = make_pose(PALM[:3, 3] + [0.0, 0.4, 0.0], PALM[:3, :3])
+                for datagram in stranger.frames_due(t, far):
+                    plain, fake = (datagram, forged.seal(datagram))
+                    sock.sendto(plain if sent_stranger % 2 else fake, ("127.0.0.1", udp_port))
+                    sent_stranger += 1
                 time.sleep(0.001)
 
         time.sleep(1.5)  # the bridge process starts
@@ -95,7 +115,7 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
         while back is None and time.monotonic() < deadline:
             try:
                 data, _ = sock.recvfrom(65536)
-                back = hs.decode_preview(data)
+                back = hs.decode_preview(unseal(key, data)[1])  # sealed by the bridge
             except (TimeoutError, hs.HeadsetError):
                 continue
         time.sleep(1.5)  # one more health report
@@ -108,6 +128,15 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
     counters = health["headset_bridge"]
     assert counters["rejected.headset"] >= sent_bad - 1
     assert counters["received.headset"] >= sent_good - 2
+    assert counters["rejected.replayed"] >= sent_bad - 1
+    # The stranger's frames: half unsealed, half sealed with a key never paired.
+    assert counters["rejected.unpaired"] >= sent_stranger - 2
+    # Its hand 40 cm away never became the target.
+    with lock:
+        assert all(abs(t.palm_pose[1]) < 0.2 for t in targets if t.tracking)
+    log = bridge.tail(400)
+    assert len(re.findall(r"refused a message .* \(unpaired", log)) <= 8  # once a second
+
     assert counters.get("rejected.object") == 1  # the mug
     # The skeleton, calibrated into the robot frame: the palm within tracking noise.
     assert len(skeletons) >= sent_good - 2
@@ -122,3 +151,29 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
     # Tracked while frames flow; lost in the pauses (> 0.2 s without a frame); back again.
     changes = [a for a, b in zip(tracking, tracking[1:]) if a != b]
     assert tracking[0] and changes[:3] == [True, False, True]
+
+
+def pair_with_logged_code(bridge, udp_port: int, tmp_path) -> bytes:
+    """Pair as a person would: read the code in the bridge's log, run `handover pair`."""
+    found = []
+
+    def code_logged() -> bool:
+        found[:] = re.findall(r"PAIRING CODE (\w{4}-\w{4})", bridge.tail(50))
+        return bool(found)
+
+    assert wait_until(code_logged, 30.0, 0.1), "the bridge logged no pairing code"
+    key_file = tmp_path / "headset.key"
+    done = subprocess.run([sys.executable, "-m", "handover", "pair", "--code", found[0],
+                           "--bridge", f"127.0.0.1:{udp_port}", "--name", "test-headset",
+                           "--key-out", str(key_file)], cwd=REPO_ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    name, key = load_client_key(key_file)
+    assert name == "test-headset"
+    # The code is used: a second pairing with it is refused.
+    again = subprocess.run([sys.executable, "-m", "handover", "pair", "--code", found[0],
+                            "--bridge", f"127.0.0.1:{udp_port}", "--key-out",
+                            str(tmp_path / "second.key")], cwd=REPO_ROOT,
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "no answer" in again.stderr
+    return key

@@ -35,6 +35,7 @@ from shared.geometry import (
     pose_to_matrix,
     rotation_angle,
 )
+from shared.pairing import PairingStore, Sealer, preshared_pair
 from tests.test_headset_page_e2e import (
     TRUE_ANCHOR,
     Recorder,
@@ -55,15 +56,20 @@ def write_store(path, keys=("panda/webxr", "panda/hts")) -> None:
 
 
 def start_bridge(group, bus, endpoint, tmp_path, web_port, udp_port, hts_udp, hts_tcp):
+    """The bridge with every client; two headsets of our UDP protocol paired beforehand
+    (their sealers: the first, the second)."""
     calibration = tmp_path / "calibration.json"
     write_store(calibration)
+    store = tmp_path / "pairing.json"
+    sealers = [Sealer(preshared_pair(store, tmp_path / f"{name}.key", name))
+               for name in ("test-headset", "second-headset")]
     group.start("bridge", "services.headset_bridge.service",
                 ["--mode", "client", "--connect", endpoint, "--prefix", bus.prefix,
                  "--udp", f"127.0.0.1:{udp_port}", "--object", "cardboard_box",
                  "--web", f"127.0.0.1:{web_port}", "--calibration", str(calibration),
                  "--client", "hts", "--hts-udp", f"127.0.0.1:{hts_udp}",
-                 "--hts-tcp", f"127.0.0.1:{hts_tcp}"], tmp_path)
-    return f"http://127.0.0.1:{web_port}/"
+                 "--hts-tcp", f"127.0.0.1:{hts_tcp}", "--pairing", str(store)], tmp_path)
+    return f"http://127.0.0.1:{web_port}/", sealers, PairingStore(store).page_token
 
 
 def new_bus():
@@ -94,9 +100,9 @@ def test_the_same_hand_through_the_page_hts_and_udp_gives_the_same_palm(tmp_path
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     with open_session(bus) as session, ServiceGroup() as group:
         seen = Recorder(session, bus.topics)
-        url = start_bridge(group, bus, endpoint, tmp_path, free_port(), udp_port, hts_udp,
-                           free_port())
-        quest = wait_for_page(browser, url, group)
+        url, (sealer, _), token = start_bridge(group, bus, endpoint, tmp_path, free_port(),
+                                               udp_port, hts_udp, free_port())
+        quest = wait_for_page(browser, url, group, token)
         quest.start()
         # A turned hand, so that the axes are tested too.
         turn = matrix_to_quat(axis_angle_to_matrix([0.3, 1.0, 0.2], 0.7))
@@ -114,13 +120,13 @@ def test_the_same_hand_through_the_page_hts_and_udp_gives_the_same_palm(tmp_path
         frame = page_hand_to_frame(page_hand, 0, 0.0, TRUE_ANCHOR)
         start = time.time()
         for k in range(30):
-            sender.sendto(hs.encode_hand(hs.HandFrame(
+            sender.sendto(sealer.seal(hs.encode_hand(hs.HandFrame(
                 seq=k, t=k / 72, hand="right", tracked=True, anchor=frame.anchor,
-                joints=frame.joints, radii=frame.radii, valid=frame.valid)),
+                joints=frame.joints, radii=frame.radii, valid=frame.valid))),
                 ("127.0.0.1", udp_port))
             time.sleep(1 / 72)
         through_udp = settled_palm(seen, start)
-        time.sleep(2.2)  # the UDP headset falls silent: its pairing lapses
+        sender.sendto(sealer.seal(hs.encode_bye()), ("127.0.0.1", udp_port))  # it leaves
         start = time.time()
         for _ in range(30):
             sender.sendto(hts_packet(frame.joints), ("127.0.0.1", hts_udp))
@@ -147,8 +153,8 @@ def test_the_same_hand_through_the_page_hts_and_udp_gives_the_same_palm(tmp_path
 class RawPage:
     """A WebSocket client that is not the page: sends whatever it is told."""
 
-    def __init__(self, url: str) -> None:
-        self.url = url.replace("http", "ws") + "ws"
+    def __init__(self, url: str, token: str) -> None:
+        self.url = url.replace("http", "ws") + f"ws?token={token}"
         self.closed_code = None
 
     def send_all(self, messages: list) -> None:
@@ -161,7 +167,12 @@ class RawPage:
         import aiohttp
 
         async with aiohttp.ClientSession() as client:
-            async with client.ws_connect(self.url, max_msg_size=0) as ws:
+            try:
+                ws = await client.ws_connect(self.url, max_msg_size=0)
+            except aiohttp.WSServerHandshakeError as exc:
+                self.closed_code = exc.status  # refused before the WebSocket opened
+                return
+            async with ws:
                 for msg in messages:
                     if isinstance(msg, str):
                         await ws.send_str(msg)
@@ -177,9 +188,9 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
     udp_port, hts_udp, hts_tcp = free_udp_port(), free_udp_port(), free_port()
     with open_session(bus) as session, ServiceGroup() as group:
         seen = Recorder(session, bus.topics)
-        url = start_bridge(group, bus, endpoint, tmp_path, free_port(), udp_port, hts_udp,
-                           hts_tcp)
-        quest = wait_for_page(browser, url, group)
+        url, (sealer, second_headset), token = start_bridge(
+            group, bus, endpoint, tmp_path, free_port(), udp_port, hts_udp, hts_tcp)
+        quest = wait_for_page(browser, url, group, token)
         quest.start()
         quest.set_hand([0.0, 1.2, -0.4])
         assert wait_until(lambda: (seen.last("targets") or False) and seen.last("targets")
@@ -198,13 +209,16 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
         short["joints"] = short["joints"][:-28]
         bad_udp = [b"\xffgarbage", hs.encode_hand(_replace(frame, joints=nan)),
                    msgpack.packb(short), b"x" * 5000]
-        for datagram in bad_udp:
-            udp.sendto(datagram, ("127.0.0.1", udp_port))
+        for datagram in bad_udp:  # from the paired headset: authentic, but bad
+            udp.sendto(sealer.seal(datagram), ("127.0.0.1", udp_port))
         for _ in range(400):  # a flood: far beyond a headset's rate
             udp.sendto(b"\x00", ("127.0.0.1", udp_port))
         time.sleep(0.3)
         other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for _ in range(5):
+        for _ in range(5):  # a second paired headset while the page is heard
+            other.sendto(second_headset.seal(hs.encode_hand(frame)), ("127.0.0.1", udp_port))
+        time.sleep(0.05)
+        for _ in range(5):  # someone not paired at all
             other.sendto(hs.encode_hand(frame), ("127.0.0.1", udp_port))
 
         # HTS over UDP and TCP: garbage, wrong counts, NaN, oversized, and good lines from a
@@ -223,7 +237,9 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
 
         # The page's WebSocket: a raw client sending garbage, text, a wrong joint count,
         # NaN, an oversized message and a flood; and a second real page.
-        raw = RawPage(url)
+        RawPage(url, "").send_all([b"\x00"])  # no token: refused before it opens
+        RawPage(url, token[::-1]).send_all([b"\x00"])  # a wrong one
+        raw = RawPage(url, token)
         nan_poses = good.copy()
         nan_poses[0, 12] = np.nan
         hands = msgpack.unpackb(encode_page_hands(1, 0.0, [PageHand(
@@ -236,7 +252,7 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
                       b"\x00" * 20000] + [b"\x01"] * 400)
         flood_closed = raw.closed_code
         raw.send_all([b"y" * 100000])  # beyond the server's own limit: that socket is closed
-        second = wait_for_page(browser, url, group)
+        second = wait_for_page(browser, url, group, token)
         second.start()
         assert wait_until(lambda: second.text().startswith("refused"), 5.0), second.text()
 
@@ -252,6 +268,7 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
     assert counters.get("rejected.hts", 0) >= len(bad_hts) + 2
     assert counters.get("rejected.web", 0) >= 5
     assert counters.get("rejected.flood", 0) >= 300
+    assert counters.get("rejected.unpaired", 0) >= 5 + 2  # UDP, two pages without token
     assert counters.get("rejected.second_client", 0) >= 5 + 1 + 1 + 1 + 1
     assert flood_closed is None or flood_closed == 1000
     # The good page was followed throughout: it stayed the paired headset, its frames

@@ -211,7 +211,8 @@ def steps_taken(quest: EmulatedQuest) -> int:
     return len(c.get("points", []))
 
 
-def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
+def wait_for_page(browser, url: str, group: ServiceGroup, token: str | None = None
+                  ) -> EmulatedQuest:
     """The page, once the bridge serves it."""
     import urllib.request
 
@@ -224,7 +225,7 @@ def wait_for_page(browser, url: str, group: ServiceGroup) -> EmulatedQuest:
             return False
 
     assert wait_until(serving, 30.0, 0.2), "the bridge does not serve its page"
-    return EmulatedQuest(browser, url)
+    return EmulatedQuest(browser, url, token)
 
 
 def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, browser):

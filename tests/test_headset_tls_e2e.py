@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
-import os
 import ssl
 import urllib.request
 import uuid
@@ -114,20 +113,17 @@ def served_over_https(group: ServiceGroup, url: str, cert) -> bool:
         return False
 
 
-def test_a_self_signed_certificate_is_made_once_and_kept(tmp_path):
+def test_a_self_signed_certificate_is_made_once_and_kept(tmp_path, monkeypatch):
     env_dir = tmp_path / "config"
     cert = env_dir / "vmc-handover" / "tls" / "bridge-cert.pem"
-    os.environ["XDG_CONFIG_HOME"] = str(env_dir)  # the bridge process inherits it
-    try:
-        made = []
-        for _ in range(2):
-            bus, args, url = run_bridge(tmp_path, [])
-            with open_session(bus), ServiceGroup() as group:
-                group.start("bridge", "services.headset_bridge.service", args, tmp_path)
-                assert wait_until(lambda g=group, u=url: served_over_https(g, u, cert),
-                                  30.0, 0.2), "no HTTPS with the made certificate"
-                made.append(cert.read_bytes())
-        assert made[0] == made[1]  # kept: the browser's exception stays valid
-        assert oct(cert.with_name("bridge-key.pem").stat().st_mode & 0o777) == "0o600"
-    finally:
-        del os.environ["XDG_CONFIG_HOME"]
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(env_dir))  # the bridge process inherits it
+    made = []
+    for _ in range(2):
+        bus, args, url = run_bridge(tmp_path, [])
+        with open_session(bus), ServiceGroup() as group:
+            group.start("bridge", "services.headset_bridge.service", args, tmp_path)
+            assert wait_until(lambda g=group, u=url: served_over_https(g, u, cert),
+                              30.0, 0.2), "no HTTPS with the made certificate"
+            made.append(cert.read_bytes())
+    assert made[0] == made[1]  # kept: the browser's exception stays valid
+    assert oct(cert.with_name("bridge-key.pem").stat().st_mode & 0o777) == "0o600"

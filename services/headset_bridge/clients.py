@@ -29,6 +29,7 @@ class Arrival:
     message: object = None
     error: str = ""
     closed: bool = False
+    reason: str = ""  # the counter of a refusal, when it is not the client's kind
 
 
 class WebClient:
@@ -40,10 +41,14 @@ class WebClient:
     def __init__(self, config: WebConfig, log: logging.Logger) -> None:
         self.server = PageServer(config, log)
         self.server.start()
-        self.address = f"{self.server.scheme}://{config.host}:{config.port}/"
+        self.address = f"{self.server.scheme}://{config.host}:{config.port}/" \
+                       f"?token={config.token}"
 
     def poll(self, limit: int = 512) -> list[Arrival]:
         out = []
+        while self.server.refused:
+            out.append(Arrival("web:unpaired", error=self.server.refused.pop(0),
+                               reason="unpaired"))
         while len(out) < limit and not self.server.inbox.empty():
             client, data = self.server.inbox.get_nowait()
             peer = f"web:{client}"
@@ -82,8 +87,9 @@ class HtsClient:
     can_preview = False  # HTS only sends
 
     def __init__(self, udp: tuple[str, int] | None, tcp: tuple[str, int] | None,
-                 log: logging.Logger) -> None:
+                 log: logging.Logger, udp_from: str | None = None) -> None:
         self.log = log
+        self.udp_from = udp_from  # HTS cannot sign its frames: at least pin the sender
         self.udp = self.tcp = None
         if udp is not None:
             self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -133,7 +139,13 @@ class HtsClient:
                 data, addr = self.udp.recvfrom(65536)
             except BlockingIOError:
                 return
-            peer = f"hts-udp:{addr[0]}:{addr[1]}"
+            # The app's address, not its port: a restarted app is the same headset.
+            peer = f"hts-udp:{addr[0]}"
+            if self.udp_from is not None and addr[0] != self.udp_from:
+                out.append(Arrival(peer, error=f"HTS datagram from {addr[0]}, not from "
+                                               f"{self.udp_from} (--hts-from)",
+                                   reason="unpaired"))
+                continue
             try:
                 hands = hts.parse_datagram(data)
             except hts.HtsError as exc:

@@ -121,33 +121,29 @@ class BridgeCore:
 
 @dataclass(frozen=True)
 class PairingParams:
-    """release_after_s: a paired headset silent this long gives its place to another.
-    rate_hz, burst: the most messages a peer may send per second (a Quest sends at most
+    """rate_hz, burst: the most messages a peer may send per second (a Quest sends at most
     90 frames per second per hand, plus a few control messages), and in one burst."""
 
-    release_after_s: float = 2.0
     rate_hz: float = 250.0
     burst: float = 60.0
 
 
 class HeadsetPairing:
-    """One headset at a time: the first peer whose message is good owns the stream; good
-    messages from any other peer are refused until the owner leaves or falls silent."""
+    """The one headset the bridge listens to: the first paired client heard owns the
+    stream until it leaves (its page or connection closes, its session ends). A headset
+    that falls silent keeps its place: silence is lost tracking, never a reason to listen
+    to whoever sends next. Identities are proved before this (a key, a page token)."""
 
-    def __init__(self, params: PairingParams = PairingParams()) -> None:
-        self.params = params
+    def __init__(self) -> None:
         self.peer: str | None = None
-        self.last_heard = -float("inf")
 
-    def admit(self, peer: str, now: float) -> bool:
-        if self.peer is not None and peer != self.peer \
-                and now - self.last_heard <= self.params.release_after_s:
-            return False
-        self.peer, self.last_heard = peer, now
-        return True
+    def admit(self, peer: str) -> bool:
+        if self.peer is None:
+            self.peer = peer
+        return peer == self.peer
 
     def release(self, peer: str) -> bool:
-        """The peer left (its socket closed); True if it was the paired one."""
+        """The peer left; True if it was the paired one."""
         if peer == self.peer:
             self.peer = None
             return True

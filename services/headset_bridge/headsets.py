@@ -57,6 +57,9 @@ class ClientOptions:
     robot: str = "panda"
     calibration_file: Path | None = None
     calibrate: str | None = None  # start this method at once (a client with no screen)
+    pairing_file: Path | None = None  # the paired headsets and the page token
+    pair: bool = False  # show a one-time pairing code even if a headset is paired
+    hts_from: str | None = None  # the only address HTS datagrams are taken from
 
 
 class HeadsetCalibration:

@@ -20,8 +20,12 @@ the same tick in every run.
 
 Beside our UDP protocol it speaks to headsets that exist today (realtime only): the WebXR
 page it serves itself (`--web HOST:PORT`), and Hand Tracking Streamer (`--client hts`).
-One headset at a time is heard: the first good sender is paired, any other is refused
-and counted until the paired one leaves or falls silent; every peer is rate-limited.
+Pairing (shared/pairing.py, docs/headset-protocol.md): over UDP the bridge takes only
+frames sealed with the key of a paired headset (paired once with the one-time code it
+logs); the page only over a WebSocket opened with the token of the link it prints. Of the
+paired, one headset at a time is heard: the first, until it leaves; a silent one is
+tracking lost, never a reason to listen to another. Anything else is dropped, counted by
+reason and logged at most once a second; every peer is rate-limited.
 Those clients have no spatial anchor: their anchor comes from a calibration (pinches at
 known points, calibration.py), stored per robot and client in `--calibration FILE`.
 """
@@ -88,9 +92,19 @@ from shared.headset import (
     decode_hand,
     encode_hand,
     encode_preview,
+    is_bye,
     matrix_to_unity_pose,
     relative_to_anchor,
     robot_to_headset,
+)
+from shared.pairing import (
+    PAIR_REQUEST_MAGIC,
+    CodeWindow,
+    PairingError,
+    PairingStore,
+    Sealer,
+    default_store_dir,
+    show_code,
 )
 from shared.params import ConfigError
 from shared.ports import bind as bind_port
@@ -109,6 +123,12 @@ STATE_TEXT = {
     "done": "Done: let go",
     "tracking lost": "Tracking lost: show your hand",
 }
+# Refusals counted by the pairing's reason: a stranger, a forgery, a datagram sent again,
+# a bad pairing request.
+PAIRING_COUNTERS = {"unpaired": "unpaired", "unknown_key": "unpaired", "bad_tag": "forged",
+                    "replayed": "replayed", "malformed": "unpaired", "bad_code": "pairing",
+                    "no_code": "pairing"}
+REJECT_LOG_PERIOD_S = 1.0
 LOCKSTEP_WAIT_S = 0.5  # longest wait for simbot's headset report or its datagrams
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
@@ -136,7 +156,15 @@ class BridgeService:
         self.anchor: np.ndarray | None = None
         self.preview_seq = 0
         self.pairing = HeadsetPairing()
+        self.pairs = PairingStore(self.options.pairing_file or default_pairing_file())
+        self.code: CodeWindow | None = None
+        self._last_pair: tuple[bytes, bytes] = (b"", b"")  # (request, our answer)
+        self._sealers: dict[str, Sealer] = {}  # previews back to keyed headsets
+        self._logged_reject: dict[str, float] = {}
         self.flood = FloodGuard()
+        if self.options.web is not None:
+            self.options = replace(self.options, web=replace(self.options.web,
+                                                             token=self.pairs.page_token))
         self.clients = self._open_clients()
         self.calibration = HeadsetCalibration(self.options, self.log, self._event)
         self.paired_client = None  # the client of the paired peer (None: our UDP protocol)
@@ -171,6 +199,20 @@ class BridgeService:
         self._last_out: BridgeOutput | None = None
         self._last_tick: tuple[int, float] | None = None  # lockstep: (seq, stamp) answered
         self.health = Health(session, topics, SERVICE, self.counters)
+        self._announce_pairing()
+
+    def _announce_pairing(self) -> None:
+        """Log how to pair: a one-time code if asked or if no headset is paired yet."""
+        names = sorted(c.name for c in self.pairs.clients.values())
+        if names:
+            self.log.info("paired headsets (UDP): %s (store %s)", ", ".join(names),
+                          self.pairs.path)
+        if self.options.pair or not names:
+            self.code = CodeWindow(time.monotonic())
+            self.log.warning("PAIRING CODE %s: pair a headset of our UDP protocol with it "
+                             "within 10 minutes (`handover pair --code %s --bridge "
+                             "HOST:PORT`); it works once", show_code(self.code.code),
+                             show_code(self.code.code))
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -303,11 +345,23 @@ class BridgeService:
         queued, self._queued = self._queued[:n], self._queued[n:]
         self.received_datagrams += len(queued)
         for data, addr in queued:
-            if self.capture is not None:
-                self.capture.write(now, data)
-            peer = f"udp:{addr[0]}:{addr[1]}"
-            if not self.flood.allow(peer, now):
-                self._reject("flood", peer, "more messages than a headset sends")
+            source = f"udp:{addr[0]}:{addr[1]}"
+            if not self.flood.allow(source, now):
+                self._capture(now, data)
+                self._reject("flood", source, "more messages than a headset sends")
+                continue
+            try:
+                peer, data = self._authenticate(data, addr, now)
+            except PairingError as exc:
+                self._capture(now, data)
+                self._reject(PAIRING_COUNTERS[exc.reason], source, str(exc))
+                continue
+            self._capture(now, data)  # what was sealed: a replay needs no key
+            if peer is None:
+                continue  # a pairing, answered
+            if is_bye(data):
+                if self.pairing.release(peer):
+                    self._headset_left(peer, now)
                 continue
             try:
                 frame = decode_hand(data)
@@ -321,17 +375,52 @@ class BridgeService:
             self._on_frame(frame, now)
         return bool(queued)
 
+    def _capture(self, now: float, data: bytes) -> None:
+        if self.capture is not None:
+            self.capture.write(now, data)
+
+    def _authenticate(self, data: bytes, addr: tuple, now: float) -> tuple[str | None, bytes]:
+        """(the paired headset's name as a peer, the payload) of a sealed datagram; a
+        pairing request is answered ((None, b"")); PairingError otherwise."""
+        if data[:4] == PAIR_REQUEST_MAGIC:
+            self._pair(data, addr, now)
+            return None, b""
+        client, payload = self.pairs.open(data)
+        return f"udp:{client.name}", payload
+
+    def _pair(self, data: bytes, addr: tuple, now: float) -> None:
+        if data == self._last_pair[0]:  # our answer was lost: the same answer again
+            self.sock.sendto(self._last_pair[1], addr)
+            return
+        if self.code is None:
+            raise PairingError("no_code", "a pairing request, but no pairing code is open "
+                                          "(start the bridge with --pair to show one)")
+        name, key, reply = self.code.accept(data, now)
+        self.pairs.add(name, key)
+        self._sealers.pop(f"udp:{name}", None)
+        self._last_pair = (data, reply)
+        self.sock.sendto(reply, addr)
+        # Pairing a headset is how a person hands the stream to it.
+        self.pairing.release(self.pairing.peer or "")
+        self.pairing.admit(f"udp:{name}")
+        self.counters.add("paired")
+        self._event("headset_paired", "info", f"paired headset {name!r} from {addr[0]}; "
+                                              f"the code is used")
+
     def _reject(self, reason: str, peer: str, text: str) -> None:
-        """Count a refused message by reason and log the first of each hundred."""
+        """Count a refused message by reason; log at most one per reason a second."""
         name = f"rejected.{reason}"
         self.counters.error(name, f"{peer}: {text}")
-        if self.counters.get(name) % 100 == 1:
-            self.log.warning("refused a message from %s (%s): %s", peer, reason, text)
+        now = time.monotonic()
+        if now - self._logged_reject.get(reason, -float("inf")) >= REJECT_LOG_PERIOD_S:
+            self._logged_reject[reason] = now
+            self.log.warning("refused a message from %s (%s, %d so far): %s", peer, reason,
+                             self.counters.get(name), text)
 
     def _admit(self, client, peer: str, now: float) -> bool:
         """Is `peer` the headset this bridge listens to? The first good one is paired."""
         before = self.pairing.peer
-        if not self.pairing.admit(peer, now):
+        if not self.pairing.admit(peer):
             self._reject("second_client", peer, f"{before} is the paired headset")
             if client is not None and client.can_preview:
                 client.refuse(peer, encode_to_page(
@@ -365,7 +454,12 @@ class BridgeService:
         if o.web is not None:
             clients.append(WebClient(o.web, self.log))
         if o.hts_udp is not None or o.hts_tcp is not None:
-            clients.append(HtsClient(o.hts_udp, o.hts_tcp, self.log))
+            clients.append(HtsClient(o.hts_udp, o.hts_tcp, self.log, o.hts_from))
+            if o.hts_udp is not None:
+                self.log.warning("HTS over UDP cannot be authenticated (the app does not sign "
+                                 "its frames): %s", f"only {o.hts_from} is heard" if
+                                 o.hts_from else "pin the headset with --hts-from ADDRESS, "
+                                 "or use USB (TCP)")
         for client in clients:
             self.log.info("%s client on %s", client.kind, client.address)
         return clients
@@ -381,7 +475,7 @@ class BridgeService:
             self._reject("flood", a.peer, "more messages than a headset sends")
             return
         if a.error:
-            self._reject(client.kind, a.peer, a.error)
+            self._reject(a.reason or client.kind, a.peer, a.error)
             return
         if not self._admit(client, a.peer, now):
             return
@@ -499,7 +593,22 @@ class BridgeService:
             grasp_pose=robot_to_headset(self.anchor, pose_to_matrix(p.grasp_pose)),
             heading_pose=robot_to_headset(self.anchor, pose_to_matrix(p.heading_pose)),
             alpha=p.alpha, tracking=p.tracking)
-        self.sock.sendto(encode_preview(frame), self.headset_addr)
+        data = encode_preview(frame)
+        sealer = self._preview_sealer()
+        self.sock.sendto(data if sealer is None else sealer.seal(data), self.headset_addr)
+
+    def _preview_sealer(self) -> Sealer | None:
+        """Previews to a keyed headset are sealed with its key, so it can tell ours."""
+        peer = self.pairing.peer
+        if peer is None or not peer.startswith("udp:"):
+            return None
+        if peer not in self._sealers:
+            name = peer[4:]
+            key = next((c.key for c in self.pairs.clients.values() if c.name == name), None)
+            if key is None:
+                return None
+            self._sealers[peer] = Sealer(key)
+        return self._sealers[peer]
 
     def _send_page_preview(self, p: m.GraspPreview) -> None:
         """The preview in the page's space, at most PAGE_PREVIEW_HZ (the page draws at
@@ -593,6 +702,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", metavar="FILE",
                    help="the calibration store (default: "
                         "$XDG_CONFIG_HOME/vmc-handover/calibration.json)")
+    p.add_argument("--pairing", metavar="FILE",
+                   help="the pairing store: paired headsets' keys and the page's token "
+                        "(default: $XDG_CONFIG_HOME/vmc-handover/pairing.json)")
+    p.add_argument("--pair", action="store_true",
+                   help="show a one-time pairing code for a headset of our UDP protocol "
+                        "(shown anyway while none is paired)")
+    p.add_argument("--hts-from", metavar="ADDRESS",
+                   help="take HTS datagrams from this address only (HTS cannot sign them)")
     p.add_argument("--calibrate", choices=("touch",),
                    help="start a calibration at once (for HTS, which has no screen: the "
                         "steps are logged)")
@@ -623,7 +740,8 @@ def client_options(args: argparse.Namespace, log: logging.Logger) -> ClientOptio
     robot_model(args.robot)
     options = ClientOptions(hand=args.hand, robot=args.robot, calibrate=args.calibrate,
                             calibration_file=Path(args.calibration) if args.calibration
-                            else None)
+                            else None, pair=args.pair, hts_from=args.hts_from,
+                            pairing_file=Path(args.pairing) if args.pairing else None)
     if web:
         options = replace(options, web=_web_config(args, log))
     if args.client == "hts":
@@ -652,6 +770,10 @@ def _web_config(args: argparse.Namespace, log: logging.Logger) -> WebConfig:
     return WebConfig(host, port, cert, key)
 
 
+def default_pairing_file() -> Path:
+    return default_store_dir() / "pairing.json"
+
+
 def default_tls_dir() -> Path:
     return default_calibration_file().parent / "tls"
 
@@ -663,7 +785,8 @@ def main(argv: list[str] | None = None) -> int:
         lookup(args.object)
         udp = _address(args.udp, "--udp")
         options = client_options(args, log)
-    except (ConfigError, ValueError) as exc:
+        PairingStore(options.pairing_file or default_pairing_file())  # readable?
+    except (ConfigError, ValueError) as exc:  # PairingError is a ValueError
         raise SystemExit(f"{SERVICE}: {exc}") from None
     bus = bus_from_args(args)
     return run_service(

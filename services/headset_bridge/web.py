@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime
+import hmac
 import ipaddress
 import logging
 import queue
@@ -41,6 +42,7 @@ class WebConfig:
     port: int
     cert: Path | None = None  # PEM certificate (chain) and key: HTTPS; None: plain HTTP
     key: Path | None = None
+    token: str = ""  # the page's pairing token: the WebSocket opens only with it
 
 
 def node_modules() -> Path:
@@ -111,6 +113,7 @@ class PageServer:
         self.libraries = libraries or node_modules()
         self.inbox: queue.Queue = queue.Queue(INBOX_SIZE)
         self.dropped = 0  # messages the full inbox could not take
+        self.refused: list[str] = []  # WebSockets refused for their token (appended here)
         self._sockets: dict[int, web.WebSocketResponse] = {}
         self._next_id = 0
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -192,7 +195,14 @@ class PageServer:
         return web.FileResponse(PAGE_DIR / "index.html",
                                 headers={"Cache-Control": "no-store"})
 
-    async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
+    async def _websocket(self, request: web.Request) -> web.StreamResponse:
+        token = request.query.get("token", "")
+        if not hmac.compare_digest(token.encode(), self.config.token.encode()) \
+                or not self.config.token:
+            self.refused.append(f"{request.remote}: "
+                                + ("a wrong token" if token else "no token"))
+            return web.Response(status=403, text="not paired: open the page with the link "
+                                                  "(and its token) the bridge printed")
         ws = web.WebSocketResponse(max_msg_size=MAX_WS_MESSAGE, heartbeat=5.0)
         await ws.prepare(request)
         self._next_id += 1

@@ -24,6 +24,7 @@ import socket
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -48,6 +49,7 @@ from shared.bus import (
     wait_for_services,
 )
 from shared.capture import CaptureError, read_capture
+from shared.pairing import Sealer, load_client_key
 from shared.params import ConfigError, SimbotParams, load_simbot_params
 from shared.robot import add_robot_argument
 from shared.stats import LatencyStats
@@ -71,7 +73,8 @@ class SimbotService:
                  wait_for: tuple[str, ...] = (), wait: str = "auto",
                  logger: logging.Logger | None = None, robot: SimRobot | None = None,
                  person: SimulatedPerson | None = None,
-                 headset_udp: tuple[str, int] | None = None, controller=None,
+                 headset_udp: tuple[str, int] | None = None, headset_key: bytes | None = None,
+                 controller=None,
                  rt_priority: int = 0, stats_after_s: float = 0.0,
                  follow: bool = False) -> None:
         self.log = logger or logging.getLogger(SERVICE)
@@ -81,6 +84,8 @@ class SimbotService:
         self.person = person
         self.robot = person.robot if person is not None else (robot or SimRobot(params))
         self.headset_udp = headset_udp
+        # A paired headset seals its frames with its key (shared/pairing.py).
+        self._sealer = Sealer(headset_key) if headset_key is not None else None
         self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if person else None
         self._outcome_sent = False
         self._module_pending: list[m.GripperModuleState] = []
@@ -227,6 +232,8 @@ class SimbotService:
         self._apply_gripper_commands(t - 0.5 * self.params.timestep if synced else None)
         for datagram in self.person.before_step(t):
             if self.headset_udp is not None:
+                if self._sealer is not None:
+                    datagram = self._sealer.seal(datagram)
                 self._udp.sendto(datagram, self.headset_udp)
                 self.headset_sent += 1
 
@@ -454,6 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add a person who does what a headset capture saw (instead of --human)")
     p.add_argument("--headset-udp", metavar="HOST:PORT",
                    help="where the simulated headset sends its frames (the bridge)")
+    p.add_argument("--headset-key", metavar="FILE",
+                   help="the simulated headset's pairing key file (handover pair writes "
+                        "one); without it its frames go unsealed, which a bridge refuses")
     p.add_argument("--follow", action="store_true",
                    help="realtime, with a person: do not simulate the arm, follow another "
                         "robot's joint states (robot/joint_state: the Franka driver on a "
@@ -486,10 +496,11 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         else:
             robot = SimRobot(params)  # refuses a start pose outside the joint limits
         udp = None
+        key = load_client_key(Path(args.headset_key))[1] if args.headset_key else None
         if args.headset_udp:
             host, _, port = args.headset_udp.rpartition(":")
             udp = (host or "127.0.0.1", int(port))
-    except (ConfigError, CaptureError, ValueError) as exc:
+    except (ConfigError, CaptureError, ValueError) as exc:  # PairingError is a ValueError
         raise SystemExit(f"{SERVICE}: {exc}") from None
     if controller_factory is not None and args.timing != "realtime":
         raise SystemExit(f"{SERVICE}: a hosted controller needs --timing realtime")
@@ -505,7 +516,7 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
             controller_factory(session, bus.topics, log)
         return SimbotService(session, bus.topics, params, args.timing, wait_for,
                              wait=args.wait, logger=log, robot=robot, person=person,
-                             headset_udp=udp, controller=hosted,
+                             headset_udp=udp, headset_key=key, controller=hosted,
                              rt_priority=args.rt_priority, stats_after_s=args.stats_after,
                              follow=args.follow)
 

@@ -108,18 +108,29 @@ function setPose(object, pose) {
 // --- the bridge -------------------------------------------------------------------------
 
 let socket = null;
+// The pairing token of the link the bridge prints: without it the bridge refuses the
+// WebSocket (anyone on the Wi-Fi could otherwise steer the arm).
+const token = params.get('token') || '';
 function connect() {
+  if (!token) {
+    statusBox.textContent = 'Not paired: open the link the bridge printed (it ends with ?token=...)';
+    return;
+  }
   const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
-  socket = new WebSocket(`${scheme}://${location.host}/ws`);
+  socket = new WebSocket(`${scheme}://${location.host}/ws?token=${encodeURIComponent(token)}`);
   socket.binaryType = 'arraybuffer';
+  let opened = false;
   socket.onopen = () => {
+    opened = true;
     statusBox.textContent = 'connected to the bridge';
     for (const id of ['start', 'calibrate-touch', 'calibrate-robot', 'check', 'pause']) {
       document.getElementById(id).disabled = false;
     }
   };
   socket.onclose = (event) => {
-    statusBox.textContent = `bridge connection closed (${event.code} ${event.reason}); retrying`;
+    statusBox.textContent = opened
+      ? `bridge connection closed (${event.code} ${event.reason}); retrying`
+      : 'the bridge refused this link\'s token, or cannot be reached; retrying';
     // Refused (another headset is paired): ask again now and then, not every second.
     setTimeout(connect, event.code === 4000 ? 5000 : 1000);
   };
