@@ -33,6 +33,7 @@ from pathlib import Path
 
 from handover.procs import RECORDER_GRACE_S, ServiceGroup
 from shared.bus import stop_on_signals
+from shared.pairing import preshared_pair
 from shared.params import CONFIG_DIR
 
 ZENOH = CONFIG_DIR / "zenoh"
@@ -55,12 +56,15 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
                   + ["--fci-host", args.fci_host, "--controller", args.controller,
                      "--rt-priority", str(args.rt_priority if hosted else 0)]
                   + (["--realtime"] if args.realtime_kernel else [])]
+    pairing = []
     if args.deployment == "sim":
+        store, key = simulated_headset_pairing(args)
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
-                      str(args.seed), "--headset-udp", args.udp]
+                      str(args.seed), "--headset-udp", args.udp, "--headset-key", str(key)]
+        pairing = ["--pairing", str(store)]
     headset = (["--web", args.web] if args.web else []) \
         + (["--client", "hts"] if args.hts else []) \
-        + (["--calibration", args.calibration] if args.calibration else [])
+        + (["--calibration", args.calibration] if args.calibration else []) + pairing
     bridge = ("bridge", "services.headset_bridge.service",
               local_bus + ["--udp", args.udp, "--object", args.object] + model + headset)
     controller = ("controller", "services.controller.service",
@@ -77,6 +81,11 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
         chosen.append(("recorder", "services.recorder.service", local_bus + timing + profile
                        + model + ["--out", str(Path(args.logs) / "session.rrd")]))
     return chosen
+
+
+def simulated_headset_pairing(args: argparse.Namespace) -> tuple[Path, Path]:
+    """The bridge's pairing store and the simulated headset's key (sim: in the logs)."""
+    return Path(args.logs) / "pairing.json", Path(args.logs) / "headset.key"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -136,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     logs = Path(args.logs or f"out/run-{args.deployment}-{time.strftime('%Y%m%d-%H%M%S')}")
     logs.mkdir(parents=True, exist_ok=True)
     args.logs = str(logs)
+    if args.deployment == "sim":  # the simulated headset is paired beforehand
+        preshared_pair(*simulated_headset_pairing(args), "simulated-headset")
     stop: threading.Event = stop_on_signals()
     with ServiceGroup() as group:
         for name, module, service_args in services_for(args):
