@@ -34,6 +34,7 @@ from shared import headset as hs
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
+from shared.pairing import PairingStore, Sealer, preshared_pair
 
 ANCHOR = make_pose(np.array([1.0, 0.1, 0.75]), axis_angle_to_matrix([0, 0, 1], np.pi))
 STEP = np.array([0.0, 0.0, -0.05])  # WebXR: 5 cm further ahead
@@ -122,6 +123,7 @@ def main() -> int:
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-headset-"))
     store(tmp / "calibration.json")
+    sealer = Sealer(preshared_pair(tmp / "pairing.json", tmp / "headset.key", "bench"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="router", listen=(endpoint,),
                     prefix=f"handover/bench/{uuid.uuid4().hex[:10]}")
@@ -134,10 +136,12 @@ def main() -> int:
                      "--udp", f"127.0.0.1:{udp}", "--web", f"127.0.0.1:{web}",
                      "--client", "hts", "--hts-udp", f"127.0.0.1:{hts_udp}",
                      "--hts-tcp", f"127.0.0.1:{hts_tcp}",
-                     "--calibration", str(tmp / "calibration.json")], tmp)
+                     "--calibration", str(tmp / "calibration.json"),
+                     "--pairing", str(tmp / "pairing.json")], tmp)
         time.sleep(3.0)
         browser = pw.chromium.launch(executable_path=chromium(), args=CHROMIUM_FLAGS)
-        quest = EmulatedQuest(browser, f"http://127.0.0.1:{web}/")
+        quest = EmulatedQuest(browser, f"http://127.0.0.1:{web}/",
+                              PairingStore(tmp / "pairing.json").page_token)
         quest.start()
         origin = np.array([0.0, 1.2, -0.4])
         quest.set_hand(origin)
@@ -154,26 +158,28 @@ def main() -> int:
             quest.settle(0.03)
         results["page"] = summary(page_times, args.moves)
         quest.end()
-        time.sleep(2.5)  # the page's pairing ends
+        time.sleep(0.5)  # the page leaves
 
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         results["udp"] = summary(time_moves(
-            args.moves, lambda f: sock.sendto(hs.encode_hand(f), ("127.0.0.1", udp)),
+            args.moves, lambda f: sock.sendto(sealer.seal(hs.encode_hand(f)),
+                                              ("127.0.0.1", udp)),
             clock, joints), args.moves)
-        time.sleep(2.5)
-        results["hts-udp"] = summary(time_moves(
-            args.moves, lambda f: sock.sendto(hts.encode_hts("right", f.joints[hs.WRIST],
-                                                             f.joints[:, :3]),
-                                              ("127.0.0.1", hts_udp)),
-            clock, joints), args.moves)
-        time.sleep(2.5)
+        sock.sendto(sealer.seal(hs.encode_bye()), ("127.0.0.1", udp))  # it leaves
+        time.sleep(0.5)
         tcp = socket.create_connection(("127.0.0.1", hts_tcp))
         tcp.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         results["hts-tcp"] = summary(time_moves(
             args.moves, lambda f: tcp.sendall(hts.encode_hts("right", f.joints[hs.WRIST],
                                                              f.joints[:, :3]) + b"\n"),
             clock, joints), args.moves)
-        tcp.close()
+        tcp.close()  # it leaves; HTS over UDP cannot say so: it comes last
+        time.sleep(0.5)
+        results["hts-udp"] = summary(time_moves(
+            args.moves, lambda f: sock.sendto(hts.encode_hts("right", f.joints[hs.WRIST],
+                                                             f.joints[:, :3]),
+                                              ("127.0.0.1", hts_udp)),
+            clock, joints), args.moves)
         browser.close()
     results["machine"] = f"{platform.processor() or platform.machine()}, " \
                          f"{len(__import__('os').sched_getaffinity(0))} cores"

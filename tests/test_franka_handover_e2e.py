@@ -25,6 +25,7 @@ from handover.reach import FRANKY_SIM_PORT, loopback_host
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.catalog import lookup
+from shared.pairing import preshared_pair
 
 pytest.importorskip("franky")
 pytestmark = pytest.mark.e2e
@@ -77,14 +78,17 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
                     bus.topics.robot_info,
                     lambda s: modes.append(m.RobotInfo.decode(s.payload.to_bytes()).mode)))
                 assert wait_until(lambda: "running" in modes, 20.0), (modes, events)
+                store, key = tmp_path / "pairing.json", tmp_path / "headset.key"
+                preshared_pair(store, key, "simulated-headset")
                 group.start("simbot", "handover.hosted",
                             client + fr3 + ["--timing", "realtime", "--follow",
                                             "--human", OBJECT,
                                       "--motion", "still", "--seed", str(SEED),
-                                      "--headset-udp", f"127.0.0.1:{udp}"], tmp_path)
+                                      "--headset-udp", f"127.0.0.1:{udp}",
+                                      "--headset-key", str(key)], tmp_path)
                 group.start("bridge", "services.headset_bridge.service",
-                            client + ["--udp", f"127.0.0.1:{udp}", "--object", OBJECT],
-                            tmp_path)
+                            client + ["--udp", f"127.0.0.1:{udp}", "--object", OBJECT,
+                                      "--pairing", str(store)], tmp_path)
                 group.start("gripper", "services.gripper.service",
                             client + ["--timing", "realtime"], tmp_path)
 
