@@ -353,7 +353,7 @@ class BridgeService:
             try:
                 peer, data = self._authenticate(data, addr, now)
             except PairingError as exc:
-                self._capture(now, data)
+                # Not captured: not the headset's stream (a replay seals what it sends).
                 self._reject(PAIRING_COUNTERS[exc.reason], source, str(exc))
                 continue
             self._capture(now, data)  # what was sealed: a replay needs no key
