@@ -1,0 +1,144 @@
+"""Services die with the process that started them: after a SIGKILL of `handover run sim`
+no service is left and their ports are free again; a service that ignores SIGTERM, and a
+child it started, are killed after the service's grace."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+import uuid
+
+import pytest
+
+from handover.procs import REPO_ROOT, free_port, free_udp_port, wait_until
+from shared.ports import port_holder
+
+pytestmark = pytest.mark.e2e
+
+
+def children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def alive(pid: int) -> bool:
+    """Running (a zombie has ended: it only waits for a parent to reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+    except FileNotFoundError:
+        return False
+    return stat[stat.rfind(")") + 2] != "Z"
+
+
+def cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode()
+    except FileNotFoundError:
+        return ""
+
+
+def tcp_free(port: int) -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a router binds
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def test_a_killed_run_leaves_no_service_and_frees_its_ports(tmp_path):
+    router, udp = free_port(), free_udp_port()
+    prefix = f"handover/test/{uuid.uuid4().hex[:10]}"
+    robot_bus, bus = tmp_path / "robot.toml", tmp_path / "loopback.toml"
+    robot_bus.write_text(f'[bus]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{router}"]\n'
+                         f'prefix = "{prefix}"\n')
+    bus.write_text(f'[bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{router}"]\n'
+                   f'prefix = "{prefix}"\n')
+    logs = tmp_path / "logs"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "handover", "run", "sim", "--no-record", "--logs", str(logs),
+         "--robot-bus", str(robot_bus), "--bus", str(bus), "--udp", f"127.0.0.1:{udp}"],
+        cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    names = {"simbot": "simbot", "bridge": "headset_bridge", "gripper": "gripper"}
+    try:
+        def up() -> bool:
+            assert run.poll() is None, run.stdout.read()
+            return all(f"{service} up" in (logs / f"{name}.log").read_text()
+                       for name, service in names.items()
+                       if (logs / f"{name}.log").exists()) \
+                and all((logs / f"{name}.log").exists() for name in names)
+
+        assert wait_until(up, 90.0, poll_s=0.2), "the services never came up"
+        services = children(run.pid)
+        assert len(services) == len(names), [cmdline(p) for p in services]
+        assert port_holder("tcp", router, "127.0.0.1") is not None
+        assert port_holder("udp", udp, "127.0.0.1") is not None
+        run.kill()
+        run.wait(timeout=10)
+        killed = time.monotonic()
+        gone = wait_until(lambda: not any(alive(p) for p in services), 10.0, poll_s=0.05)
+        assert gone, f"left running: {[cmdline(p) for p in services if alive(p)]}"
+        # Before their 5 s grace ran out: they stopped on SIGTERM, not the SIGKILL after it.
+        assert time.monotonic() - killed < 5.0
+    finally:
+        if run.poll() is None:
+            run.kill()
+    # Their ports are free again: a new run could start at once.
+    assert wait_until(lambda: tcp_free(router) and udp_free(udp), 5.0, poll_s=0.05)
+    assert port_holder("tcp", router, "127.0.0.1") is None
+    assert port_holder("udp", udp, "127.0.0.1") is None
+    simbot = (logs / "simbot.log").read_text()
+    assert "Traceback" not in simbot, simbot[-2000:]
+
+
+ROOT = textwrap.dedent("""
+    import sys, time
+    from handover.procs import ServiceGroup
+    group = ServiceGroup()
+    group.start("stubborn", "tests.stubborn_service", [sys.argv[1]], grace_s=2.0)
+    print("started", flush=True)
+    time.sleep(600)
+""")
+
+
+def test_a_service_that_ignores_sigterm_and_its_child_are_killed_after_its_grace(tmp_path):
+    pids = tmp_path / "pids"
+    root = subprocess.Popen([sys.executable, "-c", ROOT, str(pids)], cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert wait_until(lambda: pids.exists() and pids.read_text().endswith("\n"), 30.0,
+                          poll_s=0.05), root.stdout.read() if root.poll() is not None else ""
+        service, child = map(int, pids.read_text().split())
+        assert children(root.pid) == [service]  # the guardian is not one of the root's
+        assert child in children(service)
+        os.kill(root.pid, signal.SIGKILL)
+        root.wait(timeout=10)
+        killed = time.monotonic()
+        time.sleep(1.0)  # within its grace: SIGTERM was sent, and ignored
+        assert alive(service) and alive(child)
+        assert wait_until(lambda: not alive(service) and not alive(child), 5.0, poll_s=0.05)
+        assert time.monotonic() - killed < 2.0 + 3.0
+    finally:
+        if root.poll() is None:
+            root.kill()
+        if pids.exists():
+            for pid in map(int, pids.read_text().split()):
+                if alive(pid):
+                    os.kill(pid, signal.SIGKILL)
