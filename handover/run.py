@@ -60,7 +60,8 @@ def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
     if args.deployment == "sim":
         store, key = simulated_headset_pairing(args)
         simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
-                      str(args.seed), "--headset-udp", args.udp, "--headset-key", str(key)]
+                      str(args.seed), "--headset-udp", args.udp, "--headset-key", str(key),
+                      "--handovers", str(args.handovers)]
         pairing = ["--pairing", str(store)]
     headset = (["--web", args.web] if args.web else []) \
         + (["--client", "hts"] if args.hts else []) \
@@ -99,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", default="cardboard_box")
     p.add_argument("--motion", default="still")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--handovers", type=int, default=1, metavar="N",
+                   help="sim: the simulated person hands the object over N times")
     p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
     p.add_argument("--web", metavar="HOST:PORT",
                    help="the bridge serves the WebXR headset page here (docs/headset.md)")

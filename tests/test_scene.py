@@ -68,3 +68,33 @@ def test_the_robot_touching_the_hand_is_seen():
     human.move_hand(make_pose(tcp[:3, 3] + [0.0, 0.0, 0.005], np.eye(3)))
     step(model, data, ids, 5)
     assert human.contacts().robot_touches_hand
+
+
+def test_the_next_handover_starts_with_the_object_in_the_hand_and_the_arm_at_rest():
+    from services.simbot.person import PALM_START, SimulatedPerson
+
+    params = SimbotParams()
+    person = SimulatedPerson.build(params, "banana", "translation", seed=4)
+    held = np.linalg.inv(PALM_START) @ person.scene.object_pose()
+    robot = person.robot
+    for k in range(300):  # the hand lets go; the object falls away from it
+        if k == 10:
+            person.scene.release()
+        person.before_step(robot.time)
+        robot.step(None)  # the brakes hold the arm
+    assert not person.scene.held
+    moved = np.linalg.inv(PALM_START) @ person.scene.object_pose()
+    assert np.linalg.norm(moved[:3, 3] - held[:3, 3]) > 0.01
+    t0 = robot.time
+    robot.return_to(np.array(params.start_q), params.start_width)
+    person.restart(t0, seed=5)
+    assert person.scene.held and person.t0 == t0 and person.seed == 5
+    assert robot.time == t0  # the clock goes on (the headset's stamps stay monotonic)
+    assert np.allclose(robot.q, params.start_q) and np.allclose(robot.dq, 0.0)
+    for _ in range(100):
+        person.before_step(robot.time)
+        robot.step(None)
+    # Held again where the hold was made: the weld starts satisfied, nothing jumps.
+    again = np.linalg.inv(person.motion.palm(robot.time - t0)) @ person.scene.object_pose()
+    assert np.linalg.norm(again[:3, 3] - held[:3, 3]) < 0.005
+    assert not person.after_step(robot.time).done  # a new judge, counting from t0

@@ -187,6 +187,19 @@ class SimRobot:
         self.applied = np.zeros(7)
         mujoco.mj_forward(self.model, self.data)
 
+    def return_to(self, q: np.ndarray, width: float) -> None:
+        """The arm at rest at joints q with the fingers open to `width`, at once (between
+        simulated handovers); unlike reset, the rest of the scene and the clock go on."""
+        d = self.data
+        d.qpos[self.ids.arm_qpos] = np.asarray(q, dtype=float)
+        d.qvel[self._arm_v] = 0.0
+        d.qpos[self.ids.finger_qpos] = 0.5 * width
+        d.qvel[list(self._finger_dofs)] = 0.0
+        self.hand = FrankaHandSim(width)
+        self.hold_q = None
+        self.applied = np.zeros(7)
+        mujoco.mj_forward(self.model, d)
+
     @property
     def time(self) -> float:
         return float(self.data.time)

@@ -100,6 +100,11 @@ class SimulatedPerson:
         self.keep_hold = False
         self._grasp_in_palm = obj.grasp_in_palm()
         self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
+        # Handovers after the first start from t0 (the motion and the judge count from it).
+        self.t0 = 0.0
+        self.start_palm: np.ndarray | None = None  # set by build: where a handover starts
+        self.reachable = None
+        self._object_in_palm = np.eye(4)
 
     @staticmethod
     def build(params: SimbotParams, object_name: str, motion: str, seed: int,
@@ -113,10 +118,26 @@ class SimulatedPerson:
         robot = SimRobot(params, spec)
         reachable = GraspWithinReach(obj.grasp_in_palm(), np.array(params.start_q),
                                      params.robot)
-        return SimulatedPerson(robot, obj, sample_motion(motion, palm, seed,
-                                                         reachable=reachable),
-                               SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
-                               bring=bring)
+        person = SimulatedPerson(robot, obj, sample_motion(motion, palm, seed,
+                                                           reachable=reachable),
+                                 SimulatedHeadset(ANCHOR_IN_HEADSET, seed=seed), seed,
+                                 bring=bring)
+        person.start_palm, person.reachable = palm, reachable
+        person._object_in_palm = np.linalg.inv(palm) @ person.scene.object_pose()
+        return person
+
+    def restart(self, t0: float, seed: int) -> None:
+        """The next handover, from sim time t0: the object back in the hand at the start
+        pose, a new motion of the same kind drawn from `seed`, a new judge."""
+        if self.start_palm is None:
+            raise ValueError("a person replaying a capture hands over once")
+        self.t0, self.seed = t0, seed
+        self.motion = sample_motion(self.motion.kind, self.start_palm, seed,
+                                    reachable=self.reachable)
+        self.judge = HandoverJudge(self.judge.params)
+        self.outcome = None
+        self.brought_at = None
+        self.scene.regrasp(self.start_palm, self._object_in_palm)
 
     @staticmethod
     def from_capture(params: SimbotParams, capture: Capture) -> SimulatedPerson:
@@ -132,15 +153,15 @@ class SimulatedPerson:
     def notify(self, event: str, t: float) -> None:
         """Something the person reacts to (e.g. "gripper_active" for a move after the
         gripper module activates)."""
-        self.motion.trigger(event, t)
+        self.motion.trigger(event, t - self.t0)
 
     def before_step(self, t: float) -> list[bytes]:
-        palm = self.motion.palm(t)
+        palm = self.motion.palm(t - self.t0)
         if self.bring is not None and self.brought_at is None and self.scene.held:
-            self._maybe_bring(t, palm)
+            self._maybe_bring(t - self.t0, palm)
         if self.scene.held:
             self.scene.move_hand(palm)
-        return self.headset.frames_due(t, palm)
+        return self.headset.frames_due(t, palm)  # the headset's clock goes on
 
     def _maybe_bring(self, t: float, palm: np.ndarray) -> None:
         if any(m.start is None or t < m.start + m.duration for m in self.motion.moves):
@@ -154,8 +175,9 @@ class SimulatedPerson:
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()
-        self.outcome = self.judge.step(Contacts(t, c.left_on_object, c.right_on_object,
-                                                c.robot_touches_hand, c.object_height))
+        self.outcome = self.judge.step(Contacts(t - self.t0, c.left_on_object,
+                                                c.right_on_object, c.robot_touches_hand,
+                                                c.object_height))
         if self.judge.released and self.scene.held and not self.keep_hold:
             self.scene.release()
         return self.outcome

@@ -115,6 +115,19 @@ class HumanScene:
     def release(self) -> None:
         self.data.eq_active[self.weld] = 0
 
+    def regrasp(self, palm: np.ndarray, object_in_palm: np.ndarray) -> None:
+        """The hand at `palm` holds the object again, at `object_in_palm` (the pose the
+        hold was made with, so that the weld starts satisfied), at rest."""
+        joint = int(self.model.body_jntadr[self.object])
+        qpos, dof = int(self.model.jnt_qposadr[joint]), int(self.model.jnt_dofadr[joint])
+        pose = palm @ object_in_palm
+        self.data.qpos[qpos:qpos + 3] = pose[:3, 3]
+        self.data.qpos[qpos + 3:qpos + 7] = _wxyz(matrix_to_quat(pose[:3, :3]))
+        self.data.qvel[dof:dof + 6] = 0.0
+        self._rotation = None
+        self.move_hand(palm)
+        self.data.eq_active[self.weld] = 1
+
     @property
     def held(self) -> bool:
         return bool(self.data.eq_active[self.weld])

@@ -64,6 +64,7 @@ RT_SLEEP_S = 0.00005  # the loop's sleep between looks under SCHED_FIFO
 # Following another simulator's arm, a pad within this distance of the object touches it:
 # that simulator's fingers stopped on the object by its own contact model.
 FOLLOW_CONTACT_MARGIN_M = 0.002
+HANDOVER_PAUSE_S = 1.5  # between a verdict and the next handover (--handovers)
 
 
 class SimbotService:
@@ -76,7 +77,8 @@ class SimbotService:
                  headset_udp: tuple[str, int] | None = None, headset_key: bytes | None = None,
                  controller=None,
                  rt_priority: int = 0, stats_after_s: float = 0.0,
-                 follow: bool = False) -> None:
+                 follow: bool = False, handovers: int = 1,
+                 between_s: float = HANDOVER_PAUSE_S) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.session, self.topics = session, topics
         self.params, self.timing, self.wait_for = params, timing, wait_for
@@ -88,6 +90,11 @@ class SimbotService:
         self._sealer = Sealer(headset_key) if headset_key is not None else None
         self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if person else None
         self._outcome_sent = False
+        # Repeated handovers (a session, a soak): after each verdict and a pause, the arm
+        # goes back to its start and the person offers the object again.
+        self.handovers_left = handovers - 1
+        self.between_s = between_s
+        self._verdict_t: float | None = None
         self._module_pending: list[m.GripperModuleState] = []
         self._gripper_pending: list[m.GripperCommand] = []
         self.counters = Counters()
@@ -274,6 +281,24 @@ class SimbotService:
             self.events.emit(t, "handover_" + ("success" if outcome.success else "failure"),
                         "info" if outcome.success else "warning",
                         f"{p.object.name}: {verdict} at t={t:.2f} s, t_a={outcome.t_a}")
+            self._verdict_t = t
+        elif self._verdict_t is not None and self.handovers_left > 0 \
+                and t - self._verdict_t >= self.between_s:
+            self._next_handover(t)
+
+    def _next_handover(self, t: float) -> None:
+        """The arm back at its start, fingers open, the object in the person's hand."""
+        self.handovers_left -= 1
+        self._verdict_t = None
+        self._outcome_sent = False
+        self.robot.return_to(np.array(self.params.start_q), self.params.start_width)
+        self.person.restart(t, self.person.seed + 1)
+        if self.controller is not None:
+            self.controller.reset()  # a new session for the hosted stack: it arms again
+        self.counters.add("handovers_started")
+        self.events.emit(t, "handover_next", "info",
+                         f"{self.person.object.name}: the next handover (seed "
+                         f"{self.person.seed}, {self.handovers_left} more after it)")
 
     # --- lockstep ------------------------------------------------------------------------
 
@@ -464,6 +489,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--headset-key", metavar="FILE",
                    help="the simulated headset's pairing key file (handover pair writes "
                         "one); without it its frames go unsealed, which a bridge refuses")
+    p.add_argument("--handovers", type=int, default=1, metavar="N",
+                   help="with --human: hand over N times, the arm back at its start and the "
+                        "object in the hand again after each verdict (seed + 1 each time)")
+    p.add_argument("--between", type=float, default=HANDOVER_PAUSE_S, metavar="S",
+                   help="seconds of simulation between a verdict and the next handover")
     p.add_argument("--follow", action="store_true",
                    help="realtime, with a person: do not simulate the arm, follow another "
                         "robot's joint states (robot/joint_state: the Franka driver on a "
@@ -504,6 +534,9 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
         raise SystemExit(f"{SERVICE}: {exc}") from None
     if controller_factory is not None and args.timing != "realtime":
         raise SystemExit(f"{SERVICE}: a hosted controller needs --timing realtime")
+    if args.handovers < 1 or (args.handovers > 1 and (not args.human or args.follow)):
+        raise SystemExit(f"{SERVICE}: --handovers N (N >= 1) repeats a simulated person's "
+                         "handover (--human, not --replay or --follow)")
     if args.follow and (person is None or args.timing != "realtime"
                         or controller_factory is not None):
         raise SystemExit(f"{SERVICE}: --follow needs a person (--human or --replay), "
@@ -518,7 +551,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
                              wait=args.wait, logger=log, robot=robot, person=person,
                              headset_udp=udp, headset_key=key, controller=hosted,
                              rt_priority=args.rt_priority, stats_after_s=args.stats_after,
-                             follow=args.follow)
+                             follow=args.follow, handovers=args.handovers,
+                             between_s=args.between)
 
     banner = args.timing + (", hosting the controller" if controller_factory else "")
     return run_service(SERVICE, bus, build, log, args.stats_json, banner)
