@@ -8,6 +8,7 @@
     handover bench        the paper's experiments (Tables II, IV) against a re-planning baseline
     handover replay       play a headset capture back through the whole system
     handover view         open a session recording (.rrd) in the Rerun viewer
+    handover certs        a secure two-machine cell: CA, certificates, credentials, configs
     handover controller   the VMC controller service
     handover simbot       the MuJoCo robot service
     handover franka       the Franka driver (franky-control)
@@ -34,6 +35,8 @@ COMMANDS = {
     "bench": ("handover.bench", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),
+    "certs": ("handover.certs", "a secure two-machine cell: lab CA, certificates, "
+                                "credentials and Zenoh configs (TLS, mTLS, ACL)"),
     "controller": ("services.controller.service", "the VMC controller service (1 kHz)"),
     "simbot": ("handover.hosted", "the MuJoCo Panda service (1 kHz; --controller hosted "
                                   "runs the controller in its loop)"),

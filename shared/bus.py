@@ -3,6 +3,9 @@
 Defaults: peer mode on loopback, multicast scouting off. The run scripts and tools make
 the robot side the cell's router and every other service a client of it. Mode, endpoints
 and the topic prefix come from a TOML file's [bus] table; command-line flags override.
+A full Zenoh JSON5 config (TLS, authentication, access control: the secure cell that
+`handover certs` makes) comes with --zenoh-config; its mode and endpoints then replace the
+bus file's (see load_bus_config).
 """
 
 from __future__ import annotations
@@ -43,7 +46,9 @@ class BusConfig:
     traffic then has one well-defined path, and the 1 kHz loop between robot and
     controller is a single direct link. listen / connect: Zenoh endpoints
     (e.g. "tcp/127.0.0.1:7447"). zenoh_config: optional path to a full Zenoh JSON5 config
-    applied first, for anything this table does not cover. low_latency: Zenoh's
+    applied first, for anything this table does not cover (a relative path in a bus
+    file is relative to that file; relative file names inside the Zenoh config are
+    relative to the Zenoh config). low_latency: Zenoh's
     low-latency transport (no batching, no priorities); measured here it cuts the
     1 kHz round trip by about 40%. Every peer of a cell must use the same setting.
     """
@@ -73,6 +78,10 @@ def load_bus_config(path: str | Path | None = None, **overrides: Any) -> BusConf
     """BusConfig from a TOML file's [bus] table (or defaults), then keyword overrides.
 
     Overrides that are None are ignored, so argparse values can be passed straight in.
+    Mode and endpoints, most specific first: the override flags; a Zenoh config given as
+    the `zenoh_config` override (--zenoh-config); the [bus] table; a Zenoh config the
+    table names; the defaults. So a secure cell's config is not undone by the loopback
+    endpoints of a default bus file.
     """
     data: dict[str, Any] = {}
     if path is not None:
@@ -80,14 +89,66 @@ def load_bus_config(path: str | Path | None = None, **overrides: Any) -> BusConf
             data = tomllib.loads(Path(path).read_text()).get("bus", {})
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"bus config {path}: {exc}") from None
-    cfg = build(BusConfig, data, "bus")
+        named = data.get("zenoh_config")
+        if isinstance(named, str) and named and not Path(named).is_absolute():
+            data["zenoh_config"] = str(Path(path).parent / named)  # beside the bus file
     given = {k: (tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()
              if v is not None}
-    return replace(cfg, **given)
+    if given.get("zenoh_config"):
+        data = {k: v for k, v in data.items() if k not in _FILE_FIELDS}
+    cfg = replace(build(BusConfig, data, "bus"), **given)
+    if not cfg.zenoh_config:
+        return cfg
+    from_file = _file_endpoints(cfg.zenoh_config)
+    return replace(cfg, **{k: v for k, v in from_file.items()
+                           if k not in data and k not in given})
+
+
+# The BusConfig fields a full Zenoh config can carry.
+_FILE_FIELDS = ("mode", "listen", "connect")
+# The keys of a Zenoh config that name files: relative ones are relative to the config.
+_PATH_KEYS = tuple(f"transport/link/tls/{k}" for k in (
+    "root_ca_certificate", "listen_private_key", "listen_certificate",
+    "connect_private_key", "connect_certificate")) + ("transport/auth/usrpwd/dictionary_file",)
+
+
+def _read_zenoh_file(path: str) -> zenoh.Config:
+    try:
+        return zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh raises its own ZError for a missing or bad file
+        raise ConfigError(f"zenoh config {path}: {exc}") from None
+
+
+def _file_endpoints(path: str) -> dict[str, Any]:
+    """The mode and endpoint lists a Zenoh config file sets itself (not its defaults, which
+    Zenoh gives per mode)."""
+    zc = _read_zenoh_file(path)
+    found: dict[str, Any] = {}
+    mode = json.loads(zc.get_json("mode"))
+    if mode is not None:
+        found["mode"] = mode
+    for name in ("listen", "connect"):
+        endpoints = json.loads(zc.get_json(f"{name}/endpoints"))
+        if isinstance(endpoints, list) and endpoints:
+            found[name] = tuple(endpoints)
+    return found
+
+
+def _resolve_paths(zc: zenoh.Config, config_path: Path) -> None:
+    """Make the config's relative file names relative to the config file, not to the
+    working directory, so that a cell's folder works wherever it is copied."""
+    for key in _PATH_KEYS:
+        value = json.loads(zc.get_json(key))
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            zc.insert_json5(key, json.dumps(str(config_path.parent / value)))
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    zc = zenoh.Config.from_file(cfg.zenoh_config) if cfg.zenoh_config else zenoh.Config()
+    if cfg.zenoh_config:
+        zc = _read_zenoh_file(cfg.zenoh_config)
+        _resolve_paths(zc, Path(cfg.zenoh_config).resolve())
+    else:
+        zc = zenoh.Config()
     zc.insert_json5("mode", json.dumps(cfg.mode))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     if cfg.listen:
@@ -354,6 +415,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Zenoh mode (overrides the bus file)")
     parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+    parser.add_argument("--zenoh-config", metavar="JSON5",
+                        help="a full Zenoh config (e.g. a secure cell's, `handover certs`), "
+                             "applied first; its mode and endpoints replace the bus file's")
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument("--wait", choices=("auto", "spin", "sleep", "hybrid"),
                         default="auto",
@@ -365,7 +429,8 @@ def bus_from_args(args: argparse.Namespace) -> BusConfig:
     """The bus the command line asks for; a bad one ends the program with the reason."""
     try:
         return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
-                               listen=args.listen, connect=args.connect)
+                               listen=args.listen, connect=args.connect,
+                               zenoh_config=getattr(args, "zenoh_config", None))
     except (ConfigError, ValueError) as exc:
         raise SystemExit(f"bus: {exc}") from None
 
