@@ -89,7 +89,9 @@ class RemoteClock:
 
     def observe(self, stamp: float, received: float) -> None:
         """A message stamped `stamp` (the source's clock) taken in at `received` (this
-        clock, non-decreasing)."""
+        clock, non-decreasing). Read `received` once the message is in hand: a receive
+        time read before it (then a pause, then the drain) would make the offset too
+        small, and the minimum keeps it; one read late only adds its lateness."""
         d = received - stamp
         if not math.isfinite(d):
             return

@@ -113,10 +113,12 @@ class HostedController:
         self._pending: tuple | None = None  # (state, tick, compute us) not yet published
 
     def _take_inputs(self) -> None:
-        now = clock.now()
-        for msg in self.inbox_target.drain():
-            self.target = self.target_clock.restamp(msg, now)
-        self._report_offset(now)
+        targets = self.inbox_target.drain()
+        if targets:
+            now = clock.now()  # read after the drain: never before a target was here
+            for msg in targets:
+                self.target = self.target_clock.restamp(msg, now)
+            self._report_offset(now)
         for msg in self.inbox_alpha.drain():
             self.alpha = msg
 
@@ -165,6 +167,7 @@ class HostedController:
         return {**self.compute_us.summary("compute_us"),
                 **self.publish_us.summary("publish_us"),
                 "counters": self.counters.snapshot(),
+                # the robot's clock (this one) minus the hand targets', plus their crossing
                 "target_clock_offset_s": self.target_clock.offset}
 
     def close(self) -> None:

@@ -117,10 +117,13 @@ class ControllerService:
 
     def poll_once(self) -> bool:
         """Take in what arrived and compute at most one tick; True if a tick was done."""
-        now = clock.now() if self.timing == "realtime" else None
+        realtime = self.timing == "realtime"
         for name, inbox in self.inbox_inputs.items():
-            for msg in inbox.drain():
-                if now is not None and name == "hand_target":
+            msgs = inbox.drain()
+            # A receive time is read after the drain: never before the message was here.
+            now = clock.now() if realtime and msgs and name == "hand_target" else None
+            for msg in msgs:
+                if now is not None:
                     msg = self.target_clock.restamp(msg, now, into=self.robot_clock)
                 self.inputs[name].push(msg.stamp, msg)
         for info in self.inbox_info.drain():
@@ -128,6 +131,7 @@ class ControllerService:
         if self.timing == "realtime":
             # Only the newest state is worth answering: the robot has moved on.
             states = self.inbox_state.drain()
+            now = clock.now()
             for state in states:
                 self.robot_clock.observe(state.stamp, now)
             if len(states) > 1:
@@ -222,8 +226,12 @@ class ControllerService:
         return None if item is None else item[1]
 
     def stats(self) -> dict:
+        # realtime: the robot's clock minus the hand targets' (plus their crossings), s
+        target, robot = self.target_clock.offset, self.robot_clock.offset
+        offset = None if target is None or robot is None else target - robot
         return {"ticks": self.compute_us.count, "counters": self.counters.snapshot(),
-                **self.compute_us.summary("compute_us"), **self.send_us.summary("send_us")}
+                **self.compute_us.summary("compute_us"), **self.send_us.summary("send_us"),
+                "target_clock_offset_s": offset}
 
     def close(self) -> None:
         for inbox in (self.inbox_state, self.inbox_info, *self.inbox_inputs.values()):

@@ -97,10 +97,13 @@ class GripperService:
         # Read the hand's report after the joint states: what came with a state is here.
         for g in self.inbox_gripper.drain():
             self.gripper = g
-        now = clock.now() if self.timing == "realtime" else None
         for name, inbox in self.inboxes.items():
-            for msg in inbox.drain():
-                if now is not None and name == "hand_target":
+            msgs = inbox.drain()
+            # A receive time is read after the drain: never before the message was here.
+            now = clock.now() if self.timing == "realtime" and msgs \
+                and name == "hand_target" else None
+            for msg in msgs:
+                if now is not None:
                     msg = self.target_clock.restamp(msg, now)
                 self.tracks[name].push(msg.stamp, msg)
         if not self._pending:
