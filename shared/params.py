@@ -117,8 +117,10 @@ class ControllerParams:
         module publishes another.
     gravity: "auto" (add gravity torques iff the robot says it does not), "on" or "off".
     max_initial_energy: refuse a first target storing more virtual energy than this (J).
-    target_timeout_s: an older target counts as lost: hold the last one and damp.
+    target_timeout_s: no target newer than this (the bridge died, its link did): the arm
+        brakes where it is, until a fresh target comes.
     lost_damping: extra damping (N s/m) on each gripper point while the target is lost.
+    brake_damping: the extra damping (N s/m) on each gripper point while braking.
     repelled_points: robot points (TCP frame, m) that the repulsive spheres push, besides
         the two finger pads: e.g. the hand's body, which leads when the gripper comes
         from below the human hand.
@@ -146,6 +148,7 @@ class ControllerParams:
     max_initial_energy: float = 50.0
     target_timeout_s: float = 0.25
     lost_damping: float = 20.0
+    brake_damping: float = 200.0
     repelled_points: tuple[tuple[float, float, float], ...] = ()
     repel_pads: bool = True
     repulsor_fade: bool = False
@@ -161,6 +164,7 @@ class ControllerParams:
         _require(self.max_initial_energy > 0, "max_initial_energy", self.max_initial_energy, "> 0")
         _require(self.target_timeout_s > 0, "target_timeout_s", self.target_timeout_s, "> 0")
         _require(self.lost_damping >= 0, "lost_damping", self.lost_damping, ">= 0")
+        _require(self.brake_damping >= 0, "brake_damping", self.brake_damping, ">= 0")
 
 
 @dataclass(frozen=True)

@@ -103,7 +103,9 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
     seen = []
     original = VmcController.step
 
-    def recording(self, q, dq, width, target, tracking, alpha, shift, add_gravity):
+    def recording(self, q, dq, width, target, tracking, alpha, shift, add_gravity,
+                  braking=False):
+        assert not braking  # a lockstep episode never loses its bridge
         out = original(self, q, dq, width, target, tracking, alpha, shift, add_gravity)
         seen.append(((q.copy(), dq.copy(), width, target, tracking, alpha, shift,
                       add_gravity), out))

@@ -195,6 +195,9 @@ class VmcController:
         self.kin = kinematics or FrankaKinematics(robot)
         self.limits = limits or self.kin.robot.limits
         self._p = pack_params(params)
+        # Braking (no target heard of): the lost-tracking damping is the brake's.
+        self._p_brake = self._p.copy()
+        self._p_brake[P_LOST] = params.brake_damping
         self._jd_tau_max = np.array(params.joint_damping.max_torque, dtype=float)
         q_min, q_max, _, _ = self.limits.arrays()
         self._jl_lower = q_min + params.joint_limits.margin
@@ -243,14 +246,27 @@ class VmcController:
         return PreparedTarget(target, np.ascontiguousarray(grasp), order, lever,
                               np.ascontiguousarray(velocity), centres)
 
+    def prepare_hold(self, q: np.ndarray, last: Target) -> PreparedTarget:
+        """A target that holds the TCP where it is at joints q, at rest, in the finger
+        order it has (no swap: that would turn the hand), with `last`'s palm for the
+        repulsors."""
+        grasp = self.kin.tcp_pose(q)
+        lever = self.link_offsets @ grasp[:3, :3].T
+        hold = Target(grasp, np.zeros(6), last.palm_position, last.palm_rotation)
+        centres = np.array([repulsor_centre(r, last.palm_position, last.palm_rotation)
+                            for r in self.params.repulsors], dtype=float).reshape(-1, 3)
+        return PreparedTarget(hold, np.ascontiguousarray(grasp), False, lever,
+                              np.zeros((3, 3)), centres)
+
     # --- 1 kHz -------------------------------------------------------------------------
 
     def step(self, q: np.ndarray, dq: np.ndarray, width: float,
              target: PreparedTarget | None, tracking: bool, alpha: float, shift: float,
-             add_gravity: bool) -> TickOutput:
+             add_gravity: bool, braking: bool = False) -> TickOutput:
         """Torques for one tick: joints q (rad), rates dq (rad/s), gripper width (m), the
         prepared target (None before the first), whether it is tracked, the offset alpha
-        and the gripper module's sideways shift (m), whether to add gravity torques."""
+        and the gripper module's sideways shift (m), whether to add gravity torques, and
+        whether the arm brakes (brake_damping instead of lost_damping)."""
         tcp, jac, gravity = self.kin.compute(q, width)
         out = np.empty(self.layout.size)
         if target is None:
@@ -259,7 +275,8 @@ class VmcController:
             grasp, lever, velocity, centres = (target.grasp, target.lever, target.velocity,
                                                target.centres)
         vmc_tick(tcp, jac, gravity, q, dq, width, target is not None, tracking, alpha, shift,
-                 add_gravity, self._p, self._jd_tau_max, self._jl_lower, self._jl_upper,
+                 add_gravity, self._p_brake if braking else self._p, self._jd_tau_max,
+                 self._jl_lower, self._jl_upper,
                  self.link_offsets, self._fixed_tips, self._repulsors, grasp, lever,
                  velocity, centres, self._scratch, out)
         return TickOutput(out, self.layout, None if target is None else target.grasp)

@@ -8,9 +8,11 @@ the wire carries them (a HandTarget, an Alpha) and decides, in this order:
 
 1. gravity: add it iff the robot does not (never twice, a conflict is an event);
 2. alpha and shift from the gripper module (the profile's alpha until it speaks);
-3. the target: a fresh tracked target is prepared once per hand frame; an untracked or
-   stale one (older than target_timeout_s) holds the last tracked target, with the
-   lost-tracking damping;
+3. the target: a fresh tracked target is prepared once per hand frame; an untracked one
+   (the bridge says the hand is not seen) holds the last tracked target, with the
+   lost-tracking damping; a stale one (nothing from the bridge for target_timeout_s: it
+   died, or its link did) brakes the arm where it is then: a target at the TCP's own
+   pose, alpha 0, with the lost-tracking damping, until a fresh target comes;
 4. arming: the first target is refused while its stored virtual energy exceeds
    max_initial_energy (the arm then only damps and holds);
 5. the compiled tick, then the torque limiter, the one exit of every torque.
@@ -127,6 +129,7 @@ class ControlStack:
         self._warned_gravity = False
         self._key: tuple | None = None  # the hand frame `_prepared` was made from
         self._prepared: PreparedTarget | None = None  # the last tracked target, prepared
+        self._brake: PreparedTarget | None = None  # where a stale target stopped the arm
 
     # --- inputs ------------------------------------------------------------------------
 
@@ -155,16 +158,31 @@ class ControlStack:
             previous = None if self._prepared is None else self._prepared.swapped
             self._prepared = self.core.prepare(target, q, previous)
 
-    def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool]:
-        """(the prepared target to pull toward, tracked?) for a HandTarget (or None)."""
+    def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool, bool]:
+        """(the prepared target to pull toward, tracked?, braking?) for a HandTarget (or
+        None)."""
         if msg is None:
-            return None, False
-        fresh = state.stamp - msg.stamp <= self.params.target_timeout_s
-        if not fresh:
+            return None, False, False
+        if state.stamp - msg.stamp > self.params.target_timeout_s:
             self.count("stale_target_ticks")
+            return self._braking(state), False, self._prepared is not None
+        self._brake = None
         self.prepare_target(msg, state.q)
-        # Untracked or stale: hold the last tracked target (none yet: no target at all).
-        return self._prepared, msg.tracking and fresh
+        # Untracked: hold the last tracked target (none yet: no target at all).
+        return self._prepared, msg.tracking, False
+
+    def _braking(self, state: RobotState) -> PreparedTarget | None:
+        """The hand is no longer heard of: no target to follow. The target is the TCP's
+        own pose, each tick: the springs hold nothing back (no bounce), the dampers stop
+        the arm (the palm's repulsors stay where the hand was last seen)."""
+        if self._prepared is None:
+            return None
+        if self._brake is None:
+            self.event(state.stamp, "target_stale", "warning",
+                       f"no hand target for {self.params.target_timeout_s:.2f} s: "
+                       "braking the arm where it is")
+        self._brake = self.core.prepare_hold(state.q, self._prepared.target)
+        return self._brake
 
     # --- the tick ----------------------------------------------------------------------
 
@@ -173,9 +191,11 @@ class ControlStack:
         gravity = self._gravity(state)
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
         shift = 0.0 if alpha_msg is None else alpha_msg.shift
-        target, tracking = self._target(state, hand_target)
+        target, tracking, braking = self._target(state, hand_target)
+        if braking:  # the TCP itself is the target: no offset may pull it anywhere
+            alpha = shift = 0.0
         out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
-                             alpha, shift, gravity)
+                             alpha, shift, gravity, braking)
         if target is not None and not self.armed:
             out = self._arm(state, out, alpha, shift, gravity)
             tracking = tracking and self.armed

@@ -1,0 +1,204 @@
+"""A realtime cell for fault and soak tests: every service a real process on loopback.
+
+simbot (the robot, with the controller hosted in its 1 kHz loop and a simulated person who
+hands the object over `handovers` times), the headset bridge (the simulated headset paired
+with it by a key), the gripper module and, if asked, the recorder. Any service can be
+killed and started again as it was; an Observer in the test's own Zenoh session keeps what
+the cell publishes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from handover.demo import WAIT
+from handover.procs import (
+    RECORDER_GRACE_S,
+    ServiceGroup,
+    ServiceProcess,
+    free_port,
+    free_udp_port,
+    wait_for_listener,
+    wait_until,
+)
+from shared import messages as m
+from shared.bus import BusConfig, open_session
+from shared.pairing import preshared_pair
+from shared.robot import FrankaKinematics
+
+PROFILE = "authoritative"
+
+
+class LiveCell:
+    """Start with `with LiveCell(...) as cell:`; `cell.session`, `cell.topics`,
+    `cell.observer`; `kill(name)`, `restart(name)`."""
+
+    def __init__(self, log_dir: Path, handovers: int = 1, obj: str = "cardboard_box",
+                 motion: str = "still", seed: int = 1, record: bool = False,
+                 host: str = "127.0.0.1", bridge_env: dict | None = None,
+                 robot_env: dict | None = None) -> None:
+        self.log_dir = Path(log_dir)
+        self.endpoint = f"tcp/{host}:{free_port()}"
+        self.udp = free_udp_port()
+        self.bus = BusConfig(mode="client", connect=(self.endpoint,),
+                             prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
+        self.recording = self.log_dir / "session.rrd" if record else None
+        store, key = self.log_dir / "pairing.json", self.log_dir / "headset.key"
+        preshared_pair(store, key, "simulated-headset")
+        common = ["--prefix", self.bus.prefix, "--log-level", "INFO", "--timing", "realtime"]
+        client = common + ["--mode", "client", "--connect", self.endpoint]
+        self.plan: dict[str, tuple[str, list[str], dict | None, float]] = {
+            "simbot": ("handover.hosted", common + [
+                "--mode", "router", "--listen", self.endpoint, "--human", obj, "--motion",
+                motion, "--seed", str(seed), "--handovers", str(handovers),
+                "--headset-udp", f"{host}:{self.udp}", "--headset-key", str(key),
+                "--controller", "hosted", "--profile", PROFILE], robot_env, 5.0),
+            "bridge": ("services.headset_bridge.service", client + [
+                "--udp", f"{host}:{self.udp}", "--object", obj, "--wait", WAIT,
+                "--pairing", str(store)], bridge_env, 5.0),
+            "gripper": ("services.gripper.service",
+                        client + ["--profile", PROFILE, "--wait", WAIT], None, 5.0),
+        }
+        if record:
+            self.plan["recorder"] = ("services.recorder.service", client + [
+                "--profile", PROFILE, "--out", str(self.recording)], None, RECORDER_GRACE_S)
+        self.group = ServiceGroup()
+        self.procs: dict[str, ServiceProcess] = {}
+        self.starts: dict[str, int] = {}
+
+    def __enter__(self) -> LiveCell:
+        self.group.__enter__()
+        try:
+            self.start("simbot")
+            wait_for_listener(self.group, self.endpoint)
+            self._session_cm = open_session(self.bus)
+            self.session = self._session_cm.__enter__()
+            self.topics = self.bus.topics
+            self.observer = Observer(self.session, self.topics)
+            for name in self.plan:
+                if name != "simbot":
+                    self.start(name)
+        except BaseException:
+            self.group.__exit__(None, None, None)
+            raise
+        return self
+
+    def start(self, name: str) -> ServiceProcess:
+        module, args, env, grace = self.plan[name]
+        n = self.starts.get(name, 0)
+        self.starts[name] = n + 1
+        log_name = name if n == 0 else f"{name}.{n}"
+        proc = self.group.start(log_name, module, args, self.log_dir, env=env, grace_s=grace)
+        self.procs[name] = proc
+        return proc
+
+    def kill(self, name: str) -> None:
+        """SIGKILL: as in a crash, no clean-up."""
+        self.procs[name].kill()
+        self.group.services.remove(self.procs[name])
+
+    def restart(self, name: str) -> ServiceProcess:
+        return self.start(name)
+
+    def check_alive(self) -> None:
+        self.group.check_alive()
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.observer.close()
+            self._session_cm.__exit__(None, None, None)
+        finally:
+            self.group.__exit__(None, None, None)
+
+
+class Observer:
+    """Outcomes, events, health counters, gripper module phases and the arm's joints."""
+
+    def __init__(self, session, topics, joint_history: int = 120_000) -> None:
+        self.lock = threading.Lock()
+        self.outcomes: list[m.HandoverOutcome] = []
+        self.events: list[m.Event] = []
+        self.health: dict[str, dict] = {}
+        self.phases: list[tuple[float, str]] = []
+        self.joints: deque = deque(maxlen=joint_history)  # (stamp, receipt, q)
+        self.subs = [
+            session.declare_subscriber(topics.handover_outcome, self._outcome),
+            session.declare_subscriber(topics.events("*"), self._event),
+            session.declare_subscriber(topics.health("*"), self._health),
+            session.declare_subscriber(topics.gripper_module_state, self._phase),
+            session.declare_subscriber(topics.joint_state, self._joint_state),
+        ]
+
+    def _outcome(self, sample) -> None:
+        with self.lock:
+            self.outcomes.append(m.HandoverOutcome.decode(sample.payload.to_bytes()))
+
+    def _event(self, sample) -> None:
+        with self.lock:
+            self.events.append(m.Event.decode(sample.payload.to_bytes()))
+
+    def _health(self, sample) -> None:
+        h = m.ServiceHealth.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.health[h.service] = dict(h.counters)
+
+    def _phase(self, sample) -> None:
+        s = m.GripperModuleState.decode(sample.payload.to_bytes())
+        with self.lock:
+            if not self.phases or self.phases[-1][1] != s.phase:
+                self.phases.append((time.monotonic(), s.phase))
+
+    def _joint_state(self, sample) -> None:
+        s = m.JointState.decode(sample.payload.to_bytes())
+        self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
+
+    # --- questions -------------------------------------------------------------------
+
+    def outcome_count(self) -> int:
+        with self.lock:
+            return len(self.outcomes)
+
+    def wait_outcomes(self, n: int, timeout_s: float, cell: LiveCell | None = None) -> bool:
+        def enough() -> bool:
+            if cell is not None:
+                cell.check_alive()
+            return self.outcome_count() >= n
+        return wait_until(enough, timeout_s, 0.05)
+
+    def phase(self) -> str | None:
+        with self.lock:
+            return self.phases[-1][1] if self.phases else None
+
+    def counter(self, service: str, name: str) -> int:
+        with self.lock:
+            return int(self.health.get(service, {}).get(name, 0))
+
+    def codes(self, service: str | None = None) -> list[str]:
+        with self.lock:
+            return [e.code for e in self.events if service is None or e.source == service]
+
+    def tcp_speeds(self, since: float, kinematics: FrankaKinematics,
+                   window_s: float = 0.02) -> list[tuple[float, float]]:
+        """(receipt time, TCP speed m/s) from the joint states received since `since`
+        (time.monotonic()), by finite differences over `window_s` of robot time."""
+        samples = [s for s in list(self.joints) if s[1] >= since]
+        out = []
+        last = None
+        for stamp, receipt, q in samples:
+            if last is not None and stamp - last[0] < window_s:
+                continue
+            p = kinematics.tcp_pose(q)[:3, 3]
+            if last is not None:
+                out.append((receipt, float(np.linalg.norm(p - last[1]) / (stamp - last[0]))))
+            last = (stamp, p)
+        return out
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()

@@ -1,0 +1,50 @@
+"""When the hand targets stop (the bridge died, its link did), the stack brakes the arm
+where it is: the target becomes the TCP's own pose, no offset, the brake's damping; a
+fresh target resumes the handover."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.controller.stack import ControlStack, RobotState
+from shared import messages as m
+from shared.geometry import matrix_to_pose
+from shared.robot import READY_Q, FrankaKinematics
+
+
+def _target(stamp: float) -> m.HandTarget:
+    tcp = FrankaKinematics().tcp_pose(READY_Q)
+    tcp[0, 3] += 0.2  # the hand 20 cm ahead: the springs pull the arm forward
+    pose = matrix_to_pose(tcp)
+    return m.HandTarget(stamp=stamp, grasp_pose=pose, twist=np.zeros(6), palm_pose=pose,
+                        tracking=True, object="banana")
+
+
+def _moving_state(t: float, seq: int) -> RobotState:
+    dq = np.zeros(7)
+    dq[1] = 0.5  # the shoulder swings the arm forward, as during an approach
+    return RobotState(t, seq, READY_Q.copy(), dq, 0.08, False)
+
+
+def test_a_stale_target_brakes_the_arm_where_it_is_and_a_fresh_one_resumes(profile):
+    events = []
+    stack = ControlStack(profile.controller, event=lambda *e: events.append(e[1]))
+    kin = FrankaKinematics()
+    target = _target(0.0)
+    pulling = stack.tick(RobotState(0.0, 0, READY_Q.copy(), np.zeros(7), 0.08, False), target)
+    assert pulling.tracking and stack.armed
+    timeout = profile.controller.target_timeout_s
+
+    braking = stack.tick(_moving_state(timeout + 0.01, 1), target)
+    assert not braking.tracking and "target_stale" in events
+    # The target is the TCP itself, without the offset: no spring pulls anywhere...
+    assert np.allclose(braking.out.grasp, kin.tcp_pose(READY_Q))
+    assert braking.alpha == 0.0
+    # ...and the torque beside gravity opposes the motion (the dampers): it takes power.
+    vmc = braking.out.tau_request - braking.out.gravity
+    power = float(vmc @ _moving_state(0, 0).dq)
+    assert power < -1.0, f"the brake pushes the arm on ({power:.3f} W)"
+
+    fresh = stack.tick(_moving_state(timeout + 0.02, 2), _target(timeout + 0.02))
+    assert fresh.tracking and np.allclose(fresh.out.grasp, pulling.out.grasp)
+    assert events.count("target_stale") == 1  # once per loss, not per tick
