@@ -268,8 +268,9 @@ def router_config(spec: CellSpec) -> dict:
             **_tls_only({"root_ca_certificate": FILES.ca,
                          "listen_certificate": FILES.robot_cert,
                          "listen_private_key": FILES.robot_key,
-                         "enable_mtls": True,
-                         "close_link_on_expiration": True}),
+                         # Not close_link_on_expiration: zenoh 1.10's router panics
+                         # when such a link closes.
+                         "enable_mtls": True}),
             "auth": {"usrpwd": {"dictionary_file": FILES.dictionary}},
         },
         "access_control": access_control(spec.prefix),

@@ -17,7 +17,16 @@ it as its own service one Zenoh hop away (a controller on another machine, or to
 the transport).
 
 Zenoh endpoints come from bus files (configs/zenoh/: robot.toml for the robot side,
-loopback.toml for services beside it, laptop.example.toml for another machine). Ctrl-C
+loopback.toml for services beside it, laptop.example.toml for another machine): a plain
+loopback cell, for simulation. --secure DIR runs the two-machine cell that `handover
+certs` made in DIR instead (docs/deployment.md, "The secure cell"): on the robot PC the
+robot is the router on TLS (DIR/robot.json5: client certificates, user/password, access
+control) and the other services connect over loopback TLS (DIR/robot-client.json5); on
+the laptop every service connects with DIR/laptop.json5. The topic prefix is DIR/cell.toml's.
+
+The laptop's headset ports are for a headset on the network: its bridge listens on every
+interface (--udp 0.0.0.0:5005, and --web 0.0.0.0:8080 when the page is served); give a
+HOST:PORT to bind one interface. In the sim deployment they stay on loopback. Ctrl-C
 (or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
 --logs (default out/run-<deployment>-<time>/), with the Rerun recording of the whole
 session (session.rrd; `handover view` opens it) unless --no-record.
@@ -31,17 +40,36 @@ import threading
 import time
 from pathlib import Path
 
+from handover.certs import FILES
 from handover.procs import RECORDER_GRACE_S, ServiceGroup
 from shared.bus import stop_on_signals
 from shared.pairing import preshared_pair
 from shared.params import CONFIG_DIR
 
 ZENOH = CONFIG_DIR / "zenoh"
+HEADSET_UDP_PORT, WEB_PORT = 5005, 8080
+# What each machine of a secure cell needs from `handover certs`.
+SECURE_FILES = {
+    "robot": (FILES.bus, FILES.router_config, FILES.robot_client_config, FILES.ca,
+              FILES.robot_cert, FILES.robot_key, FILES.dictionary),
+    "laptop": (FILES.bus, FILES.laptop_config, FILES.ca, FILES.laptop_cert,
+               FILES.laptop_key),
+}
+
+
+def bus_arguments(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+    """The bus flags of the robot (the router) and of every other service."""
+    if not args.secure:
+        return ["--bus", str(args.robot_bus)], ["--bus", str(args.bus)]
+    cell = Path(args.secure)
+    prefix = ["--bus", str(cell / FILES.bus)]
+    local = FILES.laptop_config if args.deployment == "laptop" else FILES.robot_client_config
+    return (prefix + ["--zenoh-config", str(cell / FILES.router_config)],
+            prefix + ["--zenoh-config", str(cell / local)])
 
 
 def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
-    robot_bus = ["--bus", str(args.robot_bus)]
-    local_bus = ["--bus", str(args.bus)]
+    robot_bus, local_bus = bus_arguments(args)
     timing = ["--timing", "realtime"]
     profile = ["--profile", args.profile]
     hosted = args.controller == "hosted"
@@ -93,18 +121,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("deployment", choices=("sim", "robot", "laptop"))
-    p.add_argument("--robot-bus", default=str(ZENOH / "robot.toml"),
-                   help="bus file of the robot side (the router)")
+    p.add_argument("--robot-bus", help="bus file of the robot side (the router; default: "
+                                       "robot.toml)")
     p.add_argument("--bus", help="bus file of the other services (default: loopback.toml, "
                                  "laptop.example.toml for laptop)")
+    p.add_argument("--secure", metavar="DIR",
+                   help="robot, laptop: the secure cell `handover certs` made (TLS, client "
+                        "certificates, user/password, access control) instead of the bus "
+                        "files")
     p.add_argument("--object", default="cardboard_box")
     p.add_argument("--motion", default="still")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--handovers", type=int, default=1, metavar="N",
                    help="sim: the simulated person hands the object over N times")
-    p.add_argument("--udp", default="127.0.0.1:5005", help="the bridge's headset port")
-    p.add_argument("--web", metavar="HOST:PORT",
-                   help="the bridge serves the WebXR headset page here (docs/headset.md)")
+    p.add_argument("--udp", metavar="[HOST:]PORT",
+                   help=f"the bridge's headset port (default: 0.0.0.0:{HEADSET_UDP_PORT} for "
+                        f"laptop, 127.0.0.1:{HEADSET_UDP_PORT} for sim)")
+    p.add_argument("--web", metavar="[HOST:]PORT", nargs="?", const=str(WEB_PORT),
+                   help="the bridge serves the WebXR headset page here (docs/headset.md; "
+                        f"default port {WEB_PORT}, host 0.0.0.0 for laptop, 127.0.0.1 for "
+                        "sim)")
     p.add_argument("--hts", action="store_true",
                    help="the bridge listens for Hand Tracking Streamer (UDP 9000, TCP 8000)")
     p.add_argument("--calibration", metavar="FILE",
@@ -137,10 +173,42 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.fci_host and args.deployment != "robot":
         p.error("--fci-host drives a real arm: it belongs to the robot deployment")
     args.robot = args.robot or ("fr3" if args.fci_host else "panda")
+    if args.secure:
+        problem = secure_problem(args)
+        if problem:
+            p.error(problem)
+    if args.robot_bus is None:
+        args.robot_bus = str(ZENOH / "robot.toml")
     if args.bus is None:
         args.bus = str(ZENOH / ("laptop.example.toml" if args.deployment == "laptop"
                                 else "loopback.toml"))
+    # A headset on the network reaches the laptop's bridge on every interface; the
+    # simulated one reaches it on loopback.
+    host = "0.0.0.0" if args.deployment == "laptop" else "127.0.0.1"
+    args.udp = with_host(args.udp or str(HEADSET_UDP_PORT), host)
+    if args.web:
+        args.web = with_host(args.web, host)
     return args
+
+
+def with_host(address: str, host: str) -> str:
+    """HOST:PORT as given, or PORT (or :PORT) on `host`."""
+    given, sep, port = address.rpartition(":")
+    return address if sep and given else f"{host}:{port}"
+
+
+def secure_problem(args: argparse.Namespace) -> str | None:
+    """Why --secure cannot run as asked, or None."""
+    if args.deployment == "sim":
+        return "--secure is for the two-machine cell (robot, laptop); sim runs on loopback"
+    if args.bus or args.robot_bus:
+        return "--secure takes its endpoints and prefix from the cell: no --bus/--robot-bus"
+    cell = Path(args.secure)
+    missing = [n for n in SECURE_FILES[args.deployment] if not (cell / n).is_file()]
+    if missing:
+        return (f"--secure {cell}: missing {', '.join(missing)} (made by `handover certs`; "
+                f"copy the {args.deployment}'s files there)")
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
