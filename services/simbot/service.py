@@ -64,6 +64,7 @@ RT_SLEEP_S = 0.00005  # the loop's sleep between looks under SCHED_FIFO
 # Following another simulator's arm, a pad within this distance of the object touches it:
 # that simulator's fingers stopped on the object by its own contact model.
 FOLLOW_CONTACT_MARGIN_M = 0.002
+STALL_S = 0.005  # a realtime tick this long after the last one is a stall of the loop
 HANDOVER_PAUSE_S = 1.5  # between a verdict and the next handover (--handovers)
 
 
@@ -368,6 +369,8 @@ class SimbotService:
                 break
             if last_tick is not None and now - t_start >= self.stats_after_s:
                 self.period_us.add((now - last_tick) * 1e6)
+            if last_tick is not None and now - last_tick > STALL_S:
+                self.counters.add("stalls")  # in the health report: a soak watches it
             last_tick = now
             if self.follow:
                 self._follow_tick()
