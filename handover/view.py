@@ -2,13 +2,17 @@
 
 The recording carries its own layout (3D scene, plots, event log). `--web` serves the
 viewer to a browser instead, for a machine without a display (e.g. the robot PC over
-ssh). `--check` only reads the file back and prints what it holds, without a viewer.
+ssh). It has no authentication: whoever reaches the port sees the whole session, so it
+listens on loopback only (open it with an ssh tunnel: `ssh -L 9090:localhost:9090 -L
+9876:localhost:9876 robot-pc`); `--bind 0.0.0.0` opens it to the network. `--check`
+only reads the file back and prints what it holds, without a viewer.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import ipaddress
 import subprocess
 import sys
 from pathlib import Path
@@ -38,11 +42,28 @@ def check_file(path: Path) -> str | None:
     return None
 
 
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover view", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, help="a session recording (.rrd)")
     p.add_argument("--web", action="store_true", help="serve the viewer to a browser")
+    p.add_argument("--bind", default="127.0.0.1", metavar="HOST",
+                   help="--web: the address the page and its data stream listen on "
+                        "(default: loopback only; 0.0.0.0 serves every interface, "
+                        "unauthenticated)")
+    p.add_argument("--web-port", type=int, default=9090,
+                   help="--web: the viewer page's HTTP port")
+    p.add_argument("--grpc-port", type=int, default=9876,
+                   help="--web: the port the page reads the recording from")
     p.add_argument("--check", action="store_true",
                    help="print the entities and their row counts, open no viewer")
     args = p.parse_args(argv)
@@ -54,7 +75,15 @@ def main(argv: list[str] | None = None) -> int:
         for entity, n in sorted(summarize(args.file).items()):
             print(f"{n:8d}  {entity}")
         return 0
-    cmd = [sys.executable, "-m", "rerun", str(args.file)] + (["--web-viewer"] if args.web else [])
+    cmd = [sys.executable, "-m", "rerun", str(args.file)]
+    if args.web:
+        # Rerun itself binds every interface unless told otherwise.
+        cmd += ["--web-viewer", "--bind", args.bind, "--web-viewer-port", str(args.web_port),
+                "--port", str(args.grpc_port)]
+        reach = ("this machine only" if is_loopback(args.bind)
+                 else "the network, without authentication")
+        print(f"serving the viewer on http://{args.bind}:{args.web_port} to {reach}; "
+              "Ctrl-C stops it", flush=True)
     try:
         return subprocess.call(cmd)
     except KeyboardInterrupt:
