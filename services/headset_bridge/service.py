@@ -11,12 +11,13 @@ run time by an ObjectSelection message. With --capture FILE it also writes every
 as it arrived to a capture file (shared/capture.py), which `handover replay` plays back
 (from the page or HTS: the holding hand's frames, converted to our protocol).
 
-In realtime the targets carry wall-clock stamps. In lockstep (simulation) the bridge
-follows the simulator's clock: at each joint state it takes in every datagram already
-sent (simbot sends a tick's frames before it publishes the tick's state, and loopback
-UDP delivers at once), then answers with a target stamped with that state's time, so
-that the controller and the gripper module, synchronised on it, see the same target at
-the same tick in every run.
+In realtime the targets carry the bridge's clock (shared.clock.now: the wall clock at
+start, then monotonic, so a clock step changes nothing; receivers map it into theirs).
+In lockstep (simulation) the bridge follows the simulator's clock: at each joint state it
+takes in every datagram already sent (simbot sends a tick's frames before it publishes
+the tick's state, and loopback UDP delivers at once), then answers with a target stamped
+with that state's time, so that the controller and the gripper module, synchronised on
+it, see the same target at the same tick in every run.
 
 Beside our UDP protocol it speaks to headsets that exist today (realtime only): the WebXR
 page it serves itself (`--web HOST:PORT`), and Hand Tracking Streamer (`--client hts`).
@@ -68,6 +69,7 @@ from services.headset_bridge.webxr import (
     page_hand_to_frame,
     robot_axes_to_webxr,
 )
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -221,10 +223,10 @@ class BridgeService:
                 self._select(sel.object)
             for preview in self.inbox_preview.drain():
                 self._send_preview(preview)
-            self.health.maybe_publish(time.time())
+            self.health.maybe_publish(clock.now())
             if not busy:
                 self.idle()
-        self.health.publish(time.time())
+        self.health.publish(clock.now())
 
     def _tick_realtime(self) -> bool:
         busy = self._receive(time.monotonic())
@@ -241,7 +243,7 @@ class BridgeService:
         if self._robot_calibration():
             pass  # the arm holds calibration poses: the hand's targets wait
         elif (busy or lost is not None) and self._last_out is not None:
-            self._publish(self._last_out, time.time())
+            self._publish(self._last_out, clock.now())
         if self.clients:
             self._update_page()
         return busy
@@ -272,7 +274,7 @@ class BridgeService:
 
     def _publish_calibration_target(self, tracking: bool) -> None:
         self.pub_target.put(m.HandTarget(
-            stamp=time.time(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
+            stamp=clock.now(), grasp_pose=self._calibration_pose, twist=np.zeros(6),
             palm_pose=self._calibration_pose, tracking=tracking,
             object=m.CALIBRATION_TARGET).encode())
 
@@ -502,7 +504,7 @@ class BridgeService:
         if self.core.last is not None and self.core.last.tracking:
             lost = self.core.lose(now)
             self._lost(lost)
-            self._publish(lost, time.time())
+            self._publish(lost, clock.now())
         self._event("headset_left", "warning", f"{peer} left")
 
     def _on_page_hands(self, client, msg: HandsMessage, now: float) -> None:
@@ -559,7 +561,7 @@ class BridgeService:
         joints = np.array([matrix_to_pose(relative_to_anchor(frame.anchor, j))
                            if ok else _IDENTITY_POSE for j, ok in zip(frame.joints,
                                                                       frame.valid)])
-        stamp = now if self.timing == "lockstep" else time.time()
+        stamp = now if self.timing == "lockstep" else clock.now()
         self.pub_skeleton.put(m.HandSkeleton(
             stamp=stamp, joints=joints, valid=frame.valid.astype(float), radii=frame.radii,
             tracking=frame.tracked, hand=frame.hand).encode())
@@ -648,7 +650,7 @@ class BridgeService:
                                            keep_preview=state in ("grasping", "done")))
 
     def _event(self, code: str, severity: str, detail: str) -> None:
-        self.events.emit(time.time(), code, severity, detail)
+        self.events.emit(clock.now(), code, severity, detail)
 
     def stats(self) -> dict:
         return {"counters": self.counters.snapshot()}

@@ -25,6 +25,7 @@ import zenoh
 
 from services.recorder.core import Scale, SessionRecorder
 from services.recorder.layout import blueprint
+from shared import clock
 from shared import messages as m
 from shared.bus import (
     Counters,
@@ -102,7 +103,7 @@ class RecorderService:
 
     def drain(self) -> int:
         n = 0
-        received = time.time()
+        received = clock.now()
         while (sample := self.sub.try_recv()) is not None:
             self.take(str(sample.key_expr), sample.payload.to_bytes(), received)
             n += 1
@@ -130,8 +131,8 @@ class RecorderService:
     def _publish_counters(self) -> None:
         self._count_up("missing", self.core.gaps)
         self._count_up("repeated", self.core.repeats)
-        self.core.log_counters(self.counters.snapshot(), time.time())
-        self.health.maybe_publish(time.time())
+        self.core.log_counters(self.counters.snapshot(), clock.now())
+        self.health.maybe_publish(clock.now())
 
     def _count_up(self, prefix: str, totals) -> None:
         """Bring counters `prefix.kind` up to the core's running totals."""
@@ -146,7 +147,7 @@ class RecorderService:
 
     def close(self) -> None:
         self.sub.undeclare()
-        self.core.log_counters(self.counters.snapshot(), time.time())
+        self.core.log_counters(self.counters.snapshot(), clock.now())
         self.core.flush()
         self.health.close()
         self.rec.flush()
