@@ -131,6 +131,9 @@ PAIRING_COUNTERS = {"unpaired": "unpaired", "unknown_key": "unpaired", "bad_tag"
                     "replayed": "replayed", "malformed": "unpaired", "bad_code": "pairing",
                     "no_code": "pairing"}
 REJECT_LOG_PERIOD_S = 1.0
+# While the headset is silent (the hand lost) the last target goes out again at this
+# period: on the robot side a stale target then means the bridge or its link is gone.
+TARGET_HEARTBEAT_S = 0.02
 LOCKSTEP_WAIT_S = 0.5  # longest wait for simbot's headset report or its datagrams
 _IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
@@ -199,6 +202,7 @@ class BridgeService:
         self._queued: list[tuple[bytes, tuple]] = []
         self.received_datagrams = 0
         self._last_out: BridgeOutput | None = None
+        self._published_t = 0.0  # monotonic time of the last hand target published
         self._last_tick: tuple[int, float] | None = None  # lockstep: (seq, stamp) answered
         self.health = Health(session, topics, SERVICE, self.counters)
         self._announce_pairing()
@@ -242,7 +246,9 @@ class BridgeService:
             self._lost(lost)
         if self._robot_calibration():
             pass  # the arm holds calibration poses: the hand's targets wait
-        elif (busy or lost is not None) and self._last_out is not None:
+        elif self._last_out is not None and (
+                busy or lost is not None
+                or time.monotonic() - self._published_t >= TARGET_HEARTBEAT_S):
             self._publish(self._last_out, clock.now())
         if self.clients:
             self._update_page()
@@ -567,6 +573,7 @@ class BridgeService:
             tracking=frame.tracked, hand=frame.hand).encode())
 
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
+        self._published_t = time.monotonic()
         self.pub_target.put(m.HandTarget(
             stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
             palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
