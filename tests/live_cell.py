@@ -9,6 +9,7 @@ the cell publishes.
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 import uuid
@@ -42,13 +43,18 @@ class LiveCell:
     def __init__(self, log_dir: Path, handovers: int = 1, obj: str = "cardboard_box",
                  motion: str = "still", seed: int = 1, record: bool = False,
                  host: str = "127.0.0.1", bridge_env: dict | None = None,
-                 robot_env: dict | None = None) -> None:
+                 robot_env: dict | None = None, relay: bool = False,
+                 spare_recorder: bool = False) -> None:
+        """relay: the headset's datagrams pass a relay process that can lose them
+        (`lose_headset`). spare_recorder: a second recorder ("spare_recorder") to kill."""
         self.log_dir = Path(log_dir)
         self.endpoint = f"tcp/{host}:{free_port()}"
         self.udp = free_udp_port()
         self.bus = BusConfig(mode="client", connect=(self.endpoint,),
                              prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
         self.recording = self.log_dir / "session.rrd" if record else None
+        self.relay_ports = (free_udp_port(), free_udp_port()) if relay else None
+        headset_port = self.relay_ports[0] if relay else self.udp
         store, key = self.log_dir / "pairing.json", self.log_dir / "headset.key"
         preshared_pair(store, key, "simulated-headset")
         common = ["--prefix", self.bus.prefix, "--log-level", "INFO", "--timing", "realtime"]
@@ -57,8 +63,9 @@ class LiveCell:
             "simbot": ("handover.hosted", common + [
                 "--mode", "router", "--listen", self.endpoint, "--human", obj, "--motion",
                 motion, "--seed", str(seed), "--handovers", str(handovers),
-                "--headset-udp", f"{host}:{self.udp}", "--headset-key", str(key),
-                "--controller", "hosted", "--profile", PROFILE], robot_env, 5.0),
+                "--headset-udp", f"{host}:{headset_port}", "--headset-key", str(key),
+                "--controller", "hosted", "--profile", PROFILE, "--rt-priority", "80"],
+                robot_env, 5.0),
             "bridge": ("services.headset_bridge.service", client + [
                 "--udp", f"{host}:{self.udp}", "--object", obj, "--wait", WAIT,
                 "--pairing", str(store)], bridge_env, 5.0),
@@ -68,6 +75,13 @@ class LiveCell:
         if record:
             self.plan["recorder"] = ("services.recorder.service", client + [
                 "--profile", PROFILE, "--out", str(self.recording)], None, RECORDER_GRACE_S)
+        if spare_recorder:
+            self.plan["spare_recorder"] = ("services.recorder.service", client + [
+                "--profile", PROFILE, "--out", str(self.log_dir / "spare.rrd")], None, 5.0)
+        if relay:  # first, so that the headset's first datagram finds it
+            self.plan = {"relay": ("tests.headset_relay", [
+                str(self.relay_ports[0]), str(self.udp), str(self.relay_ports[1])], None,
+                2.0), **self.plan}
         self.group = ServiceGroup()
         self.procs: dict[str, ServiceProcess] = {}
         self.starts: dict[str, int] = {}
@@ -75,6 +89,8 @@ class LiveCell:
     def __enter__(self) -> LiveCell:
         self.group.__enter__()
         try:
+            if "relay" in self.plan:
+                self.start("relay")
             self.start("simbot")
             wait_for_listener(self.group, self.endpoint)
             self._session_cm = open_session(self.bus)
@@ -82,7 +98,7 @@ class LiveCell:
             self.topics = self.bus.topics
             self.observer = Observer(self.session, self.topics)
             for name in self.plan:
-                if name != "simbot":
+                if name not in ("simbot", "relay"):
                     self.start(name)
         except BaseException:
             self.group.__exit__(None, None, None)
@@ -116,6 +132,11 @@ class LiveCell:
         finally:
             self.group.__exit__(None, None, None)
 
+    def lose_headset(self, seconds: float) -> None:
+        """The relay drops the headset's datagrams for `seconds` (needs relay=True)."""
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(f"lose {seconds}".encode(), ("127.0.0.1", self.relay_ports[1]))
+
 
 class Observer:
     """Outcomes, events, health counters, gripper module phases and the arm's joints."""
@@ -127,12 +148,14 @@ class Observer:
         self.health: dict[str, dict] = {}
         self.phases: list[tuple[float, str]] = []
         self.joints: deque = deque(maxlen=joint_history)  # (stamp, receipt, q)
+        self.tracking: deque = deque(maxlen=10_000)  # (receipt, the target's tracking)
         self.subs = [
             session.declare_subscriber(topics.handover_outcome, self._outcome),
             session.declare_subscriber(topics.events("*"), self._event),
             session.declare_subscriber(topics.health("*"), self._health),
             session.declare_subscriber(topics.gripper_module_state, self._phase),
             session.declare_subscriber(topics.joint_state, self._joint_state),
+            session.declare_subscriber(topics.hand_target, self._target),
         ]
 
     def _outcome(self, sample) -> None:
@@ -153,6 +176,14 @@ class Observer:
         with self.lock:
             if not self.phases or self.phases[-1][1] != s.phase:
                 self.phases.append((time.monotonic(), s.phase))
+
+    def _target(self, sample) -> None:
+        t = m.HandTarget.decode(sample.payload.to_bytes())
+        self.tracking.append((time.monotonic(), t.tracking))
+
+    def untracked_since(self, since: float) -> bool:
+        """Did a hand target say "not tracked" after `since` (time.monotonic())?"""
+        return any(t >= since and not tracked for t, tracked in list(self.tracking))
 
     def _joint_state(self, sample) -> None:
         s = m.JointState.decode(sample.payload.to_bytes())
@@ -187,7 +218,12 @@ class Observer:
                    window_s: float = 0.02) -> list[tuple[float, float]]:
         """(receipt time, TCP speed m/s) from the joint states received since `since`
         (time.monotonic()), by finite differences over `window_s` of robot time."""
-        samples = [s for s in list(self.joints) if s[1] >= since]
+        samples = []
+        for s in reversed(self.joints):  # newest first: stop at `since`
+            if s[1] < since:
+                break
+            samples.append(s)
+        samples.reverse()
         out = []
         last = None
         for stamp, receipt, q in samples:

@@ -1,0 +1,239 @@
+"""Ten minutes of realtime handovers in one cell, with a fault in most of them, each with
+the outcome a user needs (docs/reliability.md has the figures):
+
+- none: the plain handover, the baseline;
+- tracking lost for 1 s (the headset's datagrams dropped) then back: it completes;
+- the bridge killed during the approach: the arm comes to rest below 1 cm/s within 0.5 s
+  and touches no one; the bridge started again rejoins (nothing else restarted) and the
+  handover completes;
+- the gripper module killed during the approach, then started again: it completes;
+- the spare recorder killed: the loop does not notice (no stall), it completes;
+- a subscriber too slow for the 1 kHz stream: the loop never stalls, it completes;
+- a byte-level fuzzer on the bridge's port and on every topic of the cell, and a stranger
+  with valid unpaired frames: no service dies, every bad input is counted, it completes.
+
+Over the whole session: every handover succeeds, the main recorder misses no tick (read
+back from its file), and no service's memory grows. HANDOVER_SOAK_SECONDS shortens the
+session (default 600) for a quick look.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import pytest
+
+from handover.procs import wait_until
+from services.recorder import layout as L
+from shared.pairing import Sealer, preshared_pair
+from shared.robot import FrankaKinematics
+from tests.disturbances import Fuzzer, Stranger
+from tests.live_cell import LiveCell
+
+pytestmark = pytest.mark.e2e
+
+SOAK_S = float(os.environ.get("HANDOVER_SOAK_SECONDS", "600"))
+SCHEDULE = ("none", "tracking_lost", "bridge_killed", "fuzz", "gripper_killed", "stranger",
+            "slow_subscriber", "none", "fuzz", "tracking_lost")
+HANDOVER_TIMEOUT_S = 40.0
+REST_SPEED_M_S = 0.01
+REST_WITHIN_S = 0.5
+MOVING_M_S = 0.03  # the approach is under way
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+class Soak:
+    def __init__(self, cell: LiveCell, fuzz_sealer: Sealer) -> None:
+        self.cell, self.obs = cell, cell.observer
+        self.kin = FrankaKinematics()
+        self.fuzz_sealer = fuzz_sealer
+        self.rows: list[dict] = []
+        self.inputs: dict[str, int] = {}
+        self.memory: dict[str, list[tuple[float, float]]] = {}
+
+    def sample_memory(self) -> None:
+        for name, proc in self.cell.procs.items():
+            if proc.alive():
+                mb = rss_mb(proc.pid)
+                if mb is not None:
+                    self.memory.setdefault(f"{name}:{proc.pid}", []).append(
+                        (time.monotonic(), mb))
+
+    def wait_approach(self, k: int) -> float:
+        """Until the arm moves toward the hand in handover k; the time it did."""
+        def started() -> bool:
+            self.cell.check_alive()
+            return self.obs.codes("simbot").count("handover_next") >= k
+        assert wait_until(started, 20.0, 0.01), f"handover {k} never started"
+        begun = time.monotonic() + 0.2  # after the arm's jump back to its start
+
+        def moving() -> bool:
+            self.cell.check_alive()
+            speeds = self.obs.tcp_speeds(max(begun, time.monotonic() - 0.1), self.kin)
+            return bool(speeds) and speeds[-1][1] > MOVING_M_S
+        assert wait_until(moving, 20.0, 0.01), f"the arm never started approach {k}"
+        return time.monotonic()
+
+    def run_one(self, k: int, fault: str) -> dict:
+        stalls = self.obs.counter("simbot", "stalls")
+        row = {"handover": k, "fault": fault}
+        self.wait_approach(k)
+        extra = getattr(self, f"fault_{fault}")(row)
+        assert self.obs.wait_outcomes(k + 1, HANDOVER_TIMEOUT_S, self.cell), \
+            f"handover {k} ({fault}): no verdict"
+        if extra is not None:
+            extra()
+        outcome = self.obs.outcomes[k]
+        row.update(success=outcome.success, failure=outcome.failure, t_a=outcome.t_a,
+                   stalls=self.obs.counter("simbot", "stalls") - stalls)
+        self.sample_memory()
+        return row
+
+    # --- the faults -----------------------------------------------------------------
+
+    def fault_none(self, row: dict):
+        return None
+
+    def fault_tracking_lost(self, row: dict):
+        t_lost = time.monotonic()
+        self.cell.lose_headset(1.0)
+        assert wait_until(lambda: self.obs.untracked_since(t_lost), 1.0), \
+            "the bridge did not report the lost hand"
+        row["lost_s"] = 1.0
+        return None
+
+    def fault_bridge_killed(self, row: dict):
+        t_kill = time.monotonic()
+        self.cell.kill("bridge")
+        time.sleep(REST_WITHIN_S + 0.5)
+        speeds = self.obs.tcp_speeds(t_kill, self.kin)
+        after = [v for t, v in speeds if t >= t_kill + REST_WITHIN_S]
+        row["speed_at_kill_m_s"] = max(v for t, v in speeds if t <= t_kill + 0.05)
+        row["speed_after_0.5s_max_m_s"] = max(after)
+        assert max(after) < REST_SPEED_M_S, \
+            f"the arm still moves {max(after) * 100:.1f} cm/s 0.5 s after the bridge died"
+        assert self.obs.outcome_count() == row["handover"], "a verdict while braked"
+        self.cell.restart("bridge")  # rejoins: nothing else restarted
+        return None
+
+    def fault_gripper_killed(self, row: dict):
+        self.cell.kill("gripper")
+        time.sleep(1.0)
+        assert self.obs.outcome_count() == row["handover"], "a verdict without the module"
+        self.cell.restart("gripper")
+        return None
+
+    def fault_recorder_killed(self, row: dict):
+        self.cell.kill("spare_recorder")
+        return None
+
+    def fault_slow_subscriber(self, row: dict):
+        slow = self.cell.group.start("slow_subscriber", "tests.slow_subscriber",
+                                     [self.cell.bus.prefix, self.cell.endpoint],
+                                     self.cell.log_dir)
+
+        def stop() -> None:
+            slow.stop()
+            self.cell.group.services.remove(slow)
+        return stop
+
+    def fault_fuzz(self, row: dict):
+        fuzzer = Fuzzer(self.cell.session, self.cell.topics, self.cell.udp,
+                        self.fuzz_sealer, seed=row["handover"])
+        fuzzer.start()
+
+        def stop() -> None:
+            for kind, n in fuzzer.stop().items():
+                self.inputs[kind] = self.inputs.get(kind, 0) + n
+        return stop
+
+    def fault_stranger(self, row: dict):
+        stranger = Stranger(self.cell.udp)
+        stranger.start()
+
+        def stop() -> None:
+            for kind, n in stranger.stop().items():
+                self.inputs[kind] = self.inputs.get(kind, 0) + n
+        return stop
+
+
+def memory_growth(samples: list[tuple[float, float]], t0: float, t1: float) -> float | None:
+    """MB from the median of the first third to that of the last third of a service's
+    samples after warm-up (None: too few)."""
+    later = [mb for t, mb in samples if t >= t0 + 0.2 * (t1 - t0)]
+    if len(later) < 9:
+        return None
+    third = len(later) // 3
+    return statistics.median(later[-third:]) - statistics.median(later[:third])
+
+
+def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
+    # The fuzzer is a second paired headset: its sealed garbage reaches the decoder.
+    fuzz_key = preshared_pair(tmp_path / "pairing.json", tmp_path / "fuzz.key", "fuzzer")
+    cell = LiveCell(tmp_path, handovers=100_000, record=True, relay=True,
+                    spare_recorder=True)
+    with cell:
+        soak = Soak(cell, Sealer(fuzz_key))
+        t0 = time.monotonic()
+        k = 0
+        recorder_killed_at = max(2, int(0.7 * SOAK_S / 5))  # late: most of it recorded twice
+        while time.monotonic() - t0 < SOAK_S - 15:
+            fault = "recorder_killed" if k == recorder_killed_at else \
+                SCHEDULE[k % len(SCHEDULE)]
+            soak.rows.append(soak.run_one(k, fault))
+            k += 1
+        t1 = time.monotonic()
+        soak.sample_memory()
+        time.sleep(1.5)  # the last health reports
+        health = dict(cell.observer.health)
+    # The cell has stopped (the recorder last, after writing what it held).
+    rows = soak.rows
+    report = {"seconds": round(t1 - t0), "handovers": len(rows),
+              "faults": {f: sum(r["fault"] == f for r in rows) for f in set(SCHEDULE)
+                         | {"recorder_killed"}},
+              "inputs": soak.inputs, "health": health, "rows": rows,
+              "memory_growth_mb": {name: memory_growth(s, t0, t1)
+                                   for name, s in soak.memory.items()}}
+    (tmp_path / "soak.json").write_text(json.dumps(report, indent=1, default=str))
+    print(json.dumps({k: v for k, v in report.items() if k not in ("rows", "health")},
+                     indent=1))
+    failed = [r for r in rows if not r["success"]]
+    assert not failed, f"{len(failed)} of {len(rows)} handovers failed: {failed[:5]}"
+    assert len(rows) >= SOAK_S / 10
+    # The 1 kHz loop: no stall with a slow subscriber or a killed recorder.
+    for r in rows:
+        if r["fault"] in ("slow_subscriber", "recorder_killed"):
+            assert r["stalls"] == 0, r
+    # Every bad input counted: by the bridge (its port) and by the cell's subscribers.
+    bridge = health["headset_bridge"]
+    udp_bad = soak.inputs.get("udp_garbage", 0) + soak.inputs.get("udp_sealed_mangled", 0)
+    refused = sum(v for name, v in bridge.items() if name.startswith("rejected."))
+    assert refused >= udp_bad + soak.inputs.get("valid_unsealed_frames", 0) - 10
+    topics = sum(v for name, v in soak.inputs.items() if name.startswith("topic."))
+    counted = sum(v for counters in health.values() for name, v in counters.items()
+                  if name.startswith(("rejected.", "invalid.")))
+    assert counted >= topics, "a fuzzed message on a topic went uncounted"
+    # Nothing lost: the main recorder saw every tick and its file holds them all.
+    recorder = health["recorder"]
+    missing = {n: v for n, v in recorder.items() if n.startswith("missing.") and v}
+    assert not missing, missing
+    from handover.view import summarize
+
+    rrd_rows = summarize(cell.recording).get(f"{L.ROBOT_JOINTS}/panda_joint1", 0)
+    assert rrd_rows >= recorder["recorded.joint_state"] > 0.9 * (t1 - t0) * 1000
+    # Flat memory: no service that ran throughout grew by more than 30 MB.
+    for name, growth in report["memory_growth_mb"].items():
+        assert growth is None or growth < 30.0, (name, growth)
