@@ -1,0 +1,75 @@
+"""Two machines on one host: network namespaces joined by veth pairs (root only).
+
+    robot   10.77.0.1 --veth-- 10.77.0.2   laptop
+    robot   10.78.0.1 --veth-- 10.78.0.2   this test's own namespace (to watch the robot)
+
+`cut()` takes the robot-laptop link down (`ip link set DEV down`), `heal()` brings it back;
+everything is removed on exit.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import uuid
+
+ROBOT_IP, LAPTOP_IP = "10.77.0.1", "10.77.0.2"
+WATCH_ROBOT_IP, WATCH_IP = "10.78.0.1", "10.78.0.2"
+
+
+def available() -> str | None:
+    """Why namespaces cannot be made here, or None."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no `ip` command (iproute2)"
+    return None
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
+
+
+class TwoMachines:
+    def __init__(self) -> None:
+        tag = uuid.uuid4().hex[:6]
+        self.robot, self.laptop = f"hr-robot-{tag}", f"hr-laptop-{tag}"
+        self.link = (f"vr{tag}", f"vl{tag}")  # the robot's and the laptop's ends
+        self.watch = (f"wr{tag}", f"wt{tag}")  # the robot's end, this namespace's end
+
+    def __enter__(self) -> TwoMachines:
+        try:
+            for ns in (self.robot, self.laptop):
+                _ip("netns", "add", ns)
+                _ip("-n", ns, "link", "set", "lo", "up")
+            self._pair(self.link, self.robot, ROBOT_IP, self.laptop, LAPTOP_IP)
+            self._pair(self.watch, self.robot, WATCH_ROBOT_IP, None, WATCH_IP)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    @staticmethod
+    def _pair(names, ns_a: str, ip_a: str, ns_b: str | None, ip_b: str) -> None:
+        a, b = names
+        _ip("link", "add", a, "type", "veth", "peer", "name", b)
+        _ip("link", "set", a, "netns", ns_a)
+        _ip("-n", ns_a, "addr", "add", f"{ip_a}/24", "dev", a)
+        _ip("-n", ns_a, "link", "set", a, "up")
+        if ns_b is not None:
+            _ip("link", "set", b, "netns", ns_b)
+        where = ["-n", ns_b] if ns_b is not None else []
+        _ip(*where, "addr", "add", f"{ip_b}/24", "dev", b)
+        _ip(*where, "link", "set", b, "up")
+
+    def cut(self) -> None:
+        _ip("-n", self.laptop, "link", "set", self.link[1], "down")
+
+    def heal(self) -> None:
+        _ip("-n", self.laptop, "link", "set", self.link[1], "up")
+
+    def __exit__(self, *exc) -> None:
+        for ns in (self.robot, self.laptop):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        subprocess.run(["ip", "link", "del", self.watch[1]], capture_output=True)
