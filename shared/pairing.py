@@ -13,7 +13,9 @@ the code cannot pair.
 
 Frames over UDP. Every datagram of a paired client is sealed:
     MAGIC(4) | key id(8) | counter(8, big-endian) | payload | tag(16)
-tag = HMAC-SHA256(key, everything before it), truncated to 16 bytes. The counter is the
+tag = HMAC-SHA256(key, everything before it), truncated to 16 bytes. The magic says the
+direction (VHS1 headset to bridge, VHB1 bridge to headset) and is under the tag: a
+datagram of one direction reflected back is refused, not taken for the other's. The counter is the
 sender's clock in microseconds, made strictly increasing: the bridge takes a counter only
 above the last it took from that key, so a recorded datagram sent again is refused.
 
@@ -37,7 +39,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
-SEALED_MAGIC = b"VHS1"  # a sealed hand frame (or a sealed preview back to the headset)
+SEALED_MAGIC = b"VHS1"  # sealed by a headset, for the bridge (hand frames, bye)
+PREVIEW_MAGIC = b"VHB1"  # sealed by the bridge, for its headset (previews)
 PAIR_REQUEST_MAGIC = b"VHP1"
 PAIR_ACCEPT_MAGIC = b"VHA1"
 KEY_ID_BYTES, COUNTER_BYTES, TAG_BYTES, PUBLIC_BYTES = 8, 8, 16, 32
@@ -74,25 +77,21 @@ class Sealer:
     counter (microseconds of its clock, so that a restarted client goes on above the
     counters it used before)."""
 
-    def __init__(self, key: bytes, clock=time.time) -> None:
+    def __init__(self, key: bytes, clock=time.time, magic: bytes = SEALED_MAGIC) -> None:
         if len(key) != 32:
             raise ValueError("a pairing key has 32 bytes")
-        self.key, self.id, self.clock = key, key_id(key), clock
+        self.key, self.id, self.clock, self.magic = key, key_id(key), clock, magic
         self.counter = 0
 
     def seal(self, payload: bytes) -> bytes:
         self.counter = max(self.counter + 1, int(self.clock() * 1e6))
-        head = SEALED_MAGIC + self.id + struct.pack(">Q", self.counter)
+        head = self.magic + self.id + struct.pack(">Q", self.counter)
         return head + payload + _tag(self.key, head + payload)
 
 
-def is_sealed(data: bytes) -> bool:
-    return data[:4] == SEALED_MAGIC
-
-
-def sealed_key_id(data: bytes) -> bytes:
-    """The key id of a sealed datagram (PairingError if it is not one)."""
-    if not is_sealed(data):
+def sealed_key_id(data: bytes, magic: bytes = SEALED_MAGIC) -> bytes:
+    """The key id of a datagram sealed for this direction (PairingError if it is not)."""
+    if data[:4] != magic:
         raise PairingError("unpaired", "not a sealed datagram: the sender is not paired "
                                        "(pair the headset with the code the bridge shows)")
     if len(data) < _HEADER + TAG_BYTES:
@@ -100,9 +99,10 @@ def sealed_key_id(data: bytes) -> bytes:
     return data[4:4 + KEY_ID_BYTES]
 
 
-def unseal(key: bytes, data: bytes) -> tuple[int, bytes]:
-    """(counter, payload) of a datagram sealed with `key`; PairingError if its tag fails."""
-    sealed_key_id(data)
+def unseal(key: bytes, data: bytes, magic: bytes = SEALED_MAGIC) -> tuple[int, bytes]:
+    """(counter, payload) of a datagram sealed with `key` for the direction `magic`;
+    PairingError if it is not one or its tag fails."""
+    sealed_key_id(data, magic)
     body, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
     if not hmac.compare_digest(_tag(key, body), tag):
         raise PairingError("bad_tag", "sealed datagram with a wrong tag (forged, corrupted, "

@@ -1,5 +1,6 @@
 """A process for the fault tests: the headset's Wi-Fi between the simulated headset and
-the bridge. It forwards every datagram from LISTEN_PORT to the bridge's BRIDGE_PORT,
+the bridge. It forwards every datagram from LISTEN_PORT to the bridge's BRIDGE_PORT (and
+the bridge's previews back to the headset),
 except while told to lose them: a datagram "lose SECONDS" on CONTROL_PORT drops the
 stream for that long (a hand out of view, a network gap). Its own process, so that the
 test's work never delays the stream."""
@@ -21,6 +22,7 @@ def main() -> None:
     commands = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     commands.bind(("127.0.0.1", control))
     drop_until = 0.0
+    headset = None
     print("relay ready", flush=True)
     while True:
         ready, _, _ = select.select([inbound, commands], [], [], 1.0)
@@ -30,8 +32,14 @@ def main() -> None:
                 drop_until = time.monotonic() + float(text[1])
                 print(f"losing the stream for {text[1]} s", flush=True)
         if inbound in ready:
-            data = inbound.recv(65536)
-            if time.monotonic() >= drop_until:
+            data, source = inbound.recvfrom(65536)
+            if time.monotonic() < drop_until:
+                continue
+            if source == ("127.0.0.1", bridge):  # a preview: back to the headset
+                if headset is not None:
+                    inbound.sendto(data, headset)
+            else:
+                headset = source
                 inbound.sendto(data, ("127.0.0.1", bridge))
 
 

@@ -22,7 +22,7 @@ from shared import headset as hs
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
-from shared.pairing import Sealer, load_client_key, unseal
+from shared.pairing import PREVIEW_MAGIC, Sealer, load_client_key, unseal
 
 pytestmark = pytest.mark.e2e
 
@@ -115,7 +115,7 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
         while back is None and time.monotonic() < deadline:
             try:
                 data, _ = sock.recvfrom(65536)
-                back = hs.decode_preview(unseal(key, data)[1])  # sealed by the bridge
+                back = hs.decode_preview(unseal(key, data, PREVIEW_MAGIC)[1])  # by the bridge
             except (TimeoutError, hs.HeadsetError):
                 continue
         time.sleep(1.5)  # one more health report

@@ -86,6 +86,10 @@ def test_sealed_frames_open_once_and_forgeries_are_refused_by_reason(tmp_path):
     assert reason(b"\x82\xa1v\x01") == "unpaired"  # a plain frame of the protocol
     assert reason(pr.SEALED_MAGIC + b"\x00" * 10) == "malformed"
     assert reason(pr.Sealer(bytes(32)).seal(b"frame")) == "unknown_key"
+    # The bridge's own sealed preview sent back to it: another direction, refused.
+    reflected = pr.Sealer(key, magic=pr.PREVIEW_MAGIC).seal(b"preview")
+    assert reason(reflected) == "unpaired"
+    assert pr.unseal(key, reflected, pr.PREVIEW_MAGIC)[1] == b"preview"
     third = bytearray(sealer.seal(b"frame three"))
     third[-20] ^= 1  # a flipped bit in the payload
     assert reason(bytes(third)) == "bad_tag"

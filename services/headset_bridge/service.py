@@ -101,6 +101,7 @@ from shared.headset import (
 )
 from shared.pairing import (
     PAIR_REQUEST_MAGIC,
+    PREVIEW_MAGIC,
     CodeWindow,
     PairingError,
     PairingStore,
@@ -616,7 +617,7 @@ class BridgeService:
             key = next((c.key for c in self.pairs.clients.values() if c.name == name), None)
             if key is None:
                 return None
-            self._sealers[peer] = Sealer(key)
+            self._sealers[peer] = Sealer(key, magic=PREVIEW_MAGIC)
         return self._sealers[peer]
 
     def _send_page_preview(self, p: m.GraspPreview) -> None:
