@@ -187,7 +187,8 @@ class Observer:
 
     def _joint_state(self, sample) -> None:
         s = m.JointState.decode(sample.payload.to_bytes())
-        self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
+        with self.lock:
+            self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
 
     # --- questions -------------------------------------------------------------------
 
@@ -219,10 +220,11 @@ class Observer:
         """(receipt time, TCP speed m/s) from the joint states received since `since`
         (time.monotonic()), by finite differences over `window_s` of robot time."""
         samples = []
-        for s in reversed(self.joints):  # newest first: stop at `since`
-            if s[1] < since:
-                break
-            samples.append(s)
+        with self.lock:
+            for s in reversed(self.joints):  # newest first: stop at `since`
+                if s[1] < since:
+                    break
+                samples.append(s)
         samples.reverse()
         out = []
         last = None
