@@ -13,7 +13,9 @@ sends every datagram again at its t.
 from __future__ import annotations
 
 import gzip
+import math
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,23 +81,38 @@ def _check_header(header, path: Path) -> None:
 
 
 def read_capture(path: str | Path) -> Capture:
+    """The capture at `path`; CaptureError when it cannot be read, is not a capture, or
+    is damaged (a broken compressed stream, a record that is not [t, datagram], a time
+    that is not finite, records out of time order)."""
     path = Path(path)
     try:
-        with gzip.open(path, "rb") as f:
+        f = gzip.open(path, "rb")
+    except OSError as exc:
+        raise CaptureError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        with f:
             unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=1 << 26)
             header = next(unpacker, None)
             _check_header(header, path)
             records = []
             for item in unpacker:
-                if (not isinstance(item, list) or len(item) != 2
-                        or not isinstance(item[0], float) or not isinstance(item[1], bytes)):
-                    raise CaptureError(f"{path}: record {len(records)} is not [t, datagram]")
-                records.append((item[0], item[1]))
+                records.append(_record(item, len(records), path))
     except CaptureError:
         raise
-    except (OSError, EOFError, msgpack.UnpackException, ValueError) as exc:
+    # zlib.error: a damaged deflate stream; EOFError: cut short; OSError: not gzip, or
+    # a wrong checksum.
+    except (OSError, EOFError, zlib.error, msgpack.UnpackException, ValueError) as exc:
         raise CaptureError(f"{path}: damaged capture ({exc})") from None
     if any(b[0] < a[0] for a, b in zip(records, records[1:])):
         raise CaptureError(f"{path}: records out of time order")
     return Capture(header["object"], header["clock"], str(header.get("created", "")),
                    tuple(records))
+
+
+def _record(item, index: int, path: Path) -> tuple[float, bytes]:
+    if (not isinstance(item, list) or len(item) != 2
+            or not isinstance(item[0], float) or not isinstance(item[1], bytes)):
+        raise CaptureError(f"{path}: record {index} is not [t, datagram]")
+    if not math.isfinite(item[0]):
+        raise CaptureError(f"{path}: record {index}: time {item[0]} is not finite")
+    return item[0], item[1]

@@ -27,6 +27,9 @@ PALM, WRIST = 0, 1
 THUMB_TIP, INDEX_TIP = 5, 10
 MAX_DATAGRAM = 4096
 HANDS = ("left", "right")
+# m from the headset's origin: farther is no hand and no anchor (beyond any room; above
+# the 20 m that the page and HTS allow, plus a hand, so that their captures replay).
+MAX_RANGE_M = 25.0
 
 
 class HeadsetError(ValueError):
@@ -141,9 +144,10 @@ def versioned_map(data: bytes, limit: int, version: int, error: type[ValueError]
     if len(data) > limit:
         raise error(f"{what} of {len(data)} bytes exceeds {limit}")
     try:
-        body = msgpack.unpackb(data, raw=False)
+        # Any map key: a key that is not a string is an unknown field, said so by name.
+        body = msgpack.unpackb(data, raw=False, strict_map_key=False)
     except Exception as exc:  # msgpack raises several unrelated exception types
-        raise error(f"not msgpack ({type(exc).__name__})") from None
+        raise error(f"not msgpack ({type(exc).__name__}: {str(exc)[:80]})") from None
     if not isinstance(body, dict):
         raise error(f"expected a map, got {type(body).__name__}")
     if body.get("v") != version:
@@ -171,16 +175,20 @@ def _number(body: dict, name: str) -> float:
     return float(v)
 
 
-def _pose(name: str, v) -> np.ndarray:
+def _pose(name: str, v, max_range: float = math.inf) -> np.ndarray:
     if not isinstance(v, list | tuple) or len(v) != 7:
         raise HeadsetError(f"{name}: expected 7 numbers (position, quaternion x y z w)")
-    a = np.array(v, dtype=float) if all(isinstance(x, int | float) and not isinstance(x, bool)
-                                        for x in v) else None
-    if a is None or not np.isfinite(a).all():
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+               for x in v):
         raise HeadsetError(f"{name}: expected 7 finite numbers")
-    n = float(np.linalg.norm(a[3:]))
+    a = np.array(v, dtype=float)
+    n = math.hypot(*v[3:])  # hypot: no overflow on huge finite numbers
     if abs(n - 1.0) > 0.01:
         raise HeadsetError(f"{name}: quaternion norm {n:.4g}, expected 1")
+    distance = math.hypot(*v[:3])
+    if distance > max_range:
+        raise HeadsetError(f"{name}: {distance:.4g} m from the headset's origin, more than "
+                           f"{max_range:g} m")
     return a
 
 
@@ -191,10 +199,10 @@ def float32s(name: str, v, count: int, error: type[ValueError] = HeadsetError
     if not isinstance(v, bytes) or len(v) != 4 * count:
         size = len(v) if isinstance(v, bytes) else type(v).__name__
         raise error(f"{name}: expected {4 * count} bytes of float32, got {size}")
-    a = np.frombuffer(v, dtype="<f4").astype(float)
-    if not np.isfinite(a).all():
+    a = np.frombuffer(v, dtype="<f4")
+    if not np.isfinite(a).all():  # before the cast, which a signalling NaN would trip
         raise error(f"{name}: contains non-finite values")
-    return a
+    return a.astype(float)
 
 
 def decode_hand(data: bytes) -> HandFrame:
@@ -212,13 +220,20 @@ def decode_hand(data: bytes) -> HandFrame:
     if not isinstance(valid, bytes) or len(valid) != N_JOINTS:
         raise HeadsetError(f"valid: expected {N_JOINTS} bytes of flags")
     valid_flags = np.frombuffer(valid, dtype=np.uint8).astype(bool)
+    # float32 values squared stay far inside float64: no overflow in these norms.
     norms = np.linalg.norm(joints[:, 3:], axis=1)
     bad = np.flatnonzero(valid_flags & (np.abs(norms - 1.0) > 0.01))
     if bad.size:
         raise HeadsetError(f"joints: joint {int(bad[0])} has quaternion norm "
                            f"{norms[bad[0]]:.4g}")
+    distances = np.linalg.norm(joints[:, :3], axis=1)
+    far = np.flatnonzero(valid_flags & (distances > MAX_RANGE_M))
+    if far.size:
+        raise HeadsetError(f"joints: joint {int(far[0])} is {distances[far[0]]:.4g} m from "
+                           f"the headset's origin, more than {MAX_RANGE_M:g} m")
     return HandFrame(seq=seq, t=_number(body, "t"), hand=body["hand"],
-                     tracked=body["tracked"], anchor=_pose("anchor", body["anchor"]),
+                     tracked=body["tracked"], anchor=_pose("anchor", body["anchor"],
+                                                           MAX_RANGE_M),
                      joints=joints, radii=float32s("radii", body["radii"], N_JOINTS),
                      valid=valid_flags)
 

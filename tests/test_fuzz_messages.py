@@ -15,35 +15,15 @@ import math
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shared import messages as m
+from tests.fuzzing import FMAX, FUZZ, NUMPY_RAISE, any_value, ints, nasty_floats, unit_quaternions
 
 ALL_TYPES = sorted((t for t in vars(m).values()
                     if isinstance(t, type) and issubclass(t, m.Message) and t is not m.Message),
                    key=lambda t: t.__name__)
-FMAX = 1.7976931348623157e308
-FUZZ = settings(deadline=None, database=None, max_examples=40,
-                suppress_health_check=[HealthCheck.too_slow])
-
-# Numbers that break arithmetic: NaN, infinities, huge and tiny finite values, -0.
-nasty_floats = st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, FMAX, 5e-324,
-                                -0.0, 1e300]) | st.floats()
-# Any value msgpack can carry, nested a little.
-ints = st.integers(-2**63, 2**64 - 1)  # what msgpack carries
-any_value = st.recursive(
-    st.none() | st.booleans() | ints | nasty_floats
-    | st.text(max_size=20) | st.binary(max_size=80),
-    lambda inner: st.lists(inner, max_size=4)
-    | st.dictionaries(st.text(max_size=8) | ints, inner, max_size=4),
-    max_leaves=8)
-
-
-def unit_quaternions():
-    return (st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)
-            .filter(lambda q: math.hypot(*q) > 0.1)
-            .map(lambda q: list(np.asarray(q) / math.hypot(*q))))
 
 
 def arrays(rows: st.SearchStrategy, shape: tuple[int, ...]) -> st.SearchStrategy:
@@ -121,7 +101,7 @@ def assert_valid(msg: m.Message, cls: type[m.Message]) -> None:
 
 
 def decode_or_refuse(cls: type[m.Message], payload: bytes) -> m.Message | m.MessageError:
-    with np.errstate(all="raise"):  # a silent overflow is a bug too
+    with np.errstate(**NUMPY_RAISE):  # a silent overflow is a bug too
         try:
             msg = cls.decode(payload)
         except m.MessageError as exc:

@@ -191,7 +191,7 @@ def decode_page_message(data: bytes):
         raise PageError("text message: the page sends binary msgpack")
     body = hs.versioned_map(bytes(data), MAX_MESSAGE, PAGE_PROTOCOL, PageError, "message")
     kind = body.get("type")
-    if kind not in _FIELDS:
+    if not isinstance(kind, str) or kind not in _FIELDS:
         raise PageError(f"message type {kind!r} is not one of {sorted(_FIELDS)}")
     _check_fields(body, _FIELDS[kind] | {"v", "type"}, kind)
     if kind == "hands":
@@ -234,6 +234,7 @@ def _hand(h, i: int) -> PageHand:
     if h["hand"] not in hs.HANDS:
         raise PageError(f"hands[{i}].hand: {h['hand']!r} is not one of {list(hs.HANDS)}")
     poses = _floats(f"hands[{i}].poses", h["poses"], WEBXR_JOINTS * 16)
+    poses = poses.reshape(WEBXR_JOINTS, 16)  # as PageHand documents it
     valid = h["valid"]
     if not isinstance(valid, bytes) or len(valid) != WEBXR_JOINTS:
         size = len(valid) if isinstance(valid, bytes) else type(valid).__name__
