@@ -46,7 +46,8 @@ class LiveCell:
                  robot_env: dict | None = None, relay: bool = False,
                  spare_recorder: bool = False) -> None:
         """relay: the headset's datagrams pass a relay process that can lose them
-        (`lose_headset`). spare_recorder: a second recorder ("spare_recorder") to kill."""
+        (`lose_headset`). spare_recorder: a second recorder ("spare_recorder") to start and kill
+        (not started with the cell: a recorder costs half a core)."""
         self.log_dir = Path(log_dir)
         self.endpoint = f"tcp/{host}:{free_port()}"
         self.udp = free_udp_port()
@@ -98,7 +99,7 @@ class LiveCell:
             self.topics = self.bus.topics
             self.observer = Observer(self.session, self.topics)
             for name in self.plan:
-                if name not in ("simbot", "relay"):
+                if name not in ("simbot", "relay", "spare_recorder"):
                     self.start(name)
         except BaseException:
             self.group.__exit__(None, None, None)

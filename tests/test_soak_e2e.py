@@ -137,6 +137,7 @@ class Soak:
         return None
 
     def fault_recorder_killed(self, row: dict):
+        """A second recorder, recording since the last handover, killed mid-approach."""
         self.cell.kill("spare_recorder")
         return None
 
@@ -193,6 +194,8 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
         while time.monotonic() - t0 < SOAK_S - 15:
             fault = "recorder_killed" if k == recorder_killed_at else \
                 SCHEDULE[k % len(SCHEDULE)]
+            if k + 1 == recorder_killed_at:
+                cell.start("spare_recorder")  # records this handover, killed in the next
             soak.rows.append(soak.run_one(k, fault))
             k += 1
         t1 = time.monotonic()
