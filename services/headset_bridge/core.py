@@ -6,28 +6,44 @@ that grasp point from a Kalman filter; and the tracking state. Tracking is lost 
 headset says the hand is not tracked, when the palm joint is invalid, or when no frame
 came for `lost_after_s`; the target then keeps its last pose and says tracking = false,
 and the filters start afresh when the hand comes back.
+
+A frame whose hand cannot be a hand is refused before the filters (`BridgeCore.refused`
+says why; the target stays where it was, and tracking is lost if no good frame follows):
+a palm or anchor pose that is not finite, not a rotation or out of the headset's range,
+a palm too far from the robot base, or one that moved faster than a hand moves.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from shared.catalog import CatalogObject
-from shared.headset import PALM, HandFrame, unity_pose_to_matrix
+from shared.headset import MAX_RANGE_M, PALM, HandFrame, unity_pose_to_matrix
 
 
 @dataclass(frozen=True)
 class BridgeParams:
     """cutoff_hz: palm low-pass cut-off. accel_std (m/s^2), position_std (m): the
-    velocity filter's noise model. lost_after_s: no frame for this long = tracking lost."""
+    velocity filter's noise model. lost_after_s: no frame for this long = tracking lost.
+
+    Plausibility, before the filters: max_palm_distance_m, the farthest the palm may be
+    from the robot base (the arm reaches 0.85 m; farther is a bad frame or a bad
+    calibration); max_hand_speed (m/s), the fastest a palm may move between frames (a
+    handing hand moves below 2 m/s; faster is a tracking glitch), judged over at least
+    min_step_s (s), since frames can arrive bunched and a repeated time stamp has no
+    time step at all."""
 
     cutoff_hz: float = 5.0
     accel_std: float = 0.5
     position_std: float = 0.005
     lost_after_s: float = 0.2
+    max_palm_distance_m: float = 5.0
+    max_hand_speed: float = 10.0
+    min_step_s: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -52,6 +68,9 @@ class BridgeCore:
         self.velocity = HandVelocityKalman(params.accel_std, params.position_std)
         self.last: BridgeOutput | None = None
         self.last_frame_t: float | None = None
+        self.refused: str | None = None  # why on_frame refused its frame (None: taken)
+        self.refusals = 0  # frames refused so far
+        self._taken: tuple[float, np.ndarray] | None = None  # the last palm taken: (t, p)
         self._anchor_key = b""
         self._anchor_inv = np.eye(4)
         self._grasp_object: CatalogObject | None = None
@@ -63,22 +82,54 @@ class BridgeCore:
 
     def on_frame(self, frame: HandFrame, now: float | None = None) -> BridgeOutput | None:
         """Fuse one hand frame, received at `now` on the bridge's clock (default: its
-        capture time); None until the hand has been seen tracked once. The filters run on
-        the headset's capture times; tracking timeouts on the bridge's own clock."""
+        capture time); None until the hand has been seen tracked once, and None for a
+        frame refused as no hand (`refused` says why). The filters run on the headset's
+        capture times; tracking timeouts on the bridge's own clock."""
+        self.refused = None
         now = frame.t if now is None else now
         if not frame.tracked or not frame.valid[PALM]:
             return self._lost(now)
-        palm = self.low_pass.update(frame.t, self._anchor_inverse(frame.anchor)
-                                    @ unity_pose_to_matrix(frame.joints[PALM]))
+        t = float(frame.t)
+        measured, reason = self._palm(frame, t)
+        if reason is not None:
+            self.refused = reason
+            self.refusals += 1
+            return None
+        self._taken = (t, measured[:3, 3])
+        palm = self.low_pass.update(t, measured)
         grasp = palm @ self._grasp_in_palm()
         # The hand's velocity where it matters: at the held object's grasp point, which a
         # turn of the wrist moves even when the palm centre stays put.
-        v = self.velocity.update(frame.t, grasp[:3, 3])
+        v = self.velocity.update(t, grasp[:3, 3])
         # The hand's rotation rate is not estimated: the target moves with the palm.
         twist = np.concatenate([v, np.zeros(3)])
         self.last_frame_t = now
-        self.last = BridgeOutput(palm, v, grasp, twist, True, frame.t)
+        self.last = BridgeOutput(palm, v, grasp, twist, True, t)
         return self.last
+
+    def _palm(self, frame: HandFrame, t: float) -> tuple[np.ndarray, str | None]:
+        """(the palm's measured pose in the robot base frame (4x4), None), or (None, why
+        this frame's palm cannot be a hand's)."""
+        if not math.isfinite(t):
+            return None, f"frame time {t} is not finite"
+        for name, pose in (("anchor", frame.anchor), ("palm", frame.joints[PALM])):
+            reason = _pose_problem(name, pose)
+            if reason is not None:
+                return None, reason
+        palm = self._anchor_inverse(frame.anchor) @ unity_pose_to_matrix(frame.joints[PALM])
+        p = palm[:3, 3]
+        distance = math.hypot(*p.tolist())
+        if distance > self.params.max_palm_distance_m:
+            return None, (f"palm {distance:.3g} m from the robot base, more than "
+                          f"{self.params.max_palm_distance_m:g} m")
+        if self._taken is not None:
+            t0, p0 = self._taken
+            step = max(t - t0, self.params.min_step_s)  # a repeated or earlier time too
+            moved = math.hypot(*(p - p0).tolist())
+            if moved > self.params.max_hand_speed * step:
+                return None, (f"palm moved {moved:.3g} m in {t - t0:.3g} s, faster than "
+                              f"{self.params.max_hand_speed:g} m/s")
+        return palm, None
 
     def _anchor_inverse(self, anchor: np.ndarray) -> np.ndarray:
         """The inverse of the anchor's headset pose, as relative_to_anchor takes it; the
@@ -110,11 +161,28 @@ class BridgeCore:
     def _lost(self, t: float) -> BridgeOutput | None:
         self.low_pass.reset()
         self.velocity.reset()
+        self._taken = None  # the hand may come back anywhere
         if self.last is None:
             return None
         self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
                                  False, t)
         return self.last
+
+
+def _pose_problem(name: str, pose: np.ndarray) -> str | None:
+    """Why a headset pose (7,) (Unity frame) is no hand's or anchor's, or None. The
+    decoders check the same; a frame built some other way gets here too."""
+    v = np.asarray(pose, dtype=float).tolist()
+    if len(v) != 7 or not all(map(math.isfinite, v)):
+        return f"{name} pose is not 7 finite numbers"
+    norm = math.hypot(*v[3:])
+    if abs(norm - 1.0) > 0.01:
+        return f"{name} quaternion norm {norm:.4g}, expected 1"
+    distance = math.hypot(*v[:3])
+    if distance > MAX_RANGE_M:
+        return (f"{name} {distance:.3g} m from the headset's origin, more than "
+                f"{MAX_RANGE_M:g} m")
+    return None
 
 
 # --- the headset the bridge listens to -------------------------------------------------------

@@ -1,7 +1,11 @@
 """The bridge's filters (Section IV): a low-pass palm pose and a Kalman hand velocity.
 
 Both take irregular time steps (a headset delivers 30-90 Hz and drops frames) and are
-pure: feed them (t, measurement), read the estimate.
+pure: feed them (t, measurement), read the estimate. A time that does not move forward
+starts them afresh at the measurement; so does, for the Kalman filter, a gap longer than
+its max_gap_s. They take finite measurements within MAX_POSITION_M of the origin, and
+refuse others with a ValueError: so their estimates stay finite. (The bridge refuses
+implausible hands before they get here: services.headset_bridge.core.)
 """
 
 from __future__ import annotations
@@ -11,6 +15,22 @@ import math
 import numpy as np
 
 from shared.geometry import matrix_to_quat, quat_normalize, quat_to_matrix
+
+MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far from overflow
+
+
+def _checked(t: float, position: np.ndarray) -> np.ndarray:
+    """position (3,) as float64, once t and it are finite and it is within MAX_POSITION_M
+    of the origin; ValueError otherwise."""
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f"position: shape {p.shape}, expected (3,)")
+    if not math.isfinite(t):
+        raise ValueError(f"time {t} is not finite")
+    x, y, z = p.tolist()
+    if not math.hypot(x, y, z) <= MAX_POSITION_M:  # also False for NaN
+        raise ValueError(f"position {p.tolist()} is not finite or beyond {MAX_POSITION_M:g} m")
+    return p
 
 
 class PoseLowPass:
@@ -33,14 +53,17 @@ class PoseLowPass:
 
     def update(self, t: float, pose: np.ndarray) -> np.ndarray:
         """Filter the 4x4 pose measured at time t (s); returns the filtered 4x4 pose."""
+        position = _checked(t, pose[:3, 3])
+        if not np.isfinite(pose[:3, :3]).all():
+            raise ValueError("pose: the rotation is not finite")
         q = matrix_to_quat(pose[:3, :3])
         if self.t is None or t <= self.t:
-            self.position, self.quat = pose[:3, 3].copy(), q
+            self.position, self.quat = position.copy(), q
         else:
             a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t - self.t))
             if q @ self.quat < 0:
                 q = -q
-            self.position = self.position + a * (pose[:3, 3] - self.position)
+            self.position = self.position + a * (position - self.position)
             self.quat = quat_normalize(self.quat + a * (q - self.quat))
         self.t = t
         out = np.eye(4)
@@ -62,8 +85,14 @@ class HandVelocityKalman:
     frame), so that the estimates are the same to the last bit.
     """
 
-    def __init__(self, accel_std: float = 0.5, position_std: float = 0.005) -> None:
+    def __init__(self, accel_std: float = 0.5, position_std: float = 0.005,
+                 max_gap_s: float = 1.0) -> None:
+        if max_gap_s <= 0:
+            raise ValueError("max_gap_s must be > 0")
         self.accel_std, self.position_std = accel_std, position_std
+        # A longer gap starts afresh: a constant velocity means nothing over it (and the
+        # noise's dt**4 would overflow for gaps of 1e77 s).
+        self.max_gap_s = max_gap_s
         self.x = np.zeros(6)
         self.P = np.eye(6)
         self._F = np.eye(6)  # its dt block is set per step
@@ -78,15 +107,16 @@ class HandVelocityKalman:
 
     def update(self, t: float, position: np.ndarray) -> np.ndarray:
         """Fuse the palm position measured at t (s); returns the velocity (3,), m/s."""
-        if self.t is None or t <= self.t:
-            self.x = np.concatenate([position, np.zeros(3)])
+        z = _checked(t, position)
+        if self.t is None or not 0.0 < t - self.t <= self.max_gap_s:
+            self.x = np.concatenate([z, np.zeros(3)])
             self.P = np.diag([self.position_std**2] * 3 + [0.5**2] * 3)
             self.t = t
             return self.x[3:].copy()
         dt = t - self.t
         self.t = t
         self._predict(dt)
-        self._correct(np.asarray(position, dtype=float))
+        self._correct(z)
         return self.x[3:].copy()
 
     def _predict(self, dt: float) -> None:
