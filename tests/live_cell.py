@@ -17,6 +17,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from handover.demo import WAIT
 from handover.procs import (
@@ -34,6 +35,7 @@ from shared.pairing import preshared_pair
 from shared.robot import FrankaKinematics
 
 PROFILE = "authoritative"
+JOINT_SAMPLE_S = 0.005
 
 
 class LiveCell:
@@ -140,24 +142,29 @@ class LiveCell:
 
 
 class Observer:
-    """Outcomes, events, health counters, gripper module phases and the arm's joints."""
+    """Outcomes, events, health counters, the hand targets' tracking and the arm's
+    joints (sampled every JOINT_SAMPLE_S)."""
 
     def __init__(self, session, topics, joint_history: int = 120_000) -> None:
         self.lock = threading.Lock()
         self.outcomes: list[m.HandoverOutcome] = []
         self.events: list[m.Event] = []
         self.health: dict[str, dict] = {}
-        self.phases: list[tuple[float, str]] = []
         self.joints: deque = deque(maxlen=joint_history)  # (stamp, receipt, q)
         self.tracking: deque = deque(maxlen=10_000)  # (receipt, the target's tracking)
         self.subs = [
             session.declare_subscriber(topics.handover_outcome, self._outcome),
             session.declare_subscriber(topics.events("*"), self._event),
             session.declare_subscriber(topics.health("*"), self._health),
-            session.declare_subscriber(topics.gripper_module_state, self._phase),
-            session.declare_subscriber(topics.joint_state, self._joint_state),
             session.declare_subscriber(topics.hand_target, self._target),
         ]
+        # The 1 kHz joint states are sampled, not each taken in a Python callback: the
+        # test's own load must not starve the cell on two cores.
+        self._joint_sub = session.declare_subscriber(topics.joint_state,
+                                                     zenoh.handlers.RingChannel(1))
+        self._halt = threading.Event()
+        self._sampler = threading.Thread(target=self._sample_joints, daemon=True)
+        self._sampler.start()
 
     def _outcome(self, sample) -> None:
         with self.lock:
@@ -172,12 +179,6 @@ class Observer:
         with self.lock:
             self.health[h.service] = dict(h.counters)
 
-    def _phase(self, sample) -> None:
-        s = m.GripperModuleState.decode(sample.payload.to_bytes())
-        with self.lock:
-            if not self.phases or self.phases[-1][1] != s.phase:
-                self.phases.append((time.monotonic(), s.phase))
-
     def _target(self, sample) -> None:
         t = m.HandTarget.decode(sample.payload.to_bytes())
         self.tracking.append((time.monotonic(), t.tracking))
@@ -186,10 +187,14 @@ class Observer:
         """Did a hand target say "not tracked" after `since` (time.monotonic())?"""
         return any(t >= since and not tracked for t, tracked in list(self.tracking))
 
-    def _joint_state(self, sample) -> None:
-        s = m.JointState.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
+    def _sample_joints(self) -> None:
+        while not self._halt.wait(JOINT_SAMPLE_S):
+            sample = self._joint_sub.try_recv()
+            if sample is None:
+                continue
+            s = m.JointState.decode(sample.payload.to_bytes())
+            with self.lock:
+                self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
 
     # --- questions -------------------------------------------------------------------
 
@@ -204,10 +209,6 @@ class Observer:
             return self.outcome_count() >= n
         return wait_until(enough, timeout_s, 0.05)
 
-    def phase(self) -> str | None:
-        with self.lock:
-            return self.phases[-1][1] if self.phases else None
-
     def counter(self, service: str, name: str) -> int:
         with self.lock:
             return int(self.health.get(service, {}).get(name, 0))
@@ -217,7 +218,7 @@ class Observer:
             return [e.code for e in self.events if service is None or e.source == service]
 
     def tcp_speeds(self, since: float, kinematics: FrankaKinematics,
-                   window_s: float = 0.02) -> list[tuple[float, float]]:
+                   window_s: float = 0.015) -> list[tuple[float, float]]:
         """(receipt time, TCP speed m/s) from the joint states received since `since`
         (time.monotonic()), by finite differences over `window_s` of robot time."""
         samples = []
@@ -239,5 +240,7 @@ class Observer:
         return out
 
     def close(self) -> None:
-        for sub in self.subs:
+        self._halt.set()
+        self._sampler.join(1.0)
+        for sub in [*self.subs, self._joint_sub]:
             sub.undeclare()
