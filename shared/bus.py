@@ -86,9 +86,11 @@ def load_bus_config(path: str | Path | None = None, **overrides: Any) -> BusConf
     data: dict[str, Any] = {}
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text()).get("bus", {})
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("bus", {})
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"bus config {path}: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"bus config {path}: bus must be a table")
         named = data.get("zenoh_config")
         if isinstance(named, str) and named and not Path(named).is_absolute():
             data["zenoh_config"] = str(Path(path).parent / named)  # beside the bus file
@@ -96,12 +98,17 @@ def load_bus_config(path: str | Path | None = None, **overrides: Any) -> BusConf
              if v is not None}
     if given.get("zenoh_config"):
         data = {k: v for k, v in data.items() if k not in _FILE_FIELDS}
-    cfg = replace(build(BusConfig, data, "bus"), **given)
-    if not cfg.zenoh_config:
-        return cfg
-    from_file = _file_endpoints(cfg.zenoh_config)
-    return replace(cfg, **{k: v for k, v in from_file.items()
-                           if k not in data and k not in given})
+    try:  # BusConfig's own checks and the topic prefix's raise ValueError
+        cfg = replace(build(BusConfig, data, "bus"), **given)
+        if not cfg.zenoh_config:
+            return cfg
+        from_file = _file_endpoints(cfg.zenoh_config)
+        return replace(cfg, **{k: v for k, v in from_file.items()
+                               if k not in data and k not in given})
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"bus: {exc}") from None
 
 
 # The BusConfig fields a full Zenoh config can carry.

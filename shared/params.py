@@ -392,6 +392,17 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     raise ConfigError(f"{key}: unsupported type {tp}")
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """The TOML file at `path` as data; ConfigError naming `what` and the file when it
+    cannot be read, is not UTF-8 text or is not TOML."""
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} {path}: not UTF-8 text (byte {exc.start})") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{what} {path}: {exc}") from None
+
+
 def _join(where: str, name: str) -> str:
     return f"{where}.{name}" if where else name
 
@@ -420,10 +431,7 @@ def _profile_data(name_or_path: str | Path, seen: tuple[str, ...] = ()) -> dict:
         raise ConfigError(f"profile {str(name_or_path)!r} not found (known: {known})")
     if str(path) in seen:
         raise ConfigError(f"profile {path}: circular 'extends'")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"profile {path}: {exc}") from None
+    data = read_toml(path, "profile")
     name = data.get("name", path.stem)
     parent = data.pop("extends", None)
     if parent is not None:
@@ -476,10 +484,7 @@ def load_simbot_params(path: str | Path | None = None) -> SimbotParams:
     """Simbot parameters from a TOML file's [simbot] table, or the defaults."""
     if path is None:
         return SimbotParams()
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"simbot config {path}: {exc}") from None
+    data = read_toml(path, "simbot config")
     return build(SimbotParams, data.get("simbot", {}), "simbot")
 
 
@@ -500,6 +505,7 @@ __all__ = [
     "load_profile",
     "load_simbot_params",
     "parse_override",
+    "read_toml",
 ]
 
 
