@@ -112,10 +112,9 @@ class BridgeCore:
         this frame's palm cannot be a hand's)."""
         if not math.isfinite(t):
             return None, f"frame time {t} is not finite"
-        for name, pose in (("anchor", frame.anchor), ("palm", frame.joints[PALM])):
-            reason = _pose_problem(name, pose)
-            if reason is not None:
-                return None, reason
+        reason = self._anchor_problem(frame.anchor) or _pose_problem("palm", frame.joints[PALM])
+        if reason is not None:
+            return None, reason
         palm = self._anchor_inverse(frame.anchor) @ unity_pose_to_matrix(frame.joints[PALM])
         p = palm[:3, 3]
         distance = math.hypot(*p.tolist())
@@ -130,6 +129,12 @@ class BridgeCore:
                 return None, (f"palm moved {moved:.3g} m in {t - t0:.3g} s, faster than "
                               f"{self.params.max_hand_speed:g} m/s")
         return palm, None
+
+    def _anchor_problem(self, anchor: np.ndarray) -> str | None:
+        """_pose_problem of the anchor, checked once per anchor pose (it stays put)."""
+        if np.asarray(anchor).tobytes() == self._anchor_key:
+            return None  # the anchor inverted last, so a good one
+        return _pose_problem("anchor", anchor)
 
     def _anchor_inverse(self, anchor: np.ndarray) -> np.ndarray:
         """The inverse of the anchor's headset pose, as relative_to_anchor takes it; the
