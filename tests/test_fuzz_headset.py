@@ -162,8 +162,7 @@ def test_mutated_hand_frames_decode_or_raise_a_headset_error_naming_the_field(da
         payload, changed = data.draw(damaged(payload)), None
     out = decode_hand_or_refuse(payload)
     if isinstance(out, hs.HeadsetError) and changed is not None:
-        assert str(changed) in str(out) or "msgpack" in str(out) \
-            or changed in ("v", "type"), (changed, str(out))
+        assert str(changed) in str(out) or changed in ("v", "type"), (changed, str(out))
 
 
 @FUZZ
