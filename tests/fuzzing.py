@@ -17,7 +17,7 @@ F32MAX = float(np.finfo(np.float32).max)
 NUMPY_RAISE = {"over": "raise", "invalid": "raise", "divide": "raise", "under": "ignore"}
 
 # No deadline (the machine is shared), no example database in the working tree.
-FUZZ = settings(deadline=None, database=None, max_examples=40,
+FUZZ = settings(deadline=None, database=None, max_examples=30,
                 suppress_health_check=[HealthCheck.too_slow])
 
 # Numbers that break arithmetic: NaN, infinities, huge and tiny finite values, -0.

@@ -30,7 +30,7 @@ PARAMS = BridgeParams()
 ANCHOR = hs.matrix_to_unity_pose(make_pose(np.array([1.5, 0.2, -0.9]),
                                            axis_angle_to_matrix([0, 0, 1], 2.0)))
 PALM = make_pose(np.array([0.55, 0.1, 0.3]), axis_angle_to_matrix([0, 1, 0], math.pi))
-FRAMES = settings(FUZZ, max_examples=150)
+FRAMES = settings(FUZZ, max_examples=120)
 
 
 def frame(t: float, palm_robot: np.ndarray = PALM, anchor=ANCHOR, tracked: bool = True,

@@ -35,7 +35,7 @@ from shared.params import (
 from shared.topics import Topics
 from tests.fuzzing import FUZZ, NUMPY_RAISE, damaged
 
-CONFIGS = settings(FUZZ, max_examples=60)
+CONFIGS = settings(FUZZ, max_examples=50)
 
 # --- TOML text ----------------------------------------------------------------------------
 

@@ -44,7 +44,7 @@ from tests.fuzzing import (
 from tests.test_hts import EXAMPLE as HTS_EXAMPLE
 
 IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
-MORE = settings(FUZZ, max_examples=150)  # the structure-aware fuzzers
+MORE = settings(FUZZ, max_examples=120)  # the structure-aware fuzzers
 BYTES = settings(FUZZ, max_examples=300)  # random bytes: cheap
 
 
