@@ -35,6 +35,7 @@ from shared.topics import DEFAULT_PREFIX, Topics
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+WAIT_BEFORE_DROP_US = 0
 
 
 @dataclass(frozen=True)
@@ -175,6 +176,11 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     if cfg.low_latency:
         zc.insert_json5("transport/unicast/lowlatency", "true")
         zc.insert_json5("transport/unicast/qos/enabled", "false")
+    # A full link (a subscriber too slow to read) drops at once instead of holding the
+    # sender, and so the router's forwarding for everyone, 1 ms per message (zenoh's
+    # default): the 1 kHz loop and the other subscribers must not wait for it.
+    zc.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                    json.dumps(WAIT_BEFORE_DROP_US))
     return zc
 
 
