@@ -75,6 +75,38 @@ def relative_to_anchor(anchor_unity7, pose_unity7) -> np.ndarray:
     return np.linalg.inv(anchor) @ unity_pose_to_matrix(pose_unity7)
 
 
+def _unity_to_robot_quats(q: np.ndarray) -> np.ndarray:
+    """(n, 4) Unity quaternions as robot ones, normalised (the rule above, batched)."""
+    out = np.stack([-q[:, 2], q[:, 0], -q[:, 1], q[:, 3]], axis=1)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _quat_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a * b of (n, 4) (x, y, z, w) quaternions (a may be (1, 4))."""
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=1)
+
+
+def relative_poses_to_anchor(anchor_unity7, poses_unity7: np.ndarray) -> np.ndarray:
+    """The robot-base-frame wire poses (n, 7: position, quaternion with w >= 0) of n
+    headset poses, given the anchor's: relative_to_anchor for a whole skeleton at once
+    (the bridge does it for every frame, 26 joints)."""
+    a = np.asarray(anchor_unity7, dtype=float)
+    poses = np.asarray(poses_unity7, dtype=float)
+    r_anchor = quat_to_matrix(unity_to_robot_quat(a[3:]))
+    p = np.stack([poses[:, 2], -poses[:, 0], poses[:, 1]], axis=1)
+    positions = (p - unity_to_robot_vector(a[:3])) @ r_anchor  # R_a^T (p - p_a), per row
+    q_anchor = _unity_to_robot_quats(a[None, 3:])
+    conjugate = q_anchor * np.array([-1.0, -1.0, -1.0, 1.0])
+    q = _quat_products(conjugate, _unity_to_robot_quats(poses[:, 3:]))
+    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+    return np.concatenate([positions, q], axis=1)
+
+
 def robot_to_headset(anchor_unity7, pose_robot: np.ndarray) -> np.ndarray:
     """A robot-frame pose (4x4) as a Unity pose in the headset frame (for the preview)."""
     return matrix_to_unity_pose(unity_pose_to_matrix(anchor_unity7) @ pose_robot)

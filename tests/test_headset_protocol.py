@@ -107,3 +107,16 @@ def test_previews_round_trip():
                             tracking=True)
     back = hs.decode_preview(hs.encode_preview(frame))
     assert back.alpha == 0.05 and np.allclose(back.heading_pose, frame.heading_pose)
+
+
+def test_a_whole_skeleton_relative_to_the_anchor_at_once_matches_joint_by_joint():
+    from shared.geometry import matrix_to_pose, quat_normalize
+
+    rng = np.random.default_rng(3)
+    anchor = np.concatenate([rng.normal(size=3), quat_normalize(rng.normal(size=4))])
+    joints = np.array([np.concatenate([rng.normal(size=3), quat_normalize(rng.normal(size=4))])
+                       for _ in range(hs.N_JOINTS)])
+    batched = hs.relative_poses_to_anchor(anchor, joints)
+    one_by_one = np.array([matrix_to_pose(hs.relative_to_anchor(anchor, j)) for j in joints])
+    assert np.allclose(batched, one_by_one, atol=1e-9)
+    assert (batched[:, 6] >= 0).all()

@@ -96,7 +96,7 @@ from shared.headset import (
     encode_preview,
     is_bye,
     matrix_to_unity_pose,
-    relative_to_anchor,
+    relative_poses_to_anchor,
     robot_to_headset,
 )
 from shared.pairing import (
@@ -132,6 +132,7 @@ PAIRING_COUNTERS = {"unpaired": "unpaired", "unknown_key": "unpaired", "bad_tag"
                     "replayed": "replayed", "malformed": "unpaired", "bad_code": "pairing",
                     "no_code": "pairing"}
 REJECT_LOG_PERIOD_S = 1.0
+MAX_BYE_BYTES = 32  # a "bye" is a few bytes: a hand frame is not unpacked twice
 # While the headset is silent (the hand lost) the last target goes out again at this
 # period: on the robot side a stale target then means the bridge or its link is gone.
 TARGET_HEARTBEAT_S = 0.02
@@ -368,7 +369,7 @@ class BridgeService:
             self._capture(now, data)  # what was sealed: a replay needs no key
             if peer is None:
                 continue  # a pairing, answered
-            if is_bye(data):
+            if len(data) <= MAX_BYE_BYTES and is_bye(data):
                 if self.pairing.release(peer):
                     self._headset_left(peer, now)
                 continue
@@ -565,9 +566,8 @@ class BridgeService:
             client.send(self.pairing.peer, message)
 
     def _publish_skeleton(self, frame, now: float) -> None:
-        joints = np.array([matrix_to_pose(relative_to_anchor(frame.anchor, j))
-                           if ok else _IDENTITY_POSE for j, ok in zip(frame.joints,
-                                                                      frame.valid)])
+        joints = relative_poses_to_anchor(frame.anchor, frame.joints)
+        joints[~frame.valid] = _IDENTITY_POSE
         stamp = now if self.timing == "lockstep" else clock.now()
         self.pub_skeleton.put(m.HandSkeleton(
             stamp=stamp, joints=joints, valid=frame.valid.astype(float), radii=frame.radii,
