@@ -146,7 +146,7 @@ class ControllerParams:
     alpha: float = 0.10
     gravity: str = "auto"
     max_initial_energy: float = 50.0
-    target_timeout_s: float = 0.25
+    target_timeout_s: float = 0.15
     lost_damping: float = 20.0
     brake_damping: float = 200.0
     repelled_points: tuple[tuple[float, float, float], ...] = ()
