@@ -17,7 +17,6 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from handover.demo import WAIT
 from handover.procs import (
@@ -32,10 +31,8 @@ from handover.procs import (
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.pairing import preshared_pair
-from shared.robot import FrankaKinematics
 
 PROFILE = "authoritative"
-JOINT_SAMPLE_S = 0.005
 
 
 class LiveCell:
@@ -46,10 +43,11 @@ class LiveCell:
                  motion: str = "still", seed: int = 1, record: bool = False,
                  host: str = "127.0.0.1", bridge_env: dict | None = None,
                  robot_env: dict | None = None, relay: bool = False,
-                 spare_recorder: bool = False) -> None:
+                 spare_recorder: bool = False, rt_priority: int = 80) -> None:
         """relay: the headset's datagrams pass a relay process that can lose them
         (`lose_headset`). spare_recorder: a second recorder ("spare_recorder") to start and kill
-        (not started with the cell: a recorder costs half a core)."""
+        (not started with the cell: a recorder costs half a core). rt_priority:
+        simbot's loop's SCHED_FIFO priority, as `handover run` gives it (0: none)."""
         self.log_dir = Path(log_dir)
         self.endpoint = f"tcp/{host}:{free_port()}"
         self.udp = free_udp_port()
@@ -67,7 +65,7 @@ class LiveCell:
                 "--mode", "router", "--listen", self.endpoint, "--human", obj, "--motion",
                 motion, "--seed", str(seed), "--handovers", str(handovers),
                 "--headset-udp", f"{host}:{headset_port}", "--headset-key", str(key),
-                "--controller", "hosted", "--profile", PROFILE, "--rt-priority", "80"],
+                "--controller", "hosted", "--profile", PROFILE, "--rt-priority", str(rt_priority)],
                 robot_env, 5.0),
             "bridge": ("services.headset_bridge.service", client + [
                 "--udp", f"{host}:{self.udp}", "--object", obj, "--wait", WAIT,
@@ -142,59 +140,61 @@ class LiveCell:
 
 
 class Observer:
-    """Outcomes, events, health counters, the hand targets' tracking and the arm's
-    joints (sampled every JOINT_SAMPLE_S)."""
+    """Outcomes, events, health counters, the hand targets' tracking and the gripper's
+    motion."""
 
-    def __init__(self, session, topics, joint_history: int = 120_000) -> None:
+    def __init__(self, session, topics, history: int = 12_000) -> None:
         self.lock = threading.Lock()
         self.outcomes: list[m.HandoverOutcome] = []
         self.events: list[m.Event] = []
         self.health: dict[str, dict] = {}
-        self.joints: deque = deque(maxlen=joint_history)  # (stamp, receipt, q)
+        self.points: deque = deque(maxlen=history)  # (stamp, receipt, gripper points)
         self.tracking: deque = deque(maxlen=10_000)  # (receipt, the target's tracking)
         self.subs = [
             session.declare_subscriber(topics.handover_outcome, self._outcome),
             session.declare_subscriber(topics.events("*"), self._event),
             session.declare_subscriber(topics.health("*"), self._health),
             session.declare_subscriber(topics.hand_target, self._target),
+            # The gripper's motion from the controller's diagnostics (every 10th tick),
+            # not the 1 kHz joint states: on two cores the test must not load the cell.
+            session.declare_subscriber(topics.diagnostics, self._diagnostics),
         ]
-        # The 1 kHz joint states are sampled, not each taken in a Python callback: the
-        # test's own load must not starve the cell on two cores.
-        self._joint_sub = session.declare_subscriber(topics.joint_state,
-                                                     zenoh.handlers.RingChannel(1))
-        self._halt = threading.Event()
-        self._sampler = threading.Thread(target=self._sample_joints, daemon=True)
-        self._sampler.start()
+
+    @staticmethod
+    def _decode(kind, sample):
+        """The message, or None for what a fuzzer put on the key."""
+        try:
+            return kind.decode(sample.payload.to_bytes())
+        except m.MessageError:
+            return None
 
     def _outcome(self, sample) -> None:
-        with self.lock:
-            self.outcomes.append(m.HandoverOutcome.decode(sample.payload.to_bytes()))
+        if (o := self._decode(m.HandoverOutcome, sample)) is not None:
+            with self.lock:
+                self.outcomes.append(o)
 
     def _event(self, sample) -> None:
-        with self.lock:
-            self.events.append(m.Event.decode(sample.payload.to_bytes()))
+        if (e := self._decode(m.Event, sample)) is not None:
+            with self.lock:
+                self.events.append(e)
 
     def _health(self, sample) -> None:
-        h = m.ServiceHealth.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.health[h.service] = dict(h.counters)
+        if (h := self._decode(m.ServiceHealth, sample)) is not None:
+            with self.lock:
+                self.health[h.service] = dict(h.counters)
 
     def _target(self, sample) -> None:
-        t = m.HandTarget.decode(sample.payload.to_bytes())
-        self.tracking.append((time.monotonic(), t.tracking))
+        if (t := self._decode(m.HandTarget, sample)) is not None:
+            self.tracking.append((time.monotonic(), t.tracking))
 
     def untracked_since(self, since: float) -> bool:
         """Did a hand target say "not tracked" after `since` (time.monotonic())?"""
         return any(t >= since and not tracked for t, tracked in list(self.tracking))
 
-    def _sample_joints(self) -> None:
-        while not self._halt.wait(JOINT_SAMPLE_S):
-            sample = self._joint_sub.try_recv()
-            if sample is None:
-                continue
-            s = m.JointState.decode(sample.payload.to_bytes())
+    def _diagnostics(self, sample) -> None:
+        if (d := self._decode(m.ControllerDiagnostics, sample)) is not None:
             with self.lock:
-                self.joints.append((s.stamp, time.monotonic(), s.q.copy()))
+                self.points.append((d.stamp, time.monotonic(), d.gripper_points.copy()))
 
     # --- questions -------------------------------------------------------------------
 
@@ -217,30 +217,19 @@ class Observer:
         with self.lock:
             return [e.code for e in self.events if service is None or e.source == service]
 
-    def tcp_speeds(self, since: float, kinematics: FrankaKinematics,
-                   window_s: float = 0.015) -> list[tuple[float, float]]:
-        """(receipt time, TCP speed m/s) from the joint states received since `since`
-        (time.monotonic()), by finite differences over `window_s` of robot time."""
+    def gripper_speeds(self, since: float) -> list[tuple[float, float]]:
+        """(receipt time, the fastest gripper point's speed m/s) from the diagnostics
+        received since `since` (time.monotonic()), by differences of robot time."""
         samples = []
         with self.lock:
-            for s in reversed(self.joints):  # newest first: stop at `since`
+            for s in reversed(self.points):  # newest first: stop at `since`
                 if s[1] < since:
                     break
                 samples.append(s)
         samples.reverse()
-        out = []
-        last = None
-        for stamp, receipt, q in samples:
-            if last is not None and stamp - last[0] < window_s:
-                continue
-            p = kinematics.tcp_pose(q)[:3, 3]
-            if last is not None:
-                out.append((receipt, float(np.linalg.norm(p - last[1]) / (stamp - last[0]))))
-            last = (stamp, p)
-        return out
+        return [(b[1], float(np.linalg.norm(b[2] - a[2], axis=1).max() / (b[0] - a[0])))
+                for a, b in zip(samples, samples[1:]) if b[0] > a[0]]
 
     def close(self) -> None:
-        self._halt.set()
-        self._sampler.join(1.0)
-        for sub in [*self.subs, self._joint_sub]:
+        for sub in self.subs:
             sub.undeclare()

@@ -15,7 +15,6 @@ from handover.demo import WAIT
 from handover.procs import ServiceGroup, free_port, free_udp_port, wait_for_listener, wait_until
 from shared.bus import BusConfig, open_session
 from shared.pairing import preshared_pair
-from shared.robot import FrankaKinematics
 from tests import netns
 from tests.live_cell import PROFILE, Observer
 
@@ -37,7 +36,6 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
     store, key = tmp_path / "pairing.json", tmp_path / "headset.key"
     preshared_pair(store, key, "simulated-headset")
     common = ["--prefix", prefix, "--log-level", "INFO", "--timing", "realtime"]
-    kin = FrankaKinematics()
     with netns.TwoMachines() as machines, ServiceGroup() as group:
         group.start("simbot", *in_ns(machines.robot, "handover.hosted", common + [
             "--mode", "router", "--listen", f"tcp/0.0.0.0:{port}", "--human",
@@ -61,7 +59,7 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
 
             def moving() -> bool:
                 group.check_alive()
-                speeds = obs.tcp_speeds(time.monotonic() - 0.1, kin)
+                speeds = obs.gripper_speeds(time.monotonic() - 0.1)
                 return bool(speeds) and speeds[-1][1] > MOVING_M_S
 
             assert wait_until(moving, 60.0, 0.01), "the arm never started its approach"
@@ -69,7 +67,7 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
             machines.cut()
             time.sleep(CUT_S)
             machines.heal()
-            speeds = obs.tcp_speeds(t_cut, kin)
+            speeds = obs.gripper_speeds(t_cut)
             held = [v for t, v in speeds if t_cut + 0.6 <= t <= t_cut + CUT_S]
             assert held and max(held) < 0.01, \
                 f"the arm moved {max(held) * 100:.1f} cm/s while the link was down"

@@ -30,13 +30,13 @@ import pytest
 from handover.procs import wait_until
 from services.recorder import layout as L
 from shared.pairing import Sealer, preshared_pair
-from shared.robot import FrankaKinematics
 from tests.disturbances import Fuzzer, Stranger
 from tests.live_cell import LiveCell
 
 pytestmark = pytest.mark.e2e
 
 SOAK_S = float(os.environ.get("HANDOVER_SOAK_SECONDS", "600"))
+SOAK_RT_PRIORITY = int(os.environ.get("HANDOVER_SOAK_RT_PRIORITY", "80"))
 SCHEDULE = ("none", "tracking_lost", "bridge_killed", "fuzz", "gripper_killed", "stranger",
             "slow_subscriber", "none", "fuzz", "tracking_lost")
 HANDOVER_TIMEOUT_S = 40.0
@@ -58,7 +58,6 @@ def rss_mb(pid: int) -> float | None:
 class Soak:
     def __init__(self, cell: LiveCell, fuzz_sealer: Sealer) -> None:
         self.cell, self.obs = cell, cell.observer
-        self.kin = FrankaKinematics()
         self.fuzz_sealer = fuzz_sealer
         self.rows: list[dict] = []
         self.inputs: dict[str, int] = {}
@@ -82,7 +81,7 @@ class Soak:
 
         def moving() -> bool:
             self.cell.check_alive()
-            speeds = self.obs.tcp_speeds(max(begun, time.monotonic() - 0.1), self.kin)
+            speeds = self.obs.gripper_speeds(max(begun, time.monotonic() - 0.1))
             return bool(speeds) and speeds[-1][1] > MOVING_M_S
         assert wait_until(moving, 20.0, 0.01), f"the arm never started approach {k}"
         return time.monotonic()
@@ -119,7 +118,7 @@ class Soak:
         t_kill = time.monotonic()
         self.cell.kill("bridge")
         time.sleep(REST_WITHIN_S + 0.5)
-        speeds = self.obs.tcp_speeds(t_kill, self.kin)
+        speeds = self.obs.gripper_speeds(t_kill)
         after = [v for t, v in speeds if t >= t_kill + REST_WITHIN_S]
         row["speed_at_kill_m_s"] = max(v for t, v in speeds if t <= t_kill + 0.05)
         row["speed_after_0.5s_max_m_s"] = max(after)
@@ -185,7 +184,7 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     # The fuzzer is a second paired headset: its sealed garbage reaches the decoder.
     fuzz_key = preshared_pair(tmp_path / "pairing.json", tmp_path / "fuzz.key", "fuzzer")
     cell = LiveCell(tmp_path, handovers=100_000, record=True, relay=True,
-                    spare_recorder=True)
+                    spare_recorder=True, rt_priority=SOAK_RT_PRIORITY)
     with cell:
         soak = Soak(cell, Sealer(fuzz_key))
         t0 = time.monotonic()
