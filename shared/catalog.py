@@ -11,10 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from shared.geometry import make_pose
-from shared.params import CONFIG_DIR, ConfigError, build
+from shared.params import CONFIG_DIR, ConfigError, build, read_toml
 from shared.robot import FRANKA_HAND
 
 CATALOG_PATH = CONFIG_DIR / "objects.toml"
@@ -77,10 +76,7 @@ def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
 
 
 def load_catalog(path: str | Path = CATALOG_PATH) -> dict[str, CatalogObject]:
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"object catalog {path}: {exc}") from None
+    data = read_toml(path, "object catalog")
     if not data:
         raise ConfigError(f"object catalog {path}: no objects")
     out = {}

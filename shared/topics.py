@@ -24,7 +24,7 @@ class Topics:
     prefix: str = DEFAULT_PREFIX
 
     def __post_init__(self) -> None:
-        if not _PREFIX_RE.match(self.prefix):
+        if not _PREFIX_RE.fullmatch(self.prefix):
             raise ValueError(
                 f"topic prefix {self.prefix!r}: use letters, digits, '_', '-' and '/' "
                 "(no wildcards, no leading or trailing '/')"

@@ -234,9 +234,6 @@ def test_the_object_catalog_loads_or_raises_a_config_error(folder, data):
                 assert np.isfinite(obj.grasp_in_palm()).all()
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="shared/catalog.py load_catalog does not catch UnicodeDecodeError "
-                          "(shared.params.read_toml does)")
 def test_a_catalog_that_is_not_text_is_a_config_error(folder):
     path = folder / "binary-objects.toml"
     path.write_bytes(b"\x80\xff not text")
@@ -244,8 +241,6 @@ def test_a_catalog_that_is_not_text_is_a_config_error(folder):
         load_catalog(path)
 
 
-@pytest.mark.xfail(strict=True, reason="shared/topics.py's prefix pattern ends in $, which "
-                                        "also matches before a final newline")
 def test_a_topic_prefix_ending_in_a_newline_is_refused(folder):
     path = folder / "newline.toml"
     path.write_text('[bus]\nprefix = "handover/lab\\n"\n')

@@ -450,6 +450,8 @@ class BridgeService:
             return  # the other hand is drawn, not followed
         was_tracking = self.core.last is not None and self.core.last.tracking
         out = self.core.on_frame(frame, now)
+        if self.core.refused is not None:  # a hand no person has: not followed
+            self.counters.error("rejected.implausible_hand", self.core.refused)
         if out is not None:
             if out.tracking and not was_tracking:
                 self._event("tracking", "info",
