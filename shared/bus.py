@@ -28,7 +28,7 @@ import tomllib
 import zenoh
 
 from shared.messages import Event, Message, MessageError, ServiceHealth
-from shared.params import ConfigError, build
+from shared.params import ConfigError, build, read_toml
 from shared.ports import PortInUse, endpoint_in_use
 from shared.topics import DEFAULT_PREFIX, Topics
 
@@ -439,13 +439,26 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:
-    """The bus the command line asks for; a bad one ends the program with the reason."""
+    """The bus the command line asks for; a bad one ends the program with the reason.
+
+    In realtime the low-latency transport is off unless the bus file turns it on: it has
+    no queues to drop from, so one subscriber too slow to read (a viewer on Wi-Fi) fills
+    its link and blocks every put of its publishers, the robot's 1 kHz loop included
+    (measured: the whole cell froze within a minute). Lockstep keeps it: there nothing
+    may be dropped anyway, and it shortens each tick's round trip."""
     try:
-        return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
-                               listen=args.listen, connect=args.connect,
-                               zenoh_config=getattr(args, "zenoh_config", None))
+        cfg = load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
+                              listen=args.listen, connect=args.connect,
+                              zenoh_config=getattr(args, "zenoh_config", None))
     except (ConfigError, ValueError) as exc:
         raise SystemExit(f"bus: {exc}") from None
+    if getattr(args, "timing", "realtime") == "realtime" and not _sets_low_latency(args.bus):
+        cfg = replace(cfg, low_latency=False)
+    return cfg
+
+
+def _sets_low_latency(path: str | None) -> bool:
+    return path is not None and "low_latency" in read_toml(path, "bus config").get("bus", {})
 
 
 def enter_realtime(priority: int, logger: logging.Logger) -> bool:
