@@ -4,6 +4,7 @@ for it rather than let it hold the 1 kHz loop back. Argument: the cell's prefix.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -15,11 +16,13 @@ SECONDS_PER_MESSAGE = 0.02
 
 def main() -> None:
     prefix, endpoint = sys.argv[1], sys.argv[2]
-    bus = BusConfig(mode="client", connect=(endpoint,), prefix=prefix)
+    low_latency = "nolowlat" not in sys.argv[3:]
+    bus = BusConfig(mode="client", connect=(endpoint,), prefix=prefix, low_latency=low_latency)
+    seconds = float(os.environ.get("SLOW_S", SECONDS_PER_MESSAGE))
     stop: threading.Event = stop_on_signals()
     with open_session(bus) as session:
         sub = session.declare_subscriber(f"{prefix}/**",
-                                         lambda _sample: time.sleep(SECONDS_PER_MESSAGE))
+                                         lambda _sample: time.sleep(seconds))
         print("slow subscriber ready", flush=True)
         stop.wait()
         sub.undeclare()

@@ -35,6 +35,7 @@ from shared.robot import FrankaKinematics, robot_model, within_reach
 
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
+REAPPEAR_S = 0.5  # after `restart`, the hand comes into the headset's view
 PALM_START = make_pose(np.array([0.55, 0.0, 0.30]),
                        np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
 ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
@@ -102,6 +103,7 @@ class SimulatedPerson:
         self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
         # Handovers after the first start from t0 (the motion and the judge count from it).
         self.t0 = 0.0
+        self.hidden_until = 0.0  # the hand out of the headset's view until then
         self.start_palm: np.ndarray | None = None  # set by build: where a handover starts
         self.reachable = None
         self._object_in_palm = np.eye(4)
@@ -132,6 +134,9 @@ class SimulatedPerson:
         if self.start_palm is None:
             raise ValueError("a person replaying a capture hands over once")
         self.t0, self.seed = t0, seed
+        # The person lifts the hand into view again: until then the headset does not see
+        # it, so nothing reacts to where the arm and hand were before.
+        self.hidden_until = t0 + REAPPEAR_S
         self.motion = sample_motion(self.motion.kind, self.start_palm, seed,
                                     reachable=self.reachable)
         self.judge = HandoverJudge(self.judge.params)
@@ -161,7 +166,8 @@ class SimulatedPerson:
             self._maybe_bring(t - self.t0, palm)
         if self.scene.held:
             self.scene.move_hand(palm)
-        return self.headset.frames_due(t, palm)  # the headset's clock goes on
+        # The headset's clock goes on; between handovers the hand is out of view.
+        return self.headset.frames_due(t, palm, tracked=t >= self.hidden_until)
 
     def _maybe_bring(self, t: float, palm: np.ndarray) -> None:
         if any(m.start is None or t < m.start + m.duration for m in self.motion.moves):
