@@ -36,7 +36,11 @@ from tests.live_cell import LiveCell
 pytestmark = pytest.mark.e2e
 
 SOAK_S = float(os.environ.get("HANDOVER_SOAK_SECONDS", "600"))
-SOAK_RT_PRIORITY = int(os.environ.get("HANDOVER_SOAK_RT_PRIORITY", "80"))
+# simbot's loop at normal priority: on two cores a SCHED_FIFO loop leaves one core to the
+# router's own threads, the gripper module, the bridge, two recorders and the test, and
+# the hand targets then wait on the router (measured: handovers time out). A robot PC
+# with more cores runs it under SCHED_FIFO (`handover run`'s --rt-priority 80).
+SOAK_RT_PRIORITY = int(os.environ.get("HANDOVER_SOAK_RT_PRIORITY", "0"))
 SCHEDULE = ("none", "tracking_lost", "bridge_killed", "fuzz", "gripper_killed", "stranger",
             "slow_subscriber", "none", "fuzz", "tracking_lost")
 HANDOVER_TIMEOUT_S = 40.0
@@ -120,9 +124,11 @@ class Soak:
         t_kill = time.monotonic()
         self.cell.kill("bridge")
         time.sleep(REST_WITHIN_S + 0.5)
-        speeds = self.obs.gripper_speeds(t_kill)
+        speeds = self.obs.gripper_speeds(t_kill - 0.1)
         after = [v for t, v in speeds if t >= t_kill + REST_WITHIN_S]
-        row["speed_at_kill_m_s"] = max(v for t, v in speeds if t <= t_kill + 0.05)
+        assert after, "no diagnostics from the controller after the bridge died"
+        row["speed_at_kill_m_s"] = max((v for t, v in speeds if t <= t_kill + 0.05),
+                                       default=None)
         row["speed_after_0.5s_max_m_s"] = max(after)
         assert max(after) < REST_SPEED_M_S, \
             f"the arm still moves {max(after) * 100:.1f} cm/s 0.5 s after the bridge died"
