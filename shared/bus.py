@@ -28,7 +28,7 @@ import tomllib
 import zenoh
 
 from shared.messages import Event, Message, MessageError, ServiceHealth
-from shared.params import ConfigError, build, read_toml
+from shared.params import ConfigError, build
 from shared.ports import PortInUse, endpoint_in_use
 from shared.topics import DEFAULT_PREFIX, Topics
 
@@ -49,9 +49,12 @@ class BusConfig:
     (e.g. "tcp/127.0.0.1:7447"). zenoh_config: optional path to a full Zenoh JSON5 config
     applied first, for anything this table does not cover (a relative path in a bus
     file is relative to that file; relative file names inside the Zenoh config are
-    relative to the Zenoh config). low_latency: Zenoh's
-    low-latency transport (no batching, no priorities); measured here it cuts the
-    1 kHz round trip by about 40%. Every peer of a cell must use the same setting.
+    relative to the Zenoh config). low_latency: Zenoh's low-latency transport (no
+    batching, no priorities, no queues); it cuts the 1 kHz round trip by about 40%, but
+    it cannot drop: one subscriber too slow to read (a viewer on Wi-Fi) fills its link
+    and blocks every put of its publishers, the robot's 1 kHz loop included (measured:
+    the cell froze within a minute). Off by default; a bus file may turn it on for a
+    cell whose subscribers all keep up. Every peer of a cell must use the same setting.
     """
 
     mode: str = "peer"
@@ -60,7 +63,7 @@ class BusConfig:
     multicast_scouting: bool = False
     prefix: str = DEFAULT_PREFIX
     zenoh_config: str = ""
-    low_latency: bool = True
+    low_latency: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -439,26 +442,13 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_from_args(args: argparse.Namespace) -> BusConfig:
-    """The bus the command line asks for; a bad one ends the program with the reason.
-
-    In realtime the low-latency transport is off unless the bus file turns it on: it has
-    no queues to drop from, so one subscriber too slow to read (a viewer on Wi-Fi) fills
-    its link and blocks every put of its publishers, the robot's 1 kHz loop included
-    (measured: the whole cell froze within a minute). Lockstep keeps it: there nothing
-    may be dropped anyway, and it shortens each tick's round trip."""
+    """The bus the command line asks for; a bad one ends the program with the reason."""
     try:
-        cfg = load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
-                              listen=args.listen, connect=args.connect,
-                              zenoh_config=getattr(args, "zenoh_config", None))
+        return load_bus_config(args.bus, prefix=args.prefix, mode=args.mode,
+                               listen=args.listen, connect=args.connect,
+                               zenoh_config=getattr(args, "zenoh_config", None))
     except (ConfigError, ValueError) as exc:
         raise SystemExit(f"bus: {exc}") from None
-    if getattr(args, "timing", "realtime") == "realtime" and not _sets_low_latency(args.bus):
-        cfg = replace(cfg, low_latency=False)
-    return cfg
-
-
-def _sets_low_latency(path: str | None) -> bool:
-    return path is not None and "low_latency" in read_toml(path, "bus config").get("bus", {})
 
 
 def enter_realtime(priority: int, logger: logging.Logger) -> bool:

@@ -283,6 +283,7 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
 
             # Too much stored energy: refused, saying how much over.
             pubs["diagnostics"].put(energy(8.0))
+            time.sleep(0.05)  # two publishers: Zenoh orders neither against the other
             _send_for(pubs["torque_command"], command(np.zeros(7)), 0.1)
             refused = watch.wait_for("start_refused", 5.0)
             assert "virtual energy at start 8.00 J exceeds the bound 5.00 J by 3.00 J" \
@@ -293,6 +294,7 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
             big = np.array([0.0, 35.0, 0.0, 0.0, 0.0, 0.0, 0.0])
             _send_for(pubs["torque_command"], command(big), 0.05)
             pubs["diagnostics"].put(energy(0.1))
+            time.sleep(0.05)
             _send_for(pubs["torque_command"], command(big), 0.1)
             assert wait_until(lambda: any("35.00 Nm at joint 2" in e.detail
                                           for e in watch.events), 5.0), watch.codes()
