@@ -16,8 +16,7 @@ SECONDS_PER_MESSAGE = 0.02
 
 def main() -> None:
     prefix, endpoint = sys.argv[1], sys.argv[2]
-    low_latency = "nolowlat" not in sys.argv[3:]
-    bus = BusConfig(mode="client", connect=(endpoint,), prefix=prefix, low_latency=low_latency)
+    bus = BusConfig(mode="client", connect=(endpoint,), prefix=prefix)
     seconds = float(os.environ.get("SLOW_S", SECONDS_PER_MESSAGE))
     stop: threading.Event = stop_on_signals()
     with open_session(bus) as session:
