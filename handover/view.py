@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import collections
-import ipaddress
 import subprocess
 import sys
 from pathlib import Path
+
+from shared.ports import is_loopback
 
 
 def summarize(path: Path) -> dict[str, int]:
@@ -40,15 +41,6 @@ def check_file(path: Path) -> str | None:
     if magic not in (b"RRF2", b"RRF3", b"RRIO"):
         return f"{path}: not a Rerun recording (starts with {magic!r})"
     return None
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -58,7 +58,7 @@ from services.headset_bridge.headsets import (
     HeadsetCalibration,
     default_calibration_file,
 )
-from services.headset_bridge.web import WebConfig, ensure_certificate, is_loopback
+from services.headset_bridge.web import WebConfig, ensure_certificate
 from services.headset_bridge.webxr import (
     CalibrateMessage,
     DrawnMessage,
@@ -111,6 +111,7 @@ from shared.pairing import (
 )
 from shared.params import ConfigError
 from shared.ports import bind as bind_port
+from shared.ports import is_loopback
 from shared.robot import add_robot_argument, robot_model
 from shared.topics import Topics
 

@@ -58,15 +58,6 @@ def missing_libraries(root: Path | None = None) -> list[str]:
     return [name for name, sub in LIBRARIES.items() if not (root / sub).is_dir()]
 
 
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def ensure_certificate(directory: Path, host: str, log: logging.Logger) -> tuple[Path, Path]:
     """A self-signed certificate for `host`, made once and kept in `directory` (the
     browser asks the person to accept it once; the lab CA's certificate avoids that)."""
