@@ -35,7 +35,8 @@ from shared.topics import DEFAULT_PREFIX, Topics
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-WAIT_BEFORE_DROP_US = 0
+WAIT_BEFORE_DROP_US = 1000
+TX_QUEUE_BATCHES = 16  # per priority and link (zenoh's default: 2)
 
 
 @dataclass(frozen=True)
@@ -179,11 +180,17 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     if cfg.low_latency:
         zc.insert_json5("transport/unicast/lowlatency", "true")
         zc.insert_json5("transport/unicast/qos/enabled", "false")
-    # A full link (a subscriber too slow to read) drops at once instead of holding the
-    # sender, and so the router's forwarding for everyone, 1 ms per message (zenoh's
-    # default): the 1 kHz loop and the other subscribers must not wait for it.
+    # A full link (a subscriber too slow to read) waits at most 1 ms, then drops: no
+    # sender waits on it for longer (measured: a subscriber taking 0.2 s a message
+    # leaves a realtime cell handing over). Shallower waits dropped 1 kHz samples to a
+    # healthy recorder under load.
     zc.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                     json.dumps(WAIT_BEFORE_DROP_US))
+    # Deeper queues: a subscriber that pauses (a recorder writing a chunk) loses nothing;
+    # only one that stays behind does.
+    for priority in ("real_time", "interactive_high", "interactive_low", "data_high", "data",
+                     "data_low", "background"):
+        zc.insert_json5(f"transport/link/tx/queue/size/{priority}", json.dumps(TX_QUEUE_BATCHES))
     return zc
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from handover import robot as robot_cli
 from handover.procs import ServiceGroup, free_port, wait_until
@@ -256,9 +257,11 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
                      friction="none") as (session, topics, services, bus):
         watch = Watch(session, topics)
         try:
-            pubs = {key: session.declare_publisher(getattr(topics, key))
-                    for key in ("torque_command", "gripper_command", "robot_request",
-                                "diagnostics")}
+            # BLOCK: each message of this script must arrive, however fast it is sent.
+            pubs = {key: session.declare_publisher(
+                getattr(topics, key), congestion_control=zenoh.CongestionControl.BLOCK)
+                for key in ("torque_command", "gripper_command", "robot_request",
+                            "diagnostics")}
             assert wait_until(lambda: len(watch.states) > 10, 10.0)
             good = {
                 "torque_command": m.TorqueCommand(stamp=1.0, seq=1, tau=np.zeros(7)),

@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.e2e,
                                  reason=str(netns.available()))]
 
 CUT_S = 2.0
-MOVING_M_S = 0.03
+APPROACH_S = 0.4  # after arming: the arm is on its way (a still hand takes ~2.5 s)
 
 
 def in_ns(namespace: str, module: str, args: list[str]) -> tuple[str, list[str]]:
@@ -57,12 +57,12 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
         with open_session(bus) as session:
             obs = Observer(session, bus.topics)
 
-            def moving() -> bool:
+            def armed() -> bool:  # the controller took the hand: the approach begins
                 group.check_alive()
-                speeds = obs.gripper_speeds(time.monotonic() - 0.1)
-                return bool(speeds) and speeds[-1][1] > MOVING_M_S
+                return "armed" in obs.codes()
 
-            assert wait_until(moving, 60.0, 0.01), "the arm never started its approach"
+            assert wait_until(armed, 60.0, 0.01), "the controller never armed"
+            time.sleep(APPROACH_S)  # well into the approach, far from the grasp
             t_cut = time.monotonic()
             machines.cut()
             time.sleep(CUT_S)
