@@ -1,7 +1,9 @@
 """Two machines on one host: network namespaces joined by veth pairs (root only).
 
-    robot   10.77.0.1 --veth-- 10.77.0.2   laptop
-    robot   10.78.0.1 --veth-- 10.78.0.2   this test's own namespace (to watch the robot)
+    robot   10.77.N.1 --veth-- 10.77.N.2   laptop
+    robot   10.78.N.1 --veth-- 10.78.N.2   this test's own namespace (to watch the robot)
+
+(N drawn per instance, so that what a killed run left behind does not clash.)
 
 `cut()` takes the robot-laptop link down (`ip link set DEV down`), `heal()` brings it back;
 everything is removed on exit.
@@ -10,12 +12,10 @@ everything is removed on exit.
 from __future__ import annotations
 
 import os
+import random
 import shutil
 import subprocess
 import uuid
-
-ROBOT_IP, LAPTOP_IP = "10.77.0.1", "10.77.0.2"
-WATCH_ROBOT_IP, WATCH_IP = "10.78.0.1", "10.78.0.2"
 
 
 def available() -> str | None:
@@ -34,6 +34,9 @@ def _ip(*args: str) -> None:
 class TwoMachines:
     def __init__(self) -> None:
         tag = uuid.uuid4().hex[:6]
+        n = random.randrange(1, 255)
+        self.robot_ip, self.laptop_ip = f"10.77.{n}.1", f"10.77.{n}.2"
+        self.watch_robot_ip, self.watch_ip = f"10.78.{n}.1", f"10.78.{n}.2"
         self.robot, self.laptop = f"hr-robot-{tag}", f"hr-laptop-{tag}"
         self.link = (f"vr{tag}", f"vl{tag}")  # the robot's and the laptop's ends
         self.watch = (f"wr{tag}", f"wt{tag}")  # the robot's end, this namespace's end
@@ -43,8 +46,8 @@ class TwoMachines:
             for ns in (self.robot, self.laptop):
                 _ip("netns", "add", ns)
                 _ip("-n", ns, "link", "set", "lo", "up")
-            self._pair(self.link, self.robot, ROBOT_IP, self.laptop, LAPTOP_IP)
-            self._pair(self.watch, self.robot, WATCH_ROBOT_IP, None, WATCH_IP)
+            self._pair(self.link, self.robot, self.robot_ip, self.laptop, self.laptop_ip)
+            self._pair(self.watch, self.robot, self.watch_robot_ip, None, self.watch_ip)
         except BaseException:
             self.__exit__()
             raise

@@ -40,18 +40,18 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
         group.start("simbot", *in_ns(machines.robot, "handover.hosted", common + [
             "--mode", "router", "--listen", f"tcp/0.0.0.0:{port}", "--human",
             "cardboard_box", "--motion", "still", "--seed", "1", "--headset-udp",
-            f"{netns.LAPTOP_IP}:{udp}", "--headset-key", str(key), "--controller", "hosted",
+            f"{machines.laptop_ip}:{udp}", "--headset-key", str(key), "--controller", "hosted",
             "--profile", PROFILE, "--rt-priority", "80"]), tmp_path)
         group.start("gripper", *in_ns(machines.robot, "services.gripper.service", common + [
             "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--profile", PROFILE,
             "--wait", WAIT]), tmp_path)
         group.start("bridge", *in_ns(machines.laptop, "services.headset_bridge.service",
                                      common + ["--mode", "client", "--connect",
-                                               f"tcp/{netns.ROBOT_IP}:{port}", "--udp",
-                                               f"{netns.LAPTOP_IP}:{udp}", "--object",
+                                               f"tcp/{machines.robot_ip}:{port}", "--udp",
+                                               f"{machines.laptop_ip}:{udp}", "--object",
                                                "cardboard_box", "--wait", WAIT,
                                                "--pairing", str(store)]), tmp_path)
-        watch = f"tcp/{netns.WATCH_ROBOT_IP}:{port}"
+        watch = f"tcp/{machines.watch_robot_ip}:{port}"
         wait_for_listener(group, watch)
         bus = BusConfig(mode="client", connect=(watch,), prefix=prefix)
         with open_session(bus) as session:
