@@ -119,7 +119,12 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
     rows = summarize(rrd)
     assert rows[L.ALPHA_COMMANDED] == 100  # every good message before and after
     assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] > 100  # the dead publisher's stream
-    assert rows[L.RECORDER_LOG] == 3  # each invalid message noted with its reason
+    # Each invalid message noted with its reason, and each gap in the joint states: the
+    # queued transport drops for a subscriber that falls 16 messages behind (this one
+    # starting up on a loaded machine may), and the recorder says so.
+    gaps = counters.get("missing.joint_state", 0)
+    assert gaps <= 20
+    assert 3 <= rows[L.RECORDER_LOG] <= 3 + gaps
 
 
 def wait_alive(session, topics, name: str, timeout_s: float = 30.0) -> None:
