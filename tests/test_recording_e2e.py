@@ -11,6 +11,7 @@ import uuid
 import numpy as np
 import pytest
 import rerun.chunk as rc
+import zenoh
 
 from handover.demo import run_handover
 from handover.procs import ServiceGroup, free_port
@@ -98,12 +99,14 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
         simbot = group.start("simbot", "services.simbot.service",
                              client + ["--timing", "realtime"], tmp_path)
         wait_alive(session, topics, "recorder")
-        pub = session.declare_publisher(topics.alpha)
+        block = zenoh.CongestionControl.BLOCK  # every message of the script must arrive
+        pub = session.declare_publisher(topics.alpha, congestion_control=block)
         for i in range(50):
             pub.put(m.Alpha(stamp=i * 0.01, alpha=0.1).encode())
-        session.put(topics.alpha, b"\x93not a message")
-        session.put(topics.diagnostics, m.Alpha(stamp=0.0, alpha=0.1).encode())  # wrong type
-        session.put(topics.joint_state, b"")
+        session.put(topics.alpha, b"\x93not a message", congestion_control=block)
+        session.put(topics.diagnostics, m.Alpha(stamp=0.0, alpha=0.1).encode(),  # wrong type
+                    congestion_control=block)
+        session.put(topics.joint_state, b"", congestion_control=block)
         time.sleep(1.0)
         simbot.kill()  # SIGKILL mid-stream: no goodbye
         for i in range(50, 100):
