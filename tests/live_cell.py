@@ -147,7 +147,8 @@ class Observer:
         self.lock = threading.Lock()
         self.outcomes: list[m.HandoverOutcome] = []
         self.events: list[m.Event] = []
-        self.health: dict[str, dict] = {}
+        self.health: dict[str, dict] = {}  # counters, totalled over restarts
+        self._bases: dict[str, dict] = {}
         self.points: deque = deque(maxlen=history)  # (stamp, receipt, gripper points)
         self.tracking: deque = deque(maxlen=10_000)  # (receipt, the target's tracking)
         self.subs = [
@@ -181,7 +182,14 @@ class Observer:
     def _health(self, sample) -> None:
         if (h := self._decode(m.ServiceHealth, sample)) is not None:
             with self.lock:
-                self.health[h.service] = dict(h.counters)
+                last = self.health.get(h.service, {})
+                base = self._bases.setdefault(h.service, {})
+                for name, value in h.counters.items():
+                    if value < last.get(name, 0) - base.get(name, 0):  # it restarted
+                        base[name] = last[name]
+                # Totals over the service's restarts (a restarted bridge counts from 0).
+                self.health[h.service] = {name: base.get(name, 0) + value
+                                          for name, value in h.counters.items()}
 
     def _target(self, sample) -> None:
         if (t := self._decode(m.HandTarget, sample)) is not None:
