@@ -232,7 +232,8 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     bridge = health["headset_bridge"]
     udp_bad = soak.inputs.get("udp_garbage", 0) + soak.inputs.get("udp_sealed_mangled", 0)
     refused = sum(v for name, v in bridge.items() if name.startswith("rejected."))
-    assert refused >= udp_bad + soak.inputs.get("valid_unsealed_frames", 0) - 10
+    # (A datagram the kernel drops while the bridge is behind is never seen to be counted.)
+    assert refused >= 0.95 * (udp_bad + soak.inputs.get("valid_unsealed_frames", 0))
     topics = sum(v for name, v in soak.inputs.items() if name.startswith("topic."))
     counted = sum(v for counters in health.values() for name, v in counters.items()
                   if name.startswith(("rejected.", "invalid.")))
