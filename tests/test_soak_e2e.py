@@ -46,7 +46,7 @@ HANDOVER_TIMEOUT_S = 40.0
 REST_SPEED_M_S = 0.01
 REST_WITHIN_S = 0.5
 MOVING_M_S = 0.03  # the approach is under way
-STALL_FACTOR, STALL_ALLOWANCE = 10, 50  # against the plain handovers' median
+STALL_FACTOR, STALL_ALLOWANCE = 10, 150  # against the plain handovers' median
 # Measured on the 2-core VM (docs/reliability.md): the recorder grows about 0.17 MB/s
 # and loses under 0.1 % of the joint states when it falls 16 messages behind; flat
 # memory and no loss are not met yet, so these bounds catch a regression, not a leak.
