@@ -17,13 +17,9 @@ import pytest
 
 from handover.procs import REPO_ROOT, free_port, free_udp_port, wait_until
 from shared.ports import port_holder
+from tests.test_run_e2e import children
 
 pytestmark = pytest.mark.e2e
-
-
-def children(pid: int) -> list[int]:
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
 
 
 def alive(pid: int) -> bool:
