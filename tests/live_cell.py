@@ -148,7 +148,8 @@ class Observer:
         self.outcomes: list[m.HandoverOutcome] = []
         self.events: list[m.Event] = []
         self.health: dict[str, dict] = {}  # counters, totalled over restarts
-        self._bases: dict[str, dict] = {}
+        self._bases: dict[str, dict] = {}  # what earlier processes counted
+        self._last: dict[str, dict] = {}  # the running process's last report
         self.points: deque = deque(maxlen=history)  # (stamp, receipt, gripper points)
         self.tracking: deque = deque(maxlen=10_000)  # (receipt, the target's tracking)
         self.subs = [
@@ -182,14 +183,21 @@ class Observer:
     def _health(self, sample) -> None:
         if (h := self._decode(m.ServiceHealth, sample)) is not None:
             with self.lock:
-                last = self.health.get(h.service, {})
-                base = self._bases.setdefault(h.service, {})
-                for name, value in h.counters.items():
-                    if value < last.get(name, 0) - base.get(name, 0):  # it restarted
-                        base[name] = last[name]
-                # Totals over the service's restarts (a restarted bridge counts from 0).
-                self.health[h.service] = {name: base.get(name, 0) + value
-                                          for name, value in h.counters.items()}
+                self._count(h.service, h.counters)
+
+    def _count(self, service: str, counters: dict) -> None:
+        """Totals over a service's restarts. A restarted service counts from 0 and its
+        first reports may lack counters the last one had: either shows a new process,
+        whose counts then add to everything the old one reported."""
+        last = self._last.get(service, {})
+        restarted = any(counters.get(name, 0) < value for name, value in last.items())
+        base = self._bases.setdefault(service, {})
+        if restarted:
+            for name, value in last.items():
+                base[name] = base.get(name, 0) + value
+        self._last[service] = dict(counters)
+        self.health[service] = {name: base.get(name, 0) + counters.get(name, 0)
+                                for name in base.keys() | counters.keys()}
 
     def _target(self, sample) -> None:
         if (t := self._decode(m.HandTarget, sample)) is not None:
