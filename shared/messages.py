@@ -737,14 +737,15 @@ class HeadsetSent(Message):
     SCHEMA: ClassVar = {"stamp": STAMP, "count": Count()}
 
 
-FAILURES = ("", "contact", "drop", "timeout")
+FAILURES = ("", "contact", "drop", "timeout", "reflex")
 
 
 class HandoverOutcome(Message):
     """The verdict on a simulated handover (HandoverSim's rules), published once.
 
-    failure: "" on success, else "contact", "drop" or "timeout". t_a (s): robot start to
-    the fingers closing on the object (negative when they never did). t: when decided.
+    failure: "" on success, else "contact", "drop", "timeout" or "reflex" (a Franka
+    reflex stopped the arm; the event log has which). t_a (s): robot start to the fingers
+    closing on the object (negative when they never did). t: when decided.
     """
 
     stamp: float

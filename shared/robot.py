@@ -36,7 +36,8 @@ class FrankaLimits:
     """Joint, velocity, torque and torque-rate limits of a Franka arm (the Franka
     documentation's "Robot and interface specifications"; the defaults are the Panda's).
 
-    Units: rad, rad/s, Nm, Nm/s. `tick_s` is the 1 kHz control period.
+    Units: rad, rad/s, Nm, Nm/s, m/s. `tick_s` is the 1 kHz control period. The end
+    effector's Cartesian limits (translation, rotation) stop the arm with a reflex.
     """
 
     q_min: tuple[float, ...] = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
@@ -45,6 +46,8 @@ class FrankaLimits:
     tau_max: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
     dtau_max: float = 1000.0
     tick_s: float = 0.001
+    v_tcp_max: float = 1.7
+    w_tcp_max: float = 2.5
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q_min, q_max, dq_max, tau_max) as numpy arrays."""
@@ -58,11 +61,12 @@ class FrankaLimits:
 
 PANDA_LIMITS = FrankaLimits()
 # FR3 (Franka documentation, FR3): other joint ranges (joint 6 only from 0.5445 rad),
-# faster wrist joints; the same torques.
+# faster wrist joints and end effector (3.0 m/s); the same torques.
 FR3_LIMITS = FrankaLimits(
     q_min=(-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159),
     q_max=(2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159),
     dq_max=(2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26),
+    v_tcp_max=3.0,
 )
 FR3_DIR = Path(__file__).resolve().parent / "robots" / "fr3"
 

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from services.simbot.model import ArmSim, build_spec
+from services.simbot.model import TCP_SITE, ArmSim, build_spec
+from services.simbot.reflex import Reflex, ReflexMonitor
 from shared.params import SimbotParams
 from shared.robot import FRANKA_HAND, GripperReading, robot_model
 
@@ -143,7 +144,9 @@ class SimRobot:
     `step(tau)` applies arm torques (Nm, clipped to the Franka limits) for one physics step;
     `step(None)` holds the arm still with its brakes. Gravity is not compensated here: the
     controller adds it, as the JointState contract says (robot_adds_gravity = false).
-    Implements shared.robot.RobotInterface.
+    After each step the Franka's reflexes are checked (services.simbot.reflex): the first
+    one is kept in `reflex`, and from then on the arm is braked, as a real arm stops,
+    until `reset` or `return_to`. Implements shared.robot.RobotInterface.
     """
 
     robot_adds_gravity = False
@@ -167,6 +170,10 @@ class SimRobot:
         self.hand = FrankaHandSim(params.start_width)
         self.hold_q: np.ndarray | None = None
         self.applied = np.zeros(7)
+        self._tcp = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
+        self.tcp_twist = np.zeros(6)  # the TCP's (angular, linear) velocity, base frame
+        self.reflexes = ReflexMonitor(self.robot.limits)
+        self.reflex: Reflex | None = None
         self.reset(np.array(params.start_q), params.start_width)
 
     def reset(self, q: np.ndarray, width: float) -> None:
@@ -182,10 +189,17 @@ class SimRobot:
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self.ids.arm_qpos] = q
         self.data.qpos[self.ids.finger_qpos] = 0.5 * width
+        self._restart()
         self.hand = FrankaHandSim(width)
+        mujoco.mj_forward(self.model, self.data)
+
+    def _restart(self) -> None:
+        """Unbraked, no reflex (a real arm after recovering from its errors)."""
         self.hold_q = None
         self.applied = np.zeros(7)
-        mujoco.mj_forward(self.model, self.data)
+        self.tcp_twist = np.zeros(6)
+        self.reflexes.reset()
+        self.reflex = None
 
     def return_to(self, q: np.ndarray, width: float) -> None:
         """The arm at rest at joints q with the fingers open to `width`, at once (between
@@ -196,8 +210,7 @@ class SimRobot:
         d.qpos[self.ids.finger_qpos] = 0.5 * width
         d.qvel[list(self._finger_dofs)] = 0.0
         self.hand = FrankaHandSim(width)
-        self.hold_q = None
-        self.applied = np.zeros(7)
+        self._restart()
         mujoco.mj_forward(self.model, d)
 
     @property
@@ -227,9 +240,13 @@ class SimRobot:
         return self.hold_q is not None
 
     def step(self, tau: np.ndarray | None) -> bool:
-        """Advance one tick. Returns True if the torques had to be clipped to the limits."""
+        """Advance one tick. Returns True if the torques had to be clipped to the limits.
+        After a reflex the arm stays braked whatever is commanded."""
         d = self.data
         clipped = False
+        if self.reflex is not None:
+            tau = None
+        limited = None
         if tau is None:
             if self.hold_q is None:
                 self.hold_q = self.q
@@ -250,7 +267,17 @@ class SimRobot:
             self.applied = np.zeros(7)
         else:
             self.applied = d.actuator_force[self._arm_u].copy()
+        self._check_reflexes(limited)
         return clipped
+
+    def _check_reflexes(self, tau: np.ndarray | None) -> None:
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp,
+                                 self.tcp_twist, 0)
+        if self.reflex is None:
+            d = self.data
+            self.reflex = self.reflexes.check(float(d.time), d.qpos[self._arm_q],
+                                              d.qvel[self._arm_v], tau, self.tcp_twist[3:],
+                                              self.tcp_twist[:3])
 
     def follow(self, q: np.ndarray, dq: np.ndarray, width: float) -> None:
         """Advance one tick with the arm and the fingers where another robot reports its

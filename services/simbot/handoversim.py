@@ -4,7 +4,9 @@
 - Success: after the release, both fingers hold the object continuously for 0.5 s.
 - Failure: any contact between the robot and the human hand ("contact"); the object
   dropped: after the release it is neither held by both fingers nor in the hand, and has
-  fallen 5 cm below where it was released ("drop"); no success by 13 s ("timeout").
+  fallen 5 cm below where it was released ("drop"); no success by 13 s ("timeout"); and,
+  beyond HandoverSim, the arm stopped by one of the Franka's reflexes ("reflex", with its
+  reason: services.simbot.reflex), as a real arm would stop there.
 - t_a, the approach time (Table I): from the robot's start to the moment the fingers
   closed on the object, i.e. the start of the two-finger contact that led to the release.
 
@@ -27,20 +29,22 @@ class JudgeParams:
 @dataclass(frozen=True)
 class Contacts:
     """One tick of the simulator: time since the robot started (s), whether each finger
-    pad touches the object, whether any robot body touches the human hand, and the
-    object's height (m)."""
+    pad touches the object, whether any robot body touches the human hand, the
+    object's height (m), and the reflex that stopped the arm (its reason), if any."""
 
     t: float
     left_on_object: bool
     right_on_object: bool
     robot_touches_hand: bool
     object_height: float
+    reflex: str | None = None
 
 
 @dataclass(frozen=True)
 class Outcome:
-    """done, success, failure (None, "contact", "drop" or "timeout"), t_a (s, or None),
-    released (the human let go) and the time of the verdict."""
+    """done, success, failure (None, "contact", "drop", "timeout" or "reflex"), t_a (s,
+    or None), released (the human let go), the time of the verdict and, for a failure,
+    its reason in words."""
 
     done: bool
     success: bool
@@ -48,6 +52,7 @@ class Outcome:
     t_a: float | None
     released: bool
     t: float
+    reason: str | None = None
 
 
 class HandoverJudge:
@@ -73,7 +78,9 @@ class HandoverJudge:
         elif not both:
             self.both_since = None
         if c.robot_touches_hand:
-            return self._end(c.t, False, "contact")
+            return self._end(c.t, False, "contact", "a robot body touched the hand")
+        if c.reflex is not None:
+            return self._end(c.t, False, "reflex", c.reflex)
         if not self.released and self.both_since is not None \
                 and c.t - self.both_since >= p.release_after_s:
             self.release_t, self.release_height = c.t, c.object_height
@@ -83,12 +90,13 @@ class HandoverJudge:
                     c.t - max(self.both_since, self.release_t) >= p.hold_for_s:
                 return self._end(c.t, True, None)
             if not both and c.object_height < self.release_height - p.drop_height_m:
-                return self._end(c.t, False, "drop")
+                return self._end(c.t, False, "drop",
+                                 f"the object fell {p.drop_height_m * 100:.0f} cm")
         if c.t >= p.timeout_s:
-            return self._end(c.t, False, "timeout")
+            return self._end(c.t, False, "timeout", f"no handover in {p.timeout_s:.0f} s")
         return Outcome(False, False, None, self.t_a, self.released, c.t)
 
-    def _end(self, t: float, success: bool, failure: str | None) -> Outcome:
-        self.outcome = Outcome(True, success, failure, self.t_a,
-                               self.released, t)
+    def _end(self, t: float, success: bool, failure: str | None,
+             reason: str | None = None) -> Outcome:
+        self.outcome = Outcome(True, success, failure, self.t_a, self.released, t, reason)
         return self.outcome

@@ -181,9 +181,11 @@ class SimulatedPerson:
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()
+        reflex = self.robot.reflex
         self.outcome = self.judge.step(Contacts(t - self.t0, c.left_on_object,
                                                 c.right_on_object, c.robot_touches_hand,
-                                                c.object_height))
+                                                c.object_height,
+                                                None if reflex is None else reflex.reason))
         if self.judge.released and self.scene.held and not self.keep_hold:
             self.scene.release()
         return self.outcome

@@ -278,10 +278,14 @@ class SimbotService:
                 success=outcome.success, failure=outcome.failure or "",
                 t_a=-1.0 if outcome.t_a is None else outcome.t_a,
                 released=outcome.released).encode())
-            verdict = "success" if outcome.success else f"failure ({outcome.failure})"
+            verdict = "success" if outcome.success else \
+                f"failure ({outcome.failure}: {outcome.reason})"
             self.events.emit(t, "handover_" + ("success" if outcome.success else "failure"),
                         "info" if outcome.success else "warning",
                         f"{p.object.name}: {verdict} at t={t:.2f} s, t_a={outcome.t_a}")
+            if outcome.failure == "reflex":  # the arm is braked until the next handover
+                self.counters.add("reflexes")
+                self.events.emit(t, "reflex", "error", f"the arm stopped: {outcome.reason}")
             self._verdict_t = t
         elif self._verdict_t is not None and self.handovers_left > 0 \
                 and t - self._verdict_t >= self.between_s:
