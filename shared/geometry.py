@@ -61,20 +61,6 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return q if q[3] >= 0 else -q
 
 
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of (x, y, z, w) quaternions (apply b, then a)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
 def axis_angle_to_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation of `angle` radians about `axis` (Rodrigues)."""
     return rodrigues(*rodrigues_terms(axis), angle)
@@ -132,11 +118,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ijk,...j,...k->...i", LEVI_CIVITA, a, b)
 
 
-def sum_of_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """sum_n a_n x b_n for (n, 3) arrays (a total moment), in one call."""
-    return np.einsum("ijk,nj,nk->i", LEVI_CIVITA, a, b)
-
-
 def unit(v: np.ndarray) -> np.ndarray:
     """v / |v| for a 3-vector (cheaper than np.linalg.norm on the 1 kHz path)."""
     return v / math.sqrt(float(v @ v))
@@ -181,3 +162,9 @@ def frame_from_points(
     z = origin - base
     z = unit(z - (z @ y) * y)
     return origin, np.column_stack([cross(y, z), y, z])
+
+
+def points_frame_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (rad, in [0, pi]) of the rotation between the frames (frame_from_points) that
+    two triples of VMC points span, rows left, right, base: Table I's angle measure."""
+    return rotation_angle(frame_from_points(*a)[1].T @ frame_from_points(*b)[1])

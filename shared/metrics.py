@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.geometry import frame_from_points, rotation_angle
+from shared.geometry import points_frame_angle
 
 
 @dataclass(frozen=True)
@@ -32,12 +32,8 @@ class TableOneMetrics:
     e_theta: float | None
 
 
-def _rotation(points: np.ndarray) -> np.ndarray:
-    return frame_from_points(*points)[1]
-
-
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return math.degrees(rotation_angle(_rotation(a).T @ _rotation(b)))
+    return math.degrees(points_frame_angle(a, b))
 
 
 def _path_length(points: np.ndarray) -> float:

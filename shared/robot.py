@@ -22,8 +22,6 @@ from typing import Protocol
 
 import numpy as np
 
-from shared.geometry import skew
-
 N_ARM_JOINTS = 7
 
 # The Franka "ready" pose: TCP about 0.31 m in front of the base, 0.49 m up, pointing down.
@@ -339,13 +337,6 @@ class FrankaKinematics:
         qf = self._config(q, width)
         pin.framesForwardKinematics(self.model, self.data, qf)
         return self.data.oMf[self.tcp_frame].homogeneous.copy()
-
-    def point_jacobian(self, q: np.ndarray, offset_tcp: np.ndarray, width: float) -> np.ndarray:
-        """3x7 Jacobian of a point fixed in the TCP frame at `offset_tcp` (m)."""
-        tcp, jac, _ = self.update(q, width)
-        r = tcp[:3, :3] @ offset_tcp
-        # v_point = v_tcp + w x r = v_tcp - [r]x w
-        return jac[:3] - skew(r) @ jac[3:]
 
 
 @dataclass(frozen=True)

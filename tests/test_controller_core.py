@@ -51,6 +51,16 @@ def joint_gradient(ctrl, q, target, alpha, h=1e-6):
     return grad
 
 
+def gripper_point_velocities(kinematics, q, dq, offsets, h=1e-6):
+    """Velocities (m/s) of the points fixed in the TCP frame at `offsets` (rows), moving
+    along dq: a central difference of their positions, no Jacobian involved."""
+    def points(q):
+        tcp = kinematics.tcp_pose(q, WIDTH)
+        return tcp[:3, 3] + offsets @ tcp[:3, :3].T
+
+    return (points(q + h * dq) - points(q - h * dq)) / (2 * h)
+
+
 @pytest.mark.parametrize("keep", ["main", "snap", "repulsor", "limits"])
 def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
         keep, profile, kinematics, rng):
@@ -178,8 +188,7 @@ def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):
     lost = tick(ctrl, READY_Q, dq, target, False, 0.1, False)
     assert np.allclose(tracked.target_points, lost.target_points)  # the same target held
     assert np.allclose(tracked.spring_main, lost.spring_main)
-    offsets = ctrl.link_offsets
-    v_gripper = np.array([kinematics.point_jacobian(READY_Q, o, WIDTH) @ dq for o in offsets])
+    v_gripper = gripper_point_velocities(kinematics, READY_Q, dq, ctrl.link_offsets)
     # Lost: the damper ignores the target's velocity and resists the gripper's own motion
     # with c(|p|) + lost_damping.
     damper = VariableDamper(profile.controller.damper)

@@ -14,11 +14,9 @@ from shared.geometry import (
     matrix_to_pose,
     matrix_to_quat,
     pose_to_matrix,
-    quat_multiply,
     quat_normalize,
     quat_to_matrix,
     rotation_angle,
-    sum_of_cross,
 )
 
 
@@ -35,10 +33,13 @@ def test_quaternion_and_matrix_round_trip(rng):
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
 
 
-def test_quaternion_product_composes_rotations(rng):
+def test_our_x_y_z_w_quaternions_are_pinocchios_hamilton_quaternions(rng):
+    import pinocchio as pin
+
     a, b = list(random_rotations(rng, 2))
-    q = quat_multiply(matrix_to_quat(a), matrix_to_quat(b))
-    assert np.allclose(quat_to_matrix(q), a @ b, atol=1e-12)
+    qa, qb = pin.Quaternion(matrix_to_quat(a)), pin.Quaternion(matrix_to_quat(b))
+    assert np.allclose(qa.matrix(), a, atol=1e-12)
+    assert np.allclose(quat_to_matrix((qa * qb).coeffs()), a @ b, atol=1e-12)
 
 
 def test_rotation_angle_is_the_axis_angle_magnitude():
@@ -65,7 +66,6 @@ def test_fast_cross_products_match_numpy(rng):
     a, b = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
     assert np.allclose(cross(a, b), np.cross(a, b))
     assert np.allclose(cross(a[0], b[0]), np.cross(a[0], b[0]))
-    assert np.allclose(sum_of_cross(a, b), np.cross(a, b).sum(axis=0))
 
 
 def test_the_frame_of_three_vmc_points_is_the_tcp_frame_they_ride_on(rng):
@@ -76,3 +76,13 @@ def test_the_frame_of_three_vmc_points_is_the_tcp_frame_they_ride_on(rng):
         tcp = make_pose(rng.normal(size=3), r)
         origin, rot = frame_from_points(*virtual_link_points(tcp, 0.45, 0.45))
         assert np.allclose(origin, tcp[:3, 3]) and np.allclose(rot, r)
+
+
+def test_the_angle_between_two_point_triples_is_the_turn_between_their_tcps(rng):
+    from shared.geometry import points_frame_angle
+    from shared.robot import virtual_link_points
+
+    tcp = make_pose(rng.normal(size=3), axis_angle_to_matrix(rng.normal(size=3), 1.0))
+    turned = tcp @ make_pose(rng.normal(size=3) * 0.1, axis_angle_to_matrix([1, 2, 0], 0.3))
+    a, b = (virtual_link_points(t, 0.45, 0.45) for t in (tcp, turned))
+    assert points_frame_angle(a, b) == pytest.approx(0.3)
