@@ -12,6 +12,7 @@ import pytest
 from services.simbot.headset import SimulatedHeadset
 from services.simbot.person import ANCHOR_IN_HEADSET, PALM_START, SimulatedPerson
 from services.simbot.replay import CapturedHand, CapturedHeadset
+from shared import headset as hs
 from shared.capture import CaptureError, CaptureWriter, read_capture
 from shared.geometry import make_pose
 from shared.params import SimbotParams
@@ -117,8 +118,28 @@ def test_a_person_built_from_a_capture_holds_its_object_where_the_headset_saw_it
         sent += len(person.before_step(t))
         person.robot.step(None)
         assert not person.after_step(t).done
-    # The mocap hand is where the capture says the palm was, and every datagram due by
-    # then (one step ahead) has gone out.
-    palm, _ = person.motion.pose(t)
-    assert np.allclose(person.scene.data.mocap_pos[person.scene.mocap], palm[:3, 3])
+    # The mocap hand is where the capture saw the palm: in the frames the headset delivered
+    # around then (each seen about 40 ms before it arrived), their jitter averaged; the
+    # frames 40 ms either side of those lie 1-2.5 mm away. And every datagram due by then
+    # (one step ahead) has gone out.
+    seen = captured_palms(cap, t + 0.040 - 0.030, t + 0.040 + 0.030)
+    assert len(seen) >= 3
+    hand = person.scene.data.mocap_pos[person.scene.mocap]
+    assert np.linalg.norm(hand - seen.mean(axis=0)) < 0.001
     assert sent == sum(1 for rt, _ in cap.records if rt <= t + 0.001 + 1e-9)
+
+
+def captured_palms(cap, received_from: float, received_to: float) -> np.ndarray:
+    """The palm positions (robot frame, m) in the good tracked frames that the bridge took
+    in between those times, read from the capture with the headset codec alone."""
+    palms = []
+    for t_rx, datagram in cap.records:
+        if not received_from <= t_rx <= received_to:
+            continue
+        try:
+            frame = hs.decode_hand(datagram)
+        except hs.HeadsetError:
+            continue
+        if frame.tracked and frame.valid[hs.PALM]:
+            palms.append(hs.relative_to_anchor(frame.anchor, frame.joints[hs.PALM])[:3, 3])
+    return np.array(palms)

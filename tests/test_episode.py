@@ -19,7 +19,10 @@ def test_the_episode_reports_table_one_up_to_the_fingers_closing():
     r = run_episode("banana", "rotation", seed=2)
     assert r.success
     m = r.metrics
-    assert m["t_a"] == r.t_a_s and m["e_d"] == r.e_d_cm
+    # Table I's trial ends when the fingers touch the object: after the gripper module
+    # commands the close, within the fingers' travel (a few tenths of a second).
+    closing = next(t for t, phase, _ in r.transitions if phase == "closing")
+    assert closing < m["t_a"] < closing + 1.0
     assert m["theta_i"] > 60.0  # the banana lies across the palm: the gripper must turn
     assert m["theta_o"] > 10.0  # the person turned it 10-50 degrees
     assert m["L_r"] > 0.0 and m["d_i"] > m["e_d"]
