@@ -6,11 +6,15 @@ start poses (even seeds below the hand), the object moved after the gripper modu
 activates. Each runs with the authoritative and the cooperative profile (with the
 cooperative one the simulated person brings the object toward the approaching gripper),
 by the VMC controller and by the re-planning baseline (services.replan), on the same
-seeds. Every trial is `handover.episode.run_episode`, all cores in one process; trials
-run in a pool of worker processes.
+seeds (0 .. runs-1 in every cell, shifted by --seed-base). Every trial is
+`handover.episode.run_episode`, all cores in one process; trials run in a pool of worker
+processes. A trial that raises is recorded as a failure ("error", with its traceback) and
+the run goes on.
 
-Output under --out: report.md (Tables II and IV with the paper's numbers beside ours),
-trials.json (one record per trial), fig5_trajectories.png and ta_sr.png.
+Output under --out: trials.jsonl (one record per line, appended as each trial finishes:
+`--resume` runs only the trials it lacks), then report.md (Tables II and IV with the
+paper's numbers beside ours), trials.json (every record, in plan order), meta.json,
+fig5_trajectories.png and ta_sr.png.
 
 The pure pieces (planning trials, summarising cells, judging targets, writing the
 report) are plain functions over plain records; `main` does the I/O.
@@ -26,6 +30,8 @@ import multiprocessing
 import os
 import sys
 import time
+import traceback
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,8 +50,15 @@ RUNS = 20
 QUICK_RUNS = 2
 EXP2_OBJECT, EXP2_MOTION = "cardboard_box", "after_activation"
 # The trials whose trace the Fig. 5-like plot shows: (a) a cup translation, (b) a start
-# below the hand in Experiment II (even seeds), both VMC authoritative, seed 0.
+# below the hand in Experiment II (even seeds), both VMC authoritative, the first seed.
 FIG5_TRIALS = (("I", "plastic_cup", "translation"), ("II", EXP2_OBJECT, EXP2_MOTION))
+SPEC_KEYS = ("experiment", "controller", "profile", "object", "motion", "seed")
+FAILURES = ("contact", "drop", "timeout", "reflex", "error")
+# handover.episode's safety figures, one record key each (m, m/s, J; reflex: its reason).
+PEAKS = ("peak_dq_ratio", "peak_tcp_speed", "peak_rel_speed_near_hand",
+         "peak_kinetic_energy_near_hand")
+SAFETY_KEYS = (*PEAKS, "min_hand_clearance", "reflex")
+JOURNAL = "trials.jsonl"
 AR_NOTE = ("The AR visuals (the user study's conditions A vs B and C vs D: the headset "
            "showing the robot's intended grasp, or not) are a human factor: a simulated "
            "person does not look at them, so this simulation cannot measure their effect. "
@@ -61,27 +74,39 @@ class TrialSpec:
     object: str
     motion: str
     seed: int
+    trace: bool = False  # record the Fig. 5 trace
 
     @property
-    def trace(self) -> bool:
-        return (self.controller == "vmc" and self.profile == "authoritative"
-                and self.seed == 0
-                and (self.experiment, self.object, self.motion) in FIG5_TRIALS)
+    def key(self) -> tuple:
+        return tuple(getattr(self, k) for k in SPEC_KEYS)
+
+
+def record_key(record: dict) -> tuple:
+    """The spec a trial record answers, as TrialSpec.key."""
+    return tuple(record[k] for k in SPEC_KEYS)
 
 
 def plan_trials(runs: int = RUNS, profiles: tuple[str, ...] = PROFILES,
-                controllers: tuple[str, ...] = CONTROLLERS) -> list[TrialSpec]:
-    """Every trial of Experiments I and II, seeds 0 .. runs-1 in every cell."""
+                controllers: tuple[str, ...] = CONTROLLERS,
+                seed_base: int = 0) -> list[TrialSpec]:
+    """Every trial of Experiments I and II, seeds seed_base .. seed_base+runs-1 in every
+    cell; the first seed of the Fig. 5 cells, VMC authoritative, records its trace."""
     specs = []
     for controller in controllers:
         for profile in profiles:
-            for seed in range(runs):
-                specs.append(TrialSpec("II", controller, profile, EXP2_OBJECT, EXP2_MOTION,
-                                       seed))
-                for obj in PAPER_OBJECTS:
-                    for motion in EXP1_MOTIONS:
-                        specs.append(TrialSpec("I", controller, profile, obj, motion, seed))
+            for seed in range(seed_base, seed_base + runs):
+                for experiment, obj, motion in _cells():
+                    trace = (controller == "vmc" and profile == "authoritative"
+                             and seed == seed_base
+                             and (experiment, obj, motion) in FIG5_TRIALS)
+                    specs.append(TrialSpec(experiment, controller, profile, obj, motion,
+                                           seed, trace))
     return specs
+
+
+def _cells() -> list[tuple[str, str, str]]:
+    return [("II", EXP2_OBJECT, EXP2_MOTION)] + [
+        ("I", obj, motion) for obj in PAPER_OBJECTS for motion in EXP1_MOTIONS]
 
 
 def bring_for(profile_name: str) -> BringParams | None:
@@ -110,21 +135,84 @@ def longest_first(spec: TrialSpec) -> tuple[bool, bool, bool]:
 
 
 def run_trial(job: tuple[TrialSpec, dict]) -> dict:
-    """One trial -> its record (the worker's function)."""
+    """One trial -> its record (the worker's function). A trial that raises is a failure
+    of kind "error" that carries its traceback: one bad trial must not cost the others."""
     spec, overrides = job
-    start_q = exp2_start_pose(spec.seed) if spec.experiment == "II" else None
     t0 = time.perf_counter()
+    try:
+        outcome = _episode_fields(spec, overrides)
+    except Exception:
+        outcome = {"success": False, "failure": "error", **dict.fromkeys(METRICS),
+                   **dict.fromkeys(SAFETY_KEYS), "duration_s": None, "start_q": None,
+                   "brought_at": None, "transitions": [], "trace": None,
+                   "traceback": traceback.format_exc()}
+    wall = {"wall_s": round(time.perf_counter() - t0, 3), "overrides": overrides}
+    return {k: getattr(spec, k) for k in SPEC_KEYS} | outcome | wall
+
+
+def _episode_fields(spec: TrialSpec, overrides: dict) -> dict:
+    start_q = exp2_start_pose(spec.seed) if spec.experiment == "II" else None
     r = run_episode(spec.object, spec.motion, spec.seed, spec.profile, overrides,
                     controller=spec.controller, start_q=start_q,
                     bring=bring_for(spec.profile), trace=spec.trace)
-    wall = time.perf_counter() - t0
     metrics = r.metrics or {}
-    record = asdict(spec) | {"success": r.success, "failure": r.failure}
-    record |= {m: metrics.get(m) for m in METRICS}
-    record |= {"duration_s": r.duration_s, "wall_s": round(wall, 3),
-               "start_q": list(r.start_q), "brought_at": r.brought_at,
-               "transitions": r.transitions, "overrides": overrides, "trace": r.trace}
-    return record
+    safety = getattr(r, "safety", None) or {}
+    return ({"success": r.success, "failure": r.failure}
+            | {m: metrics.get(m) for m in METRICS}
+            | {k: safety.get(k) for k in SAFETY_KEYS}
+            | {"duration_s": r.duration_s, "start_q": list(r.start_q),
+               "brought_at": r.brought_at, "transitions": r.transitions, "trace": r.trace})
+
+
+class ResumeError(ValueError):
+    """The trials already recorded under --out are not from this plan."""
+
+
+def resume(specs: list[TrialSpec], done: list[dict], overrides: dict,
+           seed_base: int) -> tuple[list[dict], list[TrialSpec]]:
+    """(the recorded trials to keep, the specs still to run). A trial that raised is run
+    again. Raises ResumeError when a record was run with other overrides or another seed
+    base, or answers no spec of this plan: mixing them would make cells that no one run
+    gives."""
+    wanted = json.loads(json.dumps(overrides))  # as the records hold them after JSON
+    planned = {s.key for s in specs}
+    kept: dict[tuple, dict] = {}
+    for r in done:
+        if r.get("overrides") != wanted or r.get("seed_base", 0) != seed_base:
+            raise ResumeError(
+                f"the recorded trials were run with --set {_sets(r.get('overrides'))} and "
+                f"--seed-base {r.get('seed_base', 0)}; this run has --set {_sets(wanted)} "
+                f"and --seed-base {seed_base}. Resume with the same, or use another --out")
+        if record_key(r) not in planned:
+            raise ResumeError(
+                f"a recorded trial is not in this plan ({_name(r)}): resume with the same "
+                "--runs, --profile, --controller and --seed-base, or use another --out")
+        kept[record_key(r)] = r  # the last record of a trial wins
+    kept = {k: r for k, r in kept.items() if r["failure"] != "error"}
+    return list(kept.values()), [s for s in specs if s.key not in kept]
+
+
+def _sets(overrides: dict | None) -> str:
+    return " ".join(f"{k}={v}" for k, v in (overrides or {}).items()) or "(none)"
+
+
+def _name(r: dict) -> str:
+    return (f"Exp {r['experiment']} {r['object']} {r['motion']} seed {r['seed']}, "
+            f"{r['controller']} {r['profile']}")
+
+
+def read_journal(path: Path) -> list[dict]:
+    """The records in trials.jsonl; a last line cut short (the run was killed while
+    writing it) is left out."""
+    lines = path.read_text().splitlines()
+    records = []
+    for i, line in enumerate(lines):
+        try:
+            records.append(json.loads(line))
+        except ValueError:
+            if i < len(lines) - 1:
+                raise ResumeError(f"{path}: line {i + 1} is not a trial record") from None
+    return records
 
 
 # --- pure: cells, targets, report ----------------------------------------------------------
@@ -141,8 +229,9 @@ def cell_key(r: dict) -> tuple[str, str, str, str, str]:
 
 
 def summarize(records: list[dict]) -> dict[tuple, dict]:
-    """Per cell: n, SR (%), failures by category, and mean (std) of every Table I
-    metric over the successful trials (t_a, e_d, e_theta exist only for those)."""
+    """Per cell: n, SR (%), failures by category, mean (std) of every Table I metric over
+    the successful trials (t_a, e_d, e_theta exist only for those), and the safety
+    figures' worst over every trial (None where no record has them)."""
     groups: dict[tuple, list[dict]] = {}
     for r in records:
         groups.setdefault(cell_key(r), []).append(r)
@@ -150,12 +239,23 @@ def summarize(records: list[dict]) -> dict[tuple, dict]:
     for key, rs in sorted(groups.items()):
         ok = [r for r in rs if r["success"]]
         cell = {"n": len(rs), "SR": 100.0 * len(ok) / len(rs),
-                "failures": {f: sum(r["failure"] == f for r in rs)
-                             for f in ("contact", "drop", "timeout")}}
+                "failures": {f: sum(r["failure"] == f for r in rs) for f in FAILURES},
+                "safety": _worst_safety(rs)}
         for m in METRICS:
             cell[m] = _mean_std([r[m] for r in ok])
         cells[key] = cell
     return cells
+
+
+def _worst_safety(rs: list[dict]) -> dict:
+    def worst(key: str, pick=max) -> float | None:
+        v = [r[key] for r in rs if r.get(key) is not None]
+        return pick(v) if v else None
+
+    out = {k: worst(k) for k in PEAKS}
+    out["min_hand_clearance"] = worst("min_hand_clearance", min)
+    out["reflexes"] = sum(bool(r.get("reflex")) for r in rs)
+    return out
 
 
 def _paper(key: tuple) -> dict:
@@ -250,29 +350,68 @@ def _table_four(cells: dict) -> list[str]:
     return lines
 
 
+def _cell_name(key: tuple) -> str:
+    experiment, _, _, obj, motion = key
+    return f"Exp {experiment} {PAPER_OBJECTS[obj]} {motion}"
+
+
 def _failure_table(cells: dict) -> list[str]:
-    lines = ["| cell | source | n | SR | contact | drop | timeout |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| cell | source | n | SR | " + " | ".join(FAILURES) + " |",
+             "|" + " --- |" * (4 + len(FAILURES))]
     for key, c in cells.items():
-        experiment, controller, profile, obj, motion = key
         f = c["failures"]
-        lines.append(f"| Exp {experiment} {PAPER_OBJECTS[obj]} {motion} | "
-                     f"{_label(controller, profile)} | {c['n']} | {c['SR']:.0f}% | "
-                     f"{f['contact']} | {f['drop']} | {f['timeout']} |")
+        lines.append(f"| {_cell_name(key)} | {_label(key[1], key[2])} | {c['n']} | "
+                     f"{c['SR']:.0f}% | " + " | ".join(str(f[k]) for k in FAILURES) + " |")
     return lines
 
 
-def render_report(cells: dict, meta: dict) -> str:
-    """report.md: Tables II and IV laid out as in the paper, ours beside the paper's."""
+def _safety_table(cells: dict) -> list[str]:
+    lines = ["| cell | source | n | reflexes | max dq / limit | max TCP speed (m/s) | "
+             "max speed rel. to the hand, within 20 cm (m/s) | max kinetic energy near "
+             "the hand (J) | min hand clearance (m) |",
+             "|" + " --- |" * 9]
+    for key, c in cells.items():
+        s = c["safety"]
+        figures = [s[k] for k in (*PEAKS, "min_hand_clearance")]
+        lines.append(f"| {_cell_name(key)} | {_label(key[1], key[2])} | {c['n']} | "
+                     f"{s['reflexes']} | "
+                     + " | ".join("-" if v is None else f"{v:.3f}" for v in figures) + " |")
+    return lines
+
+
+def _errors(records: list[dict]) -> list[str]:
+    """One line per trial that raised: which, and the last line of its traceback."""
+    out = []
+    for r in records:
+        if r["failure"] == "error":
+            last = (r.get("traceback") or "").strip().splitlines()[-1:] or ["?"]
+            out.append(f"- {_name(r)}: `{last[0]}` (the traceback is in trials.json)")
+    return out
+
+
+def _run_line(meta: dict) -> str:
+    first = meta.get("seed_base", 0)
+    seeds = f"seed {first}" if meta["runs"] == 1 else \
+        f"seeds {first}-{first + meta['runs'] - 1}"
+    resumed = f" ({meta['resumed']} of them recorded by an earlier run, --resume)" \
+        if meta.get("resumed") else ""
+    return (f"{meta['trials']} trials{resumed}, {meta['runs']} seeded runs per cell "
+            f"({seeds} in every cell; Experiment II's start poses are drawn from the seed), "
+            f"profiles {', '.join(meta['profiles'])}, controllers "
+            f"{', '.join(meta['controllers'])}; overrides: {meta['overrides'] or 'none'}. "
+            f"Wall time {meta['wall_s']:.0f} s with {meta['jobs']} worker processes on "
+            f"{meta['machine']}.")
+
+
+def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
+    """report.md: Tables II and IV laid out as in the paper, ours beside the paper's;
+    `records` (the trials) name the trials that raised."""
     hs = paper_tables()["handoversim_baseline"]
     missed = shortfalls(cells)
     out = [
         "# Handover benchmark: the paper's experiments in simulation",
         "",
-        f"{meta['trials']} trials ({meta['runs']} seeded runs per cell), profiles "
-        f"{', '.join(meta['profiles'])}, controllers {', '.join(meta['controllers'])}; "
-        f"overrides: {meta['overrides'] or 'none'}. Wall time {meta['wall_s']:.0f} s with "
-        f"{meta['jobs']} worker processes on {meta['machine']}.",
+        _run_line(meta),
         "",
         "Every trial is one simulated handover with every core in one process (MuJoCo "
         "Panda at 1 kHz, simulated person and Quest-like headset, bridge, gripper module, "
@@ -320,7 +459,18 @@ def render_report(cells: dict, meta: dict) -> str:
             "start", ""] + _table_two(cells)
     out += ["", "## Experiment II (Table IV): random start pose, a move after the gripper "
             "module activates", ""] + _table_four(cells)
-    out += ["", "## Failures by HandoverSim category", ""] + _failure_table(cells)
+    out += ["", "## Failures by HandoverSim category", "",
+            "HandoverSim's contact, drop and timeout; reflex: the simulated arm stopped as "
+            "a Franka's reflexes stop it; error: the trial raised (a fault of the bench or "
+            "the code, not of the handover).", ""] + _failure_table(cells)
+    errors = _errors(list(records))
+    if errors:
+        out += ["", "Trials that raised:", ""] + errors
+    out += ["", "## Safety near the person", "",
+            "Worst over every trial of the cell: joint speed against its limit, TCP speed, "
+            "TCP speed relative to the hand while within 20 cm of it, the kinetic energy "
+            "near the hand, and the closest the robot came to the hand. A dash: "
+            "the trials do not have that figure.", ""] + _safety_table(cells)
     out += ["", "For scale: the Yang et al. 2021 policy in HandoverSim (s0 test, 144 "
             f"scenes) succeeded in {hs['success']}% with a mean time of "
             f"{hs['mean_time_s']} s (failures: {hs['contact_fail']}% contact, "
@@ -358,26 +508,34 @@ class Progress:
 
 
 def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
-            progress: Progress | None = None) -> list[dict]:
-    """Every trial, on `jobs` worker processes (1: in this process)."""
-    order = sorted(specs, key=longest_first)
-    work = [(s, overrides) for s in order]
+            progress: Progress | None = None,
+            on_record: Callable[[dict], None] | None = None) -> list[dict]:
+    """Every trial, on `jobs` worker processes (1: in this process), in plan order;
+    `on_record` sees each record as its trial finishes."""
+    work = [(s, overrides) for s in sorted(specs, key=longest_first)]
     records = []
+
+    def finished(record: dict) -> None:
+        if on_record:
+            on_record(record)
+        records.append(record)
+        if progress:
+            progress.update(record)
+
     if jobs <= 1:
         for job in work:
-            records.append(run_trial(job))
-            if progress:
-                progress.update(records[-1])
+            finished(run_trial(job))
     else:
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(jobs) as pool:
             for record in pool.imap_unordered(run_trial, work, chunksize=1):
-                records.append(record)
-                if progress:
-                    progress.update(record)
-    key = {s: i for i, s in enumerate(specs)}
-    return sorted(records, key=lambda r: key[TrialSpec(**{f: r[f] for f in (
-        "experiment", "controller", "profile", "object", "motion", "seed")})])
+                finished(record)
+    return in_plan_order(specs, records)
+
+
+def in_plan_order(specs: list[TrialSpec], records: list[dict]) -> list[dict]:
+    order = {s.key: i for i, s in enumerate(specs)}
+    return sorted(records, key=lambda r: order[record_key(r)])
 
 
 def plot_fig5(records: list[dict], path: Path) -> None:
@@ -401,7 +559,8 @@ def plot_fig5(records: list[dict], path: Path) -> None:
         ax.set_title(f"Exp {r['experiment']}: {PAPER_OBJECTS[r['object']]} {r['motion']}, "
                      f"seed {r['seed']}")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7, ncol=2)
+    if traced:
+        axes[0][0].legend(fontsize=7, ncol=2)
     fig.suptitle("Right gripper finger point (solid) and its target point (dashed), VMC "
                  "authoritative")
     fig.tight_layout()
@@ -453,7 +612,7 @@ def plot_ta_sr(cells: dict, path: Path) -> None:
 
 
 def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
-    (out / "report.md").write_text(render_report(cells, meta))
+    (out / "report.md").write_text(render_report(cells, meta, records))
     plot_fig5(records, out / "fig5_trajectories.png")
     plot_ta_sr(cells, out / "ta_sr.png")
 
@@ -482,14 +641,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a profile value in every trial, e.g. "
                         "controller.spring_main.k=30")
+    p.add_argument("--seed-base", type=int, default=0, metavar="N",
+                   help="seeds N .. N+runs-1 in every cell (default 0); Experiment II's "
+                        "start poses are drawn from the seed too")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes (default: all cores)")
+    p.add_argument("--resume", action="store_true",
+                   help=f"run only the trials that {JOURNAL} under --out lacks (and those "
+                        "that raised); the same --runs, --profile, --controller, --set and "
+                        "--seed-base as the run that wrote it")
     p.add_argument("--rerender", action="store_true",
                    help="no trials: rewrite report.md and the plots from the trials.json "
                         "and meta.json already under --out")
     args = p.parse_args(argv)
     if args.rerender:
         return rerender(args.out)
+    if args.seed_base < 0:
+        p.error("--seed-base: a seed is 0 or more")
     runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
     profiles = tuple(args.profile or (PROFILES[:1] if args.quick else PROFILES))
     controllers = tuple(args.controller or CONTROLLERS)
@@ -500,25 +668,46 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"handover bench: {exc}", file=sys.stderr)
         return 2
-    specs = plan_trials(runs, profiles, controllers)
-    t0 = time.perf_counter()
-    records = run_all(specs, overrides, args.jobs, Progress(len(specs)))
-    wall = time.perf_counter() - t0
-    cells = summarize(records)
-    meta = {"trials": len(records), "runs": runs, "profiles": profiles,
-            "controllers": controllers, "overrides": overrides, "wall_s": wall,
-            "jobs": args.jobs, "machine": machine()}
+    specs = plan_trials(runs, profiles, controllers, args.seed_base)
+    journal = args.out / JOURNAL
+    done: list[dict] = []
+    todo = specs
+    if args.resume:
+        try:
+            if not journal.exists():
+                raise ResumeError(f"nothing to resume: no {journal}")
+            done, todo = resume(specs, read_journal(journal), overrides, args.seed_base)
+        except ResumeError as exc:
+            print(f"handover bench: {exc}", file=sys.stderr)
+            return 2
+        print(f"resuming: {len(done)} trials recorded, {len(todo)} to run", file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
     parameters = {name: asdict(load_profile(name, overrides)) for name in profiles}
-    for r in records:
-        r["parameters"] = parameters[r["profile"]]
+    t0 = time.perf_counter()
+    with journal.open("a" if args.resume else "w") as f:
+        def append(record: dict) -> None:
+            record["parameters"] = parameters[record["profile"]]
+            record["seed_base"] = args.seed_base
+            f.write(json.dumps(record) + "\n")
+            f.flush()  # a run stopped at any point keeps every finished trial
+
+        records = run_all(todo, overrides, args.jobs, Progress(len(todo)), append)
+    wall = time.perf_counter() - t0
+    records = in_plan_order(specs, done + records)
+    cells = summarize(records)
+    meta = {"trials": len(records), "runs": runs, "seed_base": args.seed_base,
+            "resumed": len(done), "profiles": profiles, "controllers": controllers,
+            "overrides": overrides, "wall_s": wall, "jobs": args.jobs, "machine": machine()}
     (args.out / "trials.json").write_text(json.dumps(records, indent=1))
     (args.out / "meta.json").write_text(json.dumps(meta, indent=1))
     write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
     sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
+    raised = sum(r["failure"] == "error" for r in records)
     print(f"{len(records)} trials in {wall:.0f} s; VMC success {sr:.0f}%; "
-          f"{len(shortfalls(cells))} target(s) missed; report in {args.out / 'report.md'}")
+          f"{len(shortfalls(cells))} target(s) missed"
+          + (f"; {raised} trial(s) raised (report.md names them)" if raised else "")
+          + f"; report in {args.out / 'report.md'}")
     return 0
 
 

@@ -1,14 +1,27 @@
 """`handover bench`: the quick run writes the report, the trial records and the plots, and
-VMC hands every object over; the pure pieces (cells, targets, report) on synthetic
-records."""
+VMC hands every object over on its seeds; a trial that raises is a failure and the run
+goes on; a stopped run resumes where it stopped; the pure pieces (cells, targets, report)
+on synthetic records."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
-from handover.bench import longest_first, plan_trials, render_report, shortfalls, summarize
+import pytest
+
+from handover import bench
+from handover.bench import (
+    TrialSpec,
+    longest_first,
+    plan_trials,
+    render_report,
+    run_all,
+    shortfalls,
+    summarize,
+)
 from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 
@@ -27,6 +40,15 @@ def test_the_plan_covers_both_experiments_profiles_and_controllers():
     assert len(specs) == 2 * 2 * (4 * 2 * 20 + 20)
     assert {s.seed for s in specs} == set(range(20))
     assert sum(s.experiment == "II" for s in specs) == 2 * 2 * 20
+    assert len({s.key for s in specs}) == len(specs)
+
+
+def test_a_seed_base_shifts_every_cells_seeds_and_the_traced_trials():
+    specs = plan_trials(runs=3, seed_base=40)
+    assert {s.seed for s in specs} == {40, 41, 42}
+    assert len(specs) == len(plan_trials(runs=3))
+    traced = [s for s in specs if s.trace]
+    assert {(s.experiment, s.seed) for s in traced} == {("I", 40), ("II", 40)}
 
 
 def test_the_pool_starts_the_longest_trials_first():
@@ -41,7 +63,8 @@ def test_cells_count_failures_and_average_successes_only():
           record(success=False, failure="contact", seed=2)]
     cell = summarize(rs)[("I", "vmc", "authoritative", "banana", "rotation")]
     assert cell["n"] == 3 and round(cell["SR"], 1) == 66.7
-    assert cell["failures"] == {"contact": 1, "drop": 0, "timeout": 0}
+    assert cell["failures"] == {"contact": 1, "drop": 0, "timeout": 0, "reflex": 0,
+                                "error": 0}
     assert cell["t_a"][0] == 3.0
 
 
@@ -56,22 +79,158 @@ def test_every_missed_target_is_stated():
     assert shortfalls(summarize(good)) == []
 
 
+META = {"trials": 1, "runs": 1, "profiles": ("authoritative",), "controllers": ("vmc",),
+        "overrides": {}, "wall_s": 1.0, "jobs": 1, "machine": "test"}  # as an old meta.json
+
+
 def test_the_report_puts_the_paper_beside_ours():
-    meta = {"trials": 1, "runs": 1, "profiles": ("authoritative",), "controllers": ("vmc",),
-            "overrides": {}, "wall_s": 1.0, "jobs": 1, "machine": "test"}
-    text = render_report(summarize([record(t_a=2.5)]), meta)
+    text = render_report(summarize([record(t_a=2.5)]), META)
     assert "3.14 (0.37)" in text and "2.50 (0.00)" in text  # paper and ours, banana R
     assert "cannot measure" in text  # the AR visuals
+    assert "seed 0 in every cell" in text
 
 
-def test_quick_bench_writes_everything_and_vmc_always_succeeds(tmp_path):
+def test_the_safety_table_takes_the_worst_trial_and_renders_without_the_figures():
+    calm = record() | {"peak_tcp_speed": 0.4, "min_hand_clearance": 0.05, "reflex": None}
+    fast = record(success=False, failure="reflex", seed=1) | {
+        "peak_tcp_speed": 1.2, "min_hand_clearance": 0.02, "reflex": "joint 4 velocity"}
+    cell = summarize([calm, fast])[("I", "vmc", "authoritative", "banana", "rotation")]
+    assert cell["failures"]["reflex"] == 1 and cell["SR"] == 50.0
+    assert cell["safety"]["reflexes"] == 1
+    assert cell["safety"]["peak_tcp_speed"] == 1.2
+    assert cell["safety"]["min_hand_clearance"] == 0.02
+    assert cell["safety"]["peak_dq_ratio"] is None  # no trial has it
+    text = render_report(summarize([calm, fast]), META)
+    row = next(line for line in text.splitlines()
+               if line.startswith("| Exp I banana rotation") and "1.200" in line)
+    assert "| 0.020 |" in row and "| - |" in row
+    old = render_report(summarize([record()]), META)  # records from before the figures
+    assert "## Safety near the person" in old
+
+
+def fake_episode(raise_for=(), stop_after=None, calls=None):
+    """A stand-in for run_episode: a success in no time, with safety figures; raises
+    ValueError for the seeds in `raise_for`, KeyboardInterrupt after `stop_after` calls."""
+    calls = [] if calls is None else calls
+
+    def run(obj, motion, seed, profile, overrides, **kw):
+        if stop_after is not None and len(calls) >= stop_after:
+            raise KeyboardInterrupt
+        calls.append((obj, motion, seed, kw.get("start_q")))
+        if seed in raise_for:
+            raise ValueError(f"boom on seed {seed}")
+        return SimpleNamespace(
+            success=True, failure=None, metrics={m: 1.0 for m in METRICS}, duration_s=3.0,
+            start_q=(0.0,) * 7, brought_at=None, transitions=[], trace=None,
+            safety={"peak_dq_ratio": 0.5, "peak_tcp_speed": 0.3,
+                    "peak_rel_speed_near_hand": 0.1, "peak_kinetic_energy_near_hand": 0.2,
+                    "min_hand_clearance": 0.04, "reflex": None})
+
+    return run
+
+
+@pytest.fixture
+def quick_trials(monkeypatch):
+    """Trials that take no time: a fake episode, Experiment II's start pose its seed."""
+    monkeypatch.setattr(bench, "exp2_start_pose", lambda seed: (float(seed),) * 7)
+
+    def use(**kw):
+        calls = []
+        monkeypatch.setattr(bench, "run_episode", fake_episode(calls=calls, **kw))
+        return calls
+    return use
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_trial_that_raises_is_a_failure_with_its_traceback_and_the_run_goes_on(
+        quick_trials, jobs):
+    quick_trials(raise_for={1})
+    specs = [TrialSpec("I", "vmc", "authoritative", "banana", "rotation", seed)
+             for seed in range(3)]
+    seen = []
+    records = run_all(specs, {}, jobs, on_record=seen.append)
+    assert [r["seed"] for r in records] == [0, 1, 2] and len(seen) == 3
+    bad = records[1]
+    assert (bad["experiment"], bad["controller"], bad["profile"], bad["object"],
+            bad["motion"]) == ("I", "vmc", "authoritative", "banana", "rotation")
+    assert not bad["success"] and bad["failure"] == "error"
+    assert "ValueError: boom on seed 1" in bad["traceback"]
+    assert records[0]["success"] and records[2]["success"]
+    assert records[0]["peak_tcp_speed"] == 0.3  # the episode's safety figures, recorded
+    cell = summarize(records)[("I", "vmc", "authoritative", "banana", "rotation")]
+    assert round(cell["SR"], 1) == 66.7 and cell["failures"]["error"] == 1
+    assert "boom on seed 1" in render_report(summarize(records), META, records)
+
+
+def bench_main(tmp_path, *args):
+    return bench.main(["--runs", "1", "--profile", "authoritative", "--controller", "vmc",
+                       "--jobs", "1", "--out", str(tmp_path), *args])
+
+
+def test_a_stopped_run_resumes_with_only_the_trials_it_lacks(quick_trials, tmp_path):
+    quick_trials(stop_after=3)
+    with pytest.raises(KeyboardInterrupt):
+        bench_main(tmp_path)
+    lines = (tmp_path / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 3  # every finished trial is on disk at once
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 0
+    assert len(calls) == 9 - 3
+    done = {(json.loads(line)["object"], json.loads(line)["motion"]) for line in lines}
+    assert not done & {(obj, motion) for obj, motion, _, _ in calls}
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    assert len(trials) == 9 and all(t["success"] for t in trials)
+    assert "3 of them recorded by an earlier run" in (tmp_path / "report.md").read_text()
+    # All done: a resume runs nothing.
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 0 and calls == []
+
+
+def test_a_resume_with_other_settings_is_refused(quick_trials, tmp_path, capsys):
+    quick_trials()
+    assert bench_main(tmp_path) == 0
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume", "--set", "controller.damper.c1=12") == 2
+    assert "--set (none)" in capsys.readouterr().err
+    assert bench_main(tmp_path, "--resume", "--seed-base", "4") == 2
+    assert "--seed-base 0" in capsys.readouterr().err
+    assert bench_main(tmp_path / "elsewhere", "--resume") == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    assert calls == []
+
+
+def test_a_resume_runs_again_the_trials_that_raised(quick_trials, tmp_path):
+    quick_trials(raise_for={0})
+    assert bench_main(tmp_path) == 0
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 0
+    assert len(calls) == 9
+    assert all(t["success"] for t in json.loads((tmp_path / "trials.json").read_text()))
+
+
+def test_the_seed_base_reaches_the_trials_and_the_report(quick_trials, tmp_path):
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--seed-base", "7") == 0
+    assert {seed for _, _, seed, _ in calls} == {7}
+    exp2 = [start_q for obj, _, _, start_q in calls if start_q is not None]
+    assert exp2 == [(7.0,) * 7]  # Experiment II's start pose, drawn from seed 7
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    assert {t["seed"] for t in trials} == {7} and {t["seed_base"] for t in trials} == {7}
+    assert "seed 7 in every cell" in (tmp_path / "report.md").read_text()
+
+
+def test_quick_bench_writes_everything_and_vmc_hands_every_object_over_on_seeds_0_1(
+        tmp_path):
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--out",
                           str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    for name in ("report.md", "trials.json", "fig5_trajectories.png", "ta_sr.png"):
+    for name in ("report.md", "trials.json", "trials.jsonl", "fig5_trajectories.png",
+                 "ta_sr.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     trials = json.loads((tmp_path / "trials.json").read_text())
+    assert len((tmp_path / "trials.jsonl").read_text().splitlines()) == len(trials)
+    assert {t["seed"] for t in trials} == {0, 1}  # what "every object over" covers
     keys = {"experiment", "controller", "profile", "object", "motion", "seed", "success",
             "failure", "parameters", *METRICS}
     assert all(keys <= set(t) for t in trials)
