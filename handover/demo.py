@@ -16,9 +16,8 @@ import sys
 import threading
 import time
 import uuid
+from collections import deque
 from pathlib import Path
-
-import numpy as np
 
 from handover.procs import (
     RECORDER_GRACE_S,
@@ -32,56 +31,67 @@ from services.simbot.human import MOTION_KINDS
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.catalog import load_catalog
-from shared.geometry import frame_from_points, rotation_angle
 from shared.pairing import preshared_pair
 from shared.robot import add_robot_argument
 
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
 # sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
 WAIT = "sleep"
+# Joint states kept with run_handover(joints=True): the verdict comes 0.6 s after t_a
+# (HandoverSim's release and hold), and a lockstep run goes on a little after it.
+KEPT_STATES = 5000
 DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
                 ("spoon", "translation"), ("plastic_cup", "rotation"))
 
 
 class Watcher:
-    """Collects the verdict and, when the fingers start closing, the pair errors."""
+    """Collects the verdict and Table I's e_d and e_theta at the fingers' closing; with
+    `joints`, the robot's last joint states too (raw: decoded only when asked for)."""
 
-    def __init__(self, session, topics) -> None:
+    def __init__(self, session, topics, joints: bool = False) -> None:
         self.lock = threading.Lock()
         self.outcome: m.HandoverOutcome | None = None
-        self.diag: m.ControlStatus | None = None
-        self.at_closing: m.ControlStatus | None = None
+        self.at_closing: m.GripperModuleState | None = None
+        self._phase = ""
+        self.states: deque[bytes] = deque(maxlen=KEPT_STATES)
         self.subs = [
             session.declare_subscriber(topics.handover_outcome, self._on_outcome),
-            session.declare_subscriber(topics.control_status, self._on_status),
-            session.declare_subscriber(topics.events("gripper"), self._on_event),
+            session.declare_subscriber(topics.gripper_module_state, self._on_module),
         ]
+        if joints:
+            self.subs.append(session.declare_subscriber(
+                topics.joint_state, lambda sample: self.states.append(
+                    sample.payload.to_bytes())))
 
     def _on_outcome(self, sample) -> None:
         with self.lock:
             self.outcome = m.HandoverOutcome.decode(sample.payload.to_bytes())
 
-    def _on_status(self, sample) -> None:
-        status = m.ControlStatus.decode(sample.payload.to_bytes())
+    def _on_module(self, sample) -> None:
+        state = m.GripperModuleState.decode(sample.payload.to_bytes())
         with self.lock:
-            self.diag = status
-
-    def _on_event(self, sample) -> None:
-        event = m.Event.decode(sample.payload.to_bytes())
-        if event.code == "to_closing":
-            with self.lock:
-                self.at_closing = self.diag
+            # The module's own report of the tick it starts closing carries both errors,
+            # as it judged them: the same tick in every lockstep run. The last closing
+            # counts (after a hand that moved, the module closes again).
+            if state.phase == "closing" and self._phase != "closing":
+                self.at_closing = state
+            self._phase = state.phase
 
     def errors(self) -> tuple[float | None, float | None]:
         """(e_d cm, e_theta deg) when the fingers began to close (Table I)."""
         with self.lock:
-            d = self.at_closing
-        if d is None:
+            s = self.at_closing
+        if s is None or not s.has_target:
             return None, None
-        g, t = d.gripper_points, d.target_points  # one message carries both
-        e_d = float(np.linalg.norm(g - t, axis=1).max())
-        rg, rt = frame_from_points(*g)[1], frame_from_points(*t)[1]
-        return 100 * e_d, math.degrees(rotation_angle(rg.T @ rt))
+        return 100 * s.max_pair_distance, math.degrees(s.rotation_error)
+
+    def q_at(self, t: float) -> list[float] | None:
+        """The arm's joints (rad) in the last state stamped at or before t, if kept."""
+        for raw in reversed(list(self.states)):
+            state = m.JointState.decode(raw)
+            if state.stamp <= t + 1e-9:
+                return state.q.tolist()
+        return None
 
     def close(self) -> None:
         for sub in self.subs:
@@ -91,12 +101,14 @@ class Watcher:
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
                  capture: bool = False, replay: Path | None = None,
-                 controller: str = "standalone", robot: str = "panda") -> dict:
+                 controller: str = "standalone", robot: str = "panda",
+                 joints: bool = False) -> dict:
     """One handover with every service its own process, on the arm `robot` (panda, fr3).
     `capture`: the bridge writes the headset stream to <logs>/headset.hcap. `replay`: the
     person and the headset do what that capture holds, instead of `motion` and `seed`.
     `controller`: "standalone" (the controller service, one Zenoh hop from simbot) or
-    "hosted" (the controller stack in simbot's loop; realtime only)."""
+    "hosted" (the controller stack in simbot's loop; realtime only). `joints`: also
+    report the arm's joints when the fingers closed on the object (q_at_t_a, rad)."""
     if controller == "hosted" and timing != "realtime":
         raise ValueError("the hosted controller runs in realtime only")
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
@@ -142,7 +154,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                         grace_s=RECORDER_GRACE_S)
         wait_for_listener(group, endpoint)  # a client session would wait for ever
         with open_session(bus) as session:
-            watcher = Watcher(session, bus.topics)
+            watcher = Watcher(session, bus.topics, joints)
             token = session.liveliness().declare_token(bus.topics.alive("demo"))
 
             def decided() -> bool:
@@ -154,16 +166,18 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
             token.undeclare()
     o = watcher.outcome
     e_d, e_theta = watcher.errors()
+    t_a = o.t_a if o and o.t_a >= 0 else None
     return {
         "object": obj, "motion": motion, "seed": seed,
         "success": bool(o and o.success),
         "failure": (o.failure or None) if o else "no verdict",
-        "t_a_s": (o.t_a if o and o.t_a >= 0 else None),
+        "t_a_s": t_a,
         "e_d_cm": e_d, "e_theta_deg": e_theta, "timing": timing, "controller": controller,
         "robot": robot,
         "logs": str(logs),
         "recording": str(recording) if recording else None,
         "capture": str(logs / "headset.hcap") if capture else None,
+        **({"q_at_t_a": watcher.q_at(t_a) if t_a is not None else None} if joints else {}),
     }
 
 

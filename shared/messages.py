@@ -690,14 +690,17 @@ class ObjectSelection(Message):
 
 
 class Alpha(Message):
-    """Offset alpha (m) of the target points toward the gripper base (Section III-A), and
-    the gripper module's sideways shift (m) along the finger travel (its search after a
-    blocked approach; 0 otherwise)."""
+    """Offset alpha (m) of the target points toward the gripper base (Section III-A), the
+    gripper module's sideways shift (m) along the finger travel (its search after a
+    blocked approach; 0 otherwise), and its shift_x (m) across the finger pads (its
+    search after a grasp that closed on nothing)."""
 
     stamp: float
     alpha: float
     shift: float = 0.0
-    SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5), "shift": Scalar(-0.1, 0.1)}
+    shift_x: float = 0.0
+    SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5), "shift": Scalar(-0.1, 0.1),
+                        "shift_x": Scalar(-0.1, 0.1)}
 
 
 GRIPPER_PHASES = ("approach", "active", "closing", "grasped")
@@ -708,8 +711,11 @@ class GripperModuleState(Message):
 
     phase: approach, active, closing or grasped. alpha (m): the offset it commands.
     hand_speed (m/s): the |v_h| it judged by (meaningless when not hand_tracked).
-    max_pair_distance (m): the largest gripper-target pair distance (meaningless without
-    has_target). reason: why the last transition happened.
+    max_pair_distance (m): the largest gripper-target pair distance, and rotation_error
+    (rad): the angle between the frames the gripper points and the target points span
+    (shared.geometry.points_frame_angle), both of the controller status the module judged
+    by (meaningless without has_target): Table I's e_d and e_theta at the tick it starts
+    closing. reason: why the last transition happened.
     """
 
     stamp: float
@@ -720,10 +726,11 @@ class GripperModuleState(Message):
     max_pair_distance: float
     has_target: bool
     reason: str
+    rotation_error: float = 0.0
     SCHEMA: ClassVar = {
         "stamp": STAMP, "phase": Text(16, GRIPPER_PHASES), "alpha": Scalar(0.0, 0.5),
         "hand_speed": Scalar(0.0), "hand_tracked": Flag(), "max_pair_distance": Scalar(0.0),
-        "has_target": Flag(), "reason": Text(256),
+        "has_target": Flag(), "reason": Text(256), "rotation_error": Scalar(0.0, math.pi),
     }
 
 

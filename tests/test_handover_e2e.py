@@ -1,18 +1,47 @@
 """Complete handovers end to end over Zenoh, in lockstep: simbot with the simulated person
 and headset, the headset bridge, the controller and the gripper module, each its own
 process. Each of the paper's four objects, after a translation and after a rotation, is
-handed over with no contact with the hand (box translation, spoon translation and cup
-rotation run in tests/test_episode_matches_services.py, which also checks them against
-the episode); a pull-away as the fingers close (Experiment II style) still ends in
-success."""
+handed over with no contact with the hand, the fingers closing where the catalog says to
+grasp it (box translation, spoon translation and cup rotation run in
+tests/test_episode_matches_services.py, which also checks them against the episode); a
+pull-away as the fingers close (Experiment II style) still ends in success."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
 from handover.demo import run_handover
+from services.simbot.person import SimulatedPerson
+from shared.catalog import lookup
+from shared.geometry import rotation_angle
+from shared.params import SimbotParams
+from shared.robot import HALF_TURN_Z, FrankaKinematics
 
 pytestmark = pytest.mark.e2e
+
+# The simulated headset sees the hand with a per-session offset of about 1 cm (up to 2 cm
+# for some seeds) that the person does not correct (docs/benchmark.md): the robot grasps
+# where the headset put the object, within that of the catalog's grasp (seed 1: 5-7 mm,
+# under 1.1 degrees).
+GRASP_WITHIN_M = 0.02
+GRASP_WITHIN_DEG = 5.0
+
+
+def grasp_error(obj: str, motion: str, seed: int, t_a: float,
+                q: list[float]) -> tuple[float, float]:
+    """(m, degrees) from the catalog's grasp of the object to the TCP when the fingers
+    closed on it, from the simulator's own state: the arm's joints simbot published at
+    t_a, and the palm where the simulated person (the same seed, the same script) held
+    the object then. Either finger order is the catalog's grasp (symmetric_grasp)."""
+    person = SimulatedPerson.build(SimbotParams(), obj, motion, seed)
+    grasp = person.motion.palm(t_a) @ lookup(obj).grasp_in_palm()
+    tcp = FrankaKinematics().tcp_pose(np.array(q))
+    turn = min(rotation_angle(tcp[:3, :3].T @ (grasp @ flip)[:3, :3])
+               for flip in (np.eye(4), HALF_TURN_Z))
+    return float(np.linalg.norm(tcp[:3, 3] - grasp[:3, 3])), math.degrees(turn)
 
 
 @pytest.mark.parametrize("obj, motion", [
@@ -20,10 +49,12 @@ pytestmark = pytest.mark.e2e
     ("spoon", "rotation"), ("plastic_cup", "translation")])
 def test_every_object_is_handed_over_after_a_move(obj, motion, tmp_path):
     r = run_handover(obj, motion, seed=1, profile="authoritative", out=tmp_path,
-                     timeout_s=180.0, record=False)  # recording: tests/test_recording_e2e.py
+                     timeout_s=180.0, record=False,  # recording: tests/test_recording_e2e.py
+                     joints=True)
     assert r["success"], r
     assert r["failure"] is None and r["t_a_s"] is not None and r["t_a_s"] < 13.0
-    assert r["e_d_cm"] is not None and r["e_d_cm"] <= 5.0 + 1e-6
+    distance, angle = grasp_error(obj, motion, 1, r["t_a_s"], r["q_at_t_a"])
+    assert distance < GRASP_WITHIN_M and angle < GRASP_WITHIN_DEG, (distance, angle)
 
 
 def test_a_pull_away_while_the_fingers_close_still_ends_in_success(tmp_path):
