@@ -38,6 +38,7 @@ from services.headset_bridge.core import BridgeCore, BridgeOutput
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
+from services.simbot.safety import SafetyMeter
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import decode_hand
 from shared.metrics import table_one
@@ -76,6 +77,10 @@ class EpisodeResult:
     start_q: tuple[float, ...] = ()
     brought_at: float | None = None  # when a cooperative person brought the object
     trace: dict | None = None  # t, right finger point and its target (m), at 100 Hz
+    # How the arm came to the hand (services.simbot.safety): peak speeds, energy near the
+    # hand, clearance, the reflex that stopped it.
+    safety: dict | None = None
+    failure_reason: str | None = None
 
 
 class StatusView(NamedTuple):
@@ -166,7 +171,7 @@ class _VmcArm:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
         self.next_phase = decision.phase
-        self.alpha = AlphaInput(t, decision.alpha, decision.shift)
+        self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x)
         out = tick.out
         self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target
@@ -267,6 +272,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     times, grip_points, target_points = [], [], []  # Table I's record, from the first target
     target_now = heading = None
     outcome = None
+    meter = SafetyMeter(sim, person.scene)
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = sim.time  # simbot's clock (MuJoCo's, summed tick by tick), as its stamps
         target = bridge.answer(t)
@@ -284,6 +290,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         arm.before_physics(t)
         bridge.queued += person.before_step(t)
         sim.step(tau)
+        meter.update(sim.time)
         outcome = person.after_step(sim.time)  # the contacts after the step, as simbot
         if outcome.done:
             break
@@ -304,7 +311,8 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         e_theta_deg=metrics.e_theta if metrics else None, duration_s=outcome.t,
         transitions=arm.transitions, metrics=asdict(metrics) if metrics else None,
         controller=controller, profile=profile.name, start_q=tuple(params.start_q),
-        brought_at=person.brought_at, trace=recorded)
+        brought_at=person.brought_at, trace=recorded, safety=meter.figures(),
+        failure_reason=outcome.reason)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,12 +335,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(asdict(r)))
     else:
-        verdict = "success" if r.success else f"failure ({r.failure})"
+        verdict = "success" if r.success else f"failure ({r.failure}: {r.failure_reason})"
         print(f"{r.object}, {r.motion}, seed {r.seed}: {verdict} after {r.duration_s:.2f} s")
         for t, phase, reason in r.transitions:
             print(f"  t={t:6.3f} s  -> {phase:9s} {reason}")
         if r.t_a_s is not None:
             print(f"  t_a {r.t_a_s:.2f} s, e_d {r.e_d_cm:.2f} cm, e_theta {r.e_theta_deg:.1f} deg")
+        s = r.safety
+        print(f"  peak joint speed {100 * s['peak_dq_ratio']:.0f} % of its limit, TCP "
+              f"{s['peak_tcp_speed']:.2f} m/s; near the hand {s['peak_rel_speed_near_hand']:.2f}"
+              f" m/s relative, {s['peak_kinetic_energy_near_hand']:.2f} J; closest "
+              f"{100 * s['min_hand_clearance']:.1f} cm")
     return 0 if r.success else 1
 
 

@@ -96,6 +96,67 @@ class JointDampingParams:
 
 
 @dataclass(frozen=True)
+class NearHandParams:
+    """Speed and energy bounded near the person's hand (issue 13): the power-and-force-
+    limiting idea of ISO/TS 15066 for the hand and fingers.
+
+    d is the TCP's distance to the hand: to the palm centre less `hand_radius` (m, the
+    hand's reach around its palm). Within `near` (m) of the hand the TCP's speed relative
+    to the hand is held to `speed` (m/s; ISO 10218-1's reduced speed is 0.25 m/s), and so
+    is the energy it could put into a hand it struck to `energy` (J; ISO/TS 15066 Table
+    A.2 for the hand and fingers: 0.49 J, from 280 N transient force, k_hand = 75 N/mm and
+    an effective hand mass of 0.6 kg). That energy is the arm's kinetic energy relative to
+    the hand, 1/2 mu v^2 (mu: the reduced mass of `effective_mass`, the arm's reflected mass
+    at its hand, and `hand_mass`), plus what the pair springs' pull F stores in the hand's
+    tissue as the arm presses on, F^2 / (2 `hand_stiffness`). From `near` to `far` both
+    bounds rise linearly to `far_speed` and `far_energy`; beyond `far` nothing is bounded.
+    A one-sided damper at the TCP (`damping`, N s/m) brakes the relative speed above the
+    bound and does nothing below it, so it only ever takes energy out. `enabled = false`
+    turns it off (the paper's controller).
+    """
+
+    enabled: bool = True
+    speed: float = 0.25
+    energy: float = 0.49
+    near: float = 0.20
+    far: float = 0.40
+    far_speed: float = 1.0
+    far_energy: float = 5.0
+    hand_radius: float = 0.10
+    damping: float = 300.0
+    effective_mass: float = 3.0
+    hand_mass: float = 0.6
+    hand_stiffness: float = 75_000.0
+
+    def __post_init__(self) -> None:
+        _require(self.speed > 0, "speed", self.speed, "must be > 0")
+        _require(self.energy > 0, "energy", self.energy, "must be > 0")
+        _require(0 <= self.near < self.far, "far", self.far, "must be > near >= 0")
+        _require(self.far_speed >= self.speed, "far_speed", self.far_speed, "must be >= speed")
+        _require(self.far_energy >= self.energy, "far_energy", self.far_energy,
+                 "must be >= energy")
+        _require(self.hand_radius >= 0, "hand_radius", self.hand_radius, "must be >= 0")
+        _require(self.damping >= 0, "damping", self.damping, "must be >= 0")
+        for key in ("effective_mass", "hand_mass", "hand_stiffness"):
+            _require(getattr(self, key) > 0, key, getattr(self, key), "must be > 0")
+
+
+@dataclass(frozen=True)
+class JointSpeedParams:
+    """Joint speeds held below a fraction of the Franka's limits (whose reflex stops the
+    arm): each joint faster than `fraction` of its dq_max is braked by `damping` (Nm s/rad)
+    times the excess, and not at all below it. `enabled = false` turns it off."""
+
+    enabled: bool = True
+    fraction: float = 0.75
+    damping: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require(0 < self.fraction <= 1, "fraction", self.fraction, "must be in (0, 1]")
+        _require(self.damping >= 0, "damping", self.damping, "must be >= 0")
+
+
+@dataclass(frozen=True)
 class JointLimitParams:
     """Dead-zone springs: stiffness (Nm/rad) acting within `margin` (rad) of a joint limit."""
 
@@ -130,6 +191,10 @@ class ControllerParams:
     repulsor_fade: scale the repulsive spheres by alpha / alpha (open): full strength
         while the gripper approaches, none once the gripper module has brought the offset
         to 0 for the final approach, where the gripper must come near the hand.
+    near_hand: speed and energy bounded near the hand (NearHandParams); off unless a
+        profile turns it on.
+    joint_speed: joint speeds braked above a fraction of their limits (JointSpeedParams);
+        off unless a profile turns it on.
     symmetric_grasp: the hand's two fingers are alike, so a grasp and its half turn
         about the approach axis are the same grasp: take the one that leaves joint 7 the
         more room (shared.robot.swap_fingers). Off: the grasp as the catalog gives it.
@@ -141,6 +206,9 @@ class ControllerParams:
     joint_damping: JointDampingParams
     joint_limits: JointLimitParams
     repulsors: tuple[RepulsorParams, ...] = ()
+    near_hand: NearHandParams = field(default_factory=lambda: NearHandParams(enabled=False))
+    joint_speed: JointSpeedParams = field(
+        default_factory=lambda: JointSpeedParams(enabled=False))
     link_length: float = 0.45
     base_offset: float = 0.45
     alpha: float = 0.10
@@ -495,6 +563,8 @@ __all__ = [
     "GripperModuleParams",
     "JointDampingParams",
     "JointLimitParams",
+    "JointSpeedParams",
+    "NearHandParams",
     "Profile",
     "ReplanParams",
     "RepulsorParams",

@@ -269,15 +269,20 @@ def virtual_link_offsets(link_length: float,
     return virtual_link_points(np.eye(4), link_length, base_offset)
 
 
-def offset_grasp(grasp: np.ndarray, alpha: float, shift: float = 0.0) -> np.ndarray:
+def offset_grasp(grasp: np.ndarray, alpha: float, shift: float = 0.0,
+                 shift_x: float = 0.0) -> np.ndarray:
     """The grasp pose translated by alpha (m) toward the gripper base (Section III-A):
-    backward along its approach (z) axis; and by shift (m) along the finger travel (y),
-    the gripper module's sideways search. The controller's target points ride on this
-    pose; the re-planning baseline's pre-grasp is this pose with alpha 0.2 m."""
+    backward along its approach (z) axis; by shift (m) along the finger travel (y), the
+    gripper module's sideways search after a blocked approach; and by shift_x (m) across
+    the finger pads (x), its search after a grasp that closed on nothing. The
+    controller's target points ride on this pose; the re-planning baseline's pre-grasp is
+    this pose with alpha 0.2 m."""
     out = grasp.copy()
     out[:3, 3] -= alpha * grasp[:3, 2]
     if shift:
         out[:3, 3] += shift * grasp[:3, 1]
+    if shift_x:
+        out[:3, 3] += shift_x * grasp[:3, 0]
     return out
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
+from services.controller.kernel import Layout
 from shared.params import load_profile
 from shared.robot import HALF_TURN_Z, PANDA_LIMITS, FrankaKinematics
 
@@ -27,8 +28,27 @@ def skew(r):
     return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
 
 
+def near_hand_force(nh, origin, v_tcp, palm, v_hand, pull):
+    """The near-hand damper's force at the TCP, from NearHandParams' words."""
+    d = max(np.linalg.norm(origin - palm) - nh.hand_radius, 0.0)
+    if d >= nh.far:
+        return np.zeros(3)
+    u = min(max((d - nh.near) / (nh.far - nh.near), 0.0), 1.0)
+    speed = nh.speed + u * (nh.far_speed - nh.speed)
+    energy = nh.energy + u * (nh.far_energy - nh.energy)
+    mu = 1.0 / (1.0 / nh.effective_mass + 1.0 / nh.hand_mass)
+    kinetic = max(energy - (pull @ pull) / (2 * nh.hand_stiffness), 0.0)
+    bound = min(speed, math.sqrt(2 * kinetic / mu))
+    force = np.zeros(3)
+    for v in (v_tcp - v_hand, v_tcp):
+        n = np.linalg.norm(v)
+        if n > bound:
+            force -= nh.damping * (n - bound) * v / n
+    return force
+
+
 def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, shift,
-                   add_gravity):
+                   add_gravity, shift_x=0.0):
     """tau_request (7,), the stored energy (J), the gripper points (3, 3) and the pair
     distances (3,) of one tick, from the equations."""
     tcp, jac, gravity = kin.update(q, width)
@@ -46,7 +66,9 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
 
     if target is not None:
         grasp = target.grasp @ HALF_TURN_Z if swapped else target.grasp
-        base = grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
+        base = (grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
+                + shift_x * grasp[:3, 0])
+        pull = np.zeros(3)
         for i, offset in enumerate(links):
             gripper = origin + rot @ offset
             lever_target = grasp[:3, :3] @ offset
@@ -58,6 +80,7 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
             for spring in (params.spring_main, params.spring_snap):
                 if spring.fmax > 0:
                     force += spring.fmax * math.tanh(spring.k * d / spring.fmax) * p / d
+                    pull += spring.fmax * math.tanh(spring.k * d / spring.fmax) * p / d
                     x = spring.k * d / spring.fmax
                     energy += spring.fmax ** 2 / spring.k * math.log(math.cosh(x))
             v_gripper = jac[:3] @ dq + np.cross(jac[3:] @ dq, rot @ offset)
@@ -68,6 +91,10 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
             if not tracking:
                 force -= params.lost_damping * v_gripper
             tau += add_force(gripper, force)
+        if params.near_hand.enabled:
+            v_hand = target.twist[:3] if tracking else np.zeros(3)
+            tau += add_force(origin, near_hand_force(params.near_hand, origin, jac[:3] @ dq,
+                                                     target.palm_position, v_hand, pull))
         fade = 1.0
         if params.repulsor_fade and params.alpha > 0:
             fade = min(max(alpha / params.alpha, 0.0), 1.0)
@@ -88,6 +115,9 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
                 tau += add_force(point, fade * k * g * p)
                 energy += fade * k * rep.sigma ** 2 * g
     tau += -np.array(params.joint_damping.max_torque) * np.tanh(dq / params.joint_damping.width)
+    if params.joint_speed.enabled:
+        bound = params.joint_speed.fraction * np.array(PANDA_LIMITS.dq_max)
+        tau += -params.joint_speed.damping * np.maximum(np.abs(dq) - bound, 0.0) * np.sign(dq)
     lower = np.array(PANDA_LIMITS.q_min) + params.joint_limits.margin
     upper = np.array(PANDA_LIMITS.q_max) - params.joint_limits.margin
     excess = np.minimum(q - lower, 0.0) + np.maximum(q - upper, 0.0)
@@ -104,11 +134,12 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
     original = VmcController.step
 
     def recording(self, q, dq, width, target, tracking, alpha, shift, add_gravity,
-                  braking=False):
+                  braking=False, shift_x=0.0):
         assert not braking  # a lockstep episode never loses its bridge
-        out = original(self, q, dq, width, target, tracking, alpha, shift, add_gravity)
+        out = original(self, q, dq, width, target, tracking, alpha, shift, add_gravity,
+                       shift_x=shift_x)
         seen.append(((q.copy(), dq.copy(), width, target, tracking, alpha, shift,
-                      add_gravity), out))
+                      add_gravity, shift_x), out))
         return out
 
     monkeypatch.setattr(VmcController, "step", recording)
@@ -130,11 +161,14 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     ticks = recorded_ticks(monkeypatch, profile_name, obj, motion, seed)
     kinds = {(inp[3] is not None, inp[4], inp[5] < params.alpha) for inp, _ in ticks}
     assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in
-    for (q, dq, width, prepared, tracking, alpha, shift, add_gravity), out in ticks:
+    # The near-hand damper acted on some of them (the reference must cover it too).
+    assert any(np.abs(out.values[Layout.NEAR_HAND]).max() > 0.0 for _, out in ticks)
+    for (q, dq, width, prepared, tracking, alpha, shift, add_gravity, shift_x), out in ticks:
         target = None if prepared is None else prepared.target
         swapped = prepared is not None and prepared.swapped
         tau, energy, points, distances = reference_tick(
-            params, kin, q, dq, width, target, swapped, tracking, alpha, shift, add_gravity)
+            params, kin, q, dq, width, target, swapped, tracking, alpha, shift, add_gravity,
+            shift_x)
         scale = max(1.0, float(np.abs(tau).max()))
         assert np.allclose(out.tau_request, tau, rtol=0.0, atol=TOLERANCE * scale)
         assert out.energy == pytest.approx(energy, rel=0.0, abs=TOLERANCE * max(1.0, energy))

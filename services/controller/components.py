@@ -79,6 +79,16 @@ def joint_damper_torque(tau_max: float, width: float, dq: float) -> float:
 
 
 @njit(**_JIT)
+def joint_speed_brake(damping: float, dq_bound: float, dq: float) -> float:
+    """-damping (|dq| - dq_bound) sign(dq) above the bound, 0 below it (Nm): a one-sided
+    joint damper that keeps the joint off its speed limit; it only takes energy out."""
+    excess = abs(dq) - dq_bound
+    if excess <= 0.0:
+        return 0.0
+    return -damping * excess if dq > 0.0 else damping * excess
+
+
+@njit(**_JIT)
 def limit_excess(lower: float, upper: float, q: float) -> float:
     """How far q is past the dead zone [lower, upper] (rad; negative below, 0 inside)."""
     return min(q - lower, 0.0) + max(q - upper, 0.0)

@@ -28,9 +28,22 @@ from services.controller.kernel import (
     P_FADE_ALPHA,
     P_JD_WIDTH,
     P_JL_STIFFNESS,
+    P_JS_DAMPING,
     P_K_MAIN,
     P_K_SNAP,
     P_LOST,
+    P_NH_DAMPING,
+    P_NH_ENERGY,
+    P_NH_FAR,
+    P_NH_FAR_ENERGY,
+    P_NH_FAR_SPEED,
+    P_NH_HAND_K,
+    P_NH_HAND_MASS,
+    P_NH_MASS,
+    P_NH_NEAR,
+    P_NH_ON,
+    P_NH_RADIUS,
+    P_NH_SPEED,
     P_REPEL_PADS,
     Layout,
     vmc_tick,
@@ -72,8 +85,10 @@ class Target:
 class PreparedTarget:
     """A target made ready for the 1 kHz tick, once per hand frame: the grasp (4x4) in the
     finger order chosen (`swapped`: turned half a turn about its z axis), the grasp-rotated
-    link offsets (3, 3), the target points' velocities while tracked (3, 3), and the
-    repulsor centres (n, 3), all in the base frame."""
+    link offsets (3, 3), the target points' velocities while tracked (3, 3), the
+    repulsor centres (n, 3), and for the near-hand bounds the palm's position with the
+    grasp point's velocity (6,; `hand_still`: the same at rest, while not tracked), all in
+    the base frame."""
 
     target: Target
     grasp: np.ndarray
@@ -81,6 +96,8 @@ class PreparedTarget:
     lever: np.ndarray
     velocity: np.ndarray
     centres: np.ndarray
+    hand: np.ndarray
+    hand_still: np.ndarray
 
 
 def _view(part: slice, shape: tuple[int, ...] | None = None) -> property:
@@ -134,9 +151,11 @@ class TickOutput:
     def tips(self) -> np.ndarray:
         return self.values[self.layout.tips].reshape(-1, 3)
 
-    def heading_pose(self, alpha: float, shift: float = 0.0) -> np.ndarray | None:
-        """The pose the gripper heads to: the grasp offset by alpha and shift."""
-        return None if self.grasp is None else offset_grasp(self.grasp, alpha, shift)
+    def heading_pose(self, alpha: float, shift: float = 0.0,
+                     shift_x: float = 0.0) -> np.ndarray | None:
+        """The pose the gripper heads to: the grasp offset by alpha and the shifts."""
+        return None if self.grasp is None else offset_grasp(self.grasp, alpha, shift,
+                                                            shift_x)
 
 
 def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
@@ -176,7 +195,24 @@ def pack_params(params: ControllerParams) -> np.ndarray:
     # The repulsors fade with alpha / alpha(open) only with repulsor_fade.
     p[P_FADE_ALPHA] = params.alpha if params.repulsor_fade and params.alpha > 0.0 else 0.0
     p[P_REPEL_PADS] = 1.0 if params.repel_pads else 0.0
+    p[P_JS_DAMPING] = params.joint_speed.damping if params.joint_speed.enabled else 0.0
+    nh = params.near_hand
+    p[P_NH_ON] = 1.0 if nh.enabled else 0.0
+    p[P_NH_SPEED], p[P_NH_ENERGY] = nh.speed, nh.energy
+    p[P_NH_NEAR], p[P_NH_FAR] = nh.near, nh.far
+    p[P_NH_FAR_SPEED], p[P_NH_FAR_ENERGY] = nh.far_speed, nh.far_energy
+    p[P_NH_RADIUS], p[P_NH_DAMPING] = nh.hand_radius, nh.damping
+    p[P_NH_MASS], p[P_NH_HAND_MASS] = nh.effective_mass, nh.hand_mass
+    p[P_NH_HAND_K] = nh.hand_stiffness
     return p
+
+
+def _hand(palm_position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(palm position and grasp velocity, the same at rest) for the kernel's `hand`."""
+    hand = np.concatenate([palm_position, velocity]).astype(float)
+    still = hand.copy()
+    still[3:] = 0.0
+    return hand, still
 
 
 class VmcController:
@@ -199,7 +235,8 @@ class VmcController:
         self._p_brake = self._p.copy()
         self._p_brake[P_LOST] = params.brake_damping
         self._jd_tau_max = np.array(params.joint_damping.max_torque, dtype=float)
-        q_min, q_max, _, _ = self.limits.arrays()
+        q_min, q_max, dq_max, _ = self.limits.arrays()
+        self._js_max = params.joint_speed.fraction * dq_max
         self._jl_lower = q_min + params.joint_limits.margin
         self._jl_upper = q_max - params.joint_limits.margin
         self.link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
@@ -209,8 +246,9 @@ class VmcController:
                                    dtype=float).reshape(-1, 2)
         n_rep = len(params.repulsors)
         self.layout = Layout(n_rep, (2 if params.repel_pads else 0) + len(self._fixed_tips))
-        self._scratch = np.zeros(21)
-        self._none = (np.eye(4), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n_rep, 3)))
+        self._scratch = np.zeros(24)
+        self._none = (np.eye(4), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n_rep, 3)),
+                      np.zeros(6))
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -244,7 +282,8 @@ class VmcController:
         centres = np.array([repulsor_centre(r, target.palm_position, target.palm_rotation)
                             for r in self.params.repulsors], dtype=float).reshape(-1, 3)
         return PreparedTarget(target, np.ascontiguousarray(grasp), order, lever,
-                              np.ascontiguousarray(velocity), centres)
+                              np.ascontiguousarray(velocity), centres,
+                              *_hand(target.palm_position, twist[:3]))
 
     def prepare_hold(self, q: np.ndarray, last: Target) -> PreparedTarget:
         """A target that holds the TCP where it is at joints q, at rest, in the finger
@@ -256,29 +295,32 @@ class VmcController:
         centres = np.array([repulsor_centre(r, last.palm_position, last.palm_rotation)
                             for r in self.params.repulsors], dtype=float).reshape(-1, 3)
         return PreparedTarget(hold, np.ascontiguousarray(grasp), False, lever,
-                              np.zeros((3, 3)), centres)
+                              np.zeros((3, 3)), centres,
+                              *_hand(last.palm_position, np.zeros(3)))
 
     # --- 1 kHz -------------------------------------------------------------------------
 
     def step(self, q: np.ndarray, dq: np.ndarray, width: float,
              target: PreparedTarget | None, tracking: bool, alpha: float, shift: float,
-             add_gravity: bool, braking: bool = False) -> TickOutput:
+             add_gravity: bool, braking: bool = False, shift_x: float = 0.0) -> TickOutput:
         """Torques for one tick: joints q (rad), rates dq (rad/s), gripper width (m), the
         prepared target (None before the first), whether it is tracked, the offset alpha
-        and the gripper module's sideways shift (m), whether to add gravity torques, and
-        whether the arm brakes (brake_damping instead of lost_damping)."""
+        and the gripper module's sideways shift (m), whether to add gravity torques,
+        whether the arm brakes (brake_damping instead of lost_damping), and the module's
+        shift across the finger pads (m)."""
         tcp, jac, gravity = self.kin.compute(q, width)
         out = np.empty(self.layout.size)
         if target is None:
-            grasp, lever, velocity, centres = self._none
+            grasp, lever, velocity, centres, hand = self._none
         else:
             grasp, lever, velocity, centres = (target.grasp, target.lever, target.velocity,
                                                target.centres)
+            hand = target.hand if tracking else target.hand_still
         vmc_tick(tcp, jac, gravity, q, dq, width, target is not None, tracking, alpha, shift,
-                 add_gravity, self._p_brake if braking else self._p, self._jd_tau_max,
-                 self._jl_lower, self._jl_upper,
+                 shift_x, add_gravity, self._p_brake if braking else self._p, self._jd_tau_max,
+                 self._jl_lower, self._jl_upper, self._js_max,
                  self.link_offsets, self._fixed_tips, self._repulsors, grasp, lever,
-                 velocity, centres, self._scratch, out)
+                 velocity, centres, hand, self._scratch, out)
         return TickOutput(out, self.layout, None if target is None else target.grasp)
 
     def virtual_energy(self, q: np.ndarray, width: float, target: PreparedTarget,

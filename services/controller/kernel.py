@@ -20,6 +20,7 @@ from numba import njit
 from services.controller.components import (
     damper_coefficient,
     joint_damper_torque,
+    joint_speed_brake,
     limit_excess,
     repulsor_energy,
     repulsor_gain,
@@ -32,8 +33,12 @@ _JIT = {"cache": True, "nogil": True}
 # Indices into the parameter vector (see pack_params in core.py).
 P_K_MAIN, P_F_MAIN, P_K_SNAP, P_F_SNAP, P_C1, P_C2, P_BETA = range(7)
 P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA, P_REPEL_PADS = range(7, 12)
-N_PARAMS = 12
-_FIXED = 94  # Layout.FIXED, as a plain global for the kernel
+# The near-hand bounds (NearHandParams; P_NH_ON = 0: off).
+(P_NH_ON, P_NH_SPEED, P_NH_ENERGY, P_NH_NEAR, P_NH_FAR, P_NH_FAR_SPEED, P_NH_FAR_ENERGY,
+ P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = range(12, 24)
+P_JS_DAMPING = 24  # the joint-speed brake (Nm s/rad; 0: off)
+N_PARAMS = 25
+_FIXED = 99  # Layout.FIXED, as a plain global for the kernel
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,9 @@ class Layout:
     ENERGY = 76
     JOINT_LIMIT_MAX = 77
     TCP = slice(78, 94)
+    HAND_DISTANCE = 94  # m, the TCP to the hand (0 without a target or the bounds)
+    SPEED_BOUND = 95  # m/s, the TCP's speed bound relative to the hand (0: none)
+    NEAR_HAND = slice(96, 99)  # N at the TCP, the near-hand damper's force
     FIXED = _FIXED
 
     @property
@@ -87,16 +95,17 @@ def _rotate(tcp, offset_row, out3):
 
 @njit(**_JIT)
 def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift,
-             add_gravity, params, jd_tau_max, jl_lower, jl_upper, link_offsets,
+             shift_x, add_gravity, params, jd_tau_max, jl_lower, jl_upper, js_max, link_offsets,
              fixed_tips, repulsors, grasp, target_lever, target_velocity, centres,
-             scratch, out):
+             hand, scratch, out):
     """One tick into `out` (Layout). Arrays: tcp (4, 4) TCP pose, jac (6, >=7) its
     base-aligned Jacobian (linear rows first), gravity (>=7,) torques (Nm), q (7,) rad,
-    dq (7,) rad/s; width (m); alpha, shift (m); params (N_PARAMS,); jd_tau_max, jl_lower,
-    jl_upper (7,); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP frame; repulsors
+    dq (7,) rad/s; width (m); alpha, shift, shift_x (m: offset_grasp's); params (N_PARAMS,); jd_tau_max, jl_lower,
+    jl_upper, js_max (7,: the speeds above which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP frame; repulsors
     (n_rep, 2) rows (k_r, sigma); the prepared target: grasp (4, 4) in the finger order
     used, target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the
-    target points while tracked, centres (n_rep, 3); scratch (21,) working space."""
+    target points while tracked, centres (n_rep, 3), hand (6,) the palm's position and
+    the grasp point's velocity (zero while not tracked); scratch (24,) working space."""
     # The literal offsets into `out` below are Layout's (numba cannot read the class).
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
@@ -112,8 +121,11 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
             out[78 + 4 * a + b] = tcp[a, b]
     wrench, lever, offset = scratch[0:6], scratch[6:9], scratch[9:12]
     p, g, force = scratch[12:15], scratch[15:18], scratch[18:21]
+    pull = scratch[21:24]  # the pair springs' summed force
     for c in range(6):
         wrench[c] = 0.0
+    for a in range(3):
+        pull[a] = 0.0
 
     # The TCP twist (v, w), base-aligned.
     v0 = v1 = v2 = w0 = w1 = w2 = 0.0
@@ -134,7 +146,8 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         if has_target:
             for a in range(3):
                 out[64 + 3 * i + a] = (grasp[a, 3] - alpha * grasp[a, 2]
-                                       + shift * grasp[a, 1] + target_lever[i, a])
+                                       + shift * grasp[a, 1] + shift_x * grasp[a, 0]
+                                       + target_lever[i, a])
                 p[a] = out[64 + 3 * i + a] - out[55 + 3 * i + a]
             r = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
             out[73 + i] = r
@@ -156,10 +169,15 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
                 out[37 + 3 * i + a] = p[a] * s_snap
                 out[46 + 3 * i + a] = damp
                 force[a] = p[a] * s_main + p[a] * s_snap + damp
+                pull[a] += p[a] * (s_main + s_snap)
             _add_wrench(wrench, lever, force[0], force[1], force[2])
         else:
             for a in range(3):
                 out[64 + 3 * i + a] = out[55 + 3 * i + a]
+
+    # --- near the hand: relative speed above the bound is braked at the TCP ----------
+    if has_target and params[P_NH_ON] > 0.0:
+        _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out)
 
     # --- the repelled points (finger pads, then fixed points) and the spheres ---------
     for t in range(n_tips):
@@ -200,6 +218,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         for c in range(6):
             tau_vmc += jac[c, j] * wrench[c]
         damping = joint_damper_torque(jd_tau_max[j], params[P_JD_WIDTH], dq[j])
+        damping += joint_speed_brake(params[P_JS_DAMPING], js_max[j], dq[j])
         excess = limit_excess(jl_lower[j], jl_upper[j], q[j])
         limit = -params[P_JL_STIFFNESS] * excess
         energy += 0.5 * params[P_JL_STIFFNESS] * excess * excess
@@ -213,6 +232,61 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         out[21 + j] = limit
     out[76] = energy
     out[77] = limit_max
+
+
+@njit(**_JIT)
+def near_hand_bound(d, f_pull, params):
+    """The TCP's speed bound relative to the hand (m/s) at distance d (m) from it, with
+    the pair springs pulling with f_pull (N); 0 beyond `far` (no bound).
+
+    Two bounds, each rising linearly from `near` to `far`: the speed, and the energy the
+    arm could put into a hand it struck (ISO/TS 15066's power and force limiting): its
+    kinetic energy 1/2 mu v^2 (mu: the reduced mass of the arm's effective mass and the
+    hand's) plus what the springs' pull stores in the hand's tissue as it presses on,
+    F^2 / 2 k_hand."""
+    if d >= params[P_NH_FAR]:
+        return 0.0
+    u = min(max((d - params[P_NH_NEAR]) / (params[P_NH_FAR] - params[P_NH_NEAR]), 0.0), 1.0)
+    v_speed = params[P_NH_SPEED] + u * (params[P_NH_FAR_SPEED] - params[P_NH_SPEED])
+    e_bound = params[P_NH_ENERGY] + u * (params[P_NH_FAR_ENERGY] - params[P_NH_ENERGY])
+    m_r, m_h = params[P_NH_MASS], params[P_NH_HAND_MASS]
+    mu = m_r * m_h / (m_r + m_h)
+    e_kinetic = max(e_bound - f_pull * f_pull / (2.0 * params[P_NH_HAND_K]), 0.0)
+    return min(v_speed, math.sqrt(2.0 * e_kinetic / mu))
+
+
+@njit(**_JIT)
+def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
+    """The near-hand damper: a force at the TCP against its velocity relative to the
+    hand, and against its own velocity, by how much each speed passes the bound
+    (one-sided: none below it). The bound holds for both: the hand's velocity comes from
+    the headset, 40 ms and a filter late, so a hand that has just stopped still looks
+    as if it moved, and the arm chasing it would arrive at the chasing speed."""
+    dx, dy, dz = tcp[0, 3] - hand[0], tcp[1, 3] - hand[1], tcp[2, 3] - hand[2]
+    d = max(math.sqrt(dx * dx + dy * dy + dz * dz) - params[P_NH_RADIUS], 0.0)
+    f_pull = math.sqrt(pull[0] * pull[0] + pull[1] * pull[1] + pull[2] * pull[2])
+    bound = near_hand_bound(d, f_pull, params)
+    out[94], out[95] = d, bound
+    if bound <= 0.0:
+        return
+    _one_sided(v0 - hand[3], v1 - hand[4], v2 - hand[5], bound, params[P_NH_DAMPING],
+               wrench, out)
+    _one_sided(v0, v1, v2, bound, params[P_NH_DAMPING], wrench, out)
+
+
+@njit(**_JIT)
+def _one_sided(vx, vy, vz, bound, damping, wrench, out):
+    """Adds -damping (|v| - bound) v / |v| at the TCP when |v| > bound."""
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if speed <= bound:
+        return
+    gain = -damping * (speed - bound) / speed
+    out[96] += gain * vx
+    out[97] += gain * vy
+    out[98] += gain * vz
+    wrench[0] += gain * vx
+    wrench[1] += gain * vy
+    wrench[2] += gain * vz
 
 
 @njit(**_JIT)

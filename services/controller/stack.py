@@ -61,6 +61,7 @@ class AlphaInput(NamedTuple):
     stamp: float
     alpha: float
     shift: float
+    shift_x: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +92,7 @@ class StackTick:
     shift: float
     gravity_added: bool
     armed: bool
+    shift_x: float = 0.0
 
     @property
     def has_target(self) -> bool:
@@ -191,13 +193,14 @@ class ControlStack:
         gravity = self._gravity(state)
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
         shift = 0.0 if alpha_msg is None else alpha_msg.shift
+        shift_x = 0.0 if alpha_msg is None else alpha_msg.shift_x
         target, tracking, braking = self._target(state, hand_target)
         if braking:  # the TCP itself is the target: no offset may pull it anywhere
-            alpha = shift = 0.0
+            alpha = shift = shift_x = 0.0
         out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
-                             alpha, shift, gravity, braking)
+                             alpha, shift, gravity, braking, shift_x)
         if target is not None and not self.armed:
-            out = self._arm(state, out, alpha, shift, gravity)
+            out = self._arm(state, out, alpha, shift, gravity, shift_x)
             tracking = tracking and self.armed
         if self.limiter.previous is None:
             # The first command starts from what the robot already holds: gravity here.
@@ -205,10 +208,11 @@ class ControlStack:
         tau, clipped = self.limiter.limit(out.tau_request)
         if clipped:
             self.count("torque_clipped")
-        return StackTick(tau, clipped, out, tracking, alpha, shift, gravity, self.armed)
+        return StackTick(tau, clipped, out, tracking, alpha, shift, gravity, self.armed,
+                         shift_x)
 
     def _arm(self, state: RobotState, out: TickOutput, alpha: float, shift: float,
-             gravity: bool) -> TickOutput:
+             gravity: bool, shift_x: float) -> TickOutput:
         """Refuse a first target whose stored virtual energy is above the bound: the
         tick is then made again without a target."""
         energy = out.energy
@@ -223,4 +227,4 @@ class ControlStack:
                        f"virtual energy {energy:.1f} J exceeds max_initial_energy "
                        f"{self.params.max_initial_energy:.1f} J: move the target closer")
         return self.core.step(state.q, state.dq, state.gripper_width, None, False, alpha,
-                              shift, gravity)
+                              shift, gravity, shift_x=shift_x)

@@ -7,7 +7,10 @@ active -> closing: alpha has reached 0, the module has been active for at least 
 closing -> grasped: the hand reports the object held.
 active or closing -> approach: the hand moved (|v_h| >= 5 cm/s) before the grasp
     completed, or the grasp closed on nothing: alpha goes back to 10 cm and the gripper
-    reopens, and the interaction layer carries on.
+    reopens, and the interaction layer carries on. A grasp that closed on nothing (the
+    object beside the finger pads, not between them: a thin object and the headset's
+    centimetre offset) moves the next one: the target shifts across the pads by
+    search_step, then the other way, then twice as far each way (shift_x).
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
     beside it (a tracking offset, or a gripper still turning). Closing there would pinch
@@ -106,14 +109,16 @@ class Transition:
 
 @dataclass(frozen=True)
 class Decision:
-    """alpha (m) toward the gripper base and shift (m) along the finger travel (the grasp
-    frame's y): the offsets of the target the controller pulls toward."""
+    """alpha (m) toward the gripper base, shift (m) along the finger travel (the grasp
+    frame's y) and shift_x (m) across the finger pads (its x): the offsets of the target
+    the controller pulls toward."""
 
     alpha: float
     phase: Phase
     command: GripperAction | None
     transition: Transition | None
     shift: float = 0.0
+    shift_x: float = 0.0
 
 
 class GripperModule:
@@ -129,6 +134,8 @@ class GripperModule:
         self.backoffs = 0
         self.limited_backoffs = 0  # back-offs while a joint limit pushed (no shift)
         self.shift = 0.0
+        self.misses = 0  # grasps that closed on nothing
+        self.shift_x = 0.0
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
         self._calibrating = False
@@ -307,11 +314,23 @@ class GripperModule:
                                       f"{100 * self.alpha_open:.0f} cm")
                 command = self._open()
             elif finished:
-                transition = self._go(obs, Phase.APPROACH,
-                                      f"grasp closed on nothing (width "
-                                      f"{100 * obs.gripper_width:.1f} cm): reopen")
+                transition = self._missed(obs)
                 command = self._open()
         elif self.phase is Phase.GRASPED and not obs.gripper_grasped:
             transition = self._go(obs, Phase.APPROACH, "object slipped out: reopen")
             command = self._open()
-        return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift)
+        return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
+                        self.shift_x)
+
+    def _missed(self, obs: Observation) -> Transition:
+        """The grasp closed on nothing: reopen, and close the next one elsewhere."""
+        self.misses += 1
+        step = self.params.search_step
+        # +1, -1, +2, -2, +1, ... steps across the pads: the side is unknown.
+        size = 1 + ((self.misses - 1) // 2) % 2
+        self.shift_x = step * size * (1.0 if self.misses % 2 else -1.0)
+        moved = (f", the next grasp {100 * self.shift_x:+.1f} cm across the pads"
+                 if step else "")
+        return self._go(obs, Phase.APPROACH, f"grasp closed on nothing (width "
+                                             f"{100 * obs.gripper_width:.1f} cm): reopen"
+                                             f"{moved} (miss {self.misses})")

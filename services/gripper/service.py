@@ -145,7 +145,8 @@ class GripperService:
         decision = self.module.step(obs)
         self._prev_stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
-                                   shift=decision.shift).encode())
+                                   shift=decision.shift,
+                                   shift_x=decision.shift_x).encode())
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(

@@ -170,7 +170,7 @@ class SimRobot:
         self.hand = FrankaHandSim(params.start_width)
         self.hold_q: np.ndarray | None = None
         self.applied = np.zeros(7)
-        self._tcp = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
+        self.tcp_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
         self.tcp_twist = np.zeros(6)  # the TCP's (angular, linear) velocity, base frame
         self.reflexes = ReflexMonitor(self.robot.limits)
         self.reflex: Reflex | None = None
@@ -271,7 +271,7 @@ class SimRobot:
         return clipped
 
     def _check_reflexes(self, tau: np.ndarray | None) -> None:
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp,
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.tcp_site,
                                  self.tcp_twist, 0)
         if self.reflex is None:
             d = self.data

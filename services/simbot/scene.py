@@ -101,6 +101,12 @@ class HumanScene:
         self.right = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, right)
         self.data.eq_active[self.weld] = 1  # held, at the pose the scene was built with
         self._rotation: np.ndarray | None = None
+        colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        bodies = model.geom_bodyid
+        self.robot_geoms = [g for g in range(model.ngeom)
+                            if colliding[g] and int(bodies[g]) in robot_bodies]
+        self.hand_geoms = [g for g in range(model.ngeom) if int(bodies[g]) == self.hand]
+        self._fromto = np.zeros(6)
 
     def move_hand(self, palm: np.ndarray) -> None:
         self.data.mocap_pos[self.mocap] = palm[:3, 3]
@@ -137,6 +143,20 @@ class HumanScene:
         out[:3, :3] = self.data.xmat[self.object].reshape(3, 3)
         out[:3, 3] = self.data.xpos[self.object]
         return out
+
+    def clearance(self, upto: float) -> float:
+        """The smallest distance (m) between any robot collision geometry and the hand's
+        (palm, fingers, thumb), or `upto` if none is nearer. Only the pairs whose bounding
+        spheres come within `upto` are measured exactly (a pair costs ~5 us)."""
+        m, d = self.model, self.data
+        best = upto
+        for h in self.hand_geoms:
+            centre, reach = d.geom_xpos[h], m.geom_rbound[h]
+            for r in self.robot_geoms:
+                gap = float(np.linalg.norm(d.geom_xpos[r] - centre)) - reach - m.geom_rbound[r]
+                if gap < best:
+                    best = min(best, mujoco.mj_geomDistance(m, d, r, h, best, self._fromto))
+        return max(best, 0.0)
 
     def contacts(self) -> SceneContacts:
         left = right = touch = False
