@@ -100,12 +100,14 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
              hand, scratch, out):
     """One tick into `out` (Layout). Arrays: tcp (4, 4) TCP pose, jac (6, >=7) its
     base-aligned Jacobian (linear rows first), gravity (>=7,) torques (Nm), q (7,) rad,
-    dq (7,) rad/s; width (m); alpha, shift, shift_x (m: offset_grasp's); params (N_PARAMS,); jd_tau_max, jl_lower,
-    jl_upper, js_max (7,: the speeds above which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP frame; repulsors
-    (n_rep, 2) rows (k_r, sigma); the prepared target: grasp (4, 4) in the finger order
-    used, target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the
-    target points while tracked, centres (n_rep, 3), hand (6,) the palm's position and
-    the grasp point's velocity (zero while not tracked); scratch (24,) working space."""
+    dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's); params
+    (N_PARAMS,); jd_tau_max, jl_lower, jl_upper, js_max (7,; js_max: the speeds above
+    which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3)
+    in the TCP frame; repulsors (n_rep, 2) rows (k_r, sigma); the prepared target: grasp
+    (4, 4) in the finger order used, target_lever (3, 3) = grasp-rotated link offsets,
+    target_velocity (3, 3) of the target points while tracked, centres (n_rep, 3), hand
+    (6,) the palm's position and the grasp point's velocity (zero while not tracked);
+    scratch (24,) working space."""
     # The literal offsets into `out` below are Layout's (numba cannot read the class).
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
