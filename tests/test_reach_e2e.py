@@ -34,11 +34,29 @@ def test_pairs_come_within_1cm_of_a_target_40cm_away_within_4s(default_reach):
     assert max(r["static_final_pair_distances_m"]) < 0.01
 
 
-def test_the_arm_stays_within_joint_torque_and_rate_limits(default_reach):
+def test_what_reaches_the_arm_stays_within_the_franka_joint_torque_and_rate_limits(
+        default_reach):
+    """Judged at the robot, not after the controller's limiter: simbot clips a torque
+    beyond the limits and says so (an event), and the rate is measured on the torque it
+    applied. Requests past the limits: the next test, and the limiter alone
+    tests/test_controller_core.py."""
     r = default_reach
     assert r["joint_limit_violations"] == 0
-    assert r["max_torque_ratio"] <= 1.0
+    assert "simbot:torque_clipped" not in r["events"]
     assert r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+
+
+def test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_further():
+    """A spring far too stiff for the arm (and the start-up energy bound lifted): the
+    controller asks for more torque, and faster, than a Franka takes. What reaches the
+    robot rises at 1000 Nm/s to some joint's torque limit, and simbot never has to clip:
+    the running controller's limiter held it there."""
+    r = reach("--set", "controller.spring_main.fmax=400", "--set", "controller.spring_main.k=4000",
+              "--set", "controller.max_initial_energy=100000",
+              "--static-s", "0.6", "--move-distance", "0", "--settle-s", "0")
+    assert r["max_torque_ratio"] == pytest.approx(1.0)
+    assert 990.0 < r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+    assert "simbot:torque_clipped" not in r["events"]
 
 
 def test_the_gripper_tracks_a_target_moving_30cm_at_0_3m_per_s(default_reach):
