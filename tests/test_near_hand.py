@@ -1,0 +1,90 @@
+"""Speed and energy bounded near the person's hand (NearHandParams): a target that jumps
+next to a still hand never takes the TCP faster than the bound relative to it, while far
+from the hand the arm reaches as fast as without the bound. Measured in MuJoCo (the
+TCP site's velocity), not from what the controller computes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from services.controller.stack import ControlStack, RobotState
+from services.simbot.core import SimRobot
+from shared import messages as m
+from shared.geometry import matrix_to_pose
+from shared.params import SimbotParams, load_profile
+from shared.robot import READY_Q, FrankaKinematics, offset_grasp
+
+ISO_REDUCED_SPEED = 0.25  # m/s, ISO 10218-1
+TICKS = 1500
+
+
+def _profile(near_hand: bool):
+    p = load_profile("authoritative", {"controller.near_hand.enabled": near_hand})
+    return p.controller
+
+
+def _reach(params, jump: np.ndarray, palm_offset: np.ndarray) -> tuple[float, float, float]:
+    """(peak TCP speed m/s, its peak while within 20 cm of the hand, the final distance
+    to where it heads m) of the arm pulled from the ready pose to its TCP + `jump`, the still
+    hand's palm at the TCP + `palm_offset`."""
+    sim = SimRobot(SimbotParams())
+    stack = ControlStack(params, robot=sim.robot)
+    kin = FrankaKinematics(sim.robot)
+    grasp = kin.tcp_pose(READY_Q)
+    grasp[:3, 3] += jump
+    palm = np.eye(4)
+    palm[:3, 3] = kin.tcp_pose(READY_Q)[:3, 3] + palm_offset
+    grasp_pose, palm_pose = matrix_to_pose(grasp), matrix_to_pose(palm)
+    site = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+    peak = peak_near = 0.0
+    for k in range(TICKS):
+        t = sim.time
+        state = RobotState(t, k, sim.q, sim.dq, 0.08, False)
+        target = m.HandTarget(stamp=t, grasp_pose=grasp_pose, twist=np.zeros(6),
+                              palm_pose=palm_pose, tracking=True, object="banana")
+        tick = stack.tick(state, target)
+        sim.step(tick.tau)
+        assert sim.reflex is None, sim.reflex.reason
+        speed = float(np.linalg.norm(sim.tcp_twist[3:]))
+        peak = max(peak, speed)
+        hand_gap = np.linalg.norm(sim.data.site_xpos[site] - palm[:3, 3])
+        if hand_gap - params.near_hand.hand_radius <= 0.20:
+            peak_near = max(peak_near, speed)
+    # Where the TCP heads: the grasp less the profile's offset alpha (the gripper module
+    # would bring it to 0 once the arm is there).
+    heading = offset_grasp(grasp, params.alpha)
+    final = float(np.linalg.norm(sim.data.site_xpos[site] - heading[:3, 3]))
+    return peak, peak_near, final
+
+
+def test_a_target_jump_next_to_the_hand_stays_under_the_bound():
+    # The grasp 25 cm ahead, the hand just beyond it: the whole reach is near the hand.
+    jump, palm = np.array([0.25, 0.0, 0.0]), np.array([0.30, 0.0, 0.0])
+    free_peak, _, _ = _reach(_profile(False), jump, palm)
+    peak, peak_near, final = _reach(_profile(True), jump, palm)
+    assert free_peak > 1.5 * ISO_REDUCED_SPEED  # without the bound it would arrive fast
+    assert peak_near <= ISO_REDUCED_SPEED, f"{peak_near:.3f} m/s near the hand"
+    assert final < 0.03  # and it still gets there
+
+
+def test_far_from_the_hand_the_approach_is_as_fast_as_before():
+    # The same reach, the hand 60 cm beyond the grasp (the bound starts at 40 cm).
+    jump, palm = np.array([0.25, 0.0, 0.0]), np.array([0.95, 0.0, 0.0])
+    free_peak, _, free_final = _reach(_profile(False), jump, palm)
+    peak, _, final = _reach(_profile(True), jump, palm)
+    assert peak == pytest.approx(free_peak, rel=0.02)
+    assert final == pytest.approx(free_final, abs=0.002)
+
+
+def test_the_bound_is_a_profile_value():
+    params = _profile(True)
+    slower = dataclasses.replace(params, near_hand=dataclasses.replace(params.near_hand,
+                                                                       speed=0.10))
+    jump, palm = np.array([0.25, 0.0, 0.0]), np.array([0.30, 0.0, 0.0])
+    _, near_default, _ = _reach(params, jump, palm)
+    _, near_slower, _ = _reach(slower, jump, palm)
+    assert near_slower <= 0.10 + 0.03 < near_default
