@@ -255,3 +255,20 @@ def test_a_calibration_target_does_not_open_a_gripper_holding_an_object():
                       calibration=True)
     decision = s.module.step(obs)
     assert decision.command is None and s.module.phase is Phase.GRASPED
+
+
+def test_a_grasp_on_nothing_moves_the_next_one_across_the_pads():
+    s = Stream(BLOCKED)  # search_step 1 cm
+    shifts = []
+    for _ in range(4):
+        s.run(1.1, speed=0.0, distance=0.005)  # settled: it closes
+        assert s.phase is Phase.CLOSING
+        s.width, s.idle = 0.0, True  # closed fully on nothing
+        s.run(DT, speed=0.0, distance=0.005)
+        assert s.phase is Phase.APPROACH and "closed on nothing" in s.transitions()[-1][2]
+        shifts.append(s.decisions[-1].shift_x)
+        s.width, s.idle = 0.08, True  # reopened
+    # Each miss closes the next grasp elsewhere: one step each side, then two.
+    assert shifts == pytest.approx([0.01, -0.01, 0.02, -0.02])
+    assert "the next grasp -2.0 cm across the pads (miss 4)" in s.transitions()[-1][2]
+    assert s.decisions[-1].shift == 0.0  # the blocked-approach search is a separate one
