@@ -159,7 +159,7 @@ def _episode_fields(spec: TrialSpec, overrides: dict) -> dict:
     safety = getattr(r, "safety", None) or {}
     return ({"success": r.success, "failure": r.failure}
             | {m: metrics.get(m) for m in METRICS}
-            | {k: safety.get(k) for k in SAFETY_KEYS}
+            | {k: safety.get(k) for k in SAFETY_KEYS} | safety
             | {"duration_s": r.duration_s, "start_q": list(r.start_q),
                "brought_at": r.brought_at, "transitions": r.transitions, "trace": r.trace})
 
