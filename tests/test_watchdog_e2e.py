@@ -1,4 +1,5 @@
-"""Killing the controller: simbot's watchdog holds the arm within 20 ms and reports it."""
+"""Killing the controller: simbot's watchdog holds the arm within its 20 ms (20 robot
+ticks, plus the tick it is noticed on) of the last command, and reports it."""
 
 from __future__ import annotations
 
@@ -15,21 +16,20 @@ from tests.cell import cell
 
 pytestmark = pytest.mark.e2e
 
-WATCHDOG_TICKS = 20
-# The hold starts on the first tick after the command is 20 ms old; allow that tick and 6
-# more for the realtime loop's own jitter on a shared 2-core VM (measured: 20-25 ticks).
-HOLD_WITHIN_TICKS = WATCHDOG_TICKS + 1 + 6
+WATCHDOG_TICKS = 20  # SimbotParams.watchdog_s at 1 kHz, as the Franka's 20 missed packets
 
 
-def test_killing_the_controller_holds_the_arm_within_20ms(tmp_path):
-    commands: list[tuple[float, int]] = []
+def test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_the_last_command(
+        tmp_path):
+    commands: list[tuple[float, int, np.ndarray]] = []
     states: list[bytes] = []
     events: list[m.Event] = []
     lock = threading.Lock()
 
     def on_command(sample):
         with lock:
-            commands.append((time.time(), m.TorqueCommand.decode(sample.payload.to_bytes()).seq))
+            cmd = m.TorqueCommand.decode(sample.payload.to_bytes())
+            commands.append((time.time(), cmd.seq, cmd.tau))
 
     def on_state(sample):
         raw = sample.payload.to_bytes()  # decoded after the run: keep this process light
@@ -55,20 +55,31 @@ def test_killing_the_controller_holds_the_arm_within_20ms(tmp_path):
             sub.undeclare()
         mon.close()
     with lock:
-        last_command, last_seq = max(commands)
+        last_command, last_seq, last_tau = max(commands, key=lambda c: c[:2])
         decoded = [m.JointState.decode(raw) for raw in states]
-    after = [s for s in decoded if s.stamp > last_command]
+    decoded.sort(key=lambda s: s.seq)
     assert last_command < killed + 0.005
-    first_hold = next(s for s in after if s.holding)
-    # Counted in the robot's own 1 ms ticks, not in wall time: when the host deschedules the
+    # In the robot's own clock and ticks (this process may hear a command late): the state
+    # the last command answered, and the first hold after it.
+    answered = next(s for s in decoded if s.seq == last_seq)
+    first_hold = next(s for s in decoded if s.seq > last_seq and s.holding)
+    # Counted in the robot's 1 ms ticks, not in wall time: when the host deschedules the
     # simulator for tens of ms (it does, on a shared VM) its clock stops with it, as a real
-    # robot's control loop would not. A watchdog slower than 20 ms still fails this.
-    assert first_hold.seq - last_seq <= HOLD_WITHIN_TICKS
+    # robot's control loop would not. From the tick the last command reached the robot (the
+    # first to apply its torque: every tick until the hold applies the same) to the hold.
+    ran = [s for s in decoded if s.seq < first_hold.seq]
+    assert np.allclose(ran[-1].tau, last_tau, rtol=0.0, atol=1e-9)
+    stale = 0
+    for s in reversed(ran):
+        if not np.allclose(s.tau, last_tau, rtol=0.0, atol=1e-9):
+            break
+        stale += 1
+    assert stale <= WATCHDOG_TICKS + 1, f"{stale} ticks on a stale command"
     # Before the hold the arm ran on the last command; from the hold on it is still.
-    held = [s for s in after if s.stamp >= first_hold.stamp]
+    held = [s for s in decoded if s.seq >= first_hold.seq]
     assert len(held) > 300 and all(s.holding for s in held)
     q = np.array([s.q for s in held])
     assert np.array_equal(q.min(axis=0), q.max(axis=0))
     assert all(np.all(s.dq == 0.0) for s in held)
-    holds = [e for e in events if e.code == "watchdog_hold" and e.stamp > last_command]
+    holds = [e for e in events if e.code == "watchdog_hold" and e.stamp > answered.stamp]
     assert len(holds) == 1 and "ms ago" in holds[0].detail
