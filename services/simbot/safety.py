@@ -5,14 +5,14 @@ hand's collision geometry), never from what the controller believes:
 - `peak_dq_ratio`: the largest |dq_i| / dq_max_i of any joint (1.0 is the reflex);
 - `peak_tcp_speed` (m/s): the TCP's largest linear speed;
 - `peak_rel_speed_near_hand` (m/s): the TCP's largest speed relative to the hand (the
-  velocity of the hand's point where the TCP is, the hand moved rigidly), while any robot
-  body is within NEAR_HAND_M of the hand. It counts the person's own moves: a hand swung
-  at 1 m/s past a still gripper is 1 m/s;
+  velocity of the hand's point where the TCP is, the hand moved rigidly), while the TCP
+  is within NEAR_HAND_M of the hand's palm, fingers or thumb. It counts the person's own
+  moves: a hand swung at 1 m/s past a still gripper is 1 m/s;
 - `peak_rel_speed_near_still_hand` (m/s): the same over the ticks where that hand point
   moves slower than STILL_HAND (the gripper module's "hand still"), so the robot's own;
 - `peak_tcp_speed_near_hand` (m/s): the TCP's largest speed over the near ticks;
 - `peak_kinetic_energy_near_hand` (J): the arm's largest kinetic energy, 1/2 dq^T M dq over
-  the arm's joints, over the same ticks;
+  the arm's joints, over the same ticks (the TCP near the hand);
 - `min_hand_clearance` (m): the closest any robot collision geometry came to the hand's
   palm, fingers and thumb (0 is a touch);
 - `reflex`: the reason of the Franka reflex that stopped the arm, or None.
@@ -67,8 +67,10 @@ class SafetyMeter:
             self.clearance = self.scene.clearance(FAR_M)
             self.min_clearance = min(self.min_clearance, self.clearance)
         self._ticks += 1
-        if self.clearance <= NEAR_HAND_M and self._palm is not None and t > self._t:
-            v_hand = self._hand_velocity_at(sim.data.site_xpos[self._tcp], palm, t)
+        tcp = sim.data.site_xpos[self._tcp]
+        near = self.scene.distance_to_hand(tcp) <= NEAR_HAND_M
+        if near and self._palm is not None and t > self._t:
+            v_hand = self._hand_velocity_at(tcp, palm, t)
             rel = float(np.linalg.norm(v_tcp - v_hand))
             self.peak_rel_speed = max(self.peak_rel_speed, rel)
             if float(np.linalg.norm(v_hand)) < STILL_HAND:

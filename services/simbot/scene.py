@@ -144,6 +144,22 @@ class HumanScene:
         out[:3, 3] = self.data.xpos[self.object]
         return out
 
+    def distance_to_hand(self, point: np.ndarray) -> float:
+        """The distance (m) from a point (base frame) to the hand's palm, fingers and thumb
+        (0 inside)."""
+        m, d = self.model, self.data
+        best = np.inf
+        for g in self.hand_geoms:
+            local = d.geom_xmat[g].reshape(3, 3).T @ (point - d.geom_xpos[g])
+            size = m.geom_size[g]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                gap = float(np.linalg.norm(np.maximum(np.abs(local) - size, 0.0)))
+            else:  # a capsule along its z axis: radius size[0], half length size[1]
+                axial = min(max(local[2], -size[1]), size[1])
+                gap = max(float(np.linalg.norm(local - [0.0, 0.0, axial])) - size[0], 0.0)
+            best = min(best, gap)
+        return best
+
     def clearance(self, upto: float) -> float:
         """The smallest distance (m) between any robot collision geometry and the hand's
         (palm, fingers, thumb), or `upto` if none is nearer. Only the pairs whose bounding
