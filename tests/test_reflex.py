@@ -78,3 +78,16 @@ def test_a_joint_driven_past_its_speed_limit_ends_the_handover_as_a_reflex():
     # Reset (a recovery) clears it.
     sim.reset(np.array(SimbotParams().start_q), 0.08)
     assert sim.reflex is None
+
+
+def test_commands_over_a_network_are_rate_limited_as_libfranka_does_not_a_reflex():
+    person = SimulatedPerson.build(SimbotParams(), "cardboard_box", "still", 0)
+    sim = person.robot
+    sim.rate_limit_commands = True
+    tau = np.zeros(7)
+    sim.step(tau)
+    jump = tau.copy()
+    jump[0] = 2.0  # a lost command between: two ticks' worth
+    sim.step(jump)
+    assert sim.reflex is None and sim.rate_limited == 1
+    assert sim.applied[0] == pytest.approx(1.0)  # held to 1 Nm a tick

@@ -146,7 +146,13 @@ class SimRobot:
     controller adds it, as the JointState contract says (robot_adds_gravity = false).
     After each step the Franka's reflexes are checked (services.simbot.reflex): the first
     one is kept in `reflex`, and from then on the arm is braked, as a real arm stops,
-    until `reset` or `return_to`. Implements shared.robot.RobotInterface.
+    until `reset` or `return_to`. With `rate_limit_commands` the commanded torque is
+    first held within the torque-rate limit of the last one applied, as libfranka's
+    rate limiter (and franky's max_delta_tau) does on the real arm: set for commands that
+    come over a network, where a lost command makes the next one jump two ticks' worth
+    (a lockstep or hosted controller's never do, and there a jump is the controller's
+    fault, which the reflex then shows).
+    Implements shared.robot.RobotInterface.
     """
 
     robot_adds_gravity = False
@@ -174,6 +180,10 @@ class SimRobot:
         self.tcp_twist = np.zeros(6)  # the TCP's (angular, linear) velocity, base frame
         self.reflexes = ReflexMonitor(self.robot.limits)
         self.reflex: Reflex | None = None
+        self.rate_limit_commands = False
+        self.rate_limited = 0  # commands held to the rate limit
+        self._max_step = self.robot.limits.dtau_max * self.robot.limits.tick_s
+        self._last_tau: np.ndarray | None = None
         self.reset(np.array(params.start_q), params.start_width)
 
     def reset(self, q: np.ndarray, width: float) -> None:
@@ -200,6 +210,7 @@ class SimRobot:
         self.tcp_twist = np.zeros(6)
         self.reflexes.reset()
         self.reflex = None
+        self._last_tau = None
 
     def return_to(self, q: np.ndarray, width: float) -> None:
         """The arm at rest at joints q with the fingers open to `width`, at once (between
@@ -255,6 +266,12 @@ class SimRobot:
             self.hold_q = None
             limited = np.minimum(np.maximum(tau, self._tau_min), self.tau_max)
             clipped = limited.tolist() != np.asarray(tau).tolist()  # (limited != tau).any()
+            if self.rate_limit_commands and self._last_tau is not None:
+                held = np.clip(limited, self._last_tau - self._max_step,
+                               self._last_tau + self._max_step)
+                if held.tolist() != limited.tolist():
+                    self.rate_limited += 1
+                    limited = held
             d.ctrl[self._arm_u] = limited
         d.ctrl[self.ids.finger_act] = self.hand.force(self.width, self.width_rate,
                                                       self._timestep)
@@ -267,6 +284,7 @@ class SimRobot:
             self.applied = np.zeros(7)
         else:
             self.applied = d.actuator_force[self._arm_u].copy()
+        self._last_tau = limited
         self._check_reflexes(limited)
         return clipped
 

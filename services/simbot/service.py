@@ -361,6 +361,9 @@ class SimbotService:
 
     def run_realtime(self, stop: threading.Event, duration_s: float | None = None) -> None:
         self._enter_realtime()
+        # Commands over the network can be lost: hold each within the rate limit of the
+        # last applied, as libfranka does, instead of a reflex for a jump nobody made.
+        self.robot.rate_limit_commands = self.controller is None
         dt = self.params.timestep
         t_start = time.monotonic()
         t_next = t_start
@@ -400,7 +403,10 @@ class SimbotService:
             self._step(None, clock.now(), f"last command {age}",
                        report=self.watchdog.tripped(now))
         else:
+            held = self.robot.rate_limited
             self._step(self._command.tau, clock.now())
+            if self.robot.rate_limited != held:
+                self.counters.add("torque_rate_limited")
         self._publish_state(clock.now())
 
     def _follow_tick(self) -> None:
