@@ -223,7 +223,7 @@ def test_quick_bench_writes_everything_and_vmc_hands_every_object_over_on_seeds_
         tmp_path):
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--out",
                           str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
-                         timeout=120)
+                         timeout=300)  # a hang guard: a shared 2-core VM is slow
     assert out.returncode == 0, out.stderr
     for name in ("report.md", "trials.json", "trials.jsonl", "fig5_trajectories.png",
                  "ta_sr.png"):
@@ -254,7 +254,7 @@ def test_profile_controller_and_set_choose_what_runs_and_are_recorded(tmp_path):
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--runs", "1",
                           "--profile", "cooperative", "--controller", "vmc", "--jobs", "2",
                           "--set", "controller.damper.c1=12", "--out", str(tmp_path)],
-                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=180)
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     trials = json.loads((tmp_path / "trials.json").read_text())
     assert len(trials) == 4 * 2 + 1  # Experiment I's eight cells and Experiment II, seed 0
