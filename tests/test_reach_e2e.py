@@ -21,9 +21,15 @@ def reach(*args: str, timeout: float = 240.0) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# The reach's "hand" (its palm 8 cm under the target) would cap the arm at the near-hand
+# bound, 0.2 m/s (tests/test_near_hand.py measures that): these tests measure the VMC
+# tracking itself, the paper's controller.
+PAPER = ("--set", "controller.near_hand.enabled=false")
+
+
 @pytest.fixture(scope="module")
 def default_reach() -> dict:
-    return reach()
+    return reach(*PAPER)
 
 
 def test_pairs_come_within_1cm_of_a_target_40cm_away_within_4s(default_reach):
@@ -86,7 +92,8 @@ def test_two_lockstep_runs_give_identical_joint_trajectories(tmp_path):
 def test_the_gripper_module_drives_alpha_and_the_fingers_over_zenoh():
     """With no object at the target the module activates, ramps alpha to 0, closes,
     finds nothing between the fingers and reopens (Section III-C, end to end)."""
-    r = reach("--gripper", "--static-s", "2.6", "--move-distance", "0", "--settle-s", "0")
+    r = reach("--gripper", "--static-s", "2.6", "--move-distance", "0", "--settle-s", "0",
+              *PAPER)
     assert {"gripper:to_active", "gripper:to_closing", "gripper:to_approach"} \
         <= set(r["events"])
     assert r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)

@@ -40,6 +40,7 @@ from shared.bus import (
     run_service,
     setup_logging,
 )
+from shared.geometry import points_frame_angle
 from shared.params import Profile, add_profile_arguments, profile_from_args
 from shared.sync import StampedInput
 from shared.topics import Topics
@@ -163,7 +164,16 @@ class GripperService:
                 max_pair_distance=float(np.max(obs.pair_distances))
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
+                rotation_error=self._rotation_error(),
             ).encode())
+
+    def _rotation_error(self) -> float:
+        """The angle (rad) between the frames the gripper points and the target points
+        span, of the status the module judged by (Table I's e_theta at the close)."""
+        status = self._input("status")
+        if status is None or not status.has_target:
+            return 0.0
+        return points_frame_angle(status.gripper_points, status.target_points)
 
     def _report(self, decision: Decision) -> None:
         tr = decision.transition

@@ -20,13 +20,15 @@ hand's collision geometry), never from what the controller believes:
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
 from shared.geometry import rotation_vector
 
 NEAR_HAND_M = 0.20  # "within 20 cm of the hand" (issue 13; ISO 10218-1's reduced speed)
-CLEARANCE_EVERY = 10  # ticks between exact clearance measurements (100 Hz)
+CLEARANCE_EVERY = 10  # ticks between exact clearance and nearness measurements (100 Hz)
 FAR_M = 1.0  # clearances beyond this are not measured exactly
 STILL_HAND = 0.05  # m/s, a hand point slower than this is still (GripperModuleParams)
 
@@ -44,6 +46,7 @@ class SafetyMeter:
         self._palm: np.ndarray | None = None  # the hand's pose at the previous tick
         self._t: float | None = None
         self.clearance = FAR_M
+        self.near = False  # the TCP within NEAR_HAND_M of the hand (at 100 Hz)
         self.peak_dq_ratio = 0.0
         self.peak_tcp_speed = 0.0
         self.peak_rel_speed = 0.0
@@ -62,21 +65,22 @@ class SafetyMeter:
         dq = sim.data.qvel[self._arm]
         self.peak_dq_ratio = max(self.peak_dq_ratio, float(np.max(np.abs(dq) / self.dq_max)))
         v_tcp = sim.tcp_twist[3:]
-        self.peak_tcp_speed = max(self.peak_tcp_speed, float(np.linalg.norm(v_tcp)))
+        tcp_speed = math.sqrt(float(v_tcp @ v_tcp))
+        self.peak_tcp_speed = max(self.peak_tcp_speed, tcp_speed)
+        tcp = sim.data.site_xpos[self._tcp]
         if self._ticks % CLEARANCE_EVERY == 0:
             self.clearance = self.scene.clearance(FAR_M)
             self.min_clearance = min(self.min_clearance, self.clearance)
+            self.near = self.scene.distance_to_hand(tcp) <= NEAR_HAND_M
         self._ticks += 1
-        tcp = sim.data.site_xpos[self._tcp]
-        near = self.scene.distance_to_hand(tcp) <= NEAR_HAND_M
-        if near and self._palm is not None and t > self._t:
+        if self.near and self._palm is not None and t > self._t:
             v_hand = self._hand_velocity_at(tcp, palm, t)
-            rel = float(np.linalg.norm(v_tcp - v_hand))
+            gap = v_tcp - v_hand
+            rel = math.sqrt(float(gap @ gap))
             self.peak_rel_speed = max(self.peak_rel_speed, rel)
-            if float(np.linalg.norm(v_hand)) < STILL_HAND:
+            if float(v_hand @ v_hand) < STILL_HAND * STILL_HAND:
                 self.peak_rel_speed_still = max(self.peak_rel_speed_still, rel)
-            self.peak_tcp_speed_near = max(self.peak_tcp_speed_near,
-                                           float(np.linalg.norm(v_tcp)))
+            self.peak_tcp_speed_near = max(self.peak_tcp_speed_near, tcp_speed)
             self.peak_energy = max(self.peak_energy, self._arm_energy(dq))
         self._palm, self._t = palm, t
 
@@ -85,6 +89,8 @@ class SafetyMeter:
         dt = t - self._t
         before = self._palm
         v = (palm[:3, 3] - before[:3, 3]) / dt
+        if palm[:3, :3].tobytes() == before[:3, :3].tobytes():
+            return v  # not turning (most ticks): no rotation to take apart
         omega = before[:3, :3] @ rotation_vector(before[:3, :3].T @ palm[:3, :3]) / dt
         return v + np.cross(omega, point - palm[:3, 3])
 

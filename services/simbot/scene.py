@@ -107,6 +107,11 @@ class HumanScene:
                             if colliding[g] and int(bodies[g]) in robot_bodies]
         self.hand_geoms = [g for g in range(model.ngeom) if int(bodies[g]) == self.hand]
         self._fromto = np.zeros(6)
+        hand = np.array(self.hand_geoms)
+        self._hand_index = hand
+        self._robot_index = np.array(self.robot_geoms)
+        self._hand_box = model.geom_type[hand] == mujoco.mjtGeom.mjGEOM_BOX
+        self._hand_size = model.geom_size[hand].copy()
 
     def move_hand(self, palm: np.ndarray) -> None:
         self.data.mocap_pos[self.mocap] = palm[:3, 3]
@@ -147,31 +152,34 @@ class HumanScene:
     def distance_to_hand(self, point: np.ndarray) -> float:
         """The distance (m) from a point (base frame) to the hand's palm, fingers and thumb
         (0 inside)."""
-        m, d = self.model, self.data
-        best = np.inf
-        for g in self.hand_geoms:
-            local = d.geom_xmat[g].reshape(3, 3).T @ (point - d.geom_xpos[g])
-            size = m.geom_size[g]
-            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-                gap = float(np.linalg.norm(np.maximum(np.abs(local) - size, 0.0)))
-            else:  # a capsule along its z axis: radius size[0], half length size[1]
-                axial = min(max(local[2], -size[1]), size[1])
-                gap = max(float(np.linalg.norm(local - [0.0, 0.0, axial])) - size[0], 0.0)
-            best = min(best, gap)
-        return best
+        d, index, size = self.data, self._hand_index, self._hand_size
+        # The point in each geom's frame, all geoms at once.
+        local = np.einsum("gji,gj->gi", d.geom_xmat[index].reshape(-1, 3, 3),
+                          point - d.geom_xpos[index])
+        box = np.linalg.norm(np.maximum(np.abs(local) - size, 0.0), axis=1)
+        # A capsule along its z axis: radius size[0], half length size[1].
+        axial = np.clip(local[:, 2], -size[:, 1], size[:, 1])
+        off_axis = local.copy()
+        off_axis[:, 2] -= axial
+        capsule = np.maximum(np.linalg.norm(off_axis, axis=1) - size[:, 0], 0.0)
+        return float(np.min(np.where(self._hand_box, box, capsule)))
 
     def clearance(self, upto: float) -> float:
         """The smallest distance (m) between any robot collision geometry and the hand's
         (palm, fingers, thumb), or `upto` if none is nearer. Only the pairs whose bounding
         spheres come within `upto` are measured exactly (a pair costs ~5 us)."""
         m, d = self.model, self.data
+        robot, hand = self._robot_index, self._hand_index
+        # Every pair's bounding-sphere gap at once; the nearest pairs first.
+        gaps = (np.linalg.norm(d.geom_xpos[robot][:, None] - d.geom_xpos[hand][None], axis=2)
+                - m.geom_rbound[robot][:, None] - m.geom_rbound[hand][None])
         best = upto
-        for h in self.hand_geoms:
-            centre, reach = d.geom_xpos[h], m.geom_rbound[h]
-            for r in self.robot_geoms:
-                gap = float(np.linalg.norm(d.geom_xpos[r] - centre)) - reach - m.geom_rbound[r]
-                if gap < best:
-                    best = min(best, mujoco.mj_geomDistance(m, d, r, h, best, self._fromto))
+        for flat in np.argsort(gaps, axis=None):
+            i, j = divmod(int(flat), len(hand))
+            if gaps[i, j] >= best:
+                break
+            best = min(best, mujoco.mj_geomDistance(m, d, int(robot[i]), int(hand[j]), best,
+                                                    self._fromto))
         return max(best, 0.0)
 
     def contacts(self) -> SceneContacts:
