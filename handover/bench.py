@@ -56,6 +56,7 @@ SPEC_KEYS = ("experiment", "controller", "profile", "object", "motion", "seed")
 FAILURES = ("contact", "drop", "timeout", "reflex", "error")
 # handover.episode's safety figures, one record key each (m, m/s, J; reflex: its reason).
 PEAKS = ("peak_dq_ratio", "peak_tcp_speed", "peak_rel_speed_near_hand",
+         "peak_rel_speed_near_still_hand", "peak_tcp_speed_near_hand",
          "peak_kinetic_energy_near_hand")
 SAFETY_KEYS = (*PEAKS, "min_hand_clearance", "reflex")
 JOURNAL = "trials.jsonl"
@@ -367,9 +368,10 @@ def _failure_table(cells: dict) -> list[str]:
 
 def _safety_table(cells: dict) -> list[str]:
     lines = ["| cell | source | n | reflexes | max dq / limit | max TCP speed (m/s) | "
-             "max speed rel. to the hand, within 20 cm (m/s) | max kinetic energy near "
+             "max TCP speed rel. to the hand, within 20 cm (m/s) | the same, the hand "
+             "still (m/s) | max TCP speed within 20 cm (m/s) | max kinetic energy near "
              "the hand (J) | min hand clearance (m) |",
-             "|" + " --- |" * 9]
+             "|" + " --- |" * 11]
     for key, c in cells.items():
         s = c["safety"]
         figures = [s[k] for k in (*PEAKS, "min_hand_clearance")]
