@@ -339,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r.object}, {r.motion}, seed {r.seed}: {verdict} after {r.duration_s:.2f} s")
         for t, phase, reason in r.transitions:
             print(f"  t={t:6.3f} s  -> {phase:9s} {reason}")
-        if r.t_a_s is not None:
+        if r.e_d_cm is not None:  # Table I's figures exist for a handover that succeeded
             print(f"  t_a {r.t_a_s:.2f} s, e_d {r.e_d_cm:.2f} cm, e_theta {r.e_theta_deg:.1f} deg")
         s = r.safety
         print(f"  peak joint speed {100 * s['peak_dq_ratio']:.0f} % of its limit, TCP "
