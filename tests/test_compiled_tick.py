@@ -40,10 +40,13 @@ def near_hand_force(nh, origin, v_tcp, palm, v_hand, pull):
     kinetic = max(energy - (pull @ pull) / (2 * nh.hand_stiffness), 0.0)
     bound = min(speed, math.sqrt(2 * kinetic / mu))
     force = np.zeros(3)
-    for v in (v_tcp - v_hand, v_tcp):
-        n = np.linalg.norm(v)
-        if n > bound:
-            force -= nh.damping * (n - bound) * v / n
+    speed = np.linalg.norm(v_tcp)
+    if speed > bound:  # its own speed
+        force -= nh.damping * (speed - bound) * v_tcp / speed
+    toward = (palm - origin) / np.linalg.norm(palm - origin)
+    closing = (v_tcp - v_hand) @ toward
+    if closing > bound:  # the speed at which it closes on the hand
+        force -= nh.damping * (closing - bound) * toward
     return force
 
 

@@ -38,7 +38,8 @@ P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA, P_REPEL_PADS = range(7, 12)
  P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = range(12, 24)
 P_JS_DAMPING = 24  # the joint-speed brake (Nm s/rad; 0: off)
 N_PARAMS = 25
-_FIXED = 99  # Layout.FIXED, as a plain global for the kernel
+_FIXED = 99  # Layout.FIXED
+EPS_M = 1e-9  # m, a TCP at the palm centre has no direction to it, as a plain global for the kernel
 
 
 @dataclass(frozen=True)
@@ -259,21 +260,33 @@ def near_hand_bound(d, f_pull, params):
 
 @njit(**_JIT)
 def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
-    """The near-hand damper: a force at the TCP against its velocity relative to the
-    hand, and against its own velocity, by how much each speed passes the bound
-    (one-sided: none below it). The bound holds for both: the hand's velocity comes from
-    the headset, 40 ms and a filter late, so a hand that has just stopped still looks
-    as if it moved, and the arm chasing it would arrive at the chasing speed."""
-    dx, dy, dz = tcp[0, 3] - hand[0], tcp[1, 3] - hand[1], tcp[2, 3] - hand[2]
-    d = max(math.sqrt(dx * dx + dy * dy + dz * dz) - params[P_NH_RADIUS], 0.0)
+    """The near-hand damper: a force at the TCP against its own velocity and against the
+    speed at which it closes on the hand (its velocity relative to the hand's, toward
+    the palm), by how much each passes the bound (one-sided: none below it). Closing
+    speed, not all relative speed: a hand moving away must not drag the arm after it.
+    And its own speed too: the hand's velocity comes from the headset, 40 ms and a filter
+    late, so a hand that has just stopped still looks as if it moved away."""
+    dx, dy, dz = hand[0] - tcp[0, 3], hand[1] - tcp[1, 3], hand[2] - tcp[2, 3]
+    r = math.sqrt(dx * dx + dy * dy + dz * dz)
+    d = max(r - params[P_NH_RADIUS], 0.0)
     f_pull = math.sqrt(pull[0] * pull[0] + pull[1] * pull[1] + pull[2] * pull[2])
     bound = near_hand_bound(d, f_pull, params)
     out[94], out[95] = d, bound
     if bound <= 0.0:
         return
-    _one_sided(v0 - hand[3], v1 - hand[4], v2 - hand[5], bound, params[P_NH_DAMPING],
-               wrench, out)
-    _one_sided(v0, v1, v2, bound, params[P_NH_DAMPING], wrench, out)
+    damping = params[P_NH_DAMPING]
+    _one_sided(v0, v1, v2, bound, damping, wrench, out)
+    if r > EPS_M:
+        nx, ny, nz = dx / r, dy / r, dz / r
+        closing = (v0 - hand[3]) * nx + (v1 - hand[4]) * ny + (v2 - hand[5]) * nz
+        if closing > bound:
+            f = -damping * (closing - bound)
+            out[96] += f * nx
+            out[97] += f * ny
+            out[98] += f * nz
+            wrench[0] += f * nx
+            wrench[1] += f * ny
+            wrench[2] += f * nz
 
 
 @njit(**_JIT)
