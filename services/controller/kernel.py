@@ -281,12 +281,7 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
         closing = (v0 - hand[3]) * nx + (v1 - hand[4]) * ny + (v2 - hand[5]) * nz
         if closing > bound:
             f = -damping * (closing - bound)
-            out[96] += f * nx
-            out[97] += f * ny
-            out[98] += f * nz
-            wrench[0] += f * nx
-            wrench[1] += f * ny
-            wrench[2] += f * nz
+            _push_tcp(f * nx, f * ny, f * nz, wrench, out)
 
 
 @njit(**_JIT)
@@ -296,12 +291,18 @@ def _one_sided(vx, vy, vz, bound, damping, wrench, out):
     if speed <= bound:
         return
     gain = -damping * (speed - bound) / speed
-    out[96] += gain * vx
-    out[97] += gain * vy
-    out[98] += gain * vz
-    wrench[0] += gain * vx
-    wrench[1] += gain * vy
-    wrench[2] += gain * vz
+    _push_tcp(gain * vx, gain * vy, gain * vz, wrench, out)
+
+
+@njit(**_JIT)
+def _push_tcp(fx, fy, fz, wrench, out):
+    """The near-hand damper's force F at the TCP: into the wrench and its output."""
+    out[96] += fx
+    out[97] += fy
+    out[98] += fz
+    wrench[0] += fx
+    wrench[1] += fy
+    wrench[2] += fz
 
 
 @njit(**_JIT)
