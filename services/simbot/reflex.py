@@ -13,6 +13,7 @@ Pure: `ReflexMonitor.check` takes one tick's state and returns the first reflex,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,13 +52,15 @@ class Reflex:
 
 class ReflexMonitor:
     """The first reflex of a run, from each tick's joints, joint speeds, commanded torque
-    (None while braked) and end-effector twist."""
+    (None while braked) and end-effector twist. Plain floats: it runs in simbot's 1 kHz
+    loop, where seven-element numpy calls would cost more than the physics step."""
 
     def __init__(self, limits: FrankaLimits) -> None:
         self.limits = limits
-        self.q_min, self.q_max, self.dq_max, _ = limits.arrays()
+        self.q_min, self.q_max = list(limits.q_min), list(limits.q_max)
+        self.dq_max = list(limits.dq_max)
         self.max_step = limits.dtau_max * limits.tick_s * (1 + RATE_SLACK)
-        self.previous_tau: np.ndarray | None = None
+        self.previous_tau: list[float] | None = None
 
     def reset(self) -> None:
         """A new start (the arm reset or recovered): no torque history."""
@@ -66,43 +69,47 @@ class ReflexMonitor:
     def check(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray | None,
               linear: np.ndarray, angular: np.ndarray) -> Reflex | None:
         """The reflex this tick triggers (the first found, in KINDS order), or None."""
-        reflex = (self._joint_position(t, q) or self._joint_velocity(t, dq)
-                  or self._torque_rate(t, tau) or self._cartesian(t, linear, angular))
+        torque = None if tau is None else np.asarray(tau, dtype=float).tolist()
+        reflex = (self._joint_position(t, q.tolist()) or self._joint_velocity(t, dq.tolist())
+                  or self._torque_rate(t, torque) or self._cartesian(t, linear, angular))
         # After braking, the next command starts from what the robot holds: no jump.
-        self.previous_tau = None if tau is None else np.array(tau, dtype=float)
+        self.previous_tau = torque
         return reflex
 
-    def _joint_position(self, t: float, q: np.ndarray) -> Reflex | None:
-        below, above = self.q_min - q, q - self.q_max
-        worst = np.maximum(below, above)
-        j = int(np.argmax(worst))
-        if worst[j] <= 0.0:
-            return None
-        limit = self.q_min[j] if below[j] > 0 else self.q_max[j]
-        return Reflex("joint_position", j + 1, float(q[j]), float(limit), t)
+    def _joint_position(self, t: float, q: list[float]) -> Reflex | None:
+        worst, joint, limit = 0.0, -1, 0.0
+        for j, (v, lo, hi) in enumerate(zip(q, self.q_min, self.q_max)):
+            if lo - v > worst:
+                worst, joint, limit = lo - v, j, lo
+            if v - hi > worst:
+                worst, joint, limit = v - hi, j, hi
+        return None if joint < 0 else Reflex("joint_position", joint + 1, q[joint], limit, t)
 
-    def _joint_velocity(self, t: float, dq: np.ndarray) -> Reflex | None:
-        ratio = np.abs(dq) / self.dq_max
-        j = int(np.argmax(ratio))
-        if ratio[j] <= 1.0:
-            return None
-        return Reflex("joint_velocity", j + 1, float(dq[j]), float(self.dq_max[j]), t)
+    def _joint_velocity(self, t: float, dq: list[float]) -> Reflex | None:
+        worst, joint = 1.0, -1
+        for j, (v, top) in enumerate(zip(dq, self.dq_max)):
+            if abs(v) / top > worst:
+                worst, joint = abs(v) / top, j
+        return None if joint < 0 else \
+            Reflex("joint_velocity", joint + 1, dq[joint], self.dq_max[joint], t)
 
-    def _torque_rate(self, t: float, tau: np.ndarray | None) -> Reflex | None:
+    def _torque_rate(self, t: float, tau: list[float] | None) -> Reflex | None:
         if tau is None or self.previous_tau is None:
             return None
-        step = np.abs(np.asarray(tau) - self.previous_tau)
-        j = int(np.argmax(step))
-        if step[j] <= self.max_step:
+        worst, joint = self.max_step, -1
+        for j, (now, before) in enumerate(zip(tau, self.previous_tau)):
+            if abs(now - before) > worst:
+                worst, joint = abs(now - before), j
+        if joint < 0:
             return None
-        tick = self.limits.tick_s
-        return Reflex("torque_rate", j + 1, float(step[j] / tick), self.limits.dtau_max, t)
+        return Reflex("torque_rate", joint + 1, worst / self.limits.tick_s,
+                      self.limits.dtau_max, t)
 
     def _cartesian(self, t: float, linear: np.ndarray, angular: np.ndarray) -> Reflex | None:
-        v = float(np.linalg.norm(linear))
+        v = math.sqrt(float(linear @ linear))
         if v > self.limits.v_tcp_max:
             return Reflex("cartesian_velocity", None, v, self.limits.v_tcp_max, t)
-        w = float(np.linalg.norm(angular))
+        w = math.sqrt(float(angular @ angular))
         if w > self.limits.w_tcp_max:
             return Reflex("cartesian_rotation", None, w, self.limits.w_tcp_max, t)
         return None
