@@ -323,7 +323,9 @@ class ReplanParams:
     max_speed: float = 0.5
     max_rotation_speed: float = 1.5
     approach_speed: float = 0.15
-    velocity_fraction: float = 0.9
+    # 0.9 tripped the Franka's joint-speed reflex in 100 of 360 bench trials (its impedance
+    # overshoots the planned speed: the cup's joint 4 within 0.1 s); 0.6 trips it in 3 of 180.
+    velocity_fraction: float = 0.6
     pregrasp_tolerance: float = 0.02
     pregrasp_angle_deg: float = 10.0
     grasp_tolerance: float = 0.01
