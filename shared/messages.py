@@ -715,7 +715,8 @@ class GripperModuleState(Message):
     (rad): the angle between the frames the gripper points and the target points span
     (shared.geometry.points_frame_angle), both of the controller status the module judged
     by (meaningless without has_target): Table I's e_d and e_theta at the tick it starts
-    closing. reason: why the last transition happened.
+    closing. rotation_error is computed on the ticks of a transition only (0 on the
+    others: it costs 0.1 ms a tick). reason: why the last transition happened.
     """
 
     stamp: float

@@ -370,7 +370,9 @@ class SimbotParams:
     """MuJoCo robot: physics and actuator realism, watchdog.
 
     armature (kg m^2) and damping (Nm s/rad) per arm joint; timestep (s) of the physics,
-    one control tick per step; watchdog_s: no fresh command for this long holds the arm.
+    one control tick per step; watchdog_s: no fresh command for this long holds the arm;
+    reflexes: the Franka's reflexes stop the arm (services.simbot.reflex); off only to
+    study a controller as if the arm had none.
     """
 
     armature: tuple[float, ...] = (0.1,) * 7
@@ -383,6 +385,7 @@ class SimbotParams:
     start_width: float = 0.08
     gripper_state_every: int = 10
     robot: str = "panda"  # the model simulated (shared.robot.ROBOT_MODELS)
+    reflexes: bool = True
 
     def __post_init__(self) -> None:
         for name in ("armature", "damping", "start_q"):

@@ -164,7 +164,9 @@ class GripperService:
                 max_pair_distance=float(np.max(obs.pair_distances))
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
-                rotation_error=self._rotation_error(),
+                # On a transition's tick only (the close's is Table I's e_theta): it
+                # costs 0.1 ms, a tenth of a core at 1 kHz beside the robot's loop.
+                rotation_error=0.0 if decision.transition is None else self._rotation_error(),
             ).encode())
 
     def _rotation_error(self) -> float:

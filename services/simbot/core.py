@@ -291,7 +291,7 @@ class SimRobot:
     def _check_reflexes(self, tau: np.ndarray | None) -> None:
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.tcp_site,
                                  self.tcp_twist, 0)
-        if self.reflex is None:
+        if self.reflex is None and self.params.reflexes:
             d = self.data
             self.reflex = self.reflexes.check(float(d.time), d.qpos[self._arm_q],
                                               d.qvel[self._arm_v], tau, self.tcp_twist[3:],

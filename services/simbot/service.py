@@ -507,6 +507,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "object in the hand again after each verdict (seed + 1 each time)")
     p.add_argument("--between", type=float, default=HANDOVER_PAUSE_S, metavar="S",
                    help="seconds of simulation between a verdict and the next handover")
+    p.add_argument("--no-reflexes", action="store_true",
+                   help="the arm does not stop at the Franka's reflexes (joint and Cartesian "
+                        "limits): only to study a controller as if the arm had none")
     p.add_argument("--follow", action="store_true",
                    help="realtime, with a person: do not simulate the arm, follow another "
                         "robot's joint states (robot/joint_state: the Franka driver on a "
@@ -529,6 +532,8 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
             params = replace(params, start_q=_joint_angles(args.start_q))
         if args.robot:
             params = replace(params, robot=args.robot)
+        if args.no_reflexes:
+            params = replace(params, reflexes=False)
         args.robot = params.robot  # a hosted controller takes the arm simbot simulates
         bus = bus_from_args(args)
         person = robot = None
