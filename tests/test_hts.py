@@ -137,9 +137,12 @@ def test_encode_then_parse_gives_the_hand_back_within_the_rounding(q, position, 
     assert hand.frame_id == frame_id
     np.testing.assert_allclose(hand.wrist[:3], position, atol=5.1e-5)  # F4
     assert min(np.abs(hand.wrist[3:] - q).max(), np.abs(hand.wrist[3:] + q).max()) < 1.2e-3
-    # Landmarks are exact to F4 in the wrist's axes; the F3 quaternion turns them a little
-    # (at most about 0.15 degrees, 0.2 mm at the fingertips).
-    np.testing.assert_allclose(world_landmarks(hand), world, atol=3e-4)
+    # Landmarks are exact to F4 in the wrist's axes; the F3 quaternion turns them a little:
+    # each component off by up to 0.0005, so |dq| <= 0.001 and the turn <= 2 |dq| = 0.002
+    # rad (0.11 degrees), 0.3 mm at the farthest fingertip (hypothesis found 0.32 mm
+    # against an earlier, guessed 0.3 mm).
+    reach = float(np.linalg.norm(example_hand().landmarks, axis=1).max())
+    np.testing.assert_allclose(world_landmarks(hand), world, atol=0.002 * reach + 1e-4)
 
 
 # --- bad input -----------------------------------------------------------------------------
