@@ -102,13 +102,14 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
                  capture: bool = False, replay: Path | None = None,
                  controller: str = "standalone", robot: str = "panda",
-                 joints: bool = False) -> dict:
+                 joints: bool = False, reflexes: bool = True) -> dict:
     """One handover with every service its own process, on the arm `robot` (panda, fr3).
     `capture`: the bridge writes the headset stream to <logs>/headset.hcap. `replay`: the
     person and the headset do what that capture holds, instead of `motion` and `seed`.
     `controller`: "standalone" (the controller service, one Zenoh hop from simbot) or
     "hosted" (the controller stack in simbot's loop; realtime only). `joints`: also
-    report the arm's joints when the fingers closed on the object (q_at_t_a, rad)."""
+    report the arm's joints when the fingers closed on the object (q_at_t_a, rad).
+    `reflexes`: False runs simbot --no-reflexes (the arm does not stop at its limits)."""
     if controller == "hosted" and timing != "realtime":
         raise ValueError("the hosted controller runs in realtime only")
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
@@ -134,7 +135,8 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
         group.start("simbot", "handover.hosted",
                     common + ["--mode", "router", "--listen", endpoint, *person,
                               "--headset-udp", f"127.0.0.1:{udp}",
-                              "--headset-key", str(headset_key)] + waits + hosted + model,
+                              "--headset-key", str(headset_key)] + waits + hosted + model
+                    + ([] if reflexes else ["--no-reflexes"]),
                     logs)
         group.start("bridge", "services.headset_bridge.service",
                     client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT,

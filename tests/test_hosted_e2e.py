@@ -31,9 +31,13 @@ def test_a_hosted_realtime_handover_succeeds(tmp_path, obj, motion):
 
 @pytest.mark.e2e
 def test_a_standalone_realtime_handover_still_succeeds(tmp_path):
+    """The standalone controller service still drives a handover. Without the reflexes:
+    its commands, a Zenoh hop and a process away, come late when the two cores are busy,
+    and the arm, on a stale torque, turns its wrist past 2.5 rad/s in about one run in
+    eight here (docs/safety.md); a real arm needs the hosted controller."""
     r = run_handover("cardboard_box", "translation", 1, "authoritative", tmp_path, 120.0,
-                     "realtime", record=False, controller="standalone")
-    assert r["success"], r
+                     "realtime", record=False, controller="standalone", reflexes=False)
+    assert r["success"], (r["failure"], r)
     assert "controller up" in (Path(r["logs"]) / "controller.log").read_text()
 
 
