@@ -101,29 +101,31 @@ class NearHandParams:
     limiting idea of ISO/TS 15066 for the hand and fingers.
 
     d is the TCP's distance to the hand: to the palm centre less `hand_radius` (m, the
-    hand's reach around its palm). Within `near` (m) of the hand the TCP's speed relative
-    to the hand is held to `speed` (m/s; ISO 10218-1's reduced speed is 0.25 m/s), and so
-    is the energy it could put into a hand it struck to `energy` (J; ISO/TS 15066 Table
-    A.2 for the hand and fingers: 0.49 J, from 280 N transient force, k_hand = 75 N/mm and
-    an effective hand mass of 0.6 kg). That energy is the arm's kinetic energy relative to
-    the hand, 1/2 mu v^2 (mu: the reduced mass of `effective_mass`, the arm's reflected mass
-    at its hand, and `hand_mass`), plus what the pair springs' pull F stores in the hand's
-    tissue as the arm presses on, F^2 / (2 `hand_stiffness`). From `near` to `far` both
-    bounds rise linearly to `far_speed` and `far_energy`; beyond `far` nothing is bounded.
-    A one-sided damper at the TCP (`damping`, N s/m) brakes the relative speed above the
-    bound and does nothing below it, so it only ever takes energy out. `enabled = false`
-    turns it off (the paper's controller).
+    hand's reach around its palm). Within `near` (m) of the hand the TCP's speed, its own
+    and its closing speed toward the hand, is held to `speed` (m/s: a set point under
+    ISO 10218-1's reduced speed of 0.25 m/s, as the damper lets the arm overshoot it by a
+    few cm/s), and the energy it could put into a hand it struck to `energy` (J; ISO/TS
+    15066 Table A.2 for the hand and fingers: 0.49 J, from 280 N transient force,
+    k_hand = 75 N/mm and an effective hand mass of 0.6 kg). That energy is the arm's
+    kinetic energy relative to the hand, 1/2 mu v^2 (mu: the reduced mass of
+    `effective_mass`, the arm's reflected mass at its hand, and `hand_mass`), plus what
+    the pair springs' pull F stores in the hand's tissue as the arm presses on,
+    F^2 / (2 `hand_stiffness`). From `near` to `far` both bounds rise linearly to
+    `far_speed` and `far_energy`; beyond `far` nothing is bounded. A one-sided damper at
+    the TCP (`damping`, N s/m) brakes the speed above the bound and does nothing below
+    it, so it only ever takes energy out. `enabled = false` turns it off (the paper's
+    controller).
     """
 
     enabled: bool = True
-    speed: float = 0.25
+    speed: float = 0.20
     energy: float = 0.49
     near: float = 0.20
     far: float = 0.40
     far_speed: float = 1.0
     far_energy: float = 5.0
     hand_radius: float = 0.10
-    damping: float = 300.0
+    damping: float = 1500.0
     effective_mass: float = 3.0
     hand_mass: float = 0.6
     hand_stiffness: float = 75_000.0
@@ -148,8 +150,8 @@ class JointSpeedParams:
     times the excess, and not at all below it. `enabled = false` turns it off."""
 
     enabled: bool = True
-    fraction: float = 0.75
-    damping: float = 10.0
+    fraction: float = 0.70
+    damping: float = 30.0
 
     def __post_init__(self) -> None:
         _require(0 < self.fraction <= 1, "fraction", self.fraction, "must be in (0, 1]")

@@ -39,7 +39,7 @@ P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA, P_REPEL_PADS = range(7, 12)
 P_JS_DAMPING = 24  # the joint-speed brake (Nm s/rad; 0: off)
 N_PARAMS = 25
 _FIXED = 99  # Layout.FIXED
-EPS_M = 1e-9  # m, a TCP at the palm centre has no direction to it, as a plain global for the kernel
+EPS_M = 1e-9  # m: nearer the palm centre than this, the TCP has no direction to it
 
 
 @dataclass(frozen=True)
