@@ -6,11 +6,14 @@ TCP site's velocity), not from what the controller computes."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
 import numpy as np
 import pytest
 
+from services.controller.core import pack_params
+from services.controller.kernel import Layout, _near_hand, near_hand_bound
 from services.controller.stack import ControlStack, RobotState
 from services.simbot.core import SimRobot
 from shared import messages as m
@@ -88,3 +91,25 @@ def test_the_bound_is_a_profile_value():
     _, near_default, _ = _reach(params, jump, palm)
     _, near_slower, _ = _reach(slower, jump, palm)
     assert near_slower <= 0.10 + 0.03 < near_default
+
+
+def test_a_pull_that_alone_fills_the_energy_bound_brakes_the_arm_to_a_standstill():
+    """Near the hand, springs pulling so hard that pressing on would put the whole 0.49 J
+    into the hand (F >= sqrt(2 k E), 271 N) leave no speed: the bound is 0 and the damper
+    brakes; beyond `far` there is no bound at all."""
+    params = _profile(True)
+    nh = params.near_hand
+    packed = pack_params(params)
+    pull_full = math.sqrt(2 * nh.hand_stiffness * nh.energy)
+    assert near_hand_bound(0.05, 1.01 * pull_full, packed) == 0.0
+    assert 0.0 < near_hand_bound(0.05, 0.5 * pull_full, packed) <= nh.speed
+    assert near_hand_bound(nh.far, 0.0, packed) == math.inf
+    # The TCP at the origin moving at 0.1 m/s toward a palm 15 cm ahead (5 cm from the hand).
+    hand = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wrench, out = np.zeros(6), np.zeros(Layout.FIXED)
+    _near_hand(np.eye(4), hand, 0.1, 0.0, 0.0, np.array([1.01 * pull_full, 0.0, 0.0]),
+               packed, wrench, out)
+    assert out[Layout.SPEED_BOUND] == 0.0
+    # Its own speed and its closing speed, each 0.1 m/s over a bound of 0.
+    assert out[Layout.NEAR_HAND] == pytest.approx([-2 * nh.damping * 0.1, 0.0, 0.0])
+    assert wrench[:3] == pytest.approx(out[Layout.NEAR_HAND])

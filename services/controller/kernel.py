@@ -64,7 +64,7 @@ class Layout:
     JOINT_LIMIT_MAX = 77
     TCP = slice(78, 94)
     HAND_DISTANCE = 94  # m, the TCP to the hand (0 without a target or the bounds)
-    SPEED_BOUND = 95  # m/s, the TCP's speed bound relative to the hand (0: none)
+    SPEED_BOUND = 95  # m/s, the TCP's speed bound near the hand (inf beyond `far`: none)
     NEAR_HAND = slice(96, 99)  # N at the TCP, the near-hand damper's force
     FIXED = _FIXED
 
@@ -240,7 +240,8 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
 @njit(**_JIT)
 def near_hand_bound(d, f_pull, params):
     """The TCP's speed bound relative to the hand (m/s) at distance d (m) from it, with
-    the pair springs pulling with f_pull (N); 0 beyond `far` (no bound).
+    the pair springs pulling with f_pull (N); inf beyond `far` (no bound). It is 0, a
+    standstill, where the pull alone would put the whole energy bound into the hand.
 
     Two bounds, each rising linearly from `near` to `far`: the speed, and the energy the
     arm could put into a hand it struck (ISO/TS 15066's power and force limiting): its
@@ -248,7 +249,7 @@ def near_hand_bound(d, f_pull, params):
     hand's) plus what the springs' pull stores in the hand's tissue as it presses on,
     F^2 / 2 k_hand."""
     if d >= params[P_NH_FAR]:
-        return 0.0
+        return math.inf
     u = min(max((d - params[P_NH_NEAR]) / (params[P_NH_FAR] - params[P_NH_NEAR]), 0.0), 1.0)
     v_speed = params[P_NH_SPEED] + u * (params[P_NH_FAR_SPEED] - params[P_NH_SPEED])
     e_bound = params[P_NH_ENERGY] + u * (params[P_NH_FAR_ENERGY] - params[P_NH_ENERGY])
@@ -272,7 +273,7 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
     f_pull = math.sqrt(pull[0] * pull[0] + pull[1] * pull[1] + pull[2] * pull[2])
     bound = near_hand_bound(d, f_pull, params)
     out[94], out[95] = d, bound
-    if bound <= 0.0:
+    if bound == math.inf:
         return
     damping = params[P_NH_DAMPING]
     _one_sided(v0, v1, v2, bound, damping, wrench, out)
