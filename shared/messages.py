@@ -715,8 +715,10 @@ class GripperModuleState(Message):
     (rad): the angle between the frames the gripper points and the target points span
     (shared.geometry.points_frame_angle), both of the controller status the module judged
     by (meaningless without has_target): Table I's e_d and e_theta at the tick it starts
-    closing. rotation_error is computed on the ticks of a transition only (0 on the
-    others: it costs 0.1 ms a tick). reason: why the last transition happened.
+    closing. rotation_error is computed on the tick of a transition only (it costs
+    0.1 ms) and kept on the ticks until the next (0 before the first), so a reader that
+    missed the transition's state still reads the close's. reason: why the last
+    transition happened.
     """
 
     stamp: float

@@ -64,6 +64,7 @@ class GripperService:
         self._prev_stamp: float | None = None
         self._last_tick: tuple[int, float] | None = None  # (seq, stamp) last handled
         self._reason = "start"
+        self._transition_rotation_error = 0.0  # rad, at the last transition
         self._pending: list[tuple[float, m.JointState]] = []
 
         self.pub_alpha = session.declare_publisher(topics.alpha)
@@ -157,6 +158,10 @@ class GripperService:
             self.counters.add(f"command_{c.action}")
         if decision.transition is not None:
             self._report(decision)
+            # Computed on a transition's tick (the close's is Table I's e_theta) and kept
+            # until the next: it costs 0.1 ms, a tenth of a core at 1 kHz beside the
+            # robot's loop, and a reader that lost the transition's state still has it.
+            self._transition_rotation_error = self._rotation_error()
         if self.pub_state.wanted:
             self.pub_state.put(m.GripperModuleState(
                 stamp=state.stamp, phase=decision.phase.value, alpha=decision.alpha,
@@ -164,9 +169,7 @@ class GripperService:
                 max_pair_distance=float(np.max(obs.pair_distances))
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
-                # On a transition's tick only (the close's is Table I's e_theta): it
-                # costs 0.1 ms, a tenth of a core at 1 kHz beside the robot's loop.
-                rotation_error=0.0 if decision.transition is None else self._rotation_error(),
+                rotation_error=self._transition_rotation_error,
             ).encode())
 
     def _rotation_error(self) -> float:
