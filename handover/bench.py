@@ -157,7 +157,7 @@ def _episode_fields(spec: TrialSpec, overrides: dict) -> dict:
                     controller=spec.controller, start_q=start_q,
                     bring=bring_for(spec.profile), trace=spec.trace)
     metrics = r.metrics or {}
-    safety = getattr(r, "safety", None) or {}
+    safety = r.safety or {}
     return ({"success": r.success, "failure": r.failure}
             | {m: metrics.get(m) for m in METRICS}
             | {k: safety.get(k) for k in SAFETY_KEYS} | safety
@@ -169,13 +169,15 @@ class ResumeError(ValueError):
     """The trials already recorded under --out are not from this plan."""
 
 
-def resume(specs: list[TrialSpec], done: list[dict], overrides: dict,
-           seed_base: int) -> tuple[list[dict], list[TrialSpec]]:
+def resume(specs: list[TrialSpec], done: list[dict], overrides: dict, seed_base: int,
+           parameters: dict[str, dict]) -> tuple[list[dict], list[TrialSpec]]:
     """(the recorded trials to keep, the specs still to run). A trial that raised is run
-    again. Raises ResumeError when a record was run with other overrides or another seed
-    base, or answers no spec of this plan: mixing them would make cells that no one run
+    again. Raises ResumeError when a record was run with other overrides, another seed
+    base or other profile parameters (`parameters`: each profile's, as the records hold
+    them), or answers no spec of this plan: mixing them would make cells that no one run
     gives."""
     wanted = json.loads(json.dumps(overrides))  # as the records hold them after JSON
+    profiles = json.loads(json.dumps(parameters))
     planned = {s.key for s in specs}
     kept: dict[tuple, dict] = {}
     for r in done:
@@ -184,6 +186,10 @@ def resume(specs: list[TrialSpec], done: list[dict], overrides: dict,
                 f"the recorded trials were run with --set {_sets(r.get('overrides'))} and "
                 f"--seed-base {r.get('seed_base', 0)}; this run has --set {_sets(wanted)} "
                 f"and --seed-base {seed_base}. Resume with the same, or use another --out")
+        if r["profile"] in profiles and r.get("parameters") != profiles[r["profile"]]:
+            raise ResumeError(
+                f"the profile {r['profile']} has changed since {_name(r)} was run: "
+                "resume with the profile it was run with, or use another --out")
         if record_key(r) not in planned:
             raise ResumeError(
                 f"a recorded trial is not in this plan ({_name(r)}): resume with the same "
@@ -214,6 +220,15 @@ def read_journal(path: Path) -> list[dict]:
             if i < len(lines) - 1:
                 raise ResumeError(f"{path}: line {i + 1} is not a trial record") from None
     return records
+
+
+def rewrite_journal(path: Path, records: list[dict]) -> None:
+    """trials.jsonl holding `records` only: a line cut short by the stop, or a trial that
+    raised and runs again, is not left in it (appending after a cut line would join the
+    two into one bad line). Written aside and renamed, so a stop here loses nothing."""
+    aside = path.with_name(path.name + ".tmp")
+    aside.write_text("".join(json.dumps(r) + "\n" for r in records))
+    os.replace(aside, path)
 
 
 # --- pure: cells, targets, report ----------------------------------------------------------
@@ -401,7 +416,8 @@ def _run_line(meta: dict) -> str:
             f"({seeds} in every cell; Experiment II's start poses are drawn from the seed), "
             f"profiles {', '.join(meta['profiles'])}, controllers "
             f"{', '.join(meta['controllers'])}; overrides: {meta['overrides'] or 'none'}. "
-            f"Wall time {meta['wall_s']:.0f} s with {meta['jobs']} worker processes on "
+            f"Wall time {meta['wall_s']:.0f} s{' (this run only)' if meta.get('resumed') else ''}"
+            f" with {meta['jobs']} worker processes on "
             f"{meta['machine']}.")
 
 
@@ -470,8 +486,10 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
         out += ["", "Trials that raised:", ""] + errors
     out += ["", "## Safety near the person", "",
             "Worst over every trial of the cell: joint speed against its limit, TCP speed, "
-            "TCP speed relative to the hand while within 20 cm of it, the kinetic energy "
-            "near the hand, and the closest the robot came to the hand. A dash: "
+            "TCP speed relative to the hand while within 20 cm of it (over all ticks, and "
+            "over the ticks the hand was still), the TCP's own speed within 20 cm, the "
+            "kinetic energy near the hand, and the closest the robot came to the hand. A "
+            "dash: "
             "the trials do not have that figure.", ""] + _safety_table(cells)
     out += ["", "For scale: the Yang et al. 2021 policy in HandoverSim (s0 test, 144 "
             f"scenes) succeeded in {hs['success']}% with a mean time of "
@@ -674,18 +692,21 @@ def main(argv: list[str] | None = None) -> int:
     journal = args.out / JOURNAL
     done: list[dict] = []
     todo = specs
+    parameters = {name: asdict(load_profile(name, overrides)) for name in profiles}
     if args.resume:
         try:
             if not journal.exists():
                 raise ResumeError(f"nothing to resume: no {journal}")
-            done, todo = resume(specs, read_journal(journal), overrides, args.seed_base)
+            done, todo = resume(specs, read_journal(journal), overrides, args.seed_base,
+                                parameters)
         except ResumeError as exc:
             print(f"handover bench: {exc}", file=sys.stderr)
             return 2
         print(f"resuming: {len(done)} trials recorded, {len(todo)} to run", file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
-    parameters = {name: asdict(load_profile(name, overrides)) for name in profiles}
     t0 = time.perf_counter()
+    if args.resume:
+        rewrite_journal(journal, done)
     with journal.open("a" if args.resume else "w") as f:
         def append(record: dict) -> None:
             record["parameters"] = parameters[record["profile"]]

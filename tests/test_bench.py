@@ -200,12 +200,45 @@ def test_a_resume_with_other_settings_is_refused(quick_trials, tmp_path, capsys)
 
 
 def test_a_resume_runs_again_the_trials_that_raised(quick_trials, tmp_path):
-    quick_trials(raise_for={0})
-    assert bench_main(tmp_path) == 0
+    quick_trials(raise_for={1})
+    assert bench_main(tmp_path, "--runs", "2") == 0  # 18 trials, seed 1's 9 raise
     calls = quick_trials()
-    assert bench_main(tmp_path, "--resume") == 0
-    assert len(calls) == 9
-    assert all(t["success"] for t in json.loads((tmp_path / "trials.json").read_text()))
+    assert bench_main(tmp_path, "--runs", "2", "--resume") == 0
+    assert len(calls) == 9 and {seed for _, _, seed, _ in calls} == {1}
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    assert len(trials) == 18 and all(t["success"] for t in trials)
+    # The journal holds each trial once, the rerun's record in place of the error.
+    lines = (tmp_path / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 18 and not [r for r in map(json.loads, lines)
+                                     if r["failure"] == "error"]
+
+
+def test_a_resume_after_a_line_cut_short_leaves_a_journal_that_resumes_again(
+        quick_trials, tmp_path):
+    quick_trials(stop_after=3)
+    with pytest.raises(KeyboardInterrupt):
+        bench_main(tmp_path)
+    journal = tmp_path / "trials.jsonl"
+    with journal.open("a") as f:
+        f.write('{"experiment": "I", "contr')  # killed while writing the fourth
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 0 and len(calls) == 6
+    assert len([json.loads(line) for line in journal.read_text().splitlines()]) == 9
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 0 and calls == []
+
+
+def test_a_resume_after_the_profile_changed_is_refused(quick_trials, tmp_path, capsys):
+    quick_trials(stop_after=3)
+    with pytest.raises(KeyboardInterrupt):
+        bench_main(tmp_path)
+    journal = tmp_path / "trials.jsonl"
+    records = [json.loads(line) for line in journal.read_text().splitlines()]
+    records[0]["parameters"]["controller"]["alpha"] = 0.2  # run with an edited profile
+    journal.write_text("".join(json.dumps(r) + "\n" for r in records))
+    calls = quick_trials()
+    assert bench_main(tmp_path, "--resume") == 2 and calls == []
+    assert "the profile authoritative has changed" in capsys.readouterr().err
 
 
 def test_the_seed_base_reaches_the_trials_and_the_report(quick_trials, tmp_path):
