@@ -24,6 +24,7 @@ pytestmark = [pytest.mark.e2e,
 
 CUT_S = 2.0
 APPROACH_S = 0.4  # after arming: the arm is on its way (a still hand takes ~2.5 s)
+MOVING_M_S = 0.03  # the gripper's speed at the cut: the approach is under way
 
 
 def in_ns(namespace: str, module: str, args: list[str]) -> tuple[str, list[str]]:
@@ -67,10 +68,14 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
             machines.cut()
             time.sleep(CUT_S)
             machines.heal()
-            speeds = obs.gripper_speeds(t_cut)
+            speeds = obs.gripper_speeds(t_cut - 0.1)
+            # The arm was on its way when the link went (a hold of an arm at rest shows
+            # nothing): the speeds received around the cut, before the brake (0.15 s).
+            at_cut = max((v for t, v in speeds if t <= t_cut + 0.05), default=0.0)
+            assert at_cut > MOVING_M_S, f"the arm was at {at_cut * 100:.1f} cm/s at the cut"
             held = [v for t, v in speeds if t_cut + 0.6 <= t <= t_cut + CUT_S]
             assert held and max(held) < 0.01, \
-                f"the arm moved {max(held) * 100:.1f} cm/s while the link was down"
+                f"the arm moved {max(held, default=0) * 100:.1f} cm/s while the link was down"
             assert obs.outcome_count() == 0, "a verdict while the link was down"
             assert wait_until(lambda: obs.outcome_count() > 0, 40.0, 0.05), "no verdict"
             outcome = obs.outcomes[0]
@@ -78,7 +83,7 @@ def test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes(tmp_path
             codes = obs.codes()
             obs.close()
         group.check_alive()  # nothing died or was restarted
-    print(f"cut at {speeds[0][1] * 100:.1f} cm/s; held below {max(held) * 100:.2f} cm/s; "
+    print(f"cut at {at_cut * 100:.1f} cm/s; held below {max(held) * 100:.2f} cm/s; "
           f"{stale} stale ticks; outcome {outcome}", file=sys.stderr)
     assert outcome.success, outcome
     assert "target_stale" in codes  # the controller saw the silence and braked
