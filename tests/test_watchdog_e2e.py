@@ -55,7 +55,9 @@ def test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_the_last_
             sub.undeclare()
         mon.close()
     with lock:
-        last_command, last_seq, last_tau = max(commands, key=lambda c: c[:2])
+        # The last command the controller sent: by its seq (this process may hear
+        # commands late, and out of order with the robot's states).
+        last_command, last_seq, last_tau = max(commands, key=lambda c: c[1])
         decoded = [m.JointState.decode(raw) for raw in states]
     decoded.sort(key=lambda s: s.seq)
     assert last_command < killed + 0.005
@@ -67,13 +69,17 @@ def test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_the_last_
     # simulator for tens of ms (it does, on a shared VM) its clock stops with it, as a real
     # robot's control loop would not. From the tick the last command reached the robot (the
     # first to apply its torque: every tick until the hold applies the same) to the hold.
+    # By the states' seqs, not by counting the states received: this subscriber may miss
+    # some (the queued transport drops for one that falls behind), and a count of those
+    # received would come out short.
     ran = [s for s in decoded if s.seq < first_hold.seq]
     assert np.allclose(ran[-1].tau, last_tau, rtol=0.0, atol=1e-9)
-    stale = 0
+    first_stale = ran[-1]
     for s in reversed(ran):
         if not np.allclose(s.tau, last_tau, rtol=0.0, atol=1e-9):
             break
-        stale += 1
+        first_stale = s
+    stale = first_hold.seq - first_stale.seq
     assert stale <= WATCHDOG_TICKS + 1, f"{stale} ticks on a stale command"
     # Before the hold the arm ran on the last command; from the hold on it is still.
     held = [s for s in decoded if s.seq >= first_hold.seq]
