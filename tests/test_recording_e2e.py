@@ -5,6 +5,7 @@ malformed message and a publisher that dies."""
 from __future__ import annotations
 
 import json
+import re
 import time
 import uuid
 
@@ -36,6 +37,8 @@ SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SP
              L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
              L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
              f"{L.COUNTERS}/recorder/total", f"{L.COUNTERS}/simbot/total"]
+# The recorder's note of a gap in a 1 kHz stream (services/recorder/core.py).
+GAP_NOTE = re.compile(r"(?P<kind>\w+): (?P<n>\d+) message\(s\) missing before seq \d+")
 
 
 def sim_times(path, entity: str) -> np.ndarray:
@@ -55,6 +58,15 @@ def scalars(path, entity: str) -> np.ndarray:
         if chunk.entity_path == entity and not chunk.is_static:
             out += [v[0] for v in chunk.to_record_batch().column("Scalars:scalars").to_pylist()]
     return np.array(out)
+
+
+def texts(path, entity: str) -> list[str]:
+    """Every text logged on `entity`, in the order of the file."""
+    out = []
+    for chunk in rc.RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            out += [v[0] for v in chunk.to_record_batch().column("TextLog:text").to_pylist()]
+    return out
 
 
 def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
@@ -122,12 +134,26 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
     rows = summarize(rrd)
     assert rows[L.ALPHA_COMMANDED] == 100  # every good message before and after
     assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] > 100  # the dead publisher's stream
-    # Each invalid message noted with its reason, and each gap in the joint states: the
-    # queued transport drops for a subscriber that falls 16 messages behind (this one
-    # starting up on a loaded machine may), and the recorder says so.
-    gaps = counters.get("missing.joint_state", 0)
-    assert gaps <= 20
-    assert 3 <= rows[L.RECORDER_LOG] <= 3 + gaps
+    # The recorder's log: each invalid message noted with its key and reason, and each gap
+    # in the joint states with the number of messages it lost (the queued transport drops
+    # for a subscriber that falls 16 messages behind: this one, starting up on a loaded
+    # machine, may); nothing else.
+    notes = texts(rrd, L.RECORDER_LOG)
+    assert len(notes) == rows[L.RECORDER_LOG]
+    invalid = []
+    for key in (topics.alpha, topics.diagnostics, topics.joint_state):
+        head = f"invalid message #1 on {key}: "
+        said = [n for n in notes if n.startswith(head)]
+        assert len(said) == 1 and said[0] != head, (key, notes)  # the reason after the key
+        invalid += said
+    gaps = [GAP_NOTE.fullmatch(n) for n in notes if n not in invalid]
+    assert all(gaps), notes  # every other note is a gap's
+    assert {g["kind"] for g in gaps} <= {"joint_state"}, notes  # simbot's is the only one
+    missed = sum(int(g["n"]) for g in gaps)  # joint states missed, over all the gaps
+    assert missed <= 20, f"{missed} joint states missed in {len(gaps)} gaps"
+    # The counter says as much, or less: it catches up with the gaps only at the
+    # recorder's periodic flushes, so the last gaps may not be in the counts written at exit.
+    assert counters.get("missing.joint_state", 0) <= missed
 
 
 def wait_alive(session, topics, name: str, timeout_s: float = 30.0) -> None:
