@@ -43,11 +43,10 @@ class LiveCell:
                  motion: str = "still", seed: int = 1, record: bool = False,
                  host: str = "127.0.0.1", bridge_env: dict | None = None,
                  robot_env: dict | None = None, relay: bool = False,
-                 spare_recorder: bool = False, rt_priority: int = 80) -> None:
+                 rt_priority: int = 80) -> None:
         """relay: the headset's datagrams pass a relay process that can lose them
-        (`lose_headset`). spare_recorder: a second recorder ("spare_recorder") to start and kill
-        (not started with the cell: a recorder costs half a core). rt_priority:
-        simbot's loop's SCHED_FIFO priority, as `handover run` gives it (0: none)."""
+        (`lose_headset`). rt_priority: simbot's loop's SCHED_FIFO priority, as
+        `handover run` gives it (0: none)."""
         self.log_dir = Path(log_dir)
         self.endpoint = f"tcp/{host}:{free_port()}"
         self.udp = free_udp_port()
@@ -76,9 +75,6 @@ class LiveCell:
         if record:
             self.plan["recorder"] = ("services.recorder.service", client + [
                 "--profile", PROFILE, "--out", str(self.recording)], None, RECORDER_GRACE_S)
-        if spare_recorder:
-            self.plan["spare_recorder"] = ("services.recorder.service", client + [
-                "--profile", PROFILE, "--out", str(self.log_dir / "spare.rrd")], None, 5.0)
         if relay:  # first, so that the headset's first datagram finds it
             self.plan = {"relay": ("tests.headset_relay", [
                 str(self.relay_ports[0]), str(self.udp), str(self.relay_ports[1])], None,
@@ -99,7 +95,7 @@ class LiveCell:
             self.topics = self.bus.topics
             self.observer = Observer(self.session, self.topics)
             for name in self.plan:
-                if name not in ("simbot", "relay", "spare_recorder"):
+                if name not in ("simbot", "relay"):
                     self.start(name)
         except BaseException:
             self.group.__exit__(None, None, None)
