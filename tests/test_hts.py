@@ -139,7 +139,9 @@ def test_encode_then_parse_gives_the_hand_back_within_the_rounding(q, position, 
     assert min(np.abs(hand.wrist[3:] - q).max(), np.abs(hand.wrist[3:] + q).max()) < 1.2e-3
     # Landmarks are exact to F4 in the wrist's axes; the F3 quaternion turns them a little:
     # each component off by up to 0.0005, so |dq| <= 0.001 and the turn <= 2 |dq| = 0.002
-    # rad (0.11 degrees), 0.3 mm at the farthest fingertip (hypothesis found 0.32 mm
+    # rad (0.11 degrees). The farthest landmark is 0.189 m from the wrist's position (the
+    # centre of that turn, `reach`): 0.002 rad x 0.189 m = 0.38 mm, plus 0.1 mm for the F4
+    # rounding of the position and the landmarks, 0.48 mm (hypothesis found 0.32 mm
     # against an earlier, guessed 0.3 mm).
     reach = float(np.linalg.norm(example_hand().landmarks, axis=1).max())
     np.testing.assert_allclose(world_landmarks(hand), world, atol=0.002 * reach + 1e-4)
