@@ -22,10 +22,11 @@ from shared.robot import HALF_TURN_Z, FrankaKinematics
 
 pytestmark = pytest.mark.e2e
 
-# The simulated headset sees the hand with a per-session offset of about 1 cm (up to 2 cm
-# for some seeds) that the person does not correct (docs/benchmark.md): the robot grasps
-# where the headset put the object, within that of the catalog's grasp (seed 1: 5-7 mm,
-# under 1.1 degrees).
+# The simulated headset sees the hand with a per-session offset, 6 mm per axis
+# (HeadsetModel.offset_std; "about 1 cm", docs/benchmark.md), that the person does not
+# correct: the robot grasps where the headset put the object, within about that of the
+# catalog's grasp (seed 1, whose offset is 5.7 mm: 5-7 mm, under 1.1 degrees). 2 cm is
+# over three standard deviations per axis (an offset that long in about 1 % of seeds).
 GRASP_WITHIN_M = 0.02
 GRASP_WITHIN_DEG = 5.0
 
@@ -36,6 +37,9 @@ def grasp_error(obj: str, motion: str, seed: int, t_a: float,
     closed on it, from the simulator's own state: the arm's joints simbot published at
     t_a, and the palm where the simulated person (the same seed, the same script) held
     the object then. Either finger order is the catalog's grasp (symmetric_grasp)."""
+    # The person rebuilt here never sees the gripper, so moves it triggers (after
+    # activation, a pull-away) never start: only a motion scripted in time is replayed.
+    assert motion in ("translation", "rotation"), motion
     person = SimulatedPerson.build(SimbotParams(), obj, motion, seed)
     grasp = person.motion.palm(t_a) @ lookup(obj).grasp_in_palm()
     tcp = FrankaKinematics().tcp_pose(np.array(q))
