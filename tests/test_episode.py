@@ -20,9 +20,11 @@ def test_the_episode_reports_table_one_up_to_the_fingers_closing():
     assert r.success
     m = r.metrics
     # Table I's trial ends when the fingers touch the object: after the gripper module
-    # commands the close, within the fingers' travel (a few tenths of a second).
-    closing = next(t for t, phase, _ in r.transitions if phase == "closing")
-    assert closing < m["t_a"] < closing + 1.0
+    # commands the close, within the fingers' travel (a few tenths of a second). The last
+    # close before t_a: after a miss the module opens and closes again.
+    closes = [t for t, phase, _ in r.transitions if phase == "closing" and t < m["t_a"]]
+    assert closes, r.transitions
+    assert m["t_a"] < max(closes) + 1.0
     assert m["theta_i"] > 60.0  # the banana lies across the palm: the gripper must turn
     assert m["theta_o"] > 10.0  # the person turned it 10-50 degrees
     assert m["L_r"] > 0.0 and m["d_i"] > m["e_d"]
