@@ -10,14 +10,17 @@ import pytest
 from shared.geometry import (
     axis_angle_to_matrix,
     cross,
+    frame_from_points,
     make_pose,
     matrix_to_pose,
     matrix_to_quat,
+    points_frame_angle,
     pose_to_matrix,
     quat_normalize,
     quat_to_matrix,
     rotation_angle,
 )
+from shared.robot import virtual_link_points
 
 
 def random_rotations(rng, n=20):
@@ -69,9 +72,6 @@ def test_fast_cross_products_match_numpy(rng):
 
 
 def test_the_frame_of_three_vmc_points_is_the_tcp_frame_they_ride_on(rng):
-    from shared.geometry import frame_from_points
-    from shared.robot import virtual_link_points
-
     for r in random_rotations(rng, 5):
         tcp = make_pose(rng.normal(size=3), r)
         origin, rot = frame_from_points(*virtual_link_points(tcp, 0.45, 0.45))
@@ -79,9 +79,6 @@ def test_the_frame_of_three_vmc_points_is_the_tcp_frame_they_ride_on(rng):
 
 
 def test_the_angle_between_two_point_triples_is_the_turn_between_their_tcps(rng):
-    from shared.geometry import points_frame_angle
-    from shared.robot import virtual_link_points
-
     tcp = make_pose(rng.normal(size=3), axis_angle_to_matrix(rng.normal(size=3), 1.0))
     turned = tcp @ make_pose(rng.normal(size=3) * 0.1, axis_angle_to_matrix([1, 2, 0], 0.3))
     a, b = (virtual_link_points(t, 0.45, 0.45) for t in (tcp, turned))

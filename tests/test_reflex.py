@@ -12,10 +12,11 @@ from shared.params import SimbotParams
 from shared.robot import FR3_LIMITS, PANDA_LIMITS
 
 STILL = np.zeros(3)
+Q = (0.0, -0.78, 0.0, -2.36, 0.0, 1.57, 0.78)  # the Franka's ready pose, inside every limit
 
 
 def _check(monitor, q=None, dq=None, tau=None, linear=STILL, angular=STILL):
-    q = np.array([0.0, -0.78, 0.0, -2.36, 0.0, 1.57, 0.78]) if q is None else q
+    q = np.array(Q) if q is None else q
     return monitor.check(1.0, q, np.zeros(7) if dq is None else dq, tau, linear, angular)
 
 
@@ -23,7 +24,7 @@ def _check(monitor, q=None, dq=None, tau=None, linear=STILL, angular=STILL):
 def test_each_limit_is_a_reflex_naming_what_passed_it(limits):
     monitor = ReflexMonitor(limits)
     assert _check(monitor) is None
-    q = np.array([0.0, -0.78, 0.0, -2.36, 0.0, 1.57, 0.78])
+    q = np.array(Q)
     q[3] = limits.q_max[3] + 0.01
     r = _check(monitor, q=q)
     assert (r.kind, r.joint, r.limit) == ("joint_position", 4, limits.q_max[3])
