@@ -1,7 +1,9 @@
-"""Helpers for end-to-end tests: a simbot + controller cell on loopback, as real processes."""
+"""Helpers for end-to-end tests: a simbot + controller cell on loopback, as real processes,
+and the child processes of a process (the services it started)."""
 
 from __future__ import annotations
 
+import subprocess
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,3 +28,9 @@ def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),
                     common + ["--mode", "client", "--connect", endpoint, *controller_args], log_dir)
         with open_session(bus) as session:
             yield session, bus.topics, group
+
+
+def children(pid: int) -> list[int]:
+    """The pids of `pid`'s children (the services a `handover run` started)."""
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]

@@ -17,7 +17,7 @@ import pytest
 
 from handover.procs import REPO_ROOT, free_port, free_udp_port, wait_until
 from shared.ports import port_holder
-from tests.test_run_e2e import children
+from tests.cell import children
 
 pytestmark = pytest.mark.e2e
 

@@ -13,14 +13,9 @@ import pytest
 
 from handover.procs import REPO_ROOT
 from handover.view import summarize
+from tests.cell import children
 
 pytestmark = pytest.mark.e2e
-
-
-def children(pid: int) -> list[int]:
-    """The pids of `pid`'s children (the services a `handover run` started)."""
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
 
 
 def alive(pid: int) -> bool:
