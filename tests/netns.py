@@ -3,7 +3,8 @@
     robot   10.77.N.1 --veth-- 10.77.N.2   laptop
     robot   10.78.N.1 --veth-- 10.78.N.2   this test's own namespace (to watch the robot)
 
-(N drawn per instance, so that what a killed run left behind does not clash.)
+(N drawn per instance from those no address here is in, so that what a killed run left
+behind does not clash: its 10.78.N.2 end stays in this namespace.)
 
 `cut()` takes the robot-laptop link down (`ip link set DEV down`), `heal()` brings it back;
 everything is removed on exit.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import shutil
 import subprocess
 import uuid
@@ -31,10 +33,22 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
 
 
+def _free_subnet() -> int:
+    """An N for which no address here (`ip -4 -o addr`) is in 10.77.N.0/24 or 10.78.N.0/24."""
+    out = subprocess.run(["ip", "-4", "-o", "addr"], check=True, capture_output=True,
+                         text=True).stdout
+    used = {int(n) for n in re.findall(r"\binet 10\.7[78]\.(\d+)\.", out)}
+    free = [n for n in range(1, 255) if n not in used]
+    if not free:
+        raise RuntimeError("every 10.77.N and 10.78.N subnet is in use: "
+                           "remove the hr-* namespaces and wt* links left behind")
+    return random.choice(free)
+
+
 class TwoMachines:
     def __init__(self) -> None:
         tag = uuid.uuid4().hex[:6]
-        n = random.randrange(1, 255)
+        n = _free_subnet()
         self.robot_ip, self.laptop_ip = f"10.77.{n}.1", f"10.77.{n}.2"
         self.watch_robot_ip, self.watch_ip = f"10.78.{n}.1", f"10.78.{n}.2"
         self.robot, self.laptop = f"hr-robot-{tag}", f"hr-laptop-{tag}"
