@@ -38,7 +38,7 @@ from services.headset_bridge.core import BridgeCore, BridgeOutput
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
-from services.simbot.safety import SafetyMeter
+from services.simbot.safety import FAR_M, SafetyMeter
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import decode_hand
 from shared.metrics import table_one
@@ -315,6 +315,11 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         failure_reason=outcome.reason)
 
 
+def _clearance(metres: float) -> str:
+    # The meter measures clearances up to FAR_M exactly, and caps the rest there.
+    return f"{100 * metres:.1f} cm" if metres < FAR_M else f">= {100 * FAR_M:.0f} cm"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover episode", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -345,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  peak joint speed {100 * s['peak_dq_ratio']:.0f} % of its limit, TCP "
               f"{s['peak_tcp_speed']:.2f} m/s; near the hand {s['peak_rel_speed_near_hand']:.2f}"
               f" m/s relative, {s['peak_kinetic_energy_near_hand']:.2f} J; closest "
-              f"{100 * s['min_hand_clearance']:.1f} cm")
+              + _clearance(s['min_hand_clearance']))
     return 0 if r.success else 1
 
 

@@ -34,16 +34,16 @@ def near_hand_force(nh, origin, v_tcp, palm, v_hand, pull):
     if d >= nh.far:
         return np.zeros(3)
     u = min(max((d - nh.near) / (nh.far - nh.near), 0.0), 1.0)
-    speed = nh.speed + u * (nh.far_speed - nh.speed)
+    v_limit = nh.speed + u * (nh.far_speed - nh.speed)
     energy = nh.energy + u * (nh.far_energy - nh.energy)
     mu = 1.0 / (1.0 / nh.effective_mass + 1.0 / nh.hand_mass)
     kinetic = max(energy - (pull @ pull) / (2 * nh.hand_stiffness), 0.0)
-    bound = min(speed, math.sqrt(2 * kinetic / mu))
+    bound = min(v_limit, math.sqrt(2 * kinetic / mu))
     force = np.zeros(3)
-    speed = np.linalg.norm(v_tcp)
-    if speed > bound:  # its own speed
-        force -= nh.damping * (speed - bound) * v_tcp / speed
-    toward = (palm - origin) / np.linalg.norm(palm - origin)
+    own = np.linalg.norm(v_tcp)
+    if own > bound:  # its own speed
+        force -= nh.damping * (own - bound) * v_tcp / own
+    toward = (palm - origin) / np.linalg.norm(palm - origin)  # recorded TCPs: off the palm
     closing = (v_tcp - v_hand) @ toward
     if closing > bound:  # the speed at which it closes on the hand
         force -= nh.damping * (closing - bound) * toward
