@@ -171,7 +171,8 @@ class _VmcArm:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
         self.next_phase = decision.phase
-        self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x)
+        self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x,
+                                decision.posture)
         out = tick.out
         self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target

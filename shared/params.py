@@ -159,6 +159,24 @@ class JointSpeedParams:
 
 
 @dataclass(frozen=True)
+class PostureParams:
+    """The null-space push of a stalled approach (GripperModuleParams' escalation): each
+    joint is pulled toward the middle of its range by `stiffness` (Nm/rad) times its
+    distance from it, at most `max_torque` (Nm; the Franka's own limit is far above),
+    with `damping` (Nm s/rad), all projected into the null space of the TCP's Jacobian,
+    so that the arm changes its posture, away from its joint limits and from the
+    stretched elbow, without the TCP being pushed anywhere."""
+
+    stiffness: float = 4.0
+    max_torque: float = 4.0
+    damping: float = 2.0
+
+    def __post_init__(self) -> None:
+        for key in ("stiffness", "max_torque", "damping"):
+            _require(getattr(self, key) >= 0, key, getattr(self, key), "must be >= 0")
+
+
+@dataclass(frozen=True)
 class JointLimitParams:
     """Dead-zone springs: stiffness (Nm/rad) acting within `margin` (rad) of a joint limit."""
 
@@ -197,6 +215,8 @@ class ControllerParams:
         profile turns it on.
     joint_speed: joint speeds braked above a fraction of their limits (JointSpeedParams);
         off unless a profile turns it on.
+    posture: the null-space push the gripper module asks for when an approach stalls
+        (PostureParams); it acts only while asked.
     symmetric_grasp: the hand's two fingers are alike, so a grasp and its half turn
         about the approach axis are the same grasp: take the one that leaves joint 7 the
         more room (shared.robot.swap_fingers). Off: the grasp as the catalog gives it.
@@ -211,6 +231,7 @@ class ControllerParams:
     near_hand: NearHandParams = field(default_factory=lambda: NearHandParams(enabled=False))
     joint_speed: JointSpeedParams = field(
         default_factory=lambda: JointSpeedParams(enabled=False))
+    posture: PostureParams = field(default_factory=PostureParams)
     link_length: float = 0.45
     base_offset: float = 0.45
     alpha: float = 0.10
@@ -263,6 +284,16 @@ class GripperModuleParams:
     may be the arm at its limits rather than a finger on the object: the back-off then
     keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle), and a
     second such block closes there (the arm's own stop).
+
+    A stalled approach (issue 13): approaching, the hand still and the pairs not within
+    activate_distance, and the largest pair no more than stall_progress (m) closer in
+    stall_window_s (s). The module escalates, one step per stall: it re-seeds the
+    pre-grasp (alpha out to reseed_alpha, m, for reseed_s, s: the arm backs out along the
+    approach and comes again on a new path); then asks the controller for a null-space
+    push away from the joint limits for posture_s (s, ControllerParams.posture); then asks
+    the person to bring the object closer (`request`, shown on the headset), and waits. A
+    hand that moves or an activation starts again from the first step.
+    stall_window_s = 0 turns this off.
     """
 
     activate_speed: float = 0.05
@@ -283,11 +314,17 @@ class GripperModuleParams:
     max_backoffs: int = 2
     search_step: float = 0.0
     limit_torque: float = 0.5
+    stall_window_s: float = 0.0
+    stall_progress: float = 0.01
+    reseed_alpha: float = 0.20
+    reseed_s: float = 1.0
+    posture_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
                      "blocked_spread", "backoff_s", "max_backoffs", "search_step",
-                     "limit_torque"):
+                     "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
+                     "reseed_s", "posture_s"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):
@@ -572,6 +609,7 @@ __all__ = [
     "JointLimitParams",
     "JointSpeedParams",
     "NearHandParams",
+    "PostureParams",
     "Profile",
     "ReplanParams",
     "RepulsorParams",

@@ -137,8 +137,9 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
     original = VmcController.step
 
     def recording(self, q, dq, width, target, tracking, alpha, shift, add_gravity,
-                  braking=False, shift_x=0.0):
+                  braking=False, shift_x=0.0, posture=False):
         assert not braking  # a lockstep episode never loses its bridge
+        assert not posture  # nor stalls (the posture push: tests/test_posture.py)
         out = original(self, q, dq, width, target, tracking, alpha, shift, add_gravity,
                        shift_x=shift_x)
         seen.append(((q.copy(), dq.copy(), width, target, tracking, alpha, shift,

@@ -40,6 +40,10 @@ class Stream:
                 for d in self.decisions if d.transition is not None]
 
     @property
+    def last_transition_t(self) -> float:
+        return next(d.transition.t for d in reversed(self.decisions) if d.transition)
+
+    @property
     def phase(self) -> Phase:
         return self.module.phase
 
@@ -272,3 +276,67 @@ def test_a_grasp_on_nothing_moves_the_next_one_across_the_pads():
     assert shifts == pytest.approx([0.01, -0.01, 0.02, -0.02])
     assert "the next grasp -2.0 cm across the pads (miss 4)" in s.transitions()[-1][2]
     assert s.decisions[-1].shift == 0.0  # the blocked-approach search is a separate one
+
+
+STALLING = GripperModuleParams(stall_window_s=1.5, stall_progress=0.01, reseed_alpha=0.20,
+                               reseed_s=1.0, posture_s=2.0)
+
+
+def test_a_stalled_approach_escalates_reseed_then_posture_then_asks_the_person():
+    s = Stream(STALLING)
+    for d in np.linspace(0.30, 0.13, 1000):  # coming closer for 1 s
+        s.run(DT, speed=0.0, distance=d)
+    # Then stuck 3 cm short of activation: 1.5 s after it last came 1 cm closer (at
+    # 14 cm, 59 ms before the ramp's end) it escalates.
+    s.run(1.4, speed=0.0, distance=0.13)
+    assert s.transitions() == [] and s.alpha == pytest.approx(0.10)
+    s.run(0.1, speed=0.0, distance=0.13)
+    (source, target, reason), = s.transitions()
+    assert source is target is Phase.APPROACH
+    assert "approach stalled: max pair distance 13.0 cm, no 1 cm closer in 1.5 s" in reason
+    assert "re-seed the pre-grasp (alpha 20 cm for 1.0 s) (step 1 of 3)" in reason
+    # The pre-grasp backs out for 1 s, and no activation meanwhile, however near.
+    s.run(s.last_transition_t + 0.99 - s.t, speed=0.0, distance=0.05)
+    assert s.alpha == pytest.approx(0.20) and s.phase is Phase.APPROACH
+    assert not s.decisions[-1].posture and s.decisions[-1].request == ""
+    s.run(0.02, speed=0.0, distance=0.13)
+    assert s.alpha == pytest.approx(0.10)
+    # Stuck again: the posture push for 2 s.
+    s.run(1.5, speed=0.0, distance=0.13)
+    assert "push the arm's posture away from its joint limits for 2.0 s (step 2 of 3)" \
+        in s.transitions()[-1][2]
+    assert s.decisions[-1].posture and s.alpha == pytest.approx(0.10)
+    s.run(s.last_transition_t + 1.99 - s.t, speed=0.0, distance=0.13)
+    assert s.decisions[-1].posture and len(s.transitions()) == 2
+    # Still stuck once the push is over: ask the person, and keep asking.
+    s.run(0.02, speed=0.0, distance=0.13)
+    assert "ask the person to bring the object closer (step 3 of 3)" in s.transitions()[-1][2]
+    assert s.decisions[-1].request == "bring_closer" and not s.decisions[-1].posture
+    s.run(5.0, speed=0.0, distance=0.13)
+    assert len(s.transitions()) == 3 and s.decisions[-1].request == "bring_closer"
+    # The person brings it: the hand moves, the request ends, the module activates.
+    s.run(0.5, speed=0.2, distance=0.06)
+    assert s.decisions[-1].request == "" and s.module.escalation == 0
+    s.run(0.01, speed=0.0, distance=0.06)
+    assert s.phase is Phase.ACTIVE
+
+
+def test_an_approach_that_keeps_coming_closer_never_stalls():
+    s = Stream(STALLING)
+    # 1.2 cm every 1.4 s, from 40 cm: slow, but never 1.5 s without 1 cm.
+    for d in np.arange(0.40, 0.11, -0.012):
+        s.run(1.4, speed=0.0, distance=d)
+    assert s.transitions() == [] and s.module.escalation == 0
+
+
+def test_a_moving_or_untracked_hand_is_no_stall():
+    s = Stream(STALLING)
+    s.run(3.0, speed=0.2, distance=0.13)  # the person still moving the object
+    s.run(3.0, speed=None, distance=0.13)  # or out of view
+    assert s.transitions() == []
+
+
+def test_without_stall_window_a_stuck_approach_waits_as_the_paper_does():
+    s = Stream(GripperModuleParams())
+    s.run(8.0, speed=0.0, distance=0.13)
+    assert s.transitions() == [] and s.alpha == pytest.approx(0.10)

@@ -49,7 +49,7 @@ from services.controller.kernel import (
     vmc_tick,
 )
 from shared.geometry import pose_to_matrix, quat_to_matrix, unit
-from shared.params import ControllerParams, RepulsorParams
+from shared.params import ControllerParams, PostureParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
     PANDA,
@@ -62,6 +62,8 @@ from shared.robot import (
     virtual_link_offsets,
 )
 from shared.torque import TorqueLimiter
+
+POSTURE_DLS = 0.05  # m (and rad): the damping of the posture push's pseudo-inverse
 
 
 @dataclass(frozen=True)
@@ -215,6 +217,19 @@ def _hand(palm_position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, 
     return hand, still
 
 
+def posture_push(jac: np.ndarray, q: np.ndarray, dq: np.ndarray, q_mid: np.ndarray,
+                 params: PostureParams) -> np.ndarray:
+    """Joint torques (Nm) that pull each joint toward the middle of its range (at most
+    max_torque, damped), projected into the null space of the TCP's Jacobian jac (6, 7):
+    N = I - J^T (J J^T + l^2 I)^-1 J. A torque N tau0 makes no wrench at the TCP
+    (J^+T N = 0), so the arm changes its posture without the TCP being pushed; l keeps N
+    finite where J is singular (the stretched elbow, where stalls were seen)."""
+    tau0 = np.clip(params.stiffness * (q_mid - q), -params.max_torque, params.max_torque) \
+        - params.damping * dq
+    jjt = jac @ jac.T + POSTURE_DLS ** 2 * np.eye(6)
+    return tau0 - jac.T @ np.linalg.solve(jjt, jac @ tau0)
+
+
 class VmcController:
     """The Main and Auxiliary Controller Modules plus joint-space safety components.
 
@@ -237,6 +252,7 @@ class VmcController:
         self._jd_tau_max = np.array(params.joint_damping.max_torque, dtype=float)
         q_min, q_max, dq_max, _ = self.limits.arrays()
         self._js_max = params.joint_speed.fraction * dq_max
+        self._q_mid = 0.5 * (q_min + q_max)
         self._jl_lower = q_min + params.joint_limits.margin
         self._jl_upper = q_max - params.joint_limits.margin
         self.link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
@@ -302,12 +318,14 @@ class VmcController:
 
     def step(self, q: np.ndarray, dq: np.ndarray, width: float,
              target: PreparedTarget | None, tracking: bool, alpha: float, shift: float,
-             add_gravity: bool, braking: bool = False, shift_x: float = 0.0) -> TickOutput:
+             add_gravity: bool, braking: bool = False, shift_x: float = 0.0,
+             posture: bool = False) -> TickOutput:
         """Torques for one tick: joints q (rad), rates dq (rad/s), gripper width (m), the
         prepared target (None before the first), whether it is tracked, the offset alpha
         and the gripper module's sideways shift (m), whether to add gravity torques,
-        whether the arm brakes (brake_damping instead of lost_damping), and the module's
-        shift across the finger pads (m)."""
+        whether the arm brakes (brake_damping instead of lost_damping), the module's
+        shift across the finger pads (m), and whether to push the arm's posture (the
+        module's stall escalation: posture_push, in the TCP's null space)."""
         tcp, jac, gravity = self.kin.compute(q, width)
         out = np.empty(self.layout.size)
         if target is None:
@@ -321,6 +339,9 @@ class VmcController:
                  self._jl_lower, self._jl_upper, self._js_max,
                  self.link_offsets, self._fixed_tips, self._repulsors, grasp, lever,
                  velocity, centres, hand, self._scratch, out)
+        if posture:  # numpy, off the compiled tick: it acts only while an approach stalls
+            out[Layout.TAU_REQUEST] += posture_push(jac[:, :7], q, dq, self._q_mid,
+                                                    self.params.posture)
         return TickOutput(out, self.layout, None if target is None else target.grasp)
 
     def virtual_energy(self, q: np.ndarray, width: float, target: PreparedTarget,

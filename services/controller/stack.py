@@ -62,6 +62,7 @@ class AlphaInput(NamedTuple):
     alpha: float
     shift: float
     shift_x: float = 0.0
+    posture: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +94,7 @@ class StackTick:
     gravity_added: bool
     armed: bool
     shift_x: float = 0.0
+    posture: bool = False  # the null-space posture push acted
 
     @property
     def has_target(self) -> bool:
@@ -195,10 +197,13 @@ class ControlStack:
         shift = 0.0 if alpha_msg is None else alpha_msg.shift
         shift_x = 0.0 if alpha_msg is None else alpha_msg.shift_x
         target, tracking, braking = self._target(state, hand_target)
+        # The module's posture push, while it tracks a target it approaches.
+        posture = alpha_msg is not None and alpha_msg.posture and tracking and not braking
         if braking:  # the TCP itself is the target: no offset may pull it anywhere
             alpha = shift = shift_x = 0.0
         out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
-                             alpha, shift, gravity, braking, shift_x)
+                             alpha, shift, gravity, braking=braking, shift_x=shift_x,
+                             posture=posture)
         if target is not None and not self.armed:
             out = self._arm(state, out, alpha, shift, gravity, shift_x)
             tracking = tracking and self.armed
@@ -209,7 +214,7 @@ class ControlStack:
         if clipped:
             self.count("torque_clipped")
         return StackTick(tau, clipped, out, tracking, alpha, shift, gravity, self.armed,
-                         shift_x)
+                         shift_x, posture)
 
     def _arm(self, state: RobotState, out: TickOutput, alpha: float, shift: float,
              gravity: bool, shift_x: float) -> TickOutput:

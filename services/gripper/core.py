@@ -18,6 +18,14 @@ active -> approach (back-off, if blocked_distance > 0): the approach stalled sho
     off and turns free, and it approaches again (at most max_backoffs times), with the
     target shifted sideways by search_step, first toward one finger, then the other.
 grasped -> approach: the object slipped out of the fingers.
+approach -> approach (stall escalation, if stall_window_s > 0): the hand still and the
+    pairs not within reach of activation, and no closer for stall_window_s: the arm is
+    stuck (a local minimum, a joint limit, or the object out of its reach: in simulation
+    the stalls seen were the arm stretched to its reach, the elbow straight). One step per
+    stall: re-seed the pre-grasp (alpha out to reseed_alpha for reseed_s), then a
+    null-space push of the arm's posture away from its joint limits (`posture` for
+    posture_s), then ask the person to bring the object closer (`request`, until the
+    hand moves or the module activates), each with its reason.
 
 No clocks and no I/O: `step` takes an observation stamped with its time and returns
 alpha, the phase, and at most one gripper command and one transition (with its reason).
@@ -31,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.messages import CALIBRATION_TARGET
+from shared.messages import BRING_CLOSER, CALIBRATION_TARGET
 from shared.params import GripperModuleParams
 
 
@@ -119,6 +127,12 @@ class Decision:
     transition: Transition | None
     shift: float = 0.0
     shift_x: float = 0.0
+    posture: bool = False  # the controller pushes the arm's posture (null space)
+    request: str = ""  # what the person is asked to do (shared.messages.GRIPPER_REQUESTS)
+
+
+STALL_STEPS = ("re-seed the pre-grasp", "push the arm's posture away from its joint limits",
+               "ask the person to bring the object closer")
 
 
 class GripperModule:
@@ -139,6 +153,10 @@ class GripperModule:
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
         self._calibrating = False
+        self.escalation = 0  # stall steps taken since the hand last moved (STALL_STEPS)
+        self.request = ""
+        self._stall: tuple[float, float] | None = None  # (t, max pair) of the last progress
+        self._reseed_until = self._posture_until = -1.0
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -202,7 +220,7 @@ class GripperModule:
 
     def alpha(self, t: float) -> float:
         if self.phase is Phase.APPROACH:
-            return self.alpha_open
+            return self.params.reseed_alpha if t < self._reseed_until else self.alpha_open
         if self.phase is Phase.ACTIVE:
             return max(0.0, self.alpha_open - self.params.alpha_rate * (t - self.active_since))
         return 0.0
@@ -212,8 +230,49 @@ class GripperModule:
         self.phase = target
         if target is Phase.ACTIVE:
             self.active_since = obs.t
+            self._calm()
         self._settling.clear()
         return transition
+
+    def _calm(self) -> None:
+        """No stall: the escalation starts again from its first step."""
+        self.escalation, self.request, self._stall = 0, "", None
+        self._reseed_until = self._posture_until = -1.0
+
+    def _watch_stall(self, obs: Observation) -> Transition | None:
+        """Approaching with the hand still and the pairs not within activation: the next
+        escalation step once the largest pair has come no closer for stall_window_s."""
+        p = self.params
+        if p.stall_window_s <= 0.0 or obs.pair_distances is None:
+            return None
+        if not self._still(obs):
+            if self._moving(obs) and self.escalation:
+                self._calm()  # a hand that moves: a new approach (or the person's answer)
+            self._stall = None
+            return None
+        largest = max(np.asarray(obs.pair_distances).tolist())
+        if self._stall is None or largest < self._stall[1] - p.stall_progress:
+            self._stall = (obs.t, largest)
+            return None
+        stuck_s = obs.t - self._stall[0]
+        if stuck_s < p.stall_window_s or obs.t < max(self._reseed_until, self._posture_until) \
+                or self.escalation >= len(STALL_STEPS):
+            return None
+        self._stall = None
+        step = STALL_STEPS[self.escalation]
+        self.escalation += 1
+        if self.escalation == 1:
+            self._reseed_until = obs.t + p.reseed_s
+            step += f" (alpha {100 * p.reseed_alpha:.0f} cm for {p.reseed_s:.1f} s)"
+        elif self.escalation == 2:
+            self._posture_until = obs.t + p.posture_s
+            step += f" for {p.posture_s:.1f} s"
+        else:
+            self.request = BRING_CLOSER
+        return self._go(obs, Phase.APPROACH,
+                        f"approach stalled: {self._distance_text(obs)}, no "
+                        f"{100 * p.stall_progress:.0f} cm closer in {stuck_s:.1f} s: {step} "
+                        f"(step {self.escalation} of {len(STALL_STEPS)})")
 
     def _settle(self, obs: Observation) -> tuple[str, str]:
         """Active with alpha at 0 and the hand still: how the approach is ending, and why.
@@ -278,10 +337,13 @@ class GripperModule:
         if self.phase is Phase.APPROACH:
             if obs.t < self._backoff_until:
                 pass  # backing off: let the gripper lift off before approaching again
-            elif self._still(obs) and self._within(obs, p.activate_distance):
+            elif self._still(obs) and self._within(obs, p.activate_distance) \
+                    and obs.t >= self._reseed_until:
                 transition = self._go(obs, Phase.ACTIVE, f"hand still ({self._speed_text(obs)})"
                                       f" and {self._distance_text(obs)} < "
                                       f"{100 * p.activate_distance:.0f} cm")
+            else:
+                transition = self._watch_stall(obs)
         elif self.phase is Phase.ACTIVE:
             if self._moving(obs):
                 transition = self._go(obs, Phase.APPROACH,
@@ -320,7 +382,7 @@ class GripperModule:
             transition = self._go(obs, Phase.APPROACH, "object slipped out: reopen")
             command = self._open()
         return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
-                        self.shift_x)
+                        self.shift_x, obs.t < self._posture_until, self.request)
 
     def _missed(self, obs: Observation) -> Transition:
         """The grasp closed on nothing: reopen, and close the next one elsewhere."""

@@ -147,8 +147,8 @@ class GripperService:
         decision = self.module.step(obs)
         self._prev_stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
-                                   shift=decision.shift,
-                                   shift_x=decision.shift_x).encode())
+                                   shift=decision.shift, shift_x=decision.shift_x,
+                                   posture=decision.posture).encode())
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(
@@ -169,7 +169,7 @@ class GripperService:
                 max_pair_distance=float(np.max(obs.pair_distances))
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
-                rotation_error=self._transition_rotation_error,
+                rotation_error=self._transition_rotation_error, request=decision.request,
             ).encode())
 
     def _rotation_error(self) -> float:
@@ -183,8 +183,12 @@ class GripperService:
     def _report(self, decision: Decision) -> None:
         tr = decision.transition
         self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
-        self.counters.add(f"to_{tr.target.value}")
-        self.events.emit(tr.t, f"to_{tr.target.value}", "info", f"t={tr.t:.3f} s {self._reason}")
+        # approach -> approach: a step of the stall escalation (services.gripper.core).
+        stalled = tr.source is tr.target
+        code = "approach_stalled" if stalled else f"to_{tr.target.value}"
+        self.counters.add(code)
+        self.events.emit(tr.t, code, "warning" if stalled else "info",
+                         f"t={tr.t:.3f} s {self._reason}")
 
     def stats(self) -> dict:
         return {"phase": self.module.phase.value, "counters": self.counters.snapshot()}
