@@ -288,8 +288,10 @@ class GripperModuleParams:
     A stalled approach (issue 13): approaching, the hand still and the pairs not within
     activate_distance, and the largest pair no more than stall_progress (m) closer in
     stall_window_s (s). The module escalates, one step per stall: it re-seeds the
-    pre-grasp (alpha out to reseed_alpha, m, for reseed_s, s: the arm backs out along the
-    approach and comes again on a new path); then asks the controller for a null-space
+    pre-grasp nearer the object (alpha reseed_alpha, m, instead of the open offset, until
+    the hand moves: a grasp within reach can have its pre-grasp out of it, 10 cm behind
+    the grasp, when the gripper must point back at the robot); then asks the controller
+    for a null-space
     push away from the joint limits for posture_s (s, ControllerParams.posture); then asks
     the person to bring the object closer (`request`, shown on the headset), and waits. A
     hand that moves or an activation starts again from the first step.
@@ -316,15 +318,14 @@ class GripperModuleParams:
     limit_torque: float = 0.5
     stall_window_s: float = 0.0
     stall_progress: float = 0.01
-    reseed_alpha: float = 0.20
-    reseed_s: float = 1.0
+    reseed_alpha: float = 0.02
     posture_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
                      "blocked_spread", "backoff_s", "max_backoffs", "search_step",
                      "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
-                     "reseed_s", "posture_s"):
+                     "posture_s"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):

@@ -278,8 +278,8 @@ def test_a_grasp_on_nothing_moves_the_next_one_across_the_pads():
     assert s.decisions[-1].shift == 0.0  # the blocked-approach search is a separate one
 
 
-STALLING = GripperModuleParams(stall_window_s=1.5, stall_progress=0.01, reseed_alpha=0.20,
-                               reseed_s=1.0, posture_s=2.0)
+STALLING = GripperModuleParams(stall_window_s=1.5, stall_progress=0.01, reseed_alpha=0.02,
+                               posture_s=2.0)
 
 
 def test_a_stalled_approach_escalates_reseed_then_posture_then_asks_the_person():
@@ -294,31 +294,48 @@ def test_a_stalled_approach_escalates_reseed_then_posture_then_asks_the_person()
     (source, target, reason), = s.transitions()
     assert source is target is Phase.APPROACH
     assert "approach stalled: max pair distance 13.0 cm, no 1 cm closer in 1.5 s" in reason
-    assert "re-seed the pre-grasp (alpha 20 cm for 1.0 s) (step 1 of 3)" in reason
-    # The pre-grasp backs out for 1 s, and no activation meanwhile, however near.
-    s.run(s.last_transition_t + 0.99 - s.t, speed=0.0, distance=0.05)
-    assert s.alpha == pytest.approx(0.20) and s.phase is Phase.APPROACH
+    assert "re-seed the pre-grasp nearer the object (alpha 2 cm) (step 1 of 3)" in reason
+    # The pre-grasp 2 cm from the grasp instead of 10, for the rest of this approach.
+    s.run(1.4, speed=0.0, distance=0.125)
+    assert s.alpha == pytest.approx(0.02) and s.phase is Phase.APPROACH
     assert not s.decisions[-1].posture and s.decisions[-1].request == ""
-    s.run(0.02, speed=0.0, distance=0.13)
-    assert s.alpha == pytest.approx(0.10)
-    # Stuck again: the posture push for 2 s.
-    s.run(1.5, speed=0.0, distance=0.13)
+    # Stuck again, 1.5 s: the posture push for 2 s.
+    s.run(0.2, speed=0.0, distance=0.125)
     assert "push the arm's posture away from its joint limits for 2.0 s (step 2 of 3)" \
-        in s.transitions()[-1][2]
-    assert s.decisions[-1].posture and s.alpha == pytest.approx(0.10)
-    s.run(s.last_transition_t + 1.99 - s.t, speed=0.0, distance=0.13)
+        in s.transitions()[1][2]
+    assert s.decisions[-1].posture and s.alpha == pytest.approx(0.02)
+    s.run(s.last_transition_t + 1.99 - s.t, speed=0.0, distance=0.12)
     assert s.decisions[-1].posture and len(s.transitions()) == 2
     # Still stuck once the push is over: ask the person, and keep asking.
-    s.run(0.02, speed=0.0, distance=0.13)
+    s.run(0.02, speed=0.0, distance=0.12)
     assert "ask the person to bring the object closer (step 3 of 3)" in s.transitions()[-1][2]
     assert s.decisions[-1].request == "bring_closer" and not s.decisions[-1].posture
-    s.run(5.0, speed=0.0, distance=0.13)
+    s.run(5.0, speed=0.0, distance=0.12)
     assert len(s.transitions()) == 3 and s.decisions[-1].request == "bring_closer"
-    # The person brings it: the hand moves, the request ends, the module activates.
+    # The person brings it: the hand moves, the request ends, the pre-grasp is the open
+    # one again, and the module activates.
     s.run(0.5, speed=0.2, distance=0.06)
     assert s.decisions[-1].request == "" and s.module.escalation == 0
+    assert s.alpha == pytest.approx(0.10)
     s.run(0.01, speed=0.0, distance=0.06)
     assert s.phase is Phase.ACTIVE
+
+
+def test_a_stall_short_of_closing_escalates_without_leaving_active():
+    s = Stream(STALLING)
+    s.run(1.0, speed=0.0, distance=0.06)  # active, alpha 10 cm -> 0 in 1 s
+    assert s.phase is Phase.ACTIVE
+    s.run(1.6, speed=0.0, distance=0.06)  # 6 cm: never within the 5 cm to close
+    (source, target, reason), = s.transitions()[1:]
+    assert source is target is Phase.ACTIVE and "step 1 of 3" in reason
+    assert s.alpha == 0.0  # the ramp is not restarted
+    s.run(1.5, speed=0.0, distance=0.06)
+    assert "step 2 of 3" in s.transitions()[-1][2] and s.decisions[-1].posture
+    assert s.phase is Phase.ACTIVE and s.alpha == 0.0
+    # The push brings it within reach: it closes, and the escalation is over.
+    s.run(0.1, speed=0.0, distance=0.04)
+    assert s.phase is Phase.CLOSING and not s.decisions[-1].posture
+    assert s.module.escalation == 0
 
 
 def test_an_approach_that_keeps_coming_closer_never_stalls():

@@ -18,14 +18,17 @@ active -> approach (back-off, if blocked_distance > 0): the approach stalled sho
     off and turns free, and it approaches again (at most max_backoffs times), with the
     target shifted sideways by search_step, first toward one finger, then the other.
 grasped -> approach: the object slipped out of the fingers.
-approach -> approach (stall escalation, if stall_window_s > 0): the hand still and the
-    pairs not within reach of activation, and no closer for stall_window_s: the arm is
-    stuck (a local minimum, a joint limit, or the object out of its reach: in simulation
-    the stalls seen were the arm stretched to its reach, the elbow straight). One step per
-    stall: re-seed the pre-grasp (alpha out to reseed_alpha for reseed_s), then a
+approach -> approach, active -> active (stall escalation, if stall_window_s > 0): the
+    hand still, short of activation (approaching) or of closing (active, alpha at 0 and
+    the back-offs spent), and no closer for stall_window_s: the arm is stuck (a local
+    minimum, a joint limit, or the object out of its reach: in simulation the stalls
+    seen were the arm stretched to its reach, the elbow straight). One step per stall:
+    re-seed the pre-grasp nearer the object (alpha reseed_alpha instead of its open
+    value, until the hand moves: where the grasp is within reach and the pre-grasp 10 cm
+    behind it is not, as when the gripper must point back at the robot), then a
     null-space push of the arm's posture away from its joint limits (`posture` for
     posture_s), then ask the person to bring the object closer (`request`, until the
-    hand moves or the module activates), each with its reason.
+    hand moves or the fingers close), each with its reason.
 
 No clocks and no I/O: `step` takes an observation stamped with its time and returns
 alpha, the phase, and at most one gripper command and one transition (with its reason).
@@ -156,7 +159,8 @@ class GripperModule:
         self.escalation = 0  # stall steps taken since the hand last moved (STALL_STEPS)
         self.request = ""
         self._stall: tuple[float, float] | None = None  # (t, max pair) of the last progress
-        self._reseed_until = self._posture_until = -1.0
+        self._posture_until = -1.0
+        self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -220,9 +224,9 @@ class GripperModule:
 
     def alpha(self, t: float) -> float:
         if self.phase is Phase.APPROACH:
-            return self.params.reseed_alpha if t < self._reseed_until else self.alpha_open
+            return self.approach_alpha
         if self.phase is Phase.ACTIVE:
-            return max(0.0, self.alpha_open - self.params.alpha_rate * (t - self.active_since))
+            return max(0.0, self.approach_alpha - self.params.alpha_rate * (t - self.active_since))
         return 0.0
 
     def _go(self, obs: Observation, target: Phase, reason: str) -> Transition:
@@ -230,14 +234,21 @@ class GripperModule:
         self.phase = target
         if target is Phase.ACTIVE:
             self.active_since = obs.t
-            self._calm()
+        elif target is Phase.CLOSING:
+            self._calm()  # closing: whatever stalled is over
         self._settling.clear()
         return transition
 
     def _calm(self) -> None:
-        """No stall: the escalation starts again from its first step."""
+        """No stall: the escalation starts again from its first step (a re-seeded
+        pre-grasp stays until the hand moves: `_moved`)."""
         self.escalation, self.request, self._stall = 0, "", None
-        self._reseed_until = self._posture_until = -1.0
+        self._posture_until = -1.0
+
+    def _moved(self) -> None:
+        """The hand moved: a new approach, from the open pre-grasp."""
+        self._calm()
+        self.approach_alpha = self.alpha_open
 
     def _watch_stall(self, obs: Observation) -> Transition | None:
         """Approaching with the hand still and the pairs not within activation: the next
@@ -246,8 +257,8 @@ class GripperModule:
         if p.stall_window_s <= 0.0 or obs.pair_distances is None:
             return None
         if not self._still(obs):
-            if self._moving(obs) and self.escalation:
-                self._calm()  # a hand that moves: a new approach (or the person's answer)
+            if self._moving(obs):
+                self._moved()  # a new approach (or the person's answer)
             self._stall = None
             return None
         largest = max(np.asarray(obs.pair_distances).tolist())
@@ -255,24 +266,25 @@ class GripperModule:
             self._stall = (obs.t, largest)
             return None
         stuck_s = obs.t - self._stall[0]
-        if stuck_s < p.stall_window_s or obs.t < max(self._reseed_until, self._posture_until) \
+        if stuck_s < p.stall_window_s or obs.t < self._posture_until \
                 or self.escalation >= len(STALL_STEPS):
             return None
         self._stall = None
         step = STALL_STEPS[self.escalation]
         self.escalation += 1
         if self.escalation == 1:
-            self._reseed_until = obs.t + p.reseed_s
-            step += f" (alpha {100 * p.reseed_alpha:.0f} cm for {p.reseed_s:.1f} s)"
+            self.approach_alpha = min(p.reseed_alpha, self.alpha_open)
+            step += f" nearer the object (alpha {100 * self.approach_alpha:.0f} cm)"
         elif self.escalation == 2:
             self._posture_until = obs.t + p.posture_s
             step += f" for {p.posture_s:.1f} s"
         else:
             self.request = BRING_CLOSER
-        return self._go(obs, Phase.APPROACH,
-                        f"approach stalled: {self._distance_text(obs)}, no "
-                        f"{100 * p.stall_progress:.0f} cm closer in {stuck_s:.1f} s: {step} "
-                        f"(step {self.escalation} of {len(STALL_STEPS)})")
+        # The phase stays (approach -> approach, active -> active): a step, not a move.
+        return Transition(obs.t, self.phase, self.phase,
+                          f"approach stalled: {self._distance_text(obs)}, no "
+                          f"{100 * p.stall_progress:.0f} cm closer in {stuck_s:.1f} s: {step} "
+                          f"(step {self.escalation} of {len(STALL_STEPS)})")
 
     def _settle(self, obs: Observation) -> tuple[str, str]:
         """Active with alpha at 0 and the hand still: how the approach is ending, and why.
@@ -320,7 +332,7 @@ class GripperModule:
         else:
             self.limited_backoffs += 1
         return self._go(obs, Phase.APPROACH,
-                        f"{why}: back off, alpha {100 * self.alpha_open:.0f} cm for "
+                        f"{why}: back off, alpha {100 * self.approach_alpha:.0f} cm for "
                         f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm (back-off "
                         f"{self.backoffs} of {p.max_backoffs})")
 
@@ -337,8 +349,7 @@ class GripperModule:
         if self.phase is Phase.APPROACH:
             if obs.t < self._backoff_until:
                 pass  # backing off: let the gripper lift off before approaching again
-            elif self._still(obs) and self._within(obs, p.activate_distance) \
-                    and obs.t >= self._reseed_until:
+            elif self._still(obs) and self._within(obs, p.activate_distance):
                 transition = self._go(obs, Phase.ACTIVE, f"hand still ({self._speed_text(obs)})"
                                       f" and {self._distance_text(obs)} < "
                                       f"{100 * p.activate_distance:.0f} cm")
@@ -346,6 +357,7 @@ class GripperModule:
                 transition = self._watch_stall(obs)
         elif self.phase is Phase.ACTIVE:
             if self._moving(obs):
+                self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
@@ -362,6 +374,8 @@ class GripperModule:
                                           f" and {self._distance_text(obs)} < "
                                           f"{100 * p.close_distance:g} cm")
                     command = self._grasp()
+                else:  # stopped short of closing, the back-offs spent: a stall
+                    transition = self._watch_stall(obs)
             else:
                 self._settling.clear()
         elif self.phase is Phase.CLOSING:
@@ -370,6 +384,7 @@ class GripperModule:
                 transition = self._go(obs, Phase.GRASPED,
                                       f"object held at width {100 * obs.gripper_width:.1f} cm")
             elif self._moving(obs):
+                self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved while closing ({self._speed_text(obs)}): "
                                       "reopen, alpha back to "

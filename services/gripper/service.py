@@ -183,7 +183,7 @@ class GripperService:
     def _report(self, decision: Decision) -> None:
         tr = decision.transition
         self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
-        # approach -> approach: a step of the stall escalation (services.gripper.core).
+        # A phase to itself: a step of the stall escalation (services.gripper.core).
         stalled = tr.source is tr.target
         code = "approach_stalled" if stalled else f"to_{tr.target.value}"
         self.counters.add(code)
