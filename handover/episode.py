@@ -142,19 +142,23 @@ class _VmcArm:
         # before this tick's step), and for this state (acted on at the next tick's).
         self.phase: Phase | None = None
         self.command = None
+        self.request = ""
         self.next_phase: Phase | None = None
         self.next_command = None
+        self.next_request = ""
 
     def before_physics(self, t: float) -> None:
         """What simbot does before the step at t: the person reacts to the module's report
         of the previous state, and the hand takes the module's command of that state."""
         if self.phase in (Phase.ACTIVE, Phase.CLOSING):
             self.person.notify(f"gripper_{self.phase.value}", t)
+        self.person.ask(self.request, t)
         if self.command is not None:
             c, seq = self.command
             self.sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
                              c.epsilon_outer, seq)
         self.phase, self.command = self.next_phase, self.next_command
+        self.request = self.next_request
 
     def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         """(torque to send, gripper points (3, 3), the grasp pose it heads to) for the
@@ -170,7 +174,7 @@ class _VmcArm:
         if decision.transition is not None:
             tr = decision.transition
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
-        self.next_phase = decision.phase
+        self.next_phase, self.next_request = decision.phase, decision.request
         self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x,
                                 decision.posture)
         out = tick.out

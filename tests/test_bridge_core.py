@@ -106,3 +106,7 @@ def test_the_handover_state_the_person_is_shown():
     assert handover_state(True, False, True, True, "closing") == "grasping"
     assert handover_state(True, False, False, True, "grasped") == "done"
     assert handover_state(True, False, False, True, "active") == "tracking lost"
+    # A stalled approach asks the person to bring the object closer, until it closes.
+    assert handover_state(True, False, True, True, "approach", "bring_closer") == \
+        "bring closer"
+    assert handover_state(True, False, True, True, "closing", "bring_closer") == "grasping"

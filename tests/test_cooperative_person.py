@@ -38,3 +38,28 @@ def test_no_bring_beyond_the_trigger_distance_or_while_a_move_runs():
     busy.before_step(0.2)  # the scripted move (0.5-1.5 s) is still under way
     assert busy.brought_at is None
     assert person("still", None).bring is None
+
+
+def test_asked_to_bring_the_object_closer_a_cooperative_person_does_once_per_request():
+    bring = BringParams(trigger_distance=0.01, answer_fraction=0.5, duration=0.6)
+    p = person("still", bring)  # too far for the bring of its own accord
+    tcp = p.robot.data.site_xpos[p._tcp_site].copy()
+    start, _ = p.motion.pose(0.0)
+    grasp = start @ p.object.grasp_in_palm()
+    p.ask("", 0.0)
+    p.ask("bring_closer", 0.1)
+    p.ask("bring_closer", 0.2)  # the same request, still shown: no second move
+    assert p.answered == [0.1]
+    end, _ = p.motion.pose(1.0)
+    assert np.allclose(end[:3, 3] - start[:3, 3], 0.5 * (tcp - grasp[:3, 3]), atol=0.002)
+    p.ask("", 1.0)
+    p.ask("bring_closer", 1.1)  # asked again after the first request ended
+    assert p.answered == [0.1, 1.1]
+
+
+def test_the_authoritative_person_holds_still_whatever_is_asked():
+    p = person("still", None)
+    start, _ = p.motion.pose(0.0)
+    p.ask("bring_closer", 0.1)
+    end, _ = p.motion.pose(1.0)
+    assert p.answered == [] and np.allclose(end[:3, 3], start[:3, 3], atol=0.002)

@@ -23,6 +23,7 @@ import numpy as np
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from shared.catalog import CatalogObject
 from shared.headset import MAX_RANGE_M, PALM, HandFrame, unity_pose_to_matrix
+from shared.messages import BRING_CLOSER
 
 
 @dataclass(frozen=True)
@@ -245,14 +246,16 @@ class FloodGuard:
 
 
 HANDOVER_STATES = ("not calibrated", "calibrating", "waiting", "approaching", "grasping",
-                   "done", "tracking lost")
+                   "done", "tracking lost", "bring closer")
 
 
 def handover_state(calibrated: bool, calibrating: bool, tracking: bool | None,
-                   has_preview: bool, gripper_phase: str | None) -> str:
+                   has_preview: bool, gripper_phase: str | None,
+                   gripper_request: str = "") -> str:
     """What the person is shown: the first that holds of calibration, the gripper
-    module's phase (closing: grasping, grasped: done), lost tracking, and the preview.
-    tracking: None before the hand was ever seen."""
+    module's phase (closing: grasping, grasped: done), lost tracking, the module's
+    request (bring_closer: its approach stalled, the object may be out of reach), and the
+    preview. tracking: None before the hand was ever seen."""
     if calibrating:
         return "calibrating"
     if not calibrated:
@@ -263,4 +266,6 @@ def handover_state(calibrated: bool, calibrating: bool, tracking: bool | None,
         return "grasping"
     if tracking is False:
         return "tracking lost"
+    if gripper_request == BRING_CLOSER:
+        return "bring closer"
     return "approaching" if has_preview and tracking else "waiting"

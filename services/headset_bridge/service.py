@@ -126,6 +126,7 @@ STATE_TEXT = {
     "grasping": "Grasping: hold still",
     "done": "Done: let go",
     "tracking lost": "Tracking lost: show your hand",
+    "bring closer": "Out of the robot's reach: bring the object closer",
 }
 # Refusals counted by the pairing's reason: a stranger, a forgery, a datagram sent again,
 # a bad pairing request.
@@ -177,6 +178,7 @@ class BridgeService:
         self.calibration = HeadsetCalibration(self.options, self.log, self._event)
         self.paired_client = None  # the client of the paired peer (None: our UDP protocol)
         self.gripper_phase: str | None = None
+        self.gripper_request = ""  # what the gripper module asks of the person
         self.last_preview: m.GraspPreview | None = None
         self._page_state = ""
         self._page_preview_t = 0.0
@@ -243,7 +245,7 @@ class BridgeService:
                 self._on_arrival(client, arrival, time.monotonic())
         if self.inbox_module is not None:
             for state in self.inbox_module.drain():
-                self.gripper_phase = state.phase
+                self.gripper_phase, self.gripper_request = state.phase, state.request
         lost = self.core.check(time.monotonic())
         if lost is not None:
             self._lost(lost)
@@ -647,7 +649,8 @@ class BridgeService:
         tracking = None if self.core.last is None else self.core.last.tracking
         return handover_state(self.calibration.anchor(kind) is not None,
                               self.calibration.calibrating, tracking,
-                              self.last_preview is not None, self.gripper_phase)
+                              self.last_preview is not None, self.gripper_phase,
+                              self.gripper_request)
 
     def _update_page(self) -> None:
         """Tell the page when the state changes without a preview to carry it (lost
@@ -658,7 +661,8 @@ class BridgeService:
         if state != self._page_state:
             self._page_state = state
             self._send_page(encode_to_page("status", state=state, text=STATE_TEXT[state],
-                                           keep_preview=state in ("grasping", "done")))
+                                           keep_preview=state in ("grasping", "done",
+                                                                  "bring closer")))
 
     def _event(self, code: str, severity: str, detail: str) -> None:
         self.events.emit(clock.now(), code, severity, detail)

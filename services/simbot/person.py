@@ -30,6 +30,7 @@ from services.simbot.scene import HumanScene, add_human
 from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.messages import BRING_CLOSER
 from shared.params import SimbotParams
 from shared.robot import FrankaKinematics, robot_model, within_reach
 
@@ -69,18 +70,22 @@ class BringParams:
     """A cooperative person: when the gripper's TCP is within trigger_distance (m) of the
     object's grasp point, the hand moves the object `fraction` of the way toward it, in
     `duration` s (minimum jerk). Only after the hand's own scripted moves have ended: a
-    person finishes one movement before starting the next."""
+    person finishes one movement before starting the next. Asked by the gripper module
+    to bring the object closer (its approach stalled), the person moves it
+    `answer_fraction` of the way toward the TCP, once per request."""
 
     # Chosen on 24 cooperative trials (docs/tuning.md): of four variants this one slipped
     # least; none was faster than a person who does not bring the object at all.
     trigger_distance: float = 0.30
     fraction: float = 0.3
     duration: float = 0.6
+    answer_fraction: float = 0.5
 
     def __post_init__(self) -> None:
-        if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0):
-            raise ValueError(f"{self}: trigger_distance > 0, fraction in (0, 1], "
-                             "duration > 0")
+        if not (self.trigger_distance > 0 and 0 < self.fraction <= 1 and self.duration > 0
+                and 0 < self.answer_fraction <= 1):
+            raise ValueError(f"{self}: trigger_distance > 0, fraction and answer_fraction "
+                             "in (0, 1], duration > 0")
 
 
 class SimulatedPerson:
@@ -96,6 +101,8 @@ class SimulatedPerson:
         self.outcome: Outcome | None = None
         self.bring = bring
         self.brought_at: float | None = None
+        self.answered: list[float] = []  # when it brought the object closer, asked to
+        self._asked = False
         # Following another simulator's arm (simbot --follow), the object is fixed there:
         # the hand keeps it here too, released or not.
         self.keep_hold = False
@@ -142,6 +149,7 @@ class SimulatedPerson:
         self.judge = HandoverJudge(self.judge.params)
         self.outcome = None
         self.brought_at = None
+        self.answered, self._asked = [], False
         self.scene.regrasp(self.start_palm, self._object_in_palm)
 
     @staticmethod
@@ -172,12 +180,30 @@ class SimulatedPerson:
     def _maybe_bring(self, t: float, palm: np.ndarray) -> None:
         if any(m.start is None or t < m.start + m.duration for m in self.motion.moves):
             return  # still busy with (or waiting for) a scripted move
-        grasp = palm @ self._grasp_in_palm
-        gap = self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
+        gap = self._gap_to_tcp(palm)
         if float(np.linalg.norm(gap)) < self.bring.trigger_distance:
             self.brought_at = t
             self.motion.add_move(Move(self.bring.duration,
                                       translation=self.bring.fraction * gap, start=t))
+
+    def _gap_to_tcp(self, palm: np.ndarray) -> np.ndarray:
+        """From the object's grasp point to the gripper's TCP (m, base frame)."""
+        grasp = palm @ self._grasp_in_palm
+        return self.robot.data.site_xpos[self._tcp_site] - grasp[:3, 3]
+
+    def ask(self, request: str, t: float) -> None:
+        """The gripper module's request this tick (GripperModuleState.request): a
+        cooperative person asked to bring the object closer does, once per request; the
+        authoritative person holds still whatever is asked (the robot does the work)."""
+        asked = request == BRING_CLOSER
+        if asked and not self._asked and self.bring is not None and self.scene.held:
+            now = t - self.t0
+            gap = self._gap_to_tcp(self.motion.palm(now))
+            self.answered.append(now)
+            self.motion.add_move(Move(self.bring.duration,
+                                      translation=self.bring.answer_fraction * gap,
+                                      start=now))
+        self._asked = asked
 
     def after_step(self, t: float) -> Outcome:
         c = self.scene.contacts()

@@ -235,6 +235,7 @@ class SimbotService:
         for state in self._module_states(t):
             if state.phase in ("active", "closing"):
                 self.person.notify(f"gripper_{state.phase}", t)
+            self.person.ask(state.request, t)
         # The module's commands come before its state report on the same link: once the
         # reports up to the previous tick are here, so are the commands.
         self._apply_gripper_commands(t - 0.5 * self.params.timestep if synced else None)

@@ -16,7 +16,7 @@ const MAX_BUFFERED = 16384;  // bytes waiting in the WebSocket: about five frame
 const STATE_COLOURS = {
   'approaching': 0x33ccff, 'grasping': 0xffcc33, 'done': 0x33ff66,
   'tracking lost': 0xff4444, 'waiting': 0x999999, 'calibrating': 0xcc66ff,
-  'not calibrated': 0xff8800,
+  'not calibrated': 0xff8800, 'bring closer': 0xff66cc,
 };
 
 const params = new URLSearchParams(location.search);
