@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from handover.procs import machine  # noqa: E402
 from handover.reach import make_script  # noqa: E402
+from services.controller.core import Target  # noqa: E402
 from services.controller.stack import ControlStack, RobotState, TargetInput  # noqa: E402
 from services.simbot.core import SimRobot  # noqa: E402
 from shared.geometry import matrix_to_pose  # noqa: E402
@@ -49,14 +50,34 @@ def main() -> int:
             t3 = time.perf_counter()
             stack.prepare_target(target, sim.q)
             prepare_us.append((time.perf_counter() - t3) * 1e6)
+    posture_us = _posture_cost(stack, sim, target)
     print(f"machine: {machine()}")
     for name, v in (("controller stack tick", tick_us),
                     ("hand-frame preparation (100 Hz)", prepare_us),
-                    ("simbot physics step (MuJoCo)", step_us)):
+                    ("simbot physics step (MuJoCo)", step_us),
+                    ("  the posture push's extra", posture_us)):
         p50, p99, worst = np.percentile(v[50:], [50, 99, 100])
         print(f"{name:32s} p50 {p50:6.1f} us   p99 {p99:6.1f} us   max {worst:7.1f} us"
               + ("   (target p99 <= 50 us)" if "controller" in name else ""))
     return 0
+
+
+def _posture_cost(stack: ControlStack, sim: SimRobot, target, n: int = 5000) -> list[float]:
+    """What a stalled approach's posture push adds to a tick (us): the controller's step
+    at the last state with the push, less without (paired, the same inputs)."""
+    core = stack.core
+    prepared = core.prepare(Target.from_wire(target.grasp_pose, target.twist,
+                                             target.palm_pose), sim.q)
+    args = (sim.q, sim.dq, sim.width, prepared, True, 0.0, 0.0, True)
+    extra = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        core.step(*args)
+        t1 = time.perf_counter()
+        core.step(*args, posture=True)
+        t2 = time.perf_counter()
+        extra.append(((t2 - t1) - (t1 - t0)) * 1e6)
+    return extra
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -357,3 +359,19 @@ def test_without_stall_window_a_stuck_approach_waits_as_the_paper_does():
     s = Stream(GripperModuleParams())
     s.run(8.0, speed=0.0, distance=0.13)
     assert s.transitions() == [] and s.alpha == pytest.approx(0.10)
+
+
+BLOCKED_AND_STALLING = dataclasses.replace(BLOCKED, stall_window_s=1.5)
+
+
+def test_time_spent_active_or_backing_off_is_not_counted_as_a_stall():
+    s = Stream(BLOCKED_AND_STALLING)
+    s.run(1.2, speed=0.0, distance=0.11)  # approaching, then 11 cm
+    s.run(0.01, speed=0.0, distance=0.09)  # active
+    s.run(1.3, speed=0.0, distance=0.09)  # alpha at 0, blocked at 9 cm: a back-off
+    assert [t[1] for t in s.transitions()] == [Phase.ACTIVE, Phase.APPROACH]
+    # Backing off for 0.5 s, then approaching at 11 cm again: a stall needs 1.5 s of it.
+    s.run(1.4, speed=0.0, distance=0.11)
+    assert len(s.transitions()) == 2
+    s.run(0.7, speed=0.0, distance=0.11)
+    assert "step 1 of 3" in s.transitions()[-1][2]

@@ -237,6 +237,7 @@ class GripperModule:
         elif target is Phase.CLOSING:
             self._calm()  # closing: whatever stalled is over
         self._settling.clear()
+        self._stall = None  # a stall is watched within one phase (targets move between)
         return transition
 
     def _calm(self) -> None:
@@ -251,8 +252,9 @@ class GripperModule:
         self.approach_alpha = self.alpha_open
 
     def _watch_stall(self, obs: Observation) -> Transition | None:
-        """Approaching with the hand still and the pairs not within activation: the next
-        escalation step once the largest pair has come no closer for stall_window_s."""
+        """Short of activation (approaching) or of closing (active, alpha at 0), the hand
+        still: the next escalation step once the largest pair has come no closer for
+        stall_window_s. A moving hand ends the escalation (`_moved`)."""
         p = self.params
         if p.stall_window_s <= 0.0 or obs.pair_distances is None:
             return None
