@@ -375,3 +375,22 @@ def test_time_spent_active_or_backing_off_is_not_counted_as_a_stall():
     assert len(s.transitions()) == 2
     s.run(0.7, speed=0.0, distance=0.11)
     assert "step 1 of 3" in s.transitions()[-1][2]
+
+
+def test_an_escalated_approach_does_not_carry_over_to_the_next_handover():
+    s = Stream(STALLING)
+    s.run(3.2, speed=0.0, distance=0.13)  # stalled twice: re-seeded, then pushing
+    assert s.module.escalation == 2 and s.alpha == pytest.approx(0.02)
+    s.run(0.5, speed=None, distance=None)  # the hand out of view (between handovers)
+    assert s.module.escalation == 0 and not s.decisions[-1].posture
+    s.run(0.01, speed=0.0, distance=0.13)  # the next approach: the open pre-grasp again
+    assert s.alpha == pytest.approx(0.10)
+    # And a handover that completes after a re-seed leaves the next one the open one too.
+    s.run(1.6, speed=0.0, distance=0.13)
+    assert s.alpha == pytest.approx(0.02)
+    s.run(0.01, speed=0.0, distance=0.005)
+    s.run(1.1, speed=0.0, distance=0.005)  # active 1 s: it closes
+    assert s.phase is Phase.CLOSING
+    s.grasped, s.idle = True, True
+    s.run(0.01, speed=0.0, distance=0.005)
+    assert s.phase is Phase.GRASPED and s.module.approach_alpha == pytest.approx(0.10)

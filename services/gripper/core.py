@@ -236,6 +236,8 @@ class GripperModule:
             self.active_since = obs.t
         elif target is Phase.CLOSING:
             self._calm()  # closing: whatever stalled is over
+        elif target is Phase.GRASPED:
+            self._moved()  # handed over: the next approach starts afresh
         self._settling.clear()
         self._stall = None  # a stall is watched within one phase (targets move between)
         return transition
@@ -341,6 +343,10 @@ class GripperModule:
     def step(self, obs: Observation) -> Decision:
         if obs.calibration and self.phase in (Phase.APPROACH, Phase.ACTIVE):
             return self._hold_for_calibration(obs)
+        if obs.hand_speed is None and (self.escalation or self.approach_alpha != self.alpha_open):
+            # A hand lost (the next handover's, out of view until it is lifted): what was
+            # escalated for the last approach does not carry over to the next.
+            self._moved()
         self._calibrating = False
         command = transition = None
         if not self._started:

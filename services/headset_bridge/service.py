@@ -403,7 +403,7 @@ class BridgeService:
 
     def _pair(self, data: bytes, addr: tuple, now: float) -> None:
         if data == self._last_pair[0]:  # our answer was lost: the same answer again
-            self.sock.sendto(self._last_pair[1], addr)
+            self._send_udp(self._last_pair[1], addr, "pairing")
             return
         if self.code is None:
             raise PairingError("no_code", "a pairing request, but no pairing code is open "
@@ -412,7 +412,7 @@ class BridgeService:
         self.pairs.add(name, key)
         self._sealers.pop(f"udp:{name}", None)
         self._last_pair = (data, reply)
-        self.sock.sendto(reply, addr)
+        self._send_udp(reply, addr, "pairing")
         # Pairing a headset is how a person hands the stream to it.
         self.pairing.release(self.pairing.peer or "")
         self.pairing.admit(f"udp:{name}")
@@ -610,7 +610,24 @@ class BridgeService:
             alpha=p.alpha, tracking=p.tracking)
         data = encode_preview(frame)
         sealer = self._preview_sealer()
-        self.sock.sendto(data if sealer is None else sealer.seal(data), self.headset_addr)
+        self._send_udp(data if sealer is None else sealer.seal(data), self.headset_addr,
+                       "preview")
+
+    def _send_udp(self, data: bytes, addr: tuple, what: str) -> None:
+        """A datagram to the headset. The network may be down (a cut link, Wi-Fi gone:
+        ENETUNREACH, EHOSTUNREACH, a full buffer): counted by what was not sent, logged at
+        most once a second, never the bridge's end; the headset sees the next one."""
+        try:
+            self.sock.sendto(data, addr)
+        except OSError as exc:
+            name = f"send_failed.{what}"
+            self.counters.add(name)
+            now = time.monotonic()
+            if now - self._logged_reject.get(name, -float("inf")) >= REJECT_LOG_PERIOD_S:
+                self._logged_reject[name] = now
+                self.log.warning("could not send a %s to %s:%d (%s; %d so far)", what,
+                                 addr[0], addr[1], exc.strerror or exc,
+                                 self.counters.get(name))
 
     def _preview_sealer(self) -> Sealer | None:
         """Previews to a keyed headset are sealed with its key, so it can tell ours."""
