@@ -294,8 +294,9 @@ class GripperModuleParams:
     for a null-space
     push away from the joint limits for posture_s (s, ControllerParams.posture); then asks
     the person to bring the object closer (`request`, shown on the headset), and waits. A
-    hand that moves or an activation starts again from the first step.
-    stall_window_s = 0 turns this off.
+    hand that moves or is lost, a close or a grasp starts again from the first step.
+    stall_window_s = 0 turns this off. lost_reset_s (s, 0: off): active, a hand untracked
+    this long sends the module back to approach (it may reappear elsewhere unseen).
     """
 
     activate_speed: float = 0.05
@@ -320,12 +321,13 @@ class GripperModuleParams:
     stall_progress: float = 0.01
     reseed_alpha: float = 0.02
     posture_s: float = 2.0
+    lost_reset_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
                      "blocked_spread", "backoff_s", "max_backoffs", "search_step",
                      "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
-                     "posture_s"):
+                     "posture_s", "lost_reset_s"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):

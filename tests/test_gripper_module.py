@@ -394,3 +394,15 @@ def test_an_escalated_approach_does_not_carry_over_to_the_next_handover():
     s.grasped, s.idle = True, True
     s.run(0.01, speed=0.0, distance=0.005)
     assert s.phase is Phase.GRASPED and s.module.approach_alpha == pytest.approx(0.10)
+
+
+def test_active_with_the_hand_lost_too_long_it_approaches_again():
+    s = Stream(dataclasses.replace(STALLING, lost_reset_s=0.5))
+    s.run(1.2, speed=0.0, distance=0.05)  # active, alpha at 0
+    assert s.phase is Phase.ACTIVE and s.alpha == 0.0
+    s.run(0.3, speed=None, distance=None)  # a short loss: it waits, as the paper's does
+    s.run(0.01, speed=0.0, distance=0.05)
+    assert s.phase is Phase.ACTIVE
+    s.run(0.51, speed=None, distance=None)  # lost 0.5 s: it may come back anywhere
+    assert s.phase is Phase.APPROACH and "hand lost for 0.5 s" in s.transitions()[-1][2]
+    assert s.alpha == pytest.approx(0.10)

@@ -5,6 +5,8 @@ approach -> active: the hand is still (|v_h| < 5 cm/s) and every gripper-target 
 active -> closing: alpha has reached 0, the module has been active for at least 1 s, and
     every pair is within 5 cm: the fingers close (a grasp command).
 closing -> grasped: the hand reports the object held.
+active -> approach: the hand untracked for lost_reset_s (if > 0): it may come back
+    elsewhere unseen (the next handover's hand lifted into view).
 active or closing -> approach: the hand moved (|v_h| >= 5 cm/s) before the grasp
     completed, or the grasp closed on nothing: alpha goes back to 10 cm and the gripper
     reopens, and the interaction layer carries on. A grasp that closed on nothing (the
@@ -161,6 +163,7 @@ class GripperModule:
         self._stall: tuple[float, float] | None = None  # (t, max pair) of the last progress
         self._posture_until = -1.0
         self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
+        self._lost_since: float | None = None  # since when the hand is untracked
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -241,6 +244,14 @@ class GripperModule:
         self._settling.clear()
         self._stall = None  # a stall is watched within one phase (targets move between)
         return transition
+
+    def _lost_too_long(self, obs: Observation) -> bool:
+        """Active, the hand untracked for lost_reset_s: it may come back anywhere (the
+        next handover's hand, lifted into view at its start) without a move the module
+        saw, and an active module would pull straight at it with alpha at 0."""
+        p = self.params
+        return p.lost_reset_s > 0.0 and self._lost_since is not None \
+            and obs.t - self._lost_since >= p.lost_reset_s
 
     def _calm(self) -> None:
         """No stall: the escalation starts again from its first step (a re-seeded
@@ -347,6 +358,10 @@ class GripperModule:
             # A hand lost (the next handover's, out of view until it is lifted): what was
             # escalated for the last approach does not carry over to the next.
             self._moved()
+        if obs.hand_speed is not None:
+            self._lost_since = None
+        elif self._lost_since is None:
+            self._lost_since = obs.t
         self._calibrating = False
         command = transition = None
         if not self._started:
@@ -364,7 +379,13 @@ class GripperModule:
             else:
                 transition = self._watch_stall(obs)
         elif self.phase is Phase.ACTIVE:
-            if self._moving(obs):
+            if self._lost_too_long(obs):
+                self._moved()
+                transition = self._go(obs, Phase.APPROACH,
+                                      f"hand lost for {obs.t - self._lost_since:.1f} s: "
+                                      f"approach again, alpha back to "
+                                      f"{100 * self.alpha_open:.0f} cm")
+            elif self._moving(obs):
                 self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
