@@ -539,7 +539,10 @@ def run_service(name: str, bus: BusConfig, build: Callable[[zenoh.Session], Any]
         try:
             service.run(stop)
         finally:
+            logger.info("%s stopping", name)
             service.close()
             if stats_json:
                 Path(stats_json).write_text(json.dumps(service.stats(), indent=2))
+            logger.info("%s closed, closing its session", name)
+    logger.info("%s down", name)
     return 0

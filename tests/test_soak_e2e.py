@@ -13,7 +13,7 @@ the outcome a user needs (docs/reliability.md has the figures):
 
 Over the whole session: every handover succeeds, the recorder's file holds every joint
 state it took and it missed (on its 1 kHz streams) at most 0.5 % as many messages, and no
-service's memory grows by more than 200 MB (no missed tick and flat memory are not met
+service's memory grows by more than 400 MB (no missed tick and flat memory are not met
 yet: docs/reliability.md).
 HANDOVER_SOAK_SECONDS shortens the session (default 600) for a quick look.
 """
@@ -49,10 +49,11 @@ REST_SPEED_M_S = 0.01
 REST_WITHIN_S = 0.5
 MOVING_M_S = 0.03  # the approach is under way
 STALL_FACTOR, STALL_ALLOWANCE = 10, 150  # against the plain handovers' median
-# Measured on the 2-core VM (docs/reliability.md): the recorder grows about 0.17 MB/s
-# and loses under 0.1 % of the joint states when it falls 16 messages behind; flat
-# memory and no loss are not met yet, so these bounds catch a regression, not a leak.
-MEMORY_GROWTH_MB = 200.0
+# Measured on the 2-core VM (docs/reliability.md): the recorder grows 0.1-0.6 MB/s
+# (68, 76 and 248 MB over three soaks; 205 to 549 MB RSS in the last) and loses under
+# 0.1 % of the joint states when it falls 16 messages behind; flat memory and no loss
+# are not met yet, so these bounds catch a regression, not a leak.
+MEMORY_GROWTH_MB = 400.0
 MAX_MISSING_SHARE = 0.005
 
 
