@@ -64,6 +64,7 @@ from shared.robot import (
 from shared.torque import TorqueLimiter
 
 POSTURE_DLS = 0.05  # m (and rad): the damping of the posture push's pseudo-inverse
+_POSTURE_DAMPING = POSTURE_DLS ** 2 * np.eye(6)
 
 
 @dataclass(frozen=True)
@@ -226,7 +227,7 @@ def posture_push(jac: np.ndarray, q: np.ndarray, dq: np.ndarray, q_mid: np.ndarr
     finite where J is singular (the stretched elbow, where stalls were seen)."""
     tau0 = np.clip(params.stiffness * (q_mid - q), -params.max_torque, params.max_torque) \
         - params.damping * dq
-    jjt = jac @ jac.T + POSTURE_DLS ** 2 * np.eye(6)
+    jjt = jac @ jac.T + _POSTURE_DAMPING
     return tau0 - jac.T @ np.linalg.solve(jjt, jac @ tau0)
 
 

@@ -119,6 +119,11 @@ class Transition:
     target: Phase
     reason: str
 
+    @property
+    def escalation(self) -> bool:
+        """A step of the stall escalation: the phase stays (see the module docstring)."""
+        return self.source is self.target
+
 
 @dataclass(frozen=True)
 class Decision:
@@ -259,6 +264,9 @@ class GripperModule:
         self.escalation, self.request, self._stall = 0, "", None
         self._posture_until = -1.0
 
+    def _escalated(self) -> bool:
+        return bool(self.escalation) or self.approach_alpha != self.alpha_open
+
     def _moved(self) -> None:
         """The hand moved: a new approach, from the open pre-grasp."""
         self._calm()
@@ -267,13 +275,11 @@ class GripperModule:
     def _watch_stall(self, obs: Observation) -> Transition | None:
         """Short of activation (approaching) or of closing (active, alpha at 0), the hand
         still: the next escalation step once the largest pair has come no closer for
-        stall_window_s. A moving hand ends the escalation (`_moved`)."""
+        stall_window_s. A moving or lost hand ends the escalation (`step`)."""
         p = self.params
         if p.stall_window_s <= 0.0 or obs.pair_distances is None:
             return None
-        if not self._still(obs):
-            if self._moving(obs):
-                self._moved()  # a new approach (or the person's answer)
+        if not self._still(obs):  # (a moving hand has reset the escalation: `step`)
             self._stall = None
             return None
         largest = max(np.asarray(obs.pair_distances).tolist())
@@ -354,9 +360,10 @@ class GripperModule:
     def step(self, obs: Observation) -> Decision:
         if obs.calibration and self.phase in (Phase.APPROACH, Phase.ACTIVE):
             return self._hold_for_calibration(obs)
-        if obs.hand_speed is None and (self.escalation or self.approach_alpha != self.alpha_open):
-            # A hand lost (the next handover's, out of view until it is lifted): what was
-            # escalated for the last approach does not carry over to the next.
+        if (obs.hand_speed is None or self._moving(obs)) and self._escalated():
+            # A hand that moves (a new approach, or the person's answer) or is lost (the
+            # next handover's, out of view until it is lifted): what was escalated for
+            # the last approach does not carry over.
             self._moved()
         if obs.hand_speed is not None:
             self._lost_since = None
@@ -380,13 +387,11 @@ class GripperModule:
                 transition = self._watch_stall(obs)
         elif self.phase is Phase.ACTIVE:
             if self._lost_too_long(obs):
-                self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand lost for {obs.t - self._lost_since:.1f} s: "
                                       f"approach again, alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
             elif self._moving(obs):
-                self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
@@ -413,7 +418,6 @@ class GripperModule:
                 transition = self._go(obs, Phase.GRASPED,
                                       f"object held at width {100 * obs.gripper_width:.1f} cm")
             elif self._moving(obs):
-                self._moved()
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved while closing ({self._speed_text(obs)}): "
                                       "reopen, alpha back to "

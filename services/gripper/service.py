@@ -183,8 +183,7 @@ class GripperService:
     def _report(self, decision: Decision) -> None:
         tr = decision.transition
         self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
-        # A phase to itself: a step of the stall escalation (services.gripper.core).
-        stalled = tr.source is tr.target
+        stalled = tr.escalation
         code = "approach_stalled" if stalled else f"to_{tr.target.value}"
         self.counters.add(code)
         self.events.emit(tr.t, code, "warning" if stalled else "info",
