@@ -98,3 +98,27 @@ def test_the_next_handover_starts_with_the_object_in_the_hand_and_the_arm_at_res
     again = np.linalg.inv(person.motion.palm(robot.time - t0)) @ person.scene.object_pose()
     assert np.linalg.norm(again[:3, 3] - held[:3, 3]) < 0.005
     assert not person.after_step(robot.time).done  # a new judge, counting from t0
+
+
+def test_the_hand_the_robot_can_touch_is_the_hand_the_headset_reports():
+    """Every digit joint the simulated headset sends lies on the bone of a collision
+    digit (within 1 mm of its axis, one finger radius inside its surface), and a right
+    hand's thumb is on the side the skeleton puts it: a skeleton that disagreed with the
+    physics would put the finger repulsors beside the fingers they guard."""
+    from services.simbot.hand import FINGER_RADIUS, open_hand_offsets
+    from services.simbot.headset import SimulatedHeadset
+
+    palm = make_pose(np.array([0.6, 0.05, 0.3]), axis_angle_to_matrix(
+        np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2]), 0.7))
+    *_, human, _ = scene(palm)
+    joints = SimulatedHeadset(np.eye(4)).skeleton(palm)[:, :3, 3]
+    for j in range(2, 26):
+        if j in (2, 6, 11, 16, 21):  # metacarpals: inside the palm
+            continue
+        inside = human.distance_to_hand(joints[j] + 0.9 * FINGER_RADIUS * palm[:3, 2])
+        assert inside == 0.0, f"joint {j} is not inside a collision digit"
+        above = joints[j] + (FINGER_RADIUS + 0.002) * palm[:3, 2]
+        assert 0.001 < human.distance_to_hand(above) < 0.003, f"joint {j}"
+    thumb_tip = open_hand_offsets()[5]
+    assert thumb_tip[1] < -0.05  # a right hand: the thumb on the palm frame's -y
+    assert human.distance_to_hand(palm[:3, 3] + palm[:3, :3] @ thumb_tip) == 0.0

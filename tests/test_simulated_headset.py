@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.simbot.headset import HeadsetModel, SimulatedHeadset, open_hand_offsets
+from services.simbot.hand import open_hand_offsets
+from services.simbot.headset import HeadsetModel, SimulatedHeadset
 from shared import headset as hs
 from shared.geometry import axis_angle_to_matrix, make_pose
 

@@ -18,36 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.simbot.hand import FINGER_RADIUS, open_hand_offsets
 from shared import headset as hs
 from shared.geometry import matrix_to_quat
 
-# Joint positions of an open right hand in the palm frame (z out of the palm, x toward
-# the fingertips, m): wrist, then thumb and four fingers, metacarpal to tip. A right
-# hand's thumb is then on the palm frame's -y side (y = z x x).
-_FINGER_ROOTS_Y = {"index": -0.025, "middle": 0.0, "ring": 0.022, "little": 0.042}
-_FINGER_LENGTHS = {"index": (0.0, 0.045, 0.025, 0.02, 0.018),
-                   "middle": (0.0, 0.05, 0.03, 0.022, 0.018),
-                   "ring": (0.0, 0.047, 0.028, 0.02, 0.017),
-                   "little": (0.0, 0.04, 0.022, 0.017, 0.015)}
-
-
-def open_hand_offsets() -> np.ndarray:
-    """(26, 3) joint positions of an open right hand in the palm frame, OpenXR order."""
-    out = np.zeros((hs.N_JOINTS, 3))
-    out[hs.WRIST] = [-0.07, 0.0, -0.01]
-    thumb = [np.array([-0.04, -0.03, 0.0])]
-    for step in (0.035, 0.03, 0.025):
-        thumb.append(thumb[-1] + step * np.array([0.6, -0.8, 0.0]))
-    out[2:6] = thumb
-    for i, finger in enumerate(("index", "middle", "ring", "little")):
-        x = -0.035
-        for j, length in enumerate(_FINGER_LENGTHS[finger]):
-            x += length
-            out[6 + 5 * i + j] = [x + (0.035 if j else 0.0), _FINGER_ROOTS_Y[finger], 0.0]
-    return out
-
-
-_RADII = np.full(hs.N_JOINTS, 0.008)
+_RADII = np.full(hs.N_JOINTS, FINGER_RADIUS)
 _VALID = np.full(hs.N_JOINTS, True)
 
 

@@ -1,7 +1,8 @@
 """The simulated human in the MuJoCo scene: a kinematic hand holding a catalog object.
 
 The hand is a mocap body (it moves exactly as the motion script says, whatever touches
-it) with a palm and five fingers as collision geometry. The object is a free body, held
+it) with a palm and five digits as collision geometry (services.simbot.hand: the same
+joints the simulated headset reports). The object is a free body, held
 to the palm by a weld until the human lets go; then it is on its own (gravity, the
 gripper's fingers). `HumanScene.contacts` classifies MuJoCo's contacts the way the
 HandoverSim judge needs them.
@@ -14,17 +15,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from services.simbot.hand import FINGER_RADIUS, PALM_HALF, digit_capsules
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
 
 HAND_BODY, OBJECT_BODY, HOLD_WELD = "human_hand", "held_object", "human_hold"
-# Palm and fingers in the palm frame (z out of the palm, x toward the fingertips), m.
-PALM_HALF = (0.045, 0.042, 0.012)
-FINGERS = {  # name: (root y, length)
-    "index": (0.025, 0.075), "middle": (0.0, 0.082), "ring": (-0.022, 0.077),
-    "little": (-0.042, 0.062),
-}
-FINGER_RADIUS = 0.009
 # Collision bits: the robot is contype 1 / conaffinity 2, the world 2 / 1 (model.py). The
 # hand touches the robot only; the object touches the robot and the world, not the hand
 # that holds it (the weld does the holding).
@@ -44,16 +39,10 @@ def add_human(spec: mujoco.MjSpec, obj: CatalogObject, palm: np.ndarray) -> None
                                    quat=_wxyz(matrix_to_quat(palm[:3, :3])))
     geoms = [hand.add_geom(name="palm", type=mujoco.mjtGeom.mjGEOM_BOX,
                            size=list(PALM_HALF), pos=[0, 0, -PALM_HALF[2]])]
-    for name, (y, length) in FINGERS.items():
-        x0 = PALM_HALF[0]
+    for name, (start, end) in digit_capsules().items():
         geoms.append(hand.add_geom(
             name=f"finger_{name}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            fromto=[x0, y, -FINGER_RADIUS, x0 + length, y, -FINGER_RADIUS],
-            size=[FINGER_RADIUS, 0, 0]))
-    geoms.append(hand.add_geom(  # the thumb lies along the palm's side, out of the way
-        name="finger_thumb", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=[-0.03, PALM_HALF[1], -FINGER_RADIUS, 0.02, PALM_HALF[1] + 0.04,
-                -FINGER_RADIUS], size=[FINGER_RADIUS, 0, 0]))
+            fromto=[float(v) for v in (*start, *end)], size=[FINGER_RADIUS, 0, 0]))
     for g in geoms:
         g.contype, g.conaffinity = HAND_CONTYPE, HAND_CONAFFINITY
         g.rgba = [0.93, 0.76, 0.62, 1.0]
