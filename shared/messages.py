@@ -34,6 +34,8 @@ import msgspec
 import numpy as np
 
 MAX_MESSAGE_BYTES = 16 * 1024  # the largest message (a hand skeleton) is about 2 KiB
+MAX_REPULSORS = 16  # spheres a ControllerDiagnostics carries (shared.params checks it)
+N_HAND_JOINTS = 26  # OpenXR hand joints (shared.headset)
 # A service's health may carry any number of counters (one per reason a bad input was
 # refused, ...): its own, generous, bound (about 14 000 counters of 64 ASCII characters).
 HEALTH_MAX_BYTES = 1024 * 1024
@@ -649,8 +651,12 @@ class HandTarget(Message):
     three target points to it through its virtual rigid links. twist: the grasp pose's
     velocity (vx, vy, vz, wx, wy, wz; m/s, rad/s). palm_pose: the filtered palm pose.
     tracking: false when the hand is not tracked; the controller then holds the last
-    tracked target and damps. object: catalog name of the held object.
+    tracked target and damps. object: catalog name of the held object. hand_joints:
+    the hand's 26 OpenXR joint positions (m), moved with the filtered palm (the hand
+    repulsors' centres), or no rows when the headset gave no whole skeleton.
     """
+
+    VERSION: ClassVar[int] = 2  # 2: hand_joints
 
     stamp: float
     grasp_pose: np.ndarray
@@ -658,9 +664,11 @@ class HandTarget(Message):
     palm_pose: np.ndarray
     tracking: bool
     object: str = ""
+    hand_joints: np.ndarray = np.zeros((0, 3))
     SCHEMA: ClassVar = {
         "stamp": STAMP, "grasp_pose": POSE, "twist": _vec(6), "palm_pose": POSE,
         "tracking": Flag(), "object": Text(64),
+        "hand_joints": Array((-1, 3), N_HAND_JOINTS),
     }
 
 
@@ -869,7 +877,8 @@ class ControllerDiagnostics(Message):
     SCHEMA: ClassVar = {
         "stamp": STAMP, "seq": Count(), "pair_distances": _vec(3),
         "spring_main": Array((3, 3)), "spring_snap": Array((3, 3)), "damper": Array((3, 3)),
-        "repulsor_forces": Array((-1, 3), 16), "repulsor_centres": Array((-1, 3), 16),
+        "repulsor_forces": Array((-1, 3), MAX_REPULSORS),
+        "repulsor_centres": Array((-1, 3), MAX_REPULSORS),
         "gripper_points": Array((3, 3)), "target_points": Array((3, 3)),
         "joint_damping": _vec(7), "joint_limit": _vec(7), "gravity": _vec(7),
         "tau_request": _vec(7), "tau": _vec(7), "energy": Scalar(), "alpha": Scalar(0.0, 0.5),

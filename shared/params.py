@@ -18,6 +18,8 @@ from typing import Any
 
 import tomllib
 
+from shared.messages import MAX_REPULSORS, N_HAND_JOINTS
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 PROFILE_DIR = CONFIG_DIR / "profiles"
 
@@ -80,6 +82,41 @@ class RepulsorParams:
             'must be "toward_robot" or "hand"',
         )
         _require(math.hypot(*self.axis) > 0, "axis", self.axis, "must not be zero")
+
+
+# The OpenXR hand joints the hand repulsors guard by default: the wrist, the thumb's
+# distal joint and tip, and each finger's intermediate joint and tip (shared.headset's
+# order). Two per digit, sigma apart, cover a digit; the joints at the palm's edge are left
+# to the palm, where the object lies.
+HAND_REPULSOR_JOINTS = (1, 4, 5, 8, 10, 13, 15, 18, 20, 23, 25)
+
+
+@dataclass(frozen=True)
+class HandRepulsorParams:
+    """Repulsive spheres (eq. (3)) around the hand's joints, from the headset skeleton
+    (issue 13): one per joint in `joints` (OpenXR indices), each fmax (N) at sigma (m)
+    from the joint, pushing the finger pads and the repelled points. They fade with
+    alpha / alpha (open), as the gripper module takes over, so that the final approach
+    can reach an object held between the fingers; a target without a skeleton has none.
+    """
+
+    enabled: bool = False
+    fmax: float = 20.0
+    sigma: float = 0.03
+    joints: tuple[int, ...] = HAND_REPULSOR_JOINTS
+
+    def __post_init__(self) -> None:
+        _require(self.fmax >= 0, "fmax", self.fmax, "must be >= 0")
+        _require(self.sigma > 0, "sigma", self.sigma, "must be > 0")
+        _require(all(0 <= j < N_HAND_JOINTS for j in self.joints), "joints", self.joints,
+                 f"OpenXR joint indices, 0 to {N_HAND_JOINTS - 1}")
+        _require(len(set(self.joints)) == len(self.joints), "joints", self.joints,
+                 "must not repeat")
+
+    @property
+    def count(self) -> int:
+        """The spheres the controller's tick carries: one per joint, or none."""
+        return len(self.joints) if self.enabled else 0
 
 
 @dataclass(frozen=True)
@@ -211,6 +248,8 @@ class ControllerParams:
     repulsor_fade: scale the repulsive spheres by alpha / alpha (open): full strength
         while the gripper approaches, none once the gripper module has brought the offset
         to 0 for the final approach, where the gripper must come near the hand.
+    hand_repulsors: spheres around the hand's joints from the headset skeleton
+        (HandRepulsorParams); off unless a profile turns them on.
     near_hand: speed and energy bounded near the hand (NearHandParams); off unless a
         profile turns it on.
     joint_speed: joint speeds braked above a fraction of their limits (JointSpeedParams);
@@ -228,6 +267,7 @@ class ControllerParams:
     joint_damping: JointDampingParams
     joint_limits: JointLimitParams
     repulsors: tuple[RepulsorParams, ...] = ()
+    hand_repulsors: HandRepulsorParams = field(default_factory=HandRepulsorParams)
     near_hand: NearHandParams = field(default_factory=lambda: NearHandParams(enabled=False))
     joint_speed: JointSpeedParams = field(
         default_factory=lambda: JointSpeedParams(enabled=False))
@@ -256,6 +296,9 @@ class ControllerParams:
         _require(self.target_timeout_s > 0, "target_timeout_s", self.target_timeout_s, "> 0")
         _require(self.lost_damping >= 0, "lost_damping", self.lost_damping, ">= 0")
         _require(self.brake_damping >= 0, "brake_damping", self.brake_damping, ">= 0")
+        spheres = len(self.repulsors) + self.hand_repulsors.count
+        _require(spheres <= MAX_REPULSORS, "repulsors", spheres,
+                 f"the palm's and the hand's spheres: at most {MAX_REPULSORS}")
 
 
 @dataclass(frozen=True)
@@ -608,6 +651,7 @@ __all__ = [
     "ControllerParams",
     "DamperParams",
     "GripperModuleParams",
+    "HandRepulsorParams",
     "JointDampingParams",
     "JointLimitParams",
     "JointSpeedParams",

@@ -98,11 +98,20 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
             v_hand = target.twist[:3] if tracking else np.zeros(3)
             tau += add_force(origin, near_hand_force(params.near_hand, origin, jac[:3] @ dq,
                                                      target.palm_position, v_hand, pull))
-        fade = 1.0
-        if params.repulsor_fade and params.alpha > 0:
-            fade = min(max(alpha / params.alpha, 0.0), 1.0)
-        pads = [[0.0, width / 2, 0.0], [0.0, -width / 2, 0.0]] if params.repel_pads else []
-        points = [origin + rot @ np.array(o) for o in pads + list(params.repelled_points)]
+        alpha_fade = min(max(alpha / params.alpha, 0.0), 1.0) if params.alpha > 0 else 1.0
+        fade = alpha_fade if params.repulsor_fade else 1.0
+        pads = [origin + rot @ np.array([0.0, side * width / 2, 0.0]) for side in (1, -1)]
+        fixed = [origin + rot @ np.array(o) for o in params.repelled_points]
+        points = (pads if params.repel_pads else []) + fixed
+        hand = params.hand_repulsors
+        if hand.enabled and len(target.joints) == 26:
+            k = hand.fmax * math.exp(0.5) / hand.sigma
+            for centre in target.joints[list(hand.joints)]:
+                for point in pads + fixed:  # the hand's spheres push the pads too
+                    p = point - centre
+                    g = math.exp(-(p @ p) / (2 * hand.sigma ** 2))
+                    tau += add_force(point, alpha_fade * k * g * p)
+                    energy += alpha_fade * k * hand.sigma ** 2 * g
         for rep in params.repulsors:
             if rep.placement == "toward_robot":
                 direction = -np.array([target.palm_position[0], target.palm_position[1], 0.0])
@@ -157,6 +166,7 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
     ("authoritative", "cardboard_box", "translation", 1),
     ("authoritative", "banana", "after_activation", 3),
     ("cooperative", "spoon", "rotation", 2),
+    ("authoritative", "banana", "rotation", 8),
 ])
 def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
         monkeypatch, profile_name, obj, motion, seed):
@@ -167,6 +177,11 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in
     # The near-hand damper acted on some of them (the reference must cover it too).
     assert any(np.abs(out.values[Layout.NEAR_HAND]).max() > 0.0 for _, out in ticks)
+    # The hand's spheres sat at the skeleton's joints (not away: they pushed), the palm's
+    # first; in the banana's rotation a finger swings at the gripper and they push hard.
+    n_palm = len(params.repulsors)
+    peak = max(np.abs(out.repulsor_forces[n_palm:]).max() for _, out in ticks)
+    assert peak > (1.0 if (obj, motion, seed) == ("banana", "rotation", 8) else 0.0)
     for (q, dq, width, prepared, tracking, alpha, shift, add_gravity, shift_x), out in ticks:
         target = None if prepared is None else prepared.target
         swapped = prepared is not None and prepared.swapped

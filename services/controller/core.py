@@ -13,7 +13,7 @@ it leaves; the Franka driver sends its torques through the same one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,11 +44,11 @@ from services.controller.kernel import (
     P_NH_ON,
     P_NH_RADIUS,
     P_NH_SPEED,
-    P_REPEL_PADS,
     Layout,
     vmc_tick,
 )
 from shared.geometry import pose_to_matrix, quat_to_matrix, unit
+from shared.messages import N_HAND_JOINTS
 from shared.params import ControllerParams, PostureParams, RepulsorParams
 from shared.robot import (
     HALF_TURN_Z,
@@ -63,6 +63,10 @@ from shared.robot import (
 )
 from shared.torque import TorqueLimiter
 
+NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
+# Where a hand repulsor sits while its joint is not known: so far that it pushes nothing
+# (exp(-|p|^2 / 2 sigma^2) is 0 in float64 beyond about 40 sigma).
+ABSENT_CENTRE = np.full(3, 1.0e3)
 POSTURE_DLS = 0.05  # m (and rad): the damping of the posture push's pseudo-inverse
 _POSTURE_DAMPING = POSTURE_DLS ** 2 * np.eye(6)
 
@@ -71,17 +75,20 @@ _POSTURE_DAMPING = POSTURE_DLS ** 2 * np.eye(6)
 class Target:
     """A hand target, base frame: the grasp pose (4x4 TCP pose that the held object's
     catalog entry defines), its twist (6,: linear m/s, angular rad/s), the palm position
-    (3,) and rotation (3, 3)."""
+    (3,) and rotation (3, 3), and the hand's 26 joint positions (26, 3), or none."""
 
     grasp: np.ndarray
     twist: np.ndarray
     palm_position: np.ndarray
     palm_rotation: np.ndarray
+    joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
 
     @staticmethod
-    def from_wire(grasp_pose: np.ndarray, twist: np.ndarray, palm_pose: np.ndarray) -> Target:
+    def from_wire(grasp_pose: np.ndarray, twist: np.ndarray, palm_pose: np.ndarray,
+                  hand_joints: np.ndarray = NO_JOINTS) -> Target:
         return Target(pose_to_matrix(grasp_pose), np.asarray(twist, dtype=float),
-                      np.asarray(palm_pose[:3], dtype=float), quat_to_matrix(palm_pose[3:]))
+                      np.asarray(palm_pose[:3], dtype=float), quat_to_matrix(palm_pose[3:]),
+                      np.asarray(hand_joints, dtype=float).reshape(-1, 3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,6 +193,17 @@ def repulsor_centre(params: RepulsorParams, palm_position: np.ndarray,
     return palm_position + params.gamma * direction
 
 
+def repulsor_rows(params: ControllerParams) -> np.ndarray:
+    """The kernel's rows (k_r, sigma, pushes the finger pads?, fades with alpha?), one per
+    sphere: the palm's repulsors (repel_pads, repulsor_fade), then the hand's (both)."""
+    palm = [(s.k, s.sigma, float(params.repel_pads), float(params.repulsor_fade))
+            for s in map(GaussianRepulsor, params.repulsors)]
+    hand = params.hand_repulsors
+    sphere = GaussianRepulsor(RepulsorParams(hand.fmax, hand.sigma, 0.0))
+    rows = palm + [(sphere.k, sphere.sigma, 1.0, 1.0)] * hand.count
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
 def pack_params(params: ControllerParams) -> np.ndarray:
     """The controller's scalar parameters as the kernel's parameter vector."""
     p = np.zeros(N_PARAMS)
@@ -195,9 +213,8 @@ def pack_params(params: ControllerParams) -> np.ndarray:
     p[P_LOST] = params.lost_damping
     p[P_JD_WIDTH] = params.joint_damping.width
     p[P_JL_STIFFNESS] = params.joint_limits.stiffness
-    # The repulsors fade with alpha / alpha(open) only with repulsor_fade.
-    p[P_FADE_ALPHA] = params.alpha if params.repulsor_fade and params.alpha > 0.0 else 0.0
-    p[P_REPEL_PADS] = 1.0 if params.repel_pads else 0.0
+    # A fading sphere (repulsor_rows) scales by alpha / alpha (open).
+    p[P_FADE_ALPHA] = params.alpha
     p[P_JS_DAMPING] = params.joint_speed.damping if params.joint_speed.enabled else 0.0
     nh = params.near_hand
     p[P_NH_ON] = 1.0 if nh.enabled else 0.0
@@ -258,11 +275,9 @@ class VmcController:
         self._jl_upper = q_max - params.joint_limits.margin
         self.link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
         self._fixed_tips = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
-        self._repulsors = np.array([[r.k, r.sigma] for r in map(GaussianRepulsor,
-                                                                 params.repulsors)],
-                                   dtype=float).reshape(-1, 2)
-        n_rep = len(params.repulsors)
-        self.layout = Layout(n_rep, (2 if params.repel_pads else 0) + len(self._fixed_tips))
+        self._repulsors = repulsor_rows(params)
+        n_rep = len(self._repulsors)
+        self.layout = Layout(n_rep, 2 + len(self._fixed_tips))
         self._scratch = np.zeros(24)
         self._none = (np.eye(4), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n_rep, 3)),
                       np.zeros(6))
@@ -296,10 +311,8 @@ class VmcController:
         twist = target.twist
         velocity = twist[:3] + np.cross(twist[3:], lever) if twist[3:].any() else \
             np.broadcast_to(twist[:3], (3, 3))
-        centres = np.array([repulsor_centre(r, target.palm_position, target.palm_rotation)
-                            for r in self.params.repulsors], dtype=float).reshape(-1, 3)
         return PreparedTarget(target, np.ascontiguousarray(grasp), order, lever,
-                              np.ascontiguousarray(velocity), centres,
+                              np.ascontiguousarray(velocity), self._centres(target),
                               *_hand(target.palm_position, twist[:3]))
 
     def prepare_hold(self, q: np.ndarray, last: Target) -> PreparedTarget:
@@ -308,12 +321,23 @@ class VmcController:
         repulsors."""
         grasp = self.kin.tcp_pose(q)
         lever = self.link_offsets @ grasp[:3, :3].T
-        hold = Target(grasp, np.zeros(6), last.palm_position, last.palm_rotation)
-        centres = np.array([repulsor_centre(r, last.palm_position, last.palm_rotation)
-                            for r in self.params.repulsors], dtype=float).reshape(-1, 3)
+        hold = Target(grasp, np.zeros(6), last.palm_position, last.palm_rotation,
+                      last.joints)
         return PreparedTarget(hold, np.ascontiguousarray(grasp), False, lever,
-                              np.zeros((3, 3)), centres,
+                              np.zeros((3, 3)), self._centres(last),
                               *_hand(last.palm_position, np.zeros(3)))
+
+    def _centres(self, target: Target) -> np.ndarray:
+        """Every sphere's centre (n_rep, 3): the palm's repulsors, then the hand's, at
+        their joints (ABSENT_CENTRE for a target without them)."""
+        palm = [repulsor_centre(r, target.palm_position, target.palm_rotation)
+                for r in self.params.repulsors]
+        hand = self.params.hand_repulsors
+        if hand.count:
+            joints = target.joints[list(hand.joints)] if len(target.joints) == N_HAND_JOINTS \
+                else np.broadcast_to(ABSENT_CENTRE, (hand.count, 3))
+            palm.extend(joints)
+        return np.array(palm, dtype=float).reshape(-1, 3)
 
     # --- 1 kHz -------------------------------------------------------------------------
 

@@ -32,7 +32,8 @@ _JIT = {"cache": True, "nogil": True}
 
 # Indices into the parameter vector (see pack_params in core.py).
 P_K_MAIN, P_F_MAIN, P_K_SNAP, P_F_SNAP, P_C1, P_C2, P_BETA = range(7)
-P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA, P_REPEL_PADS = range(7, 12)
+P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA = range(7, 11)  # 11: free (each
+# repulsor's row says whether it pushes the finger pads)
 # The near-hand bounds (NearHandParams; P_NH_ON = 0: off).
 (P_NH_ON, P_NH_SPEED, P_NH_ENERGY, P_NH_NEAR, P_NH_FAR, P_NH_FAR_SPEED, P_NH_FAR_ENERGY,
  P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = range(12, 24)
@@ -104,7 +105,8 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's); params
     (N_PARAMS,); jd_tau_max, jl_lower, jl_upper, js_max (7,; js_max: the speeds above
     which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3)
-    in the TCP frame; repulsors (n_rep, 2) rows (k_r, sigma); the prepared target: grasp
+    in the TCP frame; repulsors (n_rep, 4) rows (k_r, sigma, pushes the pads (1.0 or 0.0),
+    fades with alpha (1.0 or 0.0)); the prepared target: grasp
     (4, 4) in the finger order used, target_lever (3, 3) = grasp-rotated link offsets,
     target_velocity (3, 3) of the target points while tracked, centres (n_rep, 3), hand
     (6,) the palm's position and the grasp point's velocity (zero while not tracked);
@@ -112,7 +114,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     # The literal offsets into `out` below are Layout's (numba cannot read the class).
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
-    n_pads = 2 if params[P_REPEL_PADS] > 0.0 else 0
+    n_pads = 2  # the finger pads, then the fixed points (a sphere's row: pads or not)
     n_tips = n_pads + n_fixed
     rf0 = _FIXED
     rc0 = rf0 + 3 * n_rep
@@ -198,15 +200,17 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
             fade = min(max(alpha / params[P_FADE_ALPHA], 0.0), 1.0)
         for j in range(n_rep):
             k, sigma = repulsors[j, 0], repulsors[j, 1]
+            first = 0 if repulsors[j, 2] > 0.0 else n_pads
+            scale = fade if repulsors[j, 3] > 0.0 else 1.0
             for a in range(3):
                 out[rc0 + 3 * j + a] = centres[j, a]
-            for t in range(n_tips):
+            for t in range(first, n_tips):
                 dx = out[tp0 + 3 * t] - centres[j, 0]
                 dy = out[tp0 + 3 * t + 1] - centres[j, 1]
                 dz = out[tp0 + 3 * t + 2] - centres[j, 2]
                 r_sq = dx * dx + dy * dy + dz * dz
-                gain = fade * repulsor_gain(k, sigma, r_sq)
-                energy += fade * repulsor_energy(k, sigma, r_sq)
+                gain = scale * repulsor_gain(k, sigma, r_sq)
+                energy += scale * repulsor_energy(k, sigma, r_sq)
                 out[rf0 + 3 * j] += gain * dx
                 out[rf0 + 3 * j + 1] += gain * dy
                 out[rf0 + 3 * j + 2] += gain * dz

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from services.controller.core import (
+    NO_JOINTS,
     PreparedTarget,
     Target,
     TickOutput,
@@ -45,7 +46,8 @@ from shared.robot import PANDA, FrankaKinematics, FrankaLimits, RobotModel
 
 class TargetInput(NamedTuple):
     """A hand target as the stack reads it: the fields of a HandTarget message (stamp s;
-    grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,)), for hosts
+    grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,); the hand's
+    joints (26, 3) or none (0, 3)), for hosts
     that have the values without the message (the episode, tools)."""
 
     stamp: float
@@ -53,6 +55,7 @@ class TargetInput(NamedTuple):
     twist: np.ndarray
     palm_pose: np.ndarray
     tracking: bool
+    hand_joints: np.ndarray = NO_JOINTS
 
 
 class AlphaInput(NamedTuple):
@@ -155,10 +158,12 @@ class ControlStack:
         went out) calls it there, so that no tick waits on it."""
         if msg is None or not msg.tracking:
             return
-        key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes())
+        key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes(),
+               msg.hand_joints.tobytes())
         if key != self._key:
             self._key = key
-            target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose)
+            target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose,
+                                      msg.hand_joints)
             previous = None if self._prepared is None else self._prepared.swapped
             self._prepared = self.core.prepare(target, q, previous)
 

@@ -10,13 +10,15 @@ and the filters start afresh when the hand comes back.
 A frame whose hand cannot be a hand is refused before the filters (`BridgeCore.refused`
 says why; the target stays where it was, and tracking is lost if no good frame follows):
 a palm or anchor pose that is not finite, not a rotation or out of the headset's range,
-a palm too far from the robot base, or one that moved faster than a hand moves.
+a palm too far from the robot base, or one that moved faster than a hand moves. The
+hand's joints (for the controller's hand repulsors) come with the target only when the
+headset tracked all 26 and each lies within a hand's span of the palm.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,6 +26,8 @@ from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from shared.catalog import CatalogObject
 from shared.headset import MAX_RANGE_M, PALM, HandFrame, unity_pose_to_matrix
 from shared.messages import BRING_CLOSER
+
+NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
 
 
 @dataclass(frozen=True)
@@ -36,7 +40,8 @@ class BridgeParams:
     calibration); max_hand_speed (m/s), the fastest a palm may move between frames (a
     handing hand moves below 2 m/s; faster is a tracking glitch), judged over at least
     min_step_s (s), since frames can arrive bunched and a repeated time stamp has no
-    time step at all."""
+    time step at all. max_joint_distance_m: the farthest a joint may be from the palm (a
+    hand spans about 0.2 m); a skeleton with one farther gives the target no joints."""
 
     cutoff_hz: float = 5.0
     accel_std: float = 0.5
@@ -45,13 +50,15 @@ class BridgeParams:
     max_palm_distance_m: float = 5.0
     max_hand_speed: float = 10.0
     min_step_s: float = 0.01
+    max_joint_distance_m: float = 0.3
 
 
 @dataclass(frozen=True)
 class BridgeOutput:
     """Robot base frame: palm pose (4x4, filtered), the hand's velocity at the grasp point
     (3,) m/s, grasp pose of the held object (4x4), its twist (6,), whether the hand is
-    tracked, and the frame time."""
+    tracked, the frame time, and the hand's 26 joint positions (m) where the filtered palm
+    puts them (no rows: the frame had no whole skeleton)."""
 
     palm: np.ndarray
     hand_velocity: np.ndarray
@@ -59,6 +66,7 @@ class BridgeOutput:
     grasp_twist: np.ndarray
     tracking: bool
     t: float
+    joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
 
 
 class BridgeCore:
@@ -71,6 +79,8 @@ class BridgeCore:
         self.last_frame_t: float | None = None
         self.refused: str | None = None  # why on_frame refused its frame (None: taken)
         self.refusals = 0  # frames refused so far
+        self.skeleton_refused: str | None = None  # why the last frame's joints were left out
+        self.skeleton_refusals = 0
         self._taken: tuple[float, np.ndarray] | None = None  # the last palm taken: (t, p)
         self._anchor_key = b""
         self._anchor_inv = np.eye(4)
@@ -86,7 +96,7 @@ class BridgeCore:
         capture time); None until the hand has been seen tracked once, and None for a
         frame refused as no hand (`refused` says why). The filters run on the headset's
         capture times; tracking timeouts on the bridge's own clock."""
-        self.refused = None
+        self.refused = self.skeleton_refused = None
         now = frame.t if now is None else now
         if not frame.tracked or not frame.valid[PALM]:
             return self._lost(now)
@@ -97,6 +107,7 @@ class BridgeCore:
             self.refusals += 1
             return None
         self._taken = (t, measured[:3, 3])
+        in_palm = self._joints_in_palm(frame, measured)
         palm = self.low_pass.update(t, measured)
         grasp = palm @ self._grasp_in_palm()
         # The hand's velocity where it matters: at the held object's grasp point, which a
@@ -105,8 +116,29 @@ class BridgeCore:
         # The hand's rotation rate is not estimated: the target moves with the palm.
         twist = np.concatenate([v, np.zeros(3)])
         self.last_frame_t = now
-        self.last = BridgeOutput(palm, v, grasp, twist, True, t)
+        # The joints move with the filtered palm, as the grasp does: the repulsors keep
+        # their place around the object the arm heads for.
+        joints = in_palm @ palm[:3, :3].T + palm[:3, 3] if len(in_palm) else NO_JOINTS
+        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints)
         return self.last
+
+    def _joints_in_palm(self, frame: HandFrame, palm: np.ndarray) -> np.ndarray:
+        """The frame's 26 joint positions in the measured palm's frame (m), or no rows for
+        a skeleton with a joint the headset did not track or one no hand has (farther
+        than max_joint_distance_m from the palm; skeleton_refused says why)."""
+        if not np.all(frame.valid):
+            return NO_JOINTS
+        u = np.asarray(frame.joints, dtype=float)[:, :3]
+        a = self._anchor_inv
+        in_robot = np.stack([u[:, 2], -u[:, 0], u[:, 1]], axis=1) @ a[:3, :3].T + a[:3, 3]
+        in_palm = (in_robot - palm[:3, 3]) @ palm[:3, :3]
+        farthest = float(np.max(np.linalg.norm(in_palm, axis=1)))
+        if farthest > self.params.max_joint_distance_m:
+            self.skeleton_refused = (f"a joint {farthest:.3g} m from the palm, more than "
+                                     f"{self.params.max_joint_distance_m:g} m")
+            self.skeleton_refusals += 1
+            return NO_JOINTS
+        return in_palm
 
     def _palm(self, frame: HandFrame, t: float) -> tuple[np.ndarray, str | None]:
         """(the palm's measured pose in the robot base frame (4x4), None), or (None, why
@@ -171,7 +203,7 @@ class BridgeCore:
         if self.last is None:
             return None
         self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
-                                 False, t)
+                                 False, t, self.last.joints)
         return self.last
 
 

@@ -455,6 +455,8 @@ class BridgeService:
         out = self.core.on_frame(frame, now)
         if self.core.refused is not None:  # a hand no person has: not followed
             self.counters.error("rejected.implausible_hand", self.core.refused)
+        if self.core.skeleton_refused is not None:  # followed, without its joints
+            self.counters.error("rejected.implausible_skeleton", self.core.skeleton_refused)
         if out is not None:
             if out.tracking and not was_tracking:
                 self._event("tracking", "info",
@@ -583,7 +585,7 @@ class BridgeService:
         self.pub_target.put(m.HandTarget(
             stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
             palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
-            object=self.object_name).encode())
+            object=self.object_name, hand_joints=out.joints).encode())
 
     def _select(self, name: str) -> None:
         try:
