@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from services.headset_bridge.core import BridgeCore
+from services.simbot.hand import open_hand_offsets
 from shared import headset as hs
 from shared.catalog import load_catalog
 from shared.geometry import axis_angle_to_matrix, make_pose
@@ -110,3 +111,49 @@ def test_the_handover_state_the_person_is_shown():
     assert handover_state(True, False, True, True, "approach", "bring_closer") == \
         "bring closer"
     assert handover_state(True, False, True, True, "closing", "bring_closer") == "grasping"
+
+
+def skeleton_frame(t: float, palm: np.ndarray = PALM, offsets: np.ndarray | None = None):
+    """A frame whose 26 joints sit at the simulated open hand's offsets from `palm`."""
+    f = frame(t, palm)
+    offsets = open_hand_offsets() if offsets is None else offsets
+    for j, offset in enumerate(offsets):
+        f.joints[j] = hs.robot_to_headset(ANCHOR, make_pose(palm[:3, :3] @ offset
+                                                            + palm[:3, 3], palm[:3, :3]))
+    return f
+
+
+def test_the_target_carries_the_hands_joints_where_the_palm_puts_them(catalog):
+    """The hand repulsors' centres: each joint in the robot base frame, moved with the
+    filtered palm (rigidly with the grasp), and kept while the hand is untracked."""
+    core = BridgeCore(catalog["banana"])
+    out = core.on_frame(skeleton_frame(0.0))
+    expected = open_hand_offsets() @ PALM[:3, :3].T + PALM[:3, 3]
+    assert out.joints.shape == (hs.N_JOINTS, 3)
+    assert np.allclose(out.joints, expected, atol=1e-5)
+    # The palm jumps 2 cm; the low-pass moves it part way, and the joints with it.
+    moved = make_pose(PALM[:3, 3] + [0.0, 0.02, 0.0], PALM[:3, :3])
+    out = core.on_frame(skeleton_frame(0.012, moved))
+    in_palm = (out.joints - out.palm[:3, 3]) @ out.palm[:3, :3]
+    assert np.allclose(in_palm, open_hand_offsets(), atol=1e-5)
+    assert 0.0 < out.palm[1, 3] - PALM[1, 3] < 0.02
+    lost = core.on_frame(frame(0.024, moved, tracked=False))
+    assert not lost.tracking and np.array_equal(lost.joints, out.joints)
+
+
+def test_a_skeleton_with_an_untracked_or_impossible_joint_gives_no_joints(catalog):
+    """The palm is still followed; the target has no joints (the controller's hand
+    repulsors push nothing rather than at a wrong place), and a joint no hand can have is
+    said and counted."""
+    core = BridgeCore(catalog["banana"])
+    f = skeleton_frame(0.0)
+    f.valid[10] = False  # the index tip not tracked
+    out = core.on_frame(f)
+    assert out.tracking and out.joints.shape == (0, 3) and core.skeleton_refused is None
+    far = open_hand_offsets()
+    far[25] = [0.0, 0.0, 0.5]  # the little finger's tip half a metre out of the palm
+    out = core.on_frame(skeleton_frame(0.012, offsets=far))
+    assert out.tracking and out.joints.shape == (0, 3)
+    assert "0.5 m from the palm" in core.skeleton_refused and core.skeleton_refusals == 1
+    out = core.on_frame(skeleton_frame(0.024))
+    assert out.joints.shape == (hs.N_JOINTS, 3) and core.skeleton_refused is None

@@ -35,6 +35,8 @@ def only(params, keep: str):
     c = off(c, spring_main=off(c.spring_main, fmax=0.0) if keep != "main" else c.spring_main)
     c = off(c, spring_snap=off(c.spring_snap, fmax=0.0) if keep != "snap" else c.spring_snap)
     c = off(c, repulsors=c.repulsors if keep == "repulsor" else ())
+    c = off(c, hand_repulsors=c.hand_repulsors if keep == "hand" else
+            off(c.hand_repulsors, enabled=False))
     c = off(c, joint_limits=off(c.joint_limits, stiffness=0.0) if keep != "limits"
             else c.joint_limits)
     return c
@@ -61,7 +63,7 @@ def gripper_point_velocities(kinematics, q, dq, offsets, h=1e-6):
     return (points(q + h * dq) - points(q - h * dq)) / (2 * h)
 
 
-@pytest.mark.parametrize("keep", ["main", "snap", "repulsor", "limits"])
+@pytest.mark.parametrize("keep", ["main", "snap", "repulsor", "hand", "limits"])
 def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
         keep, profile, kinematics, rng):
     """tau = sum J^T F equals -dE/dq, checked by finite differences on the Panda."""
@@ -74,7 +76,9 @@ def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
         # Put the repulsive sphere right next to the finger pads so it matters.
         tcp = kinematics.tcp_pose(q, WIDTH)
         palm = tcp[:3, 3] + np.array([0.25, 0.05, 0.02])
-        target = Target(goal, np.zeros(6), palm, np.eye(3))
+        # ... and the hand's, its joints scattered 2-6 cm from the pads and the hand body.
+        joints = tcp[:3, 3] + rng.uniform(-0.06, 0.06, (26, 3))
+        target = Target(goal, np.zeros(6), palm, np.eye(3), joints)
         out = tick(ctrl, q, np.zeros(7), target, True, 0.1, False)
         tau = out.tau_request - out.joint_damping
         grad = joint_gradient(ctrl, q, target, 0.1)
@@ -265,3 +269,56 @@ def test_a_symmetric_grasp_swaps_the_fingers_when_the_wrist_would_run_out_of_ran
     swapped = Target(out.grasp, np.zeros(6), goal[:3, 3], np.eye(3))
     assert ctrl.virtual_energy(READY_Q, WIDTH, prepared, 0.0) == pytest.approx(
         plain_ctrl.virtual_energy(READY_Q, WIDTH, plain_ctrl.prepare(swapped, READY_Q), 0.0))
+
+
+def hand_sphere_forces(params, joints, alpha):
+    """The hand's spheres' forces (n, 3) with the palm 30 cm away and `joints` (or none)."""
+    c = only(params, "hand")
+    ctrl = VmcController(c)
+    tcp = ctrl.kin.tcp_pose(READY_Q, WIDTH)
+    target = Target(tcp, np.zeros(6), tcp[:3, 3] + [0.3, 0.0, 0.0], np.eye(3), joints)
+    out = ctrl.step(READY_Q, np.zeros(7), WIDTH, ctrl.prepare(target, READY_Q), True, alpha,
+                    0.0, False)
+    return out.repulsor_forces, out.repulsor_centres, tcp
+
+
+def test_a_hand_sphere_pushes_the_finger_pad_away_from_a_joint_and_fades_with_alpha(profile):
+    """A fingertip 2 cm beside the left finger pad pushes the gripper away from it, with
+    the force eq. (3) gives; half as hard at half the open alpha, not at all at alpha 0;
+    a target without the skeleton has every hand sphere away, pushing nothing."""
+    c = profile.controller
+    hand = c.hand_repulsors
+    ctrl = VmcController(only(c, "hand"))
+    tcp = ctrl.kin.tcp_pose(READY_Q, WIDTH)
+    pad = tcp[:3, 3] + tcp[:3, 1] * WIDTH / 2
+    joints = np.full((26, 3), 5.0)  # every joint far away but the index tip
+    index_tip = hand.joints.index(10)
+    joints[10] = pad + 0.02 * tcp[:3, 1]  # 2 cm outside the left pad
+    forces, centres, _ = hand_sphere_forces(c, joints, c.alpha)
+    assert np.allclose(centres[index_tip], joints[10])
+    push = forces[index_tip]
+    r = 0.02
+    expected = hand.fmax * np.exp(0.5) / hand.sigma * r * np.exp(-r ** 2 / (2 * hand.sigma ** 2))
+    # The left pad is pushed inward (-y of the TCP) by about that; the rest is farther.
+    assert push @ -tcp[:3, 1] == pytest.approx(expected, rel=0.2)
+    half, _, _ = hand_sphere_forces(c, joints, 0.5 * c.alpha)
+    assert np.allclose(half, 0.5 * forces)
+    closed, _, _ = hand_sphere_forces(c, joints, 0.0)
+    assert np.allclose(closed, 0.0)
+    none, away, _ = hand_sphere_forces(c, np.zeros((0, 3)), c.alpha)
+    assert np.all(none == 0.0) and np.all(np.linalg.norm(away, axis=1) > 100.0)
+
+
+@pytest.mark.parametrize("override, words", [
+    ({"controller.hand_repulsors.joints": [1, 26]}, "OpenXR joint indices"),
+    ({"controller.hand_repulsors.joints": [4, 4]}, "must not repeat"),
+    ({"controller.hand_repulsors.sigma": 0.0}, "sigma = 0.0: must be > 0"),
+    ({"controller.hand_repulsors.joints": list(range(16))}, "at most 16"),
+])
+def test_a_bad_hand_repulsor_setting_is_refused_naming_it(override, words):
+    """16 spheres is what a diagnostics message carries: the palm's one plus 16 is one
+    too many."""
+    from shared.params import ConfigError
+
+    with pytest.raises(ConfigError, match=words):
+        load_profile("authoritative", override)

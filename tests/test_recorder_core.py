@@ -87,3 +87,40 @@ def test_each_hand_of_a_real_headset_is_drawn_as_its_own_skeleton(tmp_path):
     rec.disconnect()
     rows = summarize(out)
     assert rows[L.SKELETON_JOINTS] == 2 and rows[L.LEFT_SKELETON_JOINTS] == 1
+
+
+def test_the_hand_spheres_are_drawn_at_their_joints_and_not_while_away(tmp_path):
+    """The palm's sphere and the hand's, each with its own radius; a hand sphere whose
+    joint the headset did not give sits far away and is left out of the picture."""
+    import rerun.chunk as rc
+
+    out = tmp_path / "r.rrd"
+    rec = rr.RecordingStream("recorder-core-hand-spheres")
+    rec.save(str(out))
+    scale = Scale(spring_force_max=70.0, activate_speed=0.1, activate_distance=0.15,
+                  close_distance=0.02, repulsor_sigmas=(0.1, 0.03, 0.03))
+    core = SessionRecorder(rec, "realtime", scale, load_catalog())
+    core.log_static()
+    palm_sphere, tip = [0.5, 0.0, 0.2], [0.55, 0.05, 0.31]
+    for k, centres in enumerate([[palm_sphere, tip, [1e3] * 3], [palm_sphere] + [[1e3] * 3] * 2]):
+        z3 = np.zeros((3, 3))
+        core.record("diagnostics", m.ControllerDiagnostics(
+            stamp=1.0 + 0.01 * k, seq=10 * k, pair_distances=np.zeros(3), spring_main=z3,
+            spring_snap=z3, damper=z3, repulsor_forces=np.zeros((3, 3)),
+            repulsor_centres=np.array(centres), gripper_points=z3, target_points=z3,
+            joint_damping=np.zeros(7), joint_limit=np.zeros(7), gravity=np.zeros(7),
+            tau_request=np.zeros(7), tau=np.zeros(7), energy=0.0, alpha=0.1, compute_us=1.0,
+            tracking=True, clipped=False), 0.0)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    drawn = []
+    for chunk in rc.RrdReader(out).stream():
+        if chunk.entity_path == L.REPULSORS and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            drawn += list(zip(batch.column("Ellipsoids3D:centers").to_pylist(),
+                              batch.column("Ellipsoids3D:half_sizes").to_pylist(), strict=True))
+    assert len(drawn) == 2
+    (centres0, sizes0), (centres1, sizes1) = drawn
+    assert np.allclose(centres0, [palm_sphere, tip]) and np.allclose(centres1, [palm_sphere])
+    assert np.allclose(np.array(sizes0)[:, 0], [0.1, 0.03]) and np.allclose(sizes1, 0.1)

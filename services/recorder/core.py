@@ -34,6 +34,7 @@ _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
 _PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
 # Health counters that mean a message was refused or lost.
+FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
 
 
@@ -52,7 +53,8 @@ class Scale:
         c, g = profile.controller, profile.gripper
         return Scale(c.spring_main.fmax + c.spring_snap.fmax, g.activate_speed,
                      g.activate_distance, g.close_distance,
-                     tuple(r.sigma for r in c.repulsors))
+                     tuple(r.sigma for r in c.repulsors)
+                     + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
 
 
 def force_colours(forces: np.ndarray, full: float) -> np.ndarray:
@@ -236,7 +238,11 @@ class SessionRecorder:
                    d.spring_main + d.spring_snap))
         if len(d.repulsor_centres):
             sigmas = np.array(self.scale.repulsor_sigmas[:len(d.repulsor_centres)])
-            self._add(L.REPULSORS, _spheres_columns, t, received, (d.repulsor_centres, sigmas))
+            # A hand sphere without its joint sits far away (it pushes nothing): not drawn.
+            here = np.linalg.norm(d.repulsor_centres, axis=1) < FAR_AWAY_M
+            if len(sigmas) == len(here):
+                self._add(L.REPULSORS, _spheres_columns, t, received,
+                          (d.repulsor_centres[here], sigmas[here]))
 
     def _on_hand_target(self, h: m.HandTarget, received: float) -> None:
         t = self._stamp(h.stamp)

@@ -1,0 +1,22 @@
+"""The hand repulsors in whole simulated handovers (issue 13): in the rotations of seed 8
+the person's fingers swing up into the approaching gripper; with the spheres around the
+skeleton's joints the gripper keeps clear and the handover succeeds, without them a
+finger strikes it."""
+
+from __future__ import annotations
+
+import pytest
+
+from handover.episode import run_episode
+
+SWINGS = [("spoon", "rotation", 8), ("banana", "rotation", 8)]
+
+
+@pytest.mark.parametrize("obj, motion, seed", SWINGS)
+def test_a_finger_that_swings_at_the_gripper_is_kept_clear(obj, motion, seed):
+    guarded = run_episode(obj, motion, seed, "authoritative")
+    assert guarded.success, (guarded.failure, guarded.failure_reason)
+    assert guarded.safety["min_hand_clearance"] > 0.01  # m, nothing came within 1 cm
+    bare = run_episode(obj, motion, seed, "authoritative",
+                       {"controller.hand_repulsors.enabled": False})
+    assert bare.failure == "contact"  # what the spheres are there for
