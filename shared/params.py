@@ -155,7 +155,7 @@ class NearHandParams:
     """
 
     enabled: bool = True
-    speed: float = 0.20
+    speed: float = 0.18
     energy: float = 0.49
     near: float = 0.20
     far: float = 0.40
