@@ -34,7 +34,7 @@ import numpy as np
 from services.controller.core import TorqueLimiter
 from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
 from services.gripper.core import GripperModule, Phase, observe
-from services.headset_bridge.core import BridgeCore, BridgeOutput
+from services.headset_bridge.core import BridgeCore, BridgeOutput, joint_rows
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
@@ -95,7 +95,7 @@ def _target_message(out: BridgeOutput | None, stamp: float) -> TargetInput:
     if out is None:  # nothing seen yet: the bridge still answers the tick, untracked
         return TargetInput(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
     return TargetInput(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
-                       matrix_to_pose(out.palm), out.tracking, out.joints)
+                       matrix_to_pose(out.palm), out.tracking, joint_rows(out))
 
 
 class _Bridge:

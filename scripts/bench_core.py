@@ -32,6 +32,11 @@ from shared.params import SimbotParams, load_profile  # noqa: E402
 HAND = open_hand_offsets()  # the simulated open hand's joints on the script's palm
 
 
+def hand_rows(palm: np.ndarray) -> np.ndarray:
+    """The hand's joints on `palm`, every one tracked, as a HandTarget carries them."""
+    return np.column_stack([HAND @ palm[:3, :3].T + palm[:3, 3], np.ones(len(HAND))])
+
+
 def main() -> int:
     ticks = 20000
     stack = ControlStack(load_profile().controller)  # compiles (or loads) and warms up
@@ -52,7 +57,7 @@ def main() -> int:
             grasp, twist = script.grasp(t)
             palm = script.palm(grasp)
             target = TargetInput(t, matrix_to_pose(grasp), twist, matrix_to_pose(palm), True,
-                                 HAND @ palm[:3, :3].T + palm[:3, 3])
+                                 hand_rows(palm))
             t3 = time.perf_counter()
             stack.prepare_target(target, sim.q)
             prepare_us.append((time.perf_counter() - t3) * 1e6)

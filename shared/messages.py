@@ -268,6 +268,22 @@ class Pose(Array):
             raise MessageError(f"{name}: quaternion norm {n:.4g}, expected 1")
 
 
+@dataclass(frozen=True)
+class HandJoints(Array):
+    """A hand's joints as rows (x, y, z, tracked): none, or all 26 (OpenXR order), each
+    tracked flag 0.0 or 1.0."""
+
+    shape: tuple[int, ...] = (-1, 4)
+    max_rows: int = N_HAND_JOINTS
+
+    def finish(self, name: str, a: np.ndarray) -> None:
+        if len(a) not in (0, N_HAND_JOINTS):
+            raise MessageError(f"{name}: {len(a)} joints, expected 0 or {N_HAND_JOINTS}")
+        flags = a[:, 3]
+        if not np.all((flags == 0.0) | (flags == 1.0)):
+            raise MessageError(f"{name}: a tracked flag that is neither 0 nor 1")
+
+
 def _finite(name: str, a: np.ndarray) -> np.ndarray:
     if not np.isfinite(a).all():
         raise MessageError(f"{name}: contains non-finite values")
@@ -652,8 +668,10 @@ class HandTarget(Message):
     velocity (vx, vy, vz, wx, wy, wz; m/s, rad/s). palm_pose: the filtered palm pose.
     tracking: false when the hand is not tracked; the controller then holds the last
     tracked target and damps. object: catalog name of the held object. hand_joints:
-    the hand's 26 OpenXR joint positions (m), moved with the filtered palm (the hand
-    repulsors' centres), or no rows when the headset gave no whole skeleton.
+    the hand's 26 OpenXR joints (the hand repulsors' centres) as rows (x, y, z, tracked):
+    the position (m) moved with the filtered palm, and 1.0 for a joint the headset
+    tracked, 0.0 for one it did not (its position then means nothing); or no rows when
+    the frame gave no skeleton.
     """
 
     VERSION: ClassVar[int] = 2  # 2: hand_joints
@@ -664,11 +682,11 @@ class HandTarget(Message):
     palm_pose: np.ndarray
     tracking: bool
     object: str = ""
-    hand_joints: np.ndarray = np.zeros((0, 3))
+    hand_joints: np.ndarray = np.zeros((0, 4))
     SCHEMA: ClassVar = {
         "stamp": STAMP, "grasp_pose": POSE, "twist": _vec(6), "palm_pose": POSE,
         "tracking": Flag(), "object": Text(64),
-        "hand_joints": Array((-1, 3), N_HAND_JOINTS),
+        "hand_joints": HandJoints(),
     }
 
 

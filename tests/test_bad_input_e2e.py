@@ -42,7 +42,7 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         "hand_target": m.HandTarget(stamp=1.0, grasp_pose=[0.5, 0, 0.3, 1, 0, 0, 0],
                                     twist=np.zeros(6), palm_pose=[0.6, 0, 0.3, 0, 0, 0, 1],
                                     tracking=True,  # with the skeleton: each variant is bad
-                                    hand_joints=np.full((26, 3), 0.5)),
+                                    hand_joints=np.full((26, 4), 1.0)),
         "alpha": m.Alpha(stamp=1.0, alpha=0.05),
         "torque_command": m.TorqueCommand(stamp=1.0, seq=1, tau=z7),
         "gripper_command": m.GripperCommand(stamp=1.0, seq=1, action="move", width=0.04,

@@ -141,15 +141,19 @@ def test_the_target_carries_the_hands_joints_where_the_palm_puts_them(catalog):
     assert not lost.tracking and np.array_equal(lost.joints, out.joints)
 
 
-def test_a_skeleton_with_an_untracked_or_impossible_joint_gives_no_joints(catalog):
-    """The palm is still followed; the target has no joints (the controller's hand
-    repulsors push nothing rather than at a wrong place), and a joint no hand can have is
-    said and counted."""
+def test_an_untracked_joint_is_flagged_and_an_impossible_one_gives_no_joints(catalog):
+    """A joint the headset did not track (HTS's metacarpals, a finger out of view) comes
+    flagged, the rest as they are; a tracked joint no hand can have leaves the target
+    without joints (the controller's hand repulsors push nothing rather than at a wrong
+    place), said and counted. The palm is followed either way."""
     core = BridgeCore(catalog["banana"])
     f = skeleton_frame(0.0)
     f.valid[10] = False  # the index tip not tracked
+    f.joints[10, :3] = 99.0  # where an untracked joint is does not matter
     out = core.on_frame(f)
-    assert out.tracking and out.joints.shape == (0, 3) and core.skeleton_refused is None
+    assert out.tracking and out.joints.shape == (hs.N_JOINTS, 3)
+    assert not out.joint_valid[10] and out.joint_valid.sum() == hs.N_JOINTS - 1
+    assert core.skeleton_refused is None
     far = open_hand_offsets()
     far[25] = [0.0, 0.0, 0.5]  # the little finger's tip half a metre out of the palm
     out = core.on_frame(skeleton_frame(0.012, offsets=far))
@@ -157,3 +161,4 @@ def test_a_skeleton_with_an_untracked_or_impossible_joint_gives_no_joints(catalo
     assert "0.5 m from the palm" in core.skeleton_refused and core.skeleton_refusals == 1
     out = core.on_frame(skeleton_frame(0.024))
     assert out.joints.shape == (hs.N_JOINTS, 3) and core.skeleton_refused is None
+    assert out.joint_valid.all()

@@ -106,7 +106,7 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
         hand = params.hand_repulsors
         if hand.enabled and len(target.joints) == 26:
             k = hand.fmax * math.exp(0.5) / hand.sigma
-            for centre in target.joints[list(hand.joints)]:
+            for centre in target.joints[[j for j in hand.joints if target.joint_valid[j]]]:
                 for point in pads + fixed:  # the hand's spheres push the pads too
                     p = point - centre
                     g = math.exp(-(p @ p) / (2 * hand.sigma ** 2))

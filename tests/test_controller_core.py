@@ -78,7 +78,7 @@ def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
         palm = tcp[:3, 3] + np.array([0.25, 0.05, 0.02])
         # ... and the hand's, its joints scattered 2-6 cm from the pads and the hand body.
         joints = tcp[:3, 3] + rng.uniform(-0.06, 0.06, (26, 3))
-        target = Target(goal, np.zeros(6), palm, np.eye(3), joints)
+        target = Target(goal, np.zeros(6), palm, np.eye(3), joints, np.ones(26, bool))
         out = tick(ctrl, q, np.zeros(7), target, True, 0.1, False)
         tau = out.tau_request - out.joint_damping
         grad = joint_gradient(ctrl, q, target, 0.1)
@@ -271,12 +271,14 @@ def test_a_symmetric_grasp_swaps_the_fingers_when_the_wrist_would_run_out_of_ran
         plain_ctrl.virtual_energy(READY_Q, WIDTH, plain_ctrl.prepare(swapped, READY_Q), 0.0))
 
 
-def hand_sphere_forces(params, joints, alpha):
-    """The hand's spheres' forces (n, 3) with the palm 30 cm away and `joints` (or none)."""
+def hand_sphere_forces(params, joints, alpha, valid=None):
+    """The hand's spheres' forces (n, 3) with the palm 30 cm away and `joints` (or none),
+    every one tracked unless `valid` says otherwise."""
+    valid = np.ones(len(joints), bool) if valid is None else valid
     c = only(params, "hand")
     ctrl = VmcController(c)
     tcp = ctrl.kin.tcp_pose(READY_Q, WIDTH)
-    target = Target(tcp, np.zeros(6), tcp[:3, 3] + [0.3, 0.0, 0.0], np.eye(3), joints)
+    target = Target(tcp, np.zeros(6), tcp[:3, 3] + [0.3, 0.0, 0.0], np.eye(3), joints, valid)
     out = ctrl.step(READY_Q, np.zeros(7), WIDTH, ctrl.prepare(target, READY_Q), True, alpha,
                     0.0, False)
     return out.repulsor_forces, out.repulsor_centres, tcp
@@ -285,7 +287,8 @@ def hand_sphere_forces(params, joints, alpha):
 def test_a_hand_sphere_pushes_the_finger_pad_away_from_a_joint_and_fades_with_alpha(profile):
     """A fingertip 2 cm beside the left finger pad pushes the gripper away from it, with
     the force eq. (3) gives; half as hard at half the open alpha, not at all at alpha 0;
-    a target without the skeleton has every hand sphere away, pushing nothing."""
+    an untracked joint's sphere, and every one of a target without the skeleton, is away,
+    pushing nothing."""
     c = profile.controller
     hand = c.hand_repulsors
     ctrl = VmcController(only(c, "hand"))
@@ -307,6 +310,10 @@ def test_a_hand_sphere_pushes_the_finger_pad_away_from_a_joint_and_fades_with_al
     assert np.allclose(closed, 0.0)
     none, away, _ = hand_sphere_forces(c, np.zeros((0, 3)), c.alpha)
     assert np.all(none == 0.0) and np.all(np.linalg.norm(away, axis=1) > 100.0)
+    untracked = np.ones(26, bool)
+    untracked[10] = False
+    lost, where, _ = hand_sphere_forces(c, joints, c.alpha, untracked)
+    assert np.all(lost[index_tip] == 0.0) and np.linalg.norm(where[index_tip]) > 100.0
 
 
 @pytest.mark.parametrize("override, words", [

@@ -48,6 +48,11 @@ def valid_value(spec) -> st.SearchStrategy:
     if isinstance(spec, m.Pose):
         return st.tuples(arrays(st.just(3), (3,)), unit_quaternions()).map(
             lambda pq: np.concatenate([pq[0], pq[1]]))
+    if isinstance(spec, m.HandJoints):  # none, or all 26 with 0/1 tracked flags
+        return st.one_of(st.just(np.zeros((0, 4))), st.tuples(
+            arrays(st.just(26), (26, 3)),
+            st.lists(st.sampled_from([0.0, 1.0]), min_size=26, max_size=26)).map(
+            lambda xf: np.column_stack([xf[0], xf[1]])))
     if isinstance(spec, m.Array):
         rows = st.integers(0, spec.max_rows) if spec.shape[0] == -1 else st.just(spec.shape[0])
         return arrays(rows, spec.shape)

@@ -141,6 +141,9 @@ def _sample(cls: type[m.Message]) -> m.Message:
     for name, spec in cls.SCHEMA.items():
         if isinstance(spec, m.Pose):
             values[name] = np.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.6, 0.8])
+        elif isinstance(spec, m.HandJoints):  # all 26, each flagged tracked or not
+            values[name] = np.column_stack([np.arange(78.0).reshape(26, 3) / 7,
+                                            np.arange(26) % 2])
         elif isinstance(spec, m.Array):
             shape = (2, *spec.shape[1:]) if spec.shape[0] == -1 else spec.shape
             values[name] = np.arange(int(np.prod(shape)), dtype=float).reshape(shape) / 7
@@ -293,3 +296,25 @@ def test_shipped_bus_files_load():
     assert files
     for path in files:
         load_bus_config(path)
+
+
+@pytest.mark.parametrize("rows, words", [
+    (np.ones((25, 4)), "25 joints, expected 0 or 26"),
+    (np.full((26, 4), 0.5), "neither 0 nor 1"),
+    (np.ones((26, 3)), "shape"),
+])
+def test_a_hand_target_carries_no_joints_or_all_26_each_flagged(rows, words):
+    """A skeleton cut short or with a tracked flag that is no flag is refused, naming
+    the field; none and 26 are targets."""
+    pose = [0.5, 0, 0.3, 0, 0, 0, 1.0]
+    fields = dict(stamp=0.5, grasp_pose=pose, twist=np.zeros(6), palm_pose=pose,
+                  tracking=True)
+    assert m.HandTarget(**fields).hand_joints.shape == (0, 4)
+    whole = m.HandTarget(**fields, hand_joints=np.ones((26, 4)))
+    assert m.HandTarget.decode(whole.encode()).hand_joints.shape == (26, 4)
+    with pytest.raises(m.MessageError, match=f"hand_joints: .*{words}"):
+        m.HandTarget(**fields, hand_joints=rows)
+    body = msgpack.unpackb(whole.encode())
+    body["hand_joints"] = np.asarray(rows, dtype="<f8").tobytes()
+    with pytest.raises(m.MessageError, match="hand_joints"):
+        m.HandTarget.decode(msgpack.packb(body))

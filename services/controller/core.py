@@ -64,6 +64,7 @@ from shared.robot import (
 from shared.torque import TorqueLimiter
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
+NO_JOINT_ROWS = np.zeros((0, 4))  # the same as a HandTarget carries it
 # Where a hand repulsor sits while its joint is not known: so far that it pushes nothing
 # (exp(-|p|^2 / 2 sigma^2) is 0 in float64 beyond about 40 sigma).
 ABSENT_CENTRE = np.full(3, 1.0e3)
@@ -75,20 +76,24 @@ _POSTURE_DAMPING = POSTURE_DLS ** 2 * np.eye(6)
 class Target:
     """A hand target, base frame: the grasp pose (4x4 TCP pose that the held object's
     catalog entry defines), its twist (6,: linear m/s, angular rad/s), the palm position
-    (3,) and rotation (3, 3), and the hand's 26 joint positions (26, 3), or none."""
+    (3,) and rotation (3, 3), and the hand's 26 joint positions (26, 3) with whether each
+    was tracked (26,: true, false), or none of either."""
 
     grasp: np.ndarray
     twist: np.ndarray
     palm_position: np.ndarray
     palm_rotation: np.ndarray
     joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
+    joint_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     @staticmethod
     def from_wire(grasp_pose: np.ndarray, twist: np.ndarray, palm_pose: np.ndarray,
-                  hand_joints: np.ndarray = NO_JOINTS) -> Target:
+                  hand_joints: np.ndarray = NO_JOINT_ROWS) -> Target:
+        """From a HandTarget's fields (hand_joints: rows (x, y, z, tracked))."""
+        rows = np.asarray(hand_joints, dtype=float).reshape(-1, 4)
         return Target(pose_to_matrix(grasp_pose), np.asarray(twist, dtype=float),
                       np.asarray(palm_pose[:3], dtype=float), quat_to_matrix(palm_pose[3:]),
-                      np.asarray(hand_joints, dtype=float).reshape(-1, 3))
+                      rows[:, :3], rows[:, 3] > 0.5)
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,21 +327,23 @@ class VmcController:
         grasp = self.kin.tcp_pose(q)
         lever = self.link_offsets @ grasp[:3, :3].T
         hold = Target(grasp, np.zeros(6), last.palm_position, last.palm_rotation,
-                      last.joints)
+                      last.joints, last.joint_valid)
         return PreparedTarget(hold, np.ascontiguousarray(grasp), False, lever,
                               np.zeros((3, 3)), self._centres(last),
                               *_hand(last.palm_position, np.zeros(3)))
 
     def _centres(self, target: Target) -> np.ndarray:
         """Every sphere's centre (n_rep, 3): the palm's repulsors, then the hand's, at
-        their joints (ABSENT_CENTRE for a target without them)."""
+        their joints (ABSENT_CENTRE for a joint not tracked, or a target without them)."""
         palm = [repulsor_centre(r, target.palm_position, target.palm_rotation)
                 for r in self.params.repulsors]
         hand = self.params.hand_repulsors
         if hand.count:
-            joints = target.joints[list(hand.joints)] if len(target.joints) == N_HAND_JOINTS \
-                else np.broadcast_to(ABSENT_CENTRE, (hand.count, 3))
-            palm.extend(joints)
+            chosen = list(hand.joints)
+            whole = len(target.joints) == len(target.joint_valid) == N_HAND_JOINTS
+            tracked = target.joint_valid[chosen] if whole else np.zeros(hand.count, bool)
+            joints = target.joints[chosen] if whole else np.zeros((hand.count, 3))
+            palm.extend(np.where(tracked[:, None], joints, ABSENT_CENTRE))
         return np.array(palm, dtype=float).reshape(-1, 3)
 
     # --- 1 kHz -------------------------------------------------------------------------

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from services.controller.core import (
-    NO_JOINTS,
+    NO_JOINT_ROWS,
     PreparedTarget,
     Target,
     TickOutput,
@@ -47,7 +47,7 @@ from shared.robot import PANDA, FrankaKinematics, FrankaLimits, RobotModel
 class TargetInput(NamedTuple):
     """A hand target as the stack reads it: the fields of a HandTarget message (stamp s;
     grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,); the hand's
-    joints (26, 3) or none (0, 3)), for hosts
+    joints as rows (x, y, z, tracked), 26 or none), for hosts
     that have the values without the message (the episode, tools)."""
 
     stamp: float
@@ -55,7 +55,7 @@ class TargetInput(NamedTuple):
     twist: np.ndarray
     palm_pose: np.ndarray
     tracking: bool
-    hand_joints: np.ndarray = NO_JOINTS
+    hand_joints: np.ndarray = NO_JOINT_ROWS
 
 
 class AlphaInput(NamedTuple):

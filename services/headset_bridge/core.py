@@ -11,8 +11,9 @@ A frame whose hand cannot be a hand is refused before the filters (`BridgeCore.r
 says why; the target stays where it was, and tracking is lost if no good frame follows):
 a palm or anchor pose that is not finite, not a rotation or out of the headset's range,
 a palm too far from the robot base, or one that moved faster than a hand moves. The
-hand's joints (for the controller's hand repulsors) come with the target only when the
-headset tracked all 26 and each lies within a hand's span of the palm.
+hand's joints (for the controller's hand repulsors) come with the target, each with
+whether the headset tracked it, when every tracked one lies within a hand's span of the
+palm.
 """
 
 from __future__ import annotations
@@ -24,10 +25,17 @@ import numpy as np
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from shared.catalog import CatalogObject
-from shared.headset import MAX_RANGE_M, PALM, HandFrame, unity_pose_to_matrix
+from shared.headset import (
+    MAX_RANGE_M,
+    PALM,
+    HandFrame,
+    relative_poses_to_anchor,
+    unity_pose_to_matrix,
+)
 from shared.messages import BRING_CLOSER
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
+NO_FLAGS = np.zeros(0, dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -57,8 +65,8 @@ class BridgeParams:
 class BridgeOutput:
     """Robot base frame: palm pose (4x4, filtered), the hand's velocity at the grasp point
     (3,) m/s, grasp pose of the held object (4x4), its twist (6,), whether the hand is
-    tracked, the frame time, and the hand's 26 joint positions (m) where the filtered palm
-    puts them (no rows: the frame had no whole skeleton)."""
+    tracked, the frame time, the hand's 26 joint positions (m) where the filtered palm
+    puts them and whether the headset tracked each (no rows: no skeleton)."""
 
     palm: np.ndarray
     hand_velocity: np.ndarray
@@ -67,6 +75,7 @@ class BridgeOutput:
     tracking: bool
     t: float
     joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
+    joint_valid: np.ndarray = field(default_factory=lambda: NO_FLAGS)
 
 
 class BridgeCore:
@@ -119,20 +128,19 @@ class BridgeCore:
         # The joints move with the filtered palm, as the grasp does: the repulsors keep
         # their place around the object the arm heads for.
         joints = in_palm @ palm[:3, :3].T + palm[:3, 3] if len(in_palm) else NO_JOINTS
-        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints)
+        valid = np.asarray(frame.valid, dtype=bool) if len(in_palm) else NO_FLAGS
+        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid)
         return self.last
 
     def _joints_in_palm(self, frame: HandFrame, palm: np.ndarray) -> np.ndarray:
         """The frame's 26 joint positions in the measured palm's frame (m), or no rows for
-        a skeleton with a joint the headset did not track or one no hand has (farther
-        than max_joint_distance_m from the palm; skeleton_refused says why)."""
-        if not np.all(frame.valid):
-            return NO_JOINTS
-        u = np.asarray(frame.joints, dtype=float)[:, :3]
-        a = self._anchor_inv
-        in_robot = np.stack([u[:, 2], -u[:, 0], u[:, 1]], axis=1) @ a[:3, :3].T + a[:3, 3]
+        a skeleton with a tracked joint no hand has (farther than max_joint_distance_m
+        from the palm; skeleton_refused says why). An untracked joint's row is kept, and
+        flagged so by the frame's valid flags."""
+        in_robot = relative_poses_to_anchor(frame.anchor, frame.joints)[:, :3]
         in_palm = (in_robot - palm[:3, 3]) @ palm[:3, :3]
-        farthest = float(np.max(np.linalg.norm(in_palm, axis=1)))
+        valid = np.asarray(frame.valid, dtype=bool)
+        farthest = float(np.max(np.linalg.norm(in_palm[valid], axis=1), initial=0.0))
         if farthest > self.params.max_joint_distance_m:
             self.skeleton_refused = (f"a joint {farthest:.3g} m from the palm, more than "
                                      f"{self.params.max_joint_distance_m:g} m")
@@ -203,8 +211,14 @@ class BridgeCore:
         if self.last is None:
             return None
         self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
-                                 False, t, self.last.joints)
+                                 False, t, self.last.joints, self.last.joint_valid)
         return self.last
+
+
+def joint_rows(out: BridgeOutput) -> np.ndarray:
+    """The output's joints as a HandTarget carries them: rows (x, y, z, tracked)."""
+    return np.column_stack([out.joints, out.joint_valid.astype(float)]) if len(out.joints) \
+        else np.zeros((0, 4))
 
 
 def _pose_problem(name: str, pose: np.ndarray) -> str | None:

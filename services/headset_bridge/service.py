@@ -52,6 +52,7 @@ from services.headset_bridge.core import (
     FloodGuard,
     HeadsetPairing,
     handover_state,
+    joint_rows,
 )
 from services.headset_bridge.headsets import (
     ClientOptions,
@@ -585,7 +586,7 @@ class BridgeService:
         self.pub_target.put(m.HandTarget(
             stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
             palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
-            object=self.object_name, hand_joints=out.joints).encode())
+            object=self.object_name, hand_joints=joint_rows(out)).encode())
 
     def _select(self, name: str) -> None:
         try:
