@@ -33,8 +33,8 @@ _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
 _PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
-# Health counters that mean a message was refused or lost.
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
+# Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
 
 
