@@ -335,16 +335,16 @@ class VmcController:
     def _centres(self, target: Target) -> np.ndarray:
         """Every sphere's centre (n_rep, 3): the palm's repulsors, then the hand's, at
         their joints (ABSENT_CENTRE for a joint not tracked, or a target without them)."""
-        palm = [repulsor_centre(r, target.palm_position, target.palm_rotation)
-                for r in self.params.repulsors]
+        centres = [repulsor_centre(r, target.palm_position, target.palm_rotation)
+                   for r in self.params.repulsors]
         hand = self.params.hand_repulsors
         if hand.count:
             chosen = list(hand.joints)
             whole = len(target.joints) == len(target.joint_valid) == N_HAND_JOINTS
             tracked = target.joint_valid[chosen] if whole else np.zeros(hand.count, bool)
             joints = target.joints[chosen] if whole else np.zeros((hand.count, 3))
-            palm.extend(np.where(tracked[:, None], joints, ABSENT_CENTRE))
-        return np.array(palm, dtype=float).reshape(-1, 3)
+            centres.extend(np.where(tracked[:, None], joints, ABSENT_CENTRE))
+        return np.array(centres, dtype=float).reshape(-1, 3)
 
     # --- 1 kHz -------------------------------------------------------------------------
 
