@@ -281,6 +281,8 @@ class VmcController:
         self.link_offsets = virtual_link_offsets(params.link_length, params.base_offset)
         self._fixed_tips = np.array(params.repelled_points, dtype=float).reshape(-1, 3)
         self._repulsors = repulsor_rows(params)
+        self._hand_joints = np.array(params.hand_repulsors.joints if
+                                     params.hand_repulsors.enabled else (), dtype=int)
         n_rep = len(self._repulsors)
         self.layout = Layout(n_rep, 2 + len(self._fixed_tips))
         self._scratch = np.zeros(24)
@@ -335,16 +337,17 @@ class VmcController:
     def _centres(self, target: Target) -> np.ndarray:
         """Every sphere's centre (n_rep, 3): the palm's repulsors, then the hand's, at
         their joints (ABSENT_CENTRE for a joint not tracked, or a target without them)."""
-        centres = [repulsor_centre(r, target.palm_position, target.palm_rotation)
-                   for r in self.params.repulsors]
-        hand = self.params.hand_repulsors
-        if hand.count:
-            chosen = list(hand.joints)
-            whole = len(target.joints) == len(target.joint_valid) == N_HAND_JOINTS
-            tracked = target.joint_valid[chosen] if whole else np.zeros(hand.count, bool)
-            joints = target.joints[chosen] if whole else np.zeros((hand.count, 3))
-            centres.extend(np.where(tracked[:, None], joints, ABSENT_CENTRE))
-        return np.array(centres, dtype=float).reshape(-1, 3)
+        centres = np.empty((self.layout.n_rep, 3))
+        for i, r in enumerate(self.params.repulsors):
+            centres[i] = repulsor_centre(r, target.palm_position, target.palm_rotation)
+        chosen = self._hand_joints
+        if len(chosen):
+            hand = centres[len(self.params.repulsors):]
+            hand[:] = ABSENT_CENTRE
+            if len(target.joints) == len(target.joint_valid) == N_HAND_JOINTS:
+                tracked = target.joint_valid[chosen]
+                hand[tracked] = target.joints[chosen[tracked]]
+        return centres
 
     # --- 1 kHz -------------------------------------------------------------------------
 
