@@ -86,6 +86,7 @@ class EpisodeResult:
 class StatusView(NamedTuple):
     """The fields of a ControlStatus the gripper module reads."""
 
+    stamp: float
     pair_distances: np.ndarray
     tracking: bool
     joint_limit_torque: float
@@ -178,7 +179,7 @@ class _VmcArm:
         self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x,
                                 decision.posture)
         out = tick.out
-        self.status = StatusView(out.pair_distances, tick.tracking, out.joint_limit_max)
+        self.status = StatusView(t, out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target
         return tick.tau, out.gripper_points, out.grasp
 

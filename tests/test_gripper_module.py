@@ -151,6 +151,35 @@ def test_an_object_that_slips_out_reopens():
     assert "slipped" in s.transitions()[-1][2]
 
 
+def test_pair_distances_older_than_the_hands_report_do_not_activate():
+    # Seen in the soak: simbot's next handover reopened the fingers and moved the arm
+    # back to its start; the report reached the module with the controller's newest
+    # status still from the arm at the last grasp (0.2 cm), and the module activated at
+    # once, 60 cm from the new hand: a 13 s timeout.
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    s.grasped = True
+    s.run(0.01, speed=0.0, distance=0.02)
+    at_grasp = np.full(3, 0.002)
+
+    def step(status_stamp: float, report_stamp: float, distances=at_grasp):
+        obs = dataclasses.replace(
+            Observation(s.t, 0.0, distances, 0.08, False, True, s.seq),
+            status_stamp=status_stamp, report_stamp=report_stamp)
+        decision = s.module.step(obs)
+        s.t += DT
+        return decision
+
+    report_t = s.t + 0.003  # the report is newer than the state handled with it
+    assert "slipped" in step(s.t - DT, report_t).transition.reason
+    for _ in range(5):  # statuses from before the report: not this approach's
+        assert step(report_t - DT, report_t).transition is None
+    assert s.phase is Phase.APPROACH
+    # The status of the arm at its start: far; then one close enough, measured now.
+    assert step(report_t, report_t, np.full(3, 0.6)).transition is None
+    assert step(s.t, report_t).transition.target is Phase.ACTIVE
+
+
 def test_opens_a_closed_gripper_at_start():
     s = Stream()
     s.width = 0.01

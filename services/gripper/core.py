@@ -65,6 +65,11 @@ class Observation:
     idle (its last command finished), and the seq of the last command it accepted.
     joint_limit_torque: the largest |torque| (Nm) of the controller's joint-limit
     springs this tick (0 when every joint is clear of its limits).
+    status_stamp: the stamp of the robot state the pair distances were measured at, and
+    report_stamp that of the hand's report (None: not older than t). Pair distances
+    measured before the phase began are not acted on: across processes the newest status
+    can predate the hand's report that changed the phase (simbot's next handover: the
+    fingers reported open, the status still from the arm at the last grasp).
     """
 
     t: float
@@ -76,6 +81,8 @@ class Observation:
     gripper_seq: int
     joint_limit_torque: float = 0.0
     calibration: bool = False  # the target is the bridge's calibration pose, no object
+    status_stamp: float | None = None
+    report_stamp: float | None = None
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
@@ -97,7 +104,10 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         gripper_seq=gripper.command_seq if gripper is not None else 0,
         joint_limit_torque=status.joint_limit_torque if status is not None else 0.0,
         # (an in-process episode's target names no object: never a calibration)
-        calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET)
+        calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET,
+        status_stamp=status.stamp if status is not None else None,
+        # (an in-process episode's reading carries no stamp: it is this tick's)
+        report_stamp=getattr(gripper, "stamp", None))
 
 
 @dataclass(frozen=True)
@@ -169,6 +179,7 @@ class GripperModule:
         self._posture_until = -1.0
         self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
         self._lost_since: float | None = None  # since when the hand is untracked
+        self._phase_stamp = -math.inf  # the newest input stamp when the phase began
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -178,12 +189,14 @@ class GripperModule:
     def _moving(self, obs: Observation) -> bool:
         return obs.hand_speed is not None and obs.hand_speed >= self.params.activate_speed
 
-    @staticmethod
-    def _within(obs: Observation, distance: float) -> bool:
+    def _within(self, obs: Observation, distance: float) -> bool:
         # Every pair closer than distance, as max(distances) < distance (a NaN is not
-        # closer); over a list of three floats: cheaper than np.max.
-        return obs.pair_distances is not None and all(
-            d < distance for d in np.asarray(obs.pair_distances).tolist())
+        # closer); over a list of three floats: cheaper than np.max. Distances measured
+        # before this phase began are not this phase's (Observation).
+        if obs.pair_distances is None or (obs.status_stamp is not None
+                                          and obs.status_stamp < self._phase_stamp):
+            return False
+        return all(d < distance for d in np.asarray(obs.pair_distances).tolist())
 
     @staticmethod
     def _speed_text(obs: Observation) -> str:
@@ -240,6 +253,7 @@ class GripperModule:
     def _go(self, obs: Observation, target: Phase, reason: str) -> Transition:
         transition = Transition(obs.t, self.phase, target, reason)
         self.phase = target
+        self._phase_stamp = obs.t if obs.report_stamp is None else max(obs.t, obs.report_stamp)
         if target is Phase.ACTIVE:
             self.active_since = obs.t
         elif target is Phase.CLOSING:
