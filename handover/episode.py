@@ -96,7 +96,8 @@ def _target_message(out: BridgeOutput | None, stamp: float) -> TargetInput:
     if out is None:  # nothing seen yet: the bridge still answers the tick, untracked
         return TargetInput(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
     return TargetInput(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
-                       matrix_to_pose(out.palm), out.tracking, joint_rows(out))
+                       matrix_to_pose(out.palm), out.tracking, joint_rows(out),
+                       out.grasp_tilt)
 
 
 class _Bridge:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.geometry import make_pose
+from shared.messages import MAX_GRASP_TILT_DEG
 from shared.params import CONFIG_DIR, ConfigError, build, read_toml
 from shared.robot import FRANKA_HAND
 
@@ -35,7 +36,9 @@ class Placement:
 class CatalogObject:
     """One object: MuJoCo geometry (shape, half sizes in m), mass (kg), friction, the
     finger opening when held (m), its pose in the palm frame and the grasp (TCP) pose in
-    its own frame."""
+    its own frame. grasp_tilt (deg): how far the grasp may tilt about its finger axis and
+    still hold the object the same way (the pads stay on the same faces); the controller
+    meets the arm's own tilt within it (ControllerParams.grasp_tilt)."""
 
     name: str
     shape: str
@@ -45,6 +48,7 @@ class CatalogObject:
     grasp_width: float
     in_palm: Placement
     grasp: Placement
+    grasp_tilt: float = 0.0
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
@@ -57,6 +61,9 @@ class CatalogObject:
         if not 0 < self.grasp_width < FRANKA_HAND.max_width:
             raise ConfigError(f"{self.name}.grasp_width = {self.grasp_width}: the Franka "
                               f"Hand opens to {FRANKA_HAND.max_width} m")
+        if not 0 <= self.grasp_tilt <= MAX_GRASP_TILT_DEG:
+            raise ConfigError(f"{self.name}.grasp_tilt = {self.grasp_tilt}: must be in "
+                              f"[0, {MAX_GRASP_TILT_DEG:g}] degrees")
 
     def grasp_in_palm(self) -> np.ndarray:
         """The grasp (TCP) pose in the palm frame, 4x4."""

@@ -659,6 +659,9 @@ class RobotRequest(Message):
 CALIBRATION_TARGET = "calibration"
 
 
+MAX_GRASP_TILT_DEG = 45.0  # beyond it a tilt is another grasp, not the same one
+
+
 class HandTarget(Message):
     """Where the robot should grasp, and the hand that holds the object.
 
@@ -671,10 +674,11 @@ class HandTarget(Message):
     the hand's 26 OpenXR joints (the hand repulsors' centres) as rows (x, y, z, tracked):
     the position (m) moved with the filtered palm, and 1.0 for a joint the headset
     tracked, 0.0 for one it did not (its position then means nothing); or no rows when
-    the frame gave no skeleton.
+    the frame gave no skeleton. grasp_tilt: how far (rad) the grasp may tilt about its
+    y axis (the finger travel) and hold the object the same way (the catalog's).
     """
 
-    VERSION: ClassVar[int] = 2  # 2: hand_joints
+    VERSION: ClassVar[int] = 3  # 2: hand_joints; 3: grasp_tilt
 
     stamp: float
     grasp_pose: np.ndarray
@@ -683,10 +687,12 @@ class HandTarget(Message):
     tracking: bool
     object: str = ""
     hand_joints: np.ndarray = np.zeros((0, 4))
+    grasp_tilt: float = 0.0
     SCHEMA: ClassVar = {
         "stamp": STAMP, "grasp_pose": POSE, "twist": _vec(6), "palm_pose": POSE,
         "tracking": Flag(), "object": Text(64),
         "hand_joints": HandJoints(),
+        "grasp_tilt": Scalar(0.0, math.radians(MAX_GRASP_TILT_DEG)),
     }
 
 

@@ -259,6 +259,9 @@ class ControllerParams:
     symmetric_grasp: the hand's two fingers are alike, so a grasp and its half turn
         about the approach axis are the same grasp: take the one that leaves joint 7 the
         more room (shared.robot.swap_fingers). Off: the grasp as the catalog gives it.
+    grasp_tilt: tilt the grasp about its finger axis toward the arm's own tilt, as far
+        as the held object allows (HandTarget.grasp_tilt, from the catalog): the arm
+        need not turn its hand to a tilt it may not reach. Off: the catalog's tilt.
     """
 
     spring_main: SaturatedSpringParams
@@ -284,6 +287,7 @@ class ControllerParams:
     repel_pads: bool = True
     repulsor_fade: bool = False
     symmetric_grasp: bool = False
+    grasp_tilt: bool = False
 
     def __post_init__(self) -> None:
         _require(self.link_length > 0, "link_length", self.link_length, "must be > 0")

@@ -418,6 +418,27 @@ def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
     return math.atan2(sine, y0 * t0 + y1 * t1 + y2 * t2)
 
 
+def grasp_tilt(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray, limit: float) -> float:
+    """Signed angle (rad) about the grasp's y axis (the finger travel) from its approach
+    axis (z) toward the TCP's, within +-limit: the tilt that meets the arm where the
+    object allows it (CatalogObject.grasp_tilt). A turn about the finger axis keeps the
+    pads on the same faces, and through the TCP point it keeps them where they were."""
+    # On floats: this runs once per hand frame inside the 1 kHz loop.
+    r, g = tcp_rotation.tolist(), grasp_rotation.tolist()
+    along_x = g[0][0] * r[0][2] + g[1][0] * r[1][2] + g[2][0] * r[2][2]
+    along_z = g[0][2] * r[0][2] + g[1][2] * r[1][2] + g[2][2] * r[2][2]
+    return max(-limit, min(limit, math.atan2(along_x, along_z)))
+
+
+def tilted(pose: np.ndarray, angle: float) -> np.ndarray:
+    """pose turned by angle (rad) about its own y axis, through its origin."""
+    c, s = math.cos(angle), math.sin(angle)
+    out = pose.copy()
+    x, z = pose[:3, 0].copy(), pose[:3, 2].copy()
+    out[:3, 0], out[:3, 2] = c * x - s * z, s * x + c * z
+    return out
+
+
 def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray,
                  swapped: bool | None, limits: FrankaLimits = PANDA_LIMITS) -> bool:
     """Whether to take the grasp with the fingers swapped (grasp @ HALF_TURN_Z), for

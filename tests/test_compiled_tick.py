@@ -19,7 +19,7 @@ from handover.episode import run_episode
 from services.controller.core import Target, VmcController
 from services.controller.kernel import Layout
 from shared.params import load_profile
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, FrankaKinematics
+from shared.robot import PANDA_LIMITS, FrankaKinematics
 
 TOLERANCE = 1e-9
 
@@ -50,10 +50,12 @@ def near_hand_force(nh, origin, v_tcp, palm, v_hand, pull):
     return force
 
 
-def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, shift,
+def reference_tick(params, kin, q, dq, width, target, grasp, tracking, alpha, shift,
                    add_gravity, shift_x=0.0):
     """tau_request (7,), the stored energy (J), the gripper points (3, 3) and the pair
-    distances (3,) of one tick, from the equations."""
+    distances (3,) of one tick, from the equations, toward `grasp`: the target's grasp in
+    the finger order and tilt its preparation chose at the hand frame's rate
+    (tests/test_controller_core.py checks those choices)."""
     tcp, jac, gravity = kin.update(q, width)
     rot, origin = tcp[:3, :3], tcp[:3, 3]
     links = np.array([[0.0, params.link_length, 0.0], [0.0, -params.link_length, 0.0],
@@ -68,7 +70,6 @@ def reference_tick(params, kin, q, dq, width, target, swapped, tracking, alpha, 
         return j_point.T @ force
 
     if target is not None:
-        grasp = target.grasp @ HALF_TURN_Z if swapped else target.grasp
         base = (grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
                 + shift_x * grasp[:3, 0])
         pull = np.zeros(3)
@@ -184,9 +185,9 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     assert peak > (1.0 if (obj, motion, seed) == ("banana", "rotation", 8) else 0.0)
     for (q, dq, width, prepared, tracking, alpha, shift, add_gravity, shift_x), out in ticks:
         target = None if prepared is None else prepared.target
-        swapped = prepared is not None and prepared.swapped
+        grasp = None if prepared is None else prepared.grasp
         tau, energy, points, distances = reference_tick(
-            params, kin, q, dq, width, target, swapped, tracking, alpha, shift, add_gravity,
+            params, kin, q, dq, width, target, grasp, tracking, alpha, shift, add_gravity,
             shift_x)
         scale = max(1.0, float(np.abs(tau).max()))
         assert np.allclose(out.tau_request, tau, rtol=0.0, atol=TOLERANCE * scale)

@@ -57,8 +57,10 @@ from shared.robot import (
     FrankaKinematics,
     FrankaLimits,
     RobotModel,
+    grasp_tilt,
     offset_grasp,
     swap_fingers,
+    tilted,
     virtual_link_offsets,
 )
 from shared.torque import TorqueLimiter
@@ -302,18 +304,23 @@ class VmcController:
 
     # --- headset rate ------------------------------------------------------------------
 
-    def prepare(self, target: Target, q: np.ndarray,
-                swapped: bool | None = None) -> PreparedTarget:
+    def prepare(self, target: Target, q: np.ndarray, swapped: bool | None = None,
+                tilt_limit: float = 0.0) -> PreparedTarget:
         """Target made ready for the tick, for the arm at joints q. With symmetric_grasp
         the finger order is chosen here (None: afresh; else the order in use, kept unless
-        it would run joint 7 into its limit)."""
+        it would run joint 7 into its limit); with grasp_tilt the grasp tilts about its
+        finger axis toward the TCP's, up to tilt_limit (rad, the held object's)."""
         grasp, order = target.grasp, False
-        if self.params.symmetric_grasp:
+        tilt = self.params.grasp_tilt and tilt_limit > 0.0
+        if self.params.symmetric_grasp or tilt:
             tcp = self.kin.tcp_pose(q)
+        if self.params.symmetric_grasp:
             order = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3], swapped,
                                  self.limits)
             if order:
                 grasp = grasp @ HALF_TURN_Z
+        if tilt:
+            grasp = tilted(grasp, grasp_tilt(tcp[:3, :3], grasp[:3, :3], tilt_limit))
         lever = self.link_offsets @ grasp[:3, :3].T
         twist = target.twist
         velocity = twist[:3] + np.cross(twist[3:], lever) if twist[3:].any() else \

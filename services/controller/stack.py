@@ -47,8 +47,8 @@ from shared.robot import PANDA, FrankaKinematics, FrankaLimits, RobotModel
 class TargetInput(NamedTuple):
     """A hand target as the stack reads it: the fields of a HandTarget message (stamp s;
     grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,); the hand's
-    joints as rows (x, y, z, tracked), 26 or none), for hosts
-    that have the values without the message (the episode, tools)."""
+    joints as rows (x, y, z, tracked), 26 or none; how far the grasp may tilt, rad),
+    for hosts that have the values without the message (the episode, tools)."""
 
     stamp: float
     grasp_pose: np.ndarray
@@ -56,6 +56,7 @@ class TargetInput(NamedTuple):
     palm_pose: np.ndarray
     tracking: bool
     hand_joints: np.ndarray = NO_JOINT_ROWS
+    grasp_tilt: float = 0.0
 
 
 class AlphaInput(NamedTuple):
@@ -159,13 +160,13 @@ class ControlStack:
         if msg is None or not msg.tracking:
             return
         key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes(),
-               msg.hand_joints.tobytes())
+               msg.hand_joints.tobytes(), msg.grasp_tilt)
         if key != self._key:
             self._key = key
             target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose,
                                       msg.hand_joints)
             previous = None if self._prepared is None else self._prepared.swapped
-            self._prepared = self.core.prepare(target, q, previous)
+            self._prepared = self.core.prepare(target, q, previous, msg.grasp_tilt)
 
     def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool, bool]:
         """(the prepared target to pull toward, tracked?, braking?) for a HandTarget (or

@@ -66,7 +66,8 @@ class BridgeOutput:
     """Robot base frame: palm pose (4x4, filtered), the hand's velocity at the grasp point
     (3,) m/s, grasp pose of the held object (4x4), its twist (6,), whether the hand is
     tracked, the frame time, the hand's 26 joint positions (m) where the filtered palm
-    puts them and whether the headset tracked each (no rows: no skeleton)."""
+    puts them and whether the headset tracked each (no rows: no skeleton), and how far
+    (rad) the held object's grasp may tilt about its finger axis."""
 
     palm: np.ndarray
     hand_velocity: np.ndarray
@@ -76,6 +77,7 @@ class BridgeOutput:
     t: float
     joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
     joint_valid: np.ndarray = field(default_factory=lambda: NO_FLAGS)
+    grasp_tilt: float = 0.0
 
 
 class BridgeCore:
@@ -129,7 +131,8 @@ class BridgeCore:
         # their place around the object the arm heads for.
         joints = in_palm @ palm[:3, :3].T + palm[:3, 3] if len(in_palm) else NO_JOINTS
         valid = np.asarray(frame.valid, dtype=bool) if len(in_palm) else NO_FLAGS
-        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid)
+        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid,
+                                 math.radians(self.object.grasp_tilt))
         return self.last
 
     def _joints_in_palm(self, frame: HandFrame, palm: np.ndarray) -> np.ndarray:
@@ -211,7 +214,8 @@ class BridgeCore:
         if self.last is None:
             return None
         self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
-                                 False, t, self.last.joints, self.last.joint_valid)
+                                 False, t, self.last.joints, self.last.joint_valid,
+                                 self.last.grasp_tilt)
         return self.last
 
 

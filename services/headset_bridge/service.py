@@ -586,7 +586,8 @@ class BridgeService:
         self.pub_target.put(m.HandTarget(
             stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
             palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
-            object=self.object_name, hand_joints=joint_rows(out)).encode())
+            object=self.object_name, hand_joints=joint_rows(out),
+            grasp_tilt=out.grasp_tilt).encode())
 
     def _select(self, name: str) -> None:
         try:
