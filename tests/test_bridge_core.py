@@ -38,6 +38,7 @@ def test_the_target_is_the_catalog_grasp_on_the_calibrated_palm(catalog):
     assert np.allclose(out.palm, PALM, atol=1e-6)
     assert np.allclose(out.grasp, PALM @ box.grasp_in_palm(), atol=1e-6)
     assert out.tracking and np.allclose(out.grasp_twist, 0.0)
+    assert out.grasp_tilt == pytest.approx(math.radians(box.grasp_tilt))  # sent as rad
 
 
 def test_naming_another_object_moves_the_target(catalog):
@@ -55,6 +56,7 @@ def test_an_untracked_hand_holds_the_last_target_and_says_so(catalog):
     moved = make_pose(PALM[:3, 3] + [0.0, 0.2, 0.0], PALM[:3, :3])
     out = core.on_frame(frame(0.02, moved, tracked=False))
     assert not out.tracking and np.allclose(out.grasp, seen.grasp)
+    assert out.grasp_tilt == seen.grasp_tilt > 0.0
     assert np.allclose(out.grasp_twist, 0.0)
 
 
