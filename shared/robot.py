@@ -433,10 +433,8 @@ def grasp_tilt(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray, limit: floa
 def tilted(pose: np.ndarray, angle: float) -> np.ndarray:
     """pose turned by angle (rad) about its own y axis, through its origin."""
     c, s = math.cos(angle), math.sin(angle)
-    out = pose.copy()
-    x, z = pose[:3, 0].copy(), pose[:3, 2].copy()
-    out[:3, 0], out[:3, 2] = c * x - s * z, s * x + c * z
-    return out
+    return pose @ np.array([[c, 0.0, s, 0.0], [0.0, 1.0, 0.0, 0.0], [-s, 0.0, c, 0.0],
+                            [0.0, 0.0, 0.0, 1.0]])
 
 
 def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray,
