@@ -18,7 +18,7 @@ from services.simbot.person import SimulatedPerson
 from shared.catalog import lookup
 from shared.geometry import rotation_angle
 from shared.params import SimbotParams
-from shared.robot import HALF_TURN_Z, FrankaKinematics
+from shared.robot import HALF_TURN_Z, FrankaKinematics, grasp_tilt, tilted
 
 pytestmark = pytest.mark.e2e
 
@@ -36,15 +36,23 @@ def grasp_error(obj: str, motion: str, seed: int, t_a: float,
     """(m, degrees) from the catalog's grasp of the object to the TCP when the fingers
     closed on it, from the simulator's own state: the arm's joints simbot published at
     t_a, and the palm where the simulated person (the same seed, the same script) held
-    the object then. Either finger order is the catalog's grasp (symmetric_grasp)."""
+    the object then. Either finger order is the catalog's grasp (symmetric_grasp), and so
+    is any tilt about its finger axis within the object's grasp_tilt (the controller's
+    grasp_tilt): the angle is what is left beyond them."""
     # The person rebuilt here never sees the gripper, so moves it triggers (after
     # activation, a pull-away) never start: only a motion scripted in time is replayed.
     assert motion in ("translation", "rotation"), motion
     person = SimulatedPerson.build(SimbotParams(), obj, motion, seed)
-    grasp = person.motion.palm(t_a) @ lookup(obj).grasp_in_palm()
+    entry = lookup(obj)
+    grasp = person.motion.palm(t_a) @ entry.grasp_in_palm()
     tcp = FrankaKinematics().tcp_pose(np.array(q))
-    turn = min(rotation_angle(tcp[:3, :3].T @ (grasp @ flip)[:3, :3])
-               for flip in (np.eye(4), HALF_TURN_Z))
+    limit = math.radians(entry.grasp_tilt)
+
+    def beyond_tilt(ordered: np.ndarray) -> float:
+        met = tilted(ordered, grasp_tilt(tcp[:3, :3], ordered[:3, :3], limit))
+        return rotation_angle(tcp[:3, :3].T @ met[:3, :3])
+
+    turn = min(beyond_tilt(grasp @ flip) for flip in (np.eye(4), HALF_TURN_Z))
     return float(np.linalg.norm(tcp[:3, 3] - grasp[:3, 3])), math.degrees(turn)
 
 
