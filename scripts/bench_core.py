@@ -12,6 +12,7 @@ Compare with scripts/bench_realtime.py, which measures the same stack inside the
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -26,10 +27,12 @@ from services.controller.core import Target, VmcController  # noqa: E402
 from services.controller.stack import ControlStack, RobotState, TargetInput  # noqa: E402
 from services.simbot.core import SimRobot  # noqa: E402
 from services.simbot.hand import open_hand_offsets  # noqa: E402
+from shared.catalog import lookup  # noqa: E402
 from shared.geometry import matrix_to_pose  # noqa: E402
 from shared.params import SimbotParams, load_profile  # noqa: E402
 
 HAND = open_hand_offsets()  # the simulated open hand's joints on the script's palm
+TILT = math.radians(lookup("cardboard_box").grasp_tilt)  # as the bridge sends the box's
 
 
 def hand_rows(palm: np.ndarray) -> np.ndarray:
@@ -57,7 +60,7 @@ def main() -> int:
             grasp, twist = script.grasp(t)
             palm = script.palm(grasp)
             target = TargetInput(t, matrix_to_pose(grasp), twist, matrix_to_pose(palm), True,
-                                 hand_rows(palm))
+                                 hand_rows(palm), TILT)
             t3 = time.perf_counter()
             stack.prepare_target(target, sim.q)
             prepare_us.append((time.perf_counter() - t3) * 1e6)
