@@ -344,6 +344,9 @@ class GripperModuleParams:
     hand that moves or is lost, a close or a grasp starts again from the first step.
     stall_window_s = 0 turns this off. lost_reset_s (s, 0: off): active, a hand untracked
     this long sends the module back to approach (it may reappear elsewhere unseen).
+    closing_move_s (s): closing, the hand must move (|v_h| >= activate_speed) this long
+    before the fingers reopen: one noisy speed estimate of a still hand (5.2 cm/s, a
+    handover fed through the page on a loaded machine) reopened them and dropped the box.
     """
 
     activate_speed: float = 0.05
@@ -369,12 +372,13 @@ class GripperModuleParams:
     reseed_alpha: float = 0.02
     posture_s: float = 2.0
     lost_reset_s: float = 0.0
+    closing_move_s: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
                      "blocked_spread", "backoff_s", "max_backoffs", "search_step",
                      "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
-                     "posture_s", "lost_reset_s"):
+                     "posture_s", "lost_reset_s", "closing_move_s"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
         for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
                      "grasp_speed", "grasp_force", "open_speed", "min_object_width"):

@@ -107,11 +107,25 @@ def test_completes_when_the_hand_reports_the_object_held():
     assert "4.5 cm" in s.transitions()[-1][2]
 
 
+def test_one_fast_speed_estimate_of_a_still_hand_does_not_reopen_closing_fingers():
+    # Seen in a handover fed through the page: one 5.2 cm/s estimate of a still hand
+    # reopened the closing fingers and the box fell.
+    s = Stream()
+    s.run(1.1, speed=0.0, distance=0.02)
+    assert s.phase is Phase.CLOSING
+    s.run(0.04, speed=0.052, distance=0.02)  # shorter than closing_move_s (0.05 s)
+    s.run(0.01, speed=0.01, distance=0.02)
+    s.run(0.04, speed=0.052, distance=0.02)  # again: the count starts afresh
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+    s.run(0.02, speed=0.052, distance=0.02)  # 0.06 s on end: a move
+    assert s.phase is Phase.APPROACH and s.last_command.action == "move"
+
+
 def test_a_hand_that_moves_while_closing_resets_alpha_and_reopens():
     s = Stream()
     s.run(1.1, speed=0.0, distance=0.02)
     assert s.phase is Phase.CLOSING
-    s.run(0.05, speed=0.12, distance=0.06)  # pulled away (Experiment II)
+    s.run(0.06, speed=0.12, distance=0.06)  # pulled away (Experiment II) for 60 ms
     assert s.phase is Phase.APPROACH
     assert s.alpha == pytest.approx(0.10)
     assert s.last_command.action == "move" and s.last_command.width == pytest.approx(0.08)

@@ -7,12 +7,13 @@ active -> closing: alpha has reached 0, the module has been active for at least 
 closing -> grasped: the hand reports the object held.
 active -> approach: the hand untracked for lost_reset_s (if > 0): it may come back
     elsewhere unseen (the next handover's hand lifted into view).
-active or closing -> approach: the hand moved (|v_h| >= 5 cm/s) before the grasp
-    completed, or the grasp closed on nothing: alpha goes back to 10 cm and the gripper
-    reopens, and the interaction layer carries on. A grasp that closed on nothing (the
-    object beside the finger pads, not between them: a thin object and the headset's
-    centimetre offset) moves the next one: the target shifts across the pads by
-    search_step, then the other way, then twice as far each way (shift_x).
+active or closing -> approach: the hand moved (|v_h| >= 5 cm/s; while closing, for
+    closing_move_s) before the grasp completed, or the grasp closed on nothing: alpha
+    goes back to 10 cm and the gripper reopens, and the interaction layer carries on.
+    A grasp that closed on nothing (the object beside the finger pads, not between
+    them: a thin object and the headset's centimetre offset) moves the next one: the
+    target shifts across the pads by search_step, then the other way, then twice as far
+    each way (shift_x).
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
     beside it (a tracking offset, or a gripper still turning). Closing there would pinch
@@ -180,6 +181,7 @@ class GripperModule:
         self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
         self._lost_since: float | None = None  # since when the hand is untracked
         self._phase_stamp = -math.inf  # the newest input stamp when the phase began
+        self._moving_since: float | None = None  # since when |v_h| >= activate_speed
 
     # --- conditions, with the words a transition's reason uses -------------------------
 
@@ -383,6 +385,10 @@ class GripperModule:
             self._lost_since = None
         elif self._lost_since is None:
             self._lost_since = obs.t
+        if not self._moving(obs):
+            self._moving_since = None
+        elif self._moving_since is None:
+            self._moving_since = obs.t
         self._calibrating = False
         command = transition = None
         if not self._started:
@@ -431,7 +437,7 @@ class GripperModule:
             if obs.gripper_grasped and obs.gripper_seq >= self._grasp_seq:
                 transition = self._go(obs, Phase.GRASPED,
                                       f"object held at width {100 * obs.gripper_width:.1f} cm")
-            elif self._moving(obs):
+            elif self._moving(obs) and obs.t - self._moving_since >= p.closing_move_s:
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved while closing ({self._speed_text(obs)}): "
                                       "reopen, alpha back to "
