@@ -178,7 +178,7 @@ class _VmcArm:
             self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
         self.next_phase, self.next_request = decision.phase, decision.request
         self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x,
-                                decision.posture)
+                                decision.posture, decision.tilt)
         out = tick.out
         self.status = StatusView(t, out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target

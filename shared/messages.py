@@ -727,15 +727,19 @@ class Alpha(Message):
     blocked approach; 0 otherwise), and its shift_x (m) across the finger pads (its
     search after a grasp that closed on nothing), and whether the controller pushes the
     arm's posture in the null space of its TCP (the module's escalation of a stalled
-    approach)."""
+    approach), and whether it may tilt the grasp within the object's grasp_tilt (false
+    after an approach held back at a joint limit, until the hand moves)."""
+
+    VERSION: ClassVar[int] = 2  # 2: tilt
 
     stamp: float
     alpha: float
     shift: float = 0.0
     shift_x: float = 0.0
     posture: bool = False
+    tilt: bool = True
     SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5), "shift": Scalar(-0.1, 0.1),
-                        "shift_x": Scalar(-0.1, 0.1), "posture": Flag()}
+                        "shift_x": Scalar(-0.1, 0.1), "posture": Flag(), "tilt": Flag()}
 
 
 GRIPPER_PHASES = ("approach", "active", "closing", "grasped")

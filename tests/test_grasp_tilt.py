@@ -14,10 +14,11 @@ import pytest
 from handover.bench import EXP2_OBJECT, exp2_start_pose
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
+from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
 from services.headset_bridge.core import BridgeCore
 from shared import messages as m
 from shared.catalog import CatalogObject, load_catalog, lookup
-from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
 from shared.params import ConfigError
 from shared.robot import READY_Q, grasp_tilt, tilted
 
@@ -103,3 +104,36 @@ def test_a_grasp_past_the_reach_untilted_hands_over_tilted():
     upright = run_episode(EXP2_OBJECT, "after_activation", 13, "authoritative",
                           {"controller.grasp_tilt": False}, start_q=start)
     assert upright.failure == "timeout"
+
+
+def test_the_stack_takes_the_untilted_grasp_when_the_gripper_module_says_so(
+        profile, kinematics):
+    """After an approach held back at a joint limit the module sends tilt false (Alpha
+    v2): the next hand frames are prepared with the catalog's grasp, until it says true."""
+    tcp = kinematics.tcp_pose(READY_Q)
+    goal = make_pose(tcp[:3, 3], turned_about_y(tcp[:3, :3], math.radians(30.0)))
+    params = dataclasses.replace(profile.controller, symmetric_grasp=False)
+    stack = ControlStack(params, kinematics)
+    target = TargetInput(0.0, matrix_to_pose(goal), np.zeros(6), matrix_to_pose(goal), True,
+                         grasp_tilt=LIMIT)
+    state = RobotState(0.0, 0, READY_Q, np.zeros(7), 0.08, False)
+
+    def grasp(tilt: bool) -> np.ndarray:
+        return stack.tick(state, target, AlphaInput(0.0, 0.1, 0.0, tilt=tilt)).out.grasp
+
+    assert np.allclose(grasp(True)[:3, :3], turned_about_y(goal[:3, :3], -LIMIT))
+    assert np.allclose(grasp(False), goal)  # the same hand frame, prepared again
+    assert np.allclose(grasp(True)[:3, :3], turned_about_y(goal[:3, :3], -LIMIT))
+    # No Alpha heard yet: the object's tilt applies.
+    assert np.allclose(stack.tick(state, target, None).out.grasp[:3, :3],
+                       turned_about_y(goal[:3, :3], -LIMIT))
+
+
+def test_an_approach_held_at_a_joint_limit_hands_over_untilted():
+    """Experiment II seed 1003: tilted to its 20-degree limit from 2 s on, the arm holds
+    joints 4 and 7 within 0.3 rad of their limits and stops 5.3 cm short of the box. The
+    module's back-off drops the tilt, and the next approach hands over."""
+    r = run_episode(EXP2_OBJECT, "after_activation", 1003, "authoritative",
+                    start_q=exp2_start_pose(1003))
+    assert r.success, (r.failure, r.failure_reason)
+    assert any("the grasp untilted" in reason for _, _, reason in r.transitions)

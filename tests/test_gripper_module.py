@@ -261,6 +261,28 @@ def test_a_block_against_a_joint_limit_backs_off_without_moving_sideways():
     assert s.module.backoffs == 1 and s.decisions[-1].shift == 0.0
 
 
+def test_a_block_against_a_joint_limit_drops_the_grasps_tilt_until_the_hand_moves():
+    s = Stream(BLOCKED)
+    s.run(0.5, speed=0.0, distance=0.2)
+    assert s.decisions[-1].tilt  # approaching freely: the controller may tilt the grasp
+    s.limit_torque = 2.6  # Experiment II seed 1003: joints 4 and 7 in their limit springs
+    s.run(1.502, speed=0.0, distance=0.053)
+    _, (_, target, reason) = s.transitions()
+    assert target is Phase.APPROACH and "the grasp untilted" in reason
+    assert not s.decisions[-1].tilt
+    s.limit_torque = 0.0
+    s.run(0.5, speed=0.0, distance=0.053)  # the next approach, untilted
+    assert not s.decisions[-1].tilt
+    s.run(0.01, speed=0.2, distance=0.3)  # the person moves: a new approach, tilted again
+    assert s.decisions[-1].tilt
+    # A block with the pairs alike and no joint limit: a finger on the object, the tilt
+    # stays (the back-off searches sideways instead).
+    b = Stream(BLOCKED)
+    b.run(1.002, speed=0.0, distance=0.022)
+    assert b.phase is Phase.APPROACH and "back-off 1 of 2" in b.transitions()[-1][2]
+    assert all(d.tilt for d in b.decisions)
+
+
 def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():
     s = Stream(GripperModuleParams(close_distance=0.035, alpha_rate=0.2))
     s.run(1.1, speed=0.0, distance=0.027)

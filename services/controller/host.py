@@ -158,7 +158,7 @@ class HostedController:
         self.health.maybe_publish(state.stamp)
         self._pending = None
         self._take_inputs()
-        self.stack.prepare_target(self.target, state.q)
+        self.stack.prepare_target(self.target, state.q, self.alpha)
         self.publish_us.add((time.perf_counter() - t0) * 1e6)
 
     def reset(self) -> None:

@@ -67,6 +67,7 @@ class AlphaInput(NamedTuple):
     shift: float
     shift_x: float = 0.0
     posture: bool = False
+    tilt: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,32 +153,35 @@ class ControlStack:
                            "not adding it a second time")
         return add
 
-    def prepare_target(self, msg, q: np.ndarray) -> None:
+    def prepare_target(self, msg, q: np.ndarray, alpha_msg=None) -> None:
         """The headset-rate work for a HandTarget, once per hand frame: a tracked frame
-        not seen before becomes the prepared target (for the arm at joints q). The tick
-        calls this itself; a host with time between ticks (a robot loop, after the torque
-        went out) calls it there, so that no tick waits on it."""
+        not seen before becomes the prepared target (for the arm at joints q), tilted
+        within the object's grasp_tilt unless the newest Alpha (None: none yet) says
+        not to. The tick calls this itself; a host with time between ticks (a robot loop,
+        after the torque went out) calls it there, so that no tick waits on it."""
         if msg is None or not msg.tracking:
             return
+        tilt = msg.grasp_tilt if alpha_msg is None or alpha_msg.tilt else 0.0
         key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes(),
-               msg.hand_joints.tobytes(), msg.grasp_tilt)
+               msg.hand_joints.tobytes(), tilt)
         if key != self._key:
             self._key = key
             target = Target.from_wire(msg.grasp_pose, msg.twist, msg.palm_pose,
                                       msg.hand_joints)
             previous = None if self._prepared is None else self._prepared.swapped
-            self._prepared = self.core.prepare(target, q, previous, msg.grasp_tilt)
+            self._prepared = self.core.prepare(target, q, previous, tilt)
 
-    def _target(self, state: RobotState, msg) -> tuple[PreparedTarget | None, bool, bool]:
+    def _target(self, state: RobotState, msg,
+                alpha_msg) -> tuple[PreparedTarget | None, bool, bool]:
         """(the prepared target to pull toward, tracked?, braking?) for a HandTarget (or
-        None)."""
+        None) and the newest Alpha."""
         if msg is None:
             return None, False, False
         if state.stamp - msg.stamp > self.params.target_timeout_s:
             self.count("stale_target_ticks")
             return self._braking(state), False, self._prepared is not None
         self._brake = None
-        self.prepare_target(msg, state.q)
+        self.prepare_target(msg, state.q, alpha_msg)
         # Untracked: hold the last tracked target (none yet: no target at all).
         return self._prepared, msg.tracking, False
 
@@ -202,7 +206,7 @@ class ControlStack:
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
         shift = 0.0 if alpha_msg is None else alpha_msg.shift
         shift_x = 0.0 if alpha_msg is None else alpha_msg.shift_x
-        target, tracking, braking = self._target(state, hand_target)
+        target, tracking, braking = self._target(state, hand_target, alpha_msg)
         # The module's posture push, while it tracks a target it approaches.
         posture = alpha_msg is not None and alpha_msg.posture and tracking and not braking
         if braking:  # the TCP itself is the target: no offset may pull it anywhere

@@ -20,6 +20,10 @@ active -> approach (back-off, if blocked_distance > 0): the approach stalled sho
     the object's edge; instead alpha goes back to 10 cm for a moment, the gripper lifts
     off and turns free, and it approaches again (at most max_backoffs times), with the
     target shifted sideways by search_step, first toward one finger, then the other.
+    Blocked while a joint-limit spring pushes ("limited"): the arm at its own limits,
+    not a finger on the object. The back-off keeps its shift and drops the grasp's tilt
+    (`tilt` false, until the hand moves): the tilt toward the arm's own approach axis
+    (controller.grasp_tilt) can be what holds a joint at its limit.
 grasped -> approach: the object slipped out of the fingers.
 approach -> approach, active -> active (stall escalation, if stall_window_s > 0): the
     hand still, short of activation (approaching) or of closing (active, alpha at 0 and
@@ -150,6 +154,7 @@ class Decision:
     shift_x: float = 0.0
     posture: bool = False  # the controller pushes the arm's posture (null space)
     request: str = ""  # what the person is asked to do (shared.messages.GRIPPER_REQUESTS)
+    tilt: bool = True  # the controller may tilt the grasp (false after a limited back-off)
 
 
 STALL_STEPS = ("re-seed the pre-grasp", "push the arm's posture away from its joint limits",
@@ -179,6 +184,7 @@ class GripperModule:
         self._stall: tuple[float, float] | None = None  # (t, max pair) of the last progress
         self._posture_until = -1.0
         self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
+        self.untilted = False  # a limited back-off dropped the grasp's tilt (`_moved`)
         self._lost_since: float | None = None  # since when the hand is untracked
         self._phase_stamp = -math.inf  # the newest input stamp when the phase began
         self._moving_since: float | None = None  # since when |v_h| >= activate_speed
@@ -281,12 +287,14 @@ class GripperModule:
         self._posture_until = -1.0
 
     def _escalated(self) -> bool:
-        return bool(self.escalation) or self.approach_alpha != self.alpha_open
+        return bool(self.escalation) or self.approach_alpha != self.alpha_open \
+            or self.untilted
 
     def _moved(self) -> None:
-        """The hand moved: a new approach, from the open pre-grasp."""
+        """The hand moved: a new approach, from the open pre-grasp, tilted again."""
         self._calm()
         self.approach_alpha = self.alpha_open
+        self.untilted = False
 
     def _watch_stall(self, obs: Observation) -> Transition | None:
         """Short of activation (approaching) or of closing (active, alpha at 0), the hand
@@ -368,9 +376,11 @@ class GripperModule:
             self.shift = p.search_step * (1.0 if self.backoffs % 2 else -1.0)
         else:
             self.limited_backoffs += 1
+            self.untilted = True
         return self._go(obs, Phase.APPROACH,
                         f"{why}: back off, alpha {100 * self.approach_alpha:.0f} cm for "
-                        f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm (back-off "
+                        f"{p.backoff_s:.1f} s, shift {100 * self.shift:+.1f} cm"
+                        f"{'' if search else ', the grasp untilted'} (back-off "
                         f"{self.backoffs} of {p.max_backoffs})")
 
     def step(self, obs: Observation) -> Decision:
@@ -450,7 +460,8 @@ class GripperModule:
             transition = self._go(obs, Phase.APPROACH, "object slipped out: reopen")
             command = self._open()
         return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
-                        self.shift_x, obs.t < self._posture_until, self.request)
+                        self.shift_x, obs.t < self._posture_until, self.request,
+                        not self.untilted)
 
     def _missed(self, obs: Observation) -> Transition:
         """The grasp closed on nothing: reopen, and close the next one elsewhere."""

@@ -148,7 +148,7 @@ class GripperService:
         self._prev_stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
                                    shift=decision.shift, shift_x=decision.shift_x,
-                                   posture=decision.posture).encode())
+                                   posture=decision.posture, tilt=decision.tilt).encode())
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(
