@@ -196,6 +196,26 @@ class JointSpeedParams:
 
 
 @dataclass(frozen=True)
+class FunnelParams:
+    """The approach funnel (issue 13): a gripper off the grasp's approach axis heads for a
+    target pulled back along it, so that it comes around the object from behind the
+    pre-grasp instead of across it at the object's depth (where a finger's back caught on
+    the box's side and friction held it: docs/safety.md, 4e). The pull-back is `gain` (m
+    per m) times the TCP's distance from the axis beyond `radius` (m), at most
+    `max_offset` (m), on top of alpha. The axis is the grasp's, moved by the gripper
+    module's shifts. `enabled = false` turns it off (the paper's controller)."""
+
+    enabled: bool = True
+    gain: float = 0.5
+    radius: float = 0.05
+    max_offset: float = 0.30
+
+    def __post_init__(self) -> None:
+        for key in ("gain", "radius", "max_offset"):
+            _require(getattr(self, key) >= 0, key, getattr(self, key), "must be >= 0")
+
+
+@dataclass(frozen=True)
 class PostureParams:
     """The null-space push of a stalled approach (GripperModuleParams' escalation): each
     joint is pulled toward the middle of its range by `stiffness` (Nm/rad) times its
@@ -254,6 +274,7 @@ class ControllerParams:
         profile turns it on.
     joint_speed: joint speeds braked above a fraction of their limits (JointSpeedParams);
         off unless a profile turns it on.
+    funnel: the approach funnel (FunnelParams); off unless a profile turns it on.
     posture: the null-space push the gripper module asks for when an approach stalls
         (PostureParams); it acts only while asked.
     symmetric_grasp: the hand's two fingers are alike, so a grasp and its half turn
@@ -274,6 +295,7 @@ class ControllerParams:
     near_hand: NearHandParams = field(default_factory=lambda: NearHandParams(enabled=False))
     joint_speed: JointSpeedParams = field(
         default_factory=lambda: JointSpeedParams(enabled=False))
+    funnel: FunnelParams = field(default_factory=lambda: FunnelParams(enabled=False))
     posture: PostureParams = field(default_factory=PostureParams)
     link_length: float = 0.45
     base_offset: float = 0.45
@@ -658,6 +680,7 @@ __all__ = [
     "ConfigError",
     "ControllerParams",
     "DamperParams",
+    "FunnelParams",
     "GripperModuleParams",
     "HandRepulsorParams",
     "JointDampingParams",

@@ -70,7 +70,12 @@ def reference_tick(params, kin, q, dq, width, target, grasp, tracking, alpha, sh
         return j_point.T @ force
 
     if target is not None:
-        base = (grasp[:3, 3] - alpha * grasp[:3, 2] + shift * grasp[:3, 1]
+        pull_back = 0.0
+        if params.funnel.enabled:  # FunnelParams' words: off the shifted approach axis
+            off = grasp[:3, :3].T @ (origin - grasp[:3, 3]) - np.array([shift_x, shift, 0.0])
+            beyond = math.hypot(off[0], off[1]) - params.funnel.radius
+            pull_back = min(params.funnel.gain * max(beyond, 0.0), params.funnel.max_offset)
+        base = (grasp[:3, 3] - (alpha + pull_back) * grasp[:3, 2] + shift * grasp[:3, 1]
                 + shift_x * grasp[:3, 0])
         pull = np.zeros(3)
         for i, offset in enumerate(links):
@@ -166,7 +171,7 @@ def recorded_ticks(monkeypatch, profile_name, obj, motion, seed, every=7):
 @pytest.mark.parametrize("profile_name, obj, motion, seed", [
     ("authoritative", "cardboard_box", "translation", 1),
     ("authoritative", "banana", "after_activation", 3),
-    ("cooperative", "spoon", "rotation", 2),
+    ("cooperative", "spoon", "rotation", 3),
     ("authoritative", "banana", "rotation", 8),
 ])
 def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
@@ -178,6 +183,9 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in
     # The near-hand damper acted on some of them (the reference must cover it too).
     assert any(np.abs(out.values[Layout.NEAR_HAND]).max() > 0.0 for _, out in ticks)
+    # So did the approach funnel, while the gripper was off the approach axis (the
+    # authoritative profile's; the cooperative one turns it off).
+    assert any(out.funnel > 0.0 for _, out in ticks) == params.funnel.enabled
     # The hand's spheres sat at the skeleton's joints (not away: they pushed), the palm's
     # first; in the banana's rotation a finger swings at the gripper and they push hard.
     n_palm = len(params.repulsors)

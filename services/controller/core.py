@@ -26,6 +26,9 @@ from services.controller.kernel import (
     P_F_MAIN,
     P_F_SNAP,
     P_FADE_ALPHA,
+    P_FN_GAIN,
+    P_FN_MAX,
+    P_FN_RADIUS,
     P_JD_WIDTH,
     P_JL_STIFFNESS,
     P_JS_DAMPING,
@@ -128,8 +131,9 @@ def _view(part: slice, shape: tuple[int, ...] | None = None) -> property:
 class TickOutput:
     """What one tick computed, as views into its own flat buffer (services.controller.
     kernel.Layout): torques (Nm), forces (N) on the gripper points, points (m) and the
-    pair distances (m; zeros without a target), the stored virtual energy (J), and the
-    grasp the arm heads for (None without a target)."""
+    pair distances (m; zeros without a target), the stored virtual energy (J), the
+    approach funnel's pull-back (m), and the grasp the arm heads for (None without a
+    target)."""
 
     values: np.ndarray
     layout: Layout
@@ -152,6 +156,11 @@ class TickOutput:
         return float(self.values[Layout.ENERGY])
 
     @property
+    def funnel(self) -> float:
+        """The approach funnel's pull-back (m) of the target points, on top of alpha."""
+        return float(self.values[Layout.FUNNEL])
+
+    @property
     def joint_limit_max(self) -> float:
         """The largest |joint-limit spring torque| (Nm): 0 with every joint clear."""
         return float(self.values[Layout.JOINT_LIMIT_MAX])
@@ -170,9 +179,10 @@ class TickOutput:
 
     def heading_pose(self, alpha: float, shift: float = 0.0,
                      shift_x: float = 0.0) -> np.ndarray | None:
-        """The pose the gripper heads to: the grasp offset by alpha and the shifts."""
-        return None if self.grasp is None else offset_grasp(self.grasp, alpha, shift,
-                                                            shift_x)
+        """The pose the gripper heads to: the grasp offset by alpha (and the funnel's
+        pull-back) and the shifts."""
+        return None if self.grasp is None else offset_grasp(self.grasp, alpha + self.funnel,
+                                                            shift, shift_x)
 
 
 def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
@@ -223,6 +233,9 @@ def pack_params(params: ControllerParams) -> np.ndarray:
     # A fading sphere (repulsor_rows) scales by alpha / alpha (open).
     p[P_FADE_ALPHA] = params.alpha
     p[P_JS_DAMPING] = params.joint_speed.damping if params.joint_speed.enabled else 0.0
+    fn = params.funnel
+    p[P_FN_GAIN] = fn.gain if fn.enabled else 0.0
+    p[P_FN_RADIUS], p[P_FN_MAX] = fn.radius, fn.max_offset
     nh = params.near_hand
     p[P_NH_ON] = 1.0 if nh.enabled else 0.0
     p[P_NH_SPEED], p[P_NH_ENERGY] = nh.speed, nh.energy

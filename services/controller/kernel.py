@@ -38,8 +38,9 @@ P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA = range(7, 11)  # 11: free (eac
 (P_NH_ON, P_NH_SPEED, P_NH_ENERGY, P_NH_NEAR, P_NH_FAR, P_NH_FAR_SPEED, P_NH_FAR_ENERGY,
  P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = range(12, 24)
 P_JS_DAMPING = 24  # the joint-speed brake (Nm s/rad; 0: off)
-N_PARAMS = 25
-_FIXED = 99  # Layout.FIXED
+P_FN_GAIN, P_FN_RADIUS, P_FN_MAX = 25, 26, 27  # the approach funnel (FunnelParams; gain 0: off)
+N_PARAMS = 28
+_FIXED = 100  # Layout.FIXED
 EPS_M = 1e-9  # m: nearer the palm centre than this, the TCP has no direction to it
 
 
@@ -67,6 +68,7 @@ class Layout:
     HAND_DISTANCE = 94  # m, the TCP to the hand (0 without a target or the bounds)
     SPEED_BOUND = 95  # m/s, the TCP's speed bound near the hand (inf beyond `far`: none)
     NEAR_HAND = slice(96, 99)  # N at the TCP, the near-hand damper's force
+    FUNNEL = 99  # m, the approach funnel's pull-back of the target points (on top of alpha)
     FIXED = _FIXED
 
     @property
@@ -93,6 +95,22 @@ def _rotate(tcp, offset_row, out3):
     for a in range(3):
         out3[a] = (tcp[a, 0] * offset_row[0] + tcp[a, 1] * offset_row[1]
                    + tcp[a, 2] * offset_row[2])
+
+
+@njit(**_JIT)
+def _funnel(tcp, grasp, shift, shift_x, params):
+    """The approach funnel's pull-back (m, FunnelParams): gain times the TCP's distance
+    from the grasp's approach axis (moved by the shifts) beyond radius, at most max."""
+    gain = params[P_FN_GAIN]
+    if gain <= 0.0:
+        return 0.0
+    d0, d1, d2 = tcp[0, 3] - grasp[0, 3], tcp[1, 3] - grasp[1, 3], tcp[2, 3] - grasp[2, 3]
+    across = d0 * grasp[0, 0] + d1 * grasp[1, 0] + d2 * grasp[2, 0] - shift_x
+    along = d0 * grasp[0, 1] + d1 * grasp[1, 1] + d2 * grasp[2, 1] - shift
+    off_axis = math.sqrt(across * across + along * along) - params[P_FN_RADIUS]
+    if off_axis <= 0.0:
+        return 0.0
+    return min(gain * off_axis, params[P_FN_MAX])
 
 
 @njit(**_JIT)
@@ -143,6 +161,12 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         w2 += jac[5, j] * dq[j]
 
     energy = 0.0
+    # The target points' offset toward the gripper base: alpha and the funnel's
+    # pull-back (the repulsors fade with alpha alone).
+    offset_back = alpha
+    if has_target:
+        out[99] = _funnel(tcp, grasp, shift, shift_x, params)
+        offset_back += out[99]
     # --- the three gripper-target pairs: two saturated springs and a damper each -------
     for i in range(3):
         _rotate(tcp, link_offsets[i], lever)
@@ -150,7 +174,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
             out[55 + 3 * i + a] = tcp[a, 3] + lever[a]
         if has_target:
             for a in range(3):
-                out[64 + 3 * i + a] = (grasp[a, 3] - alpha * grasp[a, 2]
+                out[64 + 3 * i + a] = (grasp[a, 3] - offset_back * grasp[a, 2]
                                        + shift * grasp[a, 1] + shift_x * grasp[a, 0]
                                        + target_lever[i, a])
                 p[a] = out[64 + 3 * i + a] - out[55 + 3 * i + a]
