@@ -120,7 +120,8 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
              hand, scratch, out):
     """One tick into `out` (Layout). Arrays: tcp (4, 4) TCP pose, jac (6, >=7) its
     base-aligned Jacobian (linear rows first), gravity (>=7,) torques (Nm), q (7,) rad,
-    dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's); params
+    dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's; the target
+    points sit the approach funnel's pull-back farther back, `_funnel`); params
     (N_PARAMS,); jd_tau_max, jl_lower, jl_upper, js_max (7,; js_max: the speeds above
     which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3)
     in the TCP frame; repulsors (n_rep, 4) rows (k_r, sigma, pushes the pads (1.0 or 0.0),
