@@ -203,7 +203,9 @@ class FunnelParams:
     the box's side and friction held it: docs/safety.md, 4e). The pull-back is `gain` (m
     per m) times the TCP's distance from the axis beyond `radius` (m), at most
     `max_offset` (m), on top of alpha. The axis is the grasp's, moved by the gripper
-    module's shifts. `enabled = false` turns it off (the paper's controller)."""
+    module's shifts. It makes the target a function of the TCP (as alpha's ramp makes it
+    one of time), whose pull-back moves at most `gain` times as far as the TCP does.
+    `enabled = false` turns it off (the paper's controller)."""
 
     enabled: bool = True
     gain: float = 0.5

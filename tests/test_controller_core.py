@@ -15,7 +15,7 @@ from services.controller.core import (
     add_gravity,
     repulsor_centre,
 )
-from shared.params import load_profile
+from shared.params import FunnelParams, load_profile
 from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, offset_grasp, virtual_link_points
 from tests.conftest import offset_goal
 
@@ -28,10 +28,18 @@ def tick(ctrl, q, dq, target, tracking, alpha, add_gravity, shift=0.0):
     return ctrl.step(q, dq, WIDTH, prepared, tracking, alpha, shift, add_gravity)
 
 
+def fixed_target(params):
+    """The parameters with the approach funnel off: the target points where the grasp and
+    the offsets put them, whatever the TCP (tests/test_funnel.py covers the funnel)."""
+    return dataclasses.replace(params, funnel=FunnelParams(enabled=False))
+
+
 def only(params, keep: str):
-    """A controller parameter set with every component but `keep` switched off."""
+    """A controller parameter set with every component but `keep` switched off (the
+    funnel too: it moves the target with the TCP, so no energy of q alone is its
+    potential; see tests/test_funnel.py)."""
     off = dataclasses.replace
-    c = params
+    c = fixed_target(params)
     c = off(c, spring_main=off(c.spring_main, fmax=0.0) if keep != "main" else c.spring_main)
     c = off(c, spring_snap=off(c.spring_snap, fmax=0.0) if keep != "snap" else c.spring_snap)
     c = off(c, repulsors=c.repulsors if keep == "repulsor" else ())
@@ -87,7 +95,7 @@ def test_every_spring_torque_is_minus_its_energy_gradient_in_joint_space(
 
 
 def test_pair_distances_and_points_follow_the_link_geometry(profile, kinematics):
-    ctrl = VmcController(profile.controller, kinematics)
+    ctrl = VmcController(fixed_target(profile.controller), kinematics)
     goal = offset_goal(kinematics)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
     out = tick(ctrl, READY_Q, np.zeros(7), target, True, 0.0, False)
@@ -114,7 +122,7 @@ def test_alpha_moves_the_target_points_toward_the_gripper_base(profile, kinemati
 
 def test_the_gripper_modules_shift_moves_the_target_points_along_the_finger_travel(
         profile, kinematics):
-    ctrl = VmcController(profile.controller, kinematics)
+    ctrl = VmcController(fixed_target(profile.controller), kinematics)
     goal = offset_goal(kinematics)
     target = Target(goal, np.zeros(6), goal[:3, 3], np.eye(3))
     at = {s: tick(ctrl, READY_Q, np.zeros(7), target, True, 0.0, False, s)
@@ -175,11 +183,12 @@ def test_the_repulsor_pushes_the_hand_body_and_fades_with_alpha(profile):
     assert np.linalg.norm(f_pads) < np.linalg.norm(f_open)  # the pads are farther away
 
 
-def test_cooperative_profile_is_authoritative_without_the_snap_spring():
+def test_cooperative_profile_is_authoritative_without_the_snap_spring_or_the_funnel():
     auth, coop = load_profile("authoritative"), load_profile("cooperative")
     assert coop.controller.spring_snap.fmax == 0.0
-    assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap) \
-        == auth.controller
+    assert auth.controller.funnel.enabled and not coop.controller.funnel.enabled
+    assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap,
+                               funnel=auth.controller.funnel) == auth.controller
 
 
 def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):

@@ -85,3 +85,16 @@ def test_a_gripper_that_would_come_across_the_box_at_its_depth_hands_over():
     straight = run_episode("cardboard_box", "rotation", 1005, "authoritative",
                            {"controller.funnel.enabled": False})
     assert straight.failure == "timeout"
+
+
+def test_the_funnel_moves_the_target_no_faster_than_gain_times_the_tcp(profile, kinematics):
+    """The funnel makes the target a function of the TCP (like alpha's ramp, a moving
+    target, not a potential of q): its pull-back changes by at most gain times the TCP's
+    own displacement, so the target never outruns the arm that moves it."""
+    ctrl = controller(profile, kinematics, gain=0.5, radius=0.05, max_offset=0.30)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a, b = rng.uniform(-0.4, 0.4, (2, 3))
+        pa = tick(ctrl, grasp_off_axis(kinematics, *a)).funnel
+        pb = tick(ctrl, grasp_off_axis(kinematics, *b)).funnel
+        assert abs(pa - pb) <= 0.5 * np.linalg.norm(a - b) + 1e-12

@@ -17,6 +17,12 @@ def test_a_finger_that_swings_at_the_gripper_is_kept_clear(obj, motion, seed):
     guarded = run_episode(obj, motion, seed, "authoritative")
     assert guarded.success, (guarded.failure, guarded.failure_reason)
     assert guarded.safety["min_hand_clearance"] > 0.01  # m, nothing came within 1 cm
+    # The spheres alone: the approach funnel (docs/safety.md 4e), which also keeps the
+    # gripper off these swings, turned off.
+    no_funnel = {"controller.funnel.enabled": False}
+    spheres = run_episode(obj, motion, seed, "authoritative", no_funnel)
+    assert spheres.success, (spheres.failure, spheres.failure_reason)
+    assert spheres.safety["min_hand_clearance"] > 0.01
     bare = run_episode(obj, motion, seed, "authoritative",
-                       {"controller.hand_repulsors.enabled": False})
+                       {**no_funnel, "controller.hand_repulsors.enabled": False})
     assert bare.failure == "contact"  # what the spheres are there for
