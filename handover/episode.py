@@ -201,7 +201,7 @@ class _ReplanArm:
         self.transitions: list = []
         self.previous_target: TargetInput | None = None
         self._grasp: tuple = (None, None)  # (the pose's bytes, its 4x4 grasp)
-        self._heading: tuple = (None, None, None)  # (target grasp, swapped, grasp used)
+        self._heading: tuple = (None, None, 0.0, None)  # (target grasp, swapped, tilt, used)
         self.limiter: TorqueLimiter | None = None
 
     def before_physics(self, t: float) -> None:
@@ -219,8 +219,10 @@ class _ReplanArm:
     def step(self, k: int, t: float, target: TargetInput, state: RobotState):
         sim, hand = self.sim, self.sim.hand
         grasp = self._target_grasp()
+        msg = self.previous_target
+        tilt_limit = msg.grasp_tilt if msg is not None and msg.tracking else 0.0
         out = self.core.step(t, state.q, state.dq, sim.width, grasp, hand.grasped,
-                             hand.target.action == "idle")
+                             hand.target.action == "idle", tilt_limit)
         if out.gripper is not None:
             self.seq += 1
             g = self.grip
@@ -248,13 +250,14 @@ class _ReplanArm:
         return tau, gripper_points, self._grasp_used(grasp)
 
     def _grasp_used(self, grasp: np.ndarray | None) -> np.ndarray | None:
-        """The target's grasp in the planner's finger order, made once per target."""
+        """The target's grasp in the planner's finger order and tilt, made once per target
+        and plan."""
         if grasp is None:
             return None
-        seen, swapped, used = self._heading
-        if seen is not grasp or swapped != self.core.swapped:
+        seen, swapped, tilt, used = self._heading
+        if seen is not grasp or swapped != self.core.swapped or tilt != self.core.tilt:
             used = self.core.oriented(grasp)
-            self._heading = (grasp, self.core.swapped, used)
+            self._heading = (grasp, self.core.swapped, self.core.tilt, used)
         return used
 
 

@@ -432,6 +432,8 @@ class ReplanParams:
     pre-grasp stage also ends when the arm has come no closer to it for stall_s (s).
     symmetric_grasp: as the controller's, each plan takes the grasp or its half turn
     about the approach axis, whichever leaves joint 7 the more room.
+    grasp_tilt: as the controller's, each plan tilts the grasp about its finger axis
+    toward the TCP's, within the held object's grasp_tilt (HandTarget.grasp_tilt).
     """
 
     replan_period_s: float = 0.1
@@ -453,6 +455,7 @@ class ReplanParams:
     stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
     damping: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
     symmetric_grasp: bool = False
+    grasp_tilt: bool = False
 
     def __post_init__(self) -> None:
         for name in ("replan_period_s", "pregrasp_distance", "gain", "max_speed",

@@ -105,3 +105,26 @@ def test_with_symmetric_grasp_it_heads_for_the_half_turn_that_spares_joint_7():
         assert math.degrees(rotation_angle(heading[:3, :3] @ outs[-1].tcp[:3, :3].T)) < 5
         assert np.linalg.norm(outs[-1].tcp[:3, 3] - grasp[:3, 3]) < 0.01
         assert max(o.q_des[6] for o in outs) <= PANDA_LIMITS.q_max[6]
+
+
+def test_it_tilts_the_grasp_toward_the_arm_within_the_objects_limit():
+    """As the controller (controller.grasp_tilt): the grasp turns about its finger axis
+    toward the TCP's approach axis, no further than the held object allows."""
+    tcp = KIN.tcp_pose(READY_Q)
+    goal = make_pose(tcp[:3, 3] + [0.1, 0.0, -0.1],
+                     tcp[:3, :3] @ axis_angle_to_matrix([0, 1, 0], math.radians(30)))
+    limit = math.radians(20.0)
+
+    def first_plan(params, tilt_limit):
+        core = ReplanController(params, KIN)
+        core.step(0.0, READY_Q, np.zeros(7), 0.08, goal, tilt_limit=tilt_limit)
+        return core
+
+    tilting = first_plan(ReplanParams(grasp_tilt=True), limit)
+    assert tilting.tilt == pytest.approx(-limit)  # 30 degrees away, turned back 20
+    turned = tilting.oriented(goal)
+    assert np.allclose(turned[:3, 3], goal[:3, 3])  # about the grasp point
+    assert np.allclose(turned[:3, 1], goal[:3, 1])  # and its finger axis
+    assert math.degrees(rotation_angle(turned[:3, :3].T @ tcp[:3, :3])) == pytest.approx(10.0)
+    for params, tilt_limit in ((ReplanParams(grasp_tilt=True), 0.0), (ReplanParams(), limit)):
+        assert first_plan(params, tilt_limit).tilt == 0.0

@@ -28,8 +28,10 @@ from shared.robot import (
     READY_Q,
     FrankaKinematics,
     FrankaLimits,
+    grasp_tilt,
     offset_grasp,
     swap_fingers,
+    tilted,
 )
 
 
@@ -109,10 +111,13 @@ class ReplanController:
         self.plan_times: list[float] = []
         self._best = (math.inf, 0.0)  # (closest distance to the pre-grasp so far, when)
         self.swapped: bool | None = None  # the finger order in use (symmetric_grasp)
+        self.tilt = 0.0  # rad, the tilt of the last plan's grasp (grasp_tilt)
 
     def oriented(self, grasp: np.ndarray) -> np.ndarray:
-        """The grasp in the finger order in use (the catalog's, unless swapped)."""
-        return grasp @ HALF_TURN_Z if self.swapped else grasp
+        """The grasp in the finger order and tilt in use (the catalog's, unless swapped or
+        tilted)."""
+        grasp = grasp @ HALF_TURN_Z if self.swapped else grasp
+        return tilted(grasp, self.tilt) if self.tilt else grasp
 
     def goal(self, grasp: np.ndarray) -> np.ndarray:
         """The pose the current stage heads to."""
@@ -121,7 +126,7 @@ class ReplanController:
         return grasp
 
     def _plan(self, t: float, q: np.ndarray, tcp: np.ndarray, jac: np.ndarray,
-              grasp: np.ndarray) -> str | None:
+              grasp: np.ndarray, tilt_limit: float) -> str | None:
         """Re-plan from the latest grasp pose; returns a gripper command on a stage change."""
         p = self.params
         self.plan_times.append(t)
@@ -129,7 +134,11 @@ class ReplanController:
         if p.symmetric_grasp:
             self.swapped = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3],
                                         self.swapped)
-            grasp = self.oriented(grasp)
+        self.tilt = 0.0
+        if p.grasp_tilt and tilt_limit > 0.0:
+            turned = grasp @ HALF_TURN_Z if self.swapped else grasp
+            self.tilt = grasp_tilt(tcp[:3, :3], turned[:3, :3], tilt_limit)
+        grasp = self.oriented(grasp)
         goal = self.goal(grasp)
         error = pose_error(tcp, goal)
         distance = float(np.linalg.norm(error[:3]))
@@ -155,9 +164,10 @@ class ReplanController:
 
     def step(self, t: float, q: np.ndarray, dq: np.ndarray, width: float,
              grasp: np.ndarray | None, gripper_grasped: bool = False,
-             gripper_idle: bool = True) -> ReplanOutput:
+             gripper_idle: bool = True, tilt_limit: float = 0.0) -> ReplanOutput:
         """One tick at time t (s): joints q (rad), dq (rad/s), opening width (m), the
-        latest grasp pose (4x4, None before the first target) and the gripper's report."""
+        latest grasp pose (4x4, None before the first target), the gripper's report and
+        how far the held object's grasp may tilt (rad, HandTarget.grasp_tilt)."""
         tcp, jac, gravity = self.kin.update(q, width)
         if self.q_des is None:
             self.q_des = q.copy()
@@ -169,7 +179,7 @@ class ReplanController:
             self.stage, command = Stage.PREGRASP, "open"
             self._best = (math.inf, t)
         if grasp is not None and self.stage is not Stage.HOLD and t >= self.next_plan - 1e-9:
-            command = self._plan(t, q, tcp, jac, grasp) or command
+            command = self._plan(t, q, tcp, jac, grasp, tilt_limit) or command
             self.next_plan = t + self.params.replan_period_s
             replanned = True
         if grasp is None:
