@@ -466,6 +466,12 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
             "room (`symmetric_grasp`, docs/tuning.md); the paper's grasp pose was fixed. "
             "Turn it off with --set controller.symmetric_grasp=false --set "
             "replan.symmetric_grasp=false.",
+            "- Both also tilt the grasp about its finger axis toward the arm, within the "
+            "object's `grasp_tilt` in the catalog (20 degrees for the four objects; "
+            "docs/safety.md, 4d), and the VMC's authoritative profile pulls its target "
+            "back while the gripper is off the approach axis (`controller.funnel`, 4e). "
+            "Turn them off with --set controller.grasp_tilt=false --set "
+            "replan.grasp_tilt=false --set controller.funnel.enabled=false.",
             "- The simulated headset places the hand with a per-session offset of about "
             "1 cm (up to 2 cm for some seeds) that the simulated person does not correct; "
             "in the paper the AR preview let the person see and correct the robot's grasp. "
