@@ -135,10 +135,10 @@ class ReplanController:
             self.swapped = swap_fingers(float(q[6]), tcp[:3, :3], grasp[:3, :3],
                                         self.swapped)
         self.tilt = 0.0
+        grasp = self.oriented(grasp)  # the finger order in use, untilted
         if p.grasp_tilt and tilt_limit > 0.0:
-            turned = grasp @ HALF_TURN_Z if self.swapped else grasp
-            self.tilt = grasp_tilt(tcp[:3, :3], turned[:3, :3], tilt_limit)
-        grasp = self.oriented(grasp)
+            self.tilt = grasp_tilt(tcp[:3, :3], grasp[:3, :3], tilt_limit)
+            grasp = tilted(grasp, self.tilt)
         goal = self.goal(grasp)
         error = pose_error(tcp, goal)
         distance = float(np.linalg.norm(error[:3]))
