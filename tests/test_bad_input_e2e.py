@@ -103,9 +103,9 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         ctrl, sim = health["controller"], health["simbot"]
         tail = states[-1000:]
     for name in ("joint_state", "hand_target", "alpha"):
-        assert ctrl.get(f"rejected.{type(good[name]).__name__}", 0) >= sent[name], ctrl
+        assert ctrl.get(f"rejected.{name}", 0) >= sent[name], ctrl
     for name in ("torque_command", "gripper_command"):
-        assert sim.get(f"rejected.{type(good[name]).__name__}", 0) >= sent[name], sim
+        assert sim.get(f"rejected.{name}", 0) >= sent[name], sim
     # The loop kept running on good commands, with finite torques only. (A realtime loop
     # on a loaded 2-core VM may still miss its 20 ms watchdog now and then: that is a
     # latency matter, measured by scripts/bench_realtime.py, not one of bad input: a

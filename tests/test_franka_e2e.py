@@ -230,7 +230,7 @@ def test_a_killed_controller_holds_the_arm_and_nothing_past_the_limits_reaches_f
                                                    tau=jump).encode(), 0.3)
             pub.put(b"\x93\xcb\x7f\xf8" + b"\x00" * 20)  # not a TorqueCommand
             # (the health report comes about once a second)
-            assert wait_until(lambda: watch.counter("franka", "rejected.TorqueCommand"), 3.0)
+            assert wait_until(lambda: watch.counter("franka", "rejected.torque_command"), 3.0)
             states = watch.since(t_kill - 2.0)
             applied = np.array([s.tau for s in states])
             assert np.abs(applied / TAU_MAX).max() <= 1.0 + 1e-9
@@ -318,12 +318,8 @@ def test_the_safe_start_and_bad_input_on_every_driver_topic(tmp_path):
             assert reached - enabled.stamp >= 0.3  # over the 0.5 s ramp, not at 1 Nm/tick
             assert after[-1] == pytest.approx(2.0, abs=0.05)
             _hand_commands_reach_franky_sims_hand(watch, pubs["gripper_command"])
-            for key, msg_type in (("torque_command", "TorqueCommand"),
-                                  ("gripper_command", "GripperCommand"),
-                                  ("robot_request", "RobotRequest"),
-                                  ("diagnostics", "ControllerDiagnostics")):
-                assert watch.counter("franka", f"rejected.{msg_type}") >= len(bad[key]), \
-                    msg_type
+            for key in ("torque_command", "gripper_command", "robot_request", "diagnostics"):
+                assert watch.counter("franka", f"rejected.{key}") >= len(bad[key]), key
             assert services["franka"].alive()
         finally:
             watch.close()

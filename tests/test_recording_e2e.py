@@ -127,9 +127,9 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
         assert recorder.alive(), recorder.tail()
         assert recorder.stop() == 0, recorder.tail()
     counters = json.loads(stats.read_text())["counters"]
-    assert counters["invalid.alpha"] == 1
-    assert counters["invalid.diagnostics"] == 1
-    assert counters["invalid.joint_state"] == 1
+    assert counters["rejected.alpha"] == 1
+    assert counters["rejected.diagnostics"] == 1
+    assert counters["rejected.joint_state"] == 1
     assert counters["recorded.alpha"] == 100
     rows = summarize(rrd)
     assert rows[L.ALPHA_COMMANDED] == 100  # every good message before and after

@@ -223,7 +223,7 @@ def test_the_robot_side_runs_normally_over_tls(cell):
                                                      t.alpha, t.gripper_module_state)) \
             and all(s in health for s in ("simbot", "controller", "recorder",
                                           "headset_bridge")) \
-            and health.get("gripper", {}).get("received.JointState", 0) > 0 \
+            and health.get("gripper", {}).get("received.joint_state", 0) > 0 \
             and health["recorder"].get("recorded.joint_state", 0) > 0
 
     # The gripper module reads joint states over TLS, the recorder records them.

@@ -239,7 +239,7 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     assert refused >= 0.95 * (udp_bad + soak.inputs.get("valid_unsealed_frames", 0))
     topics = sum(v for name, v in soak.inputs.items() if name.startswith("topic."))
     counted = sum(v for counters in health.values() for name, v in counters.items()
-                  if name.startswith(("rejected.", "invalid.")))
+                  if name.startswith("rejected."))
     assert counted >= topics, "a fuzzed message on a topic went uncounted"
     # The recorder's file holds every tick it took, and it missed few (see above).
     recorder = health["recorder"]

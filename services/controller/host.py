@@ -31,14 +31,14 @@ import numpy as np
 from services.controller.stack import ControlStack, RobotState, StackTick
 from shared import clock
 from shared import messages as m
-from shared.bus import Counters, Events, Health, Inbox, Outlet
+from shared.bus import Outlet
 from shared.geometry import matrix_to_pose
+from shared.node import Node
 from shared.params import ControllerParams
 from shared.robot import PANDA, RobotModel
 from shared.stats import LatencyStats
 from shared.topics import Topics
 
-SERVICE = "controller"
 # An offset estimate that moves by more than this is reported again (a sender restarted).
 OFFSET_REPORT_S = 0.05
 
@@ -51,9 +51,9 @@ class ControllerOutputs:
                  preview_every: int = 10) -> None:
         self.diagnostics_every = max(int(diagnostics_every), 1)
         self.preview_every = max(int(preview_every), 1)
-        self.pub_status = Outlet(session, topics.control_status)
-        self.pub_diag = Outlet(session, topics.diagnostics)
-        self.pub_preview = Outlet(session, topics.grasp_preview)
+        self.pub_status = Outlet(session, topics, "control_status")
+        self.pub_diag = Outlet(session, topics, "diagnostics")
+        self.pub_preview = Outlet(session, topics, "grasp_preview")
 
     def publish(self, state, tick: StackTick, compute_us: float) -> None:
         out = tick.out
@@ -82,7 +82,7 @@ class ControllerOutputs:
                 alpha=tick.alpha, tracking=tick.tracking).encode())
 
 
-class HostedController:
+class HostedController(Node):
     """The controller stack inside a robot process's loop (see module docstring).
 
     `torque(state)` returns the limited torque (Nm) for a JointState-like state, gravity
@@ -90,23 +90,21 @@ class HostedController:
     Its counters, events and health are the controller's own (`health/controller`,
     `events/controller`), published from the robot's process."""
 
+    NAME = "controller"
+
     def __init__(self, session, topics: Topics, params: ControllerParams,
                  logger: logging.Logger | None = None, diagnostics_every: int = 10,
                  preview_every: int = 10, robot: RobotModel = PANDA) -> None:
-        self.log = logger or logging.getLogger(SERVICE)
-        self.counters = Counters()
-        self.events = Events(session, topics, SERVICE, self.log)
+        super().__init__(session, topics, logger)
         self.stack = ControlStack(params, count=self.counters.add, event=self.events.emit,
                                   robot=robot)
         self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
-        self.inbox_target = Inbox(session, topics.hand_target, m.HandTarget, self.counters,
-                                  self.log)
-        self.inbox_alpha = Inbox(session, topics.alpha, m.Alpha, self.counters, self.log)
+        self.inbox_target = self.inbox("hand_target")
+        self.inbox_alpha = self.inbox("alpha")
         self.target: m.HandTarget | None = None  # the newest, taken in after each tick
         self.target_clock = clock.RemoteClock()  # the bridge's clock, seen from here
         self._reported_offset: float | None = None
         self.alpha: m.Alpha | None = None
-        self.health = Health(session, topics, SERVICE, self.counters)
         self.compute_us = LatencyStats()
         self.publish_us = LatencyStats()
         self.last_tick: StackTick | None = None
@@ -173,6 +171,4 @@ class HostedController:
 
     def close(self) -> None:
         self.health.publish(self.last_stamp)
-        self.health.close()
-        self.inbox_target.close()
-        self.inbox_alpha.close()
+        super().close()

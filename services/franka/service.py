@@ -50,8 +50,8 @@ from shared.bus import (
     Periodic,
     add_bus_arguments,
     bus_from_args,
-    control_publisher,
     enter_realtime,
+    publisher,
     run_service,
     setup_logging,
 )
@@ -89,23 +89,23 @@ class FrankaDriver:
         self.counters = Counters()
         self.events = Events(session, topics, SERVICE, self.log)
         self.health = Health(session, topics, SERVICE, self.counters)
-        self.info = Periodic(session, topics.robot_info)
+        self.info = Periodic(session, topics, "robot_info")
         # The one exit toward franky, the controller stack's own: the arm's torque
         # limits, 1 Nm per tick, a non-finite request keeps the last torque.
         self.limiter = TorqueLimiter(robot.limits)
         self.ramp = TorqueRamp(params.ramp_s)
         self.age = TorqueAge()
         self.period_us = LatencyStats(thresholds=(1500.0,))
-        self.pub_state = control_publisher(session, topics.joint_state)
+        self.pub_state = publisher(session, topics, "joint_state")
         self.pub_gripper = session.declare_publisher(topics.gripper_state)
-        self.inbox_command = Inbox(session, topics.torque_command, m.TorqueCommand,
+        self.inbox_command = Inbox(session, topics, "torque_command",
                                    self.counters, self.log)
-        self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
+        self.inbox_gripper = Inbox(session, topics, "gripper_command",
                                    self.counters, self.log)
-        self.inbox_request = Inbox(session, topics.robot_request, m.RobotRequest,
+        self.inbox_request = Inbox(session, topics, "robot_request",
                                    self.counters, self.log)
         self.inbox_diag = None if controller is not None else \
-            Inbox(session, topics.diagnostics, m.ControllerDiagnostics, self.counters,
+            Inbox(session, topics, "diagnostics", self.counters,
                   self.log)
         # mode: "waiting" (safe start pending), "running", "fault" (until recovered),
         # "stopped" (a person asked).

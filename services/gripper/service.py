@@ -20,132 +20,73 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
-import time
 
 import numpy as np
 
 from services.gripper.core import Decision, GripperModule, Observation, observe
 from shared import clock
 from shared import messages as m
-from shared.bus import (
-    Counters,
-    Events,
-    Health,
-    Idle,
-    Inbox,
-    Outlet,
-    add_bus_arguments,
-    bus_from_args,
-    run_service,
-    setup_logging,
-)
+from shared.bus import Idle
 from shared.geometry import points_frame_angle
+from shared.node import Node, node_main
 from shared.params import Profile, add_profile_arguments, profile_from_args
-from shared.sync import StampedInput
+from shared.sync import StateJoin
 from shared.topics import Topics
 
-SERVICE = "gripper"
+INPUTS = ("status", "hand_target")  # joined to each joint state (shared.sync)
 
 
-class GripperService:
+class GripperService(Node):
+    NAME = "gripper"
+
     def __init__(self, session, topics: Topics, profile: Profile, timing: str,
                  lockstep_timeout_s: float = 2.0, wait: str = "auto",
                  logger: logging.Logger | None = None) -> None:
-        self.log = logger or logging.getLogger(SERVICE)
-        self.timing, self.lockstep_timeout_s = timing, lockstep_timeout_s
+        super().__init__(session, topics, logger, idle=Idle.for_timing(timing, wait))
+        self.timing = timing
         self.module = GripperModule(profile.gripper, profile.controller.alpha)
         self.target_timeout_s = profile.controller.target_timeout_s
-        self.target_clock = clock.RemoteClock()  # realtime: the bridge's, seen from here
-        self.idle = Idle.for_timing(timing, wait)
-        self.counters = Counters()
-        self.tracks = {name: StampedInput(name) for name in ("status", "hand_target")}
+        self.join = StateJoin(INPUTS, timing, self.counters.add, self.log, sync=INPUTS,
+                              timeout_s=lockstep_timeout_s, remote=("hand_target",))
         self.gripper: m.GripperState | None = None
-        self._prev_stamp: float | None = None
-        self._last_tick: tuple[int, float] | None = None  # (seq, stamp) last handled
         self._reason = "start"
         self._transition_rotation_error = 0.0  # rad, at the last transition
-        self._pending: list[tuple[float, m.JointState]] = []
 
-        self.pub_alpha = session.declare_publisher(topics.alpha)
-        self.pub_command = session.declare_publisher(topics.gripper_command)
-        self.pub_state = Outlet(session, topics.gripper_module_state)
-        self.events = Events(session, topics, SERVICE, self.log)
-        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
-                                 self.log)
-        self.inbox_gripper = Inbox(session, topics.gripper_state, m.GripperState,
-                                   self.counters, self.log)
-        self.inboxes = {
-            "status": Inbox(session, topics.control_status, m.ControlStatus,
-                            self.counters, self.log),
-            "hand_target": Inbox(session, topics.hand_target, m.HandTarget, self.counters,
-                                 self.log),
-        }
-        self.health = Health(session, topics, SERVICE, self.counters)
-
-    def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            if not self.poll_once():
-                self.idle()
-            self.health.maybe_publish(self._prev_stamp or 0.0)
-        self.health.publish(self._prev_stamp or 0.0)
+        self.pub_alpha = self.publisher("alpha")
+        self.pub_command = self.publisher("gripper_command")
+        self.pub_state = self.outlet("gripper_module_state")
+        self.inbox_state = self.inbox("joint_state")
+        self.inbox_gripper = self.inbox("gripper_state")
+        self.inboxes = {"status": self.inbox("control_status"),
+                        "hand_target": self.inbox("hand_target")}
 
     def poll_once(self) -> bool:
-        states = self.inbox_state.drain()
-        if self.timing == "realtime" and len(states) > 1:
-            self.counters.add("skipped_states", len(states) - 1)
-            states = states[-1:]
-        self._pending += [(time.monotonic(), s) for s in states]
+        self.join.take_states(self.inbox_state.drain())
         # Read the hand's report after the joint states: what came with a state is here.
         for g in self.inbox_gripper.drain():
             self.gripper = g
         for name, inbox in self.inboxes.items():
-            msgs = inbox.drain()
-            # A receive time is read after the drain: never before the message was here.
-            now = clock.now() if self.timing == "realtime" and msgs \
-                and name == "hand_target" else None
-            for msg in msgs:
-                if now is not None:
-                    msg = self.target_clock.restamp(msg, now)
-                self.tracks[name].push(msg.stamp, msg)
-        if not self._pending:
+            self.join.take(name, inbox.drain())
+        state = self.join.next_state()
+        if state is None:
             return False
-        waited, state = self._pending[0]
-        if not self._ready() and time.monotonic() - waited < self.lockstep_timeout_s:
-            return False
-        self._pending.pop(0)
         self.handle(state)
         return True
 
-    def _ready(self) -> bool:
-        if self.timing != "lockstep" or self._prev_stamp is None:
-            return True
-        return all(t.watermark >= self._prev_stamp for t in self.tracks.values())
-
-    def _input(self, name: str):
-        track = self.tracks[name]
-        if self.timing == "lockstep":
-            item = None if self._prev_stamp is None else track.at_or_before(self._prev_stamp)
-        else:
-            item = track.latest()
-        return None if item is None else item[1]
-
     def observe(self, state: m.JointState) -> Observation:
-        target = self._input("hand_target")
+        target = self.join.input("hand_target")
         fresh = self.timing != "realtime" or target is None \
             or clock.now() - target.stamp <= self.target_timeout_s
-        return observe(state.stamp, state.gripper_width, self._input("status"), target,
+        return observe(state.stamp, state.gripper_width, self.join.input("status"), target,
                        self.gripper, fresh)
 
     def handle(self, state: m.JointState) -> None:
-        if (state.seq, state.stamp) == self._last_tick:
-            # The robot asking again (start-up): one tick of the module per robot tick.
-            self.counters.add("repeated_states")
-            return
-        self._last_tick = (state.seq, state.stamp)
+        if self.join.repeat(state):
+            return  # the robot asking again (start-up): one module tick per robot tick
         obs = self.observe(state)
         decision = self.module.step(obs)
-        self._prev_stamp = state.stamp
+        self.join.done(state)
+        self.stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
                                    shift=decision.shift, shift_x=decision.shift_x,
                                    posture=decision.posture, tilt=decision.tilt).encode())
@@ -175,7 +116,7 @@ class GripperService:
     def _rotation_error(self) -> float:
         """The angle (rad) between the frames the gripper points and the target points
         span, of the status the module judged by (Table I's e_theta at the close)."""
-        status = self._input("status")
+        status = self.join.input("status")
         if status is None or not status.has_target:
             return 0.0
         return points_frame_angle(status.gripper_points, status.target_points)
@@ -192,32 +133,27 @@ class GripperService:
     def stats(self) -> dict:
         return {"phase": self.module.phase.value, "counters": self.counters.snapshot()}
 
-    def close(self) -> None:
-        for inbox in (self.inbox_state, self.inbox_gripper, *self.inboxes.values()):
-            inbox.close()
-        self.health.close()
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        add_profile_arguments(p, "gripper.close_after_s=1.5")
+        p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
+        p.add_argument("--stats-json", help="write the final phase and counters here on exit")
 
+    @classmethod
+    def resolve_args(cls, args: argparse.Namespace) -> None:
+        args.profile = profile_from_args(args, cls.NAME)
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="handover gripper", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_arguments(p)
-    add_profile_arguments(p, "gripper.close_after_s=1.5")
-    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime")
-    p.add_argument("--stats-json", help="write the final phase and counters here on exit")
-    return p
+    @classmethod
+    def from_args(cls, session, topics, args, log) -> GripperService:
+        return cls(session, topics, args.profile, args.timing, wait=args.wait, logger=log)
+
+    @classmethod
+    def banner(cls, args: argparse.Namespace) -> str:
+        return f"profile {args.profile.name}, {args.timing}"
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    log = setup_logging(SERVICE, args.log_level)
-    profile = profile_from_args(args, SERVICE)
-    bus = bus_from_args(args)
-    return run_service(
-        SERVICE, bus,
-        lambda session: GripperService(session, bus.topics, profile, args.timing,
-                                       wait=args.wait, logger=log),
-        log, args.stats_json, f"profile {profile.name}, {args.timing}")
+    return node_main(GripperService, argv, __doc__)
 
 
 if __name__ == "__main__":

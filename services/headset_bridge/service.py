@@ -184,23 +184,23 @@ class BridgeService:
         self._page_state = ""
         self._page_preview_t = 0.0
         self._client_seq = 0
-        self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
+        self.inbox_module = Inbox(session, topics, "gripper_module_state",
                                   self.counters, self.log) if self.clients else None
         self.session, self.topics = session, topics
         self.inbox_arm: Inbox | None = None  # joint states, during a robot calibration
         self._calibration_target_t = 0.0
         self._calibration_pose = _IDENTITY_POSE
         self.pub_target = session.declare_publisher(topics.hand_target)
-        self.pub_skeleton = Outlet(session, topics.hand_skeleton)
+        self.pub_skeleton = Outlet(session, topics, "hand_skeleton")
         self.events = Events(session, topics, SERVICE, self.log)
-        self.inbox_preview = Inbox(session, topics.grasp_preview, m.GraspPreview,
+        self.inbox_preview = Inbox(session, topics, "grasp_preview",
                                    self.counters, self.log)
-        self.inbox_object = Inbox(session, topics.object_selection, m.ObjectSelection,
+        self.inbox_object = Inbox(session, topics, "object_selection",
                                   self.counters, self.log)
-        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+        self.inbox_state = Inbox(session, topics, "joint_state", self.counters,
                                  self.log) if timing == "lockstep" else None
         # In lockstep with simbot's headset: how many datagrams it had sent by each state.
-        self.inbox_sent = Inbox(session, topics.headset_sent, m.HeadsetSent, self.counters,
+        self.inbox_sent = Inbox(session, topics, "headset_sent", self.counters,
                                 self.log) if timing == "lockstep" else None
         self._sent: list[m.HeadsetSent] = []
         self._sim_headset = False  # simbot reports what its headset sent
@@ -273,7 +273,7 @@ class BridgeService:
             return False
         self._calibration_pose = matrix_to_pose(pose)
         if self.inbox_arm is None:
-            self.inbox_arm = Inbox(self.session, self.topics.joint_state, m.JointState,
+            self.inbox_arm = Inbox(self.session, self.topics, "joint_state",
                                    self.counters, self.log)
         states = self.inbox_arm.drain()
         if states:

@@ -5,7 +5,7 @@ validation as the services, and hands it to the recorder core, which writes the 
 (the Panda from its URDF, the hand skeleton, the object, gripper and target points, the
 virtual springs coloured by force, the repulsive spheres, the grasp preview as a ghost
 gripper), the time series and the event log, with a default viewer layout. A malformed
-message is counted (`invalid.<topic>`), noted in the recording's /log/recorder and
+message is counted (`rejected.<topic>`), noted in the recording's /log/recorder and
 skipped; a missing sequence number on a 1 kHz stream is counted as `missing.<topic>`. A
 publisher that goes away only stops its stream. On SIGINT/SIGTERM the recorder writes
 what it holds and closes the file, which then opens in `handover view FILE`.
@@ -38,7 +38,7 @@ from shared.bus import (
 from shared.catalog import load_catalog
 from shared.params import add_profile_arguments, profile_from_args
 from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
-from shared.topics import MESSAGE_TYPES, Topics
+from shared.topics import Topics
 
 SERVICE = "recorder"
 # Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
@@ -49,32 +49,13 @@ NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
 
 
-class Router:
-    """Which topic kind (and message type, and sending service) a key expression is."""
-
-    def __init__(self, topics: Topics) -> None:
-        self.kinds = {getattr(topics, name): (name, t, "") for name, t in MESSAGE_TYPES.items()}
-        self.events = topics.events("")
-        self.health = topics.health("")
-
-    def route(self, key: str) -> tuple[str, type[m.Message], str] | None:
-        found = self.kinds.get(key)
-        if found is not None:
-            return found
-        if key.startswith(self.events):
-            return "event", m.Event, key[len(self.events):]
-        if key.startswith(self.health):
-            return "health", m.ServiceHealth, key[len(self.health):]
-        return None
-
-
 class RecorderService:
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
                  logger: logging.Logger | None = None, robot: RobotModel = PANDA) -> None:
         self.log = logger or logging.getLogger(SERVICE)
         self.out = out
         self.counters = Counters()
-        self.router = Router(topics)
+        self.topics = topics
         out.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
         self.rec.save(str(out), default_blueprint=blueprint())
@@ -111,16 +92,17 @@ class RecorderService:
 
     def take(self, key: str, payload: bytes, received: float) -> None:
         """One raw sample: decoded, recorded, or counted and noted when it is not valid."""
-        route = self.router.route(key)
+        route = self.topics.route(key)
         if route is None:
             self.counters.add("ignored.unknown_topic")
             return
-        kind, msg_type, service = route
+        topic, service = route
+        kind = topic.name
         try:
-            msg = msg_type.decode(payload)
+            msg = topic.message.decode(payload)
         except m.MessageError as exc:
-            self.counters.error(f"invalid.{kind}", f"{key}: {exc}")
-            count = self.counters.get(f"invalid.{kind}")
+            self.counters.error(f"rejected.{kind}", f"{key}: {exc}")
+            count = self.counters.get(f"rejected.{kind}")
             if count <= NOTE_FIRST or count % NOTE_EVERY == 0:
                 self.log.warning("invalid message on %s (#%d): %s", key, count, exc)
                 self.core.note(f"invalid message #{count} on {key}: {exc}")

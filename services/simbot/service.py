@@ -42,8 +42,8 @@ from shared.bus import (
     Periodic,
     add_bus_arguments,
     bus_from_args,
-    control_publisher,
     enter_realtime,
+    publisher,
     run_service,
     setup_logging,
     wait_for_services,
@@ -118,7 +118,7 @@ class SimbotService:
         if follow and (person is None or controller is not None or timing != "realtime"):
             raise ValueError("--follow needs a person (--human or --replay), realtime "
                              "timing and no hosted controller (the robot's own runs)")
-        self.inbox_state = Inbox(session, topics.joint_state, m.JointState, self.counters,
+        self.inbox_state = Inbox(session, topics, "joint_state", self.counters,
                                  self.log) if follow else None
         self._followed: m.JointState | None = None
         if follow:
@@ -128,14 +128,14 @@ class SimbotService:
         self.answered = 0
         self._hold_reported = False
 
-        self.pub_state = control_publisher(session, topics.joint_state)
+        self.pub_state = publisher(session, topics, "joint_state")
         self.pub_gripper = session.declare_publisher(topics.gripper_state)
         self.events = Events(session, topics, SERVICE, self.log)
-        self.inbox_command = Inbox(session, topics.torque_command, m.TorqueCommand,
+        self.inbox_command = Inbox(session, topics, "torque_command",
                                    self.counters, self.log)
-        self.inbox_gripper = Inbox(session, topics.gripper_command, m.GripperCommand,
+        self.inbox_gripper = Inbox(session, topics, "gripper_command",
                                    self.counters, self.log)
-        self.inbox_module = Inbox(session, topics.gripper_module_state, m.GripperModuleState,
+        self.inbox_module = Inbox(session, topics, "gripper_module_state",
                                   self.counters, self.log) if person else None
         self.pub_outcome = session.declare_publisher(topics.handover_outcome)
         self.headset_sent = 0
@@ -143,7 +143,7 @@ class SimbotService:
             if person is not None and headset_udp is not None and timing == "lockstep" \
             else None
         self.health = Health(session, topics, SERVICE, self.counters)
-        self.info = Periodic(session, topics.robot_info)
+        self.info = Periodic(session, topics, "robot_info")
 
     # --- inputs ------------------------------------------------------------------------
 

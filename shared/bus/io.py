@@ -1,0 +1,247 @@
+"""What a service reads and writes on the bus: inboxes, outlets, counters, events, health.
+
+Every subscription decodes and validates each sample once (shared.messages); a sample
+that fails is dropped, counted as `rejected.<topic>` with its reason, and logged at a
+limited rate. Each topic's key and message type come from shared.topics.TOPICS.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from shared.messages import Event, Message, MessageError, ServiceHealth
+from shared.topics import Topics, topic
+
+log = logging.getLogger(__name__)
+
+def publisher(session: zenoh.Session, topics: Topics, name: str) -> zenoh.Publisher:
+    """A publisher of one topic; a 1 kHz control-loop topic (joint states, torques) gets
+    no batching and top priority."""
+    key = topics.key(name)
+    if topic(name).control:
+        return session.declare_publisher(key, express=True,
+                                         priority=zenoh.Priority.REAL_TIME)
+    return session.declare_publisher(key)
+
+
+class Outlet:
+    """A publisher that knows whether anyone subscribes, so that a 1 kHz loop can skip
+    building messages nobody will read (Zenoh matching status, kept by a listener)."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, name: str) -> None:
+        self.publisher = publisher(session, topics, name)
+        self.wanted = bool(self.publisher.matching_status.matching)
+        self._listener = self.publisher.declare_matching_listener(self._on_matching)
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self.wanted = bool(status.matching)
+
+    def put(self, payload: bytes) -> None:
+        self.publisher.put(payload)
+
+
+class Counters:
+    """Thread-safe named counters (messages received, rejected by reason, ...)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self.last_error = ""
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def error(self, name: str, text: str) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + 1
+            self.last_error = text[:500]
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class _RateLimitedLog:
+    """Logs the first few occurrences of a problem, then one line per `every` seconds."""
+
+    def __init__(self, every: float = 2.0, burst: int = 5) -> None:
+        self.every, self.burst = every, burst
+        self._seen: dict[str, tuple[int, float]] = {}
+        self._lock = threading.Lock()
+
+    def warn(self, logger: logging.Logger, key: str, text: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            n, last = self._seen.get(key, (0, 0.0))
+            n += 1
+            show = n <= self.burst or now - last >= self.every
+            self._seen[key] = (n, now if show else last)
+        if show:
+            logger.warning("%s (occurrence %d)", text, n)
+
+
+_limited = _RateLimitedLog()
+
+
+def _decoder(key: str, name: str, msg_type: type[Message], counters: Counters,
+             logger: logging.Logger) -> Callable[[zenoh.Sample], Any]:
+    received, rejected = f"received.{name}", f"rejected.{name}"
+
+    def decode(sample: zenoh.Sample) -> Any:
+        try:
+            msg = msg_type.decode(sample.payload.to_bytes())
+        except MessageError as exc:
+            counters.error(rejected, f"{key}: {exc}")
+            _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
+            return None
+        counters.add(received)
+        return msg
+
+    return decode
+
+
+class Inbox:
+    """A subscription to one topic that a service's own loop polls (no callback, no
+    thread hand-off).
+
+    Samples queue in order (up to `capacity`); every one is decoded when polled, so an
+    invalid payload is always dropped, counted as `rejected.<topic>` and logged with its
+    reason, even when a realtime loop only wants the newest valid message.
+    """
+
+    def __init__(self, session: zenoh.Session, topics: Topics, name: str,
+                 counters: Counters, logger: logging.Logger = log,
+                 capacity: int = 4096) -> None:
+        key = topics.key(name)
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._decode = _decoder(key, name, topic(name).message, counters, logger)
+
+    def poll(self) -> Any:
+        """The next valid message, or None when nothing is waiting."""
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return None
+            msg = self._decode(sample)
+            if msg is not None:
+                return msg
+
+    def drain(self) -> list:
+        """Every valid message waiting, oldest first."""
+        out = []
+        while (msg := self.poll()) is not None:
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class Idle:
+    """How a polling loop waits for its next message.
+
+    A thread that sleeps pays tens of microseconds to wake up, and then runs with cold
+    caches (measured on a 2-core VM: a controller tick takes ~3x longer after a sleep).
+    Spinning avoids both but costs a core, and a virtual machine whose host caps CPU time
+    may then freeze the whole process for ~100 ms, which a realtime loop cannot afford.
+
+    spin: always yield-and-look (lockstep: about three times faster).
+    sleep: always give the CPU back for `sleep_s` between looks.
+    hybrid: sleep, except in the windows the loop marks hot (when a message is due),
+        where it spins. The realtime default: warm when it matters, idle otherwise.
+    """
+
+    MODES = ("auto", "spin", "sleep", "hybrid")
+
+    @staticmethod
+    def for_timing(timing: str, wait: str = "auto") -> Idle:
+        """`auto` spins in lockstep and is hybrid in realtime."""
+        if wait not in Idle.MODES:
+            raise ValueError(f"wait = {wait!r}: choose one of {Idle.MODES}")
+        if wait == "auto":
+            wait = "spin" if timing == "lockstep" else "hybrid"
+        return Idle(wait)
+
+    def __init__(self, mode: str, sleep_s: float = 0.0001) -> None:
+        self.mode, self.sleep_s = mode, sleep_s
+
+    def __call__(self, hot: bool = False) -> None:
+        if self.mode == "spin" or (hot and self.mode == "hybrid"):
+            os.sched_yield()
+        else:
+            time.sleep(self.sleep_s)
+
+
+class Events:
+    """A service's events: logged, and published on its events key (shared.messages.Event).
+    For what happens once (a hold, a refusal, a transition), not for every tick."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+                 logger: logging.Logger) -> None:
+        self.service, self.log = service, logger
+        self._pub = session.declare_publisher(topics.events(service))
+
+    def emit(self, stamp: float, code: str, severity: str, detail: str) -> None:
+        self.log.log(logging.INFO if severity == "info" else logging.WARNING, "%s: %s",
+                     code, detail)
+        self._pub.put(Event(stamp=max(stamp, 0.0), source=self.service, code=code,
+                            severity=severity, detail=detail[:512]).encode())
+
+
+class Periodic:
+    """Publishes the message `make()` returns on topic `name` about every `period_s` (a
+    robot's RobotInfo): for what a late joiner must learn without asking."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, name: str,
+                 period_s: float = 1.0) -> None:
+        self._pub = publisher(session, topics, name)
+        self.period_s = period_s
+        self._last = -math.inf
+
+    def maybe_publish(self, make: Callable[[], Message]) -> None:
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            self._pub.put(make().encode())
+
+
+class Health:
+    """Publishes a service's counters on its health key about once a second."""
+
+    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+                 counters: Counters, period_s: float = 1.0) -> None:
+        self.service, self.counters, self.period_s = service, counters, period_s
+        self._pub = session.declare_publisher(topics.health(service))
+        self._token = session.liveliness().declare_token(topics.alive(service))
+        self._last = 0.0
+
+    def maybe_publish(self, stamp: float, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.period_s:
+            return
+        self._last = now
+        self.publish(stamp)
+
+    def publish(self, stamp: float) -> None:
+        # Every counter that fits in a health message (thousands), the rest counted.
+        msg = ServiceHealth(stamp=max(stamp, 0.0), service=self.service,
+                            counters=ServiceHealth.SCHEMA["counters"].fitting(
+                                self.counters.snapshot()),
+                            last_error=self.counters.last_error)
+        self._pub.put(msg.encode())
+
+    def close(self) -> None:
+        self._token.undeclare()
