@@ -32,7 +32,7 @@ COMMANDS = {
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
     "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),
-    "bench": ("handover.bench", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
+    "bench": ("handover.bench.cli", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),
     "certs": ("handover.certs", "a secure two-machine cell: lab CA, certificates, "

@@ -12,8 +12,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from handover import bench
-from handover.bench import (
+from handover.bench import cli as bench
+from handover.bench.cli import (
     TrialSpec,
     longest_first,
     plan_trials,
