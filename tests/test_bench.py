@@ -14,14 +14,12 @@ import pytest
 
 from handover.bench import cli as bench
 from handover.bench.cli import (
-    TrialSpec,
-    longest_first,
-    plan_trials,
     render_report,
     run_all,
     shortfalls,
     summarize,
 )
+from handover.bench.plan import TrialSpec, longest_first, plan_trials
 from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 

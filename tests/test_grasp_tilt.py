@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from handover.bench.cli import EXP2_OBJECT, exp2_start_pose
+from handover.bench.plan import EXP2_OBJECT, exp2_start_pose
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
 from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover.bench.cli import exp2_start_pose
+from handover.bench.plan import exp2_start_pose
 from handover.startpose import LIMIT_MARGIN, is_below_seed, sample_start_pose
 from services.simbot.person import PALM_START, SimulatedPerson
 from shared.catalog import lookup

@@ -23,7 +23,6 @@ report) are plain functions over plain records; `main` does the I/O.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import math
 import multiprocessing
@@ -32,107 +31,41 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from handover.bench.plan import (
+    EXP2_MOTION,
+    EXP2_OBJECT,
+    FAILURES,
+    PEAKS,
+    PROFILES,
+    QUICK_RUNS,
+    RUNS,
+    SAFETY_KEYS,
+    SPEC_KEYS,
+    TrialSpec,
+    bring_for,
+    exp2_start_pose,
+    in_plan_order,
+    longest_first,
+    plan_trials,
+    record_key,
+    trial_name,
+)
 from handover.episode import CONTROLLERS, run_episode
 from handover.procs import machine
-from handover.startpose import sample_start_pose, scene_collision_test
-from services.simbot.person import PALM_START, BringParams, SimulatedPerson
-from shared.catalog import lookup
 from shared.paper import EXP1_MOTIONS, METRICS, PAPER_OBJECTS, paper_cell, paper_tables
-from shared.params import ConfigError, SimbotParams, load_profile, parse_override
+from shared.params import ConfigError, load_profile, parse_override
 
-PROFILES = ("authoritative", "cooperative")
-RUNS = 20
-QUICK_RUNS = 2
-EXP2_OBJECT, EXP2_MOTION = "cardboard_box", "after_activation"
-# The trials whose trace the Fig. 5-like plot shows: (a) a cup translation, (b) a start
-# below the hand in Experiment II (even seeds), both VMC authoritative, the first seed.
-FIG5_TRIALS = (("I", "plastic_cup", "translation"), ("II", EXP2_OBJECT, EXP2_MOTION))
-SPEC_KEYS = ("experiment", "controller", "profile", "object", "motion", "seed")
-FAILURES = ("contact", "drop", "timeout", "reflex", "error")
-# handover.episode's safety figures, one record key each (m, m/s, J; reflex: its reason).
-PEAKS = ("peak_dq_ratio", "peak_tcp_speed", "peak_rel_speed_near_hand",
-         "peak_rel_speed_near_still_hand", "peak_tcp_speed_near_hand",
-         "peak_kinetic_energy_near_hand")
-SAFETY_KEYS = (*PEAKS, "min_hand_clearance", "reflex")
 JOURNAL = "trials.jsonl"
 AR_NOTE = ("The AR visuals (the user study's conditions A vs B and C vs D: the headset "
            "showing the robot's intended grasp, or not) are a human factor: a simulated "
            "person does not look at them, so this simulation cannot measure their effect. "
            "The cooperative rows use a simulated person who brings the object toward the "
            "gripper once it has come near; they say nothing about preference.")
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    experiment: str  # "I" or "II"
-    controller: str  # "vmc" or "replan"
-    profile: str
-    object: str
-    motion: str
-    seed: int
-    trace: bool = False  # record the Fig. 5 trace
-
-    @property
-    def key(self) -> tuple:
-        return tuple(getattr(self, k) for k in SPEC_KEYS)
-
-
-def record_key(record: dict) -> tuple:
-    """The spec a trial record answers, as TrialSpec.key."""
-    return tuple(record[k] for k in SPEC_KEYS)
-
-
-def plan_trials(runs: int = RUNS, profiles: tuple[str, ...] = PROFILES,
-                controllers: tuple[str, ...] = CONTROLLERS,
-                seed_base: int = 0) -> list[TrialSpec]:
-    """Every trial of Experiments I and II, seeds seed_base .. seed_base+runs-1 in every
-    cell; the first seed of the Fig. 5 cells, VMC authoritative, records its trace."""
-    specs = []
-    for controller in controllers:
-        for profile in profiles:
-            for seed in range(seed_base, seed_base + runs):
-                for experiment, obj, motion in _cells():
-                    trace = (controller == "vmc" and profile == "authoritative"
-                             and seed == seed_base
-                             and (experiment, obj, motion) in FIG5_TRIALS)
-                    specs.append(TrialSpec(experiment, controller, profile, obj, motion,
-                                           seed, trace))
-    return specs
-
-
-def _cells() -> list[tuple[str, str, str]]:
-    return [("II", EXP2_OBJECT, EXP2_MOTION)] + [
-        ("I", obj, motion) for obj in PAPER_OBJECTS for motion in EXP1_MOTIONS]
-
-
-def bring_for(profile_name: str) -> BringParams | None:
-    """The simulated person of a profile: cooperative profiles get one who brings the
-    object toward the gripper."""
-    return BringParams() if "cooperative" in profile_name else None
-
-
-@functools.cache
-def exp2_start_pose(seed: int) -> tuple[float, ...]:
-    """Experiment II's start pose for `seed`, collision-checked in the box's scene."""
-    person = SimulatedPerson.build(SimbotParams(), EXP2_OBJECT, "still", seed)
-    robot = person.robot
-    collides = scene_collision_test(robot.model, robot.ids.robot_bodies, robot.ids.arm_qpos)
-    grasp = PALM_START @ lookup(EXP2_OBJECT).grasp_in_palm()
-    return tuple(float(v) for v in sample_start_pose(seed, PALM_START, grasp, collides))
-
-
-def longest_first(spec: TrialSpec) -> tuple[bool, bool, bool]:
-    """Sort key that starts the trials expected to take longest first, so that the pool
-    does not end with one worker busy on a long trial and the other idle: a VMC tick costs
-    more CPU than the baseline's; a cooperative person's trials last longer and time out
-    (13 s) most often; Experiment II's last longer than Experiment I's."""
-    return (spec.controller != "vmc", bring_for(spec.profile) is None,
-            spec.experiment != "II")
 
 
 def run_trial(job: tuple[TrialSpec, dict]) -> dict:
@@ -188,11 +121,11 @@ def resume(specs: list[TrialSpec], done: list[dict], overrides: dict, seed_base:
                 f"and --seed-base {seed_base}. Resume with the same, or use another --out")
         if r["profile"] in profiles and r.get("parameters") != profiles[r["profile"]]:
             raise ResumeError(
-                f"the profile {r['profile']} has changed since {_name(r)} was run: "
+                f"the profile {r['profile']} has changed since {trial_name(r)} was run: "
                 "resume with the profile it was run with, or use another --out")
         if record_key(r) not in planned:
             raise ResumeError(
-                f"a recorded trial is not in this plan ({_name(r)}): resume with the same "
+                f"a recorded trial is not in this plan ({trial_name(r)}): resume with the same "
                 "--runs, --profile, --controller and --seed-base, or use another --out")
         kept[record_key(r)] = r  # the last record of a trial wins
     kept = {k: r for k, r in kept.items() if r["failure"] != "error"}
@@ -201,11 +134,6 @@ def resume(specs: list[TrialSpec], done: list[dict], overrides: dict, seed_base:
 
 def _sets(overrides: dict | None) -> str:
     return " ".join(f"{k}={v}" for k, v in (overrides or {}).items()) or "(none)"
-
-
-def _name(r: dict) -> str:
-    return (f"Exp {r['experiment']} {r['object']} {r['motion']} seed {r['seed']}, "
-            f"{r['controller']} {r['profile']}")
 
 
 def read_journal(path: Path) -> list[dict]:
@@ -402,7 +330,7 @@ def _errors(records: list[dict]) -> list[str]:
     for r in records:
         if r["failure"] == "error":
             last = (r.get("traceback") or "").strip().splitlines()[-1:] or ["?"]
-            out.append(f"- {_name(r)}: `{last[0]}` (the traceback is in trials.json)")
+            out.append(f"- {trial_name(r)}: `{last[0]}` (the traceback is in trials.json)")
     return out
 
 
@@ -557,11 +485,6 @@ def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
             for record in pool.imap_unordered(run_trial, work, chunksize=1):
                 finished(record)
     return in_plan_order(specs, records)
-
-
-def in_plan_order(specs: list[TrialSpec], records: list[dict]) -> list[dict]:
-    order = {s.key: i for i, s in enumerate(specs)}
-    return sorted(records, key=lambda r: order[record_key(r)])
 
 
 def plot_fig5(records: list[dict], path: Path) -> None:
