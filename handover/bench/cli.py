@@ -23,7 +23,6 @@ report) are plain functions over plain records; `main` does the I/O.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import multiprocessing
 import os
@@ -36,6 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.bench.journal import (
+    JOURNAL,
+    ResumeError,
+    appending,
+    read_journal,
+    read_records,
+    resume,
+    rewrite_journal,
+    write_records,
+)
 from handover.bench.plan import (
     EXP2_MOTION,
     EXP2_OBJECT,
@@ -52,7 +61,6 @@ from handover.bench.plan import (
     in_plan_order,
     longest_first,
     plan_trials,
-    record_key,
     trial_name,
 )
 from handover.episode import CONTROLLERS, run_episode
@@ -60,7 +68,6 @@ from handover.procs import machine
 from shared.paper import EXP1_MOTIONS, METRICS, PAPER_OBJECTS, paper_cell, paper_tables
 from shared.params import ConfigError, load_profile, parse_override
 
-JOURNAL = "trials.jsonl"
 AR_NOTE = ("The AR visuals (the user study's conditions A vs B and C vs D: the headset "
            "showing the robot's intended grasp, or not) are a human factor: a simulated "
            "person does not look at them, so this simulation cannot measure their effect. "
@@ -96,67 +103,6 @@ def _episode_fields(spec: TrialSpec, overrides: dict) -> dict:
             | {k: safety.get(k) for k in SAFETY_KEYS} | safety
             | {"duration_s": r.duration_s, "start_q": list(r.start_q),
                "brought_at": r.brought_at, "transitions": r.transitions, "trace": r.trace})
-
-
-class ResumeError(ValueError):
-    """The trials already recorded under --out are not from this plan."""
-
-
-def resume(specs: list[TrialSpec], done: list[dict], overrides: dict, seed_base: int,
-           parameters: dict[str, dict]) -> tuple[list[dict], list[TrialSpec]]:
-    """(the recorded trials to keep, the specs still to run). A trial that raised is run
-    again. Raises ResumeError when a record was run with other overrides, another seed
-    base or other profile parameters (`parameters`: each profile's, as the records hold
-    them), or answers no spec of this plan: mixing them would make cells that no one run
-    gives."""
-    wanted = json.loads(json.dumps(overrides))  # as the records hold them after JSON
-    profiles = json.loads(json.dumps(parameters))
-    planned = {s.key for s in specs}
-    kept: dict[tuple, dict] = {}
-    for r in done:
-        if r.get("overrides") != wanted or r.get("seed_base", 0) != seed_base:
-            raise ResumeError(
-                f"the recorded trials were run with --set {_sets(r.get('overrides'))} and "
-                f"--seed-base {r.get('seed_base', 0)}; this run has --set {_sets(wanted)} "
-                f"and --seed-base {seed_base}. Resume with the same, or use another --out")
-        if r["profile"] in profiles and r.get("parameters") != profiles[r["profile"]]:
-            raise ResumeError(
-                f"the profile {r['profile']} has changed since {trial_name(r)} was run: "
-                "resume with the profile it was run with, or use another --out")
-        if record_key(r) not in planned:
-            raise ResumeError(
-                f"a recorded trial is not in this plan ({trial_name(r)}): resume with the same "
-                "--runs, --profile, --controller and --seed-base, or use another --out")
-        kept[record_key(r)] = r  # the last record of a trial wins
-    kept = {k: r for k, r in kept.items() if r["failure"] != "error"}
-    return list(kept.values()), [s for s in specs if s.key not in kept]
-
-
-def _sets(overrides: dict | None) -> str:
-    return " ".join(f"{k}={v}" for k, v in (overrides or {}).items()) or "(none)"
-
-
-def read_journal(path: Path) -> list[dict]:
-    """The records in trials.jsonl; a last line cut short (the run was killed while
-    writing it) is left out."""
-    lines = path.read_text().splitlines()
-    records = []
-    for i, line in enumerate(lines):
-        try:
-            records.append(json.loads(line))
-        except ValueError:
-            if i < len(lines) - 1:
-                raise ResumeError(f"{path}: line {i + 1} is not a trial record") from None
-    return records
-
-
-def rewrite_journal(path: Path, records: list[dict]) -> None:
-    """trials.jsonl holding `records` only: a line cut short by the stop, or a trial that
-    raised and runs again, is not left in it (appending after a cut line would join the
-    two into one bad line). Written aside and renamed, so a stop here loses nothing."""
-    aside = path.with_name(path.name + ".tmp")
-    aside.write_text("".join(json.dumps(r) + "\n" for r in records))
-    os.replace(aside, path)
 
 
 # --- pure: cells, targets, report ----------------------------------------------------------
@@ -567,8 +513,7 @@ def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> No
 
 
 def rerender(out: Path) -> int:
-    records = json.loads((out / "trials.json").read_text())
-    meta = json.loads((out / "meta.json").read_text())
+    records, meta = read_records(out)
     write_outputs(records, summarize(records), meta, out)
     print(f"rewrote {out / 'report.md'} and the plots from {len(records)} trials")
     return 0
@@ -636,13 +581,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if args.resume:
         rewrite_journal(journal, done)
-    with journal.open("a" if args.resume else "w") as f:
-        def append(record: dict) -> None:
-            record["parameters"] = parameters[record["profile"]]
-            record["seed_base"] = args.seed_base
-            f.write(json.dumps(record) + "\n")
-            f.flush()  # a run stopped at any point keeps every finished trial
-
+    with appending(journal, args.resume, parameters, args.seed_base) as append:
         records = run_all(todo, overrides, args.jobs, Progress(len(todo)), append)
     wall = time.perf_counter() - t0
     records = in_plan_order(specs, done + records)
@@ -650,8 +589,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"trials": len(records), "runs": runs, "seed_base": args.seed_base,
             "resumed": len(done), "profiles": profiles, "controllers": controllers,
             "overrides": overrides, "wall_s": wall, "jobs": args.jobs, "machine": machine()}
-    (args.out / "trials.json").write_text(json.dumps(records, indent=1))
-    (args.out / "meta.json").write_text(json.dumps(meta, indent=1))
+    write_records(args.out, records, meta)
     write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
     sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
