@@ -13,13 +13,9 @@ from types import SimpleNamespace
 import pytest
 
 from handover.bench import cli as bench
-from handover.bench.cli import (
-    render_report,
-    run_all,
-    shortfalls,
-    summarize,
-)
+from handover.bench.cli import run_all
 from handover.bench.plan import TrialSpec, longest_first, plan_trials
+from handover.bench.report import render_report, shortfalls, summarize
 from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 
