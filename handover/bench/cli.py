@@ -23,7 +23,6 @@ report) are plain functions over plain records; `main` does the I/O.
 from __future__ import annotations
 
 import argparse
-import math
 import multiprocessing
 import os
 import sys
@@ -32,8 +31,6 @@ import traceback
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-
-import numpy as np
 
 from handover.bench.journal import (
     JOURNAL,
@@ -46,8 +43,6 @@ from handover.bench.journal import (
     write_records,
 )
 from handover.bench.plan import (
-    EXP2_MOTION,
-    EXP2_OBJECT,
     PROFILES,
     QUICK_RUNS,
     RUNS,
@@ -60,10 +55,11 @@ from handover.bench.plan import (
     longest_first,
     plan_trials,
 )
-from handover.bench.report import cell_sources, render_report, shortfalls, source_label, summarize
+from handover.bench.plots import plot_fig5, plot_ta_sr
+from handover.bench.report import render_report, shortfalls, summarize
 from handover.episode import CONTROLLERS, run_episode
 from handover.procs import machine
-from shared.paper import EXP1_MOTIONS, METRICS, PAPER_OBJECTS, paper_cell
+from shared.paper import METRICS
 from shared.params import ConfigError, load_profile, parse_override
 
 
@@ -142,79 +138,6 @@ def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
             for record in pool.imap_unordered(run_trial, work, chunksize=1):
                 finished(record)
     return in_plan_order(specs, records)
-
-
-def plot_fig5(records: list[dict], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    traced = [r for r in records if r.get("trace")]
-    fig, axes = plt.subplots(1, max(1, len(traced)), figsize=(6 * max(1, len(traced)), 4),
-                             squeeze=False)
-    for ax, r in zip(axes[0], traced):
-        tr = r["trace"]
-        t, finger, target = np.array(tr["t"]), np.array(tr["finger"]), np.array(tr["target"])
-        for i, (axis, colour) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"))):
-            ax.plot(t, finger[:, i], color=colour, label=f"finger {axis}")
-            ax.plot(t, target[:, i], color=colour, linestyle="--", label=f"target {axis}")
-        if tr.get("t_a") is not None:
-            ax.axvline(tr["t_a"], color="k", linewidth=0.8, label="fingers close (t_a)")
-        ax.set_xlabel("time since the robot started (s)")
-        ax.set_ylabel("position, robot base frame (m)")
-        ax.set_title(f"Exp {r['experiment']}: {PAPER_OBJECTS[r['object']]} {r['motion']}, "
-                     f"seed {r['seed']}")
-        ax.grid(alpha=0.3)
-    if traced:
-        axes[0][0].legend(fontsize=7, ncol=2)
-    fig.suptitle("Right gripper finger point (solid) and its target point (dashed), VMC "
-                 "authoritative")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_ta_sr(cells: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = [(o, m) for o in PAPER_OBJECTS for m in EXP1_MOTIONS] + \
-        [(EXP2_OBJECT, EXP2_MOTION)]
-    labels = [f"{PAPER_OBJECTS[o]} {'R' if m == 'rotation' else 'T'}" for o, m in names[:-1]]
-    labels.append("Exp II")
-    sources = cell_sources(cells)
-    x = np.arange(len(names))
-    width = 0.8 / (len(sources) + 1)
-    fig, (ax_t, ax_s) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
-
-    def exp(o, m):
-        return "II" if m == EXP2_MOTION else "I"
-
-    paper = [paper_cell(exp(o, m), o, m) for o, m in names]
-    ax_t.bar(x, [p["t_a"][0] for p in paper], width, yerr=[p["t_a"][1] for p in paper],
-             label="paper", color="0.6", capsize=2)
-    ax_s.bar(x, [p["SR"] for p in paper], width, label="paper", color="0.6")
-    for j, (controller, profile) in enumerate(sources, start=1):
-        cs = [cells.get((exp(o, m), controller, profile, o, m)) for o, m in names]
-        ta = [c["t_a"][0] if c and c["t_a"] else math.nan for c in cs]
-        sd = [c["t_a"][1] if c and c["t_a"] else 0.0 for c in cs]
-        sr = [c["SR"] if c else math.nan for c in cs]
-        ax_t.bar(x + j * width, ta, width, yerr=sd, capsize=2,
-                 label=source_label(controller, profile))
-        ax_s.bar(x + j * width, sr, width, label=source_label(controller, profile))
-    ax_t.set_ylabel("mean t_a (s)")
-    ax_s.set_ylabel("SR (%)")
-    ax_s.set_ylim(0, 105)
-    ax_s.set_xticks(x + 0.4 - width / 2, labels)
-    ax_t.legend(fontsize=8)
-    ax_t.grid(axis="y", alpha=0.3)
-    ax_s.grid(axis="y", alpha=0.3)
-    fig.suptitle("Approach time and success rate per cell: paper, VMC and the re-planning "
-                 "baseline")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
