@@ -12,16 +12,10 @@ from types import SimpleNamespace
 
 import pytest
 
-from handover import bench
-from handover.bench import (
-    TrialSpec,
-    longest_first,
-    plan_trials,
-    render_report,
-    run_all,
-    shortfalls,
-    summarize,
-)
+from handover.bench import cli as bench
+from handover.bench.cli import run_all
+from handover.bench.plan import TrialSpec, longest_first, plan_trials
+from handover.bench.report import render_report, shortfalls, summarize
 from handover.procs import REPO_ROOT
 from shared.paper import METRICS
 
