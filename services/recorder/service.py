@@ -27,20 +27,12 @@ from services.recorder.core import Scale, SessionRecorder
 from services.recorder.layout import blueprint
 from shared import clock
 from shared import messages as m
-from shared.bus import (
-    Counters,
-    Health,
-    add_bus_arguments,
-    bus_from_args,
-    run_service,
-    setup_logging,
-)
 from shared.catalog import load_catalog
+from shared.node import Node, node_main
 from shared.params import add_profile_arguments, profile_from_args
 from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
 from shared.topics import Topics
 
-SERVICE = "recorder"
 # Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
 # a second of a 1 kHz stream, or every 2 s at the latest.
 FLUSH_ROWS, FLUSH_EVERY_S = 1000, 2.0
@@ -49,13 +41,15 @@ NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
 
 
-class RecorderService:
+class RecorderService(Node):
+    """Every message of the cell, routed by the topic table (shared.topics) to the core."""
+
+    NAME = "recorder"
+
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
                  logger: logging.Logger | None = None, robot: RobotModel = PANDA) -> None:
-        self.log = logger or logging.getLogger(SERVICE)
+        super().__init__(session, topics, logger)
         self.out = out
-        self.counters = Counters()
-        self.topics = topics
         out.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
         self.rec.save(str(out), default_blueprint=blueprint())
@@ -65,7 +59,6 @@ class RecorderService:
         # arrive in bursts when the host is busy; nothing may be lost).
         self.sub = session.declare_subscriber(topics.everything,
                                               zenoh.handlers.FifoChannel(1 << 18))
-        self.health = Health(session, topics, SERVICE, self.counters)
 
     def run(self, stop: threading.Event) -> None:
         # A recorder only watches: the control loops come first for the CPU. Its deep
@@ -131,41 +124,42 @@ class RecorderService:
         self.sub.undeclare()
         self.core.log_counters(self.counters.snapshot(), clock.now())
         self.core.flush()
-        self.health.close()
+        super().close()
         self.rec.flush()
         self.rec.disconnect()  # writes the file's footer
         self.log.info("recorded %d messages to %s (%.1f CPU s)",
                       sum(self.core.messages.values()), self.out, time.process_time())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="handover recorder", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_arguments(p)
-    add_profile_arguments(p)
-    add_robot_argument(p)
-    p.add_argument("--out", required=True, help="the .rrd file to write")
-    p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
-                   help="lockstep: stamps are simulation time; realtime: wall time")
-    p.add_argument("--stats-json", help="write the counters here on exit")
-    return p
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        add_profile_arguments(p)
+        add_robot_argument(p)
+        p.add_argument("--out", required=True, help="the .rrd file to write")
+        p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
+                       help="lockstep: stamps are simulation time; realtime: wall time")
+        p.add_argument("--stats-json", help="write the counters here on exit")
+
+    @classmethod
+    def resolve_args(cls, args: argparse.Namespace) -> None:
+        args.out = Path(args.out)
+        if args.out.suffix != ".rrd":
+            raise SystemExit(f"{cls.NAME}: --out {args.out}: a Rerun recording ends in .rrd")
+        args.scale = Scale.from_profile(profile_from_args(args, cls.NAME))
+
+    @classmethod
+    def from_args(cls, session, topics, args, log) -> RecorderService:
+        return cls(session, topics, args.out, args.timing, args.scale, log,
+                   robot_model(args.robot))
+
+    @classmethod
+    def banner(cls, args: argparse.Namespace) -> str:
+        return f"{args.timing}, to {args.out}"
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    log = setup_logging(SERVICE, args.log_level)
-    out = Path(args.out)
-    if out.suffix != ".rrd":
-        raise SystemExit(f"{SERVICE}: --out {out}: a Rerun recording ends in .rrd")
-    scale = Scale.from_profile(profile_from_args(args, SERVICE))
-    bus = bus_from_args(args)
-    return run_service(
-        SERVICE, bus,
-        lambda session: RecorderService(session, bus.topics, out, args.timing, scale, log,
-                                        robot_model(args.robot)),
-        log, args.stats_json, f"{args.timing}, to {out}")
+    return node_main(RecorderService, argv, __doc__)
 
 
 if __name__ == "__main__":
     raise SystemExit(main())
-
