@@ -39,6 +39,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
+from shared.files import write_atomically
+
 SEALED_MAGIC = b"VHS1"  # sealed by a headset, for the bridge (hand frames, bye)
 PREVIEW_MAGIC = b"VHB1"  # sealed by the bridge, for its headset (previews)
 PAIR_REQUEST_MAGIC = b"VHP1"
@@ -234,12 +236,7 @@ def default_store_dir() -> Path:
 
 def _write_private(path: Path, text: str) -> None:
     """Write atomically, readable by the owner only (it holds keys)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    write_atomically(path, text, mode=0o600)
 
 
 @dataclass

@@ -59,6 +59,7 @@ from handover.bench.plots import plot_fig5, plot_ta_sr
 from handover.bench.report import render_report, shortfalls, summarize
 from handover.episode import CONTROLLERS, run_episode
 from handover.procs import machine
+from shared.files import write_atomically
 from shared.paper import METRICS
 from shared.params import ConfigError, load_profile, parse_override
 
@@ -141,7 +142,7 @@ def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
 
 
 def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
-    (out / "report.md").write_text(render_report(cells, meta, records))
+    write_atomically(out / "report.md", render_report(cells, meta, records))
     plot_fig5(records, out / "fig5_trajectories.png")
     plot_ta_sr(cells, out / "ta_sr.png")
 

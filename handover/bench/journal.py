@@ -6,12 +6,12 @@ meta.json (the run's settings), which `--rerender` reads back."""
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from handover.bench.plan import TrialSpec, record_key, trial_name
+from shared.files import write_atomically
 
 JOURNAL = "trials.jsonl"
 
@@ -72,9 +72,7 @@ def rewrite_journal(path: Path, records: list[dict]) -> None:
     """trials.jsonl holding `records` only: a line cut short by the stop, or a trial that
     raised and runs again, is not left in it (appending after a cut line would join the
     two into one bad line). Written aside and renamed, so a stop here loses nothing."""
-    aside = path.with_name(path.name + ".tmp")
-    aside.write_text("".join(json.dumps(r) + "\n" for r in records))
-    os.replace(aside, path)
+    write_atomically(path, "".join(json.dumps(r) + "\n" for r in records))
 
 
 @contextmanager
@@ -94,8 +92,8 @@ def appending(path: Path, resume: bool, parameters: dict[str, dict],
 
 def write_records(out: Path, records: list[dict], meta: dict) -> None:
     """trials.json (every record, in plan order) and meta.json under `out`."""
-    (out / "trials.json").write_text(json.dumps(records, indent=1))
-    (out / "meta.json").write_text(json.dumps(meta, indent=1))
+    write_atomically(out / "trials.json", json.dumps(records, indent=1))
+    write_atomically(out / "meta.json", json.dumps(meta, indent=1))
 
 
 def read_records(out: Path) -> tuple[list[dict], dict]:

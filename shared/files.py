@@ -1,0 +1,27 @@
+"""Writing a file so that a reader sees the old contents or the new, never half of either."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def write_atomically(path: str | Path, text: str, mode: int | None = None) -> None:
+    """Write `text` to `path` through a temporary file beside it, synced, then renamed over
+    it (a crash leaves the old file). `mode` (e.g. 0o600 for a file holding keys) applies
+    from the temporary file's creation on, so the contents are never readable wider."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        if mode is not None:
+            os.fchmod(fd, mode)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
