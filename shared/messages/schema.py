@@ -1,16 +1,5 @@
-"""Every message exchanged over Zenoh, with its strict validation.
-
-Wire format: one msgpack map per message, {"_t": <type name>, "_v": <schema version>,
-<field>: <value>, ...}. Numbers are float64 or int; arrays are raw little-endian float64
-bytes of a fixed shape (or a bounded number of rows), which keeps the 1 kHz path cheap.
-Units are SI (m, rad, s, N, Nm); positions and poses are in the robot base frame
-(right-handed, Z up, X forward) unless a docstring says otherwise. A pose is
-(px, py, pz, qx, qy, qz, qw): quaternions are (x, y, z, w) everywhere.
-
-`decode` refuses anything that is not exactly a valid message of the expected type
-(wrong type, version, missing or extra field, wrong size, non-finite number) with a
-MessageError whose text names the field and the problem. Constructing a message checks
-the same, so a service cannot publish a message its peers would reject.
+"""The schema engine every message is built on: field specs, the Message base, and
+encoding, decoding and validation (shared.messages has the rules every message keeps).
 
 How: each message class is a frozen msgspec.Struct built from its SCHEMA, one spec per
 field. Decoding is msgspec's (one cached msgspec.msgpack.Decoder per type): in C it checks
