@@ -1,0 +1,420 @@
+"""The schema engine every message is built on: field specs, the Message base, and
+encoding, decoding and validation (shared.messages has the rules every message keeps).
+
+How: each message class is a frozen msgspec.Struct built from its SCHEMA, one spec per
+field. Decoding is msgspec's (one cached msgspec.msgpack.Decoder per type): in C it checks
+the type and version tags, that every field is there and no other, and each number's type
+and bounds (NaN and inf fall outside every bound); then the arrays' sizes and finiteness
+are checked, all arrays at once, and they become read-only float64 numpy arrays over
+their bytes. Construction checks the numbers, flags and strings with the specs in Python
+(the metaclass's `__call__`, which decoding does not go through) and the arrays the same
+way as decoding (`__post_init__`, which both run); a constructed message keeps copies of
+the arrays it was given. When msgspec refuses a payload, the specs word the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
+
+import msgspec
+import numpy as np
+
+MAX_MESSAGE_BYTES = 16 * 1024  # the largest message (a hand skeleton) is about 2 KiB
+
+_FMAX = sys.float_info.max  # msgspec's bounds for "finite": NaN and +-inf fall outside
+_F8 = np.dtype("<f8")
+
+
+class MessageError(ValueError):
+    """A message failed validation; the text says which field and why."""
+
+
+# --- field specs -------------------------------------------------------------------------
+
+
+class _Spec:
+    """A field's rules: `check` a value given to a constructor (returning it normalised),
+    `check_wire` a decoded one (to word why msgspec refused it), and `wire_type`, the type
+    msgspec decodes it as."""
+
+    def check(self, name: str, v: Any) -> Any:
+        raise NotImplementedError
+
+    def check_wire(self, name: str, v: Any) -> Any:
+        return self.check(name, v)
+
+    def wire_type(self) -> Any:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Scalar(_Spec):
+    """A finite float, optionally bounded."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+
+    def check(self, name: str, v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise MessageError(f"{name}: expected a number, got {type(v).__name__}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise MessageError(f"{name}: not finite ({v})")
+        if not self.lo <= v <= self.hi:
+            raise MessageError(f"{name}: {v} outside [{self.lo}, {self.hi}]")
+        return v
+
+    def wire_type(self) -> Any:
+        return Annotated[float, msgspec.Meta(ge=max(self.lo, -_FMAX), le=min(self.hi, _FMAX))]
+
+
+@dataclass(frozen=True)
+class Count(_Spec):
+    """A non-negative integer."""
+
+    def check(self, name: str, v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise MessageError(f"{name}: expected a non-negative integer, got {v!r}")
+        return int(v)
+
+    def wire_type(self) -> Any:
+        return Annotated[int, msgspec.Meta(ge=0)]
+
+
+@dataclass(frozen=True)
+class Flag(_Spec):
+    def check(self, name: str, v: Any) -> bool:
+        if not isinstance(v, bool):
+            raise MessageError(f"{name}: expected true/false, got {v!r}")
+        return v
+
+    def wire_type(self) -> Any:
+        return bool
+
+
+@dataclass(frozen=True)
+class Text(_Spec):
+    max_len: int = 256
+    choices: tuple[str, ...] = ()
+
+    def check(self, name: str, v: Any) -> str:
+        if not isinstance(v, str):
+            raise MessageError(f"{name}: expected a string, got {type(v).__name__}")
+        if len(v) > self.max_len:
+            raise MessageError(f"{name}: longer than {self.max_len} characters")
+        if self.choices and v not in self.choices:
+            raise MessageError(f"{name}: {v!r} is not one of {list(self.choices)}")
+        return str(v)
+
+    def wire_type(self) -> Any:
+        if self.choices:
+            if max(map(len, self.choices)) > self.max_len:
+                raise ValueError(f"a choice of {self.choices} is longer than {self.max_len}")
+            return Literal[self.choices]
+        return Annotated[str, msgspec.Meta(max_length=self.max_len)]
+
+
+@dataclass(frozen=True)
+class Array(_Spec):
+    """A float64 array of shape `shape`; a leading -1 means 0..max_rows rows.
+
+    On the wire: its raw little-endian float64 bytes, in C order. In a message: a
+    read-only numpy array over such bytes (decoded, or copied from the constructor's value).
+    """
+
+    shape: tuple[int, ...]
+    max_rows: int = 64
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_row", int(np.prod(self.shape[1:])) if len(self.shape) > 1
+                           else 1)
+        object.__setattr__(self, "_size", int(np.prod(self.shape)))
+
+    def raw(self, name: str, v: Any) -> tuple[bytes, tuple[int, ...]]:
+        """The value's float64 bytes and shape, once its size is right (the message checks
+        finiteness, of all its arrays at once)."""
+        if type(v) is bytes or isinstance(v, bytes | bytearray | memoryview):
+            raw = v if type(v) is bytes else bytes(v)
+            return raw, self._shape_of(name, len(raw))
+        try:
+            a = np.asarray(v, dtype=_F8)
+        except (TypeError, ValueError):
+            raise MessageError(f"{name}: not a numeric array") from None
+        if a.ndim == 1 and len(self.shape) == 2 and self.shape[0] == -1 and a.size == 0:
+            a = a.reshape(0, self.shape[1])
+        want = self.shape
+        if want[0] == -1:
+            ok = a.shape[1:] == want[1:] and a.shape[0] <= self.max_rows
+        else:
+            ok = a.shape == want
+        if not ok:
+            raise MessageError(f"{name}: shape {a.shape}, expected {_shape_text(want)}")
+        return a.tobytes(), a.shape
+
+    def _shape_of(self, name: str, nbytes: int) -> tuple[int, ...]:
+        if nbytes % 8:
+            raise MessageError(f"{name}: {nbytes} bytes is not a whole number of float64")
+        n = nbytes // 8
+        if self.shape[0] == -1:
+            if n % self._row or n // self._row > self.max_rows:
+                raise MessageError(f"{name}: {n} values do not fill at most {self.max_rows} "
+                                   f"rows of {self._row}")
+            return (n // self._row, *self.shape[1:])
+        if n != self._size:
+            raise MessageError(f"{name}: {n} values, expected {_shape_text(self.shape)}")
+        return self.shape
+
+    finish: ClassVar[Any] = None  # optional check(name, array) after finiteness
+
+    def check(self, name: str, v: Any) -> np.ndarray:
+        raw, shape = self.raw(name, v)
+        a = _finite(name, np.frombuffer(raw, _F8).reshape(shape))
+        if self.finish is not None:
+            self.finish(name, a)
+        return a
+
+    def check_wire(self, name: str, v: Any) -> Any:
+        if not isinstance(v, bytes | bytearray):
+            raise MessageError(f"{name}: expected float64 bytes, got {type(v).__name__}")
+        return self.check(name, v)
+
+    def wire_type(self) -> Any:
+        return bytes
+
+
+@dataclass(frozen=True)
+class Pose(Array):
+    """A pose (px, py, pz, qx, qy, qz, qw) whose quaternion has unit norm (within 1%)."""
+
+    shape: tuple[int, ...] = (7,)
+
+    def finish(self, name: str, a: np.ndarray) -> None:
+        n = math.hypot(*a[3:].tolist())  # no overflow (nor warning) for huge values
+        if abs(n - 1.0) > 0.01:
+            raise MessageError(f"{name}: quaternion norm {n:.4g}, expected 1")
+
+
+def _finite(name: str, a: np.ndarray) -> np.ndarray:
+    if not np.isfinite(a).all():
+        raise MessageError(f"{name}: contains non-finite values")
+    return a
+
+
+def _shape_text(shape: tuple[int, ...]) -> str:
+    return "(" + ", ".join("n" if s == -1 else str(s) for s in shape) + ")"
+
+
+# --- the message base --------------------------------------------------------------------
+
+
+class _MessageMeta(msgspec.StructMeta):
+    """Turns a class with a SCHEMA into the msgspec.Struct of its wire form, and checks
+    every construction.
+
+    The struct's fields are "_t" (Literal type name) and "_v" (Literal version), then the
+    SCHEMA's fields with the wire types of their specs, all required on the wire: field
+    defaults apply to construction only. The class body annotates the same fields, in the
+    same order, with the types a reader sees (np.ndarray for an array).
+    """
+
+    def __new__(mcls, name: str, bases: tuple, ns: dict[str, Any], **config: Any):
+        schema = ns.get("SCHEMA")
+        if schema is None:
+            if any(getattr(b, "_FIELDS", ()) for b in bases):
+                raise TypeError(f"{name}: a message subclass needs its own SCHEMA")
+            return super().__new__(mcls, name, bases, ns, **config)
+        declared = [n for n, t in ns.get("__annotations__", {}).items()
+                    if not str(t).startswith(("ClassVar", "typing.ClassVar"))]
+        if declared != list(schema):
+            raise TypeError(f"{name}: fields {declared} differ from its SCHEMA {list(schema)}")
+        version = ns.get("VERSION", next((b.VERSION for b in bases if hasattr(b, "VERSION")), 1))
+        defaults = {n: ns.pop(n) for n in schema if n in ns}
+        ns["__annotations__"] = {"_t": Literal[name], "_v": Literal[version],
+                                 **{n: spec.wire_type() for n, spec in schema.items()}}
+        cls = super().__new__(mcls, name, bases, ns, **config)
+        cls._FIELDS = tuple(schema)
+        cls._DEFAULTS = defaults
+        cls._FLOATS = tuple((n, max(s.lo, -_FMAX), min(s.hi, _FMAX), s)
+                            for n, s in schema.items() if type(s) is Scalar)
+        cls._INTS = tuple((n, s) for n, s in schema.items() if type(s) is Count)
+        cls._FLAGS = tuple((n, s) for n, s in schema.items() if type(s) is Flag)
+        cls._OTHERS = tuple((n, s) for n, s in schema.items()
+                            if type(s) not in (Scalar, Count, Flag) and not isinstance(s, Array))
+        cls._ARRAYS = tuple((n, s, s.shape, -1 if s.shape[0] == -1 else 8 * s._size)
+                            for n, s in schema.items() if isinstance(s, Array))
+        cls._FINISH = tuple((n, s) for n, s in schema.items()
+                            if isinstance(s, Array) and s.finish is not None)
+        cls._DECODER = msgspec.msgpack.Decoder(cls)
+        return cls
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        # Construction (decoding does not come here): the non-array fields are checked
+        # here, the arrays in __post_init__. Each loop lets a well-typed value through at
+        # once and has its spec word a refusal (or convert: an int given for a float).
+        if args:
+            if len(args) > len(cls._FIELDS):
+                raise TypeError(f"{cls.__name__}() takes at most {len(cls._FIELDS)} "
+                                f"positional arguments ({len(args)} given)")
+            for name, v in zip(cls._FIELDS, args):
+                if name in kwargs:
+                    raise TypeError(f"{cls.__name__}() got multiple values for {name!r}")
+                kwargs[name] = v
+        if cls._DEFAULTS:
+            kwargs = {**cls._DEFAULTS, **kwargs}
+        try:
+            for name, lo, hi, spec in cls._FLOATS:
+                v = kwargs[name]
+                if type(v) is not float or not lo <= v <= hi:  # NaN fails both comparisons
+                    kwargs[name] = spec.check(name, v)
+            for name, spec in cls._INTS:
+                v = kwargs[name]
+                if type(v) is not int or v < 0:
+                    kwargs[name] = spec.check(name, v)
+            for name, spec in cls._FLAGS:
+                v = kwargs[name]
+                if v is not True and v is not False:
+                    spec.check(name, v)
+            for name, spec in cls._OTHERS:
+                kwargs[name] = spec.check(name, kwargs[name])
+        except KeyError as exc:
+            raise TypeError(f"{cls.__name__}() missing required argument {exc}") from None
+        return super().__call__(cls.__name__, cls.VERSION, **kwargs)
+
+
+class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
+              forbid_unknown_fields=True):
+    """Base of every wire message: a frozen msgspec.Struct with a SCHEMA of field specs.
+
+    Build one with keyword arguments (`JointState(stamp=..., q=...)`); `msg.encode()` is
+    its payload, `JointState.decode(payload)` the message back, `msg.replace(q=...)` a
+    checked copy with some fields changed.
+    """
+
+    SCHEMA: ClassVar[dict[str, Any]]
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_MESSAGE_BYTES  # decode refuses a larger payload
+    _FIELDS: ClassVar[tuple[str, ...]] = ()
+    _DEFAULTS: ClassVar[dict[str, Any]] = {}
+    _FLOATS: ClassVar[tuple] = ()
+    _INTS: ClassVar[tuple] = ()
+    _FLAGS: ClassVar[tuple] = ()
+    _OTHERS: ClassVar[tuple] = ()
+    _ARRAYS: ClassVar[tuple] = ()
+    _FINISH: ClassVar[tuple] = ()
+    _DECODER: ClassVar[msgspec.msgpack.Decoder]
+
+    def __post_init__(self) -> None:
+        # Both decoding and construction: the arrays, as read-only arrays over their bytes.
+        arrays = self._ARRAYS
+        if not arrays:
+            return
+        raws = []
+        for name, spec, shape, nbytes in arrays:
+            v = getattr(self, name)
+            if type(v) is bytes and len(v) == nbytes:  # decoded
+                raw = v
+            elif type(v) is np.ndarray and v.dtype is _F8 and v.shape == shape:
+                raw = v.tobytes()  # a copy: the message owns its values
+            else:
+                raw, shape = spec.raw(name, v)  # anything else, and every refusal
+            msgspec.structs.force_setattr(self, name, np.ndarray(shape, _F8, raw))
+            raws.append(raw)
+        # Finiteness of every value at once: a NaN or an inf makes their sum non-finite.
+        # (So, rarely, does an overflow; the exact check then finds nothing.) A Python sum
+        # over the bytes is cheaper than any numpy reduction at these sizes, and silent.
+        if not math.isfinite(sum(memoryview(b"".join(raws)).cast("d"))):
+            for name, *_ in arrays:
+                _finite(name, getattr(self, name))
+        for name, spec in self._FINISH:
+            spec.finish(name, getattr(self, name))
+
+    def encode(self) -> bytes:
+        return _ENCODER.encode(self)
+
+    @classmethod
+    def decode(cls: type[_M], data: bytes) -> _M:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise MessageError(f"{cls.__name__}: payload is {type(data).__name__}, not bytes")
+        size = data.nbytes if isinstance(data, memoryview) else len(data)
+        if size > cls.MAX_BYTES:
+            raise MessageError(f"{cls.__name__}: {size} bytes exceeds the {cls.MAX_BYTES} "
+                               f"bytes a {cls.__name__} may take")
+        try:
+            return cls._DECODER.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _refusal(cls, data, exc) from None
+        except (msgspec.DecodeError, RecursionError) as exc:  # RecursionError: nested deep
+            raise MessageError(f"{cls.__name__}: not msgpack ({exc})") from None
+
+    def replace(self: _M, **changes: Any) -> _M:
+        fields = {name: getattr(self, name) for name in self._FIELDS}
+        fields.update(changes)
+        return type(self)(**fields)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
+        return f"{type(self).__name__}({fields})"
+
+    def __reduce__(self) -> tuple:  # pickle and copy through the checked constructor
+        return _rebuild, (type(self), {name: getattr(self, name) for name in self._FIELDS})
+
+
+_M = TypeVar("_M", bound=Message)
+
+
+def _rebuild(cls: type[_M], fields: dict[str, Any]) -> _M:
+    return cls(**fields)
+
+
+def _enc_hook(obj: Any) -> Any:
+    # A message's arrays are read-only views of their own float64 bytes: send those.
+    if type(obj) is np.ndarray:
+        base = obj.base
+        if type(base) is bytes and len(base) == obj.nbytes:
+            return base
+        return np.ascontiguousarray(obj, _F8).tobytes()
+    raise NotImplementedError(f"cannot encode a {type(obj).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+
+
+def _refusal(cls: type[Message], data: Any, exc: msgspec.ValidationError) -> MessageError:
+    """Why msgspec refused `data` as a `cls`, in the specs' words."""
+    if isinstance(exc.__cause__, MessageError):  # raised by __post_init__: an array
+        return exc.__cause__
+    try:
+        body = msgspec.msgpack.decode(data)
+    except (msgspec.DecodeError, RecursionError) as err:
+        return MessageError(f"{cls.__name__}: not msgpack ({err})")
+    if not isinstance(body, dict):
+        return MessageError(f"{cls.__name__}: expected a map, got {type(body).__name__}")
+    kind, version = body.pop("_t", None), body.pop("_v", None)
+    if kind != cls.__name__:
+        return MessageError(f"{cls.__name__}: message type is {kind!r}")
+    if type(version) is not int or version != cls.VERSION:
+        return MessageError(f"{cls.__name__}: schema version {version!r}, expected "
+                            f"{cls.VERSION}")
+    missing = [n for n in cls.SCHEMA if n not in body]
+    if missing:
+        return MessageError(f"{cls.__name__}: missing field {missing[0]}")
+    extra = sorted(str(k) for k in body if k not in cls.SCHEMA)
+    if extra:
+        return MessageError(f"{cls.__name__}: unknown field {extra[0]}")
+    try:
+        for name, spec in cls.SCHEMA.items():
+            spec.check_wire(name, body[name])
+    except MessageError as reason:
+        return reason
+    return MessageError(f"{cls.__name__}: {exc}")  # msgspec's words, should the specs miss it
+
+
+def _vec(n: int) -> Array:
+    return Array((n,))
+
+
+STAMP = Scalar(0.0)
+POSE = Pose()
