@@ -1,0 +1,95 @@
+"""The Gripper Control Module's parameters (Section III-C)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from shared.params.loader import _require
+
+
+@dataclass(frozen=True)
+class GripperModuleParams:
+    """The Gripper Control Module (Section III-C).
+
+    Active when the hand is slower than activate_speed (m/s) and every pair is closer
+    than activate_distance (m); then alpha falls from the controller's alpha to 0 at
+    alpha_rate (m/s); the fingers close once the module has been active for
+    close_after_s (s) and every pair is closer than close_distance (m). The grasp closes
+    at grasp_speed (m/s) with grasp_force (N) and succeeds when the fingers stop on
+    something at least min_object_width (m) wide; reopening goes to open_width at
+    open_speed.
+
+    A blocked approach (a finger resting on the object instead of beside it): active
+    with alpha at 0 for close_after_s, the hand still, and the largest pair distance above
+    blocked_distance (m) and no more than blocked_progress (m) closer than it was
+    blocked_window_s (s) ago, with the three pair distances alike (the smallest within
+    blocked_spread of the largest, as a fraction of it). The module then backs off
+    (alpha back to its open value for backoff_s, s) and approaches again, at most
+    max_backoffs times; after that it closes as before. blocked_distance = 0 turns this
+    off. With search_step (m), each back-off also shifts the target sideways along the
+    finger travel, +search_step then -search_step: an object farther to one side than
+    the headset says (a finger on its edge) is found on one of the two. A block while the
+    controller's joint-limit springs push with more than limit_torque (Nm) on some joint
+    may be the arm at its limits rather than a finger on the object: the back-off then
+    keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle), and a
+    second such block closes there (the arm's own stop).
+
+    A stalled approach (issue 13): approaching, the hand still and the pairs not within
+    activate_distance, and the largest pair no more than stall_progress (m) closer in
+    stall_window_s (s). The module escalates, one step per stall: it re-seeds the
+    pre-grasp nearer the object (alpha reseed_alpha, m, instead of the open offset, until
+    the hand moves: a grasp within reach can have its pre-grasp out of it, 10 cm behind
+    the grasp, when the gripper must point back at the robot); then asks the controller
+    for a null-space
+    push away from the joint limits for posture_s (s, ControllerParams.posture); then asks
+    the person to bring the object closer (`request`, shown on the headset), and waits. A
+    hand that moves or is lost, a close or a grasp starts again from the first step.
+    stall_window_s = 0 turns this off. lost_reset_s (s, 0: off): active, a hand untracked
+    this long sends the module back to approach (it may reappear elsewhere unseen).
+    closing_move_s (s): closing, the hand must move (|v_h| >= activate_speed) this long
+    before the fingers reopen: one noisy speed estimate of a still hand (5.2 cm/s, a
+    handover fed through the page on a loaded machine) reopened them and dropped the box.
+    """
+
+    activate_speed: float = 0.05
+    activate_distance: float = 0.10
+    close_distance: float = 0.05
+    close_after_s: float = 1.0
+    alpha_rate: float = 0.10
+    grasp_speed: float = 0.1
+    grasp_force: float = 20.0
+    min_object_width: float = 0.005
+    open_width: float = 0.08
+    open_speed: float = 0.1
+    blocked_distance: float = 0.0
+    blocked_progress: float = 0.002
+    blocked_window_s: float = 0.25
+    blocked_spread: float = 0.5
+    backoff_s: float = 0.5
+    max_backoffs: int = 2
+    search_step: float = 0.0
+    limit_torque: float = 0.5
+    stall_window_s: float = 0.0
+    stall_progress: float = 0.01
+    reseed_alpha: float = 0.02
+    posture_s: float = 2.0
+    lost_reset_s: float = 0.0
+    closing_move_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
+                     "blocked_spread", "backoff_s", "max_backoffs", "search_step",
+                     "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
+                     "posture_s", "lost_reset_s", "closing_move_s"):
+            _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+        for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
+                     "grasp_speed", "grasp_force", "open_speed", "min_object_width"):
+            _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        _require(self.close_after_s >= 0, "close_after_s", self.close_after_s, ">= 0")
+        _require(self.close_distance <= self.activate_distance, "close_distance",
+                 self.close_distance, "must not exceed activate_distance")
+        _require(self.min_object_width < self.open_width <= 0.08, "open_width",
+                 self.open_width, "must be in (min_object_width, 0.08] m")
+        _require(max(self.grasp_speed, self.open_speed) <= 0.1, "grasp_speed",
+                 self.grasp_speed, "the Franka Hand moves at most 0.1 m/s")
+        _require(self.grasp_force <= 140.0, "grasp_force", self.grasp_force, "<= 140 N")
