@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 
 from shared.messages import MAX_REPULSORS, N_HAND_JOINTS
-from shared.params.loader import _require
+from shared.params.loader import _require, _require_nonnegative, _require_positive
 
 
 @dataclass(frozen=True)
@@ -158,8 +158,7 @@ class NearHandParams:
                  "must be >= energy")
         _require(self.hand_radius >= 0, "hand_radius", self.hand_radius, "must be >= 0")
         _require(self.damping >= 0, "damping", self.damping, "must be >= 0")
-        for key in ("effective_mass", "hand_mass", "hand_stiffness"):
-            _require(getattr(self, key) > 0, key, getattr(self, key), "must be > 0")
+        _require_positive(self, "effective_mass", "hand_mass", "hand_stiffness")
 
 
 @dataclass(frozen=True)
@@ -195,8 +194,7 @@ class FunnelParams:
     max_offset: float = 0.30
 
     def __post_init__(self) -> None:
-        for key in ("gain", "radius", "max_offset"):
-            _require(getattr(self, key) >= 0, key, getattr(self, key), "must be >= 0")
+        _require_nonnegative(self, "gain", "radius", "max_offset")
 
 
 @dataclass(frozen=True)
@@ -213,8 +211,7 @@ class PostureParams:
     damping: float = 2.0
 
     def __post_init__(self) -> None:
-        for key in ("stiffness", "max_torque", "damping"):
-            _require(getattr(self, key) >= 0, key, getattr(self, key), "must be >= 0")
+        _require_nonnegative(self, "stiffness", "max_torque", "damping")
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from shared.params.loader import _require
+from shared.params.loader import _require, _require_nonnegative, _require_positive
 
 
 @dataclass(frozen=True)
@@ -77,14 +77,13 @@ class GripperModuleParams:
     closing_move_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("blocked_distance", "blocked_progress", "blocked_window_s",
-                     "blocked_spread", "backoff_s", "max_backoffs", "search_step",
-                     "limit_torque", "stall_window_s", "stall_progress", "reseed_alpha",
-                     "posture_s", "lost_reset_s", "closing_move_s"):
-            _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
-        for name in ("activate_speed", "activate_distance", "close_distance", "alpha_rate",
-                     "grasp_speed", "grasp_force", "open_speed", "min_object_width"):
-            _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
+                             "blocked_spread", "backoff_s", "max_backoffs", "search_step",
+                             "limit_torque", "stall_window_s", "stall_progress",
+                             "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s")
+        _require_positive(self, "activate_speed", "activate_distance", "close_distance",
+                          "alpha_rate", "grasp_speed", "grasp_force", "open_speed",
+                          "min_object_width")
         _require(self.close_after_s >= 0, "close_after_s", self.close_after_s, ">= 0")
         _require(self.close_distance <= self.activate_distance, "close_distance",
                  self.close_distance, "must not exceed activate_distance")

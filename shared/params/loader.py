@@ -28,6 +28,18 @@ def _require(ok: bool, key: str, value: Any, why: str) -> None:
         raise ConfigError(f"{key} = {value!r}: {why}")
 
 
+def _require_nonnegative(params: Any, *names: str) -> None:
+    """Each named field of `params` >= 0, checked in order; the first that is not is named."""
+    for name in names:
+        _require(getattr(params, name) >= 0, name, getattr(params, name), "must be >= 0")
+
+
+def _require_positive(params: Any, *names: str) -> None:
+    """Each named field of `params` > 0, checked in order; the first that is not is named."""
+    for name in names:
+        _require(getattr(params, name) > 0, name, getattr(params, name), "must be > 0")
+
+
 def build(cls: type, data: Any, where: str = "") -> Any:
     """Build dataclass `cls` from plain TOML data, checking every key and type."""
     if not isinstance(data, dict):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from shared.params.loader import _require
+from shared.params.loader import _require, _require_positive
 
 
 @dataclass(frozen=True)
@@ -48,10 +48,9 @@ class ReplanParams:
     grasp_tilt: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("replan_period_s", "pregrasp_distance", "gain", "max_speed",
-                     "max_rotation_speed", "approach_speed", "pregrasp_tolerance",
-                     "pregrasp_angle_deg", "grasp_tolerance", "grasp_angle_deg", "stall_s"):
-            _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        _require_positive(self, "replan_period_s", "pregrasp_distance", "gain", "max_speed",
+                          "max_rotation_speed", "approach_speed", "pregrasp_tolerance",
+                          "pregrasp_angle_deg", "grasp_tolerance", "grasp_angle_deg", "stall_s")
         _require(0 < self.velocity_fraction <= 1, "velocity_fraction",
                  self.velocity_fraction, "must be in (0, 1]")
         _require(self.gain * self.replan_period_s < 1.0, "gain", self.gain,
