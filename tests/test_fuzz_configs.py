@@ -1,7 +1,7 @@
 """Fuzzing the configuration loaders: each returns valid parameters or a ConfigError.
 
 Bus files (shared/bus.py load_bus_config), profiles and their command-line overrides
-(shared/params.py load_profile, parse_override), simbot parameter files
+(shared/params/ load_profile, parse_override), simbot parameter files
 (load_simbot_params) and the object catalog (shared/catalog.py load_catalog): the shipped
 files with a value changed to another TOML type, NaN, inf or a huge number, a key taken
 out or added, the text damaged, or bytes that are not text at all.
