@@ -222,6 +222,12 @@ class ServiceGroup:
         self.services.append(svc)
         return svc
 
+    def start_all(self, launches, log_dir: Path | None = None) -> None:
+        """Start a cell's processes in order (handover.cell.plan's Launch: name, module,
+        argv, grace_s)."""
+        for n in launches:
+            self.start(n.name, n.module, list(n.argv), log_dir, grace_s=n.grace_s)
+
     def check_alive(self) -> None:
         for svc in self.services:
             if not svc.alive():
