@@ -6,6 +6,7 @@ robot   the robot PC: the robot as the cell's Zenoh router (simbot, or with --fc
         Franka driver on the real arm), the controller and the gripper module; headsets
         connect to the laptop's bridge.
 laptop  the laptop: the headset bridge, connecting to the robot PC's router.
+Which processes each starts, with which flags: configs/cells/sim.toml and robot-laptop.toml.
 
 --fci-host ADDRESS is the one flag between simulation and the real robot: the Franka
 driver (franky-control) takes simbot's place, on the arm at that FCI address, with the
@@ -40,8 +41,9 @@ import threading
 import time
 from pathlib import Path
 
+from handover.cell import Cell, Launch, load_cell, plan
 from handover.certs import FILES
-from handover.procs import RECORDER_GRACE_S, ServiceGroup
+from handover.procs import ServiceGroup
 from shared.bus import stop_on_signals
 from shared.pairing import preshared_pair
 from shared.params import CONFIG_DIR
@@ -68,48 +70,35 @@ def bus_arguments(args: argparse.Namespace) -> tuple[list[str], list[str]]:
             prefix + ["--zenoh-config", str(cell / local)])
 
 
-def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
+def cell_for(args: argparse.Namespace) -> tuple[Cell, str | None]:
+    """The deployment's cell file and the machine whose nodes start (None: all)."""
+    if args.deployment == "sim":
+        return load_cell("sim"), None
+    return load_cell("robot-laptop"), args.deployment
+
+
+def plan_for(args: argparse.Namespace) -> tuple[Launch, ...]:
+    """What the deployment starts, in order (configs/cells/sim.toml, robot-laptop.toml)."""
     robot_bus, local_bus = bus_arguments(args)
-    timing = ["--timing", "realtime"]
-    profile = ["--profile", args.profile]
-    hosted = args.controller == "hosted"
-    model = ["--robot", args.robot]
-    # A realtime thread helps the hosted loop; beside a standalone controller on a small
-    # machine it would starve the controller instead (docs/performance.md).
-    simbot = ["simbot", "handover.hosted", robot_bus + timing + model
-              + (["--controller", "hosted", "--rt-priority", str(args.rt_priority)]
-                 + profile if hosted else [])]
-    if args.fci_host:  # the real arm: the driver in simbot's place
-        simbot = ["franka", "handover.driver", robot_bus + model + profile
-                  + ["--fci-host", args.fci_host, "--controller", args.controller,
-                     "--rt-priority", str(args.rt_priority if hosted else 0)]
-                  + (["--realtime"] if args.realtime_kernel else [])]
-    pairing = []
-    if args.deployment == "sim":
-        store, key = simulated_headset_pairing(args)
-        simbot[2] += ["--human", args.object, "--motion", args.motion, "--seed",
-                      str(args.seed), "--headset-udp", args.udp, "--headset-key", str(key),
-                      "--handovers", str(args.handovers)]
-        pairing = ["--pairing", str(store)]
-    headset = (["--web", args.web] if args.web else []) \
-        + (["--client", "hts"] if args.hts else []) \
-        + (["--calibration", args.calibration] if args.calibration else []) + pairing
-    bridge = ("bridge", "services.headset_bridge.service",
-              local_bus + ["--udp", args.udp, "--object", args.object] + model + headset)
-    controller = ("controller", "services.controller.service",
-                  local_bus + timing + profile + model)
-    gripper = ("gripper", "services.gripper.service", local_bus + timing + profile)
-    robot_side = [tuple(simbot)] + ([] if hosted else [controller]) + [gripper]
-    if args.deployment == "sim":
-        chosen = robot_side[:1] + [bridge] + robot_side[1:]
-    elif args.deployment == "robot":
-        chosen = robot_side
-    else:
-        chosen = [bridge]
-    if not args.no_record:  # last, so that it is stopped last and sees every message
-        chosen.append(("recorder", "services.recorder.service", local_bus + timing + profile
-                       + model + ["--out", str(Path(args.logs) / "session.rrd")]))
-    return chosen
+    store, key = simulated_headset_pairing(args) if args.logs else (None, None)
+    values = {
+        "robot_bus": robot_bus, "bus": local_bus, "robot": args.robot,
+        "profile": args.profile, "controller": args.controller,
+        "rt_priority": args.rt_priority, "fci_host": args.fci_host,
+        "realtime_kernel": args.realtime_kernel, "object": args.object,
+        "motion": args.motion, "seed": args.seed, "handovers": args.handovers,
+        "udp": args.udp, "headset_key": key, "pairing": store,
+        "web": args.web, "hts": args.hts, "calibration": args.calibration,
+        "record": not args.no_record,
+        "recording": Path(args.logs) / "session.rrd" if args.logs else None,
+    }
+    cell, machine = cell_for(args)
+    return plan(cell, values, machine)
+
+
+def services_for(args: argparse.Namespace) -> list[tuple[str, str, list[str]]]:
+    """(name, module, argv) of each process the deployment starts, in order."""
+    return [(n.name, n.module, list(n.argv)) for n in plan_for(args)]
 
 
 def simulated_headset_pairing(args: argparse.Namespace) -> tuple[Path, Path]:
@@ -220,9 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         preshared_pair(*simulated_headset_pairing(args), "simulated-headset")
     stop: threading.Event = stop_on_signals()
     with ServiceGroup() as group:
-        for name, module, service_args in services_for(args):
-            group.start(name, module, service_args, logs,
-                        grace_s=RECORDER_GRACE_S if name == "recorder" else 5.0)
+        group.start_all(plan_for(args), logs)
         print(f"{args.deployment}: {', '.join(s.name for s in group.services)} running "
               f"(logs in {logs}); Ctrl-C stops them all", flush=True)
         t_end = time.monotonic() + args.duration if args.duration else None
