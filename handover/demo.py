@@ -4,7 +4,7 @@ For each object: simbot with a simulated person holding it (and a simulated head
 sends the hand over UDP), the headset bridge, the VMC controller and the gripper module,
 all on loopback, in realtime. It waits for HandoverSim's verdict, prints a table (object,
 motion, success, t_a, final distance and angle errors) and writes `summary.json` and every
-service's log to the output folder.
+service's log to the output folder. The processes and their flags: configs/cells/demo.toml.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import uuid
 from collections import deque
 from pathlib import Path
 
+from handover.cell import Launch, load_cell, plan
 from handover.procs import (
-    RECORDER_GRACE_S,
     ServiceGroup,
     free_port,
     free_udp_port,
@@ -98,6 +98,22 @@ class Watcher:
             sub.undeclare()
 
 
+def handover_plan(obj: str, motion: str, seed: int, profile: str, logs: Path, *,
+                  endpoint: str, udp: int, prefix: str, timing: str = "lockstep",
+                  record: bool = True, capture: bool = False, replay: Path | None = None,
+                  controller: str = "standalone", robot: str = "panda",
+                  reflexes: bool = True) -> tuple[Launch, ...]:
+    """The processes of one handover (configs/cells/demo.toml), with simbot the router
+    at `endpoint` and the simulated headset on UDP port `udp`; files under `logs`."""
+    return plan(load_cell("demo"), {
+        "prefix": prefix, "endpoint": endpoint, "timing": timing, "controller": controller,
+        "profile": profile, "robot": robot, "object": obj, "motion": motion, "seed": seed,
+        "replay": replay, "udp": udp, "headset_key": logs / "headset.key",
+        "pairing": logs / "pairing.json", "wait": WAIT,
+        "capture": logs / "headset.hcap" if capture else None, "reflexes": reflexes,
+        "record": record, "recording": logs / "session.rrd" if record else None})
+
+
 def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
                  capture: bool = False, replay: Path | None = None,
@@ -115,45 +131,17 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/demo/{uuid.uuid4().hex[:10]}")
-    common = ["--prefix", bus.prefix, "--log-level", "INFO", "--timing", timing]
-    client = common + ["--mode", "client", "--connect", endpoint]
-    model = ["--robot", robot]
-    lockstep = timing == "lockstep"
     logs = out / (f"{obj}-{motion}-{seed}" if replay is None else f"replay-{replay.stem}")
     logs.mkdir(parents=True, exist_ok=True)
     recording = logs / "session.rrd" if record else None
     with ServiceGroup() as group:
-        waited = "controller,gripper,headset_bridge,demo" + (",recorder" if record else "")
-        hosted = ["--controller", "hosted", "--profile", profile] \
-            if controller == "hosted" else []
-        waits = ["--wait-for", waited] if lockstep else []
-        person = ["--human", obj, "--motion", motion, "--seed", str(seed)] if replay is None \
-            else ["--replay", str(replay)]
         # The simulated headset is paired with the bridge beforehand, by a key in the logs.
-        pairing, headset_key = logs / "pairing.json", logs / "headset.key"
-        preshared_pair(pairing, headset_key, "simulated-headset")
-        group.start("simbot", "handover.hosted",
-                    common + ["--mode", "router", "--listen", endpoint, *person,
-                              "--headset-udp", f"127.0.0.1:{udp}",
-                              "--headset-key", str(headset_key)] + waits + hosted + model
-                    + ([] if reflexes else ["--no-reflexes"]),
-                    logs)
-        group.start("bridge", "services.headset_bridge.service",
-                    client + ["--udp", f"127.0.0.1:{udp}", "--object", obj, "--wait", WAIT,
-                              "--pairing", str(pairing)]
-                    + (["--capture", str(logs / "headset.hcap")] if capture else []), logs)
-        if controller == "standalone":
-            group.start("controller", "services.controller.service",
-                        client + ["--profile", profile] + model
-                        + (["--sync", "hand_target,alpha"] if lockstep else []), logs)
-        group.start("gripper", "services.gripper.service",
-                    client + ["--profile", profile, "--wait", WAIT],
-                    logs)
-        if recording is not None:  # started last, so stopped last: it sees every message
-            group.start("recorder", "services.recorder.service",
-                        client + ["--profile", profile, "--out", str(recording)] + model,
-                        logs,
-                        grace_s=RECORDER_GRACE_S)
+        preshared_pair(logs / "pairing.json", logs / "headset.key", "simulated-headset")
+        group.start_all(handover_plan(obj, motion, seed, profile, logs, endpoint=endpoint,
+                                      udp=udp, prefix=bus.prefix, timing=timing,
+                                      record=record, capture=capture, replay=replay,
+                                      controller=controller, robot=robot,
+                                      reflexes=reflexes), logs)
         wait_for_listener(group, endpoint)  # a client session would wait for ever
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics, joints)
