@@ -9,7 +9,8 @@ watchdog trips to the figures.
 
 This process is the scripted target: it answers every joint state with a HandTarget for
 that stamp, and it watches the joint states and the controller's diagnostics to measure
-convergence, tracking, torques and joint limits (handover/reach_target.py).
+convergence, tracking, torques and joint limits (handover/reach_target.py). The processes
+and their flags: configs/cells/reach.toml.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.cell import Launch, load_cell, plan
 from handover.procs import ServiceGroup, free_port, wait_for_listener, wait_until
 from handover.reach_target import (
     CONVERGED_M,
@@ -39,8 +41,8 @@ from shared.robot import READY_Q, robot_model
 
 # Importers of the scripted target from here (the tests, `handover tune`) keep working.
 __all__ = ["CONVERGED_M", "FRANKY_SIM_PORT", "FRANKY_SIM_START_Q", "ReachMonitor",
-           "ReachScript", "analyse", "loopback_host", "main", "make_script", "run_reach",
-           "start_franky_sim", "wait_torque_enabled"]
+           "ReachScript", "analyse", "loopback_host", "main", "make_script", "reach_plan",
+           "run_reach", "start_franky_sim", "wait_torque_enabled"]
 
 # franky-sim's start pose (franky_sim.constants.DEFAULT_INITIAL_JOINT_POS)
 FRANKY_SIM_START_Q = np.array([0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785])
@@ -64,17 +66,37 @@ def start_franky_sim(group: ServiceGroup, out_dir: Path | None,
     return host
 
 
-def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
+def with_defaults(args: argparse.Namespace) -> argparse.Namespace:
+    """The timing and controller a robot gets when the command line names none."""
     real = args.robot == "franky-sim"
     args.timing = args.timing or ("realtime" if real else "lockstep")
     args.controller = args.controller or ("hosted" if real else "standalone")
-    if real:
+    return args
+
+
+def run_reach(args: argparse.Namespace, out_dir: Path | None = None) -> dict:
+    with_defaults(args)
+    if args.robot == "franky-sim":
         if args.timing != "realtime":
             raise SystemExit("handover reach --robot franky-sim: a real robot's protocol "
                              "runs in realtime only (--timing realtime)")
         with ServiceGroup() as sim:  # stopped after the driver, which it outlives
             return _run_reach(args, out_dir, start_franky_sim(sim, out_dir))
     return _run_reach(args, out_dir)
+
+
+def reach_plan(args: argparse.Namespace, model: str, endpoint: str, prefix: str,
+               fci_host: str | None = None, driver_stats: Path | None = None
+               ) -> tuple[Launch, ...]:
+    """The processes of the reach (configs/cells/reach.toml): the robot the router at
+    `endpoint` (the Franka driver on franky-sim at `fci_host`, or simbot), the arm
+    `model`; `args` with_defaults()."""
+    return plan(load_cell("reach"), {
+        "prefix": prefix, "endpoint": endpoint, "timing": args.timing,
+        "log_level": args.log_level, "controller": args.controller,
+        "profile": args.profile, "sets": [f"--set={s}" for s in args.set], "robot": model,
+        "rt_priority": args.rt_priority, "gripper": args.gripper, "fci_host": fci_host,
+        "driver_stats": driver_stats})
 
 
 def _run_reach(args: argparse.Namespace, out_dir: Path | None,
@@ -87,43 +109,16 @@ def _run_reach(args: argparse.Namespace, out_dir: Path | None,
                          args.static_s, profile.controller.alpha, args.seed, model,
                          FRANKY_SIM_START_Q if fci_host else READY_Q)
     duration = script.static_s + script.move_s + args.settle_s
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/reach/{uuid.uuid4().hex[:12]}")
-    common = ["--prefix", bus.prefix, "--timing", args.timing, "--log-level", args.log_level]
+    driver_stats = Path(out_dir or tempfile.gettempdir()) / \
+        f"franka-{uuid.uuid4().hex[:8]}.json" if fci_host else None
     wall0 = time.monotonic()
     with ServiceGroup() as group:
-        # The robot is the cell's Zenoh router: everyone connects to it as a client.
-        hosted = args.controller == "hosted"
-        waits = ",".join((["reach"] if hosted else ["controller", "reach"])
-                         + (["gripper"] if args.gripper else []))
-        profile_args = ["--profile", args.profile] + [f"--set={s}" for s in args.set]
-        robot_args = ["--mode", "router", "--listen", endpoint, "--robot", model.name] \
-            + (["--rt-priority", str(args.rt_priority)] if args.timing == "realtime" else [])
-        client = common + ["--mode", "client", "--connect", endpoint] + profile_args
-        ctrl_args = client + ["--robot", model.name]
-        if args.timing == "lockstep":
-            ctrl_args += ["--sync", "hand_target,alpha" if args.gripper else "hand_target"]
-        driver_stats = None
-        if fci_host:
-            driver_stats = Path(out_dir or tempfile.gettempdir()) / \
-                f"franka-{uuid.uuid4().hex[:8]}.json"
-            group.start("franka", "handover.driver",
-                        ["--prefix", bus.prefix, "--log-level", args.log_level, "--fci-host",
-                         fci_host, "--friction", "franky-sim", "--controller",
-                         args.controller, "--stats-json",
-                         str(driver_stats)] + robot_args + profile_args, out_dir)
-        else:
-            simbot_args = common + robot_args + ["--wait-for", waits]
-            if hosted:
-                simbot_args += ["--controller", "hosted"] + profile_args
-            group.start("simbot", "handover.hosted", simbot_args, out_dir)
-        if not hosted:
-            group.start("controller", "services.controller.service", ctrl_args, out_dir)
-        if args.gripper:
-            group.start("gripper", "services.gripper.service", client, out_dir)
-        with open_session(bus) as session:  # returns once simbot's router is up
+        group.start_all(reach_plan(args, model.name, endpoint, bus.prefix, fci_host,
+                                   driver_stats), out_dir)
+        with open_session(bus) as session:  # returns once the robot's router is up
             if fci_host:
                 wait_torque_enabled(session, bus.topics, group)
             mon = ReachMonitor(session, bus.topics, script,
