@@ -10,6 +10,8 @@ is timed until the bridge publishes it:
   (up to one frame period) and the emulator itself; a real Quest adds its own tracking
   delay (38-45 ms, DESIGN.md) on every path alike.
 
+The bridge and its flags: configs/cells/bench-headset.toml.
+
 Usage: .venv/bin/python -m scripts.bench_headset [--moves N] [--json]
 """
 
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.cell import Launch, load_cell, plan
 from handover.procs import ServiceGroup, free_port, free_udp_port
 from services.headset_bridge import hts
 from services.headset_bridge.webxr import PageHand, page_hand_to_frame
@@ -111,6 +114,16 @@ def summary(ms: list[float], moves: int) -> dict:
             "max_ms": round(float(a.max()), 2)}
 
 
+def bridge_plan(endpoint: str, prefix: str, udp: int, web: int, hts_udp: int, hts_tcp: int,
+                tmp: Path) -> tuple[Launch, ...]:
+    """The bridge with every client on loopback (configs/cells/bench-headset.toml),
+    connecting to this script's router at `endpoint`; its stores under `tmp`."""
+    return plan(load_cell("bench-headset"), {
+        "prefix": prefix, "endpoint": endpoint, "udp": udp, "web": web, "hts_udp": hts_udp,
+        "hts_tcp": hts_tcp, "calibration": tmp / "calibration.json",
+        "pairing": tmp / "pairing.json"})
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -131,13 +144,8 @@ def main() -> int:
     results = {}
     with sync_playwright() as pw, open_session(bus) as session, ServiceGroup() as group:
         clock = SkeletonClock(session, bus.topics)
-        group.start("bridge", "services.headset_bridge.service",
-                    ["--mode", "client", "--connect", endpoint, "--prefix", bus.prefix,
-                     "--udp", f"127.0.0.1:{udp}", "--web", f"127.0.0.1:{web}",
-                     "--client", "hts", "--hts-udp", f"127.0.0.1:{hts_udp}",
-                     "--hts-tcp", f"127.0.0.1:{hts_tcp}",
-                     "--calibration", str(tmp / "calibration.json"),
-                     "--pairing", str(tmp / "pairing.json")], tmp)
+        group.start_all(bridge_plan(endpoint, bus.prefix, udp, web, hts_udp, hts_tcp, tmp),
+                        tmp)
         time.sleep(3.0)
         browser = pw.chromium.launch(executable_path=chromium(), args=CHROMIUM_FLAGS)
         quest = EmulatedQuest(browser, f"http://127.0.0.1:{web}/",

@@ -11,7 +11,8 @@ whose command came late (more than 1 ms after the state) or never. In the same r
 Zenoh ping-pong between two Python processes, with the payload of a joint state, gives
 the transport's own round trip for comparison.
 
-Prints the figures; --json FILE also writes them (keys: mode, late_share, period_us_p99,
+The processes and their flags: configs/cells/bench-realtime.toml. Prints the figures;
+--json FILE also writes them (keys: mode, late_share, period_us_p99,
 compute_us_p99, round_trip_us_p99, bare_round_trip_us_p99, ...).
 """
 
@@ -31,13 +32,26 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from handover.cell import Launch, load_cell, plan  # noqa: E402
 from handover.procs import ServiceGroup, free_port, machine  # noqa: E402
-from handover.reach import ReachMonitor, make_script  # noqa: E402
+from handover.reach_target import ReachMonitor, make_script  # noqa: E402
 from shared import messages as m  # noqa: E402
 from shared.bus import BusConfig, open_session  # noqa: E402
 from shared.stats import LatencyStats  # noqa: E402
 
 WARMUP_S = 5.0  # the services start (the recorder loads the robot's meshes) before this
+
+
+def loop_plan(mode: str, profile: str, out: Path, wait: str, rt_priority: int,
+              recorder: bool, endpoint: str, prefix: str) -> tuple[Launch, ...]:
+    """The processes of the benchmark (configs/cells/bench-realtime.toml), simbot the
+    router at `endpoint`; the figures and the recording under `out`."""
+    return plan(load_cell("bench-realtime"), {
+        "prefix": prefix, "endpoint": endpoint, "wait": wait, "controller": mode,
+        "profile": profile, "rt_priority": rt_priority, "warmup_s": WARMUP_S,
+        "simbot_stats": out / "simbot_stats.json",
+        "controller_stats": out / "controller_stats.json", "record": recorder,
+        "recording": out / "session.rrd"})
 
 
 def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
@@ -46,25 +60,10 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/bench/{uuid.uuid4().hex[:8]}")
-    common = ["--prefix", bus.prefix, "--timing", "realtime", "--wait", wait,
-              "--log-level", "WARNING"]
-    client = common + ["--mode", "client", "--connect", endpoint]
     sim_stats, ctrl_stats = out / "simbot_stats.json", out / "controller_stats.json"
-    hosted = ["--controller", "hosted", "--profile", profile] if mode == "hosted" else []
     with ServiceGroup() as group:
-        # The robot is the cell's Zenoh router: everyone connects to it as a client.
-        group.start("simbot", "handover.hosted",
-                    common + ["--mode", "router", "--listen", endpoint,
-                              "--stats-json", str(sim_stats),
-                              "--rt-priority", str(rt_priority),
-                              "--stats-after", str(WARMUP_S)] + hosted, out)
-        if mode == "standalone":
-            group.start("controller", "services.controller.service",
-                        client + ["--profile", profile, "--stats-json", str(ctrl_stats)], out)
-        if recorder:
-            group.start("recorder", "services.recorder.service",
-                        client + ["--profile", profile, "--out", str(out / "session.rrd")],
-                        out, grace_s=30.0)
+        group.start_all(loop_plan(mode, profile, out, wait, rt_priority, recorder, endpoint,
+                                  bus.prefix), out)
         with open_session(bus) as session:  # returns once simbot's router is up
             mon = ReachMonitor(session, bus.topics, script, answer_states=False,
                                record=False)
