@@ -40,17 +40,13 @@ from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
 from services.simbot.safety import FAR_M, SafetyMeter
 from shared.geometry import matrix_to_pose, pose_to_matrix
+from shared.grasp import virtual_link_offsets, virtual_link_points
 from shared.headset import decode_hand
+from shared.kinematics import FrankaKinematics
 from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
-from shared.robot import (
-    FRANKA_HAND,
-    FrankaKinematics,
-    GripperReading,
-    add_robot_argument,
-    virtual_link_offsets,
-    virtual_link_points,
-)
+from shared.robot import FRANKA_HAND, add_robot_argument
+from shared.robot_interface import GripperReading
 
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")

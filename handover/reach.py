@@ -32,8 +32,9 @@ from shared import clock
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.geometry import axis_angle_to_matrix, matrix_to_pose
+from shared.kinematics import FrankaKinematics
 from shared.params import load_profile, parse_override
-from shared.robot import PANDA, READY_Q, FrankaKinematics, RobotModel, robot_model
+from shared.robot import PANDA, READY_Q, RobotModel, robot_model
 
 CONVERGED_M = 0.01
 # franky-sim's start pose (franky_sim.constants.DEFAULT_INITIAL_JOINT_POS)

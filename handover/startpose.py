@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 
 from shared.geometry import rotation_angle
-from shared.robot import PANDA_LIMITS, READY_Q, FrankaKinematics
+from shared.kinematics import FrankaKinematics
+from shared.robot import PANDA_LIMITS, READY_Q
 
 LIMIT_MARGIN = 0.3  # rad: the joint-limit springs' margin (configs/profiles)
 CLEARANCE = 0.10  # m: the robot starts at least this far from the hand, the object, the floor

@@ -1,7 +1,7 @@
 """The paper's handover metrics (Table I, Section V-B), from recorded VMC points.
 
 A trial is recorded as the three gripper points and the three target points (rows left,
-right, base, as shared.robot.virtual_link_points places them; target points without the
+right, base, as shared.grasp.virtual_link_points places them; target points without the
 offset alpha) at every tick, plus the tick at which the fingers closed. Distances use the
 largest of the three pairs (or of the three points' paths); angles are the axis-angle of
 the relative rotation between the frames the three points span.

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from shared.geometry import axis_angle_to_matrix
+from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
-from shared.robot import READY_Q, FrankaKinematics
+from shared.robot import READY_Q
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -28,7 +28,8 @@ from services.headset_bridge.calibration import (
 )
 from shared import headset as hs
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
-from shared.robot import FR3, PANDA, READY_Q, FrankaKinematics, ReachParams, within_reach
+from shared.kinematics import FrankaKinematics, ReachParams, within_reach
+from shared.robot import FR3, PANDA, READY_Q
 
 ANCHOR = make_pose(np.array([1.6, -0.7, 0.8]),
                    axis_angle_to_matrix([0, 0, 1], 2.3) @ axis_angle_to_matrix([1, 0, 0], 0.02))

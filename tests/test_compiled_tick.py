@@ -18,8 +18,9 @@ import pytest
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
 from services.controller.kernel import Layout
+from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
-from shared.robot import PANDA_LIMITS, FrankaKinematics
+from shared.robot import PANDA_LIMITS
 
 TOLERANCE = 1e-9
 

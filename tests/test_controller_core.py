@@ -15,8 +15,9 @@ from services.controller.core import (
     add_gravity,
     repulsor_centre,
 )
+from shared.grasp import HALF_TURN_Z, offset_grasp, virtual_link_points
 from shared.params import FunnelParams, load_profile
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, offset_grasp, virtual_link_points
+from shared.robot import PANDA_LIMITS, READY_Q
 from tests.conftest import offset_goal
 
 WIDTH = 0.08

@@ -1,4 +1,4 @@
-"""Which way round the symmetric Franka Hand takes a grasp (shared.robot.swap_fingers),
+"""Which way round the symmetric Franka Hand takes a grasp (shared.grasp.swap_fingers),
 on the real Panda URDF: joint 7 turns the hand about its own axis."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, swap_fingers, wrist_turn
+from shared.grasp import HALF_TURN_Z, swap_fingers, wrist_turn
+from shared.robot import PANDA_LIMITS, READY_Q
 
 Q7_MAX = PANDA_LIMITS.q_max[6]
 

@@ -20,7 +20,7 @@ from shared.geometry import (
     quat_to_matrix,
     rotation_angle,
 )
-from shared.robot import virtual_link_points
+from shared.grasp import virtual_link_points
 
 
 def random_rotations(rng, n=20):

@@ -19,8 +19,9 @@ from services.headset_bridge.core import BridgeCore
 from shared import messages as m
 from shared.catalog import CatalogObject, load_catalog, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose
+from shared.grasp import grasp_tilt, tilted
 from shared.params import ConfigError
-from shared.robot import READY_Q, grasp_tilt, tilted
+from shared.robot import READY_Q
 
 LIMIT = math.radians(20.0)
 

@@ -17,8 +17,9 @@ from handover.demo import run_handover
 from services.simbot.person import SimulatedPerson
 from shared.catalog import lookup
 from shared.geometry import rotation_angle
+from shared.grasp import HALF_TURN_Z, grasp_tilt, tilted
+from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams
-from shared.robot import HALF_TURN_Z, FrankaKinematics, grasp_tilt, tilted
 
 pytestmark = pytest.mark.e2e
 

@@ -235,7 +235,7 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
     from handover.demo import WAIT
     from handover.procs import wait_for_listener
     from services.headset_bridge.calibration import RobotAssistedPoses
-    from shared.robot import FrankaKinematics
+    from shared.kinematics import FrankaKinematics
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.grasp import virtual_link_points
 from shared.metrics import success_rate, table_one
-from shared.robot import virtual_link_points
 
 
 def points(pose: np.ndarray) -> np.ndarray:

@@ -18,8 +18,10 @@ from services.controller.stack import ControlStack, RobotState
 from services.simbot.core import SimRobot
 from shared import messages as m
 from shared.geometry import matrix_to_pose
+from shared.grasp import offset_grasp
+from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams, load_profile
-from shared.robot import READY_Q, FrankaKinematics, offset_grasp
+from shared.robot import READY_Q
 
 ISO_REDUCED_SPEED = 0.25  # m/s, ISO 10218-1
 TICKS = 1500

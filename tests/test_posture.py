@@ -11,8 +11,9 @@ from services.controller.stack import AlphaInput, ControlStack, RobotState
 from services.simbot.core import SimRobot
 from shared import messages as m
 from shared.geometry import matrix_to_pose
+from shared.kinematics import FrankaKinematics
 from shared.params import PostureParams, SimbotParams, load_profile
-from shared.robot import PANDA_LIMITS, FrankaKinematics
+from shared.robot import PANDA_LIMITS
 
 Q_MIN, Q_MAX = np.array(PANDA_LIMITS.q_min), np.array(PANDA_LIMITS.q_max)
 Q_MID = 0.5 * (Q_MIN + Q_MAX)

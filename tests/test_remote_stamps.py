@@ -15,7 +15,8 @@ from services.gripper.core import observe
 from shared import messages as m
 from shared.clock import RemoteClock
 from shared.geometry import matrix_to_pose
-from shared.robot import READY_Q, FrankaKinematics
+from shared.kinematics import FrankaKinematics
+from shared.robot import READY_Q
 
 T0 = 1.78e9  # the robot's clock at the start of the script (s)
 LATENCY_S = 0.0008

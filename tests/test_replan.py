@@ -16,8 +16,10 @@ from services.replan.core import (
     cap_twist,
 )
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
+from shared.grasp import HALF_TURN_Z, offset_grasp
+from shared.kinematics import FrankaKinematics
 from shared.params import ReplanParams
-from shared.robot import HALF_TURN_Z, PANDA_LIMITS, READY_Q, FrankaKinematics, offset_grasp
+from shared.robot import PANDA_LIMITS, READY_Q
 
 KIN = FrankaKinematics()
 # A grasp from above, 25 cm in front of the ready pose's TCP and turned 60 degrees.
@@ -88,7 +90,7 @@ def test_a_gain_that_would_overshoot_in_one_plan_is_refused():
 
 
 def test_with_symmetric_grasp_it_heads_for_the_half_turn_that_spares_joint_7():
-    """The finger order is the controller's (shared.robot.swap_fingers)."""
+    """The finger order is the controller's (shared.grasp.swap_fingers)."""
     # Turned 2.2 rad about the hand's axis from the ready pose: joint 7 would need
     # 2.99 rad (past 2.90); the half turn needs -0.95 rad.
     q_goal = READY_Q.copy()

@@ -9,8 +9,9 @@ import pinocchio as pin
 import pytest
 
 from services.simbot.core import SimRobot
+from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams
-from shared.robot import FR3, PANDA, READY_Q, FrankaKinematics, robot_model
+from shared.robot import FR3, PANDA, READY_Q, robot_model
 
 FRANKY_SIM_ASSETS = Path(pytest.importorskip("franky_sim").__file__).parent / "assets"
 

@@ -11,8 +11,9 @@ from services.simbot.model import ArmSim, build_spec
 from services.simbot.scene import HumanScene, add_human
 from shared.catalog import load_catalog
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams
-from shared.robot import PANDA, FrankaKinematics
+from shared.robot import PANDA
 
 
 def scene(palm: np.ndarray, name: str = "cardboard_box"):

@@ -9,7 +9,8 @@ import numpy as np
 from services.controller.stack import ControlStack, RobotState
 from shared import messages as m
 from shared.geometry import matrix_to_pose
-from shared.robot import READY_Q, FrankaKinematics
+from shared.kinematics import FrankaKinematics
+from shared.robot import READY_Q
 
 
 def _target(stamp: float) -> m.HandTarget:

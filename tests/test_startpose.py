@@ -11,8 +11,9 @@ from handover.bench import exp2_start_pose
 from handover.startpose import LIMIT_MARGIN, is_below_seed, sample_start_pose
 from services.simbot.person import PALM_START, SimulatedPerson
 from shared.catalog import lookup
+from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams
-from shared.robot import PANDA_LIMITS, FrankaKinematics
+from shared.robot import PANDA_LIMITS
 
 KIN = FrankaKinematics()
 GRASP = PALM_START @ lookup("cardboard_box").grasp_in_palm()

@@ -1,4 +1,4 @@
-"""The reach test the simulated person keeps its moves inside (shared.robot.within_reach,
+"""The reach test the simulated person keeps its moves inside (shared.kinematics.within_reach,
 on the real Panda URDF), and the seed it changed: the box turned past the Panda's reach."""
 
 from __future__ import annotations
@@ -8,8 +8,9 @@ import numpy as np
 from services.simbot.human import sample_motion
 from services.simbot.person import PALM_START, GraspWithinReach
 from shared.catalog import lookup
+from shared.kinematics import FrankaKinematics, within_reach
 from shared.params import SimbotParams
-from shared.robot import PANDA_LIMITS, FrankaKinematics, within_reach
+from shared.robot import PANDA_LIMITS
 
 KIN = FrankaKinematics()
 START_Q = np.array(SimbotParams().start_q)

@@ -51,21 +51,18 @@ from services.controller.kernel import (
     vmc_tick,
 )
 from shared.geometry import pose_to_matrix, quat_to_matrix, unit
-from shared.messages import N_HAND_JOINTS
-from shared.params import ControllerParams, PostureParams, RepulsorParams
-from shared.robot import (
+from shared.grasp import (
     HALF_TURN_Z,
-    PANDA,
-    READY_Q,
-    FrankaKinematics,
-    FrankaLimits,
-    RobotModel,
     grasp_tilt,
     offset_grasp,
     swap_fingers,
     tilted,
     virtual_link_offsets,
 )
+from shared.kinematics import FrankaKinematics
+from shared.messages import N_HAND_JOINTS
+from shared.params import ControllerParams, PostureParams, RepulsorParams
+from shared.robot import PANDA, READY_Q, FrankaLimits, RobotModel
 from shared.torque import TorqueLimiter
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints

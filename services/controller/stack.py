@@ -40,8 +40,9 @@ from services.controller.core import (
     VmcController,
     add_gravity,
 )
+from shared.kinematics import FrankaKinematics
 from shared.params import ControllerParams
-from shared.robot import PANDA, FrankaKinematics, FrankaLimits, RobotModel
+from shared.robot import PANDA, FrankaLimits, RobotModel
 
 
 class TargetInput(NamedTuple):

@@ -1,4 +1,4 @@
-"""A Franka arm and hand over franky-control, behind shared.robot.RobotInterface.
+"""A Franka arm and hand over franky-control, behind shared.robot_interface.RobotInterface.
 
 franky runs libfranka's 1 kHz loop in its own C++ thread; Python sets torques with its
 SimpleTorqueMotion (the last torque is held between updates, ramped at `max_delta_tau`
@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from shared.robot import FRANKA_HAND, GripperReading
+from shared.robot import FRANKA_HAND
+from shared.robot_interface import GripperReading
 
 GRIPPER_PERIOD_S = 0.01
 

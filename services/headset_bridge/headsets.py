@@ -192,7 +192,8 @@ class HeadsetCalibration:
         if self._joints is None:
             return None
         if self._kinematics is None:
-            from shared.robot import FrankaKinematics, robot_model
+            from shared.kinematics import FrankaKinematics
+            from shared.robot import robot_model
             self._kinematics = FrankaKinematics(robot_model(self.options.robot))
         q, width = self._joints
         return self._kinematics.tcp_pose(q, width)[:3, 3]

@@ -21,18 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.geometry import rotation_angle, rotation_vector
+from shared.grasp import HALF_TURN_Z, grasp_tilt, offset_grasp, swap_fingers, tilted
+from shared.kinematics import FrankaKinematics
 from shared.params import ReplanParams
-from shared.robot import (
-    HALF_TURN_Z,
-    PANDA_LIMITS,
-    READY_Q,
-    FrankaKinematics,
-    FrankaLimits,
-    grasp_tilt,
-    offset_grasp,
-    swap_fingers,
-    tilted,
-)
+from shared.robot import PANDA_LIMITS, READY_Q, FrankaLimits
 
 
 class Stage(str, enum.Enum):

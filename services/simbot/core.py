@@ -16,7 +16,8 @@ import numpy as np
 from services.simbot.model import TCP_SITE, ArmSim, build_spec
 from services.simbot.reflex import Reflex, ReflexMonitor
 from shared.params import SimbotParams
-from shared.robot import FRANKA_HAND, GripperReading, robot_model
+from shared.robot import FRANKA_HAND, robot_model
+from shared.robot_interface import GripperReading
 
 
 class Watchdog:
@@ -152,7 +153,7 @@ class SimRobot:
     come over a network, where a lost command makes the next one jump two ticks' worth
     (a lockstep or hosted controller's never do, and there a jump is the controller's
     fault, which the reflex then shows).
-    Implements shared.robot.RobotInterface.
+    Implements shared.robot_interface.RobotInterface.
     """
 
     robot_adds_gravity = False

@@ -30,9 +30,10 @@ from services.simbot.scene import HumanScene, add_human
 from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.kinematics import FrankaKinematics, within_reach
 from shared.messages import BRING_CLOSER
 from shared.params import SimbotParams
-from shared.robot import FrankaKinematics, robot_model, within_reach
+from shared.robot import robot_model
 
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
@@ -45,7 +46,7 @@ ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
 
 class GraspWithinReach:
     """Whether a palm pose leaves the object where the Panda can grasp it: the grasp pose
-    within reach (shared.robot.ReachParams), solved from the robot's start joints first.
+    within reach (shared.kinematics.ReachParams), solved from the robot's start joints first.
     The simulated person's moves end only in such poses, as the paper's did (SR 100% in
     every rotation cell). Without it, seed 8's 49-degree turn tilted the box's and the
     cup's grasp 2-3 cm past anything the Panda's joint limits allow: no controller can
