@@ -33,7 +33,8 @@ import numpy as np
 
 from services.controller.core import TorqueLimiter
 from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
-from services.gripper.core import GripperModule, Phase, observe
+from services.gripper.core import GripperModule, Phase
+from services.gripper.observation import observe
 from services.headset_bridge.core import BridgeCore, BridgeOutput, joint_rows
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.controller.stack import ControlStack, RobotState
-from services.gripper.core import observe
+from services.gripper.observation import observe
 from shared import messages as m
 from shared.clock import RemoteClock
 from shared.geometry import matrix_to_pose

@@ -49,7 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.messages import BRING_CLOSER, CALIBRATION_TARGET
+from services.gripper.observation import Observation
+from shared.messages import BRING_CLOSER
 from shared.params import GripperModuleParams
 
 
@@ -58,61 +59,6 @@ class Phase(str, enum.Enum):
     ACTIVE = "active"
     CLOSING = "closing"
     GRASPED = "grasped"
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the module sees at time t (s).
-
-    hand_speed: |v_h| (m/s), None while the hand is not tracked (the module then neither
-    activates nor closes, and does not reset either). pair_distances: (3,) m, None before
-    the controller has a target. The gripper's report: width (m), grasped, whether it is
-    idle (its last command finished), and the seq of the last command it accepted.
-    joint_limit_torque: the largest |torque| (Nm) of the controller's joint-limit
-    springs this tick (0 when every joint is clear of its limits).
-    status_stamp: the stamp of the robot state the pair distances were measured at, and
-    report_stamp that of the hand's report (None: not older than t). Pair distances
-    measured before the phase began are not acted on: across processes the newest status
-    can predate the hand's report that changed the phase (simbot's next handover: the
-    fingers reported open, the status still from the arm at the last grasp).
-    """
-
-    t: float
-    hand_speed: float | None
-    pair_distances: np.ndarray | None
-    gripper_width: float
-    gripper_grasped: bool
-    gripper_idle: bool
-    gripper_seq: int
-    joint_limit_torque: float = 0.0
-    calibration: bool = False  # the target is the bridge's calibration pose, no object
-    status_stamp: float | None = None
-    report_stamp: float | None = None
-
-
-def observe(t: float, gripper_width: float, status=None, hand_target=None,
-            gripper=None, hand_fresh: bool = True) -> Observation:
-    """What the module sees at t from the messages its hosts receive: the controller's
-    ControlStatus (pair distances count only while it tracks the hand), the HandTarget
-    (the hand's speed, None while untracked, or while not `hand_fresh`: its sender fell
-    silent) and the hand's GripperState (None before its first report: idle, nothing
-    grasped)."""
-    speed = None
-    if hand_target is not None and hand_target.tracking and hand_fresh:
-        v = hand_target.twist
-        speed = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
-    distances = status.pair_distances if status is not None and status.tracking else None
-    return Observation(
-        t=t, hand_speed=speed, pair_distances=distances, gripper_width=gripper_width,
-        gripper_grasped=bool(gripper is not None and gripper.grasped),
-        gripper_idle=gripper is None or gripper.action == "idle",
-        gripper_seq=gripper.command_seq if gripper is not None else 0,
-        joint_limit_torque=status.joint_limit_torque if status is not None else 0.0,
-        # (an in-process episode's target names no object: never a calibration)
-        calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET,
-        status_stamp=status.stamp if status is not None else None,
-        # (an in-process episode's reading carries no stamp: it is this tick's)
-        report_stamp=getattr(gripper, "stamp", None))
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,8 @@ import time
 
 import numpy as np
 
-from services.gripper.core import Decision, GripperModule, Observation, observe
+from services.gripper.core import Decision, GripperModule
+from services.gripper.observation import Observation, observe
 from shared import clock
 from shared import messages as m
 from shared.bus import (
