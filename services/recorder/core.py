@@ -19,20 +19,28 @@ import numpy as np
 import rerun as rr
 
 from services.recorder import layout as L
+from services.recorder.draw import (
+    ghost_gripper,
+    joint_builder,
+    norm_columns,
+    points_columns,
+    scalar_columns,
+    skeleton_bones,
+    skeleton_points,
+    spheres_columns,
+    springs_columns,
+    total_norm_columns,
+    transform_columns,
+)
 from shared import messages as m
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
 from shared.params import Profile
 from shared.robot import PANDA, RobotModel, panda_description_dir
 
-# OpenXR hand bones: wrist to each finger's metacarpal, then along each finger.
-_BONES = [(1, 2), (2, 3), (3, 4), (4, 5)] + [
-    pair for base in (6, 11, 16, 21)
-    for pair in [(1, base)] + [(base + i, base + i + 1) for i in range(4)]]
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
-_PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
@@ -55,22 +63,6 @@ class Scale:
                      g.activate_distance, g.close_distance,
                      tuple(r.sigma for r in c.repulsors)
                      + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
-
-
-def force_colours(forces: np.ndarray, full: float) -> np.ndarray:
-    """RGB (n, 3) uint8 from green (no force) to red (`full` N or more)."""
-    s = np.clip(np.asarray(forces, dtype=float) / max(full, 1e-9), 0.0, 1.0)[:, None]
-    return (np.array([40, 200, 60]) * (1 - s) + np.array([230, 30, 30]) * s).astype(np.uint8)
-
-
-def ghost_gripper() -> list[np.ndarray]:
-    """Line strips of an open Franka Hand in its TCP frame (z toward the fingertips,
-    fingers along y): what the headset shows as the grasp preview."""
-    half, depth, back = 0.04, 0.05, 0.065
-    fingers = np.array([[0, -half, 0], [0, -half, -depth], [0, half, -depth], [0, half, 0]])
-    return [fingers, np.array([[0, 0, -depth], [0, 0, -back]]),
-            np.array([[-0.01, -0.1, -back], [-0.01, 0.1, -back], [0.01, 0.1, -back],
-                      [0.01, -0.1, -back], [-0.01, -0.1, -back]])]
 
 
 class _Buffer:
@@ -116,7 +108,7 @@ class SessionRecorder:
         os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
         urdf = rr.urdf.UrdfTree.from_file_path(str(self.robot.urdf_path()))
         urdf.log_urdf_to_recording(self.rec)
-        self._joint_columns = {name: _joint_builder(urdf.get_joint_by_name(name))
+        self._joint_columns = {name: joint_builder(urdf.get_joint_by_name(name))
                                for name in self._joint_names()}
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
                                                    child_frame=self.robot.base_link),
@@ -186,7 +178,7 @@ class SessionRecorder:
         buf.rows.append(row)
 
     def _scalars(self, path: str, t: float, received: float, values) -> None:
-        self._add(path, _scalar_columns, t, received, values)
+        self._add(path, scalar_columns, t, received, values)
 
     def _joint_names(self) -> tuple[str, ...]:
         return self.robot.arm_joint_names + self.robot.finger_joint_names
@@ -218,8 +210,8 @@ class SessionRecorder:
         self._scalars(L.ALPHA_USED, t, received, [c.alpha])
         self._scalars(L.TICK_LATENCY, t, received, [c.compute_us])
         self._scalars(L.CLIPPED, t, received, [float(c.clipped)])
-        self._add(L.GRIPPER_POINTS, _points_columns, t, received, c.gripper_points)
-        self._add(L.TARGET_POINTS, _points_columns, t, received, c.target_points)
+        self._add(L.GRIPPER_POINTS, points_columns, t, received, c.gripper_points)
+        self._add(L.TARGET_POINTS, points_columns, t, received, c.target_points)
 
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
         """The controller's full diagnostics, every few ticks: forces and energy."""
@@ -228,10 +220,10 @@ class SessionRecorder:
         if not self._fresh("diagnostics", d.seq, every_tick=False):
             return
         # Norms are taken at flush time, over all rows at once.
-        self._add(L.SPRING_MAIN, _norm_columns, t, received, d.spring_main)
-        self._add(L.SPRING_SNAP, _norm_columns, t, received, d.spring_snap)
-        self._add(L.DAMPER, _norm_columns, t, received, d.damper)
-        self._add(L.REPULSOR_FORCE, _total_norm_columns, t, received, d.repulsor_forces)
+        self._add(L.SPRING_MAIN, norm_columns, t, received, d.spring_main)
+        self._add(L.SPRING_SNAP, norm_columns, t, received, d.spring_snap)
+        self._add(L.DAMPER, norm_columns, t, received, d.damper)
+        self._add(L.REPULSOR_FORCE, total_norm_columns, t, received, d.repulsor_forces)
         self._scalars(L.ENERGY, t, received, [d.energy])
         self._add(L.SPRINGS, self._springs_columns, t, received,
                   (d.gripper_points, d.target_points - d.gripper_points,
@@ -241,13 +233,13 @@ class SessionRecorder:
             # A hand sphere without its joint sits far away (it pushes nothing): not drawn.
             here = np.linalg.norm(d.repulsor_centres, axis=1) < FAR_AWAY_M
             if len(sigmas) == len(here):
-                self._add(L.REPULSORS, _spheres_columns, t, received,
+                self._add(L.REPULSORS, spheres_columns, t, received,
                           (d.repulsor_centres[here], sigmas[here]))
 
     def _on_hand_target(self, h: m.HandTarget, received: float) -> None:
         t = self._stamp(h.stamp)
-        self._add(L.GRASP_TARGET, _transform_columns, t, received, h.grasp_pose)
-        self._add(L.PALM, _transform_columns, t, received, h.palm_pose)
+        self._add(L.GRASP_TARGET, transform_columns, t, received, h.grasp_pose)
+        self._add(L.PALM, transform_columns, t, received, h.palm_pose)
         self._scalars(L.HAND_SPEED_BRIDGE, t, received, [float(np.linalg.norm(h.twist[:3]))])
         if h.object and h.object != self._object:
             self._show_object(h.object, t)
@@ -271,8 +263,8 @@ class SessionRecorder:
         t = self._stamp(s.stamp)
         joints, bones = (L.LEFT_SKELETON_JOINTS, L.LEFT_SKELETON_BONES) if s.hand == "left" \
             else (L.SKELETON_JOINTS, L.SKELETON_BONES)
-        self._add(joints, _skeleton_points, t, received, (s.joints[:, :3], s.valid))
-        self._add(bones, _skeleton_bones, t, received, (s.joints[:, :3], s.valid))
+        self._add(joints, skeleton_points, t, received, (s.joints[:, :3], s.valid))
+        self._add(bones, skeleton_bones, t, received, (s.joints[:, :3], s.valid))
 
     def _on_alpha(self, a: m.Alpha, received: float) -> None:
         t = self._stamp(a.stamp)
@@ -291,7 +283,7 @@ class SessionRecorder:
                                                    level=rr.TextLogLevel.INFO))
 
     def _on_grasp_preview(self, p: m.GraspPreview, received: float) -> None:
-        self._add(L.PREVIEW, _transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
+        self._add(L.PREVIEW, transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
 
     def _on_gripper_state(self, g: m.GripperState, received: float) -> None:
         self._scalars(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
@@ -364,16 +356,8 @@ class SessionRecorder:
             self.rec.set_time("received", timestamp=received)
 
     def _springs_columns(self, rows: list) -> rr.ComponentColumnList:
-        """Each spring as an arrow from its gripper point to its target point, coloured by
-        the force it pulls with."""
-        origins = np.concatenate([o for o, _, _ in rows])
-        vectors = np.concatenate([v for _, v, _ in rows])
-        forces = np.concatenate([f for _, _, f in rows])
-        colours = force_colours(np.sqrt((forces * forces).sum(axis=1)),
-                                self.scale.spring_force_max)
-        return rr.Arrows3D.columns(origins=origins, vectors=vectors, colors=colours,
-                                   radii=np.full(len(origins), 0.003)).partition(
-            [3] * len(rows))
+        """The springs' arrows, fully red at the scale's spring_force_max."""
+        return springs_columns(rows, self.scale.spring_force_max)
 
     # --- output --------------------------------------------------------------------------
 
@@ -405,59 +389,3 @@ class SessionRecorder:
                 "received", timestamp=np.array(buf.received))], columns=buf.build(buf.rows))
             self.rows[path] += len(buf.rows)
             buf.t, buf.received, buf.rows = [], [], []
-
-
-def _scalar_columns(rows: list) -> rr.ComponentColumnList:
-    values = np.array(rows, dtype=float)
-    return rr.Scalars.columns(scalars=values)
-
-
-def _points_columns(rows: list) -> rr.ComponentColumnList:
-    pts = np.concatenate(rows)
-    colours = np.tile(np.array(_PAIR_COLOURS, dtype=np.uint8), (len(rows), 1))
-    return rr.Points3D.columns(positions=pts, colors=colours,
-                               radii=np.full(len(pts), 0.008)).partition([3] * len(rows))
-
-
-def _joint_builder(joint) -> Callable[[list], rr.ComponentColumnList]:
-    return lambda values: joint.compute_transform_columns(values, clamp=False)
-
-
-def _norm_columns(rows: list) -> rr.ComponentColumnList:
-    v = np.array(rows)
-    return rr.Scalars.columns(scalars=np.sqrt((v * v).sum(axis=-1)))
-
-
-def _total_norm_columns(rows: list) -> rr.ComponentColumnList:
-    totals = [float(np.sqrt((v * v).sum(axis=-1)).sum()) for v in rows]
-    return rr.Scalars.columns(scalars=np.array(totals))
-
-
-def _spheres_columns(rows: list) -> rr.ComponentColumnList:
-    lengths = [len(centres) for centres, _ in rows]
-    centres = np.concatenate([c for c, _ in rows]) if sum(lengths) else np.zeros((0, 3))
-    radii = np.concatenate([r for _, r in rows]) if sum(lengths) else np.zeros(0)
-    return rr.Ellipsoids3D.columns(
-        centers=centres, half_sizes=np.repeat(radii[:, None], 3, axis=1),
-        colors=np.tile([[255, 80, 80, 60]], (len(centres), 1)).astype(np.uint8),
-        fill_mode=["TransparentFillMajorWireframe"] * len(centres)).partition(lengths)
-
-
-def _transform_columns(rows: list) -> rr.ComponentColumnList:
-    poses = np.array(rows)
-    return rr.Transform3D.columns(translation=poses[:, :3], quaternion=poses[:, 3:])
-
-
-def _skeleton_points(rows: list) -> rr.ComponentColumnList:
-    pts = np.concatenate([p for p, _ in rows])
-    valid = np.concatenate([v for _, v in rows]) > 0.5
-    colours = np.where(valid[:, None], [250, 210, 160], [120, 120, 120]).astype(np.uint8)
-    return rr.Points3D.columns(positions=pts, colors=colours,
-                               radii=np.full(len(pts), 0.006)).partition([26] * len(rows))
-
-
-def _skeleton_bones(rows: list) -> rr.ComponentColumnList:
-    strips = [np.array([p[a], p[b]]) for p, _ in rows for a, b in _BONES]
-    return rr.LineStrips3D.columns(
-        strips=strips, colors=np.tile([[230, 190, 140]], (len(strips), 1)).astype(np.uint8),
-        radii=np.full(len(strips), 0.003)).partition([len(_BONES)] * len(rows))
