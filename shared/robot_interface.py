@@ -25,7 +25,7 @@ class GripperReading:
 class RobotInterface(Protocol):
     """The narrow interface a robot-side process drives, in the spirit of lerobot's Robot:
     state in, torque out, gripper commands and the hand's reading. simbot's SimRobot
-    implements it, and simbot's loop (services/simbot/service.py) reads the state, asks
+    implements it, and simbot's loop (services/simbot/node.py) reads the state, asks
     its controller (hosted stack, or the newest TorqueCommand) for a torque and applies
     it, once per 1 ms tick. On a real arm franky runs the 1 kHz loop itself: the Franka
     driver (services/franka) follows the robot's clock with franky's own torque motion
