@@ -33,24 +33,21 @@ import numpy as np
 
 from services.controller.core import TorqueLimiter
 from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
-from services.gripper.core import GripperModule, Phase, observe
+from services.gripper.core import GripperModule, Phase
+from services.gripper.observation import observe
 from services.headset_bridge.core import BridgeCore, BridgeOutput, joint_rows
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.person import BringParams, SimulatedPerson
 from services.simbot.safety import FAR_M, SafetyMeter
 from shared.geometry import matrix_to_pose, pose_to_matrix
+from shared.grasp import virtual_link_offsets, virtual_link_points
 from shared.headset import decode_hand
+from shared.kinematics import FrankaKinematics
 from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
-from shared.robot import (
-    FRANKA_HAND,
-    FrankaKinematics,
-    GripperReading,
-    add_robot_argument,
-    virtual_link_offsets,
-    virtual_link_points,
-)
+from shared.robot import FRANKA_HAND, add_robot_argument
+from shared.robot_interface import GripperReading
 
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")

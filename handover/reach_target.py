@@ -15,7 +15,8 @@ import numpy as np
 from shared import clock
 from shared import messages as m
 from shared.geometry import axis_angle_to_matrix, matrix_to_pose
-from shared.robot import PANDA, READY_Q, FrankaKinematics, RobotModel
+from shared.kinematics import FrankaKinematics
+from shared.robot import PANDA, READY_Q, RobotModel
 
 CONVERGED_M = 0.01
 

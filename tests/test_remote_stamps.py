@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from services.controller.stack import ControlStack, RobotState
-from services.gripper.core import observe
+from services.gripper.observation import observe
 from shared import messages as m
 from shared.clock import RemoteClock
 from shared.geometry import matrix_to_pose
-from shared.robot import READY_Q, FrankaKinematics
+from shared.kinematics import FrankaKinematics
+from shared.robot import READY_Q
 
 T0 = 1.78e9  # the robot's clock at the start of the script (s)
 LATENCY_S = 0.0008
