@@ -20,15 +20,8 @@ from services.franka.core import (
 )
 from shared import clock
 from shared import messages as m
-from shared.bus import (
-    Counters,
-    Events,
-    Health,
-    Inbox,
-    Periodic,
-    enter_realtime,
-    publisher,
-)
+from shared.bus import Periodic, enter_realtime
+from shared.node import Node
 from shared.robot import PANDA, RobotModel
 from shared.stats import LatencyStats
 from shared.topics import Topics
@@ -41,7 +34,7 @@ REFUSAL_REPEAT_S = 5.0  # the same refusal is reported again after this long
 DIAGNOSTICS_FRESH_S = 0.2  # a standalone controller's energy older than this is unknown
 
 
-class FrankaDriver:
+class FrankaDriver(Node):
     """The driver's loop (each step: services/franka/service.py's docstring). `arm` is a
     services.franka.robot.FrankyArm (or anything with its methods), `hand` a FrankyHand
     or None; `controller` a hosted controller stack
@@ -52,13 +45,10 @@ class FrankaDriver:
                  robot: RobotModel = PANDA, controller=None,
                  logger: logging.Logger | None = None, auto_enable: bool = True,
                  rt_priority: int = 0) -> None:
-        self.log = logger or logging.getLogger(SERVICE)
+        super().__init__(session, topics, logger, name=SERVICE)
         self.arm, self.hand, self.params, self.robot = arm, hand, params, robot
         self.controller = controller
         self.rt_priority = rt_priority
-        self.counters = Counters()
-        self.events = Events(session, topics, SERVICE, self.log)
-        self.health = Health(session, topics, SERVICE, self.counters)
         self.info = Periodic(session, topics, "robot_info")
         # The one exit toward franky, the controller stack's own: the arm's torque
         # limits, 1 Nm per tick, a non-finite request keeps the last torque.
@@ -66,17 +56,12 @@ class FrankaDriver:
         self.ramp = TorqueRamp(params.ramp_s)
         self.age = TorqueAge()
         self.period_us = LatencyStats(thresholds=(1500.0,))
-        self.pub_state = publisher(session, topics, "joint_state")
-        self.pub_gripper = session.declare_publisher(topics.gripper_state)
-        self.inbox_command = Inbox(session, topics, "torque_command",
-                                   self.counters, self.log)
-        self.inbox_gripper = Inbox(session, topics, "gripper_command",
-                                   self.counters, self.log)
-        self.inbox_request = Inbox(session, topics, "robot_request",
-                                   self.counters, self.log)
-        self.inbox_diag = None if controller is not None else \
-            Inbox(session, topics, "diagnostics", self.counters,
-                  self.log)
+        self.pub_state = self.publisher("joint_state")
+        self.pub_gripper = self.publisher("gripper_state")
+        self.inbox_command = self.inbox("torque_command")
+        self.inbox_gripper = self.inbox("gripper_command")
+        self.inbox_request = self.inbox("robot_request")
+        self.inbox_diag = None if controller is not None else self.inbox("diagnostics")
         # mode: "waiting" (safe start pending), "running", "fault" (until recovered),
         # "stopped" (a person asked).
         self.mode = "waiting" if auto_enable else "stopped"
@@ -345,13 +330,9 @@ class FrankaDriver:
         return out
 
     def close(self) -> None:
-        for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_request,
-                      self.inbox_diag):
-            if inbox is not None:
-                inbox.close()
         if self.controller is not None:
             self.controller.close()
         if self.hand is not None:
             self.hand.close()
         self.health.publish(clock.now())
-        self.health.close()
+        super().close()

@@ -16,17 +16,8 @@ from services.simbot.person import SimulatedPerson
 from services.simbot.person_link import PersonLink
 from shared import clock
 from shared import messages as m
-from shared.bus import (
-    Counters,
-    Events,
-    Health,
-    Idle,
-    Inbox,
-    Periodic,
-    enter_realtime,
-    publisher,
-    wait_for_services,
-)
+from shared.bus import Idle, Periodic, enter_realtime, wait_for_services
+from shared.node import Node
 from shared.pairing import Sealer
 from shared.params import SimbotParams
 from shared.stats import LatencyStats
@@ -45,8 +36,10 @@ STALL_S = 0.005  # a realtime tick this long after the last one is a stall of th
 HANDOVER_PAUSE_S = 1.5  # between a verdict and the next handover (--handovers)
 
 
-class SimbotService(PersonLink):
+class SimbotService(PersonLink, Node):
     """One loop on one thread: poll commands, step the physics, publish the state."""
+
+    NAME = SERVICE
 
     def __init__(self, session, topics: Topics, params: SimbotParams, timing: str,
                  wait_for: tuple[str, ...] = (), wait: str = "auto",
@@ -57,10 +50,8 @@ class SimbotService(PersonLink):
                  rt_priority: int = 0, stats_after_s: float = 0.0,
                  follow: bool = False, handovers: int = 1,
                  between_s: float = HANDOVER_PAUSE_S) -> None:
-        self.log = logger or logging.getLogger(SERVICE)
-        self.session, self.topics = session, topics
+        Node.__init__(self, session, topics, logger, idle=Idle.for_timing(timing, wait))
         self.params, self.timing, self.wait_for = params, timing, wait_for
-        self.idle = Idle.for_timing(timing, wait)
         self.person = person
         self.robot = person.robot if person is not None else (robot or SimRobot(params))
         self.headset_udp = headset_udp
@@ -75,7 +66,6 @@ class SimbotService(PersonLink):
         self._verdict_t: float | None = None
         self._module_pending: list[m.GripperModuleState] = []
         self._gripper_pending: list[m.GripperCommand] = []
-        self.counters = Counters()
         self.watchdog = Watchdog(params.watchdog_s)
         self.seq = 0
         self._command: m.TorqueCommand | None = None
@@ -95,8 +85,7 @@ class SimbotService(PersonLink):
         if follow and (person is None or controller is not None or timing != "realtime"):
             raise ValueError("--follow needs a person (--human or --replay), realtime "
                              "timing and no hosted controller (the robot's own runs)")
-        self.inbox_state = Inbox(session, topics, "joint_state", self.counters,
-                                 self.log) if follow else None
+        self.inbox_state = self.inbox("joint_state") if follow else None
         self._followed: m.JointState | None = None
         if follow:
             person.keep_hold = True  # the object stays where the other simulator has it
@@ -105,21 +94,16 @@ class SimbotService(PersonLink):
         self.answered = 0
         self._hold_reported = False
 
-        self.pub_state = publisher(session, topics, "joint_state")
-        self.pub_gripper = session.declare_publisher(topics.gripper_state)
-        self.events = Events(session, topics, SERVICE, self.log)
-        self.inbox_command = Inbox(session, topics, "torque_command",
-                                   self.counters, self.log)
-        self.inbox_gripper = Inbox(session, topics, "gripper_command",
-                                   self.counters, self.log)
-        self.inbox_module = Inbox(session, topics, "gripper_module_state",
-                                  self.counters, self.log) if person else None
-        self.pub_outcome = session.declare_publisher(topics.handover_outcome)
+        self.pub_state = self.publisher("joint_state")
+        self.pub_gripper = self.publisher("gripper_state")
+        self.inbox_command = self.inbox("torque_command")
+        self.inbox_gripper = self.inbox("gripper_command")
+        self.inbox_module = self.inbox("gripper_module_state") if person else None
+        self.pub_outcome = self.publisher("handover_outcome")
         self.headset_sent = 0
-        self.pub_headset_sent = session.declare_publisher(topics.headset_sent) \
+        self.pub_headset_sent = self.publisher("headset_sent") \
             if person is not None and headset_udp is not None and timing == "lockstep" \
             else None
-        self.health = Health(session, topics, SERVICE, self.counters)
         self.info = Periodic(session, topics, "robot_info")
 
     # --- inputs ------------------------------------------------------------------------
@@ -365,10 +349,6 @@ class SimbotService(PersonLink):
                 "late_ticks": late, "late_share": late / published if published else 0.0}
 
     def close(self) -> None:
-        for inbox in (self.inbox_command, self.inbox_gripper, self.inbox_module,
-                      self.inbox_state):
-            if inbox is not None:
-                inbox.close()
         if self.controller is not None:
             self.controller.close()
-        self.health.close()
+        super().close()
