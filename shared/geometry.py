@@ -61,6 +61,47 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return q if q[3] >= 0 else -q
 
 
+def matrices_to_quats(r: np.ndarray) -> np.ndarray:
+    """matrix_to_quat of a stack of rotation matrices (..., 3, 3) at once: (..., 4), each
+    with w >= 0, the same numbers as one at a time (the same branch and operations)."""
+    r = np.asarray(r, dtype=float)
+    m = r.reshape(-1, 3, 3)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    first = tr > 0
+    second = ~first & (m[:, 0, 0] > m[:, 1, 1]) & (m[:, 0, 0] > m[:, 2, 2])
+    third = ~first & ~second & (m[:, 1, 1] > m[:, 2, 2])
+    q = np.empty((len(m), 4))
+    for branch, mask in enumerate((first, second, third, ~(first | second | third))):
+        rows = np.flatnonzero(mask)
+        if rows.size:  # only the rows of this branch: no square root of a negative
+            q[rows] = _quat_branch(branch, m[rows], tr[rows])
+    n = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+    if not (np.isfinite(n).all() and (n >= 1e-9).all()):
+        raise ValueError("a matrix with no rotation's quaternion")
+    q = q / n[:, None]
+    return np.where(q[:, 3:] >= 0, q, -q).reshape(*r.shape[:-2], 4)
+
+
+def _quat_branch(branch: int, r: np.ndarray, tr: np.ndarray) -> np.ndarray:
+    """matrix_to_quat's branch `branch` for rows r (n, 3, 3) with traces tr (n,)."""
+    r00, r01, r02 = r[:, 0, 0], r[:, 0, 1], r[:, 0, 2]
+    r10, r11, r12 = r[:, 1, 0], r[:, 1, 1], r[:, 1, 2]
+    r20, r21, r22 = r[:, 2, 0], r[:, 2, 1], r[:, 2, 2]
+    if branch == 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, s / 4]
+    elif branch == 1:
+        s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
+        q = [s / 4, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s]
+    elif branch == 2:
+        s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
+        q = [(r01 + r10) / s, s / 4, (r12 + r21) / s, (r02 - r20) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
+        q = [(r02 + r20) / s, (r12 + r21) / s, s / 4, (r10 - r01) / s]
+    return np.stack(q, axis=1)
+
+
 def axis_angle_to_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation of `angle` radians about `axis` (Rodrigues)."""
     return rodrigues(*rodrigues_terms(axis), angle)
