@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
-from shared.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from shared.geometry import make_pose, matrices_to_quats, quat_to_matrix
 
 PROTOCOL_VERSION = 1
 N_JOINTS = 26  # OpenXR hand joints: 0 palm, 1 wrist, 2-5 thumb, 6-10 index, ... 21-25 little
@@ -37,25 +37,33 @@ class HeadsetError(ValueError):
 
 
 # --- frames ------------------------------------------------------------------------------
+# Unity axes (x right, y up, z forward) to robot axes (x forward, y left, z up): the one place
+# this map is written. Each function takes one vector, quaternion or pose, or a stack of
+# them (a whole skeleton at once).
 
 def unity_to_robot_vector(v) -> np.ndarray:
-    x, y, z = v
-    return np.array([z, -x, y], dtype=float)
+    """(..., 3) Unity vectors in robot axes: (x, y, z) -> (z, -x, y)."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 2], -v[..., 0], v[..., 1]], axis=-1)
 
 
 def robot_to_unity_vector(v) -> np.ndarray:
-    x, y, z = v
-    return np.array([-y, z, x], dtype=float)
+    """(..., 3) robot-axes vectors in Unity axes: the inverse, (x, y, z) -> (-y, z, x)."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([-v[..., 1], v[..., 2], v[..., 0]], axis=-1)
 
 
 def unity_to_robot_quat(q) -> np.ndarray:
-    qx, qy, qz, qw = q
-    return np.array([-qz, qx, -qy, qw], dtype=float)
+    """(..., 4) Unity quaternions (x, y, z, w) in robot axes: (-qz, qx, -qy, qw). The vector
+    part is a rotation axis: it maps as a vector, and flips with the handedness."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-unity_to_robot_vector(q[..., :3]), q[..., 3:]], axis=-1)
 
 
 def robot_to_unity_quat(q) -> np.ndarray:
-    qx, qy, qz, qw = q
-    return np.array([qy, -qz, -qx, qw], dtype=float)
+    """(..., 4) robot-axes quaternions in Unity axes: the inverse, (qy, -qz, -qx, qw)."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-robot_to_unity_vector(q[..., :3]), q[..., 3:]], axis=-1)
 
 
 def unity_pose_to_matrix(pose7) -> np.ndarray:
@@ -65,8 +73,10 @@ def unity_pose_to_matrix(pose7) -> np.ndarray:
 
 
 def matrix_to_unity_pose(t: np.ndarray) -> np.ndarray:
-    return np.concatenate([robot_to_unity_vector(t[:3, 3]),
-                           robot_to_unity_quat(matrix_to_quat(t[:3, :3]))])
+    """Robot-axes poses (..., 4, 4) as Unity poses (..., 7)."""
+    t = np.asarray(t, dtype=float)
+    return np.concatenate([robot_to_unity_vector(t[..., :3, 3]),
+                           robot_to_unity_quat(matrices_to_quats(t[..., :3, :3]))], axis=-1)
 
 
 def relative_to_anchor(anchor_unity7, pose_unity7) -> np.ndarray:
@@ -75,10 +85,8 @@ def relative_to_anchor(anchor_unity7, pose_unity7) -> np.ndarray:
     return np.linalg.inv(anchor) @ unity_pose_to_matrix(pose_unity7)
 
 
-def _unity_to_robot_quats(q: np.ndarray) -> np.ndarray:
-    """(n, 4) Unity quaternions as robot ones, normalised (the rule above, batched)."""
-    out = np.stack([-q[:, 2], q[:, 0], -q[:, 1], q[:, 3]], axis=1)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+def _unit_quats(q: np.ndarray) -> np.ndarray:
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _quat_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -98,11 +106,11 @@ def relative_poses_to_anchor(anchor_unity7, poses_unity7: np.ndarray) -> np.ndar
     a = np.asarray(anchor_unity7, dtype=float)
     poses = np.asarray(poses_unity7, dtype=float)
     r_anchor = quat_to_matrix(unity_to_robot_quat(a[3:]))
-    p = np.stack([poses[:, 2], -poses[:, 0], poses[:, 1]], axis=1)
+    p = unity_to_robot_vector(poses[:, :3])
     positions = (p - unity_to_robot_vector(a[:3])) @ r_anchor  # R_a^T (p - p_a), per row
-    q_anchor = _unity_to_robot_quats(a[None, 3:])
+    q_anchor = _unit_quats(unity_to_robot_quat(a[None, 3:]))
     conjugate = q_anchor * np.array([-1.0, -1.0, -1.0, 1.0])
-    q = _quat_products(conjugate, _unity_to_robot_quats(poses[:, 3:]))
+    q = _quat_products(conjugate, _unit_quats(unity_to_robot_quat(poses[:, 3:])))
     q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
     return np.concatenate([positions, q], axis=1)
 

@@ -28,7 +28,13 @@ from decimal import ROUND_HALF_UP, Context, Decimal
 import numpy as np
 
 from shared.geometry import make_pose, quat_to_matrix
-from shared.headset import N_JOINTS, WRIST, HandFrame, matrix_to_unity_pose
+from shared.headset import (
+    N_JOINTS,
+    WRIST,
+    HandFrame,
+    matrix_to_unity_pose,
+    unity_to_robot_vector,
+)
 
 HTS_PORT = 9000  # the app's default UDP port
 MAX_DATAGRAM = 4096
@@ -318,11 +324,6 @@ def palm_pose(points_robot: np.ndarray, hand: str) -> np.ndarray:
 
 # --- to the bridge's hand frame ------------------------------------------------------------
 
-def _unity_to_robot_points(p: np.ndarray) -> np.ndarray:
-    """(n, 3) Unity vectors in robot axes (shared.headset.unity_to_robot_vector, rows)."""
-    return p[:, [2, 0, 1]] * np.array([1.0, -1.0, 1.0])
-
-
 def world_landmarks(hand: HtsHand) -> np.ndarray:
     """(21, 3) the streamed joints' world positions, Unity axes."""
     rotation = quat_to_matrix(hand.wrist[3:])  # Unity's quaternion rotates Unity vectors
@@ -336,7 +337,7 @@ def hts_to_hand_frame(hand: HtsHand, seq: int, t: float, anchor_unity) -> HandFr
     world = world_landmarks(hand)
     points = np.zeros((N_JOINTS, 3))
     points[list(STREAMED_JOINTS)] = world
-    palm = matrix_to_unity_pose(palm_pose(_unity_to_robot_points(points), hand.hand))
+    palm = matrix_to_unity_pose(palm_pose(unity_to_robot_vector(points), hand.hand))
     joints = np.tile(palm, (N_JOINTS, 1))
     joints[list(STREAMED_JOINTS), :3] = world
     valid = np.ones(N_JOINTS, dtype=bool)

@@ -73,7 +73,7 @@ class SimulatedHeadset:
         in_headset = positions @ a[:3, :3].T + a[:3, 3]
         quat = hs.robot_to_unity_quat(matrix_to_quat(a[:3, :3] @ palm[:3, :3]))
         unity = np.empty((hs.N_JOINTS, 7))
-        unity[:, :3] = in_headset[:, [1, 2, 0]] * np.array([-1.0, 1.0, 1.0])
+        unity[:, :3] = hs.robot_to_unity_vector(in_headset)
         unity[:, 3:] = quat
         frame = hs.HandFrame(seq=self.seq, t=t, hand="right", tracked=tracked,
                              anchor=self.anchor_unity, joints=unity,
