@@ -1,19 +1,21 @@
-"""The headset bridge's pure core: from validated hand frames to the robot's target.
+"""The headset bridge's pure core: from validated hands to the robot's target.
 
-Per frame: the palm pose relative to the calibration anchor (robot base frame), low-pass
-filtered; the grasp pose of the held object from its catalog entry; the hand velocity at
-that grasp point from a Kalman filter; and the tracking state. Tracking is lost when the
-headset says the hand is not tracked, when the palm joint is invalid, or when no frame
-came for `lost_after_s`; the target then keeps its last pose and says tracking = false,
-and the filters start afresh when the hand comes back.
+It takes hands in the robot base frame (hand.py: every client's frame becomes one where it
+enters the bridge; `on_frame` converts a frame of our protocol). Per frame: the palm pose
+relative to the calibration anchor (robot base frame), low-pass filtered; the grasp pose
+of the held object from its catalog entry; the hand velocity at that grasp point from a
+Kalman filter; and the tracking state. Tracking is lost when the headset says the hand is
+not tracked, when the palm joint is invalid, or when no frame came for `lost_after_s`; the
+target then keeps its last pose and says tracking = false, and the filters start afresh
+when the hand comes back.
 
 A frame whose hand cannot be a hand is refused before the filters (`BridgeCore.refused`
 says why; the target stays where it was, and tracking is lost if no good frame follows):
-a palm or anchor pose that is not finite, not a rotation or out of the headset's range,
-a palm too far from the robot base, or one that moved faster than a hand moves. The
-hand's joints (for the controller's hand repulsors) come with the target, each with
-whether the headset tracked it, when every tracked one lies within a hand's span of the
-palm.
+a palm or anchor pose that is not finite, not a rotation or out of the headset's range
+(found where the frame entered), a palm too far from the robot base, or one that moved
+faster than a hand moves. The hand's joints (for the controller's hand repulsors) come
+with the target, each with whether the headset tracked it, when every tracked one lies
+within a hand's span of the palm.
 """
 
 from __future__ import annotations
@@ -24,14 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
+from services.headset_bridge.hand import Hand, hand_from_unity
 from shared.catalog import CatalogObject
-from shared.headset import (
-    MAX_RANGE_M,
-    PALM,
-    HandFrame,
-    relative_poses_to_anchor,
-    unity_pose_to_matrix,
-)
+from shared.headset import PALM, HandFrame
 from shared.messages import BRING_CLOSER
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
@@ -93,8 +90,6 @@ class BridgeCore:
         self.skeleton_refused: str | None = None  # why the last frame's joints were left out
         self.skeleton_refusals = 0
         self._taken: tuple[float, np.ndarray] | None = None  # the last palm taken: (t, p)
-        self._anchor_key = b""
-        self._anchor_inv = np.eye(4)
         self._grasp_object: CatalogObject | None = None
         self._grasp = np.eye(4)
 
@@ -103,22 +98,26 @@ class BridgeCore:
         self.object = obj
 
     def on_frame(self, frame: HandFrame, now: float | None = None) -> BridgeOutput | None:
-        """Fuse one hand frame, received at `now` on the bridge's clock (default: its
-        capture time); None until the hand has been seen tracked once, and None for a
-        frame refused as no hand (`refused` says why). The filters run on the headset's
-        capture times; tracking timeouts on the bridge's own clock."""
+        """on_hand for a frame of our protocol (Unity axes), converted where it enters."""
+        return self.on_hand(hand_from_unity(frame), now)
+
+    def on_hand(self, hand: Hand, now: float | None = None) -> BridgeOutput | None:
+        """Fuse one hand (robot base frame), received at `now` on the bridge's clock
+        (default: its capture time); None until the hand has been seen tracked once, and
+        None for a frame refused as no hand (`refused` says why). The filters run on the
+        headset's capture times; tracking timeouts on the bridge's own clock."""
         self.refused = self.skeleton_refused = None
-        now = frame.t if now is None else now
-        if not frame.tracked or not frame.valid[PALM]:
+        now = hand.t if now is None else now
+        if not hand.tracked or not hand.valid[PALM]:
             return self._lost(now)
-        t = float(frame.t)
-        measured, reason = self._palm(frame, t)
+        t = float(hand.t)
+        measured, reason = self._palm(hand, t)
         if reason is not None:
             self.refused = reason
             self.refusals += 1
             return None
         self._taken = (t, measured[:3, 3])
-        in_palm = self._joints_in_palm(frame, measured)
+        in_palm = self._joints_in_palm(hand, measured)
         palm = self.low_pass.update(t, measured)
         grasp = palm @ self._grasp_in_palm()
         # The hand's velocity where it matters: at the held object's grasp point, which a
@@ -130,19 +129,18 @@ class BridgeCore:
         # The joints move with the filtered palm, as the grasp does: the repulsors keep
         # their place around the object the arm heads for.
         joints = in_palm @ palm[:3, :3].T + palm[:3, 3] if len(in_palm) else NO_JOINTS
-        valid = np.asarray(frame.valid, dtype=bool) if len(in_palm) else NO_FLAGS
+        valid = np.asarray(hand.valid, dtype=bool) if len(in_palm) else NO_FLAGS
         self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid,
                                  math.radians(self.object.grasp_tilt))
         return self.last
 
-    def _joints_in_palm(self, frame: HandFrame, palm: np.ndarray) -> np.ndarray:
-        """The frame's 26 joint positions in the measured palm's frame (m), or no rows for
+    def _joints_in_palm(self, hand: Hand, palm: np.ndarray) -> np.ndarray:
+        """The hand's 26 joint positions in the measured palm's frame (m), or no rows for
         a skeleton with a tracked joint no hand has (farther than max_joint_distance_m
         from the palm; skeleton_refused says why). An untracked joint's row is kept, and
-        flagged so by the frame's valid flags."""
-        in_robot = relative_poses_to_anchor(frame.anchor, frame.joints)[:, :3]
-        in_palm = (in_robot - palm[:3, 3]) @ palm[:3, :3]
-        valid = np.asarray(frame.valid, dtype=bool)
+        flagged so by the hand's valid flags."""
+        in_palm = (hand.joints[:, :3] - palm[:3, 3]) @ palm[:3, :3]
+        valid = np.asarray(hand.valid, dtype=bool)
         farthest = float(np.max(np.linalg.norm(in_palm[valid], axis=1), initial=0.0))
         if farthest > self.params.max_joint_distance_m:
             self.skeleton_refused = (f"a joint {farthest:.3g} m from the palm, more than "
@@ -151,15 +149,14 @@ class BridgeCore:
             return NO_JOINTS
         return in_palm
 
-    def _palm(self, frame: HandFrame, t: float) -> tuple[np.ndarray, str | None]:
+    def _palm(self, hand: Hand, t: float) -> tuple[np.ndarray, str | None]:
         """(the palm's measured pose in the robot base frame (4x4), None), or (None, why
         this frame's palm cannot be a hand's)."""
         if not math.isfinite(t):
             return None, f"frame time {t} is not finite"
-        reason = self._anchor_problem(frame.anchor) or _pose_problem("palm", frame.joints[PALM])
-        if reason is not None:
-            return None, reason
-        palm = self._anchor_inverse(frame.anchor) @ unity_pose_to_matrix(frame.joints[PALM])
+        if hand.refused is not None:  # found where the frame entered (hand.py)
+            return None, hand.refused
+        palm = hand.palm
         p = palm[:3, 3]
         distance = math.hypot(*p.tolist())
         if distance > self.params.max_palm_distance_m:
@@ -173,21 +170,6 @@ class BridgeCore:
                 return None, (f"palm moved {moved:.3g} m in {t - t0:.3g} s, faster than "
                               f"{self.params.max_hand_speed:g} m/s")
         return palm, None
-
-    def _anchor_problem(self, anchor: np.ndarray) -> str | None:
-        """_pose_problem of the anchor, checked once per anchor pose (it stays put)."""
-        if np.asarray(anchor).tobytes() == self._anchor_key:
-            return None  # the anchor inverted last, so a good one
-        return _pose_problem("anchor", anchor)
-
-    def _anchor_inverse(self, anchor: np.ndarray) -> np.ndarray:
-        """The inverse of the anchor's headset pose, as relative_to_anchor takes it; the
-        anchor stays put for a session, so it is inverted once per anchor pose."""
-        key = np.asarray(anchor).tobytes()
-        if key != self._anchor_key:
-            self._anchor_key = key
-            self._anchor_inv = np.linalg.inv(unity_pose_to_matrix(anchor))
-        return self._anchor_inv
 
     def _grasp_in_palm(self) -> np.ndarray:
         """The held object's grasp pose in the palm frame, once per object."""
@@ -223,22 +205,6 @@ def joint_rows(out: BridgeOutput) -> np.ndarray:
     """The output's joints as a HandTarget carries them: rows (x, y, z, tracked)."""
     return np.column_stack([out.joints, out.joint_valid.astype(float)]) if len(out.joints) \
         else np.zeros((0, 4))
-
-
-def _pose_problem(name: str, pose: np.ndarray) -> str | None:
-    """Why a headset pose (7,) (Unity frame) is no hand's or anchor's, or None. The
-    decoders check the same; a frame built some other way gets here too."""
-    v = np.asarray(pose, dtype=float).tolist()
-    if len(v) != 7 or not all(map(math.isfinite, v)):
-        return f"{name} pose is not 7 finite numbers"
-    norm = math.hypot(*v[3:])
-    if abs(norm - 1.0) > 0.01:
-        return f"{name} quaternion norm {norm:.4g}, expected 1"
-    distance = math.hypot(*v[:3])
-    if distance > MAX_RANGE_M:
-        return (f"{name} {distance:.3g} m from the headset's origin, more than "
-                f"{MAX_RANGE_M:g} m")
-    return None
 
 
 # --- the headset the bridge listens to -------------------------------------------------------

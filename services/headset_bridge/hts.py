@@ -16,6 +16,9 @@ The wrist is a world pose in Unity axes; the landmarks are OpenXR joints 1-5, 7-
 wrist quaternion) + wrist position). There are no joint rotations, no palm (0) and no
 index-to-little metacarpals (6, 11, 16, 21): the palm is estimated from the wrist and the
 four proximal knuckles, which stay put while the fingers bend (see palm_pose).
+
+A hand enters the bridge in robot axes (to_headset_hand: the one place HTS's Unity axes
+are converted); hts_to_hand_frame gives our protocol's frame, for a capture.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from decimal import ROUND_HALF_UP, Context, Decimal
 
 import numpy as np
 
+from services.headset_bridge.hand import HeadsetHand
 from shared.geometry import make_pose, quat_to_matrix
 from shared.headset import (
     N_JOINTS,
@@ -322,7 +326,7 @@ def palm_pose(points_robot: np.ndarray, hand: str) -> np.ndarray:
     return frame @ make_pose(offset * length, rotation)
 
 
-# --- to the bridge's hand frame ------------------------------------------------------------
+# --- to the bridge's hand -------------------------------------------------------------------
 
 def world_landmarks(hand: HtsHand) -> np.ndarray:
     """(21, 3) the streamed joints' world positions, Unity axes."""
@@ -330,21 +334,29 @@ def world_landmarks(hand: HtsHand) -> np.ndarray:
     return hand.landmarks @ rotation.T + hand.wrist[:3]
 
 
-def hts_to_hand_frame(hand: HtsHand, seq: int, t: float, anchor_unity) -> HandFrame:
-    """An HTS hand as the bridge's HandFrame (Unity axes): the 21 streamed joints at their
+def to_headset_hand(hand: HtsHand, seq: int, t: float) -> HeadsetHand:
+    """An HTS hand in robot axes, in the headset's world: the 21 streamed joints at their
     world positions, the palm rebuilt (palm_pose), the 4 missing metacarpals invalid at
     the palm's pose. HTS has no joint rotations: every joint gets the palm's."""
-    world = world_landmarks(hand)
     points = np.zeros((N_JOINTS, 3))
-    points[list(STREAMED_JOINTS)] = world
-    palm = matrix_to_unity_pose(palm_pose(unity_to_robot_vector(points), hand.hand))
-    joints = np.tile(palm, (N_JOINTS, 1))
-    joints[list(STREAMED_JOINTS), :3] = world
+    points[list(STREAMED_JOINTS)] = unity_to_robot_vector(world_landmarks(hand))
+    palm = palm_pose(points, hand.hand)
+    joints = np.repeat(palm[None], N_JOINTS, axis=0)
+    joints[list(STREAMED_JOINTS), :3, 3] = points[list(STREAMED_JOINTS)]
     valid = np.ones(N_JOINTS, dtype=bool)
     valid[list(METACARPALS)] = False
+    return HeadsetHand(seq=seq, t=t, hand=hand.hand, tracked=True, joints=joints,
+                       radii=np.full(N_JOINTS, JOINT_RADIUS), valid=valid)
+
+
+def hts_to_hand_frame(hand: HtsHand, seq: int, t: float, anchor_unity) -> HandFrame:
+    """An HTS hand as our protocol's HandFrame (Unity axes, what a capture stores), with
+    the anchor's pose in Unity axes."""
+    seen = to_headset_hand(hand, seq, t)
     return HandFrame(seq=seq, t=t, hand=hand.hand, tracked=True,
-                     anchor=np.asarray(anchor_unity, dtype=float), joints=joints,
-                     radii=np.full(N_JOINTS, JOINT_RADIUS), valid=valid)
+                     anchor=np.asarray(anchor_unity, dtype=float),
+                     joints=matrix_to_unity_pose(seen.joints), radii=seen.radii,
+                     valid=seen.valid)
 
 
 # --- what the app sends (for tests and a simulated HTS) ------------------------------------

@@ -43,8 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.headset_bridge import hts
-from services.headset_bridge.calibration import fingertips
+from services.headset_bridge import hts, webxr
 from services.headset_bridge.clients import Arrival, HtsClient, WebClient
 from services.headset_bridge.core import (
     BridgeCore,
@@ -53,6 +52,13 @@ from services.headset_bridge.core import (
     HeadsetPairing,
     handover_state,
     joint_rows,
+)
+from services.headset_bridge.hand import (
+    IDENTITY_POSE,
+    Hand,
+    HeadsetHand,
+    hand_from_unity,
+    untracked,
 )
 from services.headset_bridge.headsets import (
     ClientOptions,
@@ -67,7 +73,6 @@ from services.headset_bridge.webxr import (
     SessionMessage,
     encode_to_page,
     matrix_to_pose7,
-    page_hand_to_frame,
     robot_axes_to_webxr,
 )
 from shared import clock
@@ -88,16 +93,12 @@ from shared.capture import CaptureWriter
 from shared.catalog import load_catalog, lookup
 from shared.geometry import matrix_to_pose, pose_to_matrix
 from shared.headset import (
-    N_JOINTS,
-    HandFrame,
     HeadsetError,
     PreviewFrame,
     decode_hand,
     encode_hand,
     encode_preview,
     is_bye,
-    matrix_to_unity_pose,
-    relative_poses_to_anchor,
     robot_to_headset,
 )
 from shared.pairing import (
@@ -140,7 +141,6 @@ MAX_BYE_BYTES = 32  # a "bye" is a few bytes: a hand frame is not unpacked twice
 # period: on the robot side a stale target then means the bridge or its link is gone.
 TARGET_HEARTBEAT_S = 0.02
 LOCKSTEP_WAIT_S = 0.5  # longest wait for simbot's headset report or its datagrams
-_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 class BridgeService:
@@ -189,7 +189,7 @@ class BridgeService:
         self.session, self.topics = session, topics
         self.inbox_arm: Inbox | None = None  # joint states, during a robot calibration
         self._calibration_target_t = 0.0
-        self._calibration_pose = _IDENTITY_POSE
+        self._calibration_pose = IDENTITY_POSE
         self.pub_target = session.declare_publisher(topics.hand_target)
         self.pub_skeleton = Outlet(session, topics.hand_skeleton)
         self.events = Events(session, topics, SERVICE, self.log)
@@ -306,8 +306,8 @@ class BridgeService:
                 self._publish(self._last_out, state.stamp)
             else:  # nothing seen yet: still answer the tick, so nobody waits for us
                 self.pub_target.put(m.HandTarget(
-                    stamp=state.stamp, grasp_pose=_IDENTITY_POSE, twist=np.zeros(6),
-                    palm_pose=_IDENTITY_POSE, tracking=False, object=self.object_name
+                    stamp=state.stamp, grasp_pose=IDENTITY_POSE, twist=np.zeros(6),
+                    palm_pose=IDENTITY_POSE, tracking=False, object=self.object_name
                 ).encode())
         return bool(states)
 
@@ -386,7 +386,7 @@ class BridgeService:
                 continue
             self.counters.add("received.headset")
             self.headset_addr, self.anchor = addr, frame.anchor
-            self._on_frame(frame, now)
+            self._on_hand(hand_from_unity(frame), now)
         return bool(queued)
 
     def _capture(self, now: float, data: bytes) -> None:
@@ -446,14 +446,15 @@ class BridgeService:
             self._page_state = ""
         return True
 
-    def _on_frame(self, frame, now: float) -> None:
-        """A good hand frame of the paired headset: skeleton, core, tracking events."""
+    def _on_hand(self, hand: Hand, now: float) -> None:
+        """A good hand of the paired headset (robot base frame): skeleton, core, tracking
+        events."""
         if self.pub_skeleton.wanted:
-            self._publish_skeleton(frame, now)
-        if frame.hand != self.options.hand:
+            self._publish_skeleton(hand, now)
+        if hand.hand != self.options.hand:
             return  # the other hand is drawn, not followed
         was_tracking = self.core.last is not None and self.core.last.tracking
-        out = self.core.on_frame(frame, now)
+        out = self.core.on_hand(hand, now)
         if self.core.refused is not None:  # a hand no person has: not followed
             self.counters.error("rejected.implausible_hand", self.core.refused)
         if self.core.skeleton_refused is not None:  # followed, without its joints
@@ -533,38 +534,31 @@ class BridgeService:
             self.counters.add("uncalibrated.web")
             return
         for hand in msg.hands:
-            self._on_client_frame(page_hand_to_frame(hand, msg.seq, msg.t, anchor), now)
+            self._on_client_hand(webxr.to_headset_hand(hand, msg.seq, msg.t), anchor, now)
         if not msg.hands and self.core.last is not None:
-            self._on_frame(self._untracked_frame(anchor, msg.seq, msg.t), now)
-
-    def _untracked_frame(self, anchor: np.ndarray, seq: int, t: float) -> HandFrame:
-        """The page sees no hand at all: the holding hand is not tracked."""
-        return HandFrame(seq=seq, t=t, hand=self.options.hand, tracked=False,
-                         anchor=matrix_to_unity_pose(anchor),
-                         joints=np.tile(_IDENTITY_POSE, (N_JOINTS, 1)),
-                         radii=np.zeros(N_JOINTS), valid=np.zeros(N_JOINTS, dtype=bool))
+            # The page sees no hand at all: the holding hand is not tracked.
+            self._on_hand(untracked(self.options.hand, msg.seq, msg.t), now)
 
     def _on_hts_hand(self, client, hand: hts.HtsHand, now: float) -> None:
         anchor = self.calibration.anchor(client.kind)
         t = now if hand.send_time_ns is None else hand.send_time_ns * 1e-9
-        frame = hts.hts_to_hand_frame(hand, self._client_seq, t, matrix_to_unity_pose(
-            np.eye(4) if anchor is None else anchor))
+        seen = hts.to_headset_hand(hand, self._client_seq, t)
         self._client_seq += 1
-        tips = fingertips(frame) if hand.hand == self.options.hand else None
+        tips = seen.fingertips() if hand.hand == self.options.hand else None
         if tips is not None:
             self.calibration.on_fingertips(client.kind, now, *tips)
         if anchor is None:
             self.counters.add("uncalibrated.hts")
             return
-        self._on_client_frame(frame, now)
+        self._on_client_hand(seen, anchor, now)
 
-    def _on_client_frame(self, frame: HandFrame, now: float) -> None:
-        """A page's or HTS's hand, converted: into a capture as our protocol's datagram
-        (the holding hand's, calibrated), so that `handover replay` plays a real headset's
-        session back like a simulated one; then as any frame."""
-        if self.capture is not None and frame.hand == self.options.hand:
-            self.capture.write(now, encode_hand(frame))
-        self._on_frame(frame, now)
+    def _on_client_hand(self, seen: HeadsetHand, anchor: np.ndarray, now: float) -> None:
+        """A page's or HTS's hand: into a capture as our protocol's datagram (the holding
+        hand's, calibrated), so that `handover replay` plays a real headset's session
+        back like a simulated one; then, in the robot base frame, as any hand."""
+        if self.capture is not None and seen.hand == self.options.hand:
+            self.capture.write(now, encode_hand(seen.unity_frame(anchor)))
+        self._on_hand(seen.relative_to(anchor), now)
 
     def _send_page(self, message: bytes | None) -> None:
         """To the paired page, if the paired headset is one."""
@@ -573,13 +567,12 @@ class BridgeService:
                 and self.pairing.peer is not None:
             client.send(self.pairing.peer, message)
 
-    def _publish_skeleton(self, frame, now: float) -> None:
-        joints = relative_poses_to_anchor(frame.anchor, frame.joints)
-        joints[~frame.valid] = _IDENTITY_POSE
+    def _publish_skeleton(self, hand: Hand, now: float) -> None:
+        joints = np.where(hand.valid[:, None], hand.joints, IDENTITY_POSE)
         stamp = now if self.timing == "lockstep" else clock.now()
         self.pub_skeleton.put(m.HandSkeleton(
-            stamp=stamp, joints=joints, valid=frame.valid.astype(float), radii=frame.radii,
-            tracking=frame.tracked, hand=frame.hand).encode())
+            stamp=stamp, joints=joints, valid=hand.valid.astype(float), radii=hand.radii,
+            tracking=hand.tracked, hand=hand.hand).encode())
 
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self._published_t = time.monotonic()

@@ -3,15 +3,17 @@
 The page (services/headset_bridge/web/) sends each XR frame's hand joints as WebXR gives
 them: 25 joints per hand (XRHand order, wrist first, no palm), each a 4x4 column-major
 matrix in the page's reference space ('local-floor': right-handed, y up, -z forward,
-metres). Here they become the bridge's HandFrame (shared.headset: 26 OpenXR joints in
-Unity axes) so that the same core turns them into the robot's target:
+metres). Here they become the bridge's HeadsetHand (hand.py: 26 OpenXR joints in robot
+axes, in the page's space), which the calibrated anchor turns into the robot base frame:
 
 - WebXR joint i is OpenXR joint i + 1; the palm (OpenXR 0) is rebuilt as OpenXR defines it,
   at the centre of the middle finger's metacarpal bone, with that bone's orientation;
 - every joint's axes are turned into the bridge's palm convention (x toward the fingertips,
   z out of the palm): a WebXR joint has +y out of the back of the hand and +z toward the
   wrist;
-- the anchor (the robot base's pose in the page's space, from calibration) rides along.
+- the anchor (the robot base's pose in the page's space) comes from calibration.
+
+Unity axes appear only in `page_hand_to_frame`, our protocol's frame for a capture.
 
 All messages are msgpack maps, binary arrays little-endian float32, at most
 MAX_MESSAGE bytes; anything else is refused with a PageError naming what is wrong.
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
+from services.headset_bridge.hand import HeadsetHand
 from shared import headset as hs
 from shared.geometry import matrix_to_quat
 
@@ -128,18 +131,22 @@ class PageHand:
                 webxr_point_to_robot_axes(m[INDEX_TIP, 3, :3]))
 
 
-def page_hand_to_frame(hand: PageHand, seq: int, t: float, anchor: np.ndarray
-                       ) -> hs.HandFrame:
-    """A page hand as the bridge's HandFrame; anchor: the robot base's pose in the page
-    space (4x4, robot axes). The palm is valid when both joints it is built from are."""
-    joints = openxr_skeleton(hand.poses)
-    unity = np.array([hs.matrix_to_unity_pose(j) for j in joints])
+def to_headset_hand(hand: PageHand, seq: int, t: float) -> HeadsetHand:
+    """A page hand as OpenXR's 26 joints in robot axes, in the page's space. The palm is
+    valid when both joints it is built from are."""
     valid = np.concatenate([[hand.valid[MIDDLE_METACARPAL] and hand.valid[MIDDLE_PROXIMAL]],
                             hand.valid])
     radii = np.concatenate([[hand.radii[MIDDLE_METACARPAL]], hand.radii])
-    return hs.HandFrame(seq=seq, t=t, hand=hand.hand, tracked=hand.tracked,
-                        anchor=hs.matrix_to_unity_pose(anchor), joints=unity, radii=radii,
-                        valid=valid.astype(bool))
+    return HeadsetHand(seq=seq, t=t, hand=hand.hand, tracked=hand.tracked,
+                       joints=openxr_skeleton(hand.poses), radii=radii,
+                       valid=valid.astype(bool))
+
+
+def page_hand_to_frame(hand: PageHand, seq: int, t: float, anchor: np.ndarray
+                       ) -> hs.HandFrame:
+    """A page hand as our protocol's HandFrame (what a capture stores); anchor: the robot
+    base's pose in the page space (4x4, robot axes)."""
+    return to_headset_hand(hand, seq, t).unity_frame(anchor)
 
 
 # --- messages ----------------------------------------------------------------------------
