@@ -75,7 +75,7 @@ def test_frames_that_stop_mean_tracking_lost_and_a_fresh_start_on_return(catalog
 
 
 def test_one_headset_is_paired_until_it_leaves_and_silence_never_frees_its_place():
-    from services.headset_bridge.core import HeadsetPairing
+    from services.headset_bridge.admission import HeadsetPairing
 
     pairing = HeadsetPairing()
     assert pairing.admit("web:1")
@@ -87,7 +87,7 @@ def test_one_headset_is_paired_until_it_leaves_and_silence_never_frees_its_place
 
 
 def test_the_flood_guard_passes_a_headset_rate_and_refuses_a_flood():
-    from services.headset_bridge.core import FloodGuard, PairingParams
+    from services.headset_bridge.admission import FloodGuard, PairingParams
 
     guard = FloodGuard(PairingParams(rate_hz=250.0, burst=60.0))
     passed = sum(guard.allow("a", k / 180.0) for k in range(900))  # 180 Hz for 5 s
@@ -100,7 +100,7 @@ def test_the_flood_guard_passes_a_headset_rate_and_refuses_a_flood():
 
 
 def test_the_handover_state_the_person_is_shown():
-    from services.headset_bridge.core import handover_state
+    from services.headset_bridge.status import handover_state
 
     assert handover_state(False, False, None, False, None) == "not calibrated"
     assert handover_state(False, True, None, False, None) == "calibrating"

@@ -29,7 +29,6 @@ from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from services.headset_bridge.hand import Hand, hand_from_unity
 from shared.catalog import CatalogObject
 from shared.headset import PALM, HandFrame
-from shared.messages import BRING_CLOSER
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
 NO_FLAGS = np.zeros(0, dtype=bool)
@@ -205,83 +204,3 @@ def joint_rows(out: BridgeOutput) -> np.ndarray:
     """The output's joints as a HandTarget carries them: rows (x, y, z, tracked)."""
     return np.column_stack([out.joints, out.joint_valid.astype(float)]) if len(out.joints) \
         else np.zeros((0, 4))
-
-
-# --- the headset the bridge listens to -------------------------------------------------------
-
-@dataclass(frozen=True)
-class PairingParams:
-    """rate_hz, burst: the most messages a peer may send per second (a Quest sends at most
-    90 frames per second per hand, plus a few control messages), and in one burst."""
-
-    rate_hz: float = 250.0
-    burst: float = 60.0
-
-
-class HeadsetPairing:
-    """The one headset the bridge listens to: the first paired client heard owns the
-    stream until it leaves (its page or connection closes, its session ends). A headset
-    that falls silent keeps its place: silence is lost tracking, never a reason to listen
-    to whoever sends next. Identities are proved before this (a key, a page token)."""
-
-    def __init__(self) -> None:
-        self.peer: str | None = None
-
-    def admit(self, peer: str) -> bool:
-        if self.peer is None:
-            self.peer = peer
-        return peer == self.peer
-
-    def release(self, peer: str) -> bool:
-        """The peer left; True if it was the paired one."""
-        if peer == self.peer:
-            self.peer = None
-            return True
-        return False
-
-
-class FloodGuard:
-    """A token bucket per peer: messages beyond the rate are refused before decoding."""
-
-    def __init__(self, params: PairingParams = PairingParams(), max_peers: int = 64) -> None:
-        self.params = params
-        self.max_peers = max_peers
-        self._buckets: dict[str, tuple[float, float]] = {}
-
-    def allow(self, peer: str, now: float) -> bool:
-        tokens, last = self._buckets.get(peer, (self.params.burst, now))
-        tokens = min(self.params.burst, tokens + (now - last) * self.params.rate_hz)
-        if len(self._buckets) >= self.max_peers and peer not in self._buckets:
-            # A spray of source addresses: forget the quietest, never grow without bound.
-            self._buckets.pop(min(self._buckets, key=lambda k: self._buckets[k][1]))
-        if tokens < 1.0:
-            self._buckets[peer] = (tokens, now)
-            return False
-        self._buckets[peer] = (tokens - 1.0, now)
-        return True
-
-
-HANDOVER_STATES = ("not calibrated", "calibrating", "waiting", "approaching", "grasping",
-                   "done", "tracking lost", "bring closer")
-
-
-def handover_state(calibrated: bool, calibrating: bool, tracking: bool | None,
-                   has_preview: bool, gripper_phase: str | None,
-                   gripper_request: str = "") -> str:
-    """What the person is shown: the first that holds of calibration, the gripper
-    module's phase (closing: grasping, grasped: done), lost tracking, the module's
-    request (bring_closer: its approach stalled, the object may be out of reach), and the
-    preview. tracking: None before the hand was ever seen."""
-    if calibrating:
-        return "calibrating"
-    if not calibrated:
-        return "not calibrated"
-    if gripper_phase == "grasped":
-        return "done"
-    if gripper_phase == "closing":
-        return "grasping"
-    if tracking is False:
-        return "tracking lost"
-    if gripper_request == BRING_CLOSER:
-        return "bring closer"
-    return "approaching" if has_preview and tracking else "waiting"
