@@ -15,17 +15,18 @@ from services.headset_bridge.calibration import (
     CalibrationProcedure,
     CalibrationSession,
     CalibrationStep,
-    PinchDetector,
     TouchMarks,
-    calibration_key,
-    fingertips,
     fit_anchor,
-    load_calibration,
     robot_assisted,
-    save_calibration,
     tcp_target,
     touch_points,
 )
+from services.headset_bridge.calibration_store import (
+    calibration_key,
+    load_calibration,
+    save_calibration,
+)
+from services.headset_bridge.pinch import PinchDetector, fingertips
 from shared import headset as hs
 from shared.geometry import axis_angle_to_matrix, make_pose, rotation_angle
 from shared.robot import FR3, PANDA, READY_Q, FrankaKinematics, ReachParams, within_reach

@@ -8,8 +8,8 @@ here: the operator pinches, index fingertip first, at points whose robot-frame p
 are known, and `fit_anchor` finds the rigid transform that carries the robot's points onto
 the headset's.
 
-Points in the headset's frame are in robot axes throughout: a Unity position becomes one
-with `shared.headset.unity_to_robot_vector` (`fingertips` does it for a hand frame).
+Points in the headset's frame are in robot axes throughout (the page's and HTS's hands
+enter the bridge in robot axes, hand.py; `pinch.fingertips` converts our protocol's).
 
 Two procedures (data: steps with a robot-frame point and what the person is to do):
 - `touch_points`: tape marks on the table around the base; nothing moves.
@@ -18,25 +18,20 @@ Two procedures (data: steps with a robot-frame point and what the person is to d
   is the TCP as forward kinematics measures it at the pinch.
 scripts/bench_calibration.py measures both in simulation.
 
-`CalibrationSession` walks a procedure pinch by pinch; `PinchDetector` turns fingertip
-positions into pinch events; `save_calibration` / `load_calibration` keep one anchor per
-robot and client in a JSON file. Everything here is pure but the store.
+`CalibrationSession` walks a procedure pinch by pinch; `PinchDetector` (pinch.py) turns
+fingertip positions into pinch events; `save_calibration` / `load_calibration`
+(calibration_store.py) keep one anchor per robot and client in a JSON file. Everything
+here is pure.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
-from datetime import datetime
-from pathlib import Path
 
 import numpy as np
 
-from shared.geometry import make_pose, matrix_to_pose, pose_to_matrix, quat_to_matrix
-from shared.headset import INDEX_TIP, THUMB_TIP, HandFrame, unity_to_robot_vector
+from shared.geometry import make_pose, pose_to_matrix
 
 # Three points pin down a rigid transform only if they span a plane: their rms spread
 # across the line that fits them best must be at least this (m).
@@ -346,189 +341,3 @@ class CalibrationSession:
             self._robot.pop()
         self.fit = None
         return self.status()
-
-
-# --- pinch detection ---------------------------------------------------------------------
-
-
-def fingertips(frame: HandFrame) -> tuple[np.ndarray, np.ndarray] | None:
-    """(thumb tip, index tip) of a hand frame, headset frame in robot axes (m); None when
-    the hand is not tracked or either tip is invalid."""
-    if not frame.tracked or not (frame.valid[THUMB_TIP] and frame.valid[INDEX_TIP]):
-        return None
-    return (unity_to_robot_vector(frame.joints[THUMB_TIP, :3]),
-            unity_to_robot_vector(frame.joints[INDEX_TIP, :3]))
-
-
-@dataclass(frozen=True)
-class PinchParams:
-    """A pinch closes when the thumb and index tips come within close_m (m) and opens
-    again beyond open_m (the gap between the two keeps a wavering pinch one pinch); it
-    counts once held for min_hold_s (s), which a finger brushing past is not."""
-
-    close_m: float = 0.015
-    open_m: float = 0.035
-    min_hold_s: float = 0.15
-
-
-@dataclass(frozen=True, eq=False)
-class PinchEvent:
-    """A held pinch: the time (s) it counted, the time it closed, and the index tip's
-    position (3,) averaged over the held window (samples positions)."""
-
-    t: float
-    t_closed: float
-    index_tip: np.ndarray
-    samples: int
-
-
-class PinchDetector:
-    """One event per pinch, at the moment it has been held min_hold_s."""
-
-    def __init__(self, params: PinchParams = PinchParams()) -> None:
-        self.params = params
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget any pinch in progress (the hand was lost)."""
-        self._closed_at: float | None = None
-        self._held: list[np.ndarray] = []
-        self._reported = False
-
-    def update(self, t: float, thumb_tip, index_tip) -> PinchEvent | None:
-        """Feed the tips' positions (m, any one frame) at time t (s)."""
-        thumb, index = np.asarray(thumb_tip, float), np.asarray(index_tip, float)
-        if not (np.isfinite(thumb).all() and np.isfinite(index).all()) \
-                or (self._closed_at is not None and t < self._closed_at):
-            self.reset()
-            return None
-        gap = float(np.linalg.norm(thumb - index))
-        if self._closed_at is None:
-            if gap >= self.params.close_m:
-                return None
-            self._closed_at = t
-        elif gap > self.params.open_m:
-            self.reset()
-            return None
-        if self._reported:
-            return None
-        self._held.append(index)
-        if t - self._closed_at < self.params.min_hold_s:
-            return None
-        self._reported = True
-        return PinchEvent(t, self._closed_at, np.mean(self._held, axis=0), len(self._held))
-
-
-# --- the store ---------------------------------------------------------------------------
-
-STORE_VERSION = 1
-
-
-def calibration_key(robot: str, client: str) -> str:
-    """The store's key: a robot ("fr3") and a headset client ("webxr"), since each client
-    has its own headset frame."""
-    return f"{robot}/{client}"
-
-
-@dataclass(frozen=True, eq=False)
-class StoredCalibration:
-    """A calibration as stored: its key, the fit, the method and when it was made. It holds
-    only while the headset keeps the frame it was made in."""
-
-    key: str
-    fit: AnchorFit
-    method: str
-    created: datetime
-
-
-def save_calibration(path, key: str, fit: AnchorFit, method: str, created: datetime) -> None:
-    """Store `fit` under `key` in the JSON file at `path`, keeping the other keys; written
-    to a temporary file and renamed, so a reader never sees half a file."""
-    path = Path(path)
-    if method not in METHODS:
-        raise CalibrationError(f"method {method!r}: one of {', '.join(METHODS)}")
-    if created.tzinfo is None:
-        raise CalibrationError("created: give a timezone-aware time")
-    store = _read_store(path) if path.exists() else _empty_store()
-    store["calibrations"][key] = {
-        "anchor": [float(x) for x in matrix_to_pose(fit.anchor)],
-        "residuals_m": [float(x) for x in fit.residuals],
-        "rms_m": fit.rms_m, "max_m": fit.max_m,
-        "method": method, "created": created.isoformat(),
-    }
-    _write_atomically(path, json.dumps(store, indent=2) + "\n")
-
-
-def load_calibration(path, key: str) -> StoredCalibration | None:
-    """The calibration stored under `key`; None if the file or the key is not there."""
-    path = Path(path)
-    if not path.exists():
-        return None
-    entry = _read_store(path)["calibrations"].get(key)
-    return None if entry is None else _entry(path, key, entry)
-
-
-def _empty_store() -> dict:
-    return {"version": STORE_VERSION,
-            "about": "anchor: the robot base's pose in the headset frame, robot axes "
-                     "(position m, quaternion x y z w)",
-            "calibrations": {}}
-
-
-def _read_store(path: Path) -> dict:
-    try:
-        store = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CalibrationError(f"{path}: not a readable JSON file ({exc})") from None
-    if not isinstance(store, dict) or store.get("version") != STORE_VERSION \
-            or not isinstance(store.get("calibrations"), dict):
-        raise CalibrationError(f"{path}: not a calibration store (expected version "
-                               f"{STORE_VERSION} and a 'calibrations' map)")
-    return store
-
-
-def _entry(path: Path, key: str, entry) -> StoredCalibration:
-    where = f"{path}: calibration {key!r}"
-    if not isinstance(entry, dict):
-        raise CalibrationError(f"{where}: expected a map")
-    anchor, residuals = _numbers(entry.get("anchor")), _numbers(entry.get("residuals_m"))
-    if anchor is None or len(anchor) != 7:
-        raise CalibrationError(f"{where}: anchor: expected 7 finite numbers "
-                               "(position, quaternion x y z w)")
-    if abs(float(np.linalg.norm(anchor[3:])) - 1.0) > 0.01:
-        raise CalibrationError(f"{where}: anchor: quaternion norm "
-                               f"{np.linalg.norm(anchor[3:]):.4g}, expected 1")
-    if residuals is None or len(residuals) < 3 or (residuals < 0).any():
-        raise CalibrationError(f"{where}: residuals_m: expected 3 or more distances")
-    if entry.get("method") not in METHODS:
-        raise CalibrationError(f"{where}: method {entry.get('method')!r}, expected one of "
-                               f"{', '.join(METHODS)}")
-    try:
-        created = datetime.fromisoformat(entry["created"])
-    except (KeyError, TypeError, ValueError):
-        raise CalibrationError(f"{where}: created: expected an ISO 8601 time") from None
-    fit = AnchorFit(make_pose(anchor[:3], quat_to_matrix(anchor[3:])), residuals,
-                    float(np.sqrt(np.mean(residuals ** 2))), float(residuals.max()))
-    return StoredCalibration(key, fit, entry["method"], created)
-
-
-def _numbers(v) -> np.ndarray | None:
-    if not isinstance(v, list) or not all(
-            isinstance(x, int | float) and not isinstance(x, bool) for x in v):
-        return None
-    a = np.array(v, dtype=float)
-    return a if np.isfinite(a).all() else None
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

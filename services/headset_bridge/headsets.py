@@ -1,10 +1,11 @@
 """The bridge's headset clients' options and their calibration (the glue, not the math).
 
 The page and Hand Tracking Streamer have no spatial anchor. Each client's anchor is the
-stored calibration for (robot, client) in the calibration file; a calibration is made by
-pinching at known points (calibration.py: the procedures, the pinch detector, the fit),
-started from the page (or `--calibrate` for a client with no screen), and stored when
-done. The page is told each step, each refusal and the residual.
+stored calibration for (robot, client) in the calibration file (calibration_store.py); a
+calibration is made by pinching at known points (calibration.py: the procedures and the
+fit; pinch.py: the pinch detector), started from the page (or `--calibrate` for a client
+with no screen), and stored when done. The page is told each step, each refusal and the
+residual.
 """
 
 from __future__ import annotations
@@ -22,15 +23,17 @@ from services.headset_bridge.calibration import (
     CalibrationError,
     CalibrationSession,
     CalibrationStatus,
-    PinchDetector,
     TouchMarks,
-    calibration_key,
-    load_calibration,
     robot_assisted,
-    save_calibration,
     tcp_target,
     touch_points,
 )
+from services.headset_bridge.calibration_store import (
+    calibration_key,
+    load_calibration,
+    save_calibration,
+)
+from services.headset_bridge.pinch import PinchDetector
 from services.headset_bridge.web import WebConfig
 from services.headset_bridge.webxr import encode_to_page, webxr_point
 
