@@ -70,6 +70,8 @@ class BridgeService:
             self.options = replace(self.options, web=replace(self.options.web,
                                                              token=self.udp.pairs.page_token))
         clients = open_clients(self.options, self.log)
+        # Before the calibration, which may start one at once (--calibrate) and say so.
+        self.events = Events(session, topics, SERVICE, self.log)
         self.calibration = HeadsetCalibration(self.options, self.log, self._event)
         self.listening = Listening(self.admission)
         self.preview_seq = itertools.count(1)
@@ -80,7 +82,6 @@ class BridgeService:
         self.drive = CalibrationDrive(session, topics, self.counters, self.log,
                                       self.calibration, self.pub_target)
         self.pub_skeleton = Outlet(session, topics.hand_skeleton)
-        self.events = Events(session, topics, SERVICE, self.log)
         self.inbox_preview = Inbox(session, topics.grasp_preview, m.GraspPreview,
                                    self.counters, self.log)
         self.inbox_object = Inbox(session, topics.object_selection, m.ObjectSelection,
