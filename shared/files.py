@@ -6,17 +6,20 @@ import os
 import tempfile
 from pathlib import Path
 
+_UMASK = os.umask(0)  # read it once: os.umask can only be read by setting it
+os.umask(_UMASK)
+
 
 def write_atomically(path: str | Path, text: str, mode: int | None = None) -> None:
     """Write `text` to `path` through a temporary file beside it, synced, then renamed over
     it (a crash leaves the old file). `mode` (e.g. 0o600 for a file holding keys) applies
-    from the temporary file's creation on, so the contents are never readable wider."""
+    from the temporary file's creation on, so the contents are never readable wider;
+    without it the file gets the mode a plain open() would give it (the umask's)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        if mode is not None:
-            os.fchmod(fd, mode)
+        os.fchmod(fd, 0o666 & ~_UMASK if mode is None else mode)
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()

@@ -23,3 +23,10 @@ def test_a_write_that_fails_leaves_the_old_file_whole(tmp_path):
         write_atomically(path, "new \udcff")  # a lone surrogate cannot be encoded
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["store.json"]
+
+
+def test_without_a_mode_the_file_is_as_readable_as_a_plain_write_makes_it(tmp_path):
+    plain, atomic = tmp_path / "plain.json", tmp_path / "atomic.json"
+    plain.write_text("{}")
+    write_atomically(atomic, "{}")
+    assert stat.S_IMODE(os.stat(atomic).st_mode) == stat.S_IMODE(os.stat(plain).st_mode)

@@ -7,8 +7,6 @@ written to a temporary file and renamed, so that a reader never sees half a file
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -16,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from services.headset_bridge.calibration import METHODS, AnchorFit, CalibrationError
+from shared.files import write_atomically
 from shared.geometry import make_pose, matrix_to_pose, quat_to_matrix
 
 STORE_VERSION = 1
@@ -53,7 +52,7 @@ def save_calibration(path, key: str, fit: AnchorFit, method: str, created: datet
         "rms_m": fit.rms_m, "max_m": fit.max_m,
         "method": method, "created": created.isoformat(),
     }
-    _write_atomically(path, json.dumps(store, indent=2) + "\n")
+    write_atomically(path, json.dumps(store, indent=2) + "\n")
 
 
 def load_calibration(path, key: str) -> StoredCalibration | None:
@@ -115,17 +114,3 @@ def _numbers(v) -> np.ndarray | None:
         return None
     a = np.array(v, dtype=float)
     return a if np.isfinite(a).all() else None
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
