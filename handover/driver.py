@@ -12,6 +12,7 @@ import sys
 
 from handover.hosted import add_hosting_arguments, controller_factory
 from services.franka import service as franka
+from shared.node import run_node
 
 
 def build_parser():
@@ -22,7 +23,8 @@ def build_parser():
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return franka.run(args, controller_factory(args))
+    args.controller_factory = controller_factory(args)
+    return run_node(franka.Franka, args)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import sys
 
 from services.controller.host import HostedController
 from services.simbot import service as simbot
+from shared.node import run_node
 from shared.params import add_profile_arguments, profile_from_args
 from shared.robot import robot_model
 
@@ -55,7 +56,8 @@ def build_parser():
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return simbot.run(args, controller_factory(args))
+    args.controller_factory = controller_factory(args)
+    return run_node(simbot.Simbot, args)
 
 
 if __name__ == "__main__":

@@ -126,9 +126,13 @@ def build_parser(cls: type[Node], description: str | None = None) -> argparse.Ar
 def node_main(cls: type[Node], argv: list[str] | None = None,
               description: str | None = None) -> int:
     """Parse the command line, open the session, run the node until SIGINT or SIGTERM."""
-    args = build_parser(cls, description).parse_args(argv)
+    return run_node(cls, build_parser(cls, description).parse_args(argv))
+
+
+def run_node(cls: type[Node], args: argparse.Namespace) -> int:
+    """node_main from parsed arguments."""
     log = setup_logging(cls.NAME, args.log_level)
-    bus = bus_from_args(args)
     cls.resolve_args(args)
+    bus = bus_from_args(args)
     return run_service(cls.NAME, bus, lambda session: cls.from_args(session, bus.topics, args, log),
                        log, args.stats_json, cls.banner(args))

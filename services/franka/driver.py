@@ -41,11 +41,13 @@ class FrankaDriver(Node):
     (services.controller.host.HostedController, built by the composition root) or None
     for a standalone controller's commands."""
 
+    NAME = SERVICE
+
     def __init__(self, session, topics: Topics, arm, hand, params: DriverParams,
                  robot: RobotModel = PANDA, controller=None,
                  logger: logging.Logger | None = None, auto_enable: bool = True,
                  rt_priority: int = 0) -> None:
-        super().__init__(session, topics, logger, name=SERVICE)
+        super().__init__(session, topics, logger)
         self.arm, self.hand, self.params, self.robot = arm, hand, params, robot
         self.controller = controller
         self.rt_priority = rt_priority

@@ -29,7 +29,7 @@ import argparse
 
 from services.franka.core import DriverParams
 from services.franka.driver import SERVICE, FrankaDriver
-from shared.bus import add_bus_arguments, bus_from_args, run_service, setup_logging
+from shared import node
 from shared.robot import add_robot_argument, robot_model
 
 # Coulomb friction (Nm per joint) to feed forward. A real Franka's torque commands are
@@ -39,56 +39,56 @@ FRICTION_PRESETS = {"none": (0.0,) * 7,
                     "franky-sim": (1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248)}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="handover franka", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_arguments(p)
-    add_robot_argument(p, default="fr3")
-    d = DriverParams()
-    p.add_argument("--fci-host", required=True,
-                   help="the robot's FCI address (franky-sim: its loopback address)")
-    p.add_argument("--realtime", action="store_true",
-                   help="require a realtime kernel (libfranka's RealtimeConfig.Enforce); "
-                        "without it libfranka runs on any kernel")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run the driver's loop thread under SCHED_FIFO at priority N (1-99; "
-                        "needs root or CAP_SYS_NICE; 0: normal priority). franky's own "
-                        "1 kHz thread is libfranka's, see --realtime")
-    p.add_argument("--no-hand", action="store_true", help="the arm has no Franka Hand")
-    p.add_argument("--friction", choices=tuple(FRICTION_PRESETS), default="none",
-                   help="Coulomb friction feedforward: none for a real arm (its joint "
-                        "torque control compensates friction); franky-sim for its MuJoCo "
-                        "FR3, whose joints have friction that nothing compensates")
-    p.add_argument("--max-start-energy", type=float, default=d.max_start_energy,
-                   metavar="J", help="refuse torque control above this virtual energy")
-    p.add_argument("--max-start-torque", type=float, default=d.max_start_torque,
-                   metavar="NM", help="refuse torque control above this first torque")
-    p.add_argument("--ramp-s", type=float, default=d.ramp_s,
-                   help="seconds over which torque ramps in at start")
-    p.add_argument("--no-auto-enable", action="store_true",
-                   help="start with torque control off until `handover robot recover`")
-    p.add_argument("--stats-json", help="write the driver's figures here on exit")
-    return p
+class Franka(FrankaDriver):
+    """The driver's command line (the loop is services/franka/driver.py). A composition
+    root that hosts the controller (handover.driver) sets `args.controller_factory`."""
 
+    @classmethod
+    def add_arguments(cls, p: argparse.ArgumentParser) -> None:
+        add_robot_argument(p, default="fr3")
+        d = DriverParams()
+        p.add_argument("--fci-host", required=True,
+                       help="the robot's FCI address (franky-sim: its loopback address)")
+        p.add_argument("--realtime", action="store_true",
+                       help="require a realtime kernel (libfranka's RealtimeConfig.Enforce); "
+                            "without it libfranka runs on any kernel")
+        p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                       help="run the driver's loop thread under SCHED_FIFO at priority N (1-99; "
+                            "needs root or CAP_SYS_NICE; 0: normal priority). franky's own "
+                            "1 kHz thread is libfranka's, see --realtime")
+        p.add_argument("--no-hand", action="store_true", help="the arm has no Franka Hand")
+        p.add_argument("--friction", choices=tuple(FRICTION_PRESETS), default="none",
+                       help="Coulomb friction feedforward: none for a real arm (its joint "
+                            "torque control compensates friction); franky-sim for its MuJoCo "
+                            "FR3, whose joints have friction that nothing compensates")
+        p.add_argument("--max-start-energy", type=float, default=d.max_start_energy,
+                       metavar="J", help="refuse torque control above this virtual energy")
+        p.add_argument("--max-start-torque", type=float, default=d.max_start_torque,
+                       metavar="NM", help="refuse torque control above this first torque")
+        p.add_argument("--ramp-s", type=float, default=d.ramp_s,
+                       help="seconds over which torque ramps in at start")
+        p.add_argument("--no-auto-enable", action="store_true",
+                       help="start with torque control off until `handover robot recover`")
+        p.add_argument("--stats-json", help="write the driver's figures here on exit")
 
-def run(args: argparse.Namespace, controller_factory=None) -> int:
-    """The driver from parsed arguments; `controller_factory(session, topics, logger)`
-    builds the hosted controller stack (handover.hosted), or None for standalone."""
-    from services.franka.robot import FrankyArm, FrankyHand
-
-    log = setup_logging(SERVICE, args.log_level)
-    try:
-        params = DriverParams(max_start_energy=args.max_start_energy,
-                              max_start_torque=args.max_start_torque, ramp_s=args.ramp_s)
-    except ValueError as exc:
-        raise SystemExit(f"{SERVICE}: {exc}") from None
-    robot = robot_model(args.robot)
-    bus = bus_from_args(args)
-
-    def build(session) -> FrankaDriver:
+    @classmethod
+    def resolve_args(cls, args: argparse.Namespace) -> None:
+        args.controller_factory = getattr(args, "controller_factory", None)
         try:
-            arm = FrankyArm(args.fci_host, params.signal_timeout_s, realtime=args.realtime,
-                            friction=FRICTION_PRESETS[args.friction])
+            args.params = DriverParams(max_start_energy=args.max_start_energy,
+                                       max_start_torque=args.max_start_torque,
+                                       ramp_s=args.ramp_s)
+        except ValueError as exc:
+            raise SystemExit(f"{SERVICE}: {exc}") from None
+        args.model = robot_model(args.robot)
+
+    @classmethod
+    def from_args(cls, session, topics, args, log) -> FrankaDriver:
+        from services.franka.robot import FrankyArm, FrankyHand
+
+        try:
+            arm = FrankyArm(args.fci_host, args.params.signal_timeout_s,
+                            realtime=args.realtime, friction=FRICTION_PRESETS[args.friction])
         except Exception as exc:  # franky's NetworkException, IncompatibleVersion, ...
             raise SystemExit(f"{SERVICE}: cannot connect to the arm at {args.fci_host}: "
                              f"{type(exc).__name__}: {exc}") from None
@@ -100,19 +100,24 @@ def run(args: argparse.Namespace, controller_factory=None) -> int:
                              "--no-hand drives the arm alone") from None
         if hand is not None:
             hand.start()
-        hosted = None if controller_factory is None else \
-            controller_factory(session, bus.topics, log)
-        return FrankaDriver(session, bus.topics, arm, hand, params, robot, hosted, log,
+        factory = args.controller_factory
+        hosted = None if factory is None else factory(session, topics, log)
+        return FrankaDriver(session, topics, arm, hand, args.params, args.model, hosted, log,
                             auto_enable=not args.no_auto_enable,
                             rt_priority=args.rt_priority)
 
-    banner = f"{robot.title} at {args.fci_host}" + \
-        (", hosting the controller" if controller_factory else "")
-    return run_service(SERVICE, bus, build, log, args.stats_json, banner)
+    @classmethod
+    def banner(cls, args: argparse.Namespace) -> str:
+        return f"{args.model.title} at {args.fci_host}" + \
+            (", hosting the controller" if args.controller_factory else "")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return node.build_parser(Franka, __doc__)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(build_parser().parse_args(argv))
+    return node.node_main(Franka, argv, __doc__)
 
 
 if __name__ == "__main__":
