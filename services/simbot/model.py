@@ -42,7 +42,7 @@ def build_spec(params: SimbotParams) -> mujoco.MjSpec:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Grasps: MuJoCo's default pyramidal cone with impratio 1 lets a squeezed object creep
     # out of the fingers (soft friction); the elliptic cone with impratio 10 is MuJoCo's
-    # advice for manipulation (docs/tuning.md: most of the bench's drops were this).
+    # advice for manipulation (docs/tuning.md, change 5).
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = GRASP_IMPRATIO
     spec.compiler.fusestatic = False

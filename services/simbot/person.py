@@ -48,9 +48,8 @@ class GraspWithinReach:
     """Whether a palm pose leaves the object where the Panda can grasp it: the grasp pose
     within reach (shared.kinematics.ReachParams), solved from the robot's start joints first.
     The simulated person's moves end only in such poses, as the paper's did (SR 100% in
-    every rotation cell). Without it, seed 8's 49-degree turn tilted the box's and the
-    cup's grasp 2-3 cm past anything the Panda's joint limits allow: no controller can
-    grasp there (the re-planning baseline timed out on both as well)."""
+    every rotation cell): a move that tilts the grasp past what the Panda's joint limits
+    allow leaves nothing any controller could grasp (docs/tuning.md, change 8)."""
 
     def __init__(self, grasp_in_palm: np.ndarray, start_q: np.ndarray,
                  robot: str = "panda") -> None:
@@ -75,8 +74,8 @@ class BringParams:
     to bring the object closer (its approach stalled), the person moves it
     `answer_fraction` of the way toward the TCP, once per request."""
 
-    # Chosen on 24 cooperative trials (docs/tuning.md): of four variants this one slipped
-    # least; none was faster than a person who does not bring the object at all.
+    # The cooperative profile's bring: a part of the gap, once the gripper is near
+    # (docs/tuning.md, change 4, compares it with other bring settings).
     trigger_distance: float = 0.30
     fraction: float = 0.3
     duration: float = 0.6

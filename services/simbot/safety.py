@@ -27,7 +27,7 @@ import numpy as np
 
 from shared.geometry import rotation_vector
 
-NEAR_HAND_M = 0.20  # "within 20 cm of the hand" (issue 13; ISO 10218-1's reduced speed)
+NEAR_HAND_M = 0.20  # "within 20 cm of the hand" (ISO 10218-1's reduced speed)
 CLEARANCE_EVERY = 10  # ticks between exact clearance and nearness measurements (100 Hz)
 FAR_M = 1.0  # clearances beyond this are not measured exactly
 STILL_HAND = 0.05  # m/s, a hand point slower than this is still (GripperModuleParams)

@@ -75,11 +75,11 @@ HAND_REPULSOR_JOINTS = (1, 4, 5, 8, 10, 13, 15, 18, 20, 23, 25)
 
 @dataclass(frozen=True)
 class HandRepulsorParams:
-    """Repulsive spheres (eq. (3)) around the hand's joints, from the headset skeleton
-    (issue 13): one per joint in `joints` (OpenXR indices), each fmax (N) at sigma (m)
-    from the joint, pushing the finger pads and the repelled points. They fade with
-    alpha / alpha (open), as the gripper module takes over, so that the final approach
-    can reach an object held between the fingers; a target without a skeleton has none.
+    """Repulsive spheres (eq. (3)) around the hand's joints, from the headset skeleton:
+    one per joint in `joints` (OpenXR indices), each fmax (N) at sigma (m) from the
+    joint, pushing the finger pads and the repelled points. They fade with alpha /
+    alpha (open), as the gripper module takes over, so that the final approach can
+    reach an object held between the fingers; a target without a skeleton has none.
     """
 
     enabled: bool = False
@@ -116,8 +116,8 @@ class JointDampingParams:
 
 @dataclass(frozen=True)
 class NearHandParams:
-    """Speed and energy bounded near the person's hand (issue 13): the power-and-force-
-    limiting idea of ISO/TS 15066 for the hand and fingers.
+    """Speed and energy bounded near the person's hand: the power-and-force-limiting
+    idea of ISO/TS 15066 for the hand and fingers.
 
     d is the TCP's distance to the hand: to the palm centre less `hand_radius` (m, the
     hand's reach around its palm). Within `near` (m) of the hand the TCP's speed, its own
@@ -178,10 +178,10 @@ class JointSpeedParams:
 
 @dataclass(frozen=True)
 class FunnelParams:
-    """The approach funnel (issue 13): a gripper off the grasp's approach axis heads for a
-    target pulled back along it, so that it comes around the object from behind the
-    pre-grasp instead of across it at the object's depth (where a finger's back caught on
-    the box's side and friction held it: docs/safety.md, 4e). The pull-back is `gain` (m
+    """The approach funnel: a gripper off the grasp's approach axis heads for a target
+    pulled back along it, so that it comes around the object from behind the pre-grasp
+    instead of across it at the object's depth (where a finger's back can catch on the
+    object's side and friction hold it: docs/safety.md, 4e). The pull-back is `gain` (m
     per m) times the TCP's distance from the axis beyond `radius` (m), at most
     `max_offset` (m), on top of alpha. The axis is the grasp's, moved by the gripper
     module's shifts. It makes the target a function of the TCP (as alpha's ramp makes it

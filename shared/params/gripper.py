@@ -31,10 +31,10 @@ class GripperModuleParams:
     the headset says (a finger on its edge) is found on one of the two. A block while the
     controller's joint-limit springs push with more than limit_torque (Nm) on some joint
     may be the arm at its limits rather than a finger on the object: the back-off then
-    keeps the shift it had (a shift moved the fingers off the 8 mm spoon handle), and a
+    keeps the shift it had (a new shift can move the fingers off a thin handle), and a
     second such block closes there (the arm's own stop).
 
-    A stalled approach (issue 13): approaching, the hand still and the pairs not within
+    A stalled approach: approaching, the hand still and the pairs not within
     activate_distance, and the largest pair no more than stall_progress (m) closer in
     stall_window_s (s). The module escalates, one step per stall: it re-seeds the
     pre-grasp nearer the object (alpha reseed_alpha, m, instead of the open offset, until
@@ -47,8 +47,8 @@ class GripperModuleParams:
     stall_window_s = 0 turns this off. lost_reset_s (s, 0: off): active, a hand untracked
     this long sends the module back to approach (it may reappear elsewhere unseen).
     closing_move_s (s): closing, the hand must move (|v_h| >= activate_speed) this long
-    before the fingers reopen: one noisy speed estimate of a still hand (5.2 cm/s, a
-    handover fed through the page on a loaded machine) reopened them and dropped the box.
+    before the fingers reopen, so that one noisy speed estimate of a still hand does not
+    reopen them and drop the object (docs/reliability.md).
     """
 
     activate_speed: float = 0.05

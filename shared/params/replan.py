@@ -32,8 +32,9 @@ class ReplanParams:
     max_speed: float = 0.5
     max_rotation_speed: float = 1.5
     approach_speed: float = 0.15
-    # 0.9 tripped the Franka's joint-speed reflex in 100 of 360 bench trials (its impedance
-    # overshoots the planned speed: the cup's joint 4 within 0.1 s); 0.6 trips it in 3 of 180.
+    # Joints planned well under their speed limits: the Franka's impedance overshoots the
+    # planned speed, and a joint past its limit trips the joint-speed reflex
+    # (docs/tuning.md, the re-planning baseline).
     velocity_fraction: float = 0.6
     pregrasp_tolerance: float = 0.02
     pregrasp_angle_deg: float = 10.0
