@@ -35,7 +35,7 @@ from shared.pairing import preshared_pair
 from shared.robot import add_robot_argument
 
 # The 1 kHz pair (simbot, controller) spins in lockstep; the bridge and the gripper module
-# sleep between polls, leaving the two cores to it (measured: 16 s instead of 20 s).
+# sleep between polls, leaving the cores to it (docs/performance.md, lockstep).
 WAIT = "sleep"
 # Joint states kept with run_handover(joints=True): the verdict comes 0.6 s after t_a
 # (HandoverSim's release and hold), and a lockstep run goes on a little after it.

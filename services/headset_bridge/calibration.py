@@ -188,8 +188,8 @@ class RobotAssistedPoses:
 
     The default four are the corners of a tetrahedron around the handover volume (0.5-0.7
     m ahead, 0.2-0.5 m up): three points only ever span a plane, and a fourth off it
-    fixes the rotation better (scripts/bench_calibration.py: about 1.2 degrees against 2.1
-    for three points in a plane there); the fit is best near the points' centroid, which
+    fixes the rotation better (scripts/bench_calibration.py measures both; its figures
+    are in docs/performance.md); the fit is best near the points' centroid, which
     is then where the hand is handed over. All are inside the reach of both the Panda and
     the FR3 with the gripper pointing down (tests/test_calibration.py checks it)."""
 

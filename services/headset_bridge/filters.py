@@ -81,8 +81,8 @@ class HandVelocityKalman:
     72-90 Hz (99th percentile 3.8 cm/s), at the price of some lag in fast moves.
 
     The textbook equations in the 6x6 form, with the same products in the same order as
-    filterpy's KalmanFilter (which this replaced: its per-call set-up cost about 70 us a
-    frame), so that the estimates are the same to the last bit.
+    filterpy's KalmanFilter but without its per-call set-up, so that the estimates are
+    the same to the last bit.
     """
 
     def __init__(self, accel_std: float = 0.5, position_std: float = 0.005,

@@ -40,11 +40,11 @@ class BusConfig:
     applied first, for anything this table does not cover (a relative path in a bus
     file is relative to that file; relative file names inside the Zenoh config are
     relative to the Zenoh config). low_latency: Zenoh's low-latency transport (no
-    batching, no priorities, no queues); it cuts the 1 kHz round trip by about 40%, but
-    it cannot drop: one subscriber too slow to read (a viewer on Wi-Fi) fills its link
-    and blocks every put of its publishers, the robot's 1 kHz loop included (measured:
-    the cell froze within a minute). Off by default; a bus file may turn it on for a
-    cell whose subscribers all keep up. Every peer of a cell must use the same setting.
+    batching, no priorities, no queues); it shortens the 1 kHz round trip, but it cannot
+    drop: one subscriber too slow to read (a viewer on Wi-Fi) fills its link and blocks
+    every put of its publishers, the robot's 1 kHz loop included. Off by default; a bus
+    file may turn it on for a cell whose subscribers all keep up. Every peer of a cell
+    must use the same setting.
     """
 
     mode: str = "peer"
@@ -170,9 +170,8 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("transport/unicast/lowlatency", "true")
         zc.insert_json5("transport/unicast/qos/enabled", "false")
     # A full link (a subscriber too slow to read) waits at most 1 ms, then drops: no
-    # sender waits on it for longer (measured: a subscriber taking 0.2 s a message
-    # leaves a realtime cell handing over). Shallower waits dropped 1 kHz samples to a
-    # healthy recorder under load.
+    # sender waits on it for longer, and a healthy subscriber that falls briefly behind
+    # under load still gets every 1 kHz sample (docs/performance.md, Zenoh's transport).
     zc.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                     json.dumps(WAIT_BEFORE_DROP_US))
     # Deeper queues: a subscriber that pauses (a recorder writing a chunk) loses nothing;

@@ -154,11 +154,11 @@ class Idle:
     """How a polling loop waits for its next message.
 
     A thread that sleeps pays tens of microseconds to wake up, and then runs with cold
-    caches (measured on a 2-core VM: a controller tick takes ~3x longer after a sleep).
-    Spinning avoids both but costs a core, and a virtual machine whose host caps CPU time
-    may then freeze the whole process for ~100 ms, which a realtime loop cannot afford.
+    caches (a controller tick after a sleep is several times slower). Spinning avoids both
+    but costs a core, and a virtual machine whose host caps CPU time may then freeze the
+    whole process for ~100 ms, which a realtime loop cannot afford (docs/performance.md).
 
-    spin: always yield-and-look (lockstep: about three times faster).
+    spin: always yield-and-look (the fastest: lockstep's choice).
     sleep: always give the CPU back for `sleep_s` between looks.
     hybrid: sleep, except in the windows the loop marks hot (when a message is due),
         where it spins. The realtime default: warm when it matters, idle otherwise.

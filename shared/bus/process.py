@@ -75,8 +75,8 @@ def quiet_garbage_collector() -> None:
 
     Everything loaded at start-up (MuJoCo, pinocchio, numpy) is moved to a permanent
     generation that is never scanned again, and young collections become rare: each tick
-    frees its temporaries by reference counting, which needs no collector. Measured here,
-    the collector otherwise took about a quarter of the controller's CPU time.
+    frees its temporaries by reference counting, which needs no collector; left on, the
+    collector's scans are a large share of the controller's CPU time (docs/performance.md).
     """
     gc.collect()
     gc.freeze()
