@@ -28,8 +28,8 @@ grasped -> approach: the object slipped out of the fingers.
 approach -> approach, active -> active (stall escalation, if stall_window_s > 0): the
     hand still, short of activation (approaching) or of closing (active, alpha at 0 and
     the back-offs spent), and no closer for stall_window_s: the arm is stuck (a local
-    minimum, a joint limit, or the object out of its reach: in simulation the stalls
-    seen were the arm stretched to its reach, the elbow straight). One step per stall:
+    minimum, a joint limit, or the object out of its reach with the arm stretched, the
+    elbow straight: docs/safety.md, 4b). One step per stall:
     re-seed the pre-grasp nearer the object (alpha reseed_alpha instead of its open
     value, until the hand moves: where the grasp is within reach and the pre-grasp 10 cm
     behind it is not, as when the gripper must point back at the robot), then a
