@@ -124,3 +124,17 @@ def test_the_hand_spheres_are_drawn_at_their_joints_and_not_while_away(tmp_path)
     (centres0, sizes0), (centres1, sizes1) = drawn
     assert np.allclose(centres0, [palm_sphere, tip]) and np.allclose(centres1, [palm_sphere])
     assert np.allclose(np.array(sizes0)[:, 0], [0.1, 0.03]) and np.allclose(sizes1, 0.1)
+
+
+def test_every_topic_of_the_table_is_drawn_or_knowingly_not(tmp_path):
+    """The recorder routes by shared.topics.TOPICS; a topic it has no view of is counted
+    as ignored (services/recorder/service.py), never a crash. Today it draws all."""
+    from shared.topics import TOPICS
+
+    rec = rr.RecordingStream("recorder-core-topics")
+    rec.save(str(tmp_path / "t.rrd"))
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog())
+    drawn = {t.name for t in TOPICS if core.draws(t.name)}
+    rec.disconnect()
+    assert drawn == {t.name for t in TOPICS}
+    assert not core.draws("a_topic_added_without_a_view")

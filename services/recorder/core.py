@@ -145,6 +145,10 @@ class SessionRecorder:
         else:
             handler(msg, received)
 
+    def draws(self, kind: str) -> bool:
+        """Whether the recording has a view of topic `kind` (an `_on_<kind>` method)."""
+        return hasattr(self, f"_on_{kind}")
+
     def note(self, text: str, level: str = rr.TextLogLevel.WARN) -> None:
         """A recorder's own remark (an invalid message, a gap), at the latest stamp seen."""
         self._set_time(self.last_stamp, None)

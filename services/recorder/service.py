@@ -91,6 +91,9 @@ class RecorderService(Node):
             return
         topic, service = route
         kind = topic.name
+        if not self.core.draws(kind):  # a topic of the table the recording has no view of
+            self.counters.add(f"ignored.{kind}")
+            return
         try:
             msg = topic.message.decode(payload)
         except m.MessageError as exc:
