@@ -39,12 +39,10 @@ IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True, eq=False)
-class Hand:
-    """One hand frame in the robot base frame. seq, t (s, headset clock), hand ("left" or
-    "right"), tracked: as the headset said. joints: (26, 7) OpenXR joint poses (position m,
-    quaternion x y z w with w >= 0); radii (26,) m; valid (26,): the headset tracked the
-    joint. palm: the palm's pose (4x4) when the hand is tracked with a valid palm that is
-    a hand's, else None; refused: why the anchor or the palm is no hand's (None: they are)."""
+class _Joints:
+    """What a headset says of one hand: seq, t (s, headset clock), hand ("left" or
+    "right"), tracked; the 26 OpenXR joints (`joints`, as each subclass says), their radii
+    (26,) m and whether the headset tracked each (valid, (26,))."""
 
     seq: int
     t: float
@@ -53,6 +51,15 @@ class Hand:
     joints: np.ndarray
     radii: np.ndarray
     valid: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Hand(_Joints):
+    """One hand frame in the robot base frame. joints: (26, 7) OpenXR joint poses
+    (position m, quaternion x y z w with w >= 0). palm: the palm's pose (4x4) when the hand
+    is tracked with a valid palm that is a hand's, else None; refused: why the anchor or
+    the palm is no hand's (None: they are)."""
+
     palm: np.ndarray | None = None
     refused: str | None = None
 
@@ -121,18 +128,9 @@ def _range_problem(name: str, position) -> str | None:
 # --- the page's and HTS's hands (robot axes, the headset's frame) --------------------------
 
 @dataclass(frozen=True, eq=False)
-class HeadsetHand:
+class HeadsetHand(_Joints):
     """A hand as a client without a spatial anchor saw it (the page, HTS), in the
-    headset's own frame, robot axes. joints: (26, 4, 4) OpenXR joint poses (m); seq, t,
-    hand, tracked, radii, valid as in Hand."""
-
-    seq: int
-    t: float
-    hand: str
-    tracked: bool
-    joints: np.ndarray
-    radii: np.ndarray
-    valid: np.ndarray
+    headset's own frame, robot axes. joints: (26, 4, 4) OpenXR joint poses (m)."""
 
     def fingertips(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(thumb tip, index tip) positions (m, headset frame), for pinches; None when the
