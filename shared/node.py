@@ -83,6 +83,11 @@ class Node:
             self.health.maybe_publish(self.stamp)
         self.health.publish(self.stamp)
 
+    def announce(self) -> None:
+        """Declare the node alive: the runtime calls it once the node is built (a node's
+        health token never appears before its subscriptions exist)."""
+        self.health.announce()
+
     def stats(self) -> dict:
         return {"counters": self.counters.snapshot()}
 

@@ -219,16 +219,25 @@ class Periodic:
 
 
 class Health:
-    """Publishes a service's counters on its health key about once a second."""
+    """Publishes a service's counters on its health key about once a second, and its
+    liveliness token (`alive/<service>`) from `announce()` or its first report on: a peer
+    that waits for the token then finds the service built and subscribed, not half-way
+    through its constructor."""
 
     def __init__(self, session: zenoh.Session, topics: Topics, service: str,
                  counters: Counters, period_s: float = 1.0) -> None:
         self.service, self.counters, self.period_s = service, counters, period_s
+        self._session, self._alive_key = session, topics.alive(service)
         self._pub = session.declare_publisher(topics.health(service))
-        self._token = session.liveliness().declare_token(topics.alive(service))
+        self._token = None
         self._last = 0.0
 
+    def announce(self) -> None:
+        if self._token is None:
+            self._token = self._session.liveliness().declare_token(self._alive_key)
+
     def maybe_publish(self, stamp: float, force: bool = False) -> None:
+        self.announce()
         now = time.monotonic()
         if not force and now - self._last < self.period_s:
             return
@@ -237,6 +246,7 @@ class Health:
 
     def publish(self, stamp: float) -> None:
         # Every counter that fits in a health message (thousands), the rest counted.
+        self.announce()
         msg = ServiceHealth(stamp=max(stamp, 0.0), service=self.service,
                             counters=ServiceHealth.SCHEMA["counters"].fitting(
                                 self.counters.snapshot()),
@@ -244,4 +254,6 @@ class Health:
         self._pub.put(msg.encode())
 
     def close(self) -> None:
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None

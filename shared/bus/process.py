@@ -104,6 +104,9 @@ def run_service(name: str, bus: BusConfig, build: Callable[[zenoh.Session], Any]
             service = build(session)
         except PortInUse as exc:
             raise SystemExit(f"{name}: {exc}") from None
+        announce = getattr(service, "announce", None)
+        if callable(announce):
+            announce()  # built and subscribed: now its peers may count on it
         quiet_garbage_collector()
         logger.info("%s up: %s, prefix %s", name, banner, bus.prefix)
         try:
