@@ -37,6 +37,7 @@ from shared.node import Node
 from shared.params import ControllerParams
 from shared.robot import PANDA, RobotModel
 from shared.stats import LatencyStats
+from shared.sync import StateJoin
 from shared.topics import Topics
 
 # An offset estimate that moves by more than this is reported again (a sender restarted).
@@ -101,30 +102,36 @@ class HostedController(Node):
         self.outputs = ControllerOutputs(session, topics, diagnostics_every, preview_every)
         self.inbox_target = self.inbox("hand_target")
         self.inbox_alpha = self.inbox("alpha")
-        self.target: m.HandTarget | None = None  # the newest, taken in after each tick
-        self.target_clock = clock.RemoteClock()  # the bridge's clock, seen from here
+        # The newest of each, taken in after each tick; the targets re-stamped from the
+        # bridge's clock into this one (shared.sync, as the standalone controller does).
+        self.join = StateJoin(("hand_target", "alpha"), "realtime", self.counters.add,
+                              self.log, remote=("hand_target",))
         self._reported_offset: float | None = None
-        self.alpha: m.Alpha | None = None
         self.compute_us = LatencyStats()
         self.publish_us = LatencyStats()
         self.last_tick: StackTick | None = None
         self.last_stamp = 0.0
         self._pending: tuple | None = None  # (state, tick, compute us) not yet published
 
+    @property
+    def target(self) -> m.HandTarget | None:
+        return self.join.input("hand_target")
+
+    @property
+    def alpha(self) -> m.Alpha | None:
+        return self.join.input("alpha")
+
     def _take_inputs(self) -> None:
         targets = self.inbox_target.drain()
+        self.join.take("hand_target", targets)
         if targets:
-            now = clock.now()  # read after the drain: never before a target was here
-            for msg in targets:
-                self.target = self.target_clock.restamp(msg, now)
-            self._report_offset(now)
-        for msg in self.inbox_alpha.drain():
-            self.alpha = msg
+            self._report_offset(clock.now())
+        self.join.take("alpha", self.inbox_alpha.drain())
 
     def _report_offset(self, now: float) -> None:
         """An event when the hand targets' clock offset is first known, and when it moves
         (the bridge restarted): on a robot PC without NTP it is the first thing to see."""
-        offset = self.target_clock.offset
+        offset = self.join.input_clock.offset
         if offset is None or (self._reported_offset is not None
                               and abs(offset - self._reported_offset) < OFFSET_REPORT_S):
             return
@@ -167,7 +174,7 @@ class HostedController(Node):
                 **self.publish_us.summary("publish_us"),
                 "counters": self.counters.snapshot(),
                 # the robot's clock (this one) minus the hand targets', plus their crossing
-                "target_clock_offset_s": self.target_clock.offset}
+                "target_clock_offset_s": self.join.input_clock.offset}
 
     def close(self) -> None:
         self.health.publish(self.last_stamp)
