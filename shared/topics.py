@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 
 from shared import messages as m
 
@@ -97,7 +98,7 @@ class Topics:
 
     def route(self, key: str) -> tuple[Topic, str] | None:
         """The topic a key belongs to, and the sending service for a per-service topic."""
-        found = self._routes().get(key)
+        found = self._route_table.get(key)
         if found is not None:
             return found, ""
         for t in TOPICS:
@@ -107,12 +108,9 @@ class Topics:
                     return t, key[len(head):]
         return None
 
-    def _routes(self) -> dict[str, Topic]:
-        cached = self.__dict__.get("_route_table")
-        if cached is None:
-            cached = {self.key(t.name): t for t in TOPICS if not t.per_service}
-            object.__setattr__(self, "_route_table", cached)
-        return cached
+    @cached_property
+    def _route_table(self) -> dict[str, Topic]:
+        return {self.key(t.name): t for t in TOPICS if not t.per_service}
 
     def events(self, service: str) -> str:
         return self.key("event", service)

@@ -112,6 +112,8 @@ class HostedController(Node):
         self.last_tick: StackTick | None = None
         self.last_stamp = 0.0
         self._pending: tuple | None = None  # (state, tick, compute us) not yet published
+        # Built and subscribed: alive now (its host's loop is the runtime's, not its own).
+        self.announce()
 
     @property
     def target(self) -> m.HandTarget | None:

@@ -331,11 +331,6 @@ class FrankaDriver(Node):
             out["controller"] = self.controller.stats()
         return out
 
-    def announce(self) -> None:
-        super().announce()
-        if self.controller is not None:  # the hosted controller is up with its host
-            self.controller.announce()
-
     def close(self) -> None:
         if self.controller is not None:
             self.controller.close()

@@ -348,11 +348,6 @@ class SimbotService(PersonLink, Node):
                 **self.round_trip_us.summary("round_trip_us"),
                 "late_ticks": late, "late_share": late / published if published else 0.0}
 
-    def announce(self) -> None:
-        super().announce()
-        if self.controller is not None:  # the hosted controller is up with its host
-            self.controller.announce()
-
     def close(self) -> None:
         if self.controller is not None:
             self.controller.close()
