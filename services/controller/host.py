@@ -107,6 +107,8 @@ class HostedController(Node):
         self.join = StateJoin(("hand_target", "alpha"), "realtime", self.counters.add,
                               self.log, remote=("hand_target",))
         self._reported_offset: float | None = None
+        self.target: m.HandTarget | None = None  # the join's newest, read once per frame
+        self.alpha: m.Alpha | None = None
         self.compute_us = LatencyStats()
         self.publish_us = LatencyStats()
         self.last_tick: StackTick | None = None
@@ -115,20 +117,14 @@ class HostedController(Node):
         # Built and subscribed: alive now (its host's loop is the runtime's, not its own).
         self.announce()
 
-    @property
-    def target(self) -> m.HandTarget | None:
-        return self.join.input("hand_target")
-
-    @property
-    def alpha(self) -> m.Alpha | None:
-        return self.join.input("alpha")
-
     def _take_inputs(self) -> None:
         targets = self.inbox_target.drain()
         self.join.take("hand_target", targets)
         if targets:
             self._report_offset(clock.now())
         self.join.take("alpha", self.inbox_alpha.drain())
+        # Read here, after the torque went out, not under the join's lock in every tick.
+        self.target, self.alpha = self.join.input("hand_target"), self.join.input("alpha")
 
     def _report_offset(self, now: float) -> None:
         """An event when the hand targets' clock offset is first known, and when it moves
