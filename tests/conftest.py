@@ -47,3 +47,109 @@ def offset_goal(kin: FrankaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4
     goal[:3, 3] += np.asarray(shift)
     goal[:3, :3] = axis_angle_to_matrix([0, 0, 1], yaw) @ goal[:3, :3]
     return goal
+
+
+# The end-to-end tests the default ./scripts/test runs: one or two of each path a user
+# takes, about 2.5 minutes on the 2-core VM (the rest, the soak and the other cases of
+# each, run with --full). Marked `smoke` at collection.
+SMOKE = (
+    # a lockstep handover over Zenoh, and the episode against the services
+    "test_handover_e2e.py::test_every_object_is_handed_over_after_a_move[banana-rotation]",
+    "test_episode_matches_services.py::test_the_episode_and_the_lockstep_services_give_the_"
+    "same_handover_to_the_tick[cooperative-plastic_cup-rotation-2]",
+    # realtime: the controller hosted in simbot's loop, and standalone
+    "test_hosted_e2e.py::test_a_hosted_realtime_handover_succeeds[plastic_cup-rotation]",
+    "test_hosted_e2e.py::test_the_hosted_loop_applies_torques_within_the_franka_rate_limit_"
+    "every_tick",
+    "test_hosted_e2e.py::test_a_standalone_realtime_handover_still_succeeds",
+    # the arm's limits, the watchdog, bad input
+    "test_reach_e2e.py::test_pairs_come_within_1cm_of_a_target_40cm_away_within_4s",
+    "test_reach_e2e.py::test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_"
+    "further",
+    "test_watchdog_e2e.py::test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_"
+    "the_last_command",
+    "test_bad_input_e2e.py::test_bad_messages_are_counted_and_never_reach_the_torques",
+    # the headset clients, the page in Chromium, TLS
+    "test_headset_clients_e2e.py::test_the_same_hand_through_the_page_hts_and_udp_gives_the_"
+    "same_palm",
+    "test_headset_clients_e2e.py::test_bad_input_on_every_client_path_is_refused_and_the_good_"
+    "headset_keeps_streaming",
+    "test_page_handover_e2e.py::test_a_handover_fed_through_the_page_succeeds",
+    "test_headset_tls_e2e.py::test_a_self_signed_certificate_is_made_once_and_kept",
+    # the recording, the replay, the viewer
+    "test_recording_e2e.py::test_a_recorded_handover_holds_every_stream_at_full_rate",
+    "test_recording_e2e.py::test_the_recorder_survives_garbage_and_a_publisher_that_dies",
+    "test_replay_e2e.py::test_a_damaged_capture_stops_the_session_with_simbots_reason",
+    "test_view_web_e2e.py::test_the_web_viewer_listens_on_loopback_unless_bind_opens_it",
+    # a real Franka's driver against franky-sim; another arm's controller
+    "test_franka_handover_e2e.py::test_a_handover_against_franky_sims_arm_and_hand",
+    "test_robot_models.py::test_a_controller_built_for_another_arm_sends_no_torque",
+    # the secure two-machine cell
+    "test_secure_cell_e2e.py::test_the_robot_side_runs_normally_over_tls",
+    "test_secure_cell_e2e.py::test_a_client_the_cell_does_not_know_gets_nothing_in_or_out"
+    "[plain_tcp]",
+    # starting and stopping a deployment; faults across machines (libfaketime, netns)
+    "test_run_e2e.py::test_ctrl_c_stops_every_service_of_the_robot_deployment[hosted-names0]",
+    "test_ports_e2e.py::test_a_service_on_a_port_in_use_exits_with_one_line_naming_port_and_"
+    "holder[bridge-udp]",
+    "test_parent_death_e2e.py::test_a_service_that_ignores_sigterm_and_its_child_are_killed_"
+    "after_its_grace",
+    "test_clock_offset_e2e.py::test_a_handover_succeeds_with_the_bridge_3s_off_and_its_"
+    "silence_is_still_stale[bridge-ahead]",
+    "test_link_cut_e2e.py::test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    smoke = {f"tests/{name}" for name in SMOKE}
+    for item in items:
+        if item.nodeid in smoke:
+            item.add_marker(pytest.mark.smoke)
+
+
+# --- the suite's own checks (scripts/test) ------------------------------------------------
+
+
+def pytest_addoption(parser):
+    group = parser.getgroup("handover suite")
+    group.addoption("--skips-fail", action="store_true",
+                    default=os.environ.get("CI", "").lower() == "true",
+                    help="a skipped test (a real part missing: root, libfaketime, Chromium, "
+                         "franky-sim) fails with its reason (default under CI=true)")
+    group.addoption("--min-selected", type=int, default=0, metavar="N",
+                    help="fail unless at least N tests are selected (a suite that stopped "
+                         "being collected is not a pass)")
+
+
+def _skip_reason(report) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        return str(longrepr[2])
+    return str(longrepr)
+
+
+def _fail_skip(report, config) -> None:
+    """A skip becomes a failure that names what was missing."""
+    if config.getoption("--skips-fail") and report.skipped \
+            and not hasattr(report, "wasxfail"):
+        report.outcome = "failed"
+        report.longrepr = f"skipped, and skips fail in this suite: {_skip_reason(report)}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _fail_skip(outcome.get_result(), item.config)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield  # a module-level importorskip skips the whole file here
+    _fail_skip(outcome.get_result(), collector.config)
+
+
+def pytest_collection_finish(session):
+    wanted = session.config.getoption("--min-selected")
+    if len(session.items) < wanted:
+        pytest.exit(f"{len(session.items)} tests selected, the suite declares at least "
+                    f"{wanted}: tests are no longer collected", pytest.ExitCode.USAGE_ERROR)

@@ -32,8 +32,15 @@ from shared.bus import BusConfig, open_session
 from shared.robot import FR3
 from tests.test_bad_input_e2e import bad_payloads
 
-pytest.importorskip("franky")
 pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture(autouse=True)
+def _franky():
+    """franky-control and franky-sim are real parts: missing, each test here skips (and
+    fails under --skips-fail), the rest of the suite still runs."""
+    pytest.importorskip("franky")
+    pytest.importorskip("franky_sim")
 TAU_MAX = np.array(FR3.limits.tau_max)
 
 

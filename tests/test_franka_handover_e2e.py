@@ -27,8 +27,15 @@ from shared.bus import BusConfig, open_session
 from shared.catalog import lookup
 from shared.pairing import preshared_pair
 
-pytest.importorskip("franky")
 pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture(autouse=True)
+def _franky():
+    """franky-control and franky-sim are real parts: missing, each test here skips (and
+    fails under --skips-fail), the rest of the suite still runs."""
+    pytest.importorskip("franky")
+    pytest.importorskip("franky_sim")
 OBJECT, SEED = "cardboard_box", 0
 
 

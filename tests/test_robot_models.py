@@ -13,15 +13,19 @@ from shared.kinematics import FrankaKinematics
 from shared.params import SimbotParams
 from shared.robot import FR3, PANDA, READY_Q, robot_model
 
-FRANKY_SIM_ASSETS = Path(pytest.importorskip("franky_sim").__file__).parent / "assets"
+
+@pytest.fixture(scope="module")
+def franky_sim_assets() -> Path:
+    """franky-sim's own FR3 files (only the tests that compare with them need it)."""
+    return Path(pytest.importorskip("franky_sim").__file__).parent / "assets"
 
 
 def _model(path: Path) -> pin.Model:
     return pin.buildModelFromUrdf(str(path))
 
 
-def test_the_fr3_copy_has_franky_sims_kinematics_and_masses():
-    ours, theirs = _model(FR3.urdf_path()), _model(FRANKY_SIM_ASSETS / "fr3.urdf")
+def test_the_fr3_copy_has_franky_sims_kinematics_and_masses(franky_sim_assets):
+    ours, theirs = _model(FR3.urdf_path()), _model(franky_sim_assets / "fr3.urdf")
     assert list(ours.names) == list(theirs.names)
     for a, b in zip(ours.jointPlacements, theirs.jointPlacements):
         assert np.allclose(a.homogeneous, b.homogeneous)
@@ -36,10 +40,10 @@ def test_the_fr3_copy_has_franky_sims_kinematics_and_masses():
     assert np.allclose(ours_tcp, data.oMf[theirs.getFrameId("fr3_hand_tcp")].homogeneous)
 
 
-def test_the_fr3_limits_are_the_ones_franky_sim_simulates():
+def test_the_fr3_limits_are_the_ones_franky_sim_simulates(franky_sim_assets):
     # franky-sim's MJCF (from mujoco_menagerie) carries the FR3's joint ranges and
     # actuator force ranges: an independent copy of the Franka documentation's figures.
-    root = ET.parse(FRANKY_SIM_ASSETS / "fr3.xml").getroot()
+    root = ET.parse(franky_sim_assets / "fr3.xml").getroot()
     joints = {j.get("name"): j for j in root.iter("joint") if j.get("name")}
     for i, name in enumerate(FR3.arm_joint_names):
         lo, hi = (float(v) for v in joints[name].get("range").split())
