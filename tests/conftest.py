@@ -50,20 +50,17 @@ def offset_goal(kin: FrankaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4
 
 
 # The end-to-end tests the default ./scripts/test runs: one or two of each path a user
-# takes, about 2.5 minutes on the 2-core VM (the rest, the soak and the other cases of
-# each, run with --full). Marked `smoke` at collection.
+# takes, about 2 minutes on the 2-core VM (the rest, the soak, the faults across
+# machines and the other cases of each, run with --full). Marked `smoke` at collection.
 SMOKE = (
-    # a lockstep handover over Zenoh, and the episode against the services
-    "test_handover_e2e.py::test_every_object_is_handed_over_after_a_move[banana-rotation]",
+    # a lockstep handover over Zenoh, the same as the in-process episode's
     "test_episode_matches_services.py::test_the_episode_and_the_lockstep_services_give_the_"
     "same_handover_to_the_tick[cooperative-plastic_cup-rotation-2]",
-    # realtime: the controller hosted in simbot's loop, and standalone
+    # realtime, the controller hosted in simbot's loop
     "test_hosted_e2e.py::test_a_hosted_realtime_handover_succeeds[plastic_cup-rotation]",
     "test_hosted_e2e.py::test_the_hosted_loop_applies_torques_within_the_franka_rate_limit_"
     "every_tick",
-    "test_hosted_e2e.py::test_a_standalone_realtime_handover_still_succeeds",
     # the arm's limits, the watchdog, bad input
-    "test_reach_e2e.py::test_pairs_come_within_1cm_of_a_target_40cm_away_within_4s",
     "test_reach_e2e.py::test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_"
     "further",
     "test_watchdog_e2e.py::test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_"
@@ -82,21 +79,19 @@ SMOKE = (
     "test_replay_e2e.py::test_a_damaged_capture_stops_the_session_with_simbots_reason",
     "test_view_web_e2e.py::test_the_web_viewer_listens_on_loopback_unless_bind_opens_it",
     # a real Franka's driver against franky-sim; another arm's controller
-    "test_franka_handover_e2e.py::test_a_handover_against_franky_sims_arm_and_hand",
+    "test_franka_e2e.py::test_a_stalled_stream_is_reported_with_the_robots_reason_and_"
+    "recovered_on_request",
     "test_robot_models.py::test_a_controller_built_for_another_arm_sends_no_torque",
     # the secure two-machine cell
     "test_secure_cell_e2e.py::test_the_robot_side_runs_normally_over_tls",
     "test_secure_cell_e2e.py::test_a_client_the_cell_does_not_know_gets_nothing_in_or_out"
     "[plain_tcp]",
-    # starting and stopping a deployment; faults across machines (libfaketime, netns)
+    # starting and stopping a deployment
     "test_run_e2e.py::test_ctrl_c_stops_every_service_of_the_robot_deployment[hosted-names0]",
     "test_ports_e2e.py::test_a_service_on_a_port_in_use_exits_with_one_line_naming_port_and_"
     "holder[bridge-udp]",
     "test_parent_death_e2e.py::test_a_service_that_ignores_sigterm_and_its_child_are_killed_"
     "after_its_grace",
-    "test_clock_offset_e2e.py::test_a_handover_succeeds_with_the_bridge_3s_off_and_its_"
-    "silence_is_still_stale[bridge-ahead]",
-    "test_link_cut_e2e.py::test_a_two_second_link_cut_holds_the_robot_and_the_handover_resumes",
 )
 
 
