@@ -129,6 +129,16 @@ def test_replace_checks_the_changed_fields_and_keeps_the_others():
         msg.replace(seq=-2)
 
 
+def test_restamped_checks_the_stamp_and_shares_the_read_only_arrays():
+    msg = joint_state()
+    later = msg.restamped(2.5)
+    assert later.stamp == 2.5 and msg.stamp != 2.5 and later.seq == msg.seq
+    assert later.q is msg.q and not later.q.flags.writeable
+    assert m.JointState.decode(later.encode()).stamp == 2.5
+    with pytest.raises(m.MessageError, match="stamp"):
+        msg.restamped(float("nan"))
+
+
 def test_huge_but_finite_values_pass_the_finiteness_check():
     # The fast check sums every value: an overflow there must not refuse finite values.
     msg = joint_state(q=np.full(7, 1e308), dq=np.full(7, 1e308))

@@ -64,7 +64,7 @@ class ControllerOutputs:
                 gripper_points=out.gripper_points, target_points=out.target_points,
                 tracking=tick.tracking, has_target=tick.has_target, alpha=tick.alpha,
                 joint_limit_torque=out.joint_limit_max, clipped=tick.clipped,
-                compute_us=compute_us).encode())
+                compute_us=compute_us))
         if state.seq % self.diagnostics_every == 0 and self.pub_diag.wanted:
             self.pub_diag.put(m.ControllerDiagnostics(
                 stamp=state.stamp, seq=state.seq, pair_distances=out.pair_distances,
@@ -74,13 +74,13 @@ class ControllerOutputs:
                 joint_damping=out.joint_damping, joint_limit=out.joint_limit,
                 gravity=out.gravity, tau_request=out.tau_request, tau=tick.tau,
                 energy=out.energy, alpha=tick.alpha, compute_us=compute_us,
-                tracking=tick.tracking, clipped=tick.clipped).encode())
+                tracking=tick.tracking, clipped=tick.clipped))
         if tick.has_target and state.seq % self.preview_every == 0 and self.pub_preview.wanted:
             self.pub_preview.put(m.GraspPreview(
                 stamp=state.stamp, grasp_pose=matrix_to_pose(out.grasp),
                 heading_pose=matrix_to_pose(out.heading_pose(tick.alpha, tick.shift,
                                                                   tick.shift_x)),
-                alpha=tick.alpha, tracking=tick.tracking).encode())
+                alpha=tick.alpha, tracking=tick.tracking))
 
 
 class HostedController(Node):

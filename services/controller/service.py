@@ -62,7 +62,7 @@ class ControllerService(Node):
                               lockstep_timeout_s, remote=("hand_target",), states_clock=True)
         self.compute_us = LatencyStats()
         self.send_us = LatencyStats()
-        self._last_payload = b""  # the last command, for a robot that asks again
+        self._last_command: m.TorqueCommand | None = None  # for a robot that asks again
         self._last_state_at = 0.0
 
         self.pub_tau = self.publisher("torque_command")
@@ -116,7 +116,8 @@ class ControllerService(Node):
             return
         t0 = time.perf_counter()
         if self.join.repeat(state):
-            self.pub_tau.put(self._last_payload)  # the robot asked again: same answer
+            if self._last_command is not None:  # the robot asked again: the same answer
+                self.pub_tau.put(self._last_command)
             return
         if self.join.went_back(state):
             self.log.warning("joint state seq went back (%d -> %d): robot restarted",
@@ -125,13 +126,13 @@ class ControllerService(Node):
             self.join.reset()
         tick = self.stack.tick(state, self.join.input("hand_target"), self.join.input("alpha"))
         t1 = time.perf_counter()
-        payload = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tick.tau).encode()
-        self.pub_tau.put(payload)
-        # compute: state in hand to torque out of the limiter; send: encode and hand over.
+        command = m.TorqueCommand(stamp=state.stamp, seq=state.seq, tau=tick.tau)
+        self.pub_tau.put(command)
+        # compute: state in hand to torque out of the limiter; send: build, encode, hand over.
         compute_us = (t1 - t0) * 1e6
         self.compute_us.add(compute_us)
         self.send_us.add((time.perf_counter() - t1) * 1e6)
-        self._last_payload = payload
+        self._last_command = command
         self.join.done(state)
         self.stamp = state.stamp
         self.outputs.publish(state, tick, compute_us)

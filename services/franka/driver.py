@@ -269,14 +269,14 @@ class FrankaDriver(Node):
             self._try_enable(wanted, stamp)
         elif self.mode == "running":
             self._drive(wanted, source, stamp)
-        self.pub_state.put(state.encode())
+        self.pub_state.put(state)
         if self.controller is not None:
             self.controller.publish()
         if self.seq % self.params.gripper_state_every == 0 and self.hand is not None:
             g = self.hand.reading()
             self.pub_gripper.put(m.GripperState(
                 stamp=stamp, width=min(max(g.width, -0.001), 0.081), speed=g.speed,
-                grasped=g.grasped, action=g.action, command_seq=g.command_seq).encode())
+                grasped=g.grasped, action=g.action, command_seq=g.command_seq))
         if self.mode == "running" and self.seq % ERROR_POLL_EVERY == 0:
             self._check_errors(stamp)
         self.health.maybe_publish(stamp)

@@ -90,13 +90,13 @@ class GripperService(Node):
         self.stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
                                    shift=decision.shift, shift_x=decision.shift_x,
-                                   posture=decision.posture, tilt=decision.tilt).encode())
+                                   posture=decision.posture, tilt=decision.tilt))
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(
                 stamp=state.stamp, seq=self.module.command_seq, action=c.action,
                 width=c.width, speed=c.speed, force=c.force, epsilon_inner=c.epsilon_inner,
-                epsilon_outer=c.epsilon_outer).encode())
+                epsilon_outer=c.epsilon_outer))
             self.counters.add(f"command_{c.action}")
         if decision.transition is not None:
             self._report(decision)
@@ -112,7 +112,7 @@ class GripperService(Node):
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
                 rotation_error=self._transition_rotation_error, request=decision.request,
-            ).encode())
+            ))
 
     def _rotation_error(self) -> float:
         """The angle (rad) between the frames the gripper points and the target points

@@ -89,6 +89,8 @@ class BridgeService(Node):
                                      self.udp) if timing == "lockstep" else None
         self._last_out: BridgeOutput | None = None
         self._published_t = 0.0  # monotonic time of the last hand target published
+        # The last target built, and the output and object it was built from.
+        self._target: tuple[BridgeOutput, str, m.HandTarget] | None = None
         self.udp.announce_pairing(self.options.pair)
 
     def run(self, stop: threading.Event) -> None:
@@ -133,7 +135,7 @@ class BridgeService(Node):
                 self.pub_target.put(m.HandTarget(
                     stamp=state.stamp, grasp_pose=IDENTITY_POSE, twist=np.zeros(6),
                     palm_pose=IDENTITY_POSE, tracking=False, object=self.object_name
-                ).encode())
+                ))
         return came
 
     def _receive(self, now: float, count: int | None = None) -> bool:
@@ -199,15 +201,21 @@ class BridgeService(Node):
         stamp = now if self.timing == "lockstep" else clock.now()
         self.pub_skeleton.put(m.HandSkeleton(
             stamp=stamp, joints=joints, valid=hand.valid.astype(float), radii=hand.radii,
-            tracking=hand.tracked, hand=hand.hand).encode())
+            tracking=hand.tracked, hand=hand.hand))
 
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self._published_t = time.monotonic()
-        self.pub_target.put(m.HandTarget(
-            stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
-            palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
-            object=self.object_name, hand_joints=joint_rows(out),
-            grasp_tilt=out.grasp_tilt).encode())
+        made = self._target
+        if made is not None and made[0] is out and made[1] is self.object_name:
+            target = made[2].restamped(stamp)  # the same target again (a tick, a heartbeat)
+        else:
+            target = m.HandTarget(
+                stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
+                palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
+                object=self.object_name, hand_joints=joint_rows(out),
+                grasp_tilt=out.grasp_tilt)
+        self._target = (out, self.object_name, target)
+        self.pub_target.put(target)
 
     def _select(self, name: str) -> None:
         try:

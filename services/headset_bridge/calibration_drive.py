@@ -62,7 +62,7 @@ class CalibrationDrive:
     def _publish(self, tracking: bool) -> None:
         self.pub_target.put(m.HandTarget(
             stamp=clock.now(), grasp_pose=self._pose, twist=np.zeros(6),
-            palm_pose=self._pose, tracking=tracking, object=m.CALIBRATION_TARGET).encode())
+            palm_pose=self._pose, tracking=tracking, object=m.CALIBRATION_TARGET))
 
     def close(self) -> None:
         if self.inbox_arm is not None:

@@ -153,18 +153,17 @@ class SimbotService(PersonLink, Node):
             g = self.robot.gripper_reading()
             self.pub_gripper.put(m.GripperState(
                 stamp=stamp, width=g.width, speed=g.speed, grasped=g.grasped,
-                action=g.action, command_seq=g.command_seq).encode())
+                action=g.action, command_seq=g.command_seq))
         if self.pub_headset_sent is not None:
             self.pub_headset_sent.put(m.HeadsetSent(stamp=stamp,
-                                                    count=self.headset_sent).encode())
+                                                    count=self.headset_sent))
         state = self._last_state = self._state(stamp)
-        payload = state.encode()
         if self.controller is None:  # hosted, no command comes back over the bus
             self._published_at[self.seq] = time.perf_counter()
             if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
                 for seq in sorted(self._published_at)[:-100]:
                     del self._published_at[seq]
-        self.pub_state.put(payload)
+        self.pub_state.put(state)
 
     def _step(self, tau: np.ndarray | None, stamp: float, why: str = "",
               report: bool = True) -> None:

@@ -66,7 +66,7 @@ class PersonLink:
                 stamp=t, object=p.object.name, motion=p.motion.kind, seed=p.seed,
                 success=outcome.success, failure=outcome.failure or "",
                 t_a=-1.0 if outcome.t_a is None else outcome.t_a,
-                released=outcome.released).encode())
+                released=outcome.released))
             verdict = "success" if outcome.success else \
                 f"failure ({outcome.failure}: {outcome.reason})"
             self.events.emit(t, "handover_" + ("success" if outcome.success else "failure"),

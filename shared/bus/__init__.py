@@ -18,6 +18,8 @@ from shared.bus.io import (
     Inbox,
     Outlet,
     Periodic,
+    Publisher,
+    declare,
     publisher,
 )
 from shared.bus.process import (
@@ -31,7 +33,7 @@ from shared.bus.process import (
 
 __all__ = [
     "DEFAULT_ENDPOINT", "BusConfig", "Counters", "Events", "Health", "Idle", "Inbox",
-    "Outlet", "Periodic", "add_bus_arguments", "bus_from_args", "enter_realtime",
-    "load_bus_config", "open_session", "publisher", "quiet_garbage_collector",
+    "Outlet", "Periodic", "Publisher", "add_bus_arguments", "bus_from_args", "declare",
+    "enter_realtime", "load_bus_config", "open_session", "publisher", "quiet_garbage_collector",
     "run_service", "setup_logging", "stop_on_signals", "wait_for_services", "zenoh_config",
 ]

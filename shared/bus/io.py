@@ -17,35 +17,58 @@ from typing import Any
 
 import zenoh
 
+from shared.bus.local import LocalBus, LocalPublisher
 from shared.messages import Event, Message, MessageError, ServiceHealth
 from shared.topics import Topics, topic
 
 log = logging.getLogger(__name__)
 
-def publisher(session: zenoh.Session, topics: Topics, name: str) -> zenoh.Publisher:
-    """A publisher of one topic; a 1 kHz control-loop topic (joint states, torques) gets
-    no batching and top priority."""
-    key = topics.key(name)
-    if topic(name).control:
-        return session.declare_publisher(key, express=True,
-                                         priority=zenoh.Priority.REAL_TIME)
-    return session.declare_publisher(key)
+class Publisher:
+    """One key's Zenoh publisher: a message is encoded once on its way out; bytes (a
+    tool's recorded or deliberately broken payload) go as they are."""
+
+    def __init__(self, zenoh_publisher: zenoh.Publisher) -> None:
+        self.zenoh = zenoh_publisher
+
+    def put(self, message: Message | bytes) -> None:
+        self.zenoh.put(message if isinstance(message, bytes) else message.encode())
+
+    def undeclare(self) -> None:
+        self.zenoh.undeclare()
+
+
+def declare(session, key: str, control: bool = False) -> Publisher | LocalPublisher:
+    """A publisher on `key`, on a Zenoh session or an in-process LocalBus (which passes
+    the message objects themselves). A 1 kHz control-loop key gets no batching and top
+    priority."""
+    if isinstance(session, LocalBus):
+        return session.declare_publisher(key)
+    if control:
+        return Publisher(session.declare_publisher(key, express=True,
+                                                   priority=zenoh.Priority.REAL_TIME))
+    return Publisher(session.declare_publisher(key))
+
+
+def publisher(session, topics: Topics, name: str) -> Publisher | LocalPublisher:
+    """A publisher of topic `name` (shared.topics)."""
+    return declare(session, topics.key(name), topic(name).control)
 
 
 class Outlet:
     """A publisher that knows whether anyone subscribes, so that a 1 kHz loop can skip
     building messages nobody will read (Zenoh matching status, kept by a listener)."""
 
-    def __init__(self, session: zenoh.Session, topics: Topics, name: str) -> None:
+    def __init__(self, session, topics: Topics, name: str) -> None:
         self.publisher = publisher(session, topics, name)
-        self.wanted = bool(self.publisher.matching_status.matching)
-        self._listener = self.publisher.declare_matching_listener(self._on_matching)
+        raw = getattr(self.publisher, "zenoh", self.publisher)
+        self.wanted = bool(raw.matching_status.matching)
+        self._listener = raw.declare_matching_listener(self._on_matching)
 
-    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+    def _on_matching(self, status) -> None:
         self.wanted = bool(status.matching)
 
-    def put(self, payload: bytes) -> None:
-        self.publisher.put(payload)
+    def put(self, message: Message | bytes) -> None:
+        self.publisher.put(message)
 
 
 class Counters:
@@ -97,12 +120,18 @@ _limited = _RateLimitedLog()
 
 
 def _decoder(key: str, name: str, msg_type: type[Message], counters: Counters,
-             logger: logging.Logger) -> Callable[[zenoh.Sample], Any]:
+             logger: logging.Logger) -> Callable[[Any], Any]:
     received, rejected = f"received.{name}", f"rejected.{name}"
 
-    def decode(sample: zenoh.Sample) -> Any:
+    def decode(sample) -> Any:
+        if isinstance(sample, msg_type):  # on the in-process bus: checked when built
+            counters.add(received)
+            return sample
         try:
-            msg = msg_type.decode(sample.payload.to_bytes())
+            if isinstance(sample, Message):
+                raise MessageError(f"a {type(sample).__name__}, not a {msg_type.__name__}")
+            payload = sample if isinstance(sample, bytes) else sample.payload.to_bytes()
+            msg = msg_type.decode(payload)
         except MessageError as exc:
             counters.error(rejected, f"{key}: {exc}")
             _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
@@ -122,7 +151,7 @@ class Inbox:
     reason, even when a realtime loop only wants the newest valid message.
     """
 
-    def __init__(self, session: zenoh.Session, topics: Topics, name: str,
+    def __init__(self, session, topics: Topics, name: str,
                  counters: Counters, logger: logging.Logger = log,
                  capacity: int = 4096) -> None:
         key = topics.key(name)
@@ -189,23 +218,23 @@ class Events:
     """A service's events: logged, and published on its events key (shared.messages.Event).
     For what happens once (a hold, a refusal, a transition), not for every tick."""
 
-    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+    def __init__(self, session, topics: Topics, service: str,
                  logger: logging.Logger) -> None:
         self.service, self.log = service, logger
-        self._pub = session.declare_publisher(topics.events(service))
+        self._pub = declare(session, topics.events(service))
 
     def emit(self, stamp: float, code: str, severity: str, detail: str) -> None:
         self.log.log(logging.INFO if severity == "info" else logging.WARNING, "%s: %s",
                      code, detail)
         self._pub.put(Event(stamp=max(stamp, 0.0), source=self.service, code=code,
-                            severity=severity, detail=detail[:512]).encode())
+                            severity=severity, detail=detail[:512]))
 
 
 class Periodic:
     """Publishes the message `make()` returns on topic `name` about every `period_s` (a
     robot's RobotInfo): for what a late joiner must learn without asking."""
 
-    def __init__(self, session: zenoh.Session, topics: Topics, name: str,
+    def __init__(self, session, topics: Topics, name: str,
                  period_s: float = 1.0) -> None:
         self._pub = publisher(session, topics, name)
         self.period_s = period_s
@@ -215,7 +244,7 @@ class Periodic:
         now = time.monotonic()
         if now - self._last >= self.period_s:
             self._last = now
-            self._pub.put(make().encode())
+            self._pub.put(make())
 
 
 class Health:
@@ -224,11 +253,11 @@ class Health:
     that waits for the token then finds the service built and subscribed, not half-way
     through its constructor."""
 
-    def __init__(self, session: zenoh.Session, topics: Topics, service: str,
+    def __init__(self, session, topics: Topics, service: str,
                  counters: Counters, period_s: float = 1.0) -> None:
         self.service, self.counters, self.period_s = service, counters, period_s
         self._session, self._alive_key = session, topics.alive(service)
-        self._pub = session.declare_publisher(topics.health(service))
+        self._pub = declare(session, topics.health(service))
         self._token = None
         self._last = 0.0
 
@@ -251,7 +280,7 @@ class Health:
                             counters=ServiceHealth.SCHEMA["counters"].fitting(
                                 self.counters.snapshot()),
                             last_error=self.counters.last_error)
-        self._pub.put(msg.encode())
+        self._pub.put(msg)
 
     def close(self) -> None:
         if self._token is not None:

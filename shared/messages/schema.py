@@ -14,6 +14,7 @@ the arrays it was given. When msgspec refuses a payload, the specs word the reas
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from dataclasses import dataclass
@@ -353,6 +354,16 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
         fields = {name: getattr(self, name) for name in self._FIELDS}
         fields.update(changes)
         return type(self)(**fields)
+
+    def restamped(self: _M, stamp: float) -> _M:
+        """The same message stamped `stamp` (checked), its read-only arrays shared: for a
+        producer that answers every tick with an unchanged value (no copy, no re-check)."""
+        spec = self.SCHEMA.get("stamp")
+        if spec is None:
+            raise TypeError(f"{type(self).__name__} has no stamp")
+        out = copy.copy(self)  # a struct's copy: the fields as they are, no __post_init__
+        msgspec.structs.force_setattr(out, "stamp", spec.check("stamp", stamp))
+        return out
 
     def __repr__(self) -> str:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
