@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import threading
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -22,39 +21,34 @@ from shared import clock
 
 
 class StampedInput:
-    """A thread-safe history of one input stream, ordered by stamp (seconds)."""
+    """The history of one input stream, ordered by stamp (seconds). Owned by one node's
+    loop (a node polls its inboxes on its own thread), so it takes no lock."""
 
     def __init__(self, name: str, history: int = 256) -> None:
         self.name = name
         self._items: collections.deque[tuple[float, Any]] = collections.deque(maxlen=history)
-        self._cond = threading.Condition()
         self.watermark = float("-inf")
 
     def push(self, stamp: float, value: Any) -> None:
-        with self._cond:
-            if stamp < self.watermark:
-                # A producer restarted (or clocks jumped back): start the history anew.
-                self._items.clear()
-            self._items.append((stamp, value))
-            self.watermark = stamp
-            self._cond.notify_all()
+        if stamp < self.watermark:
+            # A producer restarted (or clocks jumped back): start the history anew.
+            self._items.clear()
+        self._items.append((stamp, value))
+        self.watermark = stamp
 
     def latest(self) -> tuple[float, Any] | None:
-        with self._cond:
-            return self._items[-1] if self._items else None
+        return self._items[-1] if self._items else None
 
     def at_or_before(self, stamp: float) -> tuple[float, Any] | None:
         """Newest (stamp, value) with stamp <= `stamp`, or None."""
-        with self._cond:
-            for item in reversed(self._items):
-                if item[0] <= stamp:
-                    return item
-            return None
+        for item in reversed(self._items):
+            if item[0] <= stamp:
+                return item
+        return None
 
     def clear(self) -> None:
-        with self._cond:
-            self._items.clear()
-            self.watermark = float("-inf")
+        self._items.clear()
+        self.watermark = float("-inf")
 
 
 class StateJoin:
@@ -86,7 +80,9 @@ class StateJoin:
 
     def take(self, name: str, msgs: list) -> None:
         """Messages of input `name`, oldest first."""
-        if name in self.remote and msgs:
+        if not msgs:
+            return
+        if name in self.remote:
             now = clock.now()  # read after the drain: never before the message was here
             msgs = [self.input_clock.restamp(m, now, into=self.states_clock) for m in msgs]
         track = self.tracks[name]

@@ -21,8 +21,6 @@ from __future__ import annotations
 import argparse
 import logging
 
-import numpy as np
-
 from services.gripper.core import Decision, GripperModule
 from services.gripper.observation import Observation, observe
 from shared import clock
@@ -108,7 +106,7 @@ class GripperService(Node):
             self.pub_state.put(m.GripperModuleState(
                 stamp=state.stamp, phase=decision.phase.value, alpha=decision.alpha,
                 hand_speed=obs.hand_speed or 0.0, hand_tracked=obs.hand_speed is not None,
-                max_pair_distance=float(np.max(obs.pair_distances))
+                max_pair_distance=max(obs.pair_distances.tolist())
                 if obs.pair_distances is not None else 0.0,
                 has_target=obs.pair_distances is not None, reason=self._reason[:256],
                 rotation_error=self._transition_rotation_error, request=decision.request,

@@ -170,6 +170,10 @@ class Inbox:
 
     def drain(self) -> list:
         """Every valid message waiting, oldest first."""
+        take_all = getattr(self._sub, "take_all", None)
+        if take_all is not None:  # the in-process bus: everything waiting at once
+            decode = self._decode
+            return [msg for item in take_all() if (msg := decode(item)) is not None]
         out = []
         while (msg := self.poll()) is not None:
             out.append(msg)

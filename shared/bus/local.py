@@ -34,6 +34,14 @@ class LocalSubscriber:
     def try_recv(self) -> Any:
         return self._queue.popleft() if self._queue else None
 
+    def take_all(self) -> list:
+        """Everything waiting, oldest first."""
+        if not self._queue:
+            return []
+        items = list(self._queue)
+        self._queue.clear()
+        return items
+
     def undeclare(self) -> None:
         self._bus._remove(self)
 
