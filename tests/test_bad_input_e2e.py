@@ -14,6 +14,7 @@ import zenoh
 from handover.procs import wait_until
 from handover.reach import ReachMonitor, make_script
 from shared import messages as m
+from shared.robot import PANDA
 from tests.cell import cell
 
 pytestmark = pytest.mark.e2e
@@ -69,12 +70,23 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
         with lock:
             states.append(state)
 
+    commands: list[tuple[float, m.TorqueCommand]] = []  # (arrival, the controller's)
+
+    def on_command(sample):
+        try:
+            command = m.TorqueCommand.decode(sample.payload.to_bytes())
+        except m.MessageError:
+            return
+        with lock:
+            commands.append((time.monotonic(), command))
+
     sent: dict[str, int] = {}
     with cell("realtime", tmp_path) as (session, topics, group):
         mon = ReachMonitor(session, topics, make_script(0.3, 0.0, 0.0, 0.3, 100.0, 0.1),
                            answer_states=False, record=False)
         subs = [session.declare_subscriber(topics.health("*"), on_health),
-                session.declare_subscriber(topics.joint_state, on_state)]
+                session.declare_subscriber(topics.joint_state, on_state),
+                session.declare_subscriber(topics.torque_command, on_command)]
         # The controller must be up (it reports health) and driving the arm.
         assert wait_until(lambda: len(states) > 300 and "controller" in health
                           and not states[-1].holding, 30.0)
@@ -82,12 +94,16 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
             getattr(topics, name), congestion_control=zenoh.CongestionControl.BLOCK)
             for name in good}
         time.sleep(0.3)
+        with lock:
+            first_state = len(states)  # from here on, the garbage is arriving
+        garbage_from = time.monotonic()
         for _ in range(3):
             for name, msg in good.items():
                 for payload in bad_payloads(msg):
                     pubs[name].put(payload)
                     sent[name] = sent.get(name, 0) + 1
                     time.sleep(0.001)
+        garbage_to = time.monotonic()
         # A good alpha after all that garbage still gets through, and is used.
         session.declare_publisher(topics.alpha).put(m.Alpha(stamp=2.0, alpha=0.04).encode())
         time.sleep(2.5)  # health is published about once a second
@@ -102,6 +118,8 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
     with lock:
         ctrl, sim = health["controller"], health["simbot"]
         tail = states[-1000:]
+        during = states[first_state:]
+        answered = [c for t, c in commands if garbage_from <= t <= garbage_to + 0.5]
     for name in ("joint_state", "hand_target", "alpha"):
         assert ctrl.get(f"rejected.{name}", 0) >= sent[name], ctrl
     for name in ("torque_command", "gripper_command"):
@@ -111,5 +129,12 @@ def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
     # latency matter, measured by scripts/bench_realtime.py, not one of bad input: a
     # host freeze of 100 ms holds the arm for 80 of these 1000 ticks.)
     assert sum(not s.holding for s in tail) >= 0.75 * len(tail)
-    assert all(np.isfinite(s.tau).all() and np.isfinite(s.q).all() for s in tail)
+    assert all(np.isfinite(s.tau).all() and np.isfinite(s.q).all() for s in during)
+    # While the garbage arrived, the controller went on answering the robot, and every
+    # torque it sent was finite and within the arm's limits.
+    window_ticks = 1000 * (garbage_to + 0.5 - garbage_from)
+    assert len(answered) >= 0.5 * window_ticks, (len(answered), window_ticks)
+    tau_max = np.array(PANDA.limits.tau_max)
+    assert all(np.isfinite(c.tau).all() and np.all(np.abs(c.tau) <= tau_max + 1e-9)
+               for c in answered)
     assert alphas[-1] == pytest.approx(0.04)
