@@ -97,6 +97,7 @@ class ReachMonitor:
         self.q: list[np.ndarray] = []
         self.state_t: list[float] = []
         self.tau: list[np.ndarray] = []
+        self.commands: dict[int, np.ndarray] = {}  # the controller's torque, by state seq
         self.diag_t: list[float] = []
         self.dist: list[np.ndarray] = []
         self.tracking: list[bool] = []
@@ -111,7 +112,8 @@ class ReachMonitor:
             self.t0 = clock.now()  # realtime stamps: this process's clock
         if record:
             self.subs += [session.declare_subscriber(topics.control_status, self._on_status),
-                          session.declare_subscriber(topics.events("*"), self._on_event)]
+                          session.declare_subscriber(topics.events("*"), self._on_event),
+                          session.declare_subscriber(topics.torque_command, self._on_command)]
         self.token = session.liveliness().declare_token(topics.alive("reach"))
         self._stop = threading.Event()
         self._timer = None
@@ -160,6 +162,11 @@ class ReachMonitor:
             self.diag_t.append(status.stamp - self.t0)
             self.dist.append(status.pair_distances.copy())
 
+    def _on_command(self, sample) -> None:
+        c = m.TorqueCommand.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.commands[c.seq] = c.tau.copy()
+
     def _on_event(self, sample) -> None:
         e = m.Event.decode(sample.payload.to_bytes())
         with self.lock:
@@ -174,6 +181,22 @@ class ReachMonitor:
         self.token.undeclare()
 
 
+def _commanded(commands: dict[int, np.ndarray], tau_max: np.ndarray, tick_s: float) -> dict:
+    """What the controller sent, before the robot did anything with it: its largest
+    torque (a ratio of the limits) and its largest change from one robot tick's command
+    to the next (Nm/s). None where no command crossed the bus (a hosted controller)."""
+    if not commands:
+        return {"max_commanded_torque_ratio": None, "max_commanded_torque_rate_nm_s": None}
+    seqs = sorted(commands)
+    tau = np.array([commands[s] for s in seqs])
+    ratio = float(np.max(np.abs(tau) / tau_max))
+    consecutive = np.diff(seqs) == 1
+    steps = np.abs(np.diff(tau, axis=0)).max(axis=1)[consecutive]
+    return {"max_commanded_torque_ratio": ratio,
+            "max_commanded_torque_rate_nm_s": float(steps.max()) / tick_s if steps.size
+            else 0.0}
+
+
 def analyse(mon: ReachMonitor, script: ReachScript, robot: RobotModel = PANDA) -> dict:
     with mon.lock:
         dt = np.array(mon.diag_t)
@@ -183,6 +206,7 @@ def analyse(mon: ReachMonitor, script: ReachScript, robot: RobotModel = PANDA) -
         tau = np.array(mon.tau).reshape(-1, 7)
         st = np.array(mon.state_t)
         events = list(mon.events)
+        commands = dict(mon.commands)
     worst = dist.max(axis=1) if len(dist) else np.zeros(0)
     worst = np.where(tracking, worst, np.inf)  # ticks before the first target do not count
     static = dt <= script.static_s
@@ -208,6 +232,7 @@ def analyse(mon: ReachMonitor, script: ReachScript, robot: RobotModel = PANDA) -
     step = np.abs(np.diff(tau, axis=0)).max(axis=1) / ticks if len(tau) > 1 else np.zeros(0)
     rate = float(step[both].max()) / limits.tick_s if both.any() else 0.0
     return {
+        **_commanded(commands, tau_max, limits.tick_s),
         "converged": convergence is not None,
         "convergence_s": convergence,
         "initial_pair_distances_m": dist[tracking][0].tolist() if tracking.any() else None,

@@ -50,6 +50,9 @@ def test_what_reaches_the_arm_stays_within_the_franka_joint_torque_and_rate_limi
     assert r["joint_limit_violations"] == 0
     assert "simbot:torque_clipped" not in r["events"]
     assert r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+    # And so did what the controller sent: the robot had nothing to hold back.
+    assert r["max_commanded_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+    assert r["max_commanded_torque_ratio"] <= 1.0 + 1e-9
 
 
 def test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_further():
@@ -63,6 +66,21 @@ def test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_further():
     assert r["max_torque_ratio"] == pytest.approx(1.0)
     assert 990.0 < r["max_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
     assert "simbot:torque_clipped" not in r["events"]
+    # The limiter's work, seen on the commands themselves (a robot that clamped what it
+    # was sent would hide a controller without one).
+    assert r["max_commanded_torque_ratio"] == pytest.approx(1.0)
+    assert 990.0 < r["max_commanded_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+
+
+def test_a_realtime_controller_on_its_own_sends_torques_within_the_limits():
+    """Realtime, the controller one Zenoh hop away: simbot holds each command it gets to
+    the rate limit (a lost command must not become a jump), so what reaches the arm
+    cannot show whether the controller limited its own; its commands can."""
+    r = reach("--timing", "realtime", "--controller", "standalone", "--static-s", "1.5",
+              "--move-distance", "0", "--settle-s", "0", *PAPER)
+    assert r["finished"] and r["max_commanded_torque_rate_nm_s"] > 0.0
+    assert r["max_commanded_torque_rate_nm_s"] <= 1000.0 * (1 + 1e-9)
+    assert r["max_commanded_torque_ratio"] <= 1.0 + 1e-9
 
 
 def test_the_gripper_tracks_a_target_moving_30cm_at_0_3m_per_s(default_reach):
