@@ -44,6 +44,10 @@ from tests.test_headset_page_e2e import (
 )
 
 pytestmark = pytest.mark.e2e
+# The good page streams at least this many frames a second through the bad input (32 on
+# the 2-core VM, the emulated Quest rendering in software; its 72 Hz on a real one).
+FRAMES_PER_S = 15
+FOLLOWED = "right"  # the hand the bridge follows (its --hand)
 
 
 def write_store(path, keys=("panda/webxr", "panda/hts")) -> None:
@@ -278,8 +282,10 @@ def test_bad_input_on_every_client_path_is_refused_and_the_good_headset_keeps_st
     paired = [e.detail for e in seen.events if e.code == "headset_paired"]
     assert paired == ["listening to web:1"], paired
     assert watch.received > 15 * watch.seconds, (watch.received, watch.seconds)
+    assert watch.frames > FRAMES_PER_S * watch.seconds, (watch.frames, watch.seconds)
     assert watch.last_tracking
-    print(f"good page during the bad input: {watch.received / watch.seconds:.0f} targets/s, "
+    print(f"good page during the bad input: {watch.frames / watch.seconds:.0f} frames/s, "
+          f"{watch.received / watch.seconds:.0f} targets/s, "
           f"{watch.lost} untracked, longest gap {watch.longest_gap_s * 1000:.0f} ms")
     assert not quest.errors
 
@@ -295,18 +301,23 @@ class TrackingWatch:
     def __init__(self, seen: Recorder) -> None:
         self.seen, self.lost, self.longest_gap_s = seen, 0, 0.0
         self.received, self.last_tracking, self.started = 0, False, time.monotonic()
-        self.seconds = 0.0
+        self.frames, self.seconds = 0, 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         count, last_new = len(self.seen.targets), time.monotonic()
+        skeletons = len(self.seen.skeletons)
         while not self._stop.is_set():
             time.sleep(0.01)
             with self.seen.lock:
                 new = self.seen.targets[count:]
                 count = len(self.seen.targets)
+                # A skeleton of the followed hand per frame the bridge took from the page
+                # (a target may be the bridge's own heartbeat of the last one).
+                self.frames += sum(k.hand == FOLLOWED for k in self.seen.skeletons[skeletons:])
+                skeletons = len(self.seen.skeletons)
             now = time.monotonic()
             if new:
                 self.longest_gap_s = max(self.longest_gap_s, now - last_new)
