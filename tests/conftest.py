@@ -6,11 +6,19 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from shared.geometry import axis_angle_to_matrix
 from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
 from shared.robot import READY_Q
+
+# Property tests: locally, failing examples are kept in .hypothesis/ and tried first next
+# time; under CI=true the examples are the same every run (derandomised), so a red run
+# is red again when repeated. Both print the blob that reproduces a failure.
+settings.register_profile("local", print_blob=True)
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.load_profile("ci" if os.environ.get("CI", "").lower() == "true" else "local")
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -16,9 +16,11 @@ F32MAX = float(np.finfo(np.float32).max)
 # underflow, whose result (zero or a subnormal number) is the right answer.
 NUMPY_RAISE = {"over": "raise", "invalid": "raise", "divide": "raise", "under": "ignore"}
 
-# No deadline (the machine is shared), no example database in the working tree.
-FUZZ = settings(deadline=None, database=None, max_examples=30,
-                suppress_health_check=[HealthCheck.too_slow])
+# No deadline (the machine is shared). The example database and derandomisation come from
+# the profile tests/conftest.py loads: a failure found locally is replayed from
+# .hypothesis/ on the next run, and under CI every run tries the same examples; either way
+# a failure prints the blob that reproduces it (@reproduce_failure).
+FUZZ = settings(deadline=None, max_examples=30, suppress_health_check=[HealthCheck.too_slow])
 
 # Numbers that break arithmetic: NaN, infinities, huge and tiny finite values, -0.
 nasty_floats = st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, FMAX, 5e-324,
