@@ -143,6 +143,7 @@ class Observer:
         self.lock = threading.Lock()
         self.outcomes: list[m.HandoverOutcome] = []
         self.events: list[m.Event] = []
+        self.event_receipts: list[float] = []  # time.monotonic() each event arrived
         self.health: dict[str, dict] = {}  # counters, totalled over restarts
         self._bases: dict[str, dict] = {}  # what earlier processes counted
         self._last: dict[str, dict] = {}  # the running process's last report
@@ -175,6 +176,7 @@ class Observer:
         if (e := self._decode(m.Event, sample)) is not None:
             with self.lock:
                 self.events.append(e)
+                self.event_receipts.append(time.monotonic())
 
     def _health(self, sample) -> None:
         if (h := self._decode(m.ServiceHealth, sample)) is not None:
@@ -228,6 +230,12 @@ class Observer:
     def codes(self, service: str | None = None) -> list[str]:
         with self.lock:
             return [e.code for e in self.events if service is None or e.source == service]
+
+    def codes_between(self, since: float, until: float) -> list[str]:
+        """"source:code" of the events received between two time.monotonic() readings."""
+        with self.lock:
+            return [f"{e.source}:{e.code}" for e, t in zip(self.events, self.event_receipts)
+                    if since <= t <= until]
 
     def gripper_speeds(self, since: float) -> list[tuple[float, float]]:
         """(receipt time, the fastest gripper point's speed m/s) from the diagnostics

@@ -123,7 +123,13 @@ class Soak:
         self.cell.lose_headset(1.0)
         assert wait_until(lambda: self.obs.untracked_since(t_lost), 1.0), \
             "the bridge did not report the lost hand"
+        t_reported = time.monotonic()
         row["lost_s"] = 1.0
+        time.sleep(max(0.0, t_lost + 1.0 - time.monotonic()))
+        # While the hand is lost, the module neither activates nor closes on it.
+        acted = [c for c in self.obs.codes_between(t_reported, t_lost + 1.0)
+                 if c in ("gripper:to_active", "gripper:to_closing")]
+        assert not acted, f"the gripper module acted on a lost hand: {acted}"
         return None
 
     def fault_bridge_killed(self, row: dict):
@@ -171,22 +177,35 @@ class Soak:
 
     def fault_stranger(self, row: dict):
         stranger = Stranger(self.cell.udp)
+        unpaired = self.obs.counter("headset_bridge", "rejected.unpaired")
+        t_start = time.monotonic()
         stranger.start()
 
         def stop() -> None:
-            for kind, n in stranger.stop().items():
+            sent = stranger.stop()
+            for kind, n in sent.items():
                 self.inputs[kind] = self.inputs.get(kind, 0) + n
+            # The stranger never becomes the target: no headset is paired or listened to
+            # while it sends, and its frames are refused as unpaired (counted once the
+            # next health report is in).
+            events = self.obs.codes_between(t_start, time.monotonic())
+            assert "headset_bridge:headset_paired" not in events, events
+            assert wait_until(lambda: self.obs.counter("headset_bridge", "rejected.unpaired")
+                              - unpaired >= 0.95 * sent["valid_unsealed_frames"], 3.0), \
+                "the stranger's frames were not all refused"
         return stop
 
 
 def memory_growth(samples: list[tuple[float, float]], t0: float, t1: float) -> float | None:
-    """MB from the median of the first third to that of the last third of a service's
-    samples after warm-up (None: it did not run for most of the soak)."""
-    if not samples or samples[0][0] > t0 + 0.2 * (t1 - t0) \
-            or samples[-1][0] < t1 - 0.2 * (t1 - t0):
+    """MB from the median of the first third to that of the last third of one process's
+    samples after its warm-up: over the soak for a service that ran throughout, over its
+    own life for one restarted during it (the bridge, the gripper module). None with too
+    few samples to tell."""
+    if not samples:
         return None
-    later = [mb for t, mb in samples if t >= t0 + 0.2 * (t1 - t0)]
-    if len(later) < 9:
+    start, end = max(samples[0][0], t0), min(samples[-1][0], t1)
+    later = [mb for t, mb in samples if t >= start + 0.2 * (end - start)]
+    if len(later) < 6:
         return None
     third = len(later) // 3
     return statistics.median(later[-third:]) - statistics.median(later[:third])
@@ -237,10 +256,14 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     refused = sum(v for name, v in bridge.items() if name.startswith("rejected."))
     # (A datagram the kernel drops while the bridge is behind is never seen to be counted.)
     assert refused >= 0.95 * (udp_bad + soak.inputs.get("valid_unsealed_frames", 0))
-    topics = sum(v for name, v in soak.inputs.items() if name.startswith("topic."))
-    counted = sum(v for counters in health.values() for name, v in counters.items()
-                  if name.startswith("rejected."))
-    assert counted >= topics, "a fuzzed message on a topic went uncounted"
+    # Each topic's own: every fuzzed message on it refused (rejected.<topic>) by some
+    # service that reads it, or ignored unread by the recorder (ignored.<topic>).
+    for key, sent in soak.inputs.items():
+        if key.startswith("topic."):
+            name = key.removeprefix("topic.")
+            counted = sum(c.get(f"rejected.{name}", 0) for c in health.values()) \
+                + health["recorder"].get(f"ignored.{name}", 0)
+            assert counted >= sent, f"fuzzed {name}: {sent} sent, {counted} counted"
     # The recorder's file holds every tick it took, and it missed few (see above).
     recorder = health["recorder"]
     missing = sum(v for n, v in recorder.items() if n.startswith("missing."))
@@ -250,6 +273,11 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     rrd_rows = summarize(cell.recording).get(f"{L.ROBOT_JOINTS}/panda_joint1", 0)
     # (At normal priority, loaded, the loop ran 820 ticks a second here, not 1000.)
     assert rrd_rows >= recorder["recorded.joint_state"] > 0.5 * (t1 - t0) * 1000
-    # Flat memory: no service that ran throughout grew by more than MEMORY_GROWTH_MB.
+    # Flat memory: no process grew by more than MEMORY_GROWTH_MB, the restarted ones
+    # (at least one of each) over their own lives.
     for name, growth in report["memory_growth_mb"].items():
         assert growth is None or growth < MEMORY_GROWTH_MB, (name, growth)
+    for service in ("bridge", "gripper"):
+        checked = [g for n, g in report["memory_growth_mb"].items()
+                   if n.startswith(f"{service}:") and g is not None]
+        assert checked or SOAK_S < 300, f"no {service} process lived long enough to check"
