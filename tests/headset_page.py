@@ -137,16 +137,17 @@ def pinch_at(quest: EmulatedQuest, placer: HandPlacer, target_webxr, hold_s: flo
 
 
 def pinch_until(quest: EmulatedQuest, placer: HandPlacer, target_webxr, taken,
-                tries: int = 3) -> None:
+                tries: int = 3) -> int:
     """Pinch at a point until the bridge has taken it (`taken()`), as an operator pinches
     again when the headset missed it: on two busy cores the emulated page can stall for
-    longer than a pinch is held."""
-    for _ in range(tries):
+    longer than a pinch is held. Returns how many pinches it took: a test bounds the
+    retries, so that a page or bridge that misses pinches fails instead of being retried."""
+    for attempt in range(1, tries + 1):
         pinch_at(quest, placer, target_webxr)
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             if taken():
-                return
+                return attempt
             quest.settle(0.05)
     raise AssertionError(f"no pinch taken at {target_webxr} after {tries} tries: "
                          f"{quest.text()}")

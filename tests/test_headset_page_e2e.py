@@ -35,6 +35,9 @@ from tests.headset_page import (
 )
 
 pytestmark = pytest.mark.e2e
+# A pinch the page missed is tried again (pinch_until); more than this many retries in
+# one calibration is a page or bridge that misses pinches, not a stalled frame.
+MISSED_PINCHES = 1
 
 # The robot base in the page's space (robot axes: x forward, y left, z up): on a table
 # 0.75 m high, 1 m in front of where the headset starts, facing the person.
@@ -122,10 +125,11 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         quest.set_pinch(0.0)
         quest.calibrate("touch")
         marks = TouchMarks()
+        pinches = []  # how many each step took: a missed pinch is retried, and counted
         for k, mark in enumerate((marks.base_front, marks.ahead, marks.left)):
-            pinch_until(quest, placer,
-                        webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]),
-                        lambda k=k: steps_taken(quest) > k)
+            pinches.append(pinch_until(
+                quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ mark + TRUE_ANCHOR[:3, 3]),
+                lambda k=k: steps_taken(quest) > k))
         assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
         assert quest.calibration()["residual_mm"] < 2.0
         stored = json.loads(calibration.read_text())["calibrations"]["panda/webxr"]
@@ -157,11 +161,13 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         for shift, verdict in ((0.0, "good"), (0.05, "recalibrate")):
             quest.page.evaluate("window.handoverPage.check()")
             assert wait_until(lambda: quest.text().startswith("Check"), 3.0), quest.text()
-            pinch_until(quest, placer, webxr_point(mark + [0.0, shift, 0.0]),
-                        lambda: quest.text().startswith("Calibration check"))
+            pinches.append(pinch_until(quest, placer, webxr_point(mark + [0.0, shift, 0.0]),
+                                       lambda: quest.text().startswith("Calibration check")))
             assert quest.text().endswith(verdict), quest.text()
             assert abs(quest.calibration()["check_mm"] - 1000 * shift) < 2.0
         quest.set_pinch(0.0)
+        # Each step and check taken at the first pinch, but MISSED_PINCHES retried ones.
+        assert sum(pinches) <= len(pinches) + MISSED_PINCHES, pinches
 
         # A preview published on Zenoh is drawn where the robot will grasp.
         grasp = make_pose(np.array([0.55, 0.05, 0.3]), axis_angle_to_matrix([1, 0, 0], np.pi))
@@ -263,7 +269,7 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
             placer = HandPlacer(quest, pinch=1.0)
             quest.set_pinch(0.0)
             quest.calibrate("robot")
-            arrivals = []
+            arrivals, pinches = [], []
             for position in RobotAssistedPoses().positions:
                 assert wait_until(lambda p=position: arm.still_at(kinematics, p), 20.0), \
                     f"the arm did not hold its hand at {position}: {arm.tcp(kinematics)}"
@@ -272,10 +278,11 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
                 quest.set_hand([0.0, 1.0, 0.3])  # out of the way first: one pinch each
                 quest.settle(0.1)
                 k = len(arrivals) - 1
-                pinch_until(quest, placer,
-                            webxr_point(TRUE_ANCHOR[:3, :3] @ tcp + TRUE_ANCHOR[:3, 3]),
-                            lambda k=k: steps_taken(quest) > k)
+                pinches.append(pinch_until(
+                    quest, placer, webxr_point(TRUE_ANCHOR[:3, :3] @ tcp + TRUE_ANCHOR[:3, 3]),
+                    lambda k=k: steps_taken(quest) > k))
             assert wait_until(lambda: (quest.calibration() or {}).get("done"), 3.0), quest.text()
+            assert sum(pinches) <= len(pinches) + MISSED_PINCHES, pinches
             phases = set(arm.phases)
             commands = set(arm.commands)
             arm.close()

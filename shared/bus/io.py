@@ -157,6 +157,7 @@ class Inbox:
         key = topics.key(name)
         self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._decode = _decoder(key, name, topic(name).message, counters, logger)
+        self._take_all = getattr(self._sub, "take_all", None)  # a LocalBus subscriber's
 
     def poll(self) -> Any:
         """The next valid message, or None when nothing is waiting."""
@@ -170,10 +171,9 @@ class Inbox:
 
     def drain(self) -> list:
         """Every valid message waiting, oldest first."""
-        take_all = getattr(self._sub, "take_all", None)
-        if take_all is not None:  # the in-process bus: everything waiting at once
+        if self._take_all is not None:  # the in-process bus: everything waiting at once
             decode = self._decode
-            return [msg for item in take_all() if (msg := decode(item)) is not None]
+            return [msg for item in self._take_all() if (msg := decode(item)) is not None]
         out = []
         while (msg := self.poll()) is not None:
             out.append(msg)
