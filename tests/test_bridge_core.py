@@ -115,6 +115,38 @@ def test_the_handover_state_the_person_is_shown():
     assert handover_state(True, False, True, True, "closing", "bring_closer") == "grasping"
 
 
+def test_a_lost_hand_holds_its_last_target_at_rest_stamped_when_it_was_found_lost(catalog):
+    """What the controller gets for a hand that went silent: the last palm, grasp and
+    joints (the hand repulsors stay where the hand was), zero velocity and twist, not
+    tracked, at the time the silence was noticed."""
+    core = BridgeCore(catalog["banana"])
+    for i in range(30):
+        last = core.on_frame(skeleton_frame(i / 80))
+    t_check = 29 / 80 + 0.25
+    lost = core.check(t_check)
+    assert lost.tracking is False and lost.t == t_check
+    assert np.array_equal(lost.palm, last.palm) and np.array_equal(lost.grasp, last.grasp)
+    assert lost.hand_velocity.shape == (3,) and not lost.hand_velocity.any()
+    assert lost.grasp_twist.shape == (6,) and not lost.grasp_twist.any()
+    assert np.array_equal(lost.joints, last.joints)
+    assert np.array_equal(lost.joint_valid, last.joint_valid) and lost.joint_valid.all()
+    assert core.check(t_check + 1.0) is None  # said once, not every check
+
+
+def test_silence_is_timed_on_the_bridges_clock_and_refusals_are_counted(catalog):
+    """The filters run on the headset's capture times, the lost timeout on the bridge's
+    own clock (the headset's may be anywhere); every refused frame is counted."""
+    core = BridgeCore(catalog["banana"])
+    out = core.on_frame(frame(5.0), 7.25)  # the headset's clock says 5 s; ours 7.25 s
+    assert out.t == 5.0
+    assert core.check(7.25 + 0.1) is None  # 0.1 s of silence on our clock: tracked
+    assert core.check(7.25 + 0.25) is not None
+    far = make_pose(PALM[:3, 3] + [50.0, 0.0, 0.0], PALM[:3, :3])  # 50 m away: no hand
+    for k in range(3):
+        assert core.on_frame(frame(5.5 + 0.01 * k, far), 7.8 + 0.01 * k) is None
+    assert core.refusals == 3 and core.refused is not None
+
+
 def skeleton_frame(t: float, palm: np.ndarray = PALM, offsets: np.ndarray | None = None):
     """A frame whose 26 joints sit at the simulated open hand's offsets from `palm`."""
     f = frame(t, palm)

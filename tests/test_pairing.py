@@ -95,6 +95,24 @@ def test_sealed_frames_open_once_and_forgeries_are_refused_by_reason(tmp_path):
     assert reason(bytes(third)) == "bad_tag"
 
 
+def test_a_restarted_headset_goes_on_above_its_old_counters(tmp_path):
+    """A headset that restarts has no memory of its counters: they come from its clock
+    (microseconds), so the bridge takes its first frame after the restart, not as a
+    replay, and still refuses the frames recorded before it."""
+    key, _, _ = pair()
+    store = pr.PairingStore(tmp_path / "pairing.json")
+    store.add("quest", key)
+    before = pr.Sealer(key, clock=lambda: 1000.0)
+    old = [before.seal(b"frame %d" % k) for k in range(50)]  # faster than its clock
+    for frame in old:
+        store.open(frame)
+    after = pr.Sealer(key, clock=lambda: 1000.5)  # restarted half a second later
+    assert store.open(after.seal(b"again"))[1] == b"again"
+    with pytest.raises(pr.PairingError) as refused:
+        store.open(old[-1])
+    assert refused.value.reason == "replayed"
+
+
 def test_the_store_keeps_keys_and_page_token_private_across_restarts(tmp_path):
     path = tmp_path / "cfg" / "pairing.json"
     store = pr.PairingStore(path)

@@ -49,3 +49,21 @@ def test_a_stale_target_brakes_the_arm_where_it_is_and_a_fresh_one_resumes(profi
     fresh = stack.tick(_moving_state(timeout + 0.02, 2), _target(timeout + 0.02))
     assert fresh.tracking and np.allclose(fresh.out.grasp, pulling.out.grasp)
     assert events.count("target_stale") == 1  # once per loss, not per tick
+
+
+def test_what_an_operator_reads_of_arming_and_braking(profile):
+    """The events a user sees (the log, the recording, `handover run`'s output): arming
+    says the energy it started with, braking says why, each stamped with the robot's
+    state and at the severity an operator filters by."""
+    events = []
+    stack = ControlStack(profile.controller, event=lambda *e: events.append(e))
+    stack.tick(RobotState(0.25, 0, READY_Q.copy(), np.zeros(7), 0.08, False), _target(0.25))
+    t_stale = 0.25 + profile.controller.target_timeout_s + 0.01
+    stack.tick(_moving_state(t_stale, 1), _target(0.25))
+    (armed, *_), (stale, *_) = [e for e in events if e[1] == "armed"], \
+        [e for e in events if e[1] == "target_stale"]
+    assert armed[:3] == (0.25, "armed", "info")
+    assert armed[3].startswith("initial virtual energy ") and armed[3].endswith(" J")
+    assert stale[:3] == (t_stale, "target_stale", "warning")
+    assert f"{profile.controller.target_timeout_s:.2f} s" in stale[3]
+    assert stale[3].endswith("braking the arm where it is")
