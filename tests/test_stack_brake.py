@@ -67,3 +67,22 @@ def test_what_an_operator_reads_of_arming_and_braking(profile):
     assert stale[:3] == (t_stale, "target_stale", "warning")
     assert f"{profile.controller.target_timeout_s:.2f} s" in stale[3]
     assert stale[3].endswith("braking the arm where it is")
+
+
+def test_a_first_target_too_far_is_refused_said_once_a_thousand_ticks_and_counted(profile):
+    """A target whose springs would store more than max_initial_energy at the start (the
+    hand a metre away) is refused: the arm only damps, the refusal is counted each tick
+    and said at the first and then every 1000th, so the log is not flooded at 1 kHz."""
+    from dataclasses import replace
+    events, counts = [], []
+    params = replace(profile.controller, max_initial_energy=0.01)
+    stack = ControlStack(params, count=counts.append, event=lambda *e: events.append(e))
+    for k in range(1002):
+        tick = stack.tick(RobotState(0.001 * k, k, READY_Q.copy(), np.zeros(7), 0.08, False),
+                          _target(0.001 * k))
+        assert not tick.has_target and not stack.armed
+    refused = [e for e in events if e[1] == "target_refused"]
+    assert [e[0] for e in refused] == [0.0, 1.0]  # ticks 0 and 1000
+    assert all(e[2] == "warning" and "max_initial_energy 0.0 J" in e[3] for e in refused)
+    assert counts.count("refused_target_energy") == 1002
+    assert stack.refusals == 1002
