@@ -57,6 +57,17 @@ def test_an_answer_from_someone_without_the_code_is_refused_by_the_client():
     assert impostor.open_at(0.5)
 
 
+def test_a_reply_that_is_no_pairing_accept_is_refused_as_malformed_with_the_reason():
+    request = pr.PairRequest("quest", "K7QDM2XP")
+    _, _, reply = pr.CodeWindow(0.0, "K7QDM2XP").accept(request.datagram, 0.5)
+    for bad in (reply[:-1], reply + b"\x00", b"XXXX" + reply[4:], b""):
+        with pytest.raises(pr.PairingError) as err:
+            request.finish(bad)
+        assert err.value.reason == "malformed"
+        assert str(err.value).endswith("the bridge's answer is not a pairing accept")
+    assert len(request.finish(reply)) == 32  # the good one, after all that
+
+
 def test_codes_as_people_type_them():
     assert pr.normalise_code("k7qd-m2xp") == "K7QDM2XP"
     assert pr.normalise_code("K7QD M2XO") == "K7QDM2X0"
