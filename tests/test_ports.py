@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import socket
+from pathlib import Path
 
 import pytest
 
@@ -58,7 +59,10 @@ def test_binding_a_held_port_raises_port_in_use_naming_port_purpose_and_holder(h
     err = caught.value
     assert str(err) == (f"the bridge's headset UDP port 127.0.0.1:{held_udp} is in use by "
                         f"{err.holder}")
-    assert err.holder.startswith(ME) and "python" in err.holder
+    # Named by its command line as /proc shows it (an xdist worker's is its title when
+    # setproctitle is installed: the words are the process's own, not always "python").
+    own = Path(f"/proc/{os.getpid()}/cmdline").read_bytes().split(b"\0")[0].decode()
+    assert err.holder.startswith(ME) and os.path.basename(own)[:40] in err.holder
     assert err.errno == errno.EADDRINUSE and isinstance(err, OSError)
     assert (err.proto, err.host, err.port) == ("udp", "127.0.0.1", held_udp)
 
