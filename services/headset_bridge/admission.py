@@ -112,8 +112,16 @@ class Listening:
 
     def __init__(self, admission: Admission) -> None:
         self.admission = admission
-        self.client = None
+        self._client, self._peer = None, None  # the client admitted, and its peer
         self.generation = 0
+
+    @property
+    def client(self):
+        """The client of the paired headset (None: our UDP protocol, or none paired). A
+        pairing that passed to another headset (a UDP headset paired with the code while
+        a page was heard) or was released leaves no client: nothing is sent to the page
+        as if it were still the one heard."""
+        return self._client if self.admission.pairing.peer == self._peer else None
 
     def admit(self, client, peer: str) -> bool:
         """Is `peer` the headset this bridge listens to? The first good one is paired."""
@@ -126,7 +134,7 @@ class Listening:
                     "refused", reason=f"another headset ({before}) is connected"))
             return False
         if peer != before:
-            self.client = client
+            self._client, self._peer = client, peer
             self.admission.emit("headset_paired", "info", f"listening to {peer}")
             self.generation += 1
         return True
