@@ -63,7 +63,8 @@ class LocalPublisher:
 
     def declare_matching_listener(self, callback: Callable[[_Matching], None]):
         self._listeners.append(callback)
-        self._bus._publishers.append(self)
+        if self not in self._bus._publishers:  # told once of each change, however many
+            self._bus._publishers.append(self)
         return self
 
     def _notify(self) -> None:
