@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
@@ -78,6 +79,39 @@ class EpisodeResult:
     # hand, clearance, the reflex that stopped it.
     safety: dict | None = None
     failure_reason: str | None = None
+
+
+class PartClock:
+    """Where an episode's time goes: `lap(part)` adds the time since the previous lap to
+    `part` (perf_counter seconds). scripts/bench_episode.py passes one; an episode run
+    without it laps on `NO_CLOCK`, which does nothing."""
+
+    PARTS = ("setup", "bridge and state", "stack", "gripper module", "person and headset",
+             "physics", "safety", "judge", "record")
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(self.PARTS, 0.0)
+        self.ticks = 0
+        self._last = time.perf_counter()
+
+    def start(self) -> None:
+        self._last = time.perf_counter()
+
+    def lap(self, part: str) -> None:
+        now = time.perf_counter()
+        self.seconds[part] += now - self._last
+        self._last = now
+
+
+class _NoClock:
+    def start(self) -> None:
+        return None
+
+    def lap(self, part: str) -> None:
+        return None
+
+
+NO_CLOCK = _NoClock()
 
 
 class StatusView(NamedTuple):
@@ -159,13 +193,15 @@ class _VmcArm:
         self.phase, self.command = self.next_phase, self.next_command
         self.request = self.next_request
 
-    def step(self, k: int, t: float, target: TargetInput, state: RobotState):
+    def step(self, k: int, t: float, target: TargetInput, state: RobotState,
+             clock=NO_CLOCK):
         """(torque to send, gripper points (3, 3), the grasp pose it heads to) for the
         state of tick k, whose bridge answer is `target`."""
         if k % GRIPPER_STATE_EVERY == 0:  # simbot's 100 Hz hand report
             self.gripper = self.sim.gripper_reading()
         previous = self.previous_target
         tick = self.stack.tick(state, previous, self.alpha)
+        clock.lap("stack")
         decision = self.module.step(observe(t, state.gripper_width, self.status, previous,
                                             self.gripper))
         self.next_command = None if decision.command is None else \
@@ -179,6 +215,7 @@ class _VmcArm:
         out = tick.out
         self.status = StatusView(t, out.pair_distances, tick.tracking, out.joint_limit_max)
         self.previous_target = target
+        clock.lap("gripper module")
         return tick.tau, out.gripper_points, out.grasp
 
 
@@ -213,7 +250,8 @@ class _ReplanArm:
                 self._grasp = (key, pose_to_matrix(msg.grasp_pose))
         return self._grasp[1]
 
-    def step(self, k: int, t: float, target: TargetInput, state: RobotState):
+    def step(self, k: int, t: float, target: TargetInput, state: RobotState,
+             clock=NO_CLOCK):
         sim, hand = self.sim, self.sim.hand
         grasp = self._target_grasp()
         msg = self.previous_target
@@ -244,7 +282,9 @@ class _ReplanArm:
         tcp = out.tcp
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
         self.previous_target = target
-        return tau, gripper_points, self._grasp_used(grasp)
+        used = self._grasp_used(grasp)
+        clock.lap("stack")
+        return tau, gripper_points, used
 
     def _grasp_used(self, grasp: np.ndarray | None) -> np.ndarray | None:
         """The target's grasp in the planner's finger order and tilt, made once per target
@@ -261,13 +301,16 @@ class _ReplanArm:
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
                 overrides: dict | None = None, *, controller: str = "vmc",
                 start_q: np.ndarray | None = None, bring: BringParams | None = None,
-                trace: bool = False, robot: str = "panda") -> EpisodeResult:
+                trace: bool = False, robot: str = "panda",
+                clock: PartClock | _NoClock = NO_CLOCK) -> EpisodeResult:
     """One handover of `object_name` moved as `motion` (drawn from `seed`), by the VMC
     controller ("vmc") or the re-planning baseline ("replan"), from the robot pose
     `start_q` (default: SimbotParams.start_q), with a cooperative person if `bring`, on
-    the arm `robot` (panda, fr3)."""
+    the arm `robot` (panda, fr3). A PartClock `clock` is told where the ticks' time goes.
+    """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r}: one of {CONTROLLERS}")
+    clock.start()
     profile = load_profile(profile_name, overrides)
     params = SimbotParams(robot=robot) if start_q is None else \
         SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
@@ -280,12 +323,14 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     target_now = heading = None
     outcome = None
     meter = SafetyMeter(sim, person.scene)
+    clock.lap("setup")
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = sim.time  # simbot's clock (MuJoCo's, summed tick by tick), as its stamps
         target = bridge.answer(t)
         state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
                            False)
-        tau, gripper_points, grasp = arm.step(k, t, target, state)
+        clock.lap("bridge and state")
+        tau, gripper_points, grasp = arm.step(k, t, target, state, clock)
         if grasp is not None and grasp is not heading:
             # Table I's target points: the grasp the arm heads to, in the finger order it
             # chose (symmetric_grasp); a new array only when the target changes.
@@ -294,11 +339,16 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
             times.append(t)
             grip_points.append(gripper_points)
             target_points.append(target_now)
+        clock.lap("record")
         arm.before_physics(t)
         bridge.queued += person.before_step(t)
+        clock.lap("person and headset")
         sim.step(tau)
+        clock.lap("physics")
         meter.update(sim.time)
+        clock.lap("safety")
         outcome = person.after_step(sim.time)  # the contacts after the step, as simbot
+        clock.lap("judge")
         if outcome.done:
             break
     # Table I's trial ends when the fingers close on the object (the judge's t_a).
@@ -311,6 +361,9 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         recorded = {"t": times[::TRACE_EVERY], "finger": g[::TRACE_EVERY, 1].tolist(),
                     "target": o[::TRACE_EVERY, 1].tolist(),
                     "t_a": outcome.t_a if outcome.success else None}
+    clock.lap("record")
+    safety = meter.figures()
+    clock.lap("safety")
     return EpisodeResult(
         object=object_name, motion=motion, seed=seed, success=outcome.success,
         failure=outcome.failure, t_a_s=outcome.t_a,
@@ -318,7 +371,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         e_theta_deg=metrics.e_theta if metrics else None, duration_s=outcome.t,
         transitions=arm.transitions, metrics=asdict(metrics) if metrics else None,
         controller=controller, profile=profile.name, start_q=tuple(params.start_q),
-        brought_at=person.brought_at, trace=recorded, safety=meter.figures(),
+        brought_at=person.brought_at, trace=recorded, safety=safety,
         failure_reason=outcome.reason)
 
 

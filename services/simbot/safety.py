@@ -20,8 +20,6 @@ hand's collision geometry), never from what the controller believes:
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
@@ -34,65 +32,54 @@ STILL_HAND = 0.05  # m/s, a hand point slower than this is still (GripperModuleP
 
 
 class SafetyMeter:
-    """Fed once per tick after the physics step (`update`), read at the end (`figures`)."""
+    """Fed once per tick after the physics step (`update`), read at the end (`figures`).
 
-    def __init__(self, sim, scene) -> None:
+    A tick records what the figures are made of (the joint speeds, the TCP's position and
+    velocity, the hand's pose) into preallocated rows, and measures live only what the
+    trajectory cannot give back afterwards: the clearance and the nearness (geometry
+    queries, at 100 Hz) and the arm's kinetic energy while near (MuJoCo's mass matrix of
+    that tick). `figures` computes the rest over the whole trial at once."""
+
+    def __init__(self, sim, scene, capacity: int = 4096) -> None:
         self.sim, self.scene = sim, scene
         self.dq_max = np.array(sim.robot.limits.dq_max)
         self._arm = np.asarray(sim.ids.arm_dof)
+        self._arm_slice = _as_slice(self._arm)
         self._tcp = sim.tcp_site
+        self._hand = scene.hand
         self._v = np.zeros(sim.model.nv)
         self._mv = np.zeros(sim.model.nv)
-        self._palm: np.ndarray | None = None  # the hand's pose at the previous tick
-        self._t: float | None = None
+        # One row a tick: t, dq (7), the TCP's linear velocity (3) and position (3), the
+        # palm's position (3) and rotation (9), near, the energy if near.
+        self._rows = np.zeros((capacity, ROW))
+        self._ticks = 0
         self.clearance = FAR_M
         self.near = False  # the TCP within NEAR_HAND_M of the hand (at 100 Hz)
-        self.peak_dq_ratio = 0.0
-        self.peak_tcp_speed = 0.0
-        self.peak_rel_speed = 0.0
-        self.peak_rel_speed_still = 0.0
-        self.peak_tcp_speed_near = 0.0
-        self.peak_energy = 0.0
         self.min_clearance = FAR_M
-        self._ticks = 0
+        self._energy_from = 0  # a tick before this one is the first: no previous pose
 
     def update(self, t: float) -> None:
         """After the step that ended at t (the simulator's time)."""
-        sim = self.sim
-        palm = np.eye(4)
-        palm[:3, :3] = sim.data.xmat[self.scene.hand].reshape(3, 3)
-        palm[:3, 3] = sim.data.xpos[self.scene.hand]
-        dq = sim.data.qvel[self._arm]
-        self.peak_dq_ratio = max(self.peak_dq_ratio, float(np.max(np.abs(dq) / self.dq_max)))
-        v_tcp = sim.tcp_twist[3:]
-        tcp_speed = math.sqrt(float(v_tcp @ v_tcp))
-        self.peak_tcp_speed = max(self.peak_tcp_speed, tcp_speed)
-        tcp = sim.data.site_xpos[self._tcp]
-        if self._ticks % CLEARANCE_EVERY == 0:
+        sim, k = self.sim, self._ticks
+        if k == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.zeros_like(self._rows)])
+        d = sim.data
+        row = self._rows[k]
+        row[T] = t
+        row[DQ] = d.qvel[self._arm_slice]
+        row[V_TCP] = sim.tcp_twist[3:]
+        row[TCP] = d.site_xpos[self._tcp]
+        row[PALM_POS] = d.xpos[self._hand]
+        row[PALM_ROT] = d.xmat[self._hand]
+        if k % CLEARANCE_EVERY == 0:
             self.clearance = self.scene.clearance(FAR_M)
             self.min_clearance = min(self.min_clearance, self.clearance)
-            self.near = self.scene.distance_to_hand(tcp) <= NEAR_HAND_M
-        self._ticks += 1
-        if self.near and self._palm is not None and t > self._t:
-            v_hand = self._hand_velocity_at(tcp, palm, t)
-            gap = v_tcp - v_hand
-            rel = math.sqrt(float(gap @ gap))
-            self.peak_rel_speed = max(self.peak_rel_speed, rel)
-            if float(v_hand @ v_hand) < STILL_HAND * STILL_HAND:
-                self.peak_rel_speed_still = max(self.peak_rel_speed_still, rel)
-            self.peak_tcp_speed_near = max(self.peak_tcp_speed_near, tcp_speed)
-            self.peak_energy = max(self.peak_energy, self._arm_energy(dq))
-        self._palm, self._t = palm, t
-
-    def _hand_velocity_at(self, point: np.ndarray, palm: np.ndarray, t: float) -> np.ndarray:
-        """The velocity of the hand's point at `point`, from the last tick's pose."""
-        dt = t - self._t
-        before = self._palm
-        v = (palm[:3, 3] - before[:3, 3]) / dt
-        if palm[:3, :3].tobytes() == before[:3, :3].tobytes():
-            return v  # not turning (most ticks): no rotation to take apart
-        omega = before[:3, :3] @ rotation_vector(before[:3, :3].T @ palm[:3, :3]) / dt
-        return v + np.cross(omega, point - palm[:3, 3])
+            self.near = self.scene.distance_to_hand(row[TCP]) <= NEAR_HAND_M
+        if self.near:
+            row[NEAR] = 1.0
+            if k > 0 and t > self._rows[k - 1, T]:  # the same ticks the figures count
+                row[ENERGY] = self._arm_energy(row[DQ])
+        self._ticks = k + 1
 
     def _arm_energy(self, dq: np.ndarray) -> float:
         # The arm's joints moving, everything else still: 1/2 v^T M v.
@@ -101,12 +88,66 @@ class SafetyMeter:
         return 0.5 * float(self._v @ self._mv)
 
     def figures(self) -> dict:
+        rows = self._rows[:self._ticks]
+        peaks = _peaks(rows, self.dq_max)
         reflex = self.sim.reflex
-        return {"peak_dq_ratio": round(self.peak_dq_ratio, 4),
-                "peak_tcp_speed": round(self.peak_tcp_speed, 4),
-                "peak_rel_speed_near_hand": round(self.peak_rel_speed, 4),
-                "peak_rel_speed_near_still_hand": round(self.peak_rel_speed_still, 4),
-                "peak_tcp_speed_near_hand": round(self.peak_tcp_speed_near, 4),
-                "peak_kinetic_energy_near_hand": round(self.peak_energy, 4),
+        return {"peak_dq_ratio": round(peaks["dq_ratio"], 4),
+                "peak_tcp_speed": round(peaks["tcp_speed"], 4),
+                "peak_rel_speed_near_hand": round(peaks["rel_speed"], 4),
+                "peak_rel_speed_near_still_hand": round(peaks["rel_speed_still"], 4),
+                "peak_tcp_speed_near_hand": round(peaks["tcp_speed_near"], 4),
+                "peak_kinetic_energy_near_hand": round(peaks["energy"], 4),
                 "min_hand_clearance": round(self.min_clearance, 4),
                 "reflex": None if reflex is None else reflex.reason}
+
+
+# The columns of a SafetyMeter row.
+T, DQ, V_TCP, TCP = 0, slice(1, 8), slice(8, 11), slice(11, 14)
+PALM_POS, PALM_ROT, NEAR, ENERGY = slice(14, 17), slice(17, 26), 26, 27
+ROW = 28
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A run of consecutive indices as a slice (a view, no gather), else the indices."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
+def _peaks(rows: np.ndarray, dq_max: np.ndarray) -> dict:
+    """The peaks of a trial's rows (see the module docstring)."""
+    none = {"dq_ratio": 0.0, "tcp_speed": 0.0, "rel_speed": 0.0, "rel_speed_still": 0.0,
+            "tcp_speed_near": 0.0, "energy": 0.0}
+    if not len(rows):
+        return none
+    tcp_speed = np.sqrt(np.einsum("ij,ij->i", rows[:, V_TCP], rows[:, V_TCP]))
+    peaks = dict(none, dq_ratio=float(np.max(np.abs(rows[:, DQ]) / dq_max)),
+                 tcp_speed=float(np.max(tcp_speed)))
+    # Near ticks with a previous pose an instant earlier: the hand's velocity is known.
+    counted = np.flatnonzero(rows[1:, NEAR] > 0) + 1
+    counted = counted[rows[counted, T] > rows[counted - 1, T]]
+    if not len(counted):
+        return peaks
+    v_hand = _hand_velocity_at(rows[counted, TCP], rows[counted - 1], rows[counted])
+    gap = rows[counted, V_TCP] - v_hand
+    rel = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+    still = np.einsum("ij,ij->i", v_hand, v_hand) < STILL_HAND * STILL_HAND
+    peaks.update(rel_speed=float(np.max(rel)),
+                 rel_speed_still=float(np.max(rel[still], initial=0.0)),
+                 tcp_speed_near=float(np.max(tcp_speed[counted])),
+                 energy=float(np.max(rows[counted, ENERGY])))
+    return peaks
+
+
+def _hand_velocity_at(points: np.ndarray, before: np.ndarray, now: np.ndarray) -> np.ndarray:
+    """The velocity of the hand's point at each of `points` (n, 3), from the rows of the
+    tick before and of the tick: the hand moved rigidly between them."""
+    dt = (now[:, T] - before[:, T])[:, None]
+    v = (now[:, PALM_POS] - before[:, PALM_POS]) / dt
+    turning = np.flatnonzero(np.any(now[:, PALM_ROT] != before[:, PALM_ROT], axis=1))
+    for i in turning:  # the ticks where the hand turned (a rotation's, not a tremor's)
+        r0 = before[i, PALM_ROT].reshape(3, 3)
+        r1 = now[i, PALM_ROT].reshape(3, 3)
+        omega = r0 @ rotation_vector(r0.T @ r1) / dt[i, 0]
+        v[i] += np.cross(omega, points[i] - now[i, PALM_POS])
+    return v
