@@ -52,9 +52,30 @@ def test_a_torque_jump_past_the_rate_limit_is_a_reflex_and_the_limit_itself_is_n
     jump[1] += 0.5
     r = _check(monitor, tau=jump)
     assert (r.kind, r.joint) == ("torque_rate", 2) and r.value == pytest.approx(1500.0)
+    assert r.limit == PANDA_LIMITS.dtau_max
     # A braked tick (no command) and then a command: no history, no jump.
     assert _check(monitor, tau=None) is None
     assert _check(monitor, tau=np.full(7, 30.0)) is None
+
+
+def test_the_worst_joint_of_the_first_kind_is_the_one_named():
+    """Several joints past their limits: the kind first in KINDS (position before speed
+    before torque rate before the end effector), and of it the joint furthest past."""
+    limits = PANDA_LIMITS
+    monitor = ReflexMonitor(limits)
+    q, dq = np.array(Q), np.zeros(7)
+    q[1] = limits.q_min[1] - 0.01
+    q[5] = limits.q_max[5] + 0.03  # the furthest past
+    dq[2] = 2.0 * limits.dq_max[2]
+    fast = np.array([limits.v_tcp_max + 1.0, 0.0, 0.0])
+    r = _check(monitor, q=q, dq=dq, linear=fast)
+    assert (r.kind, r.joint, r.limit) == ("joint_position", 6, limits.q_max[5])
+    assert r.value == pytest.approx(limits.q_max[5] + 0.03)
+    dq[4] = -3.0 * limits.dq_max[4]
+    r = _check(monitor, dq=dq, linear=fast)
+    assert (r.kind, r.joint, r.value) == ("joint_velocity", 5, -3.0 * limits.dq_max[4])
+    r = _check(monitor, linear=fast, angular=np.array([0.0, 9.0, 0.0]))
+    assert r.kind == "cartesian_velocity" and r.value == pytest.approx(limits.v_tcp_max + 1.0)
 
 
 def test_a_joint_driven_past_its_speed_limit_ends_the_handover_as_a_reflex():

@@ -8,7 +8,7 @@ limits are the Franka documentation's "Robot and interface specifications" for e
 so that a simulated handover fails where a real one would stop: the HandoverSim judge
 counts it as a `reflex` failure with its reason.
 
-Pure: `ReflexMonitor.check` takes one tick's state and returns the first reflex, or None.
+`ReflexMonitor.check` takes one tick's state and returns the first reflex, or None.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from shared.robot import FrankaLimits
 
@@ -52,64 +53,87 @@ class Reflex:
 
 class ReflexMonitor:
     """The first reflex of a run, from each tick's joints, joint speeds, commanded torque
-    (None while braked) and end-effector twist. Plain floats: it runs in simbot's 1 kHz
-    loop, where seven-element numpy calls would cost more than the physics step."""
+    (None while braked) and end-effector twist. The checks are compiled (`first_reflex`):
+    they run in simbot's 1 kHz loop, where seven-element numpy calls would cost more than
+    the physics step; a Reflex is built only when one fires."""
 
     def __init__(self, limits: FrankaLimits) -> None:
         self.limits = limits
-        self.q_min, self.q_max = list(limits.q_min), list(limits.q_max)
-        self.dq_max = list(limits.dq_max)
+        self.q_min = np.array(limits.q_min, dtype=float)
+        self.q_max = np.array(limits.q_max, dtype=float)
+        self.dq_max = np.array(limits.dq_max, dtype=float)
         self.max_step = limits.dtau_max * limits.tick_s * (1 + RATE_SLACK)
-        self.previous_tau: list[float] | None = None
+        self.previous_tau = np.zeros(len(limits.dq_max))
+        self.has_previous = False
+        self._found = np.zeros(3)  # (joint index, value, limit) of a reflex found
+        # Load (or compile) the checks now, not in the first tick.
+        first_reflex(self.q_min, self.q_min, self.previous_tau, False, self.previous_tau,
+                     False, self.q_min, self.q_max, self.dq_max, self.max_step, 1.0, 1.0,
+                     np.zeros(3), np.zeros(3), self._found)
 
     def reset(self) -> None:
         """A new start (the arm reset or recovered): no torque history."""
-        self.previous_tau = None
+        self.has_previous = False
 
     def check(self, t: float, q: np.ndarray, dq: np.ndarray, tau: np.ndarray | None,
               linear: np.ndarray, angular: np.ndarray) -> Reflex | None:
         """The reflex this tick triggers (the first found, in KINDS order), or None."""
-        torque = None if tau is None else np.asarray(tau, dtype=float).tolist()
-        reflex = (self._joint_position(t, q.tolist()) or self._joint_velocity(t, dq.tolist())
-                  or self._torque_rate(t, torque) or self._cartesian(t, linear, angular))
+        commanded = tau is not None
+        torque = np.asarray(tau, dtype=float) if commanded else self.previous_tau
+        lim = self.limits
+        kind = first_reflex(q, dq, torque, commanded, self.previous_tau, self.has_previous,
+                            self.q_min, self.q_max, self.dq_max, self.max_step, lim.v_tcp_max,
+                            lim.w_tcp_max, linear, angular, self._found)
         # After braking, the next command starts from what the robot holds: no jump.
-        self.previous_tau = torque
-        return reflex
-
-    def _joint_position(self, t: float, q: list[float]) -> Reflex | None:
-        worst, joint, limit = 0.0, -1, 0.0
-        for j, (v, lo, hi) in enumerate(zip(q, self.q_min, self.q_max)):
-            if lo - v > worst:
-                worst, joint, limit = lo - v, j, lo
-            if v - hi > worst:
-                worst, joint, limit = v - hi, j, hi
-        return None if joint < 0 else Reflex("joint_position", joint + 1, q[joint], limit, t)
-
-    def _joint_velocity(self, t: float, dq: list[float]) -> Reflex | None:
-        worst, joint = 1.0, -1
-        for j, (v, top) in enumerate(zip(dq, self.dq_max)):
-            if abs(v) / top > worst:
-                worst, joint = abs(v) / top, j
-        return None if joint < 0 else \
-            Reflex("joint_velocity", joint + 1, dq[joint], self.dq_max[joint], t)
-
-    def _torque_rate(self, t: float, tau: list[float] | None) -> Reflex | None:
-        if tau is None or self.previous_tau is None:
+        if commanded:
+            self.previous_tau[:] = torque
+        self.has_previous = commanded
+        if kind < 0:
             return None
-        worst, joint = self.max_step, -1
-        for j, (now, before) in enumerate(zip(tau, self.previous_tau)):
-            if abs(now - before) > worst:
-                worst, joint = abs(now - before), j
-        if joint < 0:
-            return None
-        return Reflex("torque_rate", joint + 1, worst / self.limits.tick_s,
-                      self.limits.dtau_max, t)
+        joint, value, limit = self._found.tolist()
+        name = KINDS[kind]
+        if name == "torque_rate":  # the largest step of one tick, as a rate
+            value, limit = value / lim.tick_s, lim.dtau_max
+        return Reflex(name, None if joint < 0 else int(joint) + 1, value, limit, t)
 
-    def _cartesian(self, t: float, linear: np.ndarray, angular: np.ndarray) -> Reflex | None:
-        v = math.sqrt(float(linear @ linear))
-        if v > self.limits.v_tcp_max:
-            return Reflex("cartesian_velocity", None, v, self.limits.v_tcp_max, t)
-        w = math.sqrt(float(angular @ angular))
-        if w > self.limits.w_tcp_max:
-            return Reflex("cartesian_rotation", None, w, self.limits.w_tcp_max, t)
-        return None
+
+@njit(cache=True, nogil=True)
+def first_reflex(q, dq, tau, commanded, previous, has_previous, q_min, q_max, dq_max,
+                 max_step, v_max, w_max, linear, angular, found):
+    """The index in KINDS of the first reflex this tick triggers, or -1; its joint index
+    (-1 for the end effector), value and limit in `found`. For each kind the worst joint
+    (the first of equals) is the one reported."""
+    worst, joint, limit = 0.0, -1, 0.0
+    for j in range(q.shape[0]):
+        if q_min[j] - q[j] > worst:
+            worst, joint, limit = q_min[j] - q[j], j, q_min[j]
+        if q[j] - q_max[j] > worst:
+            worst, joint, limit = q[j] - q_max[j], j, q_max[j]
+    if joint >= 0:
+        found[0], found[1], found[2] = joint, q[joint], limit
+        return 0
+    worst = 1.0
+    for j in range(dq.shape[0]):
+        if abs(dq[j]) / dq_max[j] > worst:
+            worst, joint = abs(dq[j]) / dq_max[j], j
+    if joint >= 0:
+        found[0], found[1], found[2] = joint, dq[joint], dq_max[joint]
+        return 1
+    if commanded and has_previous:
+        worst = max_step
+        for j in range(tau.shape[0]):
+            if abs(tau[j] - previous[j]) > worst:
+                worst, joint = abs(tau[j] - previous[j]), j
+        if joint >= 0:
+            found[0], found[1], found[2] = joint, worst, 0.0
+            return 2
+    v = math.sqrt(linear[0] * linear[0] + linear[1] * linear[1] + linear[2] * linear[2])
+    if v > v_max:
+        found[0], found[1], found[2] = -1, v, v_max
+        return 3
+    w = math.sqrt(angular[0] * angular[0] + angular[1] * angular[1]
+                  + angular[2] * angular[2])
+    if w > w_max:
+        found[0], found[1], found[2] = -1, w, w_max
+        return 4
+    return -1
