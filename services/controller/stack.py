@@ -138,6 +138,9 @@ class ControlStack:
         self.refusals = 0
         self._warned_gravity = False
         self._key: tuple | None = None  # the hand frame `_prepared` was made from
+        # ... and the arrays it came in: a target restamped for the next tick carries the
+        # same arrays, so it is the same frame without comparing its bytes.
+        self._arrays: tuple = ()
         self._prepared: PreparedTarget | None = None  # the last tracked target, prepared
         self._brake: PreparedTarget | None = None  # where a stale target stopped the arm
 
@@ -163,6 +166,12 @@ class ControlStack:
         if msg is None or not msg.tracking:
             return
         tilt = msg.grasp_tilt if alpha_msg is None or alpha_msg.tilt else 0.0
+        arrays = (msg.grasp_pose, msg.twist, msg.palm_pose, msg.hand_joints, tilt)
+        seen = self._arrays
+        if len(seen) == 5 and all(a is b for a, b in zip(arrays[:4], seen)) and \
+                tilt == seen[4]:
+            return
+        self._arrays = arrays
         key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes(),
                msg.hand_joints.tobytes(), tilt)
         if key != self._key:

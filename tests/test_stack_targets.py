@@ -1,0 +1,57 @@
+"""The stack prepares a hand frame once: a target repeated for the next tick (restamped,
+or the same values in new arrays) is not prepared again, which would re-choose the
+finger order and re-tilt the grasp at every tick; a new frame or tilt is."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.controller.stack import AlphaInput, ControlStack, RobotState
+from shared import messages as m
+from shared.geometry import matrix_to_pose
+from shared.kinematics import FrankaKinematics
+from shared.robot import READY_Q
+
+
+def _target(stamp: float, dx: float = 0.2) -> m.HandTarget:
+    tcp = FrankaKinematics().tcp_pose(READY_Q)
+    tcp[0, 3] += dx
+    pose = matrix_to_pose(tcp)
+    return m.HandTarget(stamp=stamp, grasp_pose=pose, twist=np.zeros(6), palm_pose=pose,
+                        tracking=True, object="banana", grasp_tilt=0.3)
+
+
+def _state(k: int) -> RobotState:
+    return RobotState(0.001 * k, k, READY_Q.copy(), np.zeros(7), 0.08, False)
+
+
+def _counting(stack: ControlStack) -> list:
+    made = []
+    prepare = stack.core.prepare
+
+    def counted(*args):
+        made.append(args[0])
+        return prepare(*args)
+
+    stack.core.prepare = counted
+    return made
+
+
+def test_a_repeated_frame_is_prepared_once_and_a_new_one_again(profile):
+    stack = ControlStack(profile.controller)
+    made = _counting(stack)
+    target = _target(0.0)
+    stack.tick(_state(0), target)
+    stack.tick(_state(1), target.restamped(0.001))  # the bridge's answer to the next tick
+    same_values = _target(0.002)  # a new message with the same hand frame's values
+    stack.tick(_state(2), same_values)
+    assert len(made) == 1
+    moved = _target(0.003, dx=0.21)
+    stack.tick(_state(3), moved)
+    assert len(made) == 2
+    assert np.allclose(made[1].grasp[:3, 3], made[0].grasp[:3, 3] + [0.01, 0.0, 0.0])
+    # The module says not to tilt: the same frame is prepared again, untilted.
+    stack.tick(_state(4), moved, AlphaInput(0.003, 0.1, 0.0, tilt=False))
+    assert len(made) == 3
+    stack.tick(_state(5), moved.restamped(0.005), AlphaInput(0.004, 0.1, 0.0, tilt=False))
+    assert len(made) == 3
