@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import msgpack
 import numpy as np
@@ -41,29 +42,33 @@ class HeadsetError(ValueError):
 # this map is written. Each function takes one vector, quaternion or pose, or a stack of
 # them (a whole skeleton at once).
 
+# Each map is a gather and a sign: the same values as writing the components out, negation
+# and multiplying by 1 being exact, in two array operations for any stack.
+_TO_ROBOT, _TO_ROBOT_SIGN = [2, 0, 1], np.array([1.0, -1.0, 1.0])
+_TO_UNITY, _TO_UNITY_SIGN = [1, 2, 0], np.array([-1.0, 1.0, 1.0])
+_QUAT_TO_ROBOT, _QUAT_TO_ROBOT_SIGN = [2, 0, 1, 3], np.array([-1.0, 1.0, -1.0, 1.0])
+_QUAT_TO_UNITY, _QUAT_TO_UNITY_SIGN = [1, 2, 0, 3], np.array([1.0, -1.0, -1.0, 1.0])
+
+
 def unity_to_robot_vector(v) -> np.ndarray:
     """(..., 3) Unity vectors in robot axes: (x, y, z) -> (z, -x, y)."""
-    v = np.asarray(v, dtype=float)
-    return np.stack([v[..., 2], -v[..., 0], v[..., 1]], axis=-1)
+    return np.asarray(v, dtype=float)[..., _TO_ROBOT] * _TO_ROBOT_SIGN
 
 
 def robot_to_unity_vector(v) -> np.ndarray:
     """(..., 3) robot-axes vectors in Unity axes: the inverse, (x, y, z) -> (-y, z, x)."""
-    v = np.asarray(v, dtype=float)
-    return np.stack([-v[..., 1], v[..., 2], v[..., 0]], axis=-1)
+    return np.asarray(v, dtype=float)[..., _TO_UNITY] * _TO_UNITY_SIGN
 
 
 def unity_to_robot_quat(q) -> np.ndarray:
     """(..., 4) Unity quaternions (x, y, z, w) in robot axes: (-qz, qx, -qy, qw). The vector
     part is a rotation axis: it maps as a vector, and flips with the handedness."""
-    q = np.asarray(q, dtype=float)
-    return np.concatenate([-unity_to_robot_vector(q[..., :3]), q[..., 3:]], axis=-1)
+    return np.asarray(q, dtype=float)[..., _QUAT_TO_ROBOT] * _QUAT_TO_ROBOT_SIGN
 
 
 def robot_to_unity_quat(q) -> np.ndarray:
     """(..., 4) robot-axes quaternions in Unity axes: the inverse, (qy, -qz, -qx, qw)."""
-    q = np.asarray(q, dtype=float)
-    return np.concatenate([-robot_to_unity_vector(q[..., :3]), q[..., 3:]], axis=-1)
+    return np.asarray(q, dtype=float)[..., _QUAT_TO_UNITY] * _QUAT_TO_UNITY_SIGN
 
 
 def unity_pose_to_matrix(pose7) -> np.ndarray:
@@ -103,16 +108,24 @@ def relative_poses_to_anchor(anchor_unity7, poses_unity7: np.ndarray) -> np.ndar
     """The robot-base-frame wire poses (n, 7: position, quaternion with w >= 0) of n
     headset poses, given the anchor's: relative_to_anchor for a whole skeleton at once
     (the bridge does it for every frame, 26 joints)."""
-    a = np.asarray(anchor_unity7, dtype=float)
+    origin, r_anchor, conjugate = _anchor_terms(np.asarray(anchor_unity7, dtype=float).tobytes())
     poses = np.asarray(poses_unity7, dtype=float)
-    r_anchor = quat_to_matrix(unity_to_robot_quat(a[3:]))
-    p = unity_to_robot_vector(poses[:, :3])
-    positions = (p - unity_to_robot_vector(a[:3])) @ r_anchor  # R_a^T (p - p_a), per row
-    q_anchor = _unit_quats(unity_to_robot_quat(a[None, 3:]))
-    conjugate = q_anchor * np.array([-1.0, -1.0, -1.0, 1.0])
+    positions = (unity_to_robot_vector(poses[:, :3]) - origin) @ r_anchor  # R_a^T (p - p_a)
     q = _quat_products(conjugate, _unit_quats(unity_to_robot_quat(poses[:, 3:])))
     q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
     return np.concatenate([positions, q], axis=1)
+
+
+@lru_cache(maxsize=16)
+def _anchor_terms(key: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(origin (3,), rotation (3, 3), conjugate unit quaternion (1, 4)) of an anchor (7,)
+    float64 bytes, in robot axes: an anchor stays put for a session, so once per anchor."""
+    a = np.frombuffer(key)
+    terms = (unity_to_robot_vector(a[:3]), quat_to_matrix(unity_to_robot_quat(a[3:])),
+             _unit_quats(unity_to_robot_quat(a[None, 3:])) * np.array([-1.0, -1.0, -1.0, 1.0]))
+    for array in terms:
+        array.flags.writeable = False  # shared by every frame with this anchor
+    return terms
 
 
 def robot_to_headset(anchor_unity7, pose_robot: np.ndarray) -> np.ndarray:
