@@ -116,18 +116,27 @@ class HandMotion:
         self.kind = kind
         self._rest_key: tuple | None = None
         self._rest: tuple[np.ndarray, np.ndarray] = (self.start_pose, np.zeros(6))
+        self._order: list[Move] | None = None
 
     def trigger(self, event: str, t: float) -> None:
         """Start every move waiting for `event`, at time t."""
         for move in self.moves:
             if move.start is None and move.trigger == event:
                 move.start = t
-                self._rest_key = None
+                self._rest_key = self._order = None
 
     def add_move(self, move: Move) -> None:
         """A move decided on the way (a cooperative person bringing the object)."""
         self.moves.append(move)
-        self._rest_key = None
+        self._rest_key = self._order = None
+
+    def _started(self) -> list[Move]:
+        """The moves that have a start, in the order they start: kept until a trigger or
+        an added move, the only changes to a start."""
+        if self._order is None:
+            self._order = sorted((m for m in self.moves if m.start is not None),
+                                 key=lambda m: m.start)
+        return self._order
 
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(palm pose 4x4, twist (6,): linear m/s, angular rad/s) at time t."""
@@ -143,34 +152,37 @@ class HandMotion:
     def palm(self, t: float) -> np.ndarray:
         """The palm pose at time t (pose(t)[0], without the twist: what the scene and
         the headset need every tick)."""
-        pose, _ = self._scripted(t)
+        pose, _ = self._scripted(t, with_twist=False)
         if self.tremor is not None:
             pose = pose.copy()
             pose[:3, 3] += self.tremor.position(t)
         return pose
 
-    def _scripted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The pose and twist of the moves alone. Between moves they stay put: that pose
-        is computed once (most ticks of a handover)."""
+    def _scripted(self, t: float,
+                  with_twist: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The pose and twist of the moves alone (the twist None during a move when not
+        `with_twist`). Between moves they stay put: that pose and twist are computed once
+        (most ticks of a handover)."""
         if self._rest_key is not None and self._rest_key[0] <= t < self._rest_key[1]:
             return self._rest  # between the same two move boundaries as last time
         moving = any(m.start is not None and m.start < t < m.start + m.duration
                      for m in self.moves)
+        with_twist = with_twist or not moving  # a pose at rest is kept with its twist
         pose = self.start_pose.copy()
-        twist = np.zeros(6)
-        for move in sorted((m for m in self.moves if m.start is not None),
-                           key=lambda m: m.start):
+        twist = np.zeros(6) if with_twist else None
+        for move in self._started():
             elapsed = t - move.start
             if elapsed <= 0.0:
                 continue  # not started: s = 0 (min_jerk clamps), nothing to add
             s, ds = min_jerk(elapsed / move.duration)
-            rate = ds / move.duration if 0.0 < elapsed < move.duration else 0.0
             pose[:3, 3] += s * move.translation
-            twist[:3] += rate * move.translation
             if move.angle:
-                axis = move.axis_terms[0]
                 pose[:3, :3] = move.turn(s) @ pose[:3, :3]
-                twist[3:] += rate * move.angle * axis
+            if with_twist:
+                rate = ds / move.duration if 0.0 < elapsed < move.duration else 0.0
+                twist[:3] += rate * move.translation
+                if move.angle:
+                    twist[3:] += rate * move.angle * move.axis_terms[0]
         if not moving:
             # Valid until the next boundary of a move (its start or end); a trigger or an
             # added move resets it.
