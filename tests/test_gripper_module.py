@@ -178,8 +178,7 @@ def test_pair_distances_older_than_the_hands_report_do_not_activate():
     at_grasp = np.full(3, 0.002)
 
     def step(status_stamp: float, report_stamp: float, distances=at_grasp):
-        obs = dataclasses.replace(
-            Observation(s.t, 0.0, distances, 0.08, False, True, s.seq),
+        obs = Observation(s.t, 0.0, distances, 0.08, False, True, s.seq)._replace(
             status_stamp=status_stamp, report_stamp=report_stamp)
         decision = s.module.step(obs)
         s.t += DT

@@ -5,15 +5,14 @@ episode alike."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from shared.messages import CALIBRATION_TARGET
 
 
-@dataclass(frozen=True)
-class Observation:
+class Observation(NamedTuple):
     """What the module sees at time t (s).
 
     hand_speed: |v_h| (m/s), None while the hand is not tracked (the module then neither

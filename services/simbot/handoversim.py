@@ -16,6 +16,7 @@ Pure: `step` takes what the simulator saw at one tick and returns the outcome so
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 @dataclass(frozen=True)
@@ -26,8 +27,7 @@ class JudgeParams:
     timeout_s: float = 13.0
 
 
-@dataclass(frozen=True)
-class Contacts:
+class Contacts(NamedTuple):
     """One tick of the simulator: time since the robot started (s), whether each finger
     pad touches the object, whether any robot body touches the human hand, the
     object's height (m), and the reflex that stopped the arm (its reason), if any."""
@@ -40,8 +40,7 @@ class Contacts:
     reflex: str | None = None
 
 
-@dataclass(frozen=True)
-class Outcome:
+class Outcome(NamedTuple):
     """done, success, failure (None, "contact", "drop", "timeout" or "reflex"), t_a (s,
     or None), released (the human let go), the time of the verdict and, for a failure,
     its reason in words."""

@@ -83,7 +83,7 @@ class SafetyMeter:
 
     def _arm_energy(self, dq: np.ndarray) -> float:
         # The arm's joints moving, everything else still: 1/2 v^T M v.
-        self._v[self._arm] = dq
+        self._v[self._arm_slice] = dq
         mujoco.mj_mulM(self.sim.model, self.sim.data, self._mv, self._v)
         return 0.5 * float(self._v @ self._mv)
 

@@ -10,10 +10,12 @@ HandoverSim judge needs them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from services.simbot.hand import FINGER_RADIUS, PALM_HALF, digit_capsules
 from shared.catalog import CatalogObject
@@ -64,8 +66,7 @@ def add_human(spec: mujoco.MjSpec, obj: CatalogObject, palm: np.ndarray) -> None
     weld.solref = [0.005, 1.0]  # a firm grip: 5 ms time constant (MuJoCo's default: 20)
 
 
-@dataclass(frozen=True)
-class SceneContacts:
+class SceneContacts(NamedTuple):
     left_on_object: bool
     right_on_object: bool
     robot_touches_hand: bool
@@ -82,6 +83,9 @@ class HumanScene:
         self.model, self.data = model, data
         self.hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY)
         self.mocap = int(model.body_mocapid[self.hand])
+        # The hand's rows of MjData's arrays, as views (they live as long as the data).
+        self._mocap_pos = data.mocap_pos[self.mocap]
+        self._mocap_quat = data.mocap_quat[self.mocap]
         self.object = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
         self.weld = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, HOLD_WELD)
         self.robot_bodies = robot_bodies
@@ -103,14 +107,14 @@ class HumanScene:
         self._hand_size = model.geom_size[hand].copy()
 
     def move_hand(self, palm: np.ndarray) -> None:
-        self.data.mocap_pos[self.mocap] = palm[:3, 3]
+        self._mocap_pos[:] = palm[:3, 3]
         rotation = palm[:3, :3]
         # The bytes first: equal bytes are equal arrays, and cost a tenth of array_equal.
         if self._rotation is None or (rotation.tobytes() != self._rotation.tobytes()
                                       and not np.array_equal(rotation, self._rotation)):
             # A tremor moves the hand every tick but turns it only during a rotation.
             self._rotation = rotation.copy()
-            self.data.mocap_quat[self.mocap] = _wxyz(matrix_to_quat(rotation))
+            self._mocap_quat[:] = _wxyz(matrix_to_quat(rotation))
 
     def release(self) -> None:
         self.data.eq_active[self.weld] = 0
@@ -141,17 +145,9 @@ class HumanScene:
     def distance_to_hand(self, point: np.ndarray) -> float:
         """The distance (m) from a point (base frame) to the hand's palm, fingers and thumb
         (0 inside)."""
-        d, index, size = self.data, self._hand_index, self._hand_size
-        # The point in each geom's frame, all geoms at once.
-        local = np.einsum("gji,gj->gi", d.geom_xmat[index].reshape(-1, 3, 3),
-                          point - d.geom_xpos[index])
-        box = np.linalg.norm(np.maximum(np.abs(local) - size, 0.0), axis=1)
-        # A capsule along its z axis: radius size[0], half length size[1].
-        axial = np.clip(local[:, 2], -size[:, 1], size[:, 1])
-        off_axis = local.copy()
-        off_axis[:, 2] -= axial
-        capsule = np.maximum(np.linalg.norm(off_axis, axis=1) - size[:, 0], 0.0)
-        return float(np.min(np.where(self._hand_box, box, capsule)))
+        d = self.data
+        return _distance_to_geoms(np.asarray(point, dtype=float), d.geom_xpos, d.geom_xmat,
+                                  self._hand_index, self._hand_size, self._hand_box)
 
     def clearance(self, upto: float) -> float:
         """The smallest distance (m) between any robot collision geometry and the hand's
@@ -185,3 +181,32 @@ class HumanScene:
             if self.hand in pair and pair & self.robot_bodies:
                 touch = True
         return SceneContacts(left, right, touch, float(self.data.xpos[self.object][2]))
+
+
+@njit(cache=True, nogil=True)
+def _distance_to_geoms(point, xpos, xmat, index, size, is_box):
+    """The smallest distance from `point` to the boxes and z-axis capsules `index` (0
+    inside one): the point in each geom's frame, then the box's or the capsule's
+    distance (box: half sizes size[:3]; capsule: radius size[0], half length size[1])."""
+    nearest = np.inf
+    for n in range(index.shape[0]):
+        g = index[n]
+        local = np.zeros(3)
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += xmat[g, 3 * j + i] * (point[j] - xpos[g, j])
+            local[i] = acc
+        if is_box[n]:
+            sq = 0.0
+            for i in range(3):
+                out = max(abs(local[i]) - size[n, i], 0.0)
+                sq += out * out
+            distance = math.sqrt(sq)
+        else:
+            axial = min(max(local[2], -size[n, 1]), size[n, 1])
+            z = local[2] - axial
+            distance = max(math.sqrt(local[0] * local[0] + local[1] * local[1] + z * z)
+                           - size[n, 0], 0.0)
+        nearest = min(nearest, distance)
+    return nearest
