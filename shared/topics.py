@@ -60,6 +60,7 @@ TOPICS: tuple[Topic, ...] = (
     # the simulated person (simbot only)
     Topic("handover_outcome", "sim/outcome", m.HandoverOutcome, "per handover"),
     Topic("headset_sent", "sim/headset_sent", m.HeadsetSent, "1 kHz in lockstep"),
+    Topic("person_hand", "sim/person_hand", m.PersonHand, "1 kHz while following"),
     # every service
     Topic("event", "events", m.Event, "on an event", per_service=True),
     Topic("health", "health", m.ServiceHealth, "1 Hz", per_service=True),

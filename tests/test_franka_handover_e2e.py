@@ -8,8 +8,9 @@ object, which tests/franky_scene.py puts into franky-sim's scene where the perso
 it, and its hand reports the width and whether the grasp holds.
 Bridged: the person and the headset. simbot --follow sets its own FR3 from the driver's
 joint states and hand width every tick and runs the simulated person, the headset (UDP
-frames to the bridge) and the HandoverSim judge around it; the object stays fixed where
-the person holds it (it is fixed in franky-sim), so a drop cannot happen here.
+frames to the bridge) and the HandoverSim judge around it; it publishes where the palm
+truly is, and franky-sim's copy of the object, welded to a palm there, moves with it (a
+still, a translated and a rotated hand) until the person lets go.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ def _franky():
 OBJECT, SEED = "cardboard_box", 0
 
 
-def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
+@pytest.mark.parametrize("motion", ["still", "translation", "rotation"])
+def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
@@ -61,7 +63,8 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
     with ServiceGroup() as sim:
         host = loopback_host()
         sim.start("franky-scene", "tests.franky_scene",
-                  ["--hostname", host, "--object", OBJECT], tmp_path)
+                  ["--hostname", host, "--object", OBJECT, "--connect", endpoint,
+                   "--prefix", bus.prefix], tmp_path)
         wait_for_listener(sim, f"tcp/{host}:{FRANKY_SIM_PORT}")
         with ServiceGroup() as group:
             group.start("franka", "handover.driver",
@@ -90,7 +93,7 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
                 group.start("simbot", "handover.hosted",
                             client + fr3 + ["--timing", "realtime", "--follow",
                                             "--human", OBJECT,
-                                      "--motion", "still", "--seed", str(SEED),
+                                      "--motion", motion, "--seed", str(SEED),
                                       "--headset-udp", f"127.0.0.1:{udp}",
                                       "--headset-key", str(key)], tmp_path)
                 group.start("bridge", "services.headset_bridge.service",
@@ -119,5 +122,5 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path):
     # The same object and seed succeed on simbot's own FR3 (the episode: the services'
     # cores in one process, the same handover to the tick as the lockstep services,
     # tests/test_episode_matches_services.py).
-    sim_run = run_episode(OBJECT, "still", SEED, robot="fr3")
+    sim_run = run_episode(OBJECT, motion, SEED, robot="fr3")
     assert sim_run.success, sim_run

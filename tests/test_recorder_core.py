@@ -138,3 +138,21 @@ def test_every_topic_of_the_table_is_drawn_or_knowingly_not(tmp_path):
     rec.disconnect()
     assert drawn == {t.name for t in TOPICS}
     assert not core.draws("a_topic_added_without_a_view")
+
+
+def test_the_persons_true_palm_is_drawn_beside_the_measured_one(tmp_path):
+    """simbot following another simulator says where the palm truly is: drawn at its own
+    path, one row per message, so the headset's error shows against L.PALM."""
+    out = tmp_path / "person.rrd"
+    rec = rr.RecordingStream("recorder-core-person")
+    rec.save(str(out))
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog())
+    core.log_static()
+    for k in range(5):
+        core.record("person_hand", m.PersonHand(
+            stamp=0.001 * k, palm_pose=np.array([0.5, 0.01 * k, 0.3, 0.0, 0.0, 0.0, 1.0]),
+            held=k < 3), 0.0)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    assert summarize(out)[L.PERSON_PALM] == 5

@@ -322,6 +322,12 @@ class SessionRecorder:
         self.rec.log(L.EVENTS, rr.TextLog(f"operator: the person holds {o.object}",
                                           level=rr.TextLogLevel.INFO))
 
+    def _on_person_hand(self, p: m.PersonHand, received: float) -> None:
+        """The palm's true pose beside the bridge's measured one (L.PALM): their gap is
+        the headset's error and delay."""
+        self._add(L.PERSON_PALM, transform_columns, self._stamp(p.stamp), received,
+                  p.palm_pose)
+
     def _on_headset_sent(self, h: m.HeadsetSent, received: float) -> None:
         """Lockstep bookkeeping between simbot and the bridge: counted, not drawn (the
         datagrams themselves show as the skeleton)."""

@@ -33,6 +33,8 @@ LEFT_SKELETON_BONES = "/world/hand/left_skeleton/bones"
 PALM = "/world/hand/palm"
 OBJECT = "/world/hand/palm/object"
 GRASP_TARGET = "/world/hand/grasp"
+# The simulated person's palm where it truly is (simbot following another simulator).
+PERSON_PALM = "/world/person/palm"
 PREVIEW = "/world/preview/grasp"
 PREVIEW_GHOST = "/world/preview/grasp/ghost"
 

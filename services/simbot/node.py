@@ -17,6 +17,7 @@ from services.simbot.person_link import PersonLink
 from shared import clock
 from shared import messages as m
 from shared.bus import Idle, Periodic, enter_realtime, wait_for_services
+from shared.geometry import matrix_to_pose
 from shared.node import Node
 from shared.pairing import Sealer
 from shared.params import SimbotParams
@@ -104,6 +105,8 @@ class SimbotService(PersonLink, Node):
         self.pub_headset_sent = self.publisher("headset_sent") \
             if person is not None and headset_udp is not None and timing == "lockstep" \
             else None
+        # Following, the other simulator moves its copy of the object with the hand.
+        self.pub_person_hand = self.publisher("person_hand") if follow else None
         self.info = Periodic(session, topics, "robot_info")
 
     # --- inputs ------------------------------------------------------------------------
@@ -301,6 +304,9 @@ class SimbotService(PersonLink, Node):
             return
         s, t = self._followed, self.robot.time
         self._person_before(t)
+        p = self.person
+        self.pub_person_hand.put(m.PersonHand(
+            stamp=t, palm_pose=matrix_to_pose(p.palm), held=not p.judge.released))
         self.robot.follow(s.q, s.dq, s.gripper_width)
         self._person_after(self.robot.time)
         self.seq += 1

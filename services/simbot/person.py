@@ -112,6 +112,7 @@ class SimulatedPerson:
         self.t0 = 0.0
         self.hidden_until = 0.0  # the hand out of the headset's view until then
         self.start_palm: np.ndarray | None = None  # set by build: where a handover starts
+        self.palm: np.ndarray | None = None  # the palm's pose at the last step
         self.reachable = None
         self._object_in_palm = np.eye(4)
 
@@ -169,7 +170,7 @@ class SimulatedPerson:
         self.motion.trigger(event, t - self.t0)
 
     def before_step(self, t: float) -> list[bytes]:
-        palm = self.motion.palm(t - self.t0)
+        palm = self.palm = self.motion.palm(t - self.t0)
         if self.bring is not None and self.brought_at is None and self.scene.held:
             self._maybe_bring(t - self.t0, palm)
         if self.scene.held:

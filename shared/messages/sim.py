@@ -1,11 +1,13 @@
-"""Simulation only (simbot): its simulated headset's datagram count, and the verdict on a
-simulated handover."""
+"""Simulation only (simbot): its simulated headset's datagram count, where its simulated
+person's hand truly is, and the verdict on a simulated handover."""
 
 from __future__ import annotations
 
 from typing import ClassVar
 
-from shared.messages.schema import STAMP, Count, Flag, Message, Scalar, Text
+import numpy as np
+
+from shared.messages.schema import POSE, STAMP, Count, Flag, Message, Scalar, Text
 
 
 class HeadsetSent(Message):
@@ -16,6 +18,18 @@ class HeadsetSent(Message):
     stamp: float
     count: int
     SCHEMA: ClassVar = {"stamp": STAMP, "count": Count()}
+
+
+class PersonHand(Message):
+    """Simulation only: where simbot's simulated person's palm is at `stamp` (the truth,
+    not a headset's measurement: base frame, (px, py, pz, qx, qy, qz, qw)) and whether it
+    still holds the object. simbot publishes it every tick while it follows another
+    simulator's arm, so that that simulator moves its copy of the object with the hand."""
+
+    stamp: float
+    palm_pose: np.ndarray
+    held: bool
+    SCHEMA: ClassVar = {"stamp": STAMP, "palm_pose": POSE, "held": Flag()}
 
 
 FAILURES = ("", "contact", "drop", "timeout", "reflex")
