@@ -53,7 +53,11 @@ class EmulatedQuest:
                                     timeout=20000)
 
     def start(self) -> None:
-        self.page.evaluate("window.handoverPage.start()")
+        """A click on the page's Start button, as the person gives it: the immersive
+        session needs that user gesture. (Once immersive, the XR view covers the page:
+        the other buttons are reached through the hooks until the session has its own
+        controls.)"""
+        self.page.click("#start")
         self.page.wait_for_function("window.handoverPage.view.lastJoints.right",
                                     timeout=10000)
 
