@@ -240,9 +240,24 @@ def test_limiter_never_passes_a_non_finite_request():
     limiter = TorqueLimiter()
     limiter.reset(np.full(7, 2.0))
     tau, changed = limiter.limit(np.array([np.nan, 0, 0, 0, 0, 0, 0]))
-    assert changed and np.all(tau == 2.0)
+    assert changed and limiter.refused and np.all(tau == 2.0)
     tau, changed = limiter.limit(np.array([np.inf, 0, 0, 0, 0, 0, 0]))
-    assert changed and np.all(np.isfinite(tau))
+    assert changed and limiter.refused and np.all(np.isfinite(tau))
+
+
+def test_limiter_says_whether_it_changed_a_request_and_refuses_only_non_finite_ones():
+    """What the stack counts as torque_clipped, and the driver reports as refused."""
+    limiter = TorqueLimiter()
+    limiter.reset(np.zeros(7))
+    within = np.full(7, 0.5)  # inside the limits and half a tick's step
+    tau, changed = limiter.limit(within)
+    assert not changed and not limiter.refused and np.array_equal(tau, within)
+    tau, changed = limiter.limit(within + 5.0)  # a jump past 1 Nm in one tick
+    assert changed and not limiter.refused and np.allclose(tau, within + 1.0)
+    tau, changed = limiter.limit(np.full(7, np.nan))
+    assert changed and limiter.refused and np.allclose(tau, within + 1.0)
+    tau, changed = limiter.limit(within + 1.5)
+    assert not changed and not limiter.refused
 
 
 def test_gravity_follows_the_robot_and_is_never_added_twice():

@@ -55,3 +55,37 @@ def test_a_repeated_frame_is_prepared_once_and_a_new_one_again(profile):
     assert len(made) == 3
     stack.tick(_state(5), moved.restamped(0.005), AlphaInput(0.004, 0.1, 0.0, tilt=False))
     assert len(made) == 3
+
+
+def test_a_grasp_tilts_toward_the_tcp_within_the_objects_limit_unless_the_module_says_not(
+        profile):
+    """The object allows 0.3 rad of tilt about the finger axis; the hand holds it turned
+    0.6 rad from the TCP's approach: the prepared grasp turns 0.3 rad toward the TCP, and
+    none at all when the module's Alpha says not to tilt."""
+    from shared.grasp import tilted
+
+    tcp = FrankaKinematics().tcp_pose(READY_Q)
+    turned = tilted(tcp, 0.6)
+    turned[0, 3] += 0.2
+    pose = matrix_to_pose(turned)
+    msg = m.HandTarget(stamp=0.0, grasp_pose=pose, twist=np.zeros(6), palm_pose=pose,
+                       tracking=True, object="banana", grasp_tilt=0.3)
+    for alpha, expected in ((None, tilted(turned, -0.3)),
+                            (AlphaInput(0.0, 0.1, 0.0, tilt=False), turned)):
+        stack = ControlStack(profile.controller)
+        made = _counting(stack)
+        tick = stack.tick(_state(0), msg, alpha)
+        assert np.allclose(made[0].grasp, turned)  # the hand's grasp, as received
+        assert np.allclose(tick.out.grasp, expected, atol=1e-9)  # the one it pulls to
+
+
+def test_an_untracked_frame_is_not_prepared_and_the_last_tracked_target_is_held(profile):
+    """The bridge sends the hand's last pose when it loses it: the stack holds the target
+    it had, and never pulls toward what an untracked frame says."""
+    stack = ControlStack(profile.controller)
+    made = _counting(stack)
+    first = stack.tick(_state(0), _target(0.0))
+    lost = _target(0.001, dx=0.35).replace(tracking=False)
+    held = stack.tick(_state(1), lost)
+    assert len(made) == 1 and not held.tracking
+    assert np.array_equal(held.out.grasp, first.out.grasp)
