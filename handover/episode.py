@@ -91,7 +91,6 @@ class PartClock:
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(self.PARTS, 0.0)
-        self.ticks = 0
         self._last = time.perf_counter()
 
     def start(self) -> None:
