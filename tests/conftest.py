@@ -66,8 +66,6 @@ SMOKE = (
     "same_handover_to_the_tick[cooperative-plastic_cup-rotation-2]",
     # realtime, the controller hosted in simbot's loop
     "test_hosted_e2e.py::test_a_hosted_realtime_handover_succeeds[plastic_cup-rotation]",
-    "test_hosted_e2e.py::test_the_hosted_loop_applies_torques_within_the_franka_rate_limit_"
-    "every_tick",
     # the arm's limits, the watchdog, bad input
     "test_reach_e2e.py::test_requests_past_the_limits_reach_the_arm_at_the_limits_and_no_"
     "further",
@@ -83,7 +81,6 @@ SMOKE = (
     "test_headset_tls_e2e.py::test_a_self_signed_certificate_is_made_once_and_kept",
     # the recording, the replay, the viewer
     "test_recording_e2e.py::test_a_recorded_handover_holds_every_stream_at_full_rate",
-    "test_recording_e2e.py::test_the_recorder_survives_garbage_and_a_publisher_that_dies",
     "test_replay_e2e.py::test_a_damaged_capture_stops_the_session_with_simbots_reason",
     "test_view_web_e2e.py::test_the_web_viewer_listens_on_loopback_unless_bind_opens_it",
     # a real Franka's driver against franky-sim; another arm's controller
