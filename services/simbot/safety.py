@@ -23,6 +23,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from services.simbot.core import _as_slice
 from shared.geometry import rotation_vector
 
 NEAR_HAND_M = 0.20  # "within 20 cm of the hand" (ISO 10218-1's reduced speed)
@@ -43,8 +44,7 @@ class SafetyMeter:
     def __init__(self, sim, scene, capacity: int = 4096) -> None:
         self.sim, self.scene = sim, scene
         self.dq_max = np.array(sim.robot.limits.dq_max)
-        self._arm = np.asarray(sim.ids.arm_dof)
-        self._arm_slice = _as_slice(self._arm)
+        self._arm_slice = _as_slice(sim.ids.arm_dof)
         self._tcp = sim.tcp_site
         self._hand = scene.hand
         self._v = np.zeros(sim.model.nv)
@@ -56,7 +56,6 @@ class SafetyMeter:
         self.clearance = FAR_M
         self.near = False  # the TCP within NEAR_HAND_M of the hand (at 100 Hz)
         self.min_clearance = FAR_M
-        self._energy_from = 0  # a tick before this one is the first: no previous pose
 
     def update(self, t: float) -> None:
         """After the step that ended at t (the simulator's time)."""
@@ -105,13 +104,6 @@ class SafetyMeter:
 T, DQ, V_TCP, TCP = 0, slice(1, 8), slice(8, 11), slice(11, 14)
 PALM_POS, PALM_ROT, NEAR, ENERGY = slice(14, 17), slice(17, 26), 26, 27
 ROW = 28
-
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """A run of consecutive indices as a slice (a view, no gather), else the indices."""
-    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
-        return slice(int(index[0]), int(index[0]) + len(index))
-    return index
 
 
 def _peaks(rows: np.ndarray, dq_max: np.ndarray) -> dict:

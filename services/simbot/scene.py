@@ -189,9 +189,9 @@ def _distance_to_geoms(point, xpos, xmat, index, size, is_box):
     inside one): the point in each geom's frame, then the box's or the capsule's
     distance (box: half sizes size[:3]; capsule: radius size[0], half length size[1])."""
     nearest = np.inf
+    local = np.zeros(3)  # the point in geom n's frame
     for n in range(index.shape[0]):
         g = index[n]
-        local = np.zeros(3)
         for i in range(3):
             acc = 0.0
             for j in range(3):
