@@ -120,3 +120,43 @@ def test_a_whole_skeleton_relative_to_the_anchor_at_once_matches_joint_by_joint(
     one_by_one = np.array([matrix_to_pose(hs.relative_to_anchor(anchor, j)) for j in joints])
     assert np.allclose(batched, one_by_one, atol=1e-9)
     assert (batched[:, 6] >= 0).all()
+
+
+def _skeleton_by_arrays(anchor, joints):
+    """relative_poses_to_anchor as numpy array expressions (before it was compiled)."""
+    from shared.geometry import quat_to_matrix
+
+    def unit(q):
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    origin = hs.unity_to_robot_vector(anchor[:3])
+    rotation = quat_to_matrix(hs.unity_to_robot_quat(anchor[3:]))
+    ax, ay, az, aw = (unit(hs.unity_to_robot_quat(anchor[None, 3:]))
+                      * np.array([-1.0, -1.0, -1.0, 1.0])).T
+    bx, by, bz, bw = unit(hs.unity_to_robot_quat(joints[:, 3:])).T
+    q = np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                  aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz],
+                 axis=1)
+    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+    return np.concatenate([(hs.unity_to_robot_vector(joints[:, :3]) - origin) @ rotation, q],
+                          axis=1)
+
+
+def test_the_compiled_skeleton_gives_the_array_expressions_numbers_to_the_last_bit():
+    # The bench's trials stay the same to the tick only if the bridge's numbers do.
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        anchor = np.concatenate([rng.normal(size=3), (lambda q: q / np.linalg.norm(q))(
+            rng.normal(size=4))])
+        joints = np.concatenate([rng.normal(size=(hs.N_JOINTS, 3)),
+                                 rng.normal(size=(hs.N_JOINTS, 4))], axis=1)
+        joints = joints.astype(np.float32).astype(float)  # as decoded from the wire
+        assert np.array_equal(hs.relative_poses_to_anchor(anchor, joints),
+                              _skeleton_by_arrays(anchor, joints))
+
+
+def test_an_untracked_joint_of_zeros_gives_nan_not_an_error():
+    joints = np.zeros((hs.N_JOINTS, 7))
+    joints[1:, 6] = 1.0  # the palm's quaternion is zero: no direction
+    out = hs.relative_poses_to_anchor(np.array([0, 0, 0, 0, 0, 0, 1.0]), joints)
+    assert np.isnan(out[0, 3:]).all() and np.isfinite(out[1:]).all()
