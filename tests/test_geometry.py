@@ -83,3 +83,22 @@ def test_the_angle_between_two_point_triples_is_the_turn_between_their_tcps(rng)
     turned = tcp @ make_pose(rng.normal(size=3) * 0.1, axis_angle_to_matrix([1, 2, 0], 0.3))
     a, b = (virtual_link_points(t, 0.45, 0.45) for t in (tcp, turned))
     assert points_frame_angle(a, b) == pytest.approx(0.3)
+
+
+def test_the_compiled_twins_give_the_python_conversions_numbers_to_the_last_bit(rng):
+    # The bridge's low-pass runs on the twins; the bench's trials stay the same only if
+    # they agree with the Python conversions bit for bit, in every branch.
+    from shared.geometry import quat_into_rotation, quat_to_matrix, rotation_to_quat
+
+    branches = set()
+    for i in range(4000):
+        q = rng.normal(size=4)
+        q[i % 4] *= 20.0  # each component dominant in turn: each of the four branches
+        r = quat_to_matrix(q)
+        twin = np.empty((3, 3))
+        quat_into_rotation(*q.tolist(), twin)
+        assert np.array_equal(twin, r)
+        assert np.array_equal(rotation_to_quat(r), matrix_to_quat(r))
+        tr = np.trace(r)
+        branches.add(0 if tr > 0 else 1 + int(np.argmax(np.diag(r))))
+    assert branches == {0, 1, 2, 3}

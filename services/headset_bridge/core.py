@@ -20,15 +20,17 @@ within a hand's span of the palm.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from services.headset_bridge.hand import Hand, hand_from_unity
 from shared.catalog import CatalogObject
-from shared.headset import PALM, HandFrame
+from shared.headset import N_JOINTS, PALM, HandFrame
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
 NO_FLAGS = np.zeros(0, dtype=bool)
@@ -76,8 +78,24 @@ class BridgeOutput:
     grasp_tilt: float = 0.0
 
 
+@functools.cache
+def load_kernels() -> None:
+    """Load the compiled kernels of a frame's path (numba's cache, or compile them) once per
+    process, at start-up: the first frame would otherwise wait about a second for them,
+    and the frames behind it would arrive as a flood."""
+    hand_from_unity(HandFrame(0, 0.0, "right", True, np.r_[0.0, 0, 0, 0, 0, 0, 1],
+                              np.tile([0.0, 0, 0, 0, 0, 0, 1], (N_JOINTS, 1)),
+                              np.zeros(N_JOINTS), np.ones(N_JOINTS, dtype=bool)))
+    low_pass, velocity = PoseLowPass(), HandVelocityKalman()
+    for t in (0.0, 0.01):
+        low_pass.update(t, np.eye(4))
+        velocity.update(t, np.eye(4)[:3, 3])
+    _farthest(np.zeros((N_JOINTS, 3)), np.ones(N_JOINTS, dtype=bool))
+
+
 class BridgeCore:
     def __init__(self, obj: CatalogObject, params: BridgeParams = BridgeParams()) -> None:
+        load_kernels()
         self.params = params
         self.object = obj
         self.low_pass = PoseLowPass(params.cutoff_hz)
@@ -139,8 +157,7 @@ class BridgeCore:
         from the palm; skeleton_refused says why). An untracked joint's row is kept, and
         flagged so by the hand's valid flags."""
         in_palm = (hand.joints[:, :3] - palm[:3, 3]) @ palm[:3, :3]
-        valid = np.asarray(hand.valid, dtype=bool)
-        farthest = float(np.max(np.linalg.norm(in_palm[valid], axis=1), initial=0.0))
+        farthest = _farthest(in_palm, np.asarray(hand.valid, dtype=bool))
         if farthest > self.params.max_joint_distance_m:
             self.skeleton_refused = (f"a joint {farthest:.3g} m from the palm, more than "
                                      f"{self.params.max_joint_distance_m:g} m")
@@ -198,6 +215,17 @@ class BridgeCore:
                                  False, t, self.last.joints, self.last.joint_valid,
                                  self.last.grasp_tilt)
         return self.last
+
+
+@njit(cache=True, nogil=True)
+def _farthest(points, valid):
+    """The largest norm (m) of the rows of points (n, 3) flagged valid (0 for none)."""
+    farthest = 0.0
+    for i in range(points.shape[0]):
+        if valid[i]:
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            farthest = max(farthest, math.sqrt(x * x + y * y + z * z))
+    return farthest
 
 
 def joint_rows(out: BridgeOutput) -> np.ndarray:

@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
-from shared.geometry import matrix_to_quat, quat_normalize, quat_to_matrix
+from shared.geometry import quat_into_rotation, rotation_to_quat
 
 MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far from overflow
 
@@ -22,7 +23,7 @@ MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far f
 def _checked(t: float, position: np.ndarray) -> np.ndarray:
     """position (3,) as float64, once t and it are finite and it is within MAX_POSITION_M
     of the origin; ValueError otherwise."""
-    p = np.asarray(position, dtype=float)
+    p = np.ascontiguousarray(position, dtype=float)  # one signature for the kernels
     if p.shape != (3,):
         raise ValueError(f"position: shape {p.shape}, expected (3,)")
     if not math.isfinite(t):
@@ -53,23 +54,34 @@ class PoseLowPass:
 
     def update(self, t: float, pose: np.ndarray) -> np.ndarray:
         """Filter the 4x4 pose measured at time t (s); returns the filtered 4x4 pose."""
-        position = _checked(t, pose[:3, 3])
+        _checked(t, pose[:3, 3])
         if not np.isfinite(pose[:3, :3]).all():
             raise ValueError("pose: the rotation is not finite")
-        q = matrix_to_quat(pose[:3, :3])
-        if self.t is None or t <= self.t:
-            self.position, self.quat = position.copy(), q
-        else:
-            a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t - self.t))
-            if q @ self.quat < 0:
-                q = -q
-            self.position = self.position + a * (position - self.position)
-            self.quat = quat_normalize(self.quat + a * (q - self.quat))
+        restart = self.t is None or t <= self.t
+        a = 0.0 if restart else 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t - self.t))
+        out, self.position, self.quat = _low_pass(np.ascontiguousarray(pose, dtype=float),
+                                                  self.position, self.quat, a, restart)
         self.t = t
-        out = np.eye(4)
-        out[:3, :3] = quat_to_matrix(self.quat)
-        out[:3, 3] = self.position
         return out
+
+
+@njit(cache=True, nogil=True)
+def _low_pass(pose, position, quat, a, restart):
+    """(filtered 4x4, position, quaternion) after blending the measured pose by a (or
+    starting at it): PoseLowPass's step, compiled."""
+    q = rotation_to_quat(pose)
+    if restart:
+        position, quat = pose[:3, 3].copy(), q
+    else:
+        if np.dot(q, quat) < 0:
+            q = -q
+        position = position + a * (pose[:3, 3] - position)
+        quat = quat + a * (q - quat)
+        quat = quat / math.sqrt(np.dot(quat, quat))  # quat_normalize's
+    out = np.eye(4)
+    quat_into_rotation(quat[0], quat[1], quat[2], quat[3], out)
+    out[:3, 3] = position
+    return out, position, quat
 
 
 class HandVelocityKalman:
@@ -82,7 +94,8 @@ class HandVelocityKalman:
 
     The textbook equations in the 6x6 form, with the same products in the same order as
     filterpy's KalmanFilter but without its per-call set-up, so that the estimates are
-    the same to the last bit.
+    the same to the last bit; compiled (`_predict_correct`), its products by the same BLAS
+    as numpy's.
     """
 
     def __init__(self, accel_std: float = 0.5, position_std: float = 0.005,
@@ -95,11 +108,8 @@ class HandVelocityKalman:
         self.max_gap_s = max_gap_s
         self.x = np.zeros(6)
         self.P = np.eye(6)
-        self._F = np.eye(6)  # its dt block is set per step
-        self._Q = np.zeros((6, 6))
         self._H = np.hstack([np.eye(3), np.zeros((3, 3))])
         self._R = np.eye(3) * position_std**2
-        self._I = np.eye(6)
         self.t: float | None = None
 
     def reset(self) -> None:
@@ -115,31 +125,33 @@ class HandVelocityKalman:
             return self.x[3:].copy()
         dt = t - self.t
         self.t = t
-        self._predict(dt)
-        self._correct(z)
-        return self.x[3:].copy()
-
-    def _predict(self, dt: float) -> None:
-        F, Q = self._F, self._Q
-        F[0, 3] = F[1, 4] = F[2, 5] = dt
-        # Discrete white-acceleration noise, per axis.
+        # Discrete white-acceleration noise, per axis (its powers in Python: the compiled
+        # dt**4 would multiply, which rounds otherwise).
         a = self.accel_std**2
-        pp, pv, vv = a * (dt**4 / 4), a * (dt**3 / 2), a * dt**2
-        for i in range(3):
-            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = pp, pv, pv, vv
-        self.x = np.dot(F, self.x)
-        self.P = np.dot(np.dot(F, self.P), F.T) + Q
-
-    def _correct(self, z: np.ndarray) -> None:
-        H, R, P = self._H, self._R, self.P
-        y = z - np.dot(H, self.x)
-        PHT = np.dot(P, H.T)
-        K = np.dot(PHT, np.linalg.inv(np.dot(H, PHT) + R))
-        self.x = self.x + np.dot(K, y)
-        I_KH = self._I - np.dot(K, H)
-        # Joseph form: (I - KH) P (I - KH)^T + K R K^T.
-        self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+        self.x, self.P = _predict_correct(self.x, self.P, self._H, self._R, z, dt,
+                                          a * (dt**4 / 4), a * (dt**3 / 2), a * dt**2)
+        return self.x[3:].copy()
 
     @property
     def velocity(self) -> np.ndarray:
         return self.x[3:].copy()
+
+
+@njit(cache=True, nogil=True)
+def _predict_correct(x, P, H, R, z, dt, pp, pv, vv):
+    """(x, P) after the prediction over dt (s) with the noise terms pp, pv, vv, and the
+    correction by the measured position z: the 6x6 equations, Joseph form."""
+    F, Q, eye = np.eye(6), np.zeros((6, 6)), np.eye(6)
+    for i in range(3):
+        F[i, i + 3] = dt
+        Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = pp, pv, pv, vv
+    x = np.dot(F, x)
+    P = np.dot(np.dot(F, P), F.T) + Q
+    y = z - np.dot(H, x)
+    PHT = np.dot(P, H.T)
+    K = np.dot(PHT, np.linalg.inv(np.dot(H, PHT) + R))
+    x = x + np.dot(K, y)
+    I_KH = eye - np.dot(K, H)
+    # Joseph form: (I - KH) P (I - KH)^T + K R K^T.
+    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    return x, P
