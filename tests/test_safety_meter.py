@@ -123,3 +123,20 @@ def test_the_arm_s_kinetic_energy_near_the_hand_is_half_dq_m_dq(scene):
     expected = 0.5 * 0.25 * full[dof[1], dof[1]]
     assert meter.figures()["peak_kinetic_energy_near_hand"] == pytest.approx(expected, abs=1e-4)
     assert not math.isclose(expected, 0.0)
+
+
+def test_the_clearance_is_the_nearest_pair_measured_one_by_one(scene):
+    # The pairs it leaves unmeasured (by their bounds) never hold the nearest distance:
+    # against every robot-hand pair measured by MuJoCo, at hand poses around the gripper.
+    sim, scene = scene
+    m, d = sim.model, sim.data
+    tcp = _tcp(sim)
+    rng = np.random.default_rng(7)
+    fromto = np.zeros(6)
+    for _ in range(40):
+        turn = axis_angle_to_matrix(rng.normal(size=3), rng.uniform(0, math.pi))
+        _place_hand(sim, scene, _palm_at(tcp + rng.normal(0.0, 0.08, 3), turn))
+        every_pair = min(mujoco.mj_geomDistance(m, d, r, h, FAR_M, fromto)
+                         for r in scene.robot_geoms for h in scene.hand_geoms)
+        assert scene.clearance(FAR_M) == pytest.approx(max(min(every_pair, FAR_M), 0.0),
+                                                       abs=1e-9)

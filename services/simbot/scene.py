@@ -27,6 +27,10 @@ HAND_BODY, OBJECT_BODY, HOLD_WELD = "human_hand", "held_object", "human_hold"
 # that holds it (the weld does the holding).
 HAND_CONTYPE, HAND_CONAFFINITY = 4, 1
 OBJECT_CONTYPE, OBJECT_CONAFFINITY = 2, 3
+# A pair is measured unless its lower bound exceeds the nearest distance so far by more than
+# this: far above the narrow phase's own tolerance (MuJoCo's ccd_tolerance, 1e-6 m), so a
+# pair left out would have measured at least that distance.
+BOUND_SLACK_M = 1e-5
 SHAPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
           "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
 
@@ -152,17 +156,28 @@ class HumanScene:
     def clearance(self, upto: float) -> float:
         """The smallest distance (m) between any robot collision geometry and the hand's
         (palm, fingers, thumb), or `upto` if none is nearer. Only the pairs whose bounding
-        spheres come within `upto` are measured exactly (a pair costs ~5 us)."""
+        spheres come within `upto` are measured exactly (a pair costs ~5 us), nearest
+        sphere first; a pair that cannot come nearer than the nearest so far (by the
+        distance from the robot geom's centre to the hand geom, less its bounding radius)
+        is not measured, as it would not change it."""
         m, d = self.model, self.data
         robot, hand = self._robot_index, self._hand_index
-        # Every pair's bounding-sphere gap at once; the nearest pairs first.
-        gaps = (np.linalg.norm(d.geom_xpos[robot][:, None] - d.geom_xpos[hand][None], axis=2)
-                - m.geom_rbound[robot][:, None] - m.geom_rbound[hand][None])
+        # Every pair's bounding-sphere gap and bound at once; the nearest spheres first.
+        gaps, bounds = _pair_gaps(d.geom_xpos, d.geom_xmat, m.geom_rbound, robot, hand,
+                                  self._hand_size, self._hand_box)
+        order = np.argsort(gaps, axis=None)
+        sorted_gaps = gaps.ravel()[order]
+        within = int(np.searchsorted(sorted_gaps, upto, side="left"))  # the gaps below upto
+        order = order[:within]
+        bounds = bounds.ravel()[order]
         best = upto
-        for flat in np.argsort(gaps, axis=None):
-            i, j = divmod(int(flat), len(hand))
-            if gaps[i, j] >= best:
+        for flat, gap, bound in zip(order.tolist(), sorted_gaps[:within].tolist(),
+                                    bounds.tolist()):
+            if gap >= best:
                 break
+            if bound >= best + BOUND_SLACK_M:
+                continue  # it would measure at least `best`: no change
+            i, j = divmod(flat, len(hand))
             best = min(best, mujoco.mj_geomDistance(m, d, int(robot[i]), int(hand[j]), best,
                                                     self._fromto))
         return max(best, 0.0)
@@ -186,27 +201,52 @@ class HumanScene:
 @njit(cache=True, nogil=True)
 def _distance_to_geoms(point, xpos, xmat, index, size, is_box):
     """The smallest distance from `point` to the boxes and z-axis capsules `index` (0
-    inside one): the point in each geom's frame, then the box's or the capsule's
-    distance (box: half sizes size[:3]; capsule: radius size[0], half length size[1])."""
+    inside one): _distance_to_geom of each."""
     nearest = np.inf
-    local = np.zeros(3)  # the point in geom n's frame
+    local = np.zeros(3)
     for n in range(index.shape[0]):
-        g = index[n]
-        for i in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += xmat[g, 3 * j + i] * (point[j] - xpos[g, j])
-            local[i] = acc
-        if is_box[n]:
-            sq = 0.0
-            for i in range(3):
-                out = max(abs(local[i]) - size[n, i], 0.0)
-                sq += out * out
-            distance = math.sqrt(sq)
-        else:
-            axial = min(max(local[2], -size[n, 1]), size[n, 1])
-            z = local[2] - axial
-            distance = max(math.sqrt(local[0] * local[0] + local[1] * local[1] + z * z)
-                           - size[n, 0], 0.0)
-        nearest = min(nearest, distance)
+        nearest = min(nearest, _distance_to_geom(point, xpos, xmat, index[n], size[n],
+                                                 is_box[n], local))
     return nearest
+
+
+@njit(cache=True, nogil=True)
+def _pair_gaps(xpos, xmat, rbound, robot, hand, size, is_box):
+    """(gaps, bounds), each (robot, hand) m: the gap between each pair's bounding spheres
+    (the same numbers as numpy's norm of the centres' difference, less both radii), and a
+    lower bound of its distance: from the robot geom's centre to the hand geom, less the
+    robot geom's bounding radius (every point of it lies within that radius of its
+    centre)."""
+    gaps = np.empty((robot.shape[0], hand.shape[0]))
+    bounds = np.empty((robot.shape[0], hand.shape[0]))
+    local = np.zeros(3)
+    for i in range(robot.shape[0]):
+        r = robot[i]
+        for n in range(hand.shape[0]):
+            h = hand[n]
+            x, y, z = xpos[r, 0] - xpos[h, 0], xpos[r, 1] - xpos[h, 1], xpos[r, 2] - xpos[h, 2]
+            gaps[i, n] = math.sqrt(x * x + y * y + z * z) - rbound[r] - rbound[h]
+            bounds[i, n] = _distance_to_geom(xpos[r], xpos, xmat, h, size[n], is_box[n],
+                                             local) - rbound[r]
+    return gaps, bounds
+
+
+@njit(cache=True, nogil=True)
+def _distance_to_geom(point, xpos, xmat, g, size, is_box, local):
+    """The distance from `point` to geom g, a box (half sizes size[:3]) or a z-axis capsule
+    (radius size[0], half length size[1]), 0 inside: the point in the geom's frame (into
+    the scratch `local`), then the box's or the capsule's distance."""
+    for i in range(3):
+        acc = 0.0
+        for j in range(3):
+            acc += xmat[g, 3 * j + i] * (point[j] - xpos[g, j])
+        local[i] = acc
+    if is_box:
+        sq = 0.0
+        for i in range(3):
+            out = max(abs(local[i]) - size[i], 0.0)
+            sq += out * out
+        return math.sqrt(sq)
+    axial = min(max(local[2], -size[1]), size[1])
+    z = local[2] - axial
+    return max(math.sqrt(local[0] * local[0] + local[1] * local[1] + z * z) - size[0], 0.0)
