@@ -12,6 +12,7 @@ from services.simbot.human import (
     WORKSPACE,
     HandMotion,
     Move,
+    Tremor,
     min_jerk,
     sample_motion,
 )
@@ -73,6 +74,17 @@ def test_tremor_is_a_millimetre_scale_shake():
     offsets = np.array([motion.pose(t)[0][:3, 3] - START[:3, 3]
                         for t in np.arange(0, 3, 0.001)])
     assert 0.0001 < np.abs(offsets).max() <= 0.001
+
+
+def test_the_tremor_s_velocity_is_the_rate_of_its_shake():
+    tremor = Tremor(phases=(0.3, 1.1, 2.0))
+    for t in (0.0, 0.37, 1.9):
+        position, velocity = tremor.offset(t)
+        assert position == tremor.position(t)
+        h = 1e-6
+        rate = (np.array(tremor.position(t + h)) - np.array(tremor.position(t - h))) / (2 * h)
+        assert np.allclose(velocity, rate, rtol=1e-5, atol=1e-9)
+        assert np.abs(velocity).max() > 0.01  # 8-12 Hz at 0.5 mm: centimetres a second
 
 
 def test_the_same_seed_gives_the_same_motion():

@@ -85,24 +85,39 @@ class Tremor:
     phases: tuple[float, ...] = (0.0, 1.3, 2.9)
 
     @functools.cached_property
-    def _waves(self) -> tuple[np.ndarray, np.ndarray, float]:
-        # (angular frequencies (n, 1), phases (n, 3), amplitude per sinusoid): the same
-        # sums as written out per axis, evaluated as one array expression per tick.
-        w = 2 * math.pi * np.array(self.frequencies)[:, None]
+    def _waves(self) -> tuple[list[float], list[list[float]], float]:
+        # (angular frequencies (n,), phases (n, 3), amplitude per sinusoid), as floats: the
+        # same sums as written out per axis, by math.sin (the same libm as numpy's here, so
+        # the same numbers), a third of the array expression's cost per tick.
+        w = 2 * math.pi * np.array(self.frequencies)
         i = np.arange(len(self.frequencies))[:, None]
         phases = np.array(self.phases)[:, None] + 2.1 * np.arange(3)[None, :] + 0.7 * i
-        return w, phases, self.amplitude / len(self.frequencies)
+        return w.tolist(), phases.tolist(), self.amplitude / len(self.frequencies)
 
-    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(position offset, velocity) at t."""
+    def offset(self, t: float) -> tuple[list[float], list[float]]:
+        """(position offset, velocity) at t, each (x, y, z)."""
         w, phases, a = self._waves
-        arg = w * t + phases
-        return a * np.sin(arg).sum(axis=0), a * (w * np.cos(arg)).sum(axis=0)
+        position, velocity = [], []
+        for axis in range(3):
+            p = math.sin(w[0] * t + phases[0][axis])
+            v = w[0] * math.cos(w[0] * t + phases[0][axis])
+            for n in range(1, len(w)):
+                p += math.sin(w[n] * t + phases[n][axis])
+                v += w[n] * math.cos(w[n] * t + phases[n][axis])
+            position.append(a * p)
+            velocity.append(a * v)
+        return position, velocity
 
-    def position(self, t: float) -> np.ndarray:
+    def position(self, t: float) -> list[float]:
         """The position offset at t alone (offset(t)[0])."""
         w, phases, a = self._waves
-        return a * np.sin(w * t + phases).sum(axis=0)
+        out = []
+        for axis in range(3):
+            p = math.sin(w[0] * t + phases[0][axis])
+            for n in range(1, len(w)):
+                p += math.sin(w[n] * t + phases[n][axis])
+            out.append(a * p)
+        return out
 
 
 class HandMotion:
