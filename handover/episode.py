@@ -152,8 +152,8 @@ class _Bridge:
             self.last, changed = lost, True
         if changed or self.message is None:
             self.message = _target_message(self.last, t)
-        else:  # the same target, stamped with this state's time
-            self.message = self.message._replace(stamp=t)
+        else:  # the same target (the same arrays), stamped with this state's time
+            self.message = TargetInput(t, *self.message[1:])
         return self.message
 
 

@@ -76,11 +76,12 @@ def quat_into_rotation(x, y, z, w, r):
 
 
 @njit(cache=True, nogil=True)
-def rotation_to_quat(r):
-    """matrix_to_quat of r[:3, :3]: its compiled twin, for kernels, the same numbers to the
-    last bit (tests/test_geometry.py); NaN for a matrix that is not finite."""
+def rotation_into_quat(r, q):
+    """matrix_to_quat of r[:3, :3], written into q (4,): its compiled twin, for kernels,
+    the same numbers to the last bit (tests/test_geometry.py); NaN for a matrix that is
+    not finite. (It writes, not returns: numba 0.6x fails to hand an array back to Python
+    from a cached function that compiled code called first.)"""
     tr = r[0, 0] + r[1, 1] + r[2, 2]
-    q = np.empty(4)
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
         q[0], q[1], q[2], q[3] = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s,
@@ -97,8 +98,9 @@ def rotation_to_quat(r):
         s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
         q[0], q[1], q[2], q[3] = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4,
                                   (r[1, 0] - r[0, 1]) / s)
-    q = q / math.sqrt(np.dot(q, q))  # quat_normalize's: the same BLAS dot as numpy's
-    return q if q[3] >= 0 else -q
+    q[:] = q / math.sqrt(np.dot(q, q))  # quat_normalize's: the same BLAS dot as numpy's
+    if not q[3] >= 0:
+        q[:] = -q
 
 
 def matrices_to_quats(r: np.ndarray) -> np.ndarray:

@@ -88,7 +88,7 @@ def test_the_angle_between_two_point_triples_is_the_turn_between_their_tcps(rng)
 def test_the_compiled_twins_give_the_python_conversions_numbers_to_the_last_bit(rng):
     # The bridge's low-pass runs on the twins; the bench's trials stay the same only if
     # they agree with the Python conversions bit for bit, in every branch.
-    from shared.geometry import quat_into_rotation, quat_to_matrix, rotation_to_quat
+    from shared.geometry import quat_into_rotation, quat_to_matrix, rotation_into_quat
 
     branches = set()
     for i in range(4000):
@@ -98,7 +98,9 @@ def test_the_compiled_twins_give_the_python_conversions_numbers_to_the_last_bit(
         twin = np.empty((3, 3))
         quat_into_rotation(*q.tolist(), twin)
         assert np.array_equal(twin, r)
-        assert np.array_equal(rotation_to_quat(r), matrix_to_quat(r))
+        quat = np.empty(4)
+        rotation_into_quat(r, quat)
+        assert np.array_equal(quat, matrix_to_quat(r))
         tr = np.trace(r)
         branches.add(0 if tr > 0 else 1 + int(np.argmax(np.diag(r))))
     assert branches == {0, 1, 2, 3}

@@ -14,6 +14,7 @@ it leaves; the Franka driver sends its torques through the same one.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -124,8 +125,7 @@ def _view(part: slice, shape: tuple[int, ...] | None = None) -> property:
     return property(lambda self: self.values[part].reshape(shape))
 
 
-@dataclass(frozen=True, eq=False)
-class TickOutput:
+class TickOutput(NamedTuple):  # made every tick: a tuple is the cheapest to make
     """What one tick computed, as views into its own flat buffer (services.controller.
     kernel.Layout): torques (Nm), forces (N) on the gripper points, points (m) and the
     pair distances (m; zeros without a target), the stored virtual energy (J), the
@@ -334,10 +334,14 @@ class VmcController:
             grasp = tilted(grasp, grasp_tilt(tcp[:3, :3], grasp[:3, :3], tilt_limit))
         lever = self.link_offsets @ grasp[:3, :3].T
         twist = target.twist
-        velocity = twist[:3] + np.cross(twist[3:], lever) if twist[3:].any() else \
-            np.broadcast_to(twist[:3], (3, 3))
+        wx, wy, wz = twist[3:].tolist()
+        if wx or wy or wz:
+            velocity = np.ascontiguousarray(twist[:3] + np.cross(twist[3:], lever))
+        else:  # every point moves with the hand
+            velocity = np.empty((3, 3))
+            velocity[:] = twist[:3]
         return PreparedTarget(target, np.ascontiguousarray(grasp), order, lever,
-                              np.ascontiguousarray(velocity), self._centres(target),
+                              velocity, self._centres(target),
                               *_hand(target.palm_position, twist[:3]))
 
     def prepare_hold(self, q: np.ndarray, last: Target) -> PreparedTarget:

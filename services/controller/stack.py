@@ -26,7 +26,6 @@ gives.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -71,8 +70,7 @@ class AlphaInput(NamedTuple):
     tilt: bool = True
 
 
-@dataclass(frozen=True, eq=False)
-class RobotState:
+class RobotState(NamedTuple):  # made every tick: a tuple is the cheapest to make
     """What the stack needs of the robot each tick: stamp (s), q (rad), dq (rad/s),
     gripper width (m), whether the robot compensates gravity itself, and its tick
     counter. A JointState message has these fields."""
@@ -85,8 +83,7 @@ class RobotState:
     robot_adds_gravity: bool
 
 
-@dataclass(frozen=True, eq=False)
-class StackTick:
+class StackTick(NamedTuple):  # made every tick: a tuple is the cheapest to make
     """One tick of the stack: the torque to send (Nm, limited) and whether the limiter
     changed the request; the tick's output; the inputs it used (tracking, alpha, shift,
     whether gravity was added); and whether the arm is armed."""
@@ -166,12 +163,11 @@ class ControlStack:
         if msg is None or not msg.tracking:
             return
         tilt = msg.grasp_tilt if alpha_msg is None or alpha_msg.tilt else 0.0
-        arrays = (msg.grasp_pose, msg.twist, msg.palm_pose, msg.hand_joints, tilt)
         seen = self._arrays
-        if len(seen) == 5 and all(a is b for a, b in zip(arrays[:4], seen)) and \
-                tilt == seen[4]:
+        if seen and msg.grasp_pose is seen[0] and msg.twist is seen[1] and \
+                msg.palm_pose is seen[2] and msg.hand_joints is seen[3] and tilt == seen[4]:
             return
-        self._arrays = arrays
+        self._arrays = (msg.grasp_pose, msg.twist, msg.palm_pose, msg.hand_joints, tilt)
         key = (msg.grasp_pose.tobytes(), msg.twist.tobytes(), msg.palm_pose.tobytes(),
                msg.hand_joints.tobytes(), tilt)
         if key != self._key:

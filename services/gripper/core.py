@@ -46,6 +46,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -86,8 +87,7 @@ class Transition:
         return self.source is self.target
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):  # made every tick: a tuple is the cheapest to make
     """alpha (m) toward the gripper base, shift (m) along the finger travel (the grasp
     frame's y) and shift_x (m) across the finger pads (its x): the offsets of the target
     the controller pulls toward."""

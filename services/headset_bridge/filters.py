@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from shared.geometry import quat_into_rotation, rotation_to_quat
+from shared.geometry import quat_into_rotation, rotation_into_quat
 
 MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far from overflow
 
@@ -69,7 +69,8 @@ class PoseLowPass:
 def _low_pass(pose, position, quat, a, restart):
     """(filtered 4x4, position, quaternion) after blending the measured pose by a (or
     starting at it): PoseLowPass's step, compiled."""
-    q = rotation_to_quat(pose)
+    q = np.empty(4)
+    rotation_into_quat(pose, q)
     if restart:
         position, quat = pose[:3, 3].copy(), q
     else:
