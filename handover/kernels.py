@@ -9,23 +9,39 @@ it, a process loads each kernel from the cache in milliseconds.
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 
-def compile_ahead() -> None:
-    """Call each kernel once, with the argument types the cell calls it with."""
-    from services.controller.core import compile_ahead as controller_kernels
-    from services.headset_bridge.core import load_kernels as bridge_kernels
+def controller_kernels() -> None:
+    """The 1 kHz tick (both profiles' shapes) and the torque limiter."""
+    from services.controller.core import compile_ahead
+
+    compile_ahead()
+
+
+def other_kernels() -> None:
+    """A hand frame's path through the bridge; simbot's reflexes and the safety meter's
+    geometry."""
+    from services.headset_bridge.core import load_kernels
     from services.simbot.person import SimulatedPerson
     from services.simbot.safety import FAR_M
     from shared.params import SimbotParams
 
-    controller_kernels()  # the 1 kHz tick and the torque limiter
-    bridge_kernels()  # a hand frame's path
+    load_kernels()
     person = SimulatedPerson.build(SimbotParams(), "banana", "still", 0)  # the reflexes
-    person.scene.clearance(FAR_M)  # the safety meter's geometry
+    person.scene.clearance(FAR_M)
     person.scene.distance_to_hand(np.zeros(3))
+
+
+def compile_ahead() -> None:
+    """Call each kernel once, with the argument types the cell calls it with: the
+    controller's in a second process (most of the compile time; they share no kernel)."""
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        controller = pool.submit(controller_kernels)
+        other_kernels()
+        controller.result()
 
 
 def main() -> int:
