@@ -72,13 +72,12 @@ SMOKE = (
     "test_watchdog_e2e.py::test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_"
     "the_last_command",
     "test_bad_input_e2e.py::test_bad_messages_are_counted_and_never_reach_the_torques",
-    # the headset clients, the page in Chromium, TLS
+    # the headset clients, the page in Chromium (its certificates: --full)
     "test_headset_clients_e2e.py::test_the_same_hand_through_the_page_hts_and_udp_gives_the_"
     "same_palm",
     "test_headset_clients_e2e.py::test_bad_input_on_every_client_path_is_refused_and_the_good_"
     "headset_keeps_streaming",
     "test_page_handover_e2e.py::test_a_handover_fed_through_the_page_succeeds",
-    "test_headset_tls_e2e.py::test_a_self_signed_certificate_is_made_once_and_kept",
     # the recording, the replay, the viewer
     "test_recording_e2e.py::test_a_recorded_handover_holds_every_stream_at_full_rate",
     "test_replay_e2e.py::test_a_damaged_capture_stops_the_session_with_simbots_reason",
@@ -87,10 +86,8 @@ SMOKE = (
     "test_franka_e2e.py::test_a_stalled_stream_is_reported_with_the_robots_reason_and_"
     "recovered_on_request",
     "test_robot_models.py::test_a_controller_built_for_another_arm_sends_no_torque",
-    # the secure two-machine cell
+    # the secure two-machine cell (what it refuses: --full)
     "test_secure_cell_e2e.py::test_the_robot_side_runs_normally_over_tls",
-    "test_secure_cell_e2e.py::test_a_client_the_cell_does_not_know_gets_nothing_in_or_out"
-    "[plain_tcp]",
     # starting and stopping a deployment
     "test_run_e2e.py::test_ctrl_c_stops_every_service_of_the_robot_deployment[hosted-names0]",
     "test_ports_e2e.py::test_a_service_on_a_port_in_use_exits_with_one_line_naming_port_and_"
