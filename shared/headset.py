@@ -295,16 +295,19 @@ def decode_hand(data: bytes) -> HandFrame:
     if not isinstance(valid, bytes) or len(valid) != N_JOINTS:
         raise HeadsetError(f"valid: expected {N_JOINTS} bytes of flags")
     valid_flags = np.frombuffer(valid, dtype=np.uint8).astype(bool)
-    # float32 values squared stay far inside float64: no overflow in these norms.
-    norms = np.linalg.norm(joints[:, 3:], axis=1)
-    bad = np.flatnonzero(valid_flags & (np.abs(norms - 1.0) > 0.01))
-    if bad.size:
-        raise HeadsetError(f"joints: joint {int(bad[0])} has quaternion norm "
-                           f"{norms[bad[0]]:.4g}")
-    distances = np.linalg.norm(joints[:, :3], axis=1)
-    far = np.flatnonzero(valid_flags & (distances > MAX_RANGE_M))
-    if far.size:
-        raise HeadsetError(f"joints: joint {int(far[0])} is {distances[far[0]]:.4g} m from "
+    # float32 values squared stay far inside float64: no overflow in these norms (numpy's
+    # norm's own sum of squares, without its per-call checks; every frame comes here).
+    squares = joints * joints
+    norms = np.sqrt(np.add.reduce(squares[:, 3:], axis=1))
+    bad = valid_flags & (np.abs(norms - 1.0) > 0.01)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise HeadsetError(f"joints: joint {first} has quaternion norm {norms[first]:.4g}")
+    distances = np.sqrt(np.add.reduce(squares[:, :3], axis=1))
+    far = valid_flags & (distances > MAX_RANGE_M)
+    if far.any():
+        first = int(np.flatnonzero(far)[0])
+        raise HeadsetError(f"joints: joint {first} is {distances[first]:.4g} m from "
                            f"the headset's origin, more than {MAX_RANGE_M:g} m")
     return HandFrame(seq=seq, t=_number(body, "t"), hand=body["hand"],
                      tracked=body["tracked"], anchor=_pose("anchor", body["anchor"],
