@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from services.simbot.core import _as_slice
 from shared.geometry import rotation_vector
@@ -64,12 +65,9 @@ class SafetyMeter:
             self._rows = np.concatenate([self._rows, np.zeros_like(self._rows)])
         d = sim.data
         row = self._rows[k]
-        row[T] = t
-        row[DQ] = d.qvel[self._arm_slice]
-        row[V_TCP] = sim.tcp_twist[3:]
-        row[TCP] = d.site_xpos[self._tcp]
-        row[PALM_POS] = d.xpos[self._hand]
-        row[PALM_ROT] = d.xmat[self._hand]
+        arm = self._arm_slice
+        _record(row, t, d.qvel, arm.start, sim.tcp_twist, d.site_xpos, self._tcp, d.xpos,
+                d.xmat, self._hand)
         if k % CLEARANCE_EVERY == 0:
             self.clearance = self.scene.clearance(FAR_M)
             self.min_clearance = min(self.min_clearance, self.clearance)
@@ -100,10 +98,26 @@ class SafetyMeter:
                 "reflex": None if reflex is None else reflex.reason}
 
 
+@njit(cache=True, nogil=True)
+def _record(row, t, qvel, arm_start, tcp_twist, site_xpos, tcp, xpos, xmat, hand):
+    """One tick's row (the columns below), copied in one call rather than six slices."""
+    row[T] = t
+    for i in range(_ARM_JOINTS):
+        row[_DQ0 + i] = qvel[arm_start + i]
+    for i in range(3):
+        row[_V_TCP0 + i] = tcp_twist[3 + i]  # the twist's linear part
+        row[_TCP0 + i] = site_xpos[tcp, i]
+        row[_PALM_POS0 + i] = xpos[hand, i]
+    for i in range(9):
+        row[_PALM_ROT0 + i] = xmat[hand, i]
+
+
 # The columns of a SafetyMeter row.
 T, DQ, V_TCP, TCP = 0, slice(1, 8), slice(8, 11), slice(11, 14)
 PALM_POS, PALM_ROT, NEAR, ENERGY = slice(14, 17), slice(17, 26), 26, 27
 ROW = 28
+_ARM_JOINTS, _DQ0, _V_TCP0, _TCP0 = DQ.stop - DQ.start, DQ.start, V_TCP.start, TCP.start
+_PALM_POS0, _PALM_ROT0 = PALM_POS.start, PALM_ROT.start
 
 
 def _peaks(rows: np.ndarray, dq_max: np.ndarray) -> dict:
