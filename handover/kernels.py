@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
 import numpy as np
 
@@ -37,8 +38,9 @@ def other_kernels() -> None:
 
 def compile_ahead() -> None:
     """Call each kernel once, with the argument types the cell calls it with: the
-    controller's in a second process (most of the compile time; they share no kernel)."""
-    with ProcessPoolExecutor(max_workers=1) as pool:
+    controller's in a second process (most of the compile time; they share no kernel),
+    started afresh rather than forked from one that has loaded BLAS's threads."""
+    with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
         controller = pool.submit(controller_kernels)
         other_kernels()
         controller.result()
