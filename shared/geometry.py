@@ -79,7 +79,7 @@ def quat_into_rotation(x, y, z, w, r):
 def rotation_into_quat(r, q):
     """matrix_to_quat of r[:3, :3], written into q (4,): its compiled twin, for kernels,
     the same numbers to the last bit (tests/test_geometry.py); NaN for a matrix that is
-    not finite. (It writes, not returns: numba 0.6x fails to hand an array back to Python
+    not finite. (It writes, not returns: numba 0.68 fails to hand an array back to Python
     from a cached function that compiled code called first.)"""
     tr = r[0, 0] + r[1, 1] + r[2, 2]
     if tr > 0:
