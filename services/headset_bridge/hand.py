@@ -80,9 +80,9 @@ def hand_from_unity(frame: HandFrame) -> Hand:
         return Hand(frame.seq, frame.t, frame.hand, frame.tracked,
                     np.tile(IDENTITY_POSE, (N_JOINTS, 1)), frame.radii, frame.valid,
                     refused=problem)
-    # The joints of an untracked or refused frame may be anything: they are not read.
-    with np.errstate(all="ignore"):
-        joints = relative_poses_to_anchor(frame.anchor, frame.joints)
+    # The joints of an untracked or refused frame may be anything: they are not read (the
+    # compiled conversion gives NaN for them, without a warning).
+    joints = relative_poses_to_anchor(frame.anchor, frame.joints)
     palm = problem = None
     if frame.tracked and frame.valid[PALM]:
         problem = _pose_problem("palm", frame.joints[PALM])
