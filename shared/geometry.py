@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:
@@ -60,47 +59,6 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
         q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s]
     q = quat_normalize(np.array(q))
     return q if q[3] >= 0 else -q
-
-
-@njit(cache=True, nogil=True)
-def quat_into_rotation(x, y, z, w, r):
-    """quat_to_matrix's rotation of (x, y, z, w), written into r[:3, :3]: its compiled
-    twin, for kernels (the bridge's low-pass), the same numbers to the last bit
-    (tests/test_geometry.py). The Python one stays: a service that never loads numba
-    never stalls on its first call."""
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True, nogil=True)
-def rotation_into_quat(r, q):
-    """matrix_to_quat of r[:3, :3], written into q (4,): its compiled twin, for kernels,
-    the same numbers to the last bit (tests/test_geometry.py); NaN for a matrix that is
-    not finite. (It writes, not returns: numba 0.68 fails to hand an array back to Python
-    from a cached function that compiled code called first.)"""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q[0], q[1], q[2], q[3] = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s,
-                                  (r[1, 0] - r[0, 1]) / s, s / 4)
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q[0], q[1], q[2], q[3] = (s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s,
-                                  (r[2, 1] - r[1, 2]) / s)
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q[0], q[1], q[2], q[3] = ((r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s,
-                                  (r[0, 2] - r[2, 0]) / s)
-    else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q[0], q[1], q[2], q[3] = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4,
-                                  (r[1, 0] - r[0, 1]) / s)
-    q[:] = q / math.sqrt(np.dot(q, q))  # quat_normalize's: the same BLAS dot as numpy's
-    if not q[3] >= 0:
-        q[:] = -q
 
 
 def matrices_to_quats(r: np.ndarray) -> np.ndarray:

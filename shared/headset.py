@@ -19,7 +19,6 @@ from functools import lru_cache
 
 import msgpack
 import numpy as np
-from numba import njit
 
 from shared.geometry import make_pose, matrices_to_quats, quat_to_matrix
 
@@ -100,42 +99,12 @@ def relative_poses_to_anchor(anchor_unity7, poses_unity7: np.ndarray) -> np.ndar
     """The robot-base-frame wire poses (n, 7: position, quaternion with w >= 0) of n
     headset poses, given the anchor's: relative_to_anchor for a whole skeleton at once
     (the bridge does it for every frame, 26 joints)."""
+    from shared.kernels import relative_poses  # numba, only in the processes that convert
+
     origin, r_anchor, conjugate = _anchor_terms(np.asarray(anchor_unity7, dtype=float).tobytes())
     poses = np.ascontiguousarray(poses_unity7, dtype=float)
-    return _relative_poses(origin, r_anchor, conjugate[0], poses, _TO_ROBOT_AT,
+    return relative_poses(origin, r_anchor, conjugate[0], poses, _TO_ROBOT_AT,
                            _TO_ROBOT_SIGN, _QUAT_TO_ROBOT_AT, _QUAT_TO_ROBOT_SIGN)
-
-
-# error_model numpy: a zero quaternion (an untracked joint may be anything) gives NaN, as
-# numpy's division does, instead of raising.
-@njit(cache=True, nogil=True, error_model="numpy")
-def _relative_poses(origin, rotation, conjugate, poses, to_robot, sign, quat_to_robot,
-                    quat_sign):
-    """Compiled, joint by joint: R_a^T (p - p_a) for each position (the product by BLAS,
-    as numpy's), and conj(q_a) * unit(q) with w >= 0 for each quaternion, in the axis maps
-    above; the same operations in the same order as the array expressions they replace,
-    so the same numbers to the last bit (tests/test_headset_protocol.py)."""
-    n = poses.shape[0]
-    shifted = np.empty((n, 3))
-    out = np.empty((n, 7))
-    cx, cy, cz, cw = conjugate[0], conjugate[1], conjugate[2], conjugate[3]
-    for i in range(n):
-        for k in range(3):
-            shifted[i, k] = poses[i, to_robot[k]] * sign[k] - origin[k]
-        x, y, z, w = (poses[i, 3 + quat_to_robot[0]] * quat_sign[0],
-                      poses[i, 3 + quat_to_robot[1]] * quat_sign[1],
-                      poses[i, 3 + quat_to_robot[2]] * quat_sign[2],
-                      poses[i, 3 + quat_to_robot[3]] * quat_sign[3])
-        norm = math.sqrt(x * x + y * y + z * z + w * w)
-        x, y, z, w = x / norm, y / norm, z / norm, w / norm
-        qx = cw * x + cx * w + cy * z - cz * y  # the Hamilton product conj(q_a) * q
-        qy = cw * y - cx * z + cy * w + cz * x
-        qz = cw * z + cx * y - cy * x + cz * w
-        qw = cw * w - cx * x - cy * y - cz * z
-        flip = -1.0 if qw < 0 else 1.0
-        out[i, 3], out[i, 4], out[i, 5], out[i, 6] = qx * flip, qy * flip, qz * flip, qw * flip
-    out[:, :3] = np.dot(shifted, rotation)
-    return out
 
 
 @lru_cache(maxsize=16)

@@ -88,7 +88,8 @@ def test_the_angle_between_two_point_triples_is_the_turn_between_their_tcps(rng)
 def test_the_compiled_twins_give_the_python_conversions_numbers_to_the_last_bit(rng):
     # The bridge's low-pass runs on the twins; the bench's trials stay the same only if
     # they agree with the Python conversions bit for bit, in every branch.
-    from shared.geometry import quat_into_rotation, quat_to_matrix, rotation_into_quat
+    from shared.geometry import quat_to_matrix
+    from shared.kernels import quat_into_rotation, rotation_into_quat
 
     branches = set()
     for i in range(4000):

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from shared.geometry import quat_into_rotation, rotation_into_quat
+from shared.kernels import quat_into_rotation, rotation_into_quat
 
 MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far from overflow
 
