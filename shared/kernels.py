@@ -11,12 +11,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from shared.jit import kernel
 
 
 # error_model numpy: a zero quaternion (an untracked joint may be anything) gives NaN, as
 # numpy's division does, instead of raising.
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(error_model="numpy")
 def relative_poses(origin, rotation, conjugate, poses, to_robot, sign, quat_to_robot,
                     quat_sign):
     """shared.headset.relative_poses_to_anchor, compiled, joint by joint: R_a^T (p - p_a)
@@ -47,7 +48,7 @@ def relative_poses(origin, rotation, conjugate, poses, to_robot, sign, quat_to_r
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def quat_into_rotation(x, y, z, w, r):
     """shared.geometry.quat_to_matrix's rotation of (x, y, z, w), written into r[:3, :3]
     (the bridge's low-pass). The Python one stays: a service that never loads numba never
@@ -59,7 +60,7 @@ def quat_into_rotation(x, y, z, w, r):
     r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def rotation_into_quat(r, q):
     """shared.geometry.matrix_to_quat of r[:3, :3], written into q (4,); NaN for a matrix
     that is not finite. (It writes, not returns: numba 0.68 fails to hand an array back to Python

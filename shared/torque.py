@@ -10,12 +10,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from shared.jit import kernel
 from shared.robot import PANDA_LIMITS, FrankaLimits
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def limit_torque(previous, request, tau_max, max_step, out):
     """The torque limiter's law: out = request clipped to +-tau_max and to within
     max_step of previous; a non-finite request keeps previous. Returns 0 (unchanged),

@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from shared.jit import kernel
 from shared.params import (
     DamperParams,
     JointDampingParams,
@@ -29,13 +29,12 @@ from shared.params import (
 
 EPS = 1e-12
 _LOG2 = math.log(2.0)
-_JIT = {"cache": True, "nogil": True}
 
 
 # --- the laws, on scalars (compiled; called from the tick kernel and from the classes) --
 
 
-@njit(**_JIT)
+@kernel()
 def spring_scale(k: float, fmax: float, r: float) -> float:
     """Eq. (1) as |F| / |p| at distance r: F = Fmax tanh(k r / Fmax) p / r. Fmax = 0 is
     a spring switched off (the cooperative profile's second spring)."""
@@ -44,7 +43,7 @@ def spring_scale(k: float, fmax: float, r: float) -> float:
     return fmax * math.tanh(k * r / fmax) / max(r, EPS)
 
 
-@njit(**_JIT)
+@kernel()
 def spring_energy(k: float, fmax: float, r: float) -> float:
     """(Fmax^2 / k) log cosh(k r / Fmax) (J), whose gradient is eq. (1)'s force; log cosh
     written so that it cannot overflow."""
@@ -54,31 +53,31 @@ def spring_energy(k: float, fmax: float, r: float) -> float:
     return (fmax * fmax / k) * (x + math.log1p(math.exp(-2.0 * x)) - _LOG2)
 
 
-@njit(**_JIT)
+@kernel()
 def damper_coefficient(c1: float, c2: float, beta: float, r: float) -> float:
     """Eq. (2): c(r) = c1 + c2 tanh(beta r) (N s/m); F = c(r) pdot, no stored energy."""
     return c1 + c2 * math.tanh(beta * r)
 
 
-@njit(**_JIT)
+@kernel()
 def repulsor_gain(k: float, sigma: float, r_sq: float) -> float:
     """Eq. (3) as |F| / |p|: F = k_r p exp(-|p|^2 / 2 sigma^2), pushing away."""
     return k * math.exp(-r_sq / (2.0 * sigma * sigma))
 
 
-@njit(**_JIT)
+@kernel()
 def repulsor_energy(k: float, sigma: float, r_sq: float) -> float:
     """Eq. (3)'s energy k_r sigma^2 exp(-|p|^2 / 2 sigma^2) (J)."""
     return k * sigma * sigma * math.exp(-r_sq / (2.0 * sigma * sigma))
 
 
-@njit(**_JIT)
+@kernel()
 def joint_damper_torque(tau_max: float, width: float, dq: float) -> float:
     """Coulomb-like joint damping: -tau_max tanh(dq / width) (Nm); no stored energy."""
     return -tau_max * math.tanh(dq / width)
 
 
-@njit(**_JIT)
+@kernel()
 def joint_speed_brake(damping: float, dq_bound: float, dq: float) -> float:
     """-damping (|dq| - dq_bound) sign(dq) above the bound, 0 below it (Nm): a one-sided
     joint damper that keeps the joint off its speed limit; it only takes energy out."""
@@ -88,7 +87,7 @@ def joint_speed_brake(damping: float, dq_bound: float, dq: float) -> float:
     return -damping * excess if dq > 0.0 else damping * excess
 
 
-@njit(**_JIT)
+@kernel()
 def limit_excess(lower: float, upper: float, q: float) -> float:
     """How far q is past the dead zone [lower, upper] (rad; negative below, 0 inside)."""
     return min(q - lower, 0.0) + max(q - upper, 0.0)
@@ -97,7 +96,7 @@ def limit_excess(lower: float, upper: float, q: float) -> float:
 # --- the same laws over rows (compiled loops, for the classes) ---------------------------
 
 
-@njit(**_JIT)
+@kernel()
 def _spring_rows(k, fmax, p, out_force, out_energy):
     for i in range(p.shape[0]):
         r = math.sqrt(p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2)
@@ -107,7 +106,7 @@ def _spring_rows(k, fmax, p, out_force, out_energy):
         out_energy[i] = spring_energy(k, fmax, r)
 
 
-@njit(**_JIT)
+@kernel()
 def _damper_rows(c1, c2, beta, p, pdot, out_force):
     for i in range(p.shape[0]):
         r = math.sqrt(p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2)
@@ -116,7 +115,7 @@ def _damper_rows(c1, c2, beta, p, pdot, out_force):
             out_force[i, j] = c * pdot[i, j]
 
 
-@njit(**_JIT)
+@kernel()
 def _repulsor_rows(k, sigma, p, out_force, out_energy):
     for i in range(p.shape[0]):
         r_sq = p[i, 0] ** 2 + p[i, 1] ** 2 + p[i, 2] ** 2
@@ -126,13 +125,13 @@ def _repulsor_rows(k, sigma, p, out_force, out_energy):
         out_energy[i] = repulsor_energy(k, sigma, r_sq)
 
 
-@njit(**_JIT)
+@kernel()
 def _joint_damper_rows(tau_max, width, dq, out):
     for i in range(dq.shape[0]):
         out[i] = joint_damper_torque(tau_max[i], width, dq[i])
 
 
-@njit(**_JIT)
+@kernel()
 def _joint_limit_rows(stiffness, lower, upper, q, out):
     energy = 0.0
     for i in range(q.shape[0]):

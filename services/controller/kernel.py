@@ -15,8 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from numba import njit
-
+from services.controller import components
 from services.controller.components import (
     damper_coefficient,
     joint_damper_torque,
@@ -27,8 +26,7 @@ from services.controller.components import (
     spring_energy,
     spring_scale,
 )
-
-_JIT = {"cache": True, "nogil": True}
+from shared.jit import kernel
 
 # Indices into the parameter vector (see pack_params in core.py).
 P_K_MAIN, P_F_MAIN, P_K_SNAP, P_F_SNAP, P_C1, P_C2, P_BETA = range(7)
@@ -89,7 +87,7 @@ class Layout:
         return self.FIXED + 6 * self.n_rep + 3 * self.n_tips
 
 
-@njit(**_JIT)
+@kernel(components)
 def _rotate(tcp, offset_row, out3):
     """out3 = R offset (the TCP-frame offset in base-aligned axes)."""
     for a in range(3):
@@ -97,7 +95,7 @@ def _rotate(tcp, offset_row, out3):
                    + tcp[a, 2] * offset_row[2])
 
 
-@njit(**_JIT)
+@kernel(components)
 def _funnel(tcp, grasp, shift, shift_x, params):
     """The approach funnel's pull-back (m, FunnelParams): gain times the TCP's distance
     from the grasp's approach axis (moved by the shifts) beyond radius, at most max."""
@@ -113,7 +111,7 @@ def _funnel(tcp, grasp, shift, shift_x, params):
     return min(gain * off_axis, params[P_FN_MAX])
 
 
-@njit(**_JIT)
+@kernel(components)
 def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift,
              shift_x, add_gravity, params, jd_tau_max, jl_lower, jl_upper, js_max, link_offsets,
              fixed_tips, repulsors, grasp, target_lever, target_velocity, centres,
@@ -266,7 +264,7 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     out[77] = limit_max
 
 
-@njit(**_JIT)
+@kernel(components)
 def near_hand_bound(d, f_pull, params):
     """The TCP's speed bound relative to the hand (m/s) at distance d (m) from it, with
     the pair springs pulling with f_pull (N); inf beyond `far` (no bound). It is 0, a
@@ -288,7 +286,7 @@ def near_hand_bound(d, f_pull, params):
     return min(v_speed, math.sqrt(2.0 * e_kinetic / mu))
 
 
-@njit(**_JIT)
+@kernel(components)
 def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
     """The near-hand damper: a force at the TCP against its own velocity and against the
     speed at which it closes on the hand (its velocity relative to the hand's, toward
@@ -314,7 +312,7 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
             _push_tcp(f * nx, f * ny, f * nz, wrench, out)
 
 
-@njit(**_JIT)
+@kernel(components)
 def _one_sided(vx, vy, vz, bound, damping, wrench, out):
     """Adds -damping (|v| - bound) v / |v| at the TCP when |v| > bound."""
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -324,7 +322,7 @@ def _one_sided(vx, vy, vz, bound, damping, wrench, out):
     _push_tcp(gain * vx, gain * vy, gain * vz, wrench, out)
 
 
-@njit(**_JIT)
+@kernel(components)
 def _push_tcp(fx, fy, fz, wrench, out):
     """The near-hand damper's force F at the TCP: into the wrench and its output."""
     out[96] += fx
@@ -335,7 +333,7 @@ def _push_tcp(fx, fy, fz, wrench, out):
     wrench[2] += fz
 
 
-@njit(**_JIT)
+@kernel(components)
 def _add_wrench(wrench, lever, fx, fy, fz):
     """Adds force F at lever r to the wrench (sum F, sum r x F)."""
     wrench[0] += fx

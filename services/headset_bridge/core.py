@@ -25,12 +25,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
 from services.headset_bridge.hand import Hand, hand_from_unity
 from shared.catalog import CatalogObject
 from shared.headset import N_JOINTS, PALM, HandFrame
+from shared.jit import kernel
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
 NO_FLAGS = np.zeros(0, dtype=bool)
@@ -217,7 +217,7 @@ class BridgeCore:
         return self.last
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _farthest(points, valid):
     """The largest norm (m) of the rows of points (n, 3) flagged valid (0 for none)."""
     farthest = 0.0

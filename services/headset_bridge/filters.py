@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from shared import kernels as shared_kernels
+from shared.jit import kernel
 from shared.kernels import quat_into_rotation, rotation_into_quat
 
 MAX_POSITION_M = 1e6  # far beyond any hand; the filters' arithmetic stays far from overflow
@@ -65,7 +66,7 @@ class PoseLowPass:
         return out
 
 
-@njit(cache=True, nogil=True)
+@kernel(shared_kernels)
 def _low_pass(pose, position, quat, a, restart):
     """(filtered 4x4, position, quaternion) after blending the measured pose by a (or
     starting at it): PoseLowPass's step, compiled."""
@@ -138,7 +139,7 @@ class HandVelocityKalman:
         return self.x[3:].copy()
 
 
-@njit(cache=True, nogil=True)
+@kernel(shared_kernels)
 def _predict_correct(x, P, H, R, z, dt, pp, pv, vv):
     """(x, P) after the prediction over dt (s) with the noise terms pp, pv, vv, and the
     correction by the measured position z: the 6x6 equations, Joseph form."""

@@ -17,8 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from shared.jit import kernel
 from shared.robot import FrankaLimits
 
 KINDS = ("joint_position", "joint_velocity", "torque_rate", "cartesian_velocity",
@@ -97,7 +97,7 @@ class ReflexMonitor:
         return Reflex(name, None if joint < 0 else int(joint) + 1, value, limit, t)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def first_reflex(q, dq, tau, commanded, previous, has_previous, q_min, q_max, dq_max,
                  max_step, v_max, w_max, linear, angular, found):
     """The index in KINDS of the first reflex this tick triggers, or -1; its joint index

@@ -22,10 +22,10 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from services.simbot.core import _as_slice
 from shared.geometry import rotation_vector
+from shared.jit import kernel
 
 NEAR_HAND_M = 0.20  # "within 20 cm of the hand" (ISO 10218-1's reduced speed)
 CLEARANCE_EVERY = 10  # ticks between exact clearance and nearness measurements (100 Hz)
@@ -98,7 +98,7 @@ class SafetyMeter:
                 "reflex": None if reflex is None else reflex.reason}
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _record(row, t, qvel, arm_start, tcp_twist, site_xpos, tcp, xpos, xmat, hand):
     """One tick's row (the columns below), copied in one call rather than six slices."""
     row[T] = t

@@ -15,11 +15,11 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from services.simbot.hand import FINGER_RADIUS, PALM_HALF, digit_capsules
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
+from shared.jit import kernel
 
 HAND_BODY, OBJECT_BODY, HOLD_WELD = "human_hand", "held_object", "human_hold"
 # Collision bits: the robot is contype 1 / conaffinity 2, the world 2 / 1 (model.py). The
@@ -198,7 +198,7 @@ class HumanScene:
         return SceneContacts(left, right, touch, float(self.data.xpos[self.object][2]))
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _distance_to_geoms(point, xpos, xmat, index, size, is_box):
     """The smallest distance from `point` to the boxes and z-axis capsules `index` (0
     inside one): _distance_to_geom of each."""
@@ -210,7 +210,7 @@ def _distance_to_geoms(point, xpos, xmat, index, size, is_box):
     return nearest
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _pair_gaps(xpos, xmat, rbound, robot, hand, size, is_box):
     """(gaps, bounds), each (robot, hand) m: the gap between each pair's bounding spheres
     (the same numbers as numpy's norm of the centres' difference, less both radii), and a
@@ -231,7 +231,7 @@ def _pair_gaps(xpos, xmat, rbound, robot, hand, size, is_box):
     return gaps, bounds
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _distance_to_geom(point, xpos, xmat, g, size, is_box, local):
     """The distance from `point` to geom g, a box (half sizes size[:3]) or a z-axis capsule
     (radius size[0], half length size[1]), 0 inside: the point in the geom's frame (into
