@@ -17,7 +17,6 @@ import pytest
 
 from handover.episode import run_episode
 from services.controller.core import Target, VmcController
-from services.controller.kernel import Layout
 from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
 from shared.robot import PANDA_LIMITS
@@ -183,7 +182,7 @@ def test_the_compiled_tick_equals_the_plain_reference_on_recorded_episodes(
     kinds = {(inp[3] is not None, inp[4], inp[5] < params.alpha) for inp, _ in ticks}
     assert {(True, True, False), (True, True, True)} <= kinds  # approaching, closing in
     # The near-hand damper acted on some of them (the reference must cover it too).
-    assert any(np.abs(out.values[Layout.NEAR_HAND]).max() > 0.0 for _, out in ticks)
+    assert any(np.abs(out.near_hand).max() > 0.0 for _, out in ticks)
     # So did the approach funnel, while the gripper was off the approach axis (the
     # authoritative profile's; the cooperative one turns it off).
     assert any(out.funnel > 0.0 for _, out in ticks) == params.funnel.enabled

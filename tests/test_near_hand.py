@@ -12,10 +12,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.controller.core import pack_params
-from services.controller.kernel import Layout, _near_hand, near_hand_bound
+from services.controller.kernel import _near_hand, near_hand_bound
 from services.controller.stack import ControlStack, RobotState
 from services.simbot.core import SimRobot
+from shared import components as table
 from shared import messages as m
 from shared.geometry import matrix_to_pose
 from shared.grasp import offset_grasp
@@ -101,17 +101,18 @@ def test_a_pull_that_alone_fills_the_energy_bound_brakes_the_arm_to_a_standstill
     brakes; beyond `far` there is no bound at all."""
     params = _profile(True)
     nh = params.near_hand
-    packed = pack_params(params)
+    packed = table.pack(params)
     pull_full = math.sqrt(2 * nh.hand_stiffness * nh.energy)
     assert near_hand_bound(0.05, 1.01 * pull_full, packed) == 0.0
     assert 0.0 < near_hand_bound(0.05, 0.5 * pull_full, packed) <= nh.speed
     assert near_hand_bound(nh.far, 0.0, packed) == math.inf
     # The TCP at the origin moving at 0.1 m/s toward a palm 15 cm ahead (5 cm from the hand).
     hand = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.0])
-    wrench, out = np.zeros(6), np.zeros(Layout.FIXED)
+    wrench, out = np.zeros(6), np.zeros(table.FIXED)
     _near_hand(np.eye(4), hand, 0.1, 0.0, 0.0, np.array([1.01 * pull_full, 0.0, 0.0]),
                packed, wrench, out)
-    assert out[Layout.SPEED_BOUND] == 0.0
+    assert table.tick_layout().view(out, "speed_bound") == 0.0
     # Its own speed and its closing speed, each 0.1 m/s over a bound of 0.
-    assert out[Layout.NEAR_HAND] == pytest.approx([-2 * nh.damping * 0.1, 0.0, 0.0])
-    assert wrench[:3] == pytest.approx(out[Layout.NEAR_HAND])
+    force = table.tick_layout().view(out, "near_hand")
+    assert force == pytest.approx([-2 * nh.damping * 0.1, 0.0, 0.0])
+    assert wrench[:3] == pytest.approx(force)

@@ -19,38 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from services.controller.components import GaussianRepulsor
-from services.controller.kernel import (
-    N_PARAMS,
-    P_BETA,
-    P_C1,
-    P_C2,
-    P_F_MAIN,
-    P_F_SNAP,
-    P_FADE_ALPHA,
-    P_FN_GAIN,
-    P_FN_MAX,
-    P_FN_RADIUS,
-    P_JD_WIDTH,
-    P_JL_STIFFNESS,
-    P_JS_DAMPING,
-    P_K_MAIN,
-    P_K_SNAP,
-    P_LOST,
-    P_NH_DAMPING,
-    P_NH_ENERGY,
-    P_NH_FAR,
-    P_NH_FAR_ENERGY,
-    P_NH_FAR_SPEED,
-    P_NH_HAND_K,
-    P_NH_HAND_MASS,
-    P_NH_MASS,
-    P_NH_NEAR,
-    P_NH_ON,
-    P_NH_RADIUS,
-    P_NH_SPEED,
-    Layout,
-    vmc_tick,
-)
+from services.controller.kernel import P_LOST, vmc_tick
+from shared import components as table
 from shared.geometry import pose_to_matrix, quat_to_matrix, unit
 from shared.grasp import (
     HALF_TURN_Z,
@@ -118,61 +88,31 @@ class PreparedTarget:
     hand_still: np.ndarray
 
 
-def _view(part: slice, shape: tuple[int, ...] | None = None) -> property:
-    """A TickOutput field: the `part` of its buffer, shaped `shape`."""
-    if shape is None:
-        return property(lambda self: self.values[part])
-    return property(lambda self: self.values[part].reshape(shape))
-
-
 class TickOutput(NamedTuple):  # made every tick: a tuple is the cheapest to make
-    """What one tick computed, as views into its own flat buffer (services.controller.
-    kernel.Layout): torques (Nm), forces (N) on the gripper points, points (m) and the
-    pair distances (m; zeros without a target), the stored virtual energy (J), the
-    approach funnel's pull-back (m), and the grasp the arm heads for (None without a
-    target)."""
+    """What one tick computed: its flat buffer, laid out as shared.components derives it
+    from the components' declarations, with each part as an attribute (a view shaped as
+    declared: torques Nm, forces N, points m, the energy J, ...; `part(name)` for a part
+    of a component a ControllerParams subclass adds), and the grasp the arm heads for
+    (None without a target)."""
 
     values: np.ndarray
-    layout: Layout
+    layout: table.TickLayout
     grasp: np.ndarray | None = None
 
-    tau_request = _view(Layout.TAU_REQUEST)
-    gravity = _view(Layout.GRAVITY)
-    joint_damping = _view(Layout.JOINT_DAMPING)
-    joint_limit = _view(Layout.JOINT_LIMIT)
-    spring_main = _view(Layout.SPRING_MAIN, (3, 3))
-    spring_snap = _view(Layout.SPRING_SNAP, (3, 3))
-    damper = _view(Layout.DAMPER, (3, 3))
-    gripper_points = _view(Layout.GRIPPER_POINTS, (3, 3))
-    target_points = _view(Layout.TARGET_POINTS, (3, 3))
-    pair_distances = _view(Layout.PAIR_DISTANCES)
-    tcp = _view(Layout.TCP, (4, 4))
-
-    @property
-    def energy(self) -> float:
-        return float(self.values[Layout.ENERGY])
-
-    @property
-    def funnel(self) -> float:
-        """The approach funnel's pull-back (m) of the target points, on top of alpha."""
-        return float(self.values[Layout.FUNNEL])
-
-    @property
-    def joint_limit_max(self) -> float:
-        """The largest |joint-limit spring torque| (Nm): 0 with every joint clear."""
-        return float(self.values[Layout.JOINT_LIMIT_MAX])
+    def part(self, name: str) -> np.ndarray | float:
+        return self.layout.view(self.values, name)
 
     @property
     def repulsor_forces(self) -> np.ndarray:
-        return self.values[self.layout.repulsor_forces].reshape(-1, 3)
+        return self.part("repulsor_forces")
 
     @property
     def repulsor_centres(self) -> np.ndarray:
-        return self.values[self.layout.repulsor_centres].reshape(-1, 3)
+        return self.part("repulsor_centres")
 
     @property
     def tips(self) -> np.ndarray:
-        return self.values[self.layout.tips].reshape(-1, 3)
+        return self.part("tips")
 
     def heading_pose(self, alpha: float, shift: float = 0.0,
                      shift_x: float = 0.0) -> np.ndarray | None:
@@ -180,6 +120,21 @@ class TickOutput(NamedTuple):  # made every tick: a tuple is the cheapest to mak
         pull-back) and the shifts."""
         return None if self.grasp is None else offset_grasp(self.grasp, alpha + self.funnel,
                                                             shift, shift_x)
+
+
+def _view(part: slice, shape: tuple[int, ...]) -> property:
+    """A TickOutput attribute: the `part` of its buffer, shaped (a float if a scalar)."""
+    if shape == ():
+        return property(lambda self: float(self.values[part.start]))
+    return property(lambda self: self.values[part].reshape(shape))
+
+
+# Every fixed part of the layer's layout, as an attribute (their offsets are the same
+# whatever the spheres' count).
+TAU = table.tick_layout().parts["tau_request"][0]
+for _name, (_part, _shape) in table.tick_layout().parts.items():
+    if not hasattr(TickOutput, _name):
+        setattr(TickOutput, _name, _view(_part, _shape))
 
 
 def add_gravity(mode: str, robot_adds_gravity: bool) -> tuple[bool, bool]:
@@ -216,32 +171,6 @@ def repulsor_rows(params: ControllerParams) -> np.ndarray:
     sphere = GaussianRepulsor(RepulsorParams(hand.fmax, hand.sigma, 0.0))
     rows = palm + [(sphere.k, sphere.sigma, 1.0, 1.0)] * hand.count
     return np.array(rows, dtype=float).reshape(-1, 4)
-
-
-def pack_params(params: ControllerParams) -> np.ndarray:
-    """The controller's scalar parameters as the kernel's parameter vector."""
-    p = np.zeros(N_PARAMS)
-    p[P_K_MAIN], p[P_F_MAIN] = params.spring_main.k, params.spring_main.fmax
-    p[P_K_SNAP], p[P_F_SNAP] = params.spring_snap.k, params.spring_snap.fmax
-    p[P_C1], p[P_C2], p[P_BETA] = params.damper.c1, params.damper.c2, params.damper.beta
-    p[P_LOST] = params.lost_damping
-    p[P_JD_WIDTH] = params.joint_damping.width
-    p[P_JL_STIFFNESS] = params.joint_limits.stiffness
-    # A fading sphere (repulsor_rows) scales by alpha / alpha (open).
-    p[P_FADE_ALPHA] = params.alpha
-    p[P_JS_DAMPING] = params.joint_speed.damping if params.joint_speed.enabled else 0.0
-    fn = params.funnel
-    p[P_FN_GAIN] = fn.gain if fn.enabled else 0.0
-    p[P_FN_RADIUS], p[P_FN_MAX] = fn.radius, fn.max_offset
-    nh = params.near_hand
-    p[P_NH_ON] = 1.0 if nh.enabled else 0.0
-    p[P_NH_SPEED], p[P_NH_ENERGY] = nh.speed, nh.energy
-    p[P_NH_NEAR], p[P_NH_FAR] = nh.near, nh.far
-    p[P_NH_FAR_SPEED], p[P_NH_FAR_ENERGY] = nh.far_speed, nh.far_energy
-    p[P_NH_RADIUS], p[P_NH_DAMPING] = nh.hand_radius, nh.damping
-    p[P_NH_MASS], p[P_NH_HAND_MASS] = nh.effective_mass, nh.hand_mass
-    p[P_NH_HAND_K] = nh.hand_stiffness
-    return p
 
 
 def _hand(palm_position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -281,7 +210,7 @@ class VmcController:
         self.params = params
         self.kin = kinematics or FrankaKinematics(robot)
         self.limits = limits or self.kin.robot.limits
-        self._p = pack_params(params)
+        self._p = table.pack(params)
         # Braking (no target heard of): the lost-tracking damping is the brake's.
         self._p_brake = self._p.copy()
         self._p_brake[P_LOST] = params.brake_damping
@@ -297,7 +226,10 @@ class VmcController:
         self._hand_joints = np.array(params.hand_repulsors.joints if
                                      params.hand_repulsors.enabled else (), dtype=int)
         n_rep = len(self._repulsors)
-        self.layout = Layout(n_rep, 2 + len(self._fixed_tips))
+        self.layout = table.tick_layout(type(params), n_rep, 2 + len(self._fixed_tips))
+        self._python_laws = tuple(
+            (self.layout.parts[c.parts[0].name][0], c.declaration.law, c.params(params))
+            for c in table.declared(type(params)) if c.declaration.law is not None)
         self._scratch = np.zeros(24)
         self._none = (np.eye(4), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((n_rep, 3)),
                       np.zeros(6))
@@ -397,8 +329,10 @@ class VmcController:
                  self.link_offsets, self._fixed_tips, self._repulsors, grasp, lever,
                  velocity, centres, hand, self._scratch, out)
         if posture:  # numpy, off the compiled tick: it acts only while an approach stalls
-            out[Layout.TAU_REQUEST] += posture_push(jac[:, :7], q, dq, self._q_mid,
-                                                    self.params.posture)
+            out[TAU] += posture_push(jac[:, :7], q, dq, self._q_mid, self.params.posture)
+        for part, law, params in self._python_laws:  # components prototyped in Python
+            out[part] = law(params, q, dq, jac[:, :7])
+            out[TAU] += out[part]
         return TickOutput(out, self.layout, None if target is None else target.grasp)
 
     def virtual_energy(self, q: np.ndarray, width: float, target: PreparedTarget,

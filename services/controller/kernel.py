@@ -5,15 +5,15 @@ gripper points, target points and repelled points, applies every component's law
 services.controller.components (the only implementation of each), gathers
 tau = sum_i J_i^T F_i as one wrench at the TCP, adds joint damping, the joint-limit
 springs and (if asked) gravity, and writes the stored virtual energy, all into one output
-buffer whose layout `Layout` names. The headset-rate work (the grasp pose in its finger
-order, the target points' levers and velocities, the repulsor centres) is done once per
-hand frame by VmcController.prepare and comes in as arrays.
+buffer, laid out as shared.components derives it from the components' declarations. The
+headset-rate work (the grasp pose in its finger order, the target points' levers and
+velocities, the repulsor centres) is done once per hand frame by VmcController.prepare
+and comes in as arrays.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from services.controller import components
 from services.controller.components import (
@@ -26,68 +26,41 @@ from services.controller.components import (
     spring_energy,
     spring_scale,
 )
+from shared import components as table
+from shared.components import FIXED, offset, slot, slot_names
 from shared.jit import kernel
+from shared.params import FunnelParams, NearHandParams
+from shared.params import controller as declarations
 
-# Indices into the parameter vector (see pack_params in core.py).
-P_K_MAIN, P_F_MAIN, P_K_SNAP, P_F_SNAP, P_C1, P_C2, P_BETA = range(7)
-P_LOST, P_JD_WIDTH, P_JL_STIFFNESS, P_FADE_ALPHA = range(7, 11)  # 11: free (each
-# repulsor's row says whether it pushes the finger pads)
-# The near-hand bounds (NearHandParams; P_NH_ON = 0: off).
+# The parameter vector's slots and the output buffer's offsets, from the components'
+# declarations (shared.components). numba reads them as constants: the kernels' caches
+# follow the files they come from (DEPENDS).
+P_LOST, P_FADE_ALPHA = slot("lost_damping"), slot("alpha")
+P_K_MAIN, P_F_MAIN = slot("spring_main.k"), slot("spring_main.fmax")
+P_K_SNAP, P_F_SNAP = slot("spring_snap.k"), slot("spring_snap.fmax")
+P_C1, P_C2, P_BETA = slot("damper.c1"), slot("damper.c2"), slot("damper.beta")
+P_JD_WIDTH, P_JL_STIFFNESS = slot("joint_damping.width"), slot("joint_limits.stiffness")
 (P_NH_ON, P_NH_SPEED, P_NH_ENERGY, P_NH_NEAR, P_NH_FAR, P_NH_FAR_SPEED, P_NH_FAR_ENERGY,
- P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = range(12, 24)
-P_JS_DAMPING = 24  # the joint-speed brake (Nm s/rad; 0: off)
-P_FN_GAIN, P_FN_RADIUS, P_FN_MAX = 25, 26, 27  # the approach funnel (FunnelParams; gain 0: off)
-N_PARAMS = 28
-_FIXED = 100  # Layout.FIXED
+ P_NH_RADIUS, P_NH_DAMPING, P_NH_MASS, P_NH_HAND_MASS, P_NH_HAND_K) = (
+    slot(f"near_hand.{s}") for s in NearHandParams.KERNEL.slots)
+P_JS_DAMPING = slot("joint_speed.damping")
+P_FN_GAIN, P_FN_RADIUS, P_FN_MAX = (slot(f"funnel.{s}") for s in FunnelParams.KERNEL.slots)
+N_PARAMS = len(slot_names())
+O_TAU, O_GRAVITY, O_DAMPING, O_LIMIT = (offset(n) for n in (
+    "tau_request", "gravity", "joint_damping", "joint_limit"))
+O_SPEED_BRAKE, O_LIMIT_MAX, O_ENERGY = (offset(n) for n in (
+    "joint_speed", "joint_limit_max", "energy"))
+O_MAIN, O_SNAP, O_DAMPER = offset("spring_main"), offset("spring_snap"), offset("damper")
+O_GRIPPER, O_TARGET, O_PAIR = (offset(n) for n in (
+    "gripper_points", "target_points", "pair_distances"))
+O_TCP, O_FUNNEL = offset("tcp"), offset("funnel")
+O_HAND_DISTANCE, O_SPEED_BOUND, O_NEAR_HAND = (offset(n) for n in (
+    "hand_distance", "speed_bound", "near_hand"))
+DEPENDS = (components, table, declarations)  # what the kernels' caches follow
 EPS_M = 1e-9  # m: nearer the palm centre than this, the TCP has no direction to it
 
 
-@dataclass(frozen=True)
-class Layout:
-    """Where each quantity sits in the tick's output buffer, for n_rep repulsors and
-    n_tips repelled points (slices of a flat float64 array)."""
-
-    n_rep: int
-    n_tips: int
-
-    TAU_REQUEST = slice(0, 7)
-    GRAVITY = slice(7, 14)
-    JOINT_DAMPING = slice(14, 21)
-    JOINT_LIMIT = slice(21, 28)
-    SPRING_MAIN = slice(28, 37)
-    SPRING_SNAP = slice(37, 46)
-    DAMPER = slice(46, 55)
-    GRIPPER_POINTS = slice(55, 64)
-    TARGET_POINTS = slice(64, 73)
-    PAIR_DISTANCES = slice(73, 76)
-    ENERGY = 76
-    JOINT_LIMIT_MAX = 77
-    TCP = slice(78, 94)
-    HAND_DISTANCE = 94  # m, the TCP to the hand (0 without a target or the bounds)
-    SPEED_BOUND = 95  # m/s, the TCP's speed bound near the hand (inf beyond `far`: none)
-    NEAR_HAND = slice(96, 99)  # N at the TCP, the near-hand damper's force
-    FUNNEL = 99  # m, the approach funnel's pull-back of the target points (on top of alpha)
-    FIXED = _FIXED
-
-    @property
-    def repulsor_forces(self) -> slice:
-        return slice(self.FIXED, self.FIXED + 3 * self.n_rep)
-
-    @property
-    def repulsor_centres(self) -> slice:
-        return slice(self.FIXED + 3 * self.n_rep, self.FIXED + 6 * self.n_rep)
-
-    @property
-    def tips(self) -> slice:
-        start = self.FIXED + 6 * self.n_rep
-        return slice(start, start + 3 * self.n_tips)
-
-    @property
-    def size(self) -> int:
-        return self.FIXED + 6 * self.n_rep + 3 * self.n_tips
-
-
-@kernel(components)
+@kernel(*DEPENDS)
 def _rotate(tcp, offset_row, out3):
     """out3 = R offset (the TCP-frame offset in base-aligned axes)."""
     for a in range(3):
@@ -95,7 +68,7 @@ def _rotate(tcp, offset_row, out3):
                    + tcp[a, 2] * offset_row[2])
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def _funnel(tcp, grasp, shift, shift_x, params):
     """The approach funnel's pull-back (m, FunnelParams): gain times the TCP's distance
     from the grasp's approach axis (moved by the shifts) beyond radius, at most max."""
@@ -111,36 +84,34 @@ def _funnel(tcp, grasp, shift, shift_x, params):
     return min(gain * off_axis, params[P_FN_MAX])
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift,
              shift_x, add_gravity, params, jd_tau_max, jl_lower, jl_upper, js_max, link_offsets,
              fixed_tips, repulsors, grasp, target_lever, target_velocity, centres,
              hand, scratch, out):
-    """One tick into `out` (Layout). Arrays: tcp (4, 4) TCP pose, jac (6, >=7) its
-    base-aligned Jacobian (linear rows first), gravity (>=7,) torques (Nm), q (7,) rad,
-    dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's; the target
-    points sit the approach funnel's pull-back farther back, `_funnel`); params
-    (N_PARAMS,); jd_tau_max, jl_lower, jl_upper, js_max (7,; js_max: the speeds above
-    which the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3)
-    in the TCP frame; repulsors (n_rep, 4) rows (k_r, sigma, pushes the pads (1.0 or 0.0),
-    fades with alpha (1.0 or 0.0)); the prepared target: grasp
-    (4, 4) in the finger order used, target_lever (3, 3) = grasp-rotated link offsets,
-    target_velocity (3, 3) of the target points while tracked, centres (n_rep, 3), hand
-    (6,) the palm's position and the grasp point's velocity (zero while not tracked);
-    scratch (24,) working space."""
-    # The literal offsets into `out` below are Layout's (numba cannot read the class).
+    """One tick into `out` (laid out as shared.components.tick_layout). Arrays: tcp (4, 4) TCP
+    pose, jac (6, >=7) its base-aligned Jacobian (linear rows first), gravity (>=7,) torques
+    (Nm), q (7,) rad, dq (7,) rad/s; width (m); alpha, shift, shift_x (m, as offset_grasp's;
+    the target points sit the approach funnel's pull-back farther back, `_funnel`); params
+    (N_PARAMS,); jd_tau_max, jl_lower, jl_upper, js_max (7,; js_max: the speeds above which
+    the joint-speed brake acts, rad/s); link_offsets (3, 3) and fixed_tips (m, 3) in the TCP
+    frame; repulsors (n_rep, 4) rows (k_r, sigma, pushes the pads (1.0 or 0.0), fades with
+    alpha (1.0 or 0.0)); the prepared target: grasp (4, 4) in the finger order used,
+    target_lever (3, 3) = grasp-rotated link offsets, target_velocity (3, 3) of the target
+    points while tracked, centres (n_rep, 3), hand (6,) the palm's position and the grasp
+    point's velocity (zero while not tracked); scratch (24,) working space."""
     n_rep = repulsors.shape[0]
     n_fixed = fixed_tips.shape[0]
     n_pads = 2  # the finger pads, then the fixed points (a sphere's row: pads or not)
     n_tips = n_pads + n_fixed
-    rf0 = _FIXED
+    rf0 = FIXED
     rc0 = rf0 + 3 * n_rep
     tp0 = rc0 + 3 * n_rep
     for i in range(out.shape[0]):
         out[i] = 0.0
     for a in range(4):
         for b in range(4):
-            out[78 + 4 * a + b] = tcp[a, b]
+            out[O_TCP + 4 * a + b] = tcp[a, b]
     wrench, lever, offset = scratch[0:6], scratch[6:9], scratch[9:12]
     p, g, force = scratch[12:15], scratch[15:18], scratch[18:21]
     pull = scratch[21:24]  # the pair springs' summed force
@@ -164,21 +135,21 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
     # pull-back (the repulsors fade with alpha alone).
     offset_back = alpha
     if has_target:
-        out[99] = _funnel(tcp, grasp, shift, shift_x, params)
-        offset_back += out[99]
+        out[O_FUNNEL] = _funnel(tcp, grasp, shift, shift_x, params)
+        offset_back += out[O_FUNNEL]
     # --- the three gripper-target pairs: two saturated springs and a damper each -------
     for i in range(3):
         _rotate(tcp, link_offsets[i], lever)
         for a in range(3):
-            out[55 + 3 * i + a] = tcp[a, 3] + lever[a]
+            out[O_GRIPPER + 3 * i + a] = tcp[a, 3] + lever[a]
         if has_target:
             for a in range(3):
-                out[64 + 3 * i + a] = (grasp[a, 3] - offset_back * grasp[a, 2]
+                out[O_TARGET + 3 * i + a] = (grasp[a, 3] - offset_back * grasp[a, 2]
                                        + shift * grasp[a, 1] + shift_x * grasp[a, 0]
                                        + target_lever[i, a])
-                p[a] = out[64 + 3 * i + a] - out[55 + 3 * i + a]
+                p[a] = out[O_TARGET + 3 * i + a] - out[O_GRIPPER + 3 * i + a]
             r = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
-            out[73 + i] = r
+            out[O_PAIR + i] = r
             s_main = spring_scale(params[P_K_MAIN], params[P_F_MAIN], r)
             s_snap = spring_scale(params[P_K_SNAP], params[P_F_SNAP], r)
             energy += spring_energy(params[P_K_MAIN], params[P_F_MAIN], r)
@@ -193,15 +164,15 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
                 damp = (v_target - g[a]) * c
                 if not tracking:  # tracking lost: hold the last target, and damp harder
                     damp -= params[P_LOST] * g[a]
-                out[28 + 3 * i + a] = p[a] * s_main
-                out[37 + 3 * i + a] = p[a] * s_snap
-                out[46 + 3 * i + a] = damp
+                out[O_MAIN + 3 * i + a] = p[a] * s_main
+                out[O_SNAP + 3 * i + a] = p[a] * s_snap
+                out[O_DAMPER + 3 * i + a] = damp
                 force[a] = p[a] * s_main + p[a] * s_snap + damp
                 pull[a] += p[a] * (s_main + s_snap)
             _add_wrench(wrench, lever, force[0], force[1], force[2])
         else:
             for a in range(3):
-                out[64 + 3 * i + a] = out[55 + 3 * i + a]
+                out[O_TARGET + 3 * i + a] = out[O_GRIPPER + 3 * i + a]
 
     # --- near the hand: relative speed above the bound is braked at the TCP ----------
     if has_target and params[P_NH_ON] > 0.0:
@@ -248,7 +219,8 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         for c in range(6):
             tau_vmc += jac[c, j] * wrench[c]
         damping = joint_damper_torque(jd_tau_max[j], params[P_JD_WIDTH], dq[j])
-        damping += joint_speed_brake(params[P_JS_DAMPING], js_max[j], dq[j])
+        brake = joint_speed_brake(params[P_JS_DAMPING], js_max[j], dq[j])
+        damping += brake
         excess = limit_excess(jl_lower[j], jl_upper[j], q[j])
         limit = -params[P_JL_STIFFNESS] * excess
         energy += 0.5 * params[P_JL_STIFFNESS] * excess * excess
@@ -256,15 +228,16 @@ def vmc_tick(tcp, jac, gravity, q, dq, width, has_target, tracking, alpha, shift
         tau = tau_vmc + damping + limit
         if add_gravity:
             tau += gravity[j]
-        out[j] = tau
-        out[7 + j] = gravity[j]
-        out[14 + j] = damping
-        out[21 + j] = limit
-    out[76] = energy
-    out[77] = limit_max
+        out[O_TAU + j] = tau
+        out[O_GRAVITY + j] = gravity[j]
+        out[O_DAMPING + j] = damping
+        out[O_SPEED_BRAKE + j] = brake
+        out[O_LIMIT + j] = limit
+    out[O_ENERGY] = energy
+    out[O_LIMIT_MAX] = limit_max
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def near_hand_bound(d, f_pull, params):
     """The TCP's speed bound relative to the hand (m/s) at distance d (m) from it, with
     the pair springs pulling with f_pull (N); inf beyond `far` (no bound). It is 0, a
@@ -286,7 +259,7 @@ def near_hand_bound(d, f_pull, params):
     return min(v_speed, math.sqrt(2.0 * e_kinetic / mu))
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
     """The near-hand damper: a force at the TCP against its own velocity and against the
     speed at which it closes on the hand (its velocity relative to the hand's, toward
@@ -299,7 +272,7 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
     d = max(r - params[P_NH_RADIUS], 0.0)
     f_pull = math.sqrt(pull[0] * pull[0] + pull[1] * pull[1] + pull[2] * pull[2])
     bound = near_hand_bound(d, f_pull, params)
-    out[94], out[95] = d, bound
+    out[O_HAND_DISTANCE], out[O_SPEED_BOUND] = d, bound
     if bound == math.inf:
         return
     damping = params[P_NH_DAMPING]
@@ -312,7 +285,7 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
             _push_tcp(f * nx, f * ny, f * nz, wrench, out)
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def _one_sided(vx, vy, vz, bound, damping, wrench, out):
     """Adds -damping (|v| - bound) v / |v| at the TCP when |v| > bound."""
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -322,18 +295,18 @@ def _one_sided(vx, vy, vz, bound, damping, wrench, out):
     _push_tcp(gain * vx, gain * vy, gain * vz, wrench, out)
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def _push_tcp(fx, fy, fz, wrench, out):
     """The near-hand damper's force F at the TCP: into the wrench and its output."""
-    out[96] += fx
-    out[97] += fy
-    out[98] += fz
+    out[O_NEAR_HAND] += fx
+    out[O_NEAR_HAND + 1] += fy
+    out[O_NEAR_HAND + 2] += fz
     wrench[0] += fx
     wrench[1] += fy
     wrench[2] += fz
 
 
-@kernel(components)
+@kernel(*DEPENDS)
 def _add_wrench(wrench, lever, fx, fy, fz):
     """Adds force F at lever r to the wrench (sum F, sum r x F)."""
     wrench[0] += fx

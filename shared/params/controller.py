@@ -5,14 +5,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from shared.messages import MAX_REPULSORS, N_HAND_JOINTS
+from shared.params.declare import JOINTS, NAME, PAIRS, Declaration, Part
 from shared.params.loader import _require, _require_nonnegative, _require_positive
 
 
 @dataclass(frozen=True)
 class SaturatedSpringParams:
     """Saturated spring, eq. (1): stiffness k (N/m) and maximal force fmax (N, 0 = off)."""
+
+    KERNEL: ClassVar = Declaration(("k", "fmax"), (
+        Part(NAME, (3, 3), "N", "its force on each gripper point", "force/" + NAME, "norm",
+             PAIRS),))
 
     k: float
     fmax: float
@@ -25,6 +31,10 @@ class SaturatedSpringParams:
 @dataclass(frozen=True)
 class DamperParams:
     """Variable damper, eq. (2): c(|p|) = c1 + c2 tanh(beta |p|), in N s/m and 1/m."""
+
+    KERNEL: ClassVar = Declaration(("c1", "c2", "beta"), (
+        Part("damper", (3, 3), "N", "its force on each gripper point (with the lost-tracking"
+             " damping)", "force/damper", "norm", PAIRS),))
 
     c1: float
     c2: float
@@ -105,6 +115,10 @@ class HandRepulsorParams:
 class JointDampingParams:
     """Coulomb-like joint damping tau = -max_torque tanh(dq / width) (Nm, rad/s)."""
 
+    KERNEL: ClassVar = Declaration(("width",), (
+        Part("joint_damping", (7,), "Nm", "the joint damping's torques, the joint-speed brake's"
+             " included"),))
+
     max_torque: tuple[float, ...]
     width: float
 
@@ -135,6 +149,16 @@ class NearHandParams:
     it, so it only ever takes energy out. `enabled = false` turns it off (the paper's
     controller).
     """
+
+    KERNEL: ClassVar = Declaration(
+        ("enabled", "speed", "energy", "near", "far", "far_speed", "far_energy", "hand_radius",
+         "damping", "effective_mass", "hand_mass", "hand_stiffness"), (
+            Part("hand_distance", (), "m", "the TCP's distance to the hand (0: no target or"
+                 " off)", "near_hand/distance", series=("TCP to hand",)),
+            Part("speed_bound", (), "m/s", "the TCP's speed bound near the hand (inf beyond"
+                 " far: none)"),
+            Part("near_hand", (3,), "N", "the near-hand damper's force at the TCP",
+                 "force/near_hand", "norm", ("near-hand damper",))))
 
     enabled: bool = True
     speed: float = 0.18
@@ -167,6 +191,10 @@ class JointSpeedParams:
     arm): each joint faster than `fraction` of its dq_max is braked by `damping` (Nm s/rad)
     times the excess, and not at all below it. `enabled = false` turns it off."""
 
+    KERNEL: ClassVar = Declaration(("damping",), (
+        Part("joint_speed", (7,), "Nm", "the joint-speed brake's torques (in joint_damping"
+             " too)", "joint_space/speed_brake", series=JOINTS),))
+
     enabled: bool = True
     fraction: float = 0.70
     damping: float = 30.0
@@ -187,6 +215,10 @@ class FunnelParams:
     module's shifts. It makes the target a function of the TCP (as alpha's ramp makes it
     one of time), whose pull-back moves at most `gain` times as far as the TCP does.
     `enabled = false` turns it off (the paper's controller)."""
+
+    KERNEL: ClassVar = Declaration(("gain", "radius", "max_offset"), (
+        Part("funnel", (), "m", "the approach funnel's pull-back of the target points, on top"
+             " of alpha", "alpha/funnel", series=("funnel pull-back",)),))
 
     enabled: bool = True
     gain: float = 0.5
@@ -217,6 +249,11 @@ class PostureParams:
 @dataclass(frozen=True)
 class JointLimitParams:
     """Dead-zone springs: stiffness (Nm/rad) acting within `margin` (rad) of a joint limit."""
+
+    KERNEL: ClassVar = Declaration(("stiffness",), (
+        Part("joint_limit", (7,), "Nm", "the joint-limit springs' torques"),
+        Part("joint_limit_max", (), "Nm", "the largest |joint-limit spring torque| (0: every"
+             " joint clear)")))
 
     stiffness: float
     margin: float
@@ -265,6 +302,17 @@ class ControllerParams:
         as the held object allows (HandTarget.grasp_tilt, from the catalog): the arm
         need not turn its hand to a tilt it may not reach. Off: the catalog's tilt.
     """
+
+    # The layer's own: what every tick reads and writes whichever components it has.
+    KERNEL: ClassVar = Declaration(("lost_damping", "alpha"), (
+        Part("tau_request", (7,), "Nm", "the requested torques, before the limiter"),
+        Part("gravity", (7,), "Nm", "the gravity torques (added if asked)"),
+        Part("gripper_points", (3, 3), "m", "the gripper points (rows: left, right, base)"),
+        Part("target_points", (3, 3), "m", "the target points, offset by alpha"),
+        Part("pair_distances", (3,), "m", "each pair's distance (zeros without a target)"),
+        Part("energy", (), "J", "the stored virtual energy", "energy/stored",
+             series=("stored",)),
+        Part("tcp", (4, 4), "m", "the TCP's pose")))
 
     spring_main: SaturatedSpringParams
     spring_snap: SaturatedSpringParams
