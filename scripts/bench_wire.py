@@ -23,11 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from shared.components import tick_layout
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from handover.procs import machine  # noqa: E402
 from shared import messages as m  # noqa: E402
 
+DIAGNOSTICS = tick_layout(n_rep=1, n_tips=2)
 NAMES = ("JointState", "TorqueCommand", "ControlStatus", "ControllerDiagnostics")
 
 
@@ -48,12 +51,11 @@ def sample_fields(rng: np.random.Generator) -> dict[str, dict[str, Any]]:
                               gripper_points=v(3, 3), target_points=v(3, 3), tracking=True,
                               has_target=True, alpha=0.05, joint_limit_torque=0.25,
                               clipped=False, compute_us=85.0),
+        # One palm sphere and the two finger pads, as the authoritative profile's tick.
         "ControllerDiagnostics": dict(
-            stamp=12.345, seq=12345, pair_distances=np.abs(v(3)), spring_main=v(3, 3),
-            spring_snap=v(3, 3), damper=v(3, 3), repulsor_forces=v(1, 3),
-            repulsor_centres=v(1, 3), gripper_points=v(3, 3), target_points=v(3, 3),
-            joint_damping=v(7), joint_limit=v(7), gravity=v(7), tau_request=v(7), tau=v(7),
-            energy=0.5, alpha=0.05, compute_us=85.0, tracking=True, clipped=False),
+            stamp=12.345, seq=12345, values=v(DIAGNOSTICS.size), n_repulsors=1, n_tips=2,
+            layout=DIAGNOSTICS.identity, tau=v(7), alpha=0.05, compute_us=85.0,
+            tracking=True, clipped=False),
     }
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared import messages as m
 from shared.params import ControllerParams
 from shared.params.declare import Declaration, Part
 
@@ -43,9 +44,14 @@ def declared(cls: type = ControllerParams) -> tuple[Declared, ...]:
     found = [("", cls.KERNEL)]
     found += [(f.name, hints[f.name].KERNEL) for f in dataclasses.fields(cls)
               if isinstance(getattr(hints[f.name], "KERNEL", None), Declaration)]
-    return tuple(Declared(name, d, tuple(dataclasses.replace(p, name=p.name.format(name=name))
-                                         for p in d.parts))
+    return tuple(Declared(name, d, tuple(_named_after(p, name) for p in d.parts))
                  for name, d in found)
+
+
+def _named_after(part: Part, field: str) -> Part:
+    """The part with NAME in its name and plot replaced by the component's field."""
+    return dataclasses.replace(part, name=part.name.format(name=field),
+                               plot=part.plot.format(name=field))
 
 
 @functools.cache
@@ -127,3 +133,32 @@ FIXED = offset("repulsor_forces")  # the fixed parts' size: the spheres' forces 
 def plotted(cls: type = ControllerParams) -> tuple[Part, ...]:
     """Every part that has a plot in the recording."""
     return tuple(p for c in declared(cls) for p in c.parts if p.plot)
+
+
+def diagnostics_layout(d: m.ControllerDiagnostics,
+                       cls: type = ControllerParams) -> TickLayout:
+    """The layout of a diagnostics message's values, as `cls`'s components lay them out;
+    MessageError when the sender laid them out otherwise (another version of them)."""
+    layout = tick_layout(cls, d.n_repulsors, d.n_tips)
+    if layout.identity != d.layout or layout.size != len(d.values):
+        raise m.MessageError(
+            f"ControllerDiagnostics: values laid out as {d.layout:#010x} ({len(d.values)} "
+            f"values), this reader's components as {layout.identity:#010x} ({layout.size}):"
+            " the controller runs another version of them")
+    return layout
+
+
+def diagnostics(layout: TickLayout, values: np.ndarray, **fields) -> m.ControllerDiagnostics:
+    """A diagnostics message of a tick's buffer, with its other fields (stamp, seq, tau,
+    alpha, compute_us, tracking, clipped)."""
+    return m.ControllerDiagnostics(values=values, n_repulsors=layout.n_rep,
+                                   n_tips=layout.n_tips, layout=layout.identity, **fields)
+
+
+def buffer(layout: TickLayout, **parts) -> np.ndarray:
+    """A tick's buffer with the given parts set and zeros elsewhere (tests and tools)."""
+    values = np.zeros(layout.size)
+    for name, value in parts.items():
+        part, _ = layout.parts[name]
+        values[part] = np.ravel(value)
+    return values

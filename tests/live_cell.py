@@ -28,6 +28,7 @@ from handover.procs import (
     wait_for_listener,
     wait_until,
 )
+from shared import components as table
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.pairing import preshared_pair
@@ -208,7 +209,8 @@ class Observer:
     def _diagnostics(self, sample) -> None:
         if (d := self._decode(m.ControllerDiagnostics, sample)) is not None:
             with self.lock:
-                self.points.append((d.stamp, time.monotonic(), d.gripper_points.copy()))
+                points = table.diagnostics_layout(d).view(d.values, "gripper_points")
+                self.points.append((d.stamp, time.monotonic(), points.copy()))
 
     # --- questions -------------------------------------------------------------------
 

@@ -27,6 +27,7 @@ from handover.reach import (
     run_reach,
     start_franky_sim,
 )
+from shared import components as table
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 from shared.robot import FR3
@@ -372,11 +373,7 @@ def _invalid(msg_type, payload: bytes) -> bool:
 
 
 def _diagnostics(energy: float) -> bytes:
-    z3 = np.zeros((3, 3))
-    return m.ControllerDiagnostics(
-        stamp=time.time(), seq=0, pair_distances=np.zeros(3), spring_main=z3,
-        spring_snap=z3, damper=z3, repulsor_forces=np.zeros((0, 3)),
-        repulsor_centres=np.zeros((0, 3)), gripper_points=z3, target_points=z3,
-        joint_damping=np.zeros(7), joint_limit=np.zeros(7), gravity=np.zeros(7),
-        tau_request=np.zeros(7), tau=np.zeros(7), energy=energy, alpha=0.1,
-        compute_us=10.0, tracking=True, clipped=False).encode()
+    layout = table.tick_layout()
+    return table.diagnostics(
+        layout, table.buffer(layout, energy=energy), stamp=time.time(), seq=0,
+        tau=np.zeros(7), alpha=0.1, compute_us=10.0, tracking=True, clipped=False).encode()

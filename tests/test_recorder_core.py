@@ -9,6 +9,7 @@ import rerun as rr
 from handover.view import summarize
 from services.recorder import layout as L
 from services.recorder.core import Scale, SessionRecorder
+from shared import components as table
 from shared import messages as m
 from shared.catalog import load_catalog
 
@@ -103,14 +104,11 @@ def test_the_hand_spheres_are_drawn_at_their_joints_and_not_while_away(tmp_path)
     core.log_static()
     palm_sphere, tip = [0.5, 0.0, 0.2], [0.55, 0.05, 0.31]
     for k, centres in enumerate([[palm_sphere, tip, [1e3] * 3], [palm_sphere] + [[1e3] * 3] * 2]):
-        z3 = np.zeros((3, 3))
-        core.record("diagnostics", m.ControllerDiagnostics(
-            stamp=1.0 + 0.01 * k, seq=10 * k, pair_distances=np.zeros(3), spring_main=z3,
-            spring_snap=z3, damper=z3, repulsor_forces=np.zeros((3, 3)),
-            repulsor_centres=np.array(centres), gripper_points=z3, target_points=z3,
-            joint_damping=np.zeros(7), joint_limit=np.zeros(7), gravity=np.zeros(7),
-            tau_request=np.zeros(7), tau=np.zeros(7), energy=0.0, alpha=0.1, compute_us=1.0,
-            tracking=True, clipped=False), 0.0)
+        layout = table.tick_layout(n_rep=3)
+        values = table.buffer(layout, repulsor_centres=centres)
+        core.record("diagnostics", table.diagnostics(
+            layout, values, stamp=1.0 + 0.01 * k, seq=10 * k, tau=np.zeros(7), alpha=0.1,
+            compute_us=1.0, tracking=True, clipped=False), 0.0)
     core.flush()
     rec.flush()
     rec.disconnect()

@@ -18,6 +18,7 @@ from handover.demo import run_handover
 from handover.procs import ServiceGroup, free_port
 from handover.view import summarize
 from services.recorder import layout as L
+from shared import components as table
 from shared import messages as m
 from shared.bus import BusConfig, open_session
 
@@ -31,8 +32,9 @@ PER_TICK = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
     L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED, L.SHIFT_COMMANDED]
 # One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick.
 DIAGNOSTICS_EVERY = 10
-PER_DIAGNOSTICS = [L.SPRING_MAIN, L.SPRING_SNAP, L.DAMPER, L.REPULSOR_FORCE, L.ENERGY,
-                   L.SPRINGS, L.REPULSORS]
+# (every component's declared plots among them: its forces, torques, the energy, ...)
+PER_DIAGNOSTICS = [f"/plots/{p.plot}" for p in table.plotted()] + [
+    L.REPULSOR_FORCE, L.SPRINGS, L.REPULSORS]
 SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SPEED_MODULE,
              L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
              L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,

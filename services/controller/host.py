@@ -30,6 +30,7 @@ import numpy as np
 
 from services.controller.stack import ControlStack, RobotState, StackTick
 from shared import clock
+from shared import components as table
 from shared import messages as m
 from shared.bus import Outlet
 from shared.geometry import matrix_to_pose
@@ -66,15 +67,10 @@ class ControllerOutputs:
                 joint_limit_torque=out.joint_limit_max, clipped=tick.clipped,
                 compute_us=compute_us))
         if state.seq % self.diagnostics_every == 0 and self.pub_diag.wanted:
-            self.pub_diag.put(m.ControllerDiagnostics(
-                stamp=state.stamp, seq=state.seq, pair_distances=out.pair_distances,
-                spring_main=out.spring_main, spring_snap=out.spring_snap, damper=out.damper,
-                repulsor_forces=out.repulsor_forces, repulsor_centres=out.repulsor_centres,
-                gripper_points=out.gripper_points, target_points=out.target_points,
-                joint_damping=out.joint_damping, joint_limit=out.joint_limit,
-                gravity=out.gravity, tau_request=out.tau_request, tau=tick.tau,
-                energy=out.energy, alpha=tick.alpha, compute_us=compute_us,
-                tracking=tick.tracking, clipped=tick.clipped))
+            self.pub_diag.put(table.diagnostics(
+                out.layout, out.values, stamp=state.stamp, seq=state.seq, tau=tick.tau,
+                alpha=tick.alpha, compute_us=compute_us, tracking=tick.tracking,
+                clipped=tick.clipped))
         if tick.has_target and state.seq % self.preview_every == 0 and self.pub_preview.wanted:
             self.pub_preview.put(m.GraspPreview(
                 stamp=state.stamp, grasp_pose=matrix_to_pose(out.grasp),

@@ -19,6 +19,7 @@ from services.franka.core import (
     start_refusal,
 )
 from shared import clock
+from shared import components as table
 from shared import messages as m
 from shared.bus import Periodic, enter_realtime
 from shared.node import Node
@@ -97,9 +98,18 @@ class FrankaDriver(Node):
                                   c.epsilon_outer, c.seq)
         if self.inbox_diag is not None:
             for d in self.inbox_diag.drain():
-                self._energy = (time.monotonic(), float(d.energy))
+                self._take_energy(d)
         for r in self.inbox_request.drain():
             self._request(r)
+
+    def _take_energy(self, d: m.ControllerDiagnostics) -> None:
+        """The controller's stored virtual energy, for the start-up check."""
+        try:
+            energy = table.diagnostics_layout(d).view(d.values, "energy")
+        except m.MessageError as exc:
+            self.counters.error("rejected.diagnostics", str(exc))
+            return
+        self._energy = (time.monotonic(), energy)
 
     def _request(self, r: m.RobotRequest) -> None:
         stamp = clock.now()

@@ -32,15 +32,17 @@ from services.recorder.draw import (
     total_norm_columns,
     transform_columns,
 )
+from shared import components as table
 from shared import messages as m
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
-from shared.params import Profile
+from shared.params import ControllerParams, Profile
 from shared.robot import PANDA, RobotModel, panda_description_dir
 
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
+_PLOTS = "/plots/"  # where a component's declared plots land
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
@@ -81,8 +83,12 @@ class SessionRecorder:
     """Turns every handover message into rows of the recording `rec`."""
 
     def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
-                 catalog: dict[str, CatalogObject], robot: RobotModel = PANDA) -> None:
+                 catalog: dict[str, CatalogObject], robot: RobotModel = PANDA,
+                 components: type = ControllerParams) -> None:
         self.robot = robot
+        # The controller's parameter class: how its diagnostics are laid out and plotted.
+        self.components = components
+        self._plotted = table.plotted(components)
         self._model_noted = False
         if timing not in ("lockstep", "realtime"):
             raise ValueError(f"timing {timing!r}: lockstep or realtime")
@@ -113,10 +119,9 @@ class SessionRecorder:
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
                                                    child_frame=self.robot.base_link),
                      static=True)
-        lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.SPRING_MAIN: L.PAIR_NAMES,
-                 L.SPRING_SNAP: L.PAIR_NAMES, L.DAMPER: L.PAIR_NAMES,
-                 L.TORQUE_RATIO: L.JOINT_SERIES, L.TORQUE_APPLIED: L.JOINT_SERIES,
-                 L.TORQUE_LIMIT: ["+limit", "-limit"]}
+        lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.TORQUE_RATIO: L.JOINT_SERIES,
+                 L.TORQUE_APPLIED: L.JOINT_SERIES, L.TORQUE_LIMIT: ["+limit", "-limit"]}
+        lines |= {_PLOTS + p.plot: list(p.series) for p in self._plotted if p.series}
         for path, names in lines.items():
             self.rec.log(path, rr.SeriesLines(names=names), static=True)
         for path, name in ((L.ACTIVATE_DISTANCE, "activation"), (L.CLOSE_DISTANCE, "closing"),
@@ -218,27 +223,34 @@ class SessionRecorder:
         self._add(L.TARGET_POINTS, points_columns, t, received, c.target_points)
 
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
-        """The controller's full diagnostics, every few ticks: forces and energy."""
+        """The controller's full diagnostics, every few ticks: every component's plotted
+        parts (as the components declare them), the springs and the spheres."""
+        layout = table.diagnostics_layout(d, self.components)  # MessageError: not ours
         t = self._stamp(d.stamp)
         # Diagnostics come every few ticks (--diagnostics-every): no gaps to count.
         if not self._fresh("diagnostics", d.seq, every_tick=False):
             return
-        # Norms are taken at flush time, over all rows at once.
-        self._add(L.SPRING_MAIN, norm_columns, t, received, d.spring_main)
-        self._add(L.SPRING_SNAP, norm_columns, t, received, d.spring_snap)
-        self._add(L.DAMPER, norm_columns, t, received, d.damper)
-        self._add(L.REPULSOR_FORCE, total_norm_columns, t, received, d.repulsor_forces)
-        self._scalars(L.ENERGY, t, received, [d.energy])
+        v = d.values
+        for part in self._plotted:  # norms are taken at flush time, over all rows at once
+            value = layout.view(v, part.name)
+            if part.reduce == "norm":
+                self._add(_PLOTS + part.plot, norm_columns, t, received, value)
+            else:
+                self._scalars(_PLOTS + part.plot, t, received, np.atleast_1d(value))
+        self._add(L.REPULSOR_FORCE, total_norm_columns, t, received,
+                  layout.view(v, "repulsor_forces"))
+        gripper = layout.view(v, "gripper_points")
         self._add(L.SPRINGS, self._springs_columns, t, received,
-                  (d.gripper_points, d.target_points - d.gripper_points,
-                   d.spring_main + d.spring_snap))
-        if len(d.repulsor_centres):
-            sigmas = np.array(self.scale.repulsor_sigmas[:len(d.repulsor_centres)])
+                  (gripper, layout.view(v, "target_points") - gripper,
+                   layout.view(v, "spring_main") + layout.view(v, "spring_snap")))
+        centres = layout.view(v, "repulsor_centres")
+        if len(centres):
+            sigmas = np.array(self.scale.repulsor_sigmas[:len(centres)])
             # A hand sphere without its joint sits far away (it pushes nothing): not drawn.
-            here = np.linalg.norm(d.repulsor_centres, axis=1) < FAR_AWAY_M
+            here = np.linalg.norm(centres, axis=1) < FAR_AWAY_M
             if len(sigmas) == len(here):
                 self._add(L.REPULSORS, spheres_columns, t, received,
-                          (d.repulsor_centres[here], sigmas[here]))
+                          (centres[here], sigmas[here]))
 
     def _on_hand_target(self, h: m.HandTarget, received: float) -> None:
         t = self._stamp(h.stamp)

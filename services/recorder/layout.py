@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from shared.params.declare import JOINTS, PAIRS
 from shared.robot import PANDA
 
-PAIR_NAMES = ["left finger", "right finger", "hand base"]
+PAIR_NAMES = list(PAIRS)
 ARM_JOINTS = PANDA.arm_joint_names  # the recorder takes its robot's own (--robot)
 FINGER_JOINTS = PANDA.finger_joint_names
-JOINT_SERIES = [f"joint {i}" for i in range(1, 8)]
+JOINT_SERIES = list(JOINTS)
 
 BASE_LINK = PANDA.base_link
 ROBOT_JOINTS = "/robot/joints"
@@ -42,11 +43,9 @@ PREVIEW_GHOST = "/world/preview/grasp/ghost"
 PAIR_DISTANCES = "/plots/distance/pairs"
 ACTIVATE_DISTANCE = "/plots/distance/activate_below"
 CLOSE_DISTANCE = "/plots/distance/close_below"
-SPRING_MAIN = "/plots/force/spring_main"
-SPRING_SNAP = "/plots/force/spring_snap"
-DAMPER = "/plots/force/damper"
+# Each VMC component's plots land where its declaration says (shared.params.controller:
+# "force/spring_main" is /plots/force/spring_main).
 REPULSOR_FORCE = "/plots/force/repulsors"
-ENERGY = "/plots/energy/stored"
 ALPHA_COMMANDED = "/plots/alpha/commanded"
 ALPHA_USED = "/plots/alpha/controller"
 SHIFT_COMMANDED = "/plots/alpha/shift"  # the gripper module's sideways search (m)
@@ -90,6 +89,7 @@ def blueprint() -> rrb.Blueprint:
         rrb.TextLogView(name="events", origin="/log"),
         rrb.TimeSeriesView(name="applied torques (Nm)", origin="/plots/torque_applied"),
         rrb.TimeSeriesView(name="energy (J)", origin="/plots/energy"),
+        rrb.TimeSeriesView(name="joint-space components (Nm)", origin="/plots/joint_space"),
         rrb.TimeSeriesView(name="gripper width (m)", origin="/plots/gripper"),
     )
     return rrb.Blueprint(

@@ -29,7 +29,7 @@ from shared import clock
 from shared import messages as m
 from shared.catalog import load_catalog
 from shared.node import Node, node_main
-from shared.params import add_profile_arguments, profile_from_args
+from shared.params import ControllerParams, add_profile_arguments, profile_from_args
 from shared.robot import PANDA, RobotModel, add_robot_argument, robot_model
 from shared.topics import Topics
 
@@ -47,13 +47,14 @@ class RecorderService(Node):
     NAME = "recorder"
 
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
-                 logger: logging.Logger | None = None, robot: RobotModel = PANDA) -> None:
+                 logger: logging.Logger | None = None, robot: RobotModel = PANDA,
+                 components: type = ControllerParams) -> None:
         super().__init__(session, topics, logger)
         self.out = out
         out.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
         self.rec.save(str(out), default_blueprint=blueprint())
-        self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot)
+        self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot, components)
         self.core.log_static()
         # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
         # arrive in bursts when the host is busy; nothing may be lost).
@@ -94,8 +95,9 @@ class RecorderService(Node):
         if not self.core.draws(kind):  # a topic of the table the recording has no view of
             self.counters.add(f"ignored.{kind}")
             return
-        try:
+        try:  # a message that decodes can still not fit (diagnostics of another layout)
             msg = topic.message.decode(payload)
+            self.core.record(kind, msg, received, service)
         except m.MessageError as exc:
             self.counters.error(f"rejected.{kind}", f"{key}: {exc}")
             count = self.counters.get(f"rejected.{kind}")
@@ -104,7 +106,6 @@ class RecorderService(Node):
                 self.core.note(f"invalid message #{count} on {key}: {exc}")
             return
         self.counters.add(f"recorded.{kind}")
-        self.core.record(kind, msg, received, service)
 
     def _publish_counters(self) -> None:
         self._count_up("missing", self.core.gaps)
@@ -148,12 +149,13 @@ class RecorderService(Node):
         args.out = Path(args.out)
         if args.out.suffix != ".rrd":
             raise SystemExit(f"{cls.NAME}: --out {args.out}: a Rerun recording ends in .rrd")
-        args.scale = Scale.from_profile(profile_from_args(args, cls.NAME))
+        profile = profile_from_args(args, cls.NAME)
+        args.scale, args.components = Scale.from_profile(profile), type(profile.controller)
 
     @classmethod
     def from_args(cls, session, topics, args, log) -> RecorderService:
         return cls(session, topics, args.out, args.timing, args.scale, log,
-                   robot_model(args.robot))
+                   robot_model(args.robot), args.components)
 
     @classmethod
     def banner(cls, args: argparse.Namespace) -> str:

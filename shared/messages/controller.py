@@ -10,6 +10,7 @@ import numpy as np
 from shared.messages.schema import POSE, STAMP, Array, Count, Flag, Message, Scalar, _vec
 
 MAX_REPULSORS = 16  # spheres a ControllerDiagnostics carries (shared.params checks it)
+MAX_TICK_VALUES = 1024  # a tick's output buffer, as ControllerDiagnostics carries it
 
 
 class GraspPreview(Message):
@@ -67,41 +68,30 @@ class ControlStatus(Message):
 class ControllerDiagnostics(Message):
     """Everything the controller computed in one tick, for plots and tests.
 
-    Per pair (rows left, right, base): pair_distances (m); spring_main, spring_snap, damper:
-    forces on the gripper points (N). repulsor_forces: total force of each sphere (N),
-    repulsor_centres (m). gripper_points, target_points (offset by alpha) (m).
-    Joint torques (Nm): joint_damping, joint_limit, gravity, tau_request (before the
-    limiter), tau (sent). energy: stored virtual energy (J). compute_us: time to compute
-    the tick. clipped: the limiter changed the request.
+    values: the tick's output buffer, laid out by the components' declarations
+    (shared.components.tick_layout for n_repulsors spheres and n_tips repelled points:
+    every component's forces and torques, the points, the pair distances, the energy, ...;
+    `shared.components.diagnostics_layout` reads it); layout: that layout's digest, which
+    a reader checks (a controller of another version lays its buffer out otherwise).
+    tau: the torques sent (Nm, after the limiter). compute_us: time to compute the tick.
+    clipped: the limiter changed the request.
     """
 
+    VERSION: ClassVar[int] = 2  # 1: a field per component's output
     stamp: float
     seq: int
-    pair_distances: np.ndarray
-    spring_main: np.ndarray
-    spring_snap: np.ndarray
-    damper: np.ndarray
-    repulsor_forces: np.ndarray
-    repulsor_centres: np.ndarray
-    gripper_points: np.ndarray
-    target_points: np.ndarray
-    joint_damping: np.ndarray
-    joint_limit: np.ndarray
-    gravity: np.ndarray
-    tau_request: np.ndarray
+    values: np.ndarray
+    n_repulsors: int
+    n_tips: int
+    layout: int
     tau: np.ndarray
-    energy: float
     alpha: float
     compute_us: float
     tracking: bool
     clipped: bool
     SCHEMA: ClassVar = {
-        "stamp": STAMP, "seq": Count(), "pair_distances": _vec(3),
-        "spring_main": Array((3, 3)), "spring_snap": Array((3, 3)), "damper": Array((3, 3)),
-        "repulsor_forces": Array((-1, 3), MAX_REPULSORS),
-        "repulsor_centres": Array((-1, 3), MAX_REPULSORS),
-        "gripper_points": Array((3, 3)), "target_points": Array((3, 3)),
-        "joint_damping": _vec(7), "joint_limit": _vec(7), "gravity": _vec(7),
-        "tau_request": _vec(7), "tau": _vec(7), "energy": Scalar(), "alpha": Scalar(0.0, 0.5),
-        "compute_us": Scalar(0.0), "tracking": Flag(), "clipped": Flag(),
+        "stamp": STAMP, "seq": Count(), "values": Array((-1,), MAX_TICK_VALUES),
+        "n_repulsors": Count(), "n_tips": Count(), "layout": Count(), "tau": _vec(7),
+        "alpha": Scalar(0.0, 0.5), "compute_us": Scalar(0.0), "tracking": Flag(),
+        "clipped": Flag(),
     }

@@ -154,7 +154,7 @@ class NearHandParams:
         ("enabled", "speed", "energy", "near", "far", "far_speed", "far_energy", "hand_radius",
          "damping", "effective_mass", "hand_mass", "hand_stiffness"), (
             Part("hand_distance", (), "m", "the TCP's distance to the hand (0: no target or"
-                 " off)", "near_hand/distance", series=("TCP to hand",)),
+                 " off)", "distance/hand", series=("TCP to hand",)),
             Part("speed_bound", (), "m/s", "the TCP's speed bound near the hand (inf beyond"
                  " far: none)"),
             Part("near_hand", (3,), "N", "the near-hand damper's force at the TCP",
