@@ -30,7 +30,9 @@ interface (--udp 0.0.0.0:5005, and --web 0.0.0.0:8080 when the page is served); 
 HOST:PORT to bind one interface. In the sim deployment they stay on loopback. Ctrl-C
 (or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
 --logs (default out/run-<deployment>-<time>/), with the Rerun recording of the whole
-session (session.rrd; `handover view` opens it) unless --no-record.
+session unless --no-record: <logs>/recording/, a .rrd per handover (and one every 10
+minutes while none ends) with index.csv; `handover view <logs>/recording --list` lists
+them, `--failed` or `--at HH:MM` opens one.
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def plan_for(args: argparse.Namespace) -> tuple[Launch, ...]:
         "udp": args.udp, "headset_key": key, "pairing": store,
         "web": args.web, "hts": args.hts, "calibration": args.calibration,
         "record": not args.no_record,
-        "recording": Path(args.logs) / "session.rrd" if args.logs else None,
+        "recording": Path(args.logs) / "recording" if args.logs else None,
     }
     cell, machine = cell_for(args)
     return plan(cell, values, machine)
@@ -152,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--no-record", action="store_true",
-                   help="do not record the session in Rerun (<logs>/session.rrd)")
+                   help="do not record the session in Rerun (<logs>/recording/)")
     return p
 
 

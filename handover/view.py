@@ -1,5 +1,9 @@
 """`handover view FILE`: open a session recording (.rrd) in the Rerun viewer.
 
+`handover view DIR`: a segmented recording (a .rrd per handover and index.csv, as
+`handover run` writes them): `--list` its segments (the default), `--failed` opens the
+failed ones, `--at 14:32` the one that holds that time, `--last` the newest.
+
 The recording carries its own layout (3D scene, plots, event log). `--web` serves the
 viewer to a browser instead, for a machine without a display (e.g. the robot PC over
 ssh). It has no authentication: whoever reaches the port sees the whole session, so it
@@ -16,6 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from services.recorder.segments import Entry, covering, read_index
 from shared.ports import is_loopback
 
 
@@ -43,10 +48,45 @@ def check_file(path: Path) -> str | None:
     return None
 
 
+def list_segments(entries: list[Entry]) -> str:
+    """The segments as a table: start, end, outcome, object, t_a, file."""
+    lines = [f"{'start':19}  {'end':8}  {'outcome':10}  {'object':16}  {'t_a':>6}  file"]
+    for e in entries:
+        outcome = e.outcome + (f" ({e.failure})" if e.failure else "")
+        lines.append(f"{e.start:19}  {e.end[11:]:8}  {outcome:10}  {e.object or '-':16}  "
+                     f"{e.t_a or '-':>6}  {e.file}")
+    return "\n".join(lines)
+
+
+def select_segments(directory: Path, args: argparse.Namespace) -> list[Path] | str:
+    """The segment files asked for, or why there are none."""
+    try:
+        entries = read_index(directory)
+        if args.at:
+            entries = covering(entries, args.at)
+    except (FileNotFoundError, ValueError) as exc:
+        return str(exc)
+    if args.failed:
+        entries = [e for e in entries if e.failed]
+    if args.last:
+        entries = entries[-1:]
+    if not entries:
+        return f"{directory}: no segment is " + ("failed" if args.failed else "selected")
+    return [directory / e.file for e in entries]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover view", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("file", type=Path, help="a session recording (.rrd)")
+    p.add_argument("file", type=Path,
+                   help="a session recording (.rrd), or a directory of segments")
+    p.add_argument("--list", action="store_true",
+                   help="a directory: list its segments (time, outcome, object, t_a)")
+    p.add_argument("--failed", action="store_true", help="a directory: the failed segments")
+    p.add_argument("--at", metavar="TIME",
+                   help="a directory: the segment that holds TIME (HH:MM[:SS], any day; or "
+                        "YYYY-mm-ddTHH:MM[:SS])")
+    p.add_argument("--last", action="store_true", help="a directory: the newest segment")
     p.add_argument("--web", action="store_true", help="serve the viewer to a browser")
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST",
                    help="--web: the address the page and its data stream listen on "
@@ -59,15 +99,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true",
                    help="print the entities and their row counts, open no viewer")
     args = p.parse_args(argv)
-    problem = check_file(args.file)
+    if args.file.is_dir():
+        if args.list or not (args.failed or args.at or args.last):
+            try:
+                print(list_segments(read_index(args.file)))
+            except (FileNotFoundError, ValueError) as exc:
+                print(f"handover view: {exc}", file=sys.stderr)
+                return 2
+            return 0
+        chosen = select_segments(args.file, args)
+    else:
+        chosen = [args.file]
+    problem = chosen if isinstance(chosen, str) else next(
+        filter(None, map(check_file, chosen)), None)
     if problem:
         print(f"handover view: {problem}", file=sys.stderr)
         return 2
     if args.check:
-        for entity, n in sorted(summarize(args.file).items()):
-            print(f"{n:8d}  {entity}")
+        for path in chosen:
+            if len(chosen) > 1:
+                print(path.name)
+            for entity, n in sorted(summarize(path).items()):
+                print(f"{n:8d}  {entity}")
         return 0
-    cmd = [sys.executable, "-m", "rerun", str(args.file)]
+    cmd = [sys.executable, "-m", "rerun", *map(str, chosen)]
     if args.web:
         # Rerun itself binds every interface unless told otherwise.
         cmd += ["--web-viewer", "--bind", args.bind, "--web-viewer-port", str(args.web_port),

@@ -31,7 +31,7 @@ def test_a_repeated_state_and_its_repeated_answer_give_one_row_and_a_gap_is_coun
     out = tmp_path / "r.rrd"
     rec = rr.RecordingStream("recorder-core-test")
     rec.save(str(out))
-    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog())
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
     core.log_static()
     # Start-up: the robot repeats state 0 until the controller answers, which it does
     # each time with the same command; then ticks 1, 2 and (one lost) 4.
@@ -54,7 +54,7 @@ def test_an_fr3_session_is_drawn_with_the_fr3s_urdf_and_a_model_mismatch_is_note
     out = tmp_path / "fr3.rrd"
     rec = rr.RecordingStream("recorder-core-fr3")
     rec.save(str(out))
-    core = SessionRecorder(rec, "realtime", SCALE, load_catalog(), FR3)
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog(), FR3, scene_hz=0.0)
     core.log_static()
     for seq in range(3):
         core.record("joint_state", state(seq), 0.0)
@@ -76,7 +76,7 @@ def test_each_hand_of_a_real_headset_is_drawn_as_its_own_skeleton(tmp_path):
     out = tmp_path / "r.rrd"
     rec = rr.RecordingStream("recorder-core-hands")
     rec.save(str(out))
-    core = SessionRecorder(rec, "realtime", SCALE, load_catalog())
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog(), scene_hz=0.0)
     core.log_static()
     joints = np.tile([0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0], (26, 1))
     for k, hand in enumerate(["right", "left", "right"]):
@@ -100,7 +100,7 @@ def test_the_hand_spheres_are_drawn_at_their_joints_and_not_while_away(tmp_path)
     rec.save(str(out))
     scale = Scale(spring_force_max=70.0, activate_speed=0.1, activate_distance=0.15,
                   close_distance=0.02, repulsor_sigmas=(0.1, 0.03, 0.03))
-    core = SessionRecorder(rec, "realtime", scale, load_catalog())
+    core = SessionRecorder(rec, "realtime", scale, load_catalog(), scene_hz=0.0)
     core.log_static()
     palm_sphere, tip = [0.5, 0.0, 0.2], [0.55, 0.05, 0.31]
     for k, centres in enumerate([[palm_sphere, tip, [1e3] * 3], [palm_sphere] + [[1e3] * 3] * 2]):
@@ -131,7 +131,7 @@ def test_every_topic_of_the_table_is_drawn_or_knowingly_not(tmp_path):
 
     rec = rr.RecordingStream("recorder-core-topics")
     rec.save(str(tmp_path / "t.rrd"))
-    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog())
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
     drawn = {t.name for t in TOPICS if core.draws(t.name)}
     rec.disconnect()
     assert drawn == {t.name for t in TOPICS}
@@ -144,7 +144,7 @@ def test_the_persons_true_palm_is_drawn_beside_the_measured_one(tmp_path):
     out = tmp_path / "person.rrd"
     rec = rr.RecordingStream("recorder-core-person")
     rec.save(str(out))
-    core = SessionRecorder(rec, "realtime", SCALE, load_catalog())
+    core = SessionRecorder(rec, "realtime", SCALE, load_catalog(), scene_hz=0.0)
     core.log_static()
     for k in range(5):
         core.record("person_hand", m.PersonHand(

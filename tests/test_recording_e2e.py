@@ -25,16 +25,19 @@ from shared.bus import BusConfig, open_session
 pytestmark = pytest.mark.e2e
 
 TICK_S = 0.001
-# One row per message of these streams (the joint entities: one per joint state).
-PER_TICK = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
-    L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.ALPHA_USED, L.TICK_LATENCY,
-    L.CLIPPED, L.GRIPPER_POINTS, L.TARGET_POINTS, L.MODULE_PHASE, L.GRASP_TARGET, L.PALM,
-    L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED, L.SHIFT_COMMANDED]
-# One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick.
+# One row per message of these streams: the plots, at full rate.
+PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.ALPHA_USED, L.TICK_LATENCY,
+            L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
+            L.SHIFT_COMMANDED]
+# The 3D scene of the 1 kHz streams, at the rate a viewer shows (services.recorder.core).
+SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
+    L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM]
+# One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick (the
+# springs and the spheres, scene, at the scene's rate).
 DIAGNOSTICS_EVERY = 10
 # (every component's declared plots among them: its forces, torques, the energy, ...)
-PER_DIAGNOSTICS = [f"/plots/{p.plot}" for p in table.plotted()] + [
-    L.REPULSOR_FORCE, L.SPRINGS, L.REPULSORS]
+PER_DIAGNOSTICS = [f"/plots/{p.plot}" for p in table.plotted()] + [L.REPULSOR_FORCE]
+SCENE_DIAGNOSTICS = [L.SPRINGS, L.REPULSORS]
 SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SPEED_MODULE,
              L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
              L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
@@ -77,10 +80,10 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     assert r["success"], r
     rrd = tmp_path / "cardboard_box-translation-1" / "session.rrd"
     rows = summarize(rrd)
-    for entity in PER_TICK + PER_DIAGNOSTICS + SOMETIMES:
+    for entity in PER_TICK + SCENE + PER_DIAGNOSTICS + SCENE_DIAGNOSTICS + SOMETIMES:
         assert rows.get(entity, 0) > 0, f"{entity} has no data"
-    # The robot's state: one row per 1 ms tick from the first to the last, none missing.
-    t = sim_times(rrd, f"{L.ROBOT_JOINTS}/panda_joint1")
+    # The robot's torques: one row per 1 ms tick from the first to the last, none missing.
+    t = sim_times(rrd, L.TORQUE_APPLIED)
     assert t[0] == pytest.approx(0.0, abs=1e-9)
     assert np.allclose(np.diff(t), TICK_S, atol=1e-6), "a joint state is missing"
     assert t[-1] > r["t_a_s"] + 0.5  # through the closing and the success hold
@@ -92,6 +95,9 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     # The diagnostics, at the rate their readers need: every 10th tick, none missing.
     for entity in PER_DIAGNOSTICS:
         assert abs(rows[entity] - n / DIAGNOSTICS_EVERY) <= 2, (entity, rows[entity], n)
+    # The scene at 60 rows a simulated second.
+    for entity in SCENE + SCENE_DIAGNOSTICS:
+        assert abs(rows[entity] - 60 * n * TICK_S) <= 3, (entity, rows[entity], n)
     # The recorder's own counters of invalid and missing messages: zero to the end.
     totals = scalars(rrd, f"{L.COUNTERS}/recorder/total")
     assert len(totals) > 2 and not totals.any()
@@ -135,7 +141,7 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
     assert counters["recorded.alpha"] == 100
     rows = summarize(rrd)
     assert rows[L.ALPHA_COMMANDED] == 100  # every good message before and after
-    assert rows[f"{L.ROBOT_JOINTS}/panda_joint1"] > 100  # the dead publisher's stream
+    assert rows[L.TORQUE_APPLIED] > 100  # the dead publisher's 1 kHz stream
     # The recorder's log: each invalid message noted with its key and reason, and each gap
     # in the joint states with the number of messages it lost (the queued transport drops
     # for a subscriber that falls 16 messages behind: this one, starting up on a loaded

@@ -13,6 +13,8 @@ import pytest
 
 from handover.procs import REPO_ROOT
 from handover.view import summarize
+from services.recorder import layout as L
+from services.recorder.segments import read_index
 from tests.cell import children
 
 pytestmark = pytest.mark.e2e
@@ -63,6 +65,9 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path, controller
         assert (tmp_path / f"{name}.log").exists()
     if controller == "hosted":
         assert "hosting the controller" in (tmp_path / "simbot.log").read_text()
-    # The recorder closed its file: it reads back, with the robot's 1 kHz state in it.
-    rows = summarize(tmp_path / "session.rrd")
-    assert rows["/robot/joints/panda_joint1"] > 300
+    # The recorder closed its segment and indexed it: it reads back, with the robot's
+    # 1 kHz torques in it and its arm drawn.
+    segments = read_index(tmp_path / "recording")
+    assert [s.outcome for s in segments] == ["stopped"]
+    rows = summarize(tmp_path / "recording" / segments[0].file)
+    assert rows[L.TORQUE_APPLIED] > 300 and rows["/robot/joints/panda_joint1"] > 0

@@ -270,7 +270,7 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     assert missing <= MAX_MISSING_SHARE * recorder["recorded.joint_state"], missing
     from handover.view import summarize
 
-    rrd_rows = summarize(cell.recording).get(f"{L.ROBOT_JOINTS}/panda_joint1", 0)
+    rrd_rows = summarize(cell.recording).get(L.TORQUE_APPLIED, 0)  # a row per joint state
     # (At normal priority, loaded, the loop ran 820 ticks a second here, not 1000.)
     assert rrd_rows >= recorder["recorded.joint_state"] > 0.5 * (t1 - t0) * 1000
     # Flat memory: no process grew by more than MEMORY_GROWTH_MB, the restarted ones

@@ -32,6 +32,7 @@ from services.recorder.draw import (
     total_norm_columns,
     transform_columns,
 )
+from services.recorder.segments import Verdict
 from shared import components as table
 from shared import messages as m
 from shared.catalog import CatalogObject
@@ -42,6 +43,8 @@ from shared.robot import PANDA, RobotModel, panda_description_dir
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
+SCENE_HZ = 60.0  # the 3D scene's rows per second and entity: what a viewer shows
+SCENE = ("/world/", L.ROBOT_JOINTS)  # the 3D scene's entities (the plots are /plots/)
 _PLOTS = "/plots/"  # where a component's declared plots land
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
@@ -84,8 +87,18 @@ class SessionRecorder:
 
     def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
                  catalog: dict[str, CatalogObject], robot: RobotModel = PANDA,
-                 components: type = ControllerParams) -> None:
+                 components: type = ControllerParams, scene_hz: float = SCENE_HZ) -> None:
         self.robot = robot
+        # The 3D scene at most scene_hz rows a second per entity (0: every message); the
+        # plots at full rate.
+        self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
+        self._scene_due: dict[str, float] = {}
+        # How the current handover ended, once it has (take_verdict); a cell with a judge
+        # (HandoverOutcome) is `judged`, one without ends a handover when the module lets
+        # go of what it grasped.
+        self._verdict: Verdict | None = None
+        self.judged = False
+        self._urdf = None
         # The controller's parameter class: how its diagnostics are laid out and plotted.
         self.components = components
         self._plotted = table.plotted(components)
@@ -112,7 +125,9 @@ class SessionRecorder:
         # The Panda's URDF names its meshes package://example-robot-data/...: tell Rerun's
         # URDF loader where that package lives (the FR3's are relative to its file).
         os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
-        urdf = rr.urdf.UrdfTree.from_file_path(str(self.robot.urdf_path()))
+        if self._urdf is None:
+            self._urdf = rr.urdf.UrdfTree.from_file_path(str(self.robot.urdf_path()))
+        urdf = self._urdf
         urdf.log_urdf_to_recording(self.rec)
         self._joint_columns = {name: joint_builder(urdf.get_joint_by_name(name))
                                for name in self._joint_names()}
@@ -179,6 +194,14 @@ class SessionRecorder:
 
     def _add(self, path: str, build: Callable[[list], rr.ComponentColumnList], t: float,
              received: float, row) -> None:
+        if self._scene_period and path.startswith(SCENE):
+            due, period = self._scene_due.get(path), self._scene_period
+            if due is not None and t < due:
+                return
+            # The next row a period after this one's slot (no drift at 1 ms ticks), or
+            # after this row if the stream paused.
+            self._scene_due[path] = t + period if due is None or t - due >= period \
+                else due + period
         buf = self.buffers.get(path)
         if buf is None:
             buf = self.buffers[path] = _Buffer(build)
@@ -293,6 +316,8 @@ class SessionRecorder:
         if g.hand_tracked:
             self._scalars(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
         if g.phase != self._last_phase:
+            if self._last_phase == "grasped" and not self.judged:  # a real cell's handover
+                self._verdict = Verdict("grasped", self._object or "")
             self._last_phase = g.phase
             self._set_time(t, received)
             self.rec.log(L.TRANSITIONS, rr.TextLog(f"-> {g.phase}: {g.reason}",
@@ -325,6 +350,9 @@ class SessionRecorder:
     def _on_handover_outcome(self, o: m.HandoverOutcome, received: float) -> None:
         self._set_time(self._stamp(o.stamp), received)
         verdict = "success" if o.success else f"failure ({o.failure})"
+        self.judged = True
+        self._verdict = Verdict("success" if o.success else "failure", o.object, o.motion,
+                                o.t_a if o.t_a >= 0 else None, o.failure)
         self.rec.log(L.OUTCOME, rr.TextLog(
             f"{o.object}, {o.motion}, seed {o.seed}: {verdict}, t_a {o.t_a:.2f} s",
             level=rr.TextLogLevel.INFO if o.success else rr.TextLogLevel.WARN))
@@ -392,6 +420,24 @@ class SessionRecorder:
                             (L.HAND_SPEED_THRESHOLD, [sc.activate_speed]),
                             (L.TORQUE_LIMIT, [1.0, -1.0])):
             self.rec.log(path, rr.Scalars(value))
+
+    def take_verdict(self) -> Verdict | None:
+        """How the handover ended, once, after its outcome was recorded (None before)."""
+        verdict, self._verdict = self._verdict, None
+        return verdict
+
+    @property
+    def object(self) -> str:
+        return self._object or ""
+
+    def restart(self, rec: rr.RecordingStream) -> None:
+        """Go on in a new recording (a new segment): what is buffered goes to the old one,
+        the static content and the object to the new one."""
+        self.flush()
+        self.rec = rec
+        self._scene_due.clear()
+        self._object = self._last_phase = None
+        self.log_static()
 
     def pending(self) -> int:
         """Rows waiting in the fullest buffer."""

@@ -23,8 +23,9 @@ from pathlib import Path
 import rerun as rr
 import zenoh
 
-from services.recorder.core import Scale, SessionRecorder
+from services.recorder.core import SCENE_HZ, Scale, SessionRecorder
 from services.recorder.layout import blueprint
+from services.recorder.segments import Segments, Verdict
 from shared import clock
 from shared import messages as m
 from shared.catalog import load_catalog
@@ -35,7 +36,8 @@ from shared.topics import Topics
 
 # Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
 # a second of a 1 kHz stream, or every 2 s at the latest.
-FLUSH_ROWS, FLUSH_EVERY_S = 1000, 2.0
+FLUSH_ROWS, FLUSH_EVERY_S = 1000, 1.0
+SEGMENT_S = 600.0  # a rolling segment while no handover ends
 POLL_S = 0.002
 NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
@@ -48,13 +50,19 @@ class RecorderService(Node):
 
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
                  logger: logging.Logger | None = None, robot: RobotModel = PANDA,
-                 components: type = ControllerParams) -> None:
+                 components: type = ControllerParams, scene_hz: float = SCENE_HZ,
+                 segment_s: float = SEGMENT_S) -> None:
         super().__init__(session, topics, logger)
         self.out = out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        self.rec = rr.RecordingStream("vmc-handover", recording_id=f"{out.stem}-{time.time()}")
-        self.rec.save(str(out), default_blueprint=blueprint())
-        self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot, components)
+        # A directory: a segment per handover (services.recorder.segments); a .rrd: one file.
+        self.segments = None if out.suffix == ".rrd" else Segments(out, _stream, segment_s)
+        if self.segments is None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            self.rec = _stream(out)
+        else:
+            self.rec = self.segments.start(time.time())
+        self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot, components,
+                                    scene_hz)
         self.core.log_static()
         # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
         # arrive in bursts when the host is busy; nothing may be lost).
@@ -71,10 +79,26 @@ class RecorderService(Node):
             if time.monotonic() >= next_flush or self.core.pending() >= FLUSH_ROWS:
                 self.core.flush()
                 self._publish_counters()
+                self.rec.flush(timeout_sec=0.0)  # to the file: a kill loses at most 1 s
                 next_flush = time.monotonic() + FLUSH_EVERY_S
+            if self.segments is not None:
+                self._maybe_next_segment()
             if not got:
                 time.sleep(POLL_S)
         self.drain()
+
+    def _maybe_next_segment(self) -> None:
+        closed = self.segments.follow(self.core, time.time(), self._log_counters)
+        if closed is not None:
+            self.rec = self.segments.stream
+            self._closed(closed)
+
+    def _log_counters(self) -> None:
+        self.core.log_counters(self.counters.snapshot(), clock.now())
+
+    def _closed(self, path: Path) -> None:
+        self.counters.add("segments")
+        self.log.info("segment %s", path.name)
 
     def drain(self) -> int:
         n = 0
@@ -121,25 +145,40 @@ class RecorderService(Node):
                 self.counters.add(f"{prefix}.{kind}", more)
 
     def stats(self) -> dict:
+        segments = [] if self.segments is None else [p.name for p in self.segments.closed]
         return {"file": str(self.out), "counters": self.counters.snapshot(),
-                "messages": dict(self.core.messages), "rows": dict(self.core.rows)}
+                "messages": dict(self.core.messages), "rows": dict(self.core.rows),
+                "segments": segments}
 
     def close(self) -> None:
         self.sub.undeclare()
-        self.core.log_counters(self.counters.snapshot(), clock.now())
-        self.core.flush()
-        super().close()
-        self.rec.flush()
-        self.rec.disconnect()  # writes the file's footer
+        if self.segments is not None:  # the last segment: the session stopped in it
+            super().close()
+            self._closed(self.segments.finish(self.core, time.time(),
+                                              Verdict("stopped", self.core.object),
+                                              self._log_counters))
+        else:
+            self.core.log_counters(self.counters.snapshot(), clock.now())
+            self.core.flush()
+            super().close()
+            self.rec.flush()
+            self.rec.disconnect()  # writes the file's footer
         self.log.info("recorded %d messages to %s (%.1f CPU s)",
                       sum(self.core.messages.values()), self.out, time.process_time())
-
 
     @classmethod
     def add_arguments(cls, p: argparse.ArgumentParser) -> None:
         add_profile_arguments(p)
         add_robot_argument(p)
-        p.add_argument("--out", required=True, help="the .rrd file to write")
+        p.add_argument("--out", required=True,
+                       help="a .rrd file to write, or a directory of segments (a .rrd per "
+                            "handover, named by time, object and outcome, and index.csv)")
+        p.add_argument("--segment-minutes", type=float, default=SEGMENT_S / 60, metavar="M",
+                       help="segments: a segment in which no handover ends closes after M "
+                            "minutes (0: never)")
+        p.add_argument("--scene-hz", type=float, default=SCENE_HZ, metavar="HZ",
+                       help="the 3D scene's rate per entity (the plots keep every message; "
+                            "0: the scene at full rate too, for debugging)")
         p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
                        help="lockstep: stamps are simulation time; realtime: wall time")
         p.add_argument("--stats-json", help="write the counters here on exit")
@@ -147,19 +186,30 @@ class RecorderService(Node):
     @classmethod
     def resolve_args(cls, args: argparse.Namespace) -> None:
         args.out = Path(args.out)
-        if args.out.suffix != ".rrd":
-            raise SystemExit(f"{cls.NAME}: --out {args.out}: a Rerun recording ends in .rrd")
+        if args.out.suffix and args.out.suffix != ".rrd":
+            raise SystemExit(f"{cls.NAME}: --out {args.out}: a Rerun recording ends in .rrd "
+                             "(or name a directory, for segments)")
+        if args.scene_hz < 0 or args.segment_minutes < 0:
+            raise SystemExit(f"{cls.NAME}: --scene-hz and --segment-minutes must be >= 0")
         profile = profile_from_args(args, cls.NAME)
         args.scale, args.components = Scale.from_profile(profile), type(profile.controller)
 
     @classmethod
     def from_args(cls, session, topics, args, log) -> RecorderService:
         return cls(session, topics, args.out, args.timing, args.scale, log,
-                   robot_model(args.robot), args.components)
+                   robot_model(args.robot), args.components, args.scene_hz,
+                   args.segment_minutes * 60)
 
     @classmethod
     def banner(cls, args: argparse.Namespace) -> str:
         return f"{args.timing}, to {args.out}"
+
+
+def _stream(path: Path) -> rr.RecordingStream:
+    """A recording stream writing `path`, with the default layout."""
+    rec = rr.RecordingStream("vmc-handover", recording_id=f"{path.stem}-{time.time()}")
+    rec.save(str(path), default_blueprint=blueprint())
+    return rec
 
 
 def main(argv: list[str] | None = None) -> int:

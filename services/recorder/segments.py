@@ -1,0 +1,186 @@
+"""A session recorded as segments: one .rrd per handover, a new one every `rolling_s` while
+none ends, and an index of them (index.csv) that `handover view DIR --list` reads.
+
+A segment is written as `<start>-recording.rrd` while it is open and renamed when it
+closes to `<start>-<object>-<outcome>.rrd` (start: the local wall time it opened,
+YYYYmmdd-HHMMSS; outcome: success, failure-<why>, grasped on a real cell without a judge,
+or idle for a rolling segment), and its row goes into the index. A recorder killed
+mid-segment leaves that segment under its open name, readable up to its last flush;
+`handover view DIR --list` shows it as unfinished.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the index's readers (handover view) need no Rerun
+    import rerun as rr
+
+INDEX = "index.csv"
+COLUMNS = ("start", "end", "file", "object", "motion", "outcome", "t_a", "failure")
+OPEN_SUFFIX = "-recording.rrd"
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """How a segment ended: outcome "success", "failure", "grasped" or "idle"."""
+
+    outcome: str = "idle"
+    object: str = ""
+    motion: str = ""
+    t_a: float | None = None
+    failure: str = ""
+
+
+def stamp_text(wall: float) -> str:
+    return time.strftime("%Y%m%d-%H%M%S", time.localtime(wall))
+
+
+def iso(wall: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(wall))
+
+
+def segment_name(start: float, verdict: Verdict) -> str:
+    outcome = verdict.outcome + (f"-{verdict.failure}" if verdict.failure else "")
+    parts = [stamp_text(start)] + [_UNSAFE.sub("_", p) for p in (verdict.object, outcome) if p]
+    return "-".join(parts) + ".rrd"
+
+
+class Segments:
+    """Opens, closes and indexes the segments of one session in `directory`.
+
+    `open_stream(path)` makes the recording stream that writes `path` (the recorder's,
+    with its blueprint); `rolling_s`: a segment in which no handover ends closes after
+    this long (0: never)."""
+
+    def __init__(self, directory: Path, open_stream: Callable[[Path], rr.RecordingStream],
+                 rolling_s: float = 600.0) -> None:
+        self.directory = directory
+        self.open_stream = open_stream
+        self.rolling_s = rolling_s
+        self.started = 0.0
+        self.path: Path | None = None
+        self.stream: rr.RecordingStream | None = None
+        self.closed: list[Path] = []
+        directory.mkdir(parents=True, exist_ok=True)
+        self.index = directory / INDEX
+        if not self.index.exists():
+            with self.index.open("w", newline="") as f:
+                csv.writer(f).writerow(COLUMNS)
+
+    def start(self, wall: float) -> rr.RecordingStream:
+        """A new segment, opened at wall time `wall`."""
+        self.started = wall
+        self.path = self.directory / (stamp_text(wall) + OPEN_SUFFIX)
+        n = 1
+        while self.path.exists():  # two segments in one second
+            self.path = self.directory / f"{stamp_text(wall)}.{n}{OPEN_SUFFIX}"
+            n += 1
+        self.stream = self.open_stream(self.path)
+        return self.stream
+
+    def due(self, wall: float) -> bool:
+        """Has the open segment run its rolling length?"""
+        return self.rolling_s > 0 and wall - self.started >= self.rolling_s
+
+    def follow(self, core, wall: float, before_close: Callable[[], None] = lambda: None
+               ) -> Path | None:
+        """After each drain of the recorder `core` (services.recorder.core): once a
+        handover has ended (its verdict recorded) or the open segment has run its rolling
+        length, close it and go on in a new one; the closed segment's file, or None."""
+        verdict = core.take_verdict()
+        if verdict is None and not self.due(wall):
+            return None
+        path = self.finish(core, wall, verdict or Verdict("idle", core.object), before_close)
+        core.restart(self.start(wall))
+        return path
+
+    def finish(self, core, wall: float, verdict: Verdict,
+               before_close: Callable[[], None] = lambda: None) -> Path:
+        """Close the open segment with what `core` still holds."""
+        before_close()
+        core.flush()
+        return self.close(wall, verdict)
+
+    def close(self, wall: float, verdict: Verdict) -> Path:
+        """Close the open segment (its file complete), name it and index it."""
+        assert self.stream is not None and self.path is not None
+        self.stream.flush()
+        self.stream.disconnect()  # writes the file's footer
+        name = segment_name(self.started, verdict)
+        final = self.directory / name
+        n = 1
+        while final.exists():
+            final = self.directory / name.replace(".rrd", f".{n}.rrd")
+            n += 1
+        self.path.rename(final)
+        t_a = "" if verdict.t_a is None else f"{verdict.t_a:.3f}"
+        with self.index.open("a", newline="") as f:
+            csv.writer(f).writerow((iso(self.started), iso(wall), final.name, verdict.object,
+                                    verdict.motion, verdict.outcome, t_a, verdict.failure))
+        self.closed.append(final)
+        self.stream = self.path = None
+        return final
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A segment as the index (or, unfinished, its open name) has it."""
+
+    start: str
+    end: str
+    file: str
+    object: str
+    motion: str
+    outcome: str
+    t_a: str
+    failure: str
+
+    @property
+    def failed(self) -> bool:
+        return self.outcome == "failure"
+
+
+def read_index(directory: Path) -> list[Entry]:
+    """The segments of a recording directory, in order: the index's rows, then any
+    segment left open by a recorder that was stopped (outcome "unfinished")."""
+    index = directory / INDEX
+    if not index.is_file():
+        raise FileNotFoundError(f"{directory}: no {INDEX} (not a segmented recording)")
+    with index.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if rows and set(rows[0]) != set(COLUMNS):
+        raise ValueError(f"{index}: columns {list(rows[0])}, expected {list(COLUMNS)}")
+    entries = [Entry(**row) for row in rows]
+    for path in sorted(directory.glob("*" + OPEN_SUFFIX)):
+        start = path.name[:15]
+        wall = time.mktime(time.strptime(start, "%Y%m%d-%H%M%S"))
+        entries.append(Entry(iso(wall), iso(path.stat().st_mtime), path.name, "", "",
+                             "unfinished", "", ""))
+    return entries
+
+
+def covering(entries: list[Entry], clock_time: str) -> list[Entry]:
+    """The segments whose span holds a time of day "HH:MM" or "HH:MM:SS" (on any day),
+    or a full "YYYY-mm-ddTHH:MM[:SS]"."""
+    if "T" in clock_time:
+        key = clock_time if clock_time.count(":") == 2 else clock_time + ":00"
+        return [e for e in entries if e.start <= key <= e.end]
+    if not re.fullmatch(r"\d{1,2}:\d{2}(:\d{2})?", clock_time):
+        raise ValueError(f"--at {clock_time!r}: a time of day HH:MM[:SS] or "
+                         "YYYY-mm-ddTHH:MM[:SS]")
+    parts = clock_time.split(":")
+    key = f"{int(parts[0]):02d}:{parts[1]}:{parts[2] if len(parts) > 2 else '00'}"
+    found = []
+    for e in entries:
+        day_start, day_end = e.start[:10], e.end[:10]
+        if e.start <= f"{day_start}T{key}" <= e.end or e.start <= f"{day_end}T{key}" <= e.end:
+            found.append(e)
+    return found

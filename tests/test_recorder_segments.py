@@ -1,0 +1,131 @@
+"""A session recorded as segments (services.recorder.segments): one .rrd per handover,
+named by time, object and outcome, an index `handover view DIR` lists and selects from,
+rolling segments while nothing happens, an unfinished segment that still opens; and the
+3D scene at the viewer's rate while the plots keep every message."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import rerun as rr
+import rerun.chunk as rc
+
+from handover import view
+from handover.view import summarize
+from services.recorder import layout as L
+from services.recorder.core import SessionRecorder
+from services.recorder.segments import Segments, Verdict, read_index
+from shared import messages as m
+from shared.catalog import load_catalog
+from tests.test_recorder_core import SCALE, command, state
+
+JOINT = f"{L.ROBOT_JOINTS}/panda_joint1"
+
+
+def _stream(path):
+    rec = rr.RecordingStream("segments-test")
+    rec.save(str(path))
+    return rec
+
+
+def _outcome(t: float, success: bool) -> m.HandoverOutcome:
+    return m.HandoverOutcome(stamp=t, object="banana", motion="rotation", seed=1,
+                             success=success, failure="" if success else "drop",
+                             t_a=2.5 if success else -1.0, released=False)
+
+
+def _ticks(core: SessionRecorder, first: int, n: int) -> None:
+    for seq in range(first, first + n):
+        core.record("joint_state", state(seq), 0.0)
+        core.record("torque_command", command(seq), 0.0)
+
+
+def _static_entities(path) -> set[str]:
+    return {c.entity_path for c in rc.RrdReader(path).stream() if c.is_static}
+
+
+def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, capsys):
+    directory, wall = tmp_path / "rec", time.time()
+    segments = Segments(directory, _stream, rolling_s=0.0)
+    core = SessionRecorder(segments.start(wall), "lockstep", SCALE, load_catalog(),
+                           scene_hz=0.0)
+    core.log_static()
+    for k, success in enumerate((True, False)):
+        _ticks(core, 100 * k, 50)
+        assert segments.follow(core, wall + 10 * k + 5) is None  # no verdict yet
+        core.record("handover_outcome", _outcome(0.1 * k + 0.05, success), 0.0)
+        assert segments.follow(core, wall + 10 * k + 9) is not None
+    segments.finish(core, wall + 30, Verdict("stopped"))
+
+    entries = read_index(directory)
+    assert [e.outcome for e in entries] == ["success", "failure", "stopped"]
+    assert entries[0].file.endswith("-banana-success.rrd") and entries[0].t_a == "2.500"
+    assert entries[1].file.endswith("-banana-failure-drop.rrd") and entries[1].t_a == ""
+    for entry in entries[:2]:  # each segment its own handover's ticks, and the robot model
+        path = directory / entry.file
+        assert summarize(path)[JOINT] == 50
+        assert any(e.startswith("/panda") for e in _static_entities(path))
+    assert not list(directory.glob("*-recording.rrd"))  # every segment closed and named
+
+    assert view.main([str(directory), "--list"]) == 0
+    listing = capsys.readouterr().out
+    assert "failure (drop)" in listing and entries[0].file in listing
+    assert view.main([str(directory), "--failed", "--check"]) == 0
+    assert f"      50  {JOINT}" in capsys.readouterr().out
+    # The first segment holds the moment it started.
+    assert view.main([str(directory), "--at", entries[0].start[11:], "--check"]) == 0
+    assert f"      50  {JOINT}" in capsys.readouterr().out
+
+
+# An unfinished segment has no footer: Rerun's reader says so and scans the whole file.
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_a_quiet_session_rolls_and_a_stopped_recorder_leaves_a_segment_that_opens(tmp_path):
+    directory, wall = tmp_path / "rec", time.time()
+    segments = Segments(directory, _stream, rolling_s=60.0)
+    rec = segments.start(wall)
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
+    core.log_static()
+    _ticks(core, 0, 20)
+    assert segments.follow(core, wall + 30) is None
+    assert segments.follow(core, wall + 61) is not None  # a minute and no handover ended
+    _ticks(core, 20, 20)
+    core.flush()
+    segments.stream.flush()  # the recorder's once-a-second flush; then it is killed
+    entries = read_index(directory)
+    assert [e.outcome for e in entries] == ["idle", "unfinished"]
+    assert summarize(directory / entries[1].file)[JOINT] == 20
+    assert view.main([str(directory), "--last", "--check"]) == 0
+
+
+def test_the_scene_is_kept_at_the_viewers_rate_and_the_plots_at_full_rate(tmp_path):
+    rows = {}
+    for scene_hz in (60.0, 0.0):
+        out = tmp_path / f"scene-{scene_hz}.rrd"
+        rec = _stream(out)
+        core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=scene_hz)
+        core.log_static()
+        _ticks(core, 0, 1000)  # one second of 1 kHz ticks
+        core.flush()
+        rec.flush()
+        rec.disconnect()
+        rows[scene_hz] = summarize(out)
+    assert rows[60.0][JOINT] == 60
+    assert rows[0.0][JOINT] == 1000
+    assert rows[60.0][L.TORQUE_RATIO] == rows[0.0][L.TORQUE_RATIO] == 1000
+
+
+def test_a_time_of_day_selects_the_segments_that_hold_it():
+    from services.recorder.segments import Entry, covering
+
+    def entry(start: str, end: str) -> Entry:
+        return Entry(start, end, f"{start}.rrd", "banana", "", "success", "", "")
+
+    entries = [entry("2026-12-23T14:30:00", "2026-12-23T14:31:10"),
+               entry("2026-12-24T14:31:10", "2026-12-24T14:33:00"),
+               entry("2026-12-24T23:59:00", "2026-12-25T00:01:00")]
+    assert covering(entries, "14:32") == [entries[1]]
+    assert covering(entries, "14:30:30") == [entries[0]]
+    assert covering(entries, "00:00") == [entries[2]]
+    assert covering(entries, "2026-12-23T14:31") == [entries[0]]
+    assert covering(entries, "15:00") == []
