@@ -72,7 +72,9 @@ def select_segments(directory: Path, args: argparse.Namespace) -> list[Path] | s
         entries = entries[-1:]
     if not entries:
         return f"{directory}: no segment is " + ("failed" if args.failed else "selected")
-    return [directory / e.file for e in entries]
+    # Each with its session's robot model (the segments share one file of meshes).
+    models = dict.fromkeys(e.model for e in entries if e.model and (directory / e.model).is_file())
+    return [directory / m for m in models] + [directory / e.file for e in entries]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.check:
         for path in chosen:
+            if path.name.endswith("-robot.rrd"):
+                print(f"robot model: {path.name}")
+                continue
             if len(chosen) > 1:
                 print(path.name)
             for entity, n in sorted(summarize(path).items()):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 import rerun as rr
 import rerun.chunk as rc
@@ -23,8 +24,8 @@ from tests.test_recorder_core import SCALE, command, state
 JOINT = f"{L.ROBOT_JOINTS}/panda_joint1"
 
 
-def _stream(path):
-    rec = rr.RecordingStream("segments-test")
+def _stream(path, recording_id="segments-test"):
+    rec = rr.RecordingStream("segments-test", recording_id=recording_id)
     rec.save(str(path))
     return rec
 
@@ -41,6 +42,10 @@ def _ticks(core: SessionRecorder, first: int, n: int) -> None:
         core.record("torque_command", command(seq), 0.0)
 
 
+def _recording_ids(path) -> set[str]:
+    return {r.recording_id for r in rc.RrdReader(path).recordings()}
+
+
 def _static_entities(path) -> set[str]:
     return {c.entity_path for c in rc.RrdReader(path).stream() if c.is_static}
 
@@ -50,7 +55,8 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
     segments = Segments(directory, _stream, rolling_s=0.0)
     core = SessionRecorder(segments.start(wall), "lockstep", SCALE, load_catalog(),
                            scene_hz=0.0)
-    core.log_static()
+    model = segments.write_model(core.log_model)
+    core.log_static(model=False)
     for k, success in enumerate((True, False)):
         _ticks(core, 100 * k, 50)
         assert segments.follow(core, wall + 10 * k + 5) is None  # no verdict yet
@@ -62,17 +68,23 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
     assert [e.outcome for e in entries] == ["success", "failure", "stopped"]
     assert entries[0].file.endswith("-banana-success.rrd") and entries[0].t_a == "2.500"
     assert entries[1].file.endswith("-banana-failure-drop.rrd") and entries[1].t_a == ""
-    for entry in entries[:2]:  # each segment its own handover's ticks, and the robot model
+    # The robot's meshes once, in the session's model file, one recording with the segments.
+    assert any(e.startswith("/panda/visual") for e in _static_entities(model))
+    assert _recording_ids(model) == {segments.recording_id}
+    for entry in entries[:2]:  # each segment its own handover's ticks
         path = directory / entry.file
+        assert entry.model == model.name
         assert summarize(path)[JOINT] == 50
-        assert any(e.startswith("/panda") for e in _static_entities(path))
+        assert not any(e.startswith("/panda/visual") for e in _static_entities(path))
+        assert _recording_ids(path) == {segments.recording_id}
     assert not list(directory.glob("*-recording.rrd"))  # every segment closed and named
 
     assert view.main([str(directory), "--list"]) == 0
     listing = capsys.readouterr().out
     assert "failure (drop)" in listing and entries[0].file in listing
     assert view.main([str(directory), "--failed", "--check"]) == 0
-    assert f"      50  {JOINT}" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert f"robot model: {model.name}" in shown and f"      50  {JOINT}" in shown
     # The first segment holds the moment it started.
     assert view.main([str(directory), "--at", entries[0].start[11:], "--check"]) == 0
     assert f"      50  {JOINT}" in capsys.readouterr().out
@@ -129,3 +141,38 @@ def test_a_time_of_day_selects_the_segments_that_hold_it():
     assert covering(entries, "00:00") == [entries[2]]
     assert covering(entries, "2026-12-23T14:31") == [entries[0]]
     assert covering(entries, "15:00") == []
+
+
+def test_a_step_series_keeps_every_ticks_value_in_a_few_rows(tmp_path):
+    """alpha held, ramped, held: every tick's value is the last row's at or before it, and
+    the plot's lines between the rows (what the viewer draws) pass through every tick's."""
+    alphas = [0.1] * 300 + [0.1 - 0.001 * k for k in range(100)] + [0.0] * 600
+    out = tmp_path / "steps.rrd"
+    rec = _stream(out)
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog())
+    core.log_static()
+    for k, alpha in enumerate(alphas):
+        core.record("alpha", m.Alpha(stamp=k * 0.001, alpha=alpha), 0.0)
+        if k % 250 == 249:
+            core.flush()
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    times, values = [], []
+    for chunk in rc.RrdReader(out).stream():
+        if chunk.entity_path == L.ALPHA_COMMANDED and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            times += list(batch.column("sim_time").cast("int64").to_numpy())
+            values += [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+    order = sorted(range(len(times)), key=times.__getitem__)
+    times, values = [times[i] for i in order], [values[i] for i in order]
+    assert len(times) < 120  # the ramp's 100 ticks, its ends, and a row a flush
+    rebuilt, i = [], 0
+    for k in range(len(alphas)):
+        while i + 1 < len(times) and times[i + 1] <= round(k * 1e6):
+            i += 1
+        rebuilt.append(values[i])
+    assert rebuilt == alphas
+    ticks = [round(k * 1e6) for k in range(len(alphas))]
+    assert np.allclose(np.interp(ticks, times, values), alphas, rtol=0.0, atol=1e-12)
+    assert times[-1] == round((len(alphas) - 1) * 1e6)  # the plot reaches the last tick

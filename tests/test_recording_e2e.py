@@ -26,9 +26,10 @@ pytestmark = pytest.mark.e2e
 
 TICK_S = 0.001
 # One row per message of these streams: the plots, at full rate.
-PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.ALPHA_USED, L.TICK_LATENCY,
-            L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
-            L.SHIFT_COMMANDED]
+PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.TICK_LATENCY]
+# 1 kHz series kept as steps: a row where the value changes (every tick's value kept).
+STEPS = [L.ALPHA_USED, L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
+         L.SHIFT_COMMANDED]
 # The 3D scene of the 1 kHz streams, at the rate a viewer shows (services.recorder.core).
 SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
     L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM]
@@ -80,7 +81,7 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     assert r["success"], r
     rrd = tmp_path / "cardboard_box-translation-1" / "session.rrd"
     rows = summarize(rrd)
-    for entity in PER_TICK + SCENE + PER_DIAGNOSTICS + SCENE_DIAGNOSTICS + SOMETIMES:
+    for entity in PER_TICK + STEPS + SCENE + PER_DIAGNOSTICS + SCENE_DIAGNOSTICS + SOMETIMES:
         assert rows.get(entity, 0) > 0, f"{entity} has no data"
     # The robot's torques: one row per 1 ms tick from the first to the last, none missing.
     t = sim_times(rrd, L.TORQUE_APPLIED)
@@ -92,6 +93,8 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     n = len(t)
     for entity in PER_TICK:
         assert abs(rows[entity] - n) <= 2, (entity, rows[entity], n)
+    for entity in STEPS:  # and to the end of the session
+        assert rows[entity] <= n + 2 and sim_times(rrd, entity)[-1] > t[-1] - 1.5, entity
     # The diagnostics, at the rate their readers need: every 10th tick, none missing.
     for entity in PER_DIAGNOSTICS:
         assert abs(rows[entity] - n / DIAGNOSTICS_EVERY) <= 2, (entity, rows[entity], n)
@@ -122,7 +125,7 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
         block = zenoh.CongestionControl.BLOCK  # every message of the script must arrive
         pub = session.declare_publisher(topics.alpha, congestion_control=block)
         for i in range(50):
-            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.1).encode())
+            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.001 * i).encode())  # each a change
         session.put(topics.alpha, b"\x93not a message", congestion_control=block)
         session.put(topics.diagnostics, m.Alpha(stamp=0.0, alpha=0.1).encode(),  # wrong type
                     congestion_control=block)
@@ -130,7 +133,7 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
         time.sleep(1.0)
         simbot.kill()  # SIGKILL mid-stream: no goodbye
         for i in range(50, 100):
-            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.1).encode())
+            pub.put(m.Alpha(stamp=i * 0.01, alpha=0.001 * i).encode())  # each a change
         time.sleep(1.0)
         assert recorder.alive(), recorder.tail()
         assert recorder.stop() == 0, recorder.tail()

@@ -93,6 +93,9 @@ class SessionRecorder:
         # plots at full rate.
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
         self._scene_due: dict[str, float] = {}
+        # The series kept as steps (_steps): path -> [last value logged, the last sample
+        # since that still had it (t, received), or None].
+        self._step: dict[str, list] = {}
         # How the current handover ended, once it has (take_verdict); a cell with a judge
         # (HandoverOutcome) is `judged`, one without ends a handover when the module lets
         # go of what it grasped.
@@ -120,15 +123,25 @@ class SessionRecorder:
 
     # --- static content ------------------------------------------------------------------
 
-    def log_static(self) -> None:
-        """The robot model, the frame that ties it to /world, series names and the ghost."""
-        # The Panda's URDF names its meshes package://example-robot-data/...: tell Rerun's
-        # URDF loader where that package lives (the FR3's are relative to its file).
-        os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
+    def urdf(self):
+        """The robot's URDF tree (loaded once)."""
         if self._urdf is None:
+            # The Panda's URDF names its meshes package://example-robot-data/...: tell
+            # Rerun's URDF loader where that package lives (the FR3's are relative to its file).
+            os.environ.setdefault("ROS_PACKAGE_PATH", str(panda_description_dir().parents[2]))
             self._urdf = rr.urdf.UrdfTree.from_file_path(str(self.robot.urdf_path()))
-        urdf = self._urdf
-        urdf.log_urdf_to_recording(self.rec)
+        return self._urdf
+
+    def log_model(self, rec: rr.RecordingStream) -> None:
+        """The robot's meshes (from its URDF; about 8 MB for the Panda) into `rec`."""
+        self.urdf().log_urdf_to_recording(rec)
+
+    def log_static(self, model: bool = True) -> None:
+        """The robot model (unless `model` is false: segments share one model file), the
+        frame that ties it to /world, series names and the ghost."""
+        urdf = self.urdf()
+        if model:
+            self.log_model(self.rec)
         self._joint_columns = {name: joint_builder(urdf.get_joint_by_name(name))
                                for name in self._joint_names()}
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
@@ -212,6 +225,21 @@ class SessionRecorder:
     def _scalars(self, path: str, t: float, received: float, values) -> None:
         self._add(path, scalar_columns, t, received, values)
 
+    def _steps(self, path: str, t: float, received: float, values: list[float]) -> None:
+        """A 1 kHz series that holds its value for long stretches (alpha, the phase, a
+        flag, a value renewed at the headset's rate), kept exactly and cheaply: a row
+        where the value changes, with the last tick of the old value before it (the plot
+        draws the step where it happened), and the held value at each flush (the plot
+        reaches the present). Every tick's value is the last row's at or before it."""
+        step = self._step.get(path)
+        if step is not None and step[0] == values:
+            step[1] = (t, received)
+            return
+        if step is not None and step[1] is not None:
+            self._scalars(path, *step[1], step[0])
+        self._step[path] = [values, None]
+        self._scalars(path, t, received, values)
+
     def _joint_names(self) -> tuple[str, ...]:
         return self.robot.arm_joint_names + self.robot.finger_joint_names
 
@@ -239,9 +267,9 @@ class SessionRecorder:
         if not self._fresh("control_status", c.seq):
             return
         self._scalars(L.PAIR_DISTANCES, t, received, c.pair_distances)
-        self._scalars(L.ALPHA_USED, t, received, [c.alpha])
+        self._steps(L.ALPHA_USED, t, received, [c.alpha])
         self._scalars(L.TICK_LATENCY, t, received, [c.compute_us])
-        self._scalars(L.CLIPPED, t, received, [float(c.clipped)])
+        self._steps(L.CLIPPED, t, received, [float(c.clipped)])
         self._add(L.GRIPPER_POINTS, points_columns, t, received, c.gripper_points)
         self._add(L.TARGET_POINTS, points_columns, t, received, c.target_points)
 
@@ -279,7 +307,7 @@ class SessionRecorder:
         t = self._stamp(h.stamp)
         self._add(L.GRASP_TARGET, transform_columns, t, received, h.grasp_pose)
         self._add(L.PALM, transform_columns, t, received, h.palm_pose)
-        self._scalars(L.HAND_SPEED_BRIDGE, t, received, [float(np.linalg.norm(h.twist[:3]))])
+        self._steps(L.HAND_SPEED_BRIDGE, t, received, [float(np.linalg.norm(h.twist[:3]))])
         if h.object and h.object != self._object:
             self._show_object(h.object, t)
 
@@ -307,14 +335,14 @@ class SessionRecorder:
 
     def _on_alpha(self, a: m.Alpha, received: float) -> None:
         t = self._stamp(a.stamp)
-        self._scalars(L.ALPHA_COMMANDED, t, received, [a.alpha])
-        self._scalars(L.SHIFT_COMMANDED, t, received, [a.shift])
+        self._steps(L.ALPHA_COMMANDED, t, received, [a.alpha])
+        self._steps(L.SHIFT_COMMANDED, t, received, [a.shift])
 
     def _on_gripper_module_state(self, g: m.GripperModuleState, received: float) -> None:
         t = self._stamp(g.stamp)
-        self._scalars(L.MODULE_PHASE, t, received, [float(_PHASES[g.phase])])
+        self._steps(L.MODULE_PHASE, t, received, [float(_PHASES[g.phase])])
         if g.hand_tracked:
-            self._scalars(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
+            self._steps(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
         if g.phase != self._last_phase:
             if self._last_phase == "grasped" and not self.judged:  # a real cell's handover
                 self._verdict = Verdict("grasped", self._object or "")
@@ -431,13 +459,15 @@ class SessionRecorder:
         return self._object or ""
 
     def restart(self, rec: rr.RecordingStream) -> None:
-        """Go on in a new recording (a new segment): what is buffered goes to the old one,
-        the static content and the object to the new one."""
+        """Go on in a new recording (a new segment, whose robot model is the session's
+        model file): what is buffered goes to the old one, the static content and the
+        object to the new one."""
         self.flush()
         self.rec = rec
         self._scene_due.clear()
+        self._step.clear()  # each series starts afresh in the new segment
         self._object = self._last_phase = None
-        self.log_static()
+        self.log_static(model=False)
 
     def pending(self) -> int:
         """Rows waiting in the fullest buffer."""
@@ -445,6 +475,10 @@ class SessionRecorder:
 
     def flush(self) -> None:
         """Send every buffered row as columns."""
+        for path, step in self._step.items():  # each held value, up to now
+            if step[1] is not None:
+                self._scalars(path, *step[1], step[0])
+                step[1] = None
         if any(buf.rows for buf in self.buffers.values()):
             self._thresholds()
         for path, buf in self.buffers.items():

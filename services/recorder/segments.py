@@ -1,6 +1,11 @@
 """A session recorded as segments: one .rrd per handover, a new one every `rolling_s` while
 none ends, and an index of them (index.csv) that `handover view DIR --list` reads.
 
+The robot's meshes, the bulk of a recording's static content (8 MB for the Panda), are
+written once per session, to `<session start>-robot.rrd`, which every segment of the
+session shares: the files share one recording id, so the viewer opened on a segment and
+the model (as `handover view DIR` opens them) shows them as one recording.
+
 A segment is written as `<start>-recording.rrd` while it is open and renamed when it
 closes to `<start>-<object>-<outcome>.rrd` (start: the local wall time it opened,
 YYYYmmdd-HHMMSS; outcome: success, failure-<why>, grasped on a real cell without a judge,
@@ -23,7 +28,7 @@ if TYPE_CHECKING:  # the index's readers (handover view) need no Rerun
     import rerun as rr
 
 INDEX = "index.csv"
-COLUMNS = ("start", "end", "file", "object", "motion", "outcome", "t_a", "failure")
+COLUMNS = ("start", "end", "file", "object", "motion", "outcome", "t_a", "failure", "model")
 OPEN_SUFFIX = "-recording.rrd"
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -56,15 +61,19 @@ def segment_name(start: float, verdict: Verdict) -> str:
 class Segments:
     """Opens, closes and indexes the segments of one session in `directory`.
 
-    `open_stream(path)` makes the recording stream that writes `path` (the recorder's,
-    with its blueprint); `rolling_s`: a segment in which no handover ends closes after
-    this long (0: never)."""
+    `open_stream(path, recording_id)` makes the recording stream that writes `path` (the
+    recorder's, with its blueprint); `rolling_s`: a segment in which no handover ends
+    closes after this long (0: never); `session`: the session's start (wall time)."""
 
-    def __init__(self, directory: Path, open_stream: Callable[[Path], rr.RecordingStream],
-                 rolling_s: float = 600.0) -> None:
+    def __init__(self, directory: Path,
+                 open_stream: Callable[[Path, str], rr.RecordingStream],
+                 rolling_s: float = 600.0, session: float | None = None) -> None:
         self.directory = directory
         self.open_stream = open_stream
         self.rolling_s = rolling_s
+        session = time.time() if session is None else session
+        self.recording_id = f"handover-session-{stamp_text(session)}-{session:.6f}"
+        self.model = f"{stamp_text(session)}-robot.rrd"
         self.started = 0.0
         self.path: Path | None = None
         self.stream: rr.RecordingStream | None = None
@@ -83,8 +92,17 @@ class Segments:
         while self.path.exists():  # two segments in one second
             self.path = self.directory / f"{stamp_text(wall)}.{n}{OPEN_SUFFIX}"
             n += 1
-        self.stream = self.open_stream(self.path)
+        self.stream = self.open_stream(self.path, self.recording_id)
         return self.stream
+
+    def write_model(self, log_model: Callable[[rr.RecordingStream], None]) -> Path:
+        """The session's robot model file, written by `log_model(stream)`."""
+        path = self.directory / self.model
+        stream = self.open_stream(path, self.recording_id)
+        log_model(stream)
+        stream.flush()
+        stream.disconnect()
+        return path
 
     def due(self, wall: float) -> bool:
         """Has the open segment run its rolling length?"""
@@ -124,7 +142,8 @@ class Segments:
         t_a = "" if verdict.t_a is None else f"{verdict.t_a:.3f}"
         with self.index.open("a", newline="") as f:
             csv.writer(f).writerow((iso(self.started), iso(wall), final.name, verdict.object,
-                                    verdict.motion, verdict.outcome, t_a, verdict.failure))
+                                    verdict.motion, verdict.outcome, t_a, verdict.failure,
+                                    self.model))
         self.closed.append(final)
         self.stream = self.path = None
         return final
@@ -142,6 +161,7 @@ class Entry:
     outcome: str
     t_a: str
     failure: str
+    model: str = ""
 
     @property
     def failed(self) -> bool:
@@ -163,8 +183,15 @@ def read_index(directory: Path) -> list[Entry]:
         start = path.name[:15]
         wall = time.mktime(time.strptime(start, "%Y%m%d-%H%M%S"))
         entries.append(Entry(iso(wall), iso(path.stat().st_mtime), path.name, "", "",
-                             "unfinished", "", ""))
+                             "unfinished", "", "", _model_before(directory, start)))
     return entries
+
+
+def _model_before(directory: Path, start: str) -> str:
+    """The model file of the session a segment that opened at `start` belongs to: the
+    newest one written before it."""
+    models = [p.name for p in sorted(directory.glob("*-robot.rrd")) if p.name[:15] <= start]
+    return models[-1] if models else ""
 
 
 def covering(entries: list[Entry], clock_time: str) -> list[Entry]:

@@ -58,12 +58,14 @@ class RecorderService(Node):
         self.segments = None if out.suffix == ".rrd" else Segments(out, _stream, segment_s)
         if self.segments is None:
             out.parent.mkdir(parents=True, exist_ok=True)
-            self.rec = _stream(out)
+            self.rec = _stream(out, f"{out.stem}-{time.time()}")
         else:
             self.rec = self.segments.start(time.time())
         self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot, components,
                                     scene_hz)
-        self.core.log_static()
+        if self.segments is not None:  # the robot's meshes once, for every segment
+            self.segments.write_model(self.core.log_model)
+        self.core.log_static(model=self.segments is None)
         # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
         # arrive in bursts when the host is busy; nothing may be lost).
         self.sub = session.declare_subscriber(topics.everything,
@@ -205,9 +207,9 @@ class RecorderService(Node):
         return f"{args.timing}, to {args.out}"
 
 
-def _stream(path: Path) -> rr.RecordingStream:
+def _stream(path: Path, recording_id: str) -> rr.RecordingStream:
     """A recording stream writing `path`, with the default layout."""
-    rec = rr.RecordingStream("vmc-handover", recording_id=f"{path.stem}-{time.time()}")
+    rec = rr.RecordingStream("vmc-handover", recording_id=recording_id)
     rec.save(str(path), default_blueprint=blueprint())
     return rec
 
