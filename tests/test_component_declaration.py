@@ -111,4 +111,4 @@ def test_a_toy_component_is_plotted_in_the_recording(tmp_path):
     assert {f"/plots/{p.plot}" for p in table.plotted(ToyControllerParams)} <= plotted
     assert "/plots/force/spring_snap" in plotted
     assert names == list(JOINTS)
-    assert np.allclose(rows, [-2.5 * DQ] * 3)
+    assert rows and np.allclose(rows, -2.5 * DQ)  # (the same tick thrice: kept as a step)

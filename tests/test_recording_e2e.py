@@ -18,6 +18,7 @@ from handover.demo import run_handover
 from handover.procs import ServiceGroup, free_port
 from handover.view import summarize
 from services.recorder import layout as L
+from services.recorder.core import SCENE_HZ
 from shared import components as table
 from shared import messages as m
 from shared.bus import BusConfig, open_session
@@ -30,7 +31,7 @@ PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.TICK_LATENCY]
 # 1 kHz series kept as steps: a row where the value changes (every tick's value kept).
 STEPS = [L.ALPHA_USED, L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
          L.SHIFT_COMMANDED]
-# The 3D scene of the 1 kHz streams, at the rate a viewer shows (services.recorder.core).
+# The 3D scene of the 1 kHz streams, at the rate a viewer shows (SCENE_HZ).
 SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
     L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM]
 # One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick (the
@@ -98,9 +99,9 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     # The diagnostics, at the rate their readers need: every 10th tick, none missing.
     for entity in PER_DIAGNOSTICS:
         assert abs(rows[entity] - n / DIAGNOSTICS_EVERY) <= 2, (entity, rows[entity], n)
-    # The scene at 60 rows a simulated second.
+    # The scene at the viewer's rate (SCENE_HZ rows a simulated second).
     for entity in SCENE + SCENE_DIAGNOSTICS:
-        assert abs(rows[entity] - 60 * n * TICK_S) <= 3, (entity, rows[entity], n)
+        assert abs(rows[entity] - SCENE_HZ * n * TICK_S) <= 3, (entity, rows[entity], n)
     # The recorder's own counters of invalid and missing messages: zero to the end.
     totals = scalars(rrd, f"{L.COUNTERS}/recorder/total")
     assert len(totals) > 2 and not totals.any()

@@ -10,6 +10,7 @@ clock when the message arrived (what a latency question needs).
 
 from __future__ import annotations
 
+import math
 import os
 from collections import Counter
 from collections.abc import Callable
@@ -23,12 +24,17 @@ from services.recorder.draw import (
     ghost_gripper,
     joint_builder,
     norm_columns,
+    pair_points_look,
     points_columns,
     scalar_columns,
     skeleton_bones,
+    skeleton_bones_look,
     skeleton_points,
+    skeleton_points_look,
     spheres_columns,
+    spheres_look,
     springs_columns,
+    springs_look,
     total_norm_columns,
     transform_columns,
 )
@@ -43,9 +49,10 @@ from shared.robot import PANDA, RobotModel, panda_description_dir
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
-SCENE_HZ = 60.0  # the 3D scene's rows per second and entity: what a viewer shows
+SCENE_HZ = 30.0  # the 3D scene's rows per second and entity: what a viewer shows
 SCENE = ("/world/", L.ROBOT_JOINTS)  # the 3D scene's entities (the plots are /plots/)
-_PLOTS = "/plots/"  # where a component's declared plots land
+_PLOTS = "/plots/"
+THRESHOLDS_EVERY_S = 5.0  # where a component's declared plots land
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
@@ -94,7 +101,7 @@ class SessionRecorder:
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
         self._scene_due: dict[str, float] = {}
         # The series kept as steps (_steps): path -> [last value logged, the last sample
-        # since that still had it (t, received), or None].
+        # since that still had it (t, received) or None, the row builder].
         self._step: dict[str, list] = {}
         # How the current handover ended, once it has (take_verdict); a cell with a judge
         # (HandoverOutcome) is `judged`, one without ends a handover when the module lets
@@ -102,6 +109,7 @@ class SessionRecorder:
         self._verdict: Verdict | None = None
         self.judged = False
         self._urdf = None
+        self._thresholds_at = -math.inf  # the stamp the threshold lines last reached
         # The controller's parameter class: how its diagnostics are laid out and plotted.
         self.components = components
         self._plotted = table.plotted(components)
@@ -161,6 +169,14 @@ class SessionRecorder:
             self.rec.log(path, rr.SeriesLines(names=name), static=True)
         self.rec.log(L.PREVIEW_GHOST, rr.LineStrips3D(ghost_gripper(), colors=[120, 200, 255],
                                                        radii=0.002), static=True)
+        for path, look in ((L.GRIPPER_POINTS, pair_points_look()),
+                           (L.TARGET_POINTS, pair_points_look()), (L.SPRINGS, springs_look()),
+                           (L.REPULSORS, spheres_look()),
+                           (L.SKELETON_JOINTS, skeleton_points_look()),
+                           (L.LEFT_SKELETON_JOINTS, skeleton_points_look()),
+                           (L.SKELETON_BONES, skeleton_bones_look()),
+                           (L.LEFT_SKELETON_BONES, skeleton_bones_look())):
+            self.rec.log(path, look, static=True)
         self.rec.log(L.GRASP_TARGET, rr.TransformAxes3D(0.05), static=True)
         self.rec.log(L.PALM, rr.TransformAxes3D(0.04), static=True)
 
@@ -225,20 +241,22 @@ class SessionRecorder:
     def _scalars(self, path: str, t: float, received: float, values) -> None:
         self._add(path, scalar_columns, t, received, values)
 
-    def _steps(self, path: str, t: float, received: float, values: list[float]) -> None:
-        """A 1 kHz series that holds its value for long stretches (alpha, the phase, a
-        flag, a value renewed at the headset's rate), kept exactly and cheaply: a row
-        where the value changes, with the last tick of the old value before it (the plot
-        draws the step where it happened), and the held value at each flush (the plot
-        reaches the present). Every tick's value is the last row's at or before it."""
+    def _steps(self, path: str, t: float, received: float, values,
+               build: Callable[[list], rr.ComponentColumnList] = scalar_columns) -> None:
+        """A series kept exactly and, where it holds its value for stretches (alpha, the
+        phase, a flag, a force that is zero until it acts, a value renewed at the
+        headset's rate), cheaply: a row where the value changes, with the last sample of
+        the old value before it (the plot draws the step where it happened), and the held
+        value at each flush (the plot reaches the present). Every sample's value is the
+        last row's at or before it; a series that changes every sample keeps every row."""
         step = self._step.get(path)
-        if step is not None and step[0] == values:
+        if step is not None and np.array_equal(step[0], values):
             step[1] = (t, received)
             return
         if step is not None and step[1] is not None:
-            self._scalars(path, *step[1], step[0])
-        self._step[path] = [values, None]
-        self._scalars(path, t, received, values)
+            self._add(path, step[2], *step[1], step[0])
+        self._step[path] = [values, None, build]
+        self._add(path, build, t, received, values)
 
     def _joint_names(self) -> tuple[str, ...]:
         return self.robot.arm_joint_names + self.robot.finger_joint_names
@@ -283,13 +301,11 @@ class SessionRecorder:
             return
         v = d.values
         for part in self._plotted:  # norms are taken at flush time, over all rows at once
-            value = layout.view(v, part.name)
-            if part.reduce == "norm":
-                self._add(_PLOTS + part.plot, norm_columns, t, received, value)
-            else:
-                self._scalars(_PLOTS + part.plot, t, received, np.atleast_1d(value))
-        self._add(L.REPULSOR_FORCE, total_norm_columns, t, received,
-                  layout.view(v, "repulsor_forces"))
+            value = np.atleast_1d(layout.view(v, part.name))
+            self._steps(_PLOTS + part.plot, t, received, value,
+                        norm_columns if part.reduce == "norm" else scalar_columns)
+        self._steps(L.REPULSOR_FORCE, t, received, layout.view(v, "repulsor_forces"),
+                    total_norm_columns)
         gripper = layout.view(v, "gripper_points")
         self._add(L.SPRINGS, self._springs_columns, t, received,
                   (gripper, layout.view(v, "target_points") - gripper,
@@ -355,7 +371,7 @@ class SessionRecorder:
         self._add(L.PREVIEW, transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
 
     def _on_gripper_state(self, g: m.GripperState, received: float) -> None:
-        self._scalars(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
+        self._steps(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
 
     def _on_gripper_command(self, c: m.GripperCommand, received: float) -> None:
         self._set_time(self._stamp(c.stamp), received)
@@ -440,7 +456,9 @@ class SessionRecorder:
     # --- output --------------------------------------------------------------------------
 
     def _thresholds(self) -> None:
-        # Constant lines beside their signals, at the flush rate (not once per message).
+        # Constant lines beside their signals, every few seconds and at the end (a chunk
+        # each time: not once per message, nor once per flush).
+        self._thresholds_at = self.last_stamp
         self._set_time(self.last_stamp, None)
         sc = self.scale
         for path, value in ((L.ACTIVATE_DISTANCE, [sc.activate_distance]),
@@ -462,8 +480,9 @@ class SessionRecorder:
         """Go on in a new recording (a new segment, whose robot model is the session's
         model file): what is buffered goes to the old one, the static content and the
         object to the new one."""
-        self.flush()
+        self.flush(final=True)
         self.rec = rec
+        self._thresholds_at = -math.inf
         self._scene_due.clear()
         self._step.clear()  # each series starts afresh in the new segment
         self._object = self._last_phase = None
@@ -473,13 +492,14 @@ class SessionRecorder:
         """Rows waiting in the fullest buffer."""
         return max((len(b.rows) for b in self.buffers.values()), default=0)
 
-    def flush(self) -> None:
-        """Send every buffered row as columns."""
+    def flush(self, final: bool = False) -> None:
+        """Send every buffered row as columns (`final`: the recording ends here)."""
         for path, step in self._step.items():  # each held value, up to now
             if step[1] is not None:
-                self._scalars(path, *step[1], step[0])
+                self._add(path, step[2], *step[1], step[0])
                 step[1] = None
-        if any(buf.rows for buf in self.buffers.values()):
+        if any(buf.rows for buf in self.buffers.values()) and (
+                final or abs(self.last_stamp - self._thresholds_at) >= THRESHOLDS_EVERY_S):
             self._thresholds()
         for path, buf in self.buffers.items():
             if not buf.rows:

@@ -9,10 +9,9 @@ from collections.abc import Callable
 import numpy as np
 import rerun as rr
 
-# OpenXR hand bones: wrist to each finger's metacarpal, then along each finger.
-_BONES = [(1, 2), (2, 3), (3, 4), (4, 5)] + [
-    pair for base in (6, 11, 16, 21)
-    for pair in [(1, base)] + [(base + i, base + i + 1) for i in range(4)]]
+# OpenXR hand bones, as one line strip per digit: the thumb from the wrist (joint 1) to
+# its tip, each finger from the wrist through its metacarpal to its tip.
+_DIGITS = [[1, 2, 3, 4, 5]] + [[1, *range(base, base + 5)] for base in (6, 11, 16, 21)]
 _PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
 
 
@@ -39,8 +38,7 @@ def springs_columns(rows: list, full: float) -> rr.ComponentColumnList:
     vectors = np.concatenate([v for _, v, _ in rows])
     forces = np.concatenate([f for _, _, f in rows])
     colours = force_colours(np.sqrt((forces * forces).sum(axis=1)), full)
-    return rr.Arrows3D.columns(origins=origins, vectors=vectors, colors=colours,
-                               radii=np.full(len(origins), 0.003)).partition(
+    return rr.Arrows3D.columns(origins=origins, vectors=vectors, colors=colours).partition(
         [3] * len(rows))
 
 
@@ -50,10 +48,7 @@ def scalar_columns(rows: list) -> rr.ComponentColumnList:
 
 
 def points_columns(rows: list) -> rr.ComponentColumnList:
-    pts = np.concatenate(rows)
-    colours = np.tile(np.array(_PAIR_COLOURS, dtype=np.uint8), (len(rows), 1))
-    return rr.Points3D.columns(positions=pts, colors=colours,
-                               radii=np.full(len(pts), 0.008)).partition([3] * len(rows))
+    return rr.Points3D.columns(positions=np.concatenate(rows)).partition([3] * len(rows))
 
 
 def joint_builder(joint) -> Callable[[list], rr.ComponentColumnList]:
@@ -75,9 +70,7 @@ def spheres_columns(rows: list) -> rr.ComponentColumnList:
     centres = np.concatenate([c for c, _ in rows]) if sum(lengths) else np.zeros((0, 3))
     radii = np.concatenate([r for _, r in rows]) if sum(lengths) else np.zeros(0)
     return rr.Ellipsoids3D.columns(
-        centers=centres, half_sizes=np.repeat(radii[:, None], 3, axis=1),
-        colors=np.tile([[255, 80, 80, 60]], (len(centres), 1)).astype(np.uint8),
-        fill_mode=["TransparentFillMajorWireframe"] * len(centres)).partition(lengths)
+        centers=centres, half_sizes=np.repeat(radii[:, None], 3, axis=1)).partition(lengths)
 
 
 def transform_columns(rows: list) -> rr.ComponentColumnList:
@@ -89,12 +82,32 @@ def skeleton_points(rows: list) -> rr.ComponentColumnList:
     pts = np.concatenate([p for p, _ in rows])
     valid = np.concatenate([v for _, v in rows]) > 0.5
     colours = np.where(valid[:, None], [250, 210, 160], [120, 120, 120]).astype(np.uint8)
-    return rr.Points3D.columns(positions=pts, colors=colours,
-                               radii=np.full(len(pts), 0.006)).partition([26] * len(rows))
+    return rr.Points3D.columns(positions=pts, colors=colours).partition([26] * len(rows))
 
 
 def skeleton_bones(rows: list) -> rr.ComponentColumnList:
-    strips = [np.array([p[a], p[b]]) for p, _ in rows for a, b in _BONES]
-    return rr.LineStrips3D.columns(
-        strips=strips, colors=np.tile([[230, 190, 140]], (len(strips), 1)).astype(np.uint8),
-        radii=np.full(len(strips), 0.003)).partition([len(_BONES)] * len(rows))
+    strips = [p[digit] for p, _ in rows for digit in _DIGITS]
+    return rr.LineStrips3D.columns(strips=strips).partition([len(_DIGITS)] * len(rows))
+
+
+# What does not change from row to row, logged once (static) for each entity drawn with
+# the builders above: a row then carries only what moves (about a third of the bytes).
+def pair_points_look() -> rr.Points3D:
+    return rr.Points3D.from_fields(colors=np.array(_PAIR_COLOURS, dtype=np.uint8), radii=0.008)
+
+
+def springs_look() -> rr.Arrows3D:
+    return rr.Arrows3D.from_fields(radii=0.003)
+
+
+def spheres_look() -> rr.Ellipsoids3D:
+    return rr.Ellipsoids3D.from_fields(colors=[255, 80, 80, 60],
+                                       fill_mode="TransparentFillMajorWireframe")
+
+
+def skeleton_points_look() -> rr.Points3D:
+    return rr.Points3D.from_fields(radii=0.006)
+
+
+def skeleton_bones_look() -> rr.LineStrips3D:
+    return rr.LineStrips3D.from_fields(colors=[230, 190, 140], radii=0.003)

@@ -124,7 +124,7 @@ class Segments:
                before_close: Callable[[], None] = lambda: None) -> Path:
         """Close the open segment with what `core` still holds."""
         before_close()
-        core.flush()
+        core.flush(final=True)
         return self.close(wall, verdict)
 
     def close(self, wall: float, verdict: Verdict) -> Path:

@@ -161,7 +161,7 @@ class RecorderService(Node):
                                               self._log_counters))
         else:
             self.core.log_counters(self.counters.snapshot(), clock.now())
-            self.core.flush()
+            self.core.flush(final=True)
             super().close()
             self.rec.flush()
             self.rec.disconnect()  # writes the file's footer
