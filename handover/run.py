@@ -30,7 +30,7 @@ interface (--udp 0.0.0.0:5005, and --web 0.0.0.0:8080 when the page is served); 
 HOST:PORT to bind one interface. In the sim deployment they stay on loopback. Ctrl-C
 (or SIGTERM) stops every process, robot side first; none is left behind. Logs go to
 --logs (default out/run-<deployment>-<time>/), with the Rerun recording of the whole
-session unless --no-record: <logs>/recording/, a .rrd per handover (and one every 10
+session unless --no-record: <logs>/recording/, a .rrd per handover (and one every 3
 minutes while none ends) with index.csv; `handover view <logs>/recording --list` lists
 them, `--failed` or `--at HH:MM` opens one.
 """

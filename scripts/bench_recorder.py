@@ -32,6 +32,7 @@ from handover.procs import machine  # noqa: E402
 from services.recorder.core import SCENE_HZ, Scale, SessionRecorder  # noqa: E402
 from services.recorder.layout import blueprint  # noqa: E402
 from services.recorder.segments import Segments, Verdict  # noqa: E402
+from services.recorder.service import SEGMENT_S  # noqa: E402
 from shared import components as table  # noqa: E402
 from shared import messages as m  # noqa: E402
 from shared.catalog import load_catalog  # noqa: E402
@@ -102,7 +103,7 @@ def main() -> int:
     p.add_argument("--report-s", type=float, default=60.0)
     p.add_argument("--scene-hz", type=float, default=SCENE_HZ, help="0: the scene at full rate")
     p.add_argument("--single", action="store_true", help="one file, no segments")
-    p.add_argument("--segment-s", type=float, default=600.0, help="the rolling segment")
+    p.add_argument("--segment-s", type=float, default=SEGMENT_S, help="the rolling segment")
     p.add_argument("--out", type=Path, help="where to write (default: a temporary folder)")
     args = p.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-recorder-"))

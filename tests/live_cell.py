@@ -53,7 +53,7 @@ class LiveCell:
         self.udp = free_udp_port()
         self.bus = BusConfig(mode="client", connect=(self.endpoint,),
                              prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
-        self.recording = self.log_dir / "session.rrd" if record else None
+        self.recording = self.log_dir / "recording" if record else None  # segments
         self.relay_ports = (free_udp_port(), free_udp_port()) if relay else None
         headset_port = self.relay_ports[0] if relay else self.udp
         store, key = self.log_dir / "pairing.json", self.log_dir / "headset.key"

@@ -11,10 +11,11 @@ the outcome a user needs (docs/reliability.md has the figures):
 - a byte-level fuzzer on the bridge's port and on every topic of the cell, and a stranger
   with valid unpaired frames: no service dies, every bad input is counted, it completes.
 
-Over the whole session: every handover succeeds, the recorder's file holds every joint
-state it took and it missed (on its 1 kHz streams) at most 0.5 % as many messages, and no
-service's memory grows by more than 400 MB (no missed tick and flat memory are not met
-yet: docs/reliability.md).
+Over the whole session: every handover succeeds, the recorder writes a segment per
+handover whose files hold every joint state it took, it missed (on its 1 kHz streams) at
+most 0.5 % as many messages, its memory grows by less than 20 MB, and no other service's
+by more than 400 MB (no missed tick, and flat memory for every service, are not met yet:
+docs/reliability.md).
 HANDOVER_SOAK_SECONDS shortens the session (default 600) for a quick look.
 """
 
@@ -49,11 +50,12 @@ REST_SPEED_M_S = 0.01
 REST_WITHIN_S = 0.5
 MOVING_M_S = 0.03  # the approach is under way
 STALL_FACTOR, STALL_ALLOWANCE = 10, 150  # against the plain handovers' median
-# Measured on the 2-core VM (docs/reliability.md): the recorder grows 0.1-0.6 MB/s
-# (68, 76 and 248 MB over three soaks; 205 to 549 MB RSS in the last) and loses under
-# 0.1 % of the joint states when it falls 16 messages behind; flat memory and no loss
-# are not met yet, so these bounds catch a regression, not a leak.
+# Measured on the 2-core VM (docs/reliability.md): the recorder loses under 0.1 % of the
+# joint states when it falls 16 messages behind; no loss is not met yet, nor flat memory
+# for the other services, so their bound catches a regression, not a leak.
 MEMORY_GROWTH_MB = 400.0
+# The recorder's memory, flat since it writes a segment per handover (docs/reliability.md).
+RECORDER_GROWTH_MB = 20.0
 MAX_MISSING_SHARE = 0.005
 
 
@@ -269,14 +271,20 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
     missing = sum(v for n, v in recorder.items() if n.startswith("missing."))
     assert missing <= MAX_MISSING_SHARE * recorder["recorded.joint_state"], missing
     from handover.view import summarize
+    from services.recorder.segments import read_index
 
-    rrd_rows = summarize(cell.recording).get(L.TORQUE_APPLIED, 0)  # a row per joint state
+    # A segment per handover, every one closed and indexed, a row per joint state in them.
+    segments = read_index(cell.recording)
+    assert sum(s.outcome == "success" for s in segments) == len(rows), segments
+    rrd_rows = sum(summarize(cell.recording / s.file).get(L.TORQUE_APPLIED, 0)
+                   for s in segments)
     # (At normal priority, loaded, the loop ran 820 ticks a second here, not 1000.)
     assert rrd_rows >= recorder["recorded.joint_state"] > 0.5 * (t1 - t0) * 1000
     # Flat memory: no process grew by more than MEMORY_GROWTH_MB, the restarted ones
     # (at least one of each) over their own lives.
     for name, growth in report["memory_growth_mb"].items():
-        assert growth is None or growth < MEMORY_GROWTH_MB, (name, growth)
+        bound = RECORDER_GROWTH_MB if name.startswith("recorder:") else MEMORY_GROWTH_MB
+        assert growth is None or growth < bound, (name, growth)
     for service in ("bridge", "gripper"):
         checked = [g for n, g in report["memory_growth_mb"].items()
                    if n.startswith(f"{service}:") and g is not None]

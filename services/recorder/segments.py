@@ -1,5 +1,5 @@
-"""A session recorded as segments: one .rrd per handover, a new one every `rolling_s` while
-none ends, and an index of them (index.csv) that `handover view DIR --list` reads.
+"""A session recorded as segments: one .rrd per handover, a new one every `rolling_s` (3
+minutes) while none ends, and an index of them (index.csv) that `handover view DIR --list` reads.
 
 The robot's meshes, the bulk of a recording's static content (8 MB for the Panda), are
 written once per session, to `<session start>-robot.rrd`, which every segment of the
@@ -67,7 +67,7 @@ class Segments:
 
     def __init__(self, directory: Path,
                  open_stream: Callable[[Path, str], rr.RecordingStream],
-                 rolling_s: float = 600.0, session: float | None = None) -> None:
+                 rolling_s: float = 180.0, session: float | None = None) -> None:
         self.directory = directory
         self.open_stream = open_stream
         self.rolling_s = rolling_s

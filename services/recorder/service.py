@@ -37,7 +37,10 @@ from shared.topics import Topics
 # Each send_columns call costs about 1 ms whatever its length: send a buffer once it holds
 # a second of a 1 kHz stream, or every 2 s at the latest.
 FLUSH_ROWS, FLUSH_EVERY_S = 1000, 1.0
-SEGMENT_S = 600.0  # a rolling segment while no handover ends
+# A rolling segment while no handover ends. Rerun's file sink holds each chunk's entry of
+# the file's footer (its manifest, about 2 KB a chunk; some 50 chunks a second here) in
+# memory until the file closes: a segment of 3 minutes holds under 20 MB of it.
+SEGMENT_S = 180.0
 POLL_S = 0.002
 NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
