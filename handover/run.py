@@ -93,6 +93,7 @@ def plan_for(args: argparse.Namespace) -> tuple[Launch, ...]:
         "web": args.web, "hts": args.hts, "calibration": args.calibration,
         "record": not args.no_record,
         "recording": Path(args.logs) / "recording" if args.logs else None,
+        "scene_hz": None if args.scene_hz is None else f"{args.scene_hz:g}",  # "0" is set
     }
     cell, machine = cell_for(args)
     return plan(cell, values, machine)
@@ -153,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --fci-host: require a realtime kernel, as libfranka advises")
     p.add_argument("--logs", help="folder for the services' logs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--scene-hz", type=float, metavar="HZ",
+                   help="the recording's 3D scene rate (default 30 Hz; 0: every message, "
+                        "for debugging; the plots keep every message either way)")
     p.add_argument("--no-record", action="store_true",
                    help="do not record the session in Rerun (<logs>/recording/)")
     return p
