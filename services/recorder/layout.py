@@ -69,30 +69,41 @@ OUTCOME = "/log/outcome"
 RECORDER_LOG = "/log/recorder"
 
 
+def _plot(name: str, origin: str, legend: bool = True) -> rrb.TimeSeriesView:
+    corner = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=legend)
+    return rrb.TimeSeriesView(name=name, origin=origin, plot_legend=corner)
+
+
 def blueprint() -> rrb.Blueprint:
-    """The 3D scene on the left, the plots a person reads during a handover on the right,
-    the text logs below the scene."""
+    """The 3D scene and the event log on the left; on the right, tabs of three or four
+    plots each, read at a glance at 1280x800: the handover's story (the module's phase,
+    the pair distances against its thresholds, the hand's speed against its threshold,
+    alpha), the forces and torques against their limits, and the cell's health (the
+    controller's tick, dropped or invalid messages, the gripper)."""
     scene = rrb.Spatial3DView(
         name="scene", origin="/",
         contents=["+ /**", "- /plots/**", "- /log/**", "- /panda/collision_geometries/**"])
-    plots = rrb.Vertical(
-        rrb.TimeSeriesView(name="pair distances (m)", origin="/plots/distance"),
-        rrb.TimeSeriesView(name="forces (N)", origin="/plots/force"),
-        rrb.TimeSeriesView(name="hand speed |v_h| (m/s)", origin="/plots/hand_speed"),
-        rrb.TimeSeriesView(name="alpha (m)", origin="/plots/alpha"),
-        rrb.TimeSeriesView(name="gripper module phase", origin="/plots/gripper_module"),
-        rrb.TimeSeriesView(name="torque / limit", origin="/plots/torque"),
-        rrb.TimeSeriesView(name="controller tick (us)", origin="/plots/controller"),
-        rrb.TimeSeriesView(name="dropped / invalid messages", origin=COUNTERS),
-    )
-    more = rrb.Tabs(
-        rrb.TextLogView(name="events", origin="/log"),
-        rrb.TimeSeriesView(name="applied torques (Nm)", origin="/plots/torque_applied"),
-        rrb.TimeSeriesView(name="energy (J)", origin="/plots/energy"),
-        rrb.TimeSeriesView(name="joint-space components (Nm)", origin="/plots/joint_space"),
-        rrb.TimeSeriesView(name="gripper width (m)", origin="/plots/gripper"),
-    )
+    story = rrb.Vertical(
+        _plot("gripper module phase", "/plots/gripper_module", legend=False),
+        _plot("distances (m): pairs, the hand, thresholds", "/plots/distance"),
+        _plot("hand speed |v_h| (m/s)", "/plots/hand_speed"),
+        _plot("alpha (m)", "/plots/alpha"), name="handover")
+    forces = rrb.Vertical(
+        _plot("forces (N)", "/plots/force"),
+        _plot("torque / limit", "/plots/torque", legend=False),
+        _plot("applied torques (Nm)", "/plots/torque_applied", legend=False),
+        _plot("joint-space components (Nm)", "/plots/joint_space", legend=False),
+        name="forces and torques")
+    health = rrb.Vertical(
+        _plot("controller tick (us)", "/plots/controller"),
+        _plot("dropped / invalid messages", COUNTERS),
+        _plot("gripper width (m)", "/plots/gripper", legend=False),
+        _plot("energy (J)", "/plots/energy", legend=False), name="health")
+    logs = rrb.Tabs(rrb.TextLogView(name="events", origin="/log"),
+                    rrb.TextLogView(name="gripper module", origin=TRANSITIONS),
+                    rrb.TextLogView(name="outcome", origin=OUTCOME))
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(scene, more, row_shares=[3, 1]), plots,
+        rrb.Horizontal(rrb.Vertical(scene, logs, row_shares=[3, 1]),
+                       rrb.Tabs(story, forces, health, active_tab=0),
                        column_shares=[3, 2]),
         collapse_panels=False)
