@@ -102,10 +102,13 @@ def handover_plan(obj: str, motion: str, seed: int, profile: str, logs: Path, *,
                   endpoint: str, udp: int, prefix: str, timing: str = "lockstep",
                   record: bool = True, capture: bool = False, replay: Path | None = None,
                   controller: str = "standalone", robot: str = "panda",
-                  reflexes: bool = True) -> tuple[Launch, ...]:
+                  reflexes: bool = True, wall_origin: float | None = None
+                  ) -> tuple[Launch, ...]:
     """The processes of one handover (configs/cells/demo.toml), with simbot the router
-    at `endpoint` and the simulated headset on UDP port `udp`; files under `logs`."""
+    at `endpoint` and the simulated headset on UDP port `udp`; files under `logs`.
+    `wall_origin`: a replay's capture start (epoch s), for its recording's wall_time."""
     return plan(load_cell("demo"), {
+        "wall_origin": None if wall_origin is None else f"{wall_origin:.6f}",
         "prefix": prefix, "endpoint": endpoint, "timing": timing, "controller": controller,
         "profile": profile, "robot": robot, "object": obj, "motion": motion, "seed": seed,
         "replay": replay, "udp": udp, "headset_key": logs / "headset.key",
@@ -118,14 +121,16 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                  timeout_s: float, timing: str = "lockstep", record: bool = True,
                  capture: bool = False, replay: Path | None = None,
                  controller: str = "standalone", robot: str = "panda",
-                 joints: bool = False, reflexes: bool = True) -> dict:
+                 joints: bool = False, reflexes: bool = True,
+                 wall_origin: float | None = None) -> dict:
     """One handover with every service its own process, on the arm `robot` (panda, fr3).
     `capture`: the bridge writes the headset stream to <logs>/headset.hcap. `replay`: the
     person and the headset do what that capture holds, instead of `motion` and `seed`.
     `controller`: "standalone" (the controller service, one Zenoh hop from simbot) or
     "hosted" (the controller stack in simbot's loop; realtime only). `joints`: also
     report the arm's joints when the fingers closed on the object (q_at_t_a, rad).
-    `reflexes`: False runs simbot --no-reflexes (the arm does not stop at its limits)."""
+    `reflexes`: False runs simbot --no-reflexes (the arm does not stop at its limits).
+    `wall_origin`: a replay's capture start (epoch s): its recording is on wall_time too."""
     if controller == "hosted" and timing != "realtime":
         raise ValueError("the hosted controller runs in realtime only")
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
@@ -141,7 +146,7 @@ def run_handover(obj: str, motion: str, seed: int, profile: str, out: Path,
                                       udp=udp, prefix=bus.prefix, timing=timing,
                                       record=record, capture=capture, replay=replay,
                                       controller=controller, robot=robot,
-                                      reflexes=reflexes), logs)
+                                      reflexes=reflexes, wall_origin=wall_origin), logs)
         wait_for_listener(group, endpoint)  # a client session would wait for ever
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics, joints)

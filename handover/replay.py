@@ -5,7 +5,10 @@ one) drives both sides again: simbot's person moves the hand, and so the object,
 headset saw the palm, and the headset datagrams go to the bridge exactly as they were
 taken in. The controller, the gripper module and the bridge run as in any session, in
 lockstep: a capture replayed twice gives the same handover, tick for tick. Prints the
-outcome as the demo does; summary.json and the recording go to --out.
+outcome as the demo does; summary.json and the recording go to --out. A capture taken in
+realtime holds its start's wall time: the replay's recording carries it (its rows are on
+wall_time too, the capture's), so that it lines up with the session's segment of the
+same moments in `handover view`.
 """
 
 from __future__ import annotations
@@ -39,8 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"replaying {args.capture}: {capture.object}, {len(capture.records)} datagrams over "
           f"{capture.duration_s:.1f} s ({capture.clock} clock) ...", flush=True)
+    # A capture taken on a wall clock: the replay's recording is on that clock too
+    # (wall_time), beside the session's own recording of the same moments.
     row = run_handover(capture.object, "replay", 0, args.profile, out, args.timeout_s,
-                       record=not args.no_record, replay=args.capture.resolve())
+                       record=not args.no_record, replay=args.capture.resolve(),
+                       wall_origin=capture.started)
     (out / "summary.json").write_text(json.dumps([row], indent=2))
     print()
     print(format_table([row]))

@@ -49,10 +49,8 @@ def rss_mib() -> float:
     raise RuntimeError("no VmRSS")
 
 
-def stream(path: Path, recording_id: str = "") -> rr.RecordingStream:
-    rec = rr.RecordingStream("bench-recorder", recording_id=recording_id or path.stem)
-    rec.save(str(path), default_blueprint=blueprint())
-    return rec
+def stream(recording_id: str) -> rr.RecordingStream:
+    return rr.RecordingStream("bench-recorder", recording_id=recording_id)
 
 
 def fast_messages(rng: np.random.Generator, seq: int, t: float) -> list[tuple[str, object]]:
@@ -110,12 +108,18 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     profile = load_profile("authoritative")
     layout = table.tick_layout(n_rep=len(profile.controller.repulsors), n_tips=2)
-    segments = None if args.single else Segments(out / "segments", stream, args.segment_s)
-    rec = stream(out / "session.rrd") if segments is None else segments.start(0.0)
+    segments = None if args.single else Segments(out / "segments", stream, blueprint(),
+                                                 args.segment_s)
+    if segments is None:
+        rec = stream("bench-recorder")
+        rec.save(str(out / "session.rrd"), default_blueprint=blueprint())
+    else:
+        rec = segments.stream
     core = SessionRecorder(rec, "realtime", Scale.from_profile(profile), load_catalog(),
                            scene_hz=args.scene_hz)
     if segments is not None:
         segments.write_model(core.log_model)
+        segments.start(0.0)
     core.log_static(model=segments is None)
     rng = np.random.default_rng(0)
     t0, cpu0 = time.time(), time.process_time()
@@ -134,9 +138,8 @@ def main() -> int:
         if k % 1000 == 999:  # the service's once-a-second flush
             core.flush()
             core.rec.flush()
-            if segments is not None and segments.due(k * 0.001):
-                segments.finish(core, k * 0.001, Verdict("idle"))
-                core.restart(segments.start(k * 0.001))
+            if segments is not None:
+                segments.follow(core, k * 0.001)
         simulated = (k + 1) / 1000
         if simulated == args.warmup:
             base, written_at_warmup = rss_mib(), written(out)

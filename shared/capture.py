@@ -2,7 +2,9 @@
 
 A capture is a gzip-compressed sequence of msgpack objects: first a header
     {"format": "vmc-handover headset capture", "version": 1, "object": <catalog name>,
-     "clock": "sim" or "wall", "created": <ISO time>}
+     "clock": "sim" or "wall", "created": <ISO time>, "started": <epoch s>}
+("started", on a wall clock only: the wall time of the first datagram, t = 0, so that a
+replay's recording lines up with the session's; absent from older captures)
 then one record per datagram, [t, datagram]: t (s) is when the bridge took it in, from
 the start of the session (simulation time in lockstep, where the robot starts at 0; in
 realtime, from the first datagram), and datagram is the bytes exactly as they arrived on
@@ -36,6 +38,7 @@ class Capture:
     clock: str
     created: str
     records: tuple[tuple[float, bytes], ...]  # (t s, datagram), in time order
+    started: float | None = None  # the wall time (epoch s) of t = 0, on a wall clock
 
     @property
     def duration_s(self) -> float:
@@ -52,21 +55,30 @@ class CaptureWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = gzip.open(self.path, "wb")
         self._packer = msgpack.Packer(use_bin_type=True)
-        self._file.write(self._packer.pack({
-            "format": FORMAT, "version": VERSION, "object": object_name, "clock": clock,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}))
+        # Written with the first datagram, whose wall time it holds (or on close).
+        self._header = {"format": FORMAT, "version": VERSION, "object": object_name,
+                        "clock": clock, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         self._t0: float | None = None
         self.count = 0
+
+    def _write_header(self) -> None:
+        self._file.write(self._packer.pack(self._header))
+        self._header = None
 
     def write(self, t: float, datagram: bytes) -> None:
         """One datagram taken in at t (s; on a wall clock, any origin: the first datagram
         becomes 0)."""
         if self._t0 is None:
             self._t0 = t if self.clock == "wall" else 0.0
+            if self.clock == "wall":
+                self._header["started"] = time.time()
+            self._write_header()
         self._file.write(self._packer.pack([float(t - self._t0), bytes(datagram)]))
         self.count += 1
 
     def close(self) -> None:
+        if self._header is not None:
+            self._write_header()
         self._file.close()
 
 
@@ -105,8 +117,11 @@ def read_capture(path: str | Path) -> Capture:
         raise CaptureError(f"{path}: damaged capture ({exc})") from None
     if any(b[0] < a[0] for a, b in zip(records, records[1:])):
         raise CaptureError(f"{path}: records out of time order")
+    started = header.get("started")
+    if started is not None and not (isinstance(started, float) and math.isfinite(started)):
+        raise CaptureError(f"{path}: header's started {started!r} is not a wall time")
     return Capture(header["object"], header["clock"], str(header.get("created", "")),
-                   tuple(records))
+                   tuple(records), started)
 
 
 def _record(item, index: int, path: Path) -> tuple[float, bytes]:

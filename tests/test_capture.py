@@ -4,6 +4,7 @@ and played back on time (the datagrams) and in place (the hand)."""
 from __future__ import annotations
 
 import gzip
+import time
 
 import msgpack
 import numpy as np
@@ -42,12 +43,24 @@ def test_a_capture_reads_back_exactly(tmp_path):
     assert all(b[0] >= a[0] for a, b in zip(cap.records, cap.records[1:]))
 
 
-def test_a_wall_clock_capture_starts_at_zero(tmp_path):
+def test_a_wall_clock_capture_starts_at_zero_and_holds_when_that_was(tmp_path):
     w = CaptureWriter(tmp_path / "w.hcap", "spoon", "wall")
-    w.write(1000.5, b"a")
+    before = time.time()
+    w.write(1000.5, b"a")  # its own clock's origin: any
     w.write(1000.6, b"b")
     w.close()
-    assert [t for t, _ in read_capture(tmp_path / "w.hcap").records] == pytest.approx([0, 0.1])
+    cap = read_capture(tmp_path / "w.hcap")
+    assert [t for t, _ in cap.records] == pytest.approx([0, 0.1])
+    assert before <= cap.started <= time.time()  # the wall time of t = 0, for a replay
+    # A simulation-time capture has none, nor has a capture of before it was written.
+    assert read_capture(_write(tmp_path / "old.hcap", _gz(HEADER, [0.0, b"a"]))).started is None
+    simulated_capture(tmp_path / "sim.hcap", seconds=0.1)
+    assert read_capture(tmp_path / "sim.hcap").started is None
+
+
+def _write(path, content: bytes):
+    path.write_bytes(content)
+    return path
 
 
 def _gz(*records) -> bytes:
@@ -63,9 +76,10 @@ HEADER = {"format": "vmc-handover headset capture", "version": 1, "clock": "sim"
     (b"not gzip at all", "damaged"),
     (_gz({"format": "something else"}), "not a headset capture"),
     (_gz({**HEADER, "version": 9}), "version 9"),
+    (_gz({**HEADER, "started": "yesterday"}), "not a wall time"),
     (_gz(HEADER, [1, 2]), "record 0"),
     (_gz(HEADER)[:-6], "damaged"),
-], ids=["not gzip", "another format", "version 9", "bad record", "truncated"])
+], ids=["not gzip", "another format", "version 9", "bad start", "bad record", "truncated"])
 def test_a_damaged_capture_is_refused_with_its_reason(tmp_path, content, reason):
     path = tmp_path / "bad.hcap"
     path.write_bytes(content)

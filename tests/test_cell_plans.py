@@ -40,7 +40,7 @@ def _demo(i: dict) -> tuple[Launch, ...]:
                               endpoint=i["endpoint"], udp=i["udp"], prefix=i["prefix"],
                               timing=i["timing"], record=i["record"], capture=i["capture"],
                               replay=replay, controller=i["controller"], robot=i["robot"],
-                              reflexes=i["reflexes"])
+                              reflexes=i["reflexes"], wall_origin=i.get("wall_origin"))
 
 
 def _reach(i: dict) -> tuple[Launch, ...]:

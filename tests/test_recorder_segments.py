@@ -24,8 +24,12 @@ from tests.test_recorder_core import SCALE, command, state
 JOINT = f"{L.ROBOT_JOINTS}/panda_joint1"
 
 
-def _stream(path, recording_id="segments-test"):
-    rec = rr.RecordingStream("segments-test", recording_id=recording_id)
+def _make_stream(recording_id: str) -> rr.RecordingStream:
+    return rr.RecordingStream("segments-test", recording_id=recording_id)
+
+
+def _stream(path):
+    rec = rr.RecordingStream("segments-test")
     rec.save(str(path))
     return rec
 
@@ -52,10 +56,10 @@ def _static_entities(path) -> set[str]:
 
 def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, capsys):
     directory, wall = tmp_path / "rec", time.time()
-    segments = Segments(directory, _stream, rolling_s=0.0)
-    core = SessionRecorder(segments.start(wall), "lockstep", SCALE, load_catalog(),
-                           scene_hz=0.0)
+    segments = Segments(directory, _make_stream, rolling_s=0.0)
+    core = SessionRecorder(segments.stream, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
     model = segments.write_model(core.log_model)
+    segments.start(wall)
     core.log_static(model=False)
     for k, success in enumerate((True, False)):
         _ticks(core, 100 * k, 50)
@@ -94,9 +98,9 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_a_quiet_session_rolls_and_a_stopped_recorder_leaves_a_segment_that_opens(tmp_path):
     directory, wall = tmp_path / "rec", time.time()
-    segments = Segments(directory, _stream, rolling_s=60.0)
-    rec = segments.start(wall)
-    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
+    segments = Segments(directory, _make_stream, rolling_s=60.0)
+    core = SessionRecorder(segments.start(wall), "lockstep", SCALE, load_catalog(),
+                           scene_hz=0.0)
     core.log_static()
     _ticks(core, 0, 20)
     assert segments.follow(core, wall + 30) is None
@@ -176,3 +180,25 @@ def test_a_step_series_keeps_every_ticks_value_in_a_few_rows(tmp_path):
     ticks = [round(k * 1e6) for k in range(len(alphas))]
     assert np.allclose(np.interp(ticks, times, values), alphas, rtol=0.0, atol=1e-12)
     assert times[-1] == round((len(alphas) - 1) * 1e6)  # the plot reaches the last tick
+
+
+def test_a_replay_is_recorded_on_its_captures_wall_clock_too(tmp_path):
+    """Lockstep with a wall origin (a replay of a capture taken in realtime): every row on
+    sim_time and on wall_time = origin + sim time, as the session's own recording is."""
+    origin = 1_766_500_000.25
+    out = tmp_path / "replay.rrd"
+    rec = _stream(out)
+    core = SessionRecorder(rec, "lockstep", SCALE, load_catalog(), scene_hz=0.0,
+                           wall_origin=origin)
+    core.log_static()
+    _ticks(core, 0, 5)
+    core.flush()
+    rec.flush()
+    rec.disconnect()
+    for chunk in rc.RrdReader(out).stream():
+        if chunk.entity_path == L.TORQUE_APPLIED and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            sim = batch.column("sim_time").cast("int64").to_numpy()
+            wall = batch.column("wall_time").cast("int64").to_numpy()
+    assert list(sim) == [k * 1_000_000 for k in range(5)]
+    assert np.all(np.abs(wall - sim - origin * 1e9) < 1000)  # to the microsecond (float64)

@@ -34,8 +34,8 @@ STEPS = [L.ALPHA_USED, L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_C
 # The 3D scene of the 1 kHz streams, at the rate a viewer shows (SCENE_HZ).
 SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
     L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM]
-# One row per controller diagnostics message: every DIAGNOSTICS_EVERY-th tick (the
-# springs and the spheres, scene, at the scene's rate).
+# The controller's diagnostics, every DIAGNOSTICS_EVERY-th tick: its plots as steps, the
+# springs and the spheres (scene) at the scene's rate.
 DIAGNOSTICS_EVERY = 10
 # (every component's declared plots among them: its forces, torques, the energy, ...)
 PER_DIAGNOSTICS = [f"/plots/{p.plot}" for p in table.plotted()] + [L.REPULSOR_FORCE]
@@ -96,9 +96,11 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
         assert abs(rows[entity] - n) <= 2, (entity, rows[entity], n)
     for entity in STEPS:  # and to the end of the session
         assert rows[entity] <= n + 2 and sim_times(rrd, entity)[-1] > t[-1] - 1.5, entity
-    # The diagnostics, at the rate their readers need: every 10th tick, none missing.
+    # The diagnostics, every 10th tick, kept as steps too (a part that holds its value,
+    # zero until it acts, costs a row at each change), to the end of the session.
     for entity in PER_DIAGNOSTICS:
-        assert abs(rows[entity] - n / DIAGNOSTICS_EVERY) <= 2, (entity, rows[entity], n)
+        assert rows[entity] <= n / DIAGNOSTICS_EVERY + 2, (entity, rows[entity], n)
+        assert sim_times(rrd, entity)[-1] > t[-1] - 1.5, entity
     # The scene at the viewer's rate (SCENE_HZ rows a simulated second).
     for entity in SCENE + SCENE_DIAGNOSTICS:
         assert abs(rows[entity] - SCENE_HZ * n * TICK_S) <= 3, (entity, rows[entity], n)

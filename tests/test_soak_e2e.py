@@ -275,7 +275,9 @@ def test_ten_minutes_of_handovers_with_faults_lose_nothing(tmp_path):
 
     # A segment per handover, every one closed and indexed, a row per joint state in them.
     segments = read_index(cell.recording)
-    assert sum(s.outcome == "success" for s in segments) == len(rows), segments
+    # (the person may hand over once more while the cell stops)
+    assert sum(s.outcome == "success" for s in segments) >= len(rows), segments
+    assert all(s.outcome in ("success", "stopped") for s in segments), segments
     rrd_rows = sum(summarize(cell.recording / s.file).get(L.TORQUE_APPLIED, 0)
                    for s in segments)
     # (At normal priority, loaded, the loop ran 820 ticks a second here, not 1000.)

@@ -49,6 +49,7 @@ from shared.robot import PANDA, RobotModel, panda_description_dir
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
+WALL_TIME = "wall_time"
 SCENE_HZ = 30.0  # the 3D scene's rows per second and entity: what a viewer shows
 SCENE = ("/world/", L.ROBOT_JOINTS)  # the 3D scene's entities (the plots are /plots/)
 _PLOTS = "/plots/"
@@ -94,8 +95,12 @@ class SessionRecorder:
 
     def __init__(self, rec: rr.RecordingStream, timing: str, scale: Scale,
                  catalog: dict[str, CatalogObject], robot: RobotModel = PANDA,
-                 components: type = ControllerParams, scene_hz: float = SCENE_HZ) -> None:
+                 components: type = ControllerParams, scene_hz: float = SCENE_HZ,
+                 wall_origin: float | None = None) -> None:
         self.robot = robot
+        # Lockstep: the wall time (epoch s) of simulation time 0, to index rows on
+        # wall_time too (a replay of a capture taken then: it lines up with that session).
+        self.wall_origin = wall_origin
         # The 3D scene at most scene_hz rows a second per entity (0: every message); the
         # plots at full rate.
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
@@ -117,7 +122,7 @@ class SessionRecorder:
         if timing not in ("lockstep", "realtime"):
             raise ValueError(f"timing {timing!r}: lockstep or realtime")
         self.rec, self.timing, self.scale, self.catalog = rec, timing, scale, catalog
-        self.timeline = "sim_time" if timing == "lockstep" else "wall_time"
+        self.timeline = "sim_time" if timing == "lockstep" else WALL_TIME
         self.buffers: dict[str, _Buffer] = {}
         self.rows: Counter[str] = Counter()  # rows sent per entity, for reports and tests
         self.messages: Counter[str] = Counter()  # messages recorded per topic name
@@ -444,6 +449,8 @@ class SessionRecorder:
     def _set_time(self, t: float, received: float | None) -> None:
         if self.timing == "lockstep":
             self.rec.set_time(self.timeline, duration=t)
+            if self.wall_origin is not None:
+                self.rec.set_time(WALL_TIME, timestamp=self.wall_origin + t)
         else:
             self.rec.set_time(self.timeline, timestamp=t)
         if received is not None:
@@ -477,10 +484,9 @@ class SessionRecorder:
         return self._object or ""
 
     def restart(self, rec: rr.RecordingStream) -> None:
-        """Go on in a new recording (a new segment, whose robot model is the session's
-        model file): what is buffered goes to the old one, the static content and the
-        object to the new one."""
-        self.flush(final=True)
+        """Go on in a new recording, or the same stream in a new file (a new segment,
+        whose robot model is the session's model file), after a final flush into the old
+        one: the static content and the object again, each series afresh."""
         self.rec = rec
         self._thresholds_at = -math.inf
         self._scene_due.clear()
@@ -505,9 +511,13 @@ class SessionRecorder:
             if not buf.rows:
                 continue
             t = np.array(buf.t)
-            index = rr.TimeColumn(self.timeline, duration=t) if self.timing == "lockstep" \
-                else rr.TimeColumn(self.timeline, timestamp=t)
-            self.rec.send_columns(path, indexes=[index, rr.TimeColumn(
-                "received", timestamp=np.array(buf.received))], columns=buf.build(buf.rows))
+            indexes = [rr.TimeColumn("received", timestamp=np.array(buf.received))]
+            if self.timing == "realtime":
+                indexes.append(rr.TimeColumn(self.timeline, timestamp=t))
+            else:
+                indexes.append(rr.TimeColumn(self.timeline, duration=t))
+                if self.wall_origin is not None:  # a replay, on its capture's wall clock
+                    indexes.append(rr.TimeColumn(WALL_TIME, timestamp=self.wall_origin + t))
+            self.rec.send_columns(path, indexes=indexes, columns=buf.build(buf.rows))
             self.rows[path] += len(buf.rows)
             buf.t, buf.received, buf.rows = [], [], []

@@ -1,10 +1,11 @@
 """A session recorded as segments: one .rrd per handover, a new one every `rolling_s` (3
 minutes) while none ends, and an index of them (index.csv) that `handover view DIR --list` reads.
 
-The robot's meshes, the bulk of a recording's static content (8 MB for the Panda), are
-written once per session, to `<session start>-robot.rrd`, which every segment of the
-session shares: the files share one recording id, so the viewer opened on a segment and
-the model (as `handover view DIR` opens them) shows them as one recording.
+The robot's meshes, the bulk of a recording's static content (8 MB for the Panda), and the
+viewer layout are written once per session, to `<session start>-robot.rrd`, which every
+segment of the session shares: the files share one recording id, so the viewer opened on
+a segment and the model (as `handover view DIR` opens them) shows them as one recording;
+a segment opened alone shows the viewer's own layout and no meshes.
 
 A segment is written as `<start>-recording.rrd` while it is open and renamed when it
 closes to `<start>-<object>-<outcome>.rrd` (start: the local wall time it opened,
@@ -59,24 +60,33 @@ def segment_name(start: float, verdict: Verdict) -> str:
 
 
 class Segments:
-    """Opens, closes and indexes the segments of one session in `directory`.
+    """Opens, closes and indexes the segments of one session in `directory`, through one
+    recording stream whose file it changes at each segment.
 
-    `open_stream(path, recording_id)` makes the recording stream that writes `path` (the
-    recorder's, with its blueprint); `rolling_s`: a segment in which no handover ends
-    closes after this long (0: never); `session`: the session's start (wall time)."""
+    One stream for the whole session: Rerun 0.41 keeps about 0.2-0.3 MB of every
+    RecordingStream ever made, and 1.5 MB of every default blueprint sent, after they
+    are gone, so a stream or a blueprint per segment would grow without bound; moving
+    one stream to a new file (its file sink replaced) frees the old file's footer
+    entries, which the sink holds in memory (about 2 KB a chunk) until the file closes.
+    The blueprint goes, once, into the model file, which `handover view` opens with every
+    segment.
 
-    def __init__(self, directory: Path,
-                 open_stream: Callable[[Path, str], rr.RecordingStream],
-                 rolling_s: float = 180.0, session: float | None = None) -> None:
+    `make_stream(recording_id)` makes that stream (no sink yet); `blueprint`: the viewer
+    layout; `rolling_s`: a segment in which no handover ends closes after this long (0:
+    never); `session`: the session's start (wall time)."""
+
+    def __init__(self, directory: Path, make_stream: Callable[[str], rr.RecordingStream],
+                 blueprint=None, rolling_s: float = 180.0,
+                 session: float | None = None) -> None:
         self.directory = directory
-        self.open_stream = open_stream
         self.rolling_s = rolling_s
+        self.blueprint = blueprint
         session = time.time() if session is None else session
         self.recording_id = f"handover-session-{stamp_text(session)}-{session:.6f}"
         self.model = f"{stamp_text(session)}-robot.rrd"
+        self.stream = make_stream(self.recording_id)
         self.started = 0.0
         self.path: Path | None = None
-        self.stream: rr.RecordingStream | None = None
         self.closed: list[Path] = []
         directory.mkdir(parents=True, exist_ok=True)
         self.index = directory / INDEX
@@ -84,25 +94,26 @@ class Segments:
             with self.index.open("w", newline="") as f:
                 csv.writer(f).writerow(COLUMNS)
 
+    def write_model(self, log_model: Callable[[rr.RecordingStream], None]) -> Path:
+        """The session's robot model file (and the layout), written by
+        `log_model(stream)`; call it before the first segment starts."""
+        path = self.directory / self.model
+        self.stream.save(str(path), default_blueprint=self.blueprint)
+        log_model(self.stream)
+        self.stream.flush()
+        return path
+
     def start(self, wall: float) -> rr.RecordingStream:
-        """A new segment, opened at wall time `wall`."""
+        """A new segment, opened at wall time `wall` (the file before it closes)."""
+        self.stream.flush()
         self.started = wall
         self.path = self.directory / (stamp_text(wall) + OPEN_SUFFIX)
         n = 1
         while self.path.exists():  # two segments in one second
             self.path = self.directory / f"{stamp_text(wall)}.{n}{OPEN_SUFFIX}"
             n += 1
-        self.stream = self.open_stream(self.path, self.recording_id)
+        self.stream.save(str(self.path))
         return self.stream
-
-    def write_model(self, log_model: Callable[[rr.RecordingStream], None]) -> Path:
-        """The session's robot model file, written by `log_model(stream)`."""
-        path = self.directory / self.model
-        stream = self.open_stream(path, self.recording_id)
-        log_model(stream)
-        stream.flush()
-        stream.disconnect()
-        return path
 
     def due(self, wall: float) -> bool:
         """Has the open segment run its rolling length?"""
@@ -116,36 +127,36 @@ class Segments:
         verdict = core.take_verdict()
         if verdict is None and not self.due(wall):
             return None
-        path = self.finish(core, wall, verdict or Verdict("idle", core.object), before_close)
-        core.restart(self.start(wall))
-        return path
+        before_close()
+        core.flush(final=True)
+        path, started = self.path, self.started
+        core.restart(self.start(wall))  # the stream in its new file: the old one is done
+        return self._index(path, started, wall, verdict or Verdict("idle", core.object))
 
     def finish(self, core, wall: float, verdict: Verdict,
                before_close: Callable[[], None] = lambda: None) -> Path:
-        """Close the open segment with what `core` still holds."""
+        """Close the last segment with what `core` still holds, and the stream."""
         before_close()
         core.flush(final=True)
-        return self.close(wall, verdict)
-
-    def close(self, wall: float, verdict: Verdict) -> Path:
-        """Close the open segment (its file complete), name it and index it."""
-        assert self.stream is not None and self.path is not None
         self.stream.flush()
         self.stream.disconnect()  # writes the file's footer
-        name = segment_name(self.started, verdict)
+        return self._index(self.path, self.started, wall, verdict)
+
+    def _index(self, path: Path, started: float, wall: float, verdict: Verdict) -> Path:
+        """Name a closed segment by its verdict and add its row to the index."""
+        name = segment_name(started, verdict)
         final = self.directory / name
         n = 1
         while final.exists():
             final = self.directory / name.replace(".rrd", f".{n}.rrd")
             n += 1
-        self.path.rename(final)
+        path.rename(final)
         t_a = "" if verdict.t_a is None else f"{verdict.t_a:.3f}"
         with self.index.open("a", newline="") as f:
-            csv.writer(f).writerow((iso(self.started), iso(wall), final.name, verdict.object,
+            csv.writer(f).writerow((iso(started), iso(wall), final.name, verdict.object,
                                     verdict.motion, verdict.outcome, t_a, verdict.failure,
                                     self.model))
         self.closed.append(final)
-        self.stream = self.path = None
         return final
 
 

@@ -1,4 +1,4 @@
-"""The recorder service: every handover stream of a cell into one Rerun recording (.rrd).
+"""The recorder service: every handover stream of a cell into Rerun recordings (.rrd).
 
 It subscribes to the whole cell (`<prefix>/**`), decodes each message with the same strict
 validation as the services, and hands it to the recorder core, which writes the 3D scene
@@ -7,8 +7,13 @@ virtual springs coloured by force, the repulsive spheres, the grasp preview as a
 gripper), the time series and the event log, with a default viewer layout. A malformed
 message is counted (`rejected.<topic>`), noted in the recording's /log/recorder and
 skipped; a missing sequence number on a 1 kHz stream is counted as `missing.<topic>`. A
-publisher that goes away only stops its stream. On SIGINT/SIGTERM the recorder writes
-what it holds and closes the file, which then opens in `handover view FILE`.
+publisher that goes away only stops its stream.
+
+`--out FILE.rrd` writes one file; `--out DIR` writes segments (services.recorder.segments):
+a .rrd per handover and a rolling one while none ends, the robot's meshes once, and
+index.csv, which `handover view DIR` lists and selects from. Everything is flushed to the
+file once a second: a recorder killed outright loses at most that second. On SIGINT/SIGTERM
+the recorder writes what it holds and closes its file, which then opens in `handover view`.
 """
 
 from __future__ import annotations
@@ -54,20 +59,23 @@ class RecorderService(Node):
     def __init__(self, session, topics: Topics, out: Path, timing: str, scale: Scale,
                  logger: logging.Logger | None = None, robot: RobotModel = PANDA,
                  components: type = ControllerParams, scene_hz: float = SCENE_HZ,
-                 segment_s: float = SEGMENT_S) -> None:
+                 segment_s: float = SEGMENT_S, wall_origin: float | None = None) -> None:
         super().__init__(session, topics, logger)
         self.out = out
         # A directory: a segment per handover (services.recorder.segments); a .rrd: one file.
-        self.segments = None if out.suffix == ".rrd" else Segments(out, _stream, segment_s)
+        self.segments = None if out.suffix == ".rrd" else Segments(
+            out, _stream, blueprint(), segment_s)
         if self.segments is None:
             out.parent.mkdir(parents=True, exist_ok=True)
-            self.rec = _stream(out, f"{out.stem}-{time.time()}")
+            self.rec = _stream(f"{out.stem}-{time.time()}")
+            self.rec.save(str(out), default_blueprint=blueprint())
         else:
-            self.rec = self.segments.start(time.time())
+            self.rec = self.segments.stream
         self.core = SessionRecorder(self.rec, timing, scale, load_catalog(), robot, components,
-                                    scene_hz)
-        if self.segments is not None:  # the robot's meshes once, for every segment
+                                    scene_hz, wall_origin)
+        if self.segments is not None:  # the robot's meshes and the layout once
             self.segments.write_model(self.core.log_model)
+            self.segments.start(time.time())
         self.core.log_static(model=self.segments is None)
         # A deep FIFO: the zenoh thread only queues, this loop decodes (1 kHz streams
         # arrive in bursts when the host is busy; nothing may be lost).
@@ -95,7 +103,6 @@ class RecorderService(Node):
     def _maybe_next_segment(self) -> None:
         closed = self.segments.follow(self.core, time.time(), self._log_counters)
         if closed is not None:
-            self.rec = self.segments.stream
             self._closed(closed)
 
     def _log_counters(self) -> None:
@@ -186,6 +193,10 @@ class RecorderService(Node):
                             "0: the scene at full rate too, for debugging)")
         p.add_argument("--timing", choices=("lockstep", "realtime"), default="realtime",
                        help="lockstep: stamps are simulation time; realtime: wall time")
+        p.add_argument("--wall-origin", type=float, metavar="EPOCH_S",
+                       help="lockstep: the wall time of simulation time 0, to put every row "
+                            "on wall_time too (a replay: the capture's start, so that it lines "
+                            "up with the session's recording)")
         p.add_argument("--stats-json", help="write the counters here on exit")
 
     @classmethod
@@ -194,6 +205,8 @@ class RecorderService(Node):
         if args.out.suffix and args.out.suffix != ".rrd":
             raise SystemExit(f"{cls.NAME}: --out {args.out}: a Rerun recording ends in .rrd "
                              "(or name a directory, for segments)")
+        if args.wall_origin is not None and args.timing != "lockstep":
+            raise SystemExit(f"{cls.NAME}: --wall-origin is for --timing lockstep")
         if args.scene_hz < 0 or args.segment_minutes < 0:
             raise SystemExit(f"{cls.NAME}: --scene-hz and --segment-minutes must be >= 0")
         profile = profile_from_args(args, cls.NAME)
@@ -203,18 +216,15 @@ class RecorderService(Node):
     def from_args(cls, session, topics, args, log) -> RecorderService:
         return cls(session, topics, args.out, args.timing, args.scale, log,
                    robot_model(args.robot), args.components, args.scene_hz,
-                   args.segment_minutes * 60)
+                   args.segment_minutes * 60, args.wall_origin)
 
     @classmethod
     def banner(cls, args: argparse.Namespace) -> str:
         return f"{args.timing}, to {args.out}"
 
 
-def _stream(path: Path, recording_id: str) -> rr.RecordingStream:
-    """A recording stream writing `path`, with the default layout."""
-    rec = rr.RecordingStream("vmc-handover", recording_id=recording_id)
-    rec.save(str(path), default_blueprint=blueprint())
-    return rec
+def _stream(recording_id: str) -> rr.RecordingStream:
+    return rr.RecordingStream("vmc-handover", recording_id=recording_id)
 
 
 def main(argv: list[str] | None = None) -> int:
