@@ -78,6 +78,13 @@ class Scale:
                      + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
 
 
+def _same(a, b) -> bool:
+    """Are two samples of a series equal (lists of floats, or arrays of one shape)?"""
+    if type(b) is list:
+        return a == b
+    return a.tobytes() == b.tobytes()
+
+
 class _Buffer:
     """Rows of one entity waiting to go out: index values and one value per row."""
 
@@ -255,7 +262,7 @@ class SessionRecorder:
         value at each flush (the plot reaches the present). Every sample's value is the
         last row's at or before it; a series that changes every sample keeps every row."""
         step = self._step.get(path)
-        if step is not None and np.array_equal(step[0], values):
+        if step is not None and _same(step[0], values):
             step[1] = (t, received)
             return
         if step is not None and step[1] is not None:
@@ -328,7 +335,7 @@ class SessionRecorder:
         t = self._stamp(h.stamp)
         self._add(L.GRASP_TARGET, transform_columns, t, received, h.grasp_pose)
         self._add(L.PALM, transform_columns, t, received, h.palm_pose)
-        self._steps(L.HAND_SPEED_BRIDGE, t, received, [float(np.linalg.norm(h.twist[:3]))])
+        self._steps(L.HAND_SPEED_BRIDGE, t, received, [math.hypot(*h.twist[:3].tolist())])
         if h.object and h.object != self._object:
             self._show_object(h.object, t)
 
