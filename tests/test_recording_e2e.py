@@ -48,14 +48,14 @@ SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SP
 GAP_NOTE = re.compile(r"(?P<kind>\w+): (?P<n>\d+) message\(s\) missing before seq \d+")
 
 
-def sim_times(path, entity: str) -> np.ndarray:
-    """The sim_time index (s) of every row of `entity`, sorted."""
-    out = []
+def all_sim_times(path, entities: set[str]) -> dict[str, np.ndarray]:
+    """The sim_time index (s) of every row of each of `entities`, sorted (one read)."""
+    out: dict[str, list] = {e: [] for e in entities}
     for chunk in rc.RrdReader(path).stream():
-        if chunk.entity_path == entity and not chunk.is_static:
+        if chunk.entity_path in out and not chunk.is_static:
             col = chunk.to_record_batch().column("sim_time")
-            out.append(col.cast("int64").to_numpy() * 1e-9)
-    return np.sort(np.concatenate(out))
+            out[chunk.entity_path].append(col.cast("int64").to_numpy() * 1e-9)
+    return {e: np.sort(np.concatenate(v)) for e, v in out.items() if v}
 
 
 def scalars(path, entity: str) -> np.ndarray:
@@ -84,8 +84,9 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     rows = summarize(rrd)
     for entity in PER_TICK + STEPS + SCENE + PER_DIAGNOSTICS + SCENE_DIAGNOSTICS + SOMETIMES:
         assert rows.get(entity, 0) > 0, f"{entity} has no data"
+    times = all_sim_times(rrd, {L.TORQUE_APPLIED, *STEPS, *PER_DIAGNOSTICS})
     # The robot's torques: one row per 1 ms tick from the first to the last, none missing.
-    t = sim_times(rrd, L.TORQUE_APPLIED)
+    t = times[L.TORQUE_APPLIED]
     assert t[0] == pytest.approx(0.0, abs=1e-9)
     assert np.allclose(np.diff(t), TICK_S, atol=1e-6), "a joint state is missing"
     assert t[-1] > r["t_a_s"] + 0.5  # through the closing and the success hold
@@ -95,12 +96,12 @@ def test_a_recorded_handover_holds_every_stream_at_full_rate(tmp_path):
     for entity in PER_TICK:
         assert abs(rows[entity] - n) <= 2, (entity, rows[entity], n)
     for entity in STEPS:  # and to the end of the session
-        assert rows[entity] <= n + 2 and sim_times(rrd, entity)[-1] > t[-1] - 1.5, entity
+        assert rows[entity] <= n + 2 and times[entity][-1] > t[-1] - 1.5, entity
     # The diagnostics, every 10th tick, kept as steps too (a part that holds its value,
     # zero until it acts, costs a row at each change), to the end of the session.
     for entity in PER_DIAGNOSTICS:
         assert rows[entity] <= n / DIAGNOSTICS_EVERY + 2, (entity, rows[entity], n)
-        assert sim_times(rrd, entity)[-1] > t[-1] - 1.5, entity
+        assert times[entity][-1] > t[-1] - 1.5, entity
     # The scene at the viewer's rate (SCENE_HZ rows a simulated second).
     for entity in SCENE + SCENE_DIAGNOSTICS:
         assert abs(rows[entity] - SCENE_HZ * n * TICK_S) <= 3, (entity, rows[entity], n)
