@@ -72,11 +72,10 @@ SMOKE = (
     "test_watchdog_e2e.py::test_killing_the_controller_holds_the_arm_within_20_robot_ticks_of_"
     "the_last_command",
     "test_bad_input_e2e.py::test_bad_messages_are_counted_and_never_reach_the_torques",
-    # the headset clients, the page in Chromium (its certificates and every client's bad
-    # input: --full)
+    # the headset clients, the page in Chromium (its certificates, every client's bad input
+    # and a whole handover fed through the page: --full)
     "test_headset_clients_e2e.py::test_the_same_hand_through_the_page_hts_and_udp_gives_the_"
     "same_palm",
-    "test_page_handover_e2e.py::test_a_handover_fed_through_the_page_succeeds",
     # the recording, the replay, the viewer
     "test_recording_e2e.py::test_a_recorded_handover_holds_every_stream_at_full_rate",
     "test_replay_e2e.py::test_a_damaged_capture_stops_the_session_with_simbots_reason",
