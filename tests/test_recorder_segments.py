@@ -202,3 +202,27 @@ def test_a_replay_is_recorded_on_its_captures_wall_clock_too(tmp_path):
             wall = batch.column("wall_time").cast("int64").to_numpy()
     assert list(sim) == [k * 1_000_000 for k in range(5)]
     assert np.all(np.abs(wall - sim - origin * 1e9) < 1000)  # to the microsecond (float64)
+
+
+def _phase(t: float, phase: str) -> m.GripperModuleState:
+    return m.GripperModuleState(stamp=t, phase=phase, alpha=0.0, hand_speed=0.0,
+                                hand_tracked=True, max_pair_distance=0.01, has_target=True,
+                                reason="test", rotation_error=0.0, request="")
+
+
+def test_a_real_cells_handover_ends_when_the_module_lets_go_of_what_it_grasped(tmp_path):
+    """No judge on a real cell (no HandoverOutcome): the module's leaving "grasped" ends
+    the handover's segment; with a judge, only its verdict does."""
+    for judged in (False, True):
+        rec = _stream(tmp_path / f"real-{judged}.rrd")
+        core = SessionRecorder(rec, "realtime", SCALE, load_catalog())
+        if judged:
+            core.record("handover_outcome", _outcome(0.5, True), 0.0)
+            assert core.take_verdict().outcome == "success"
+        for k, phase in enumerate(("approach", "active", "closing", "grasped", "grasped")):
+            core.record("gripper_module_state", _phase(1.0 + k, phase), 0.0)
+            assert core.take_verdict() is None
+        core.record("gripper_module_state", _phase(7.0, "approach"), 0.0)
+        verdict = core.take_verdict()
+        assert (verdict is None) if judged else (verdict.outcome == "grasped")
+        rec.disconnect()
