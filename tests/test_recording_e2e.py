@@ -18,7 +18,7 @@ from handover.demo import run_handover
 from handover.procs import ServiceGroup, free_port
 from handover.view import summarize
 from services.recorder import layout as L
-from services.recorder.core import SCENE_HZ
+from services.recorder.rows import SCENE_HZ
 from shared import components as table
 from shared import messages as m
 from shared.bus import BusConfig, open_session

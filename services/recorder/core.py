@@ -1,11 +1,10 @@
 """The session recorder without any transport: decoded messages in, Rerun columns out.
 
-Streams at 1 kHz are far too many for one `log` call per message, so every message
-becomes one row appended to its entities' buffers, and `flush()` sends each buffer as
-columns (`send_columns`): one Rerun row per message, none dropped, at a small fraction
-of the cost. Rows are indexed on the session's clock (`sim_time` in lockstep, stamps
-being simulation time; `wall_time` in realtime) and on `received`, the recorder's wall
-clock when the message arrived (what a latency question needs).
+Each message becomes rows of its entities (services.recorder.rows: buffers sent as
+columns at each flush, the 3D scene at a viewer's rate, series that hold their value as
+exact steps); this module says what each message draws: the robot from its URDF, the
+hand, the object, the VMC points, springs and spheres, the plots every component
+declares, the event log, the counters.
 """
 
 from __future__ import annotations
@@ -38,6 +37,7 @@ from services.recorder.draw import (
     total_norm_columns,
     transform_columns,
 )
+from services.recorder.rows import SCENE_HZ, WALL_TIME, Rows
 from services.recorder.segments import Verdict
 from shared import components as table
 from shared import messages as m
@@ -49,11 +49,8 @@ from shared.robot import PANDA, RobotModel, panda_description_dir
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
 _SEVERITY = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN,
              "error": rr.TextLogLevel.ERROR}
-WALL_TIME = "wall_time"
-SCENE_HZ = 30.0  # the 3D scene's rows per second and entity: what a viewer shows
-SCENE = ("/world/", L.ROBOT_JOINTS)  # the 3D scene's entities (the plots are /plots/)
-_PLOTS = "/plots/"
-THRESHOLDS_EVERY_S = 5.0  # where a component's declared plots land
+_PLOTS = "/plots/"  # where a component's declared plots land
+THRESHOLDS_EVERY_S = 5.0
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
@@ -78,25 +75,6 @@ class Scale:
                      + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
 
 
-def _same(a, b) -> bool:
-    """Are two samples of a series equal (lists of floats, or arrays of one shape)?"""
-    if type(b) is list:
-        return a == b
-    return a.tobytes() == b.tobytes()
-
-
-class _Buffer:
-    """Rows of one entity waiting to go out: index values and one value per row."""
-
-    __slots__ = ("build", "t", "received", "rows")
-
-    def __init__(self, build: Callable[[list], rr.ComponentColumnList]) -> None:
-        self.build = build
-        self.t: list[float] = []
-        self.received: list[float] = []
-        self.rows: list = []
-
-
 class SessionRecorder:
     """Turns every handover message into rows of the recording `rec`."""
 
@@ -105,16 +83,8 @@ class SessionRecorder:
                  components: type = ControllerParams, scene_hz: float = SCENE_HZ,
                  wall_origin: float | None = None) -> None:
         self.robot = robot
-        # Lockstep: the wall time (epoch s) of simulation time 0, to index rows on
-        # wall_time too (a replay of a capture taken then: it lines up with that session).
         self.wall_origin = wall_origin
-        # The 3D scene at most scene_hz rows a second per entity (0: every message); the
-        # plots at full rate.
-        self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
-        self._scene_due: dict[str, float] = {}
-        # The series kept as steps (_steps): path -> [last value logged, the last sample
-        # since that still had it (t, received) or None, the row builder].
-        self._step: dict[str, list] = {}
+        self.out = Rows(timing, scene_hz, wall_origin)  # (services.recorder.rows)
         # How the current handover ended, once it has (take_verdict); a cell with a judge
         # (HandoverOutcome) is `judged`, one without ends a handover when the module lets
         # go of what it grasped.
@@ -129,9 +99,8 @@ class SessionRecorder:
         if timing not in ("lockstep", "realtime"):
             raise ValueError(f"timing {timing!r}: lockstep or realtime")
         self.rec, self.timing, self.scale, self.catalog = rec, timing, scale, catalog
-        self.timeline = "sim_time" if timing == "lockstep" else WALL_TIME
-        self.buffers: dict[str, _Buffer] = {}
-        self.rows: Counter[str] = Counter()  # rows sent per entity, for reports and tests
+        self.timeline = self.out.timeline
+        self.rows = self.out.sent  # rows sent per entity, for reports and tests
         self.messages: Counter[str] = Counter()  # messages recorded per topic name
         self.last_stamp = 0.0
         self._object: str | None = None
@@ -233,43 +202,6 @@ class SessionRecorder:
         self._last_seq[kind] = seq
         return True
 
-    def _add(self, path: str, build: Callable[[list], rr.ComponentColumnList], t: float,
-             received: float, row) -> None:
-        if self._scene_period and path.startswith(SCENE):
-            due, period = self._scene_due.get(path), self._scene_period
-            if due is not None and t < due:
-                return
-            # The next row a period after this one's slot (no drift at 1 ms ticks), or
-            # after this row if the stream paused.
-            self._scene_due[path] = t + period if due is None or t - due >= period \
-                else due + period
-        buf = self.buffers.get(path)
-        if buf is None:
-            buf = self.buffers[path] = _Buffer(build)
-        buf.t.append(t)
-        buf.received.append(received)
-        buf.rows.append(row)
-
-    def _scalars(self, path: str, t: float, received: float, values) -> None:
-        self._add(path, scalar_columns, t, received, values)
-
-    def _steps(self, path: str, t: float, received: float, values,
-               build: Callable[[list], rr.ComponentColumnList] = scalar_columns) -> None:
-        """A series kept exactly and, where it holds its value for stretches (alpha, the
-        phase, a flag, a force that is zero until it acts, a value renewed at the
-        headset's rate), cheaply: a row where the value changes, with the last sample of
-        the old value before it (the plot draws the step where it happened), and the held
-        value at each flush (the plot reaches the present). Every sample's value is the
-        last row's at or before it; a series that changes every sample keeps every row."""
-        step = self._step.get(path)
-        if step is not None and _same(step[0], values):
-            step[1] = (t, received)
-            return
-        if step is not None and step[1] is not None:
-            self._add(path, step[2], *step[1], step[0])
-        self._step[path] = [values, None, build]
-        self._add(path, build, t, received, values)
-
     def _joint_names(self) -> tuple[str, ...]:
         return self.robot.arm_joint_names + self.robot.finger_joint_names
 
@@ -278,30 +210,30 @@ class SessionRecorder:
         if not self._fresh("joint_state", s.seq):
             return
         for i, name in enumerate(self.robot.arm_joint_names):
-            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
+            self.out.add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       float(s.q[i]))
         for name in self.robot.finger_joint_names:
-            self._add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
+            self.out.add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
                       0.5 * s.gripper_width)
-        self._scalars(L.TORQUE_APPLIED, t, received, s.tau)
+        self.out.scalars(L.TORQUE_APPLIED, t, received, s.tau)
 
     def _on_torque_command(self, c: m.TorqueCommand, received: float) -> None:
         t = self._stamp(c.stamp)
         if not self._fresh("torque_command", c.seq):
             return
-        self._scalars(L.TORQUE_RATIO, t, received, c.tau / self.robot.limits.tau_max)
+        self.out.scalars(L.TORQUE_RATIO, t, received, c.tau / self.robot.limits.tau_max)
 
     def _on_control_status(self, c: m.ControlStatus, received: float) -> None:
         """The controller's every-tick status: what the gripper module decides on."""
         t = self._stamp(c.stamp)
         if not self._fresh("control_status", c.seq):
             return
-        self._scalars(L.PAIR_DISTANCES, t, received, c.pair_distances)
-        self._steps(L.ALPHA_USED, t, received, [c.alpha])
-        self._scalars(L.TICK_LATENCY, t, received, [c.compute_us])
-        self._steps(L.CLIPPED, t, received, [float(c.clipped)])
-        self._add(L.GRIPPER_POINTS, points_columns, t, received, c.gripper_points)
-        self._add(L.TARGET_POINTS, points_columns, t, received, c.target_points)
+        self.out.scalars(L.PAIR_DISTANCES, t, received, c.pair_distances)
+        self.out.steps(L.ALPHA_USED, t, received, [c.alpha])
+        self.out.scalars(L.TICK_LATENCY, t, received, [c.compute_us])
+        self.out.steps(L.CLIPPED, t, received, [float(c.clipped)])
+        self.out.add(L.GRIPPER_POINTS, points_columns, t, received, c.gripper_points)
+        self.out.add(L.TARGET_POINTS, points_columns, t, received, c.target_points)
 
     def _on_diagnostics(self, d: m.ControllerDiagnostics, received: float) -> None:
         """The controller's full diagnostics, every few ticks: every component's plotted
@@ -314,12 +246,12 @@ class SessionRecorder:
         v = d.values
         for part in self._plotted:  # norms are taken at flush time, over all rows at once
             value = np.atleast_1d(layout.view(v, part.name))
-            self._steps(_PLOTS + part.plot, t, received, value,
+            self.out.steps(_PLOTS + part.plot, t, received, value,
                         norm_columns if part.reduce == "norm" else scalar_columns)
-        self._steps(L.REPULSOR_FORCE, t, received, layout.view(v, "repulsor_forces"),
+        self.out.steps(L.REPULSOR_FORCE, t, received, layout.view(v, "repulsor_forces"),
                     total_norm_columns)
         gripper = layout.view(v, "gripper_points")
-        self._add(L.SPRINGS, self._springs_columns, t, received,
+        self.out.add(L.SPRINGS, self._springs_columns, t, received,
                   (gripper, layout.view(v, "target_points") - gripper,
                    layout.view(v, "spring_main") + layout.view(v, "spring_snap")))
         centres = layout.view(v, "repulsor_centres")
@@ -328,14 +260,14 @@ class SessionRecorder:
             # A hand sphere without its joint sits far away (it pushes nothing): not drawn.
             here = np.linalg.norm(centres, axis=1) < FAR_AWAY_M
             if len(sigmas) == len(here):
-                self._add(L.REPULSORS, spheres_columns, t, received,
+                self.out.add(L.REPULSORS, spheres_columns, t, received,
                           (centres[here], sigmas[here]))
 
     def _on_hand_target(self, h: m.HandTarget, received: float) -> None:
         t = self._stamp(h.stamp)
-        self._add(L.GRASP_TARGET, transform_columns, t, received, h.grasp_pose)
-        self._add(L.PALM, transform_columns, t, received, h.palm_pose)
-        self._steps(L.HAND_SPEED_BRIDGE, t, received, [math.hypot(*h.twist[:3].tolist())])
+        self.out.add(L.GRASP_TARGET, transform_columns, t, received, h.grasp_pose)
+        self.out.add(L.PALM, transform_columns, t, received, h.palm_pose)
+        self.out.steps(L.HAND_SPEED_BRIDGE, t, received, [math.hypot(*h.twist[:3].tolist())])
         if h.object and h.object != self._object:
             self._show_object(h.object, t)
 
@@ -358,19 +290,19 @@ class SessionRecorder:
         t = self._stamp(s.stamp)
         joints, bones = (L.LEFT_SKELETON_JOINTS, L.LEFT_SKELETON_BONES) if s.hand == "left" \
             else (L.SKELETON_JOINTS, L.SKELETON_BONES)
-        self._add(joints, skeleton_points, t, received, (s.joints[:, :3], s.valid))
-        self._add(bones, skeleton_bones, t, received, (s.joints[:, :3], s.valid))
+        self.out.add(joints, skeleton_points, t, received, (s.joints[:, :3], s.valid))
+        self.out.add(bones, skeleton_bones, t, received, (s.joints[:, :3], s.valid))
 
     def _on_alpha(self, a: m.Alpha, received: float) -> None:
         t = self._stamp(a.stamp)
-        self._steps(L.ALPHA_COMMANDED, t, received, [a.alpha])
-        self._steps(L.SHIFT_COMMANDED, t, received, [a.shift])
+        self.out.steps(L.ALPHA_COMMANDED, t, received, [a.alpha])
+        self.out.steps(L.SHIFT_COMMANDED, t, received, [a.shift])
 
     def _on_gripper_module_state(self, g: m.GripperModuleState, received: float) -> None:
         t = self._stamp(g.stamp)
-        self._steps(L.MODULE_PHASE, t, received, [float(_PHASES[g.phase])])
+        self.out.steps(L.MODULE_PHASE, t, received, [float(_PHASES[g.phase])])
         if g.hand_tracked:
-            self._steps(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
+            self.out.steps(L.HAND_SPEED_MODULE, t, received, [g.hand_speed])
         if g.phase != self._last_phase:
             if self._last_phase == "grasped" and not self.judged:  # a real cell's handover
                 self._verdict = Verdict("grasped", self._object or "")
@@ -380,10 +312,10 @@ class SessionRecorder:
                                                    level=rr.TextLogLevel.INFO))
 
     def _on_grasp_preview(self, p: m.GraspPreview, received: float) -> None:
-        self._add(L.PREVIEW, transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
+        self.out.add(L.PREVIEW, transform_columns, self._stamp(p.stamp), received, p.grasp_pose)
 
     def _on_gripper_state(self, g: m.GripperState, received: float) -> None:
-        self._steps(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
+        self.out.steps(L.GRIPPER_WIDTH, self._stamp(g.stamp), received, [g.width])
 
     def _on_gripper_command(self, c: m.GripperCommand, received: float) -> None:
         self._set_time(self._stamp(c.stamp), received)
@@ -421,7 +353,7 @@ class SessionRecorder:
     def _on_person_hand(self, p: m.PersonHand, received: float) -> None:
         """The palm's true pose beside the bridge's measured one (L.PALM): their gap is
         the headset's error and delay."""
-        self._add(L.PERSON_PALM, transform_columns, self._stamp(p.stamp), received,
+        self.out.add(L.PERSON_PALM, transform_columns, self._stamp(p.stamp), received,
                   p.palm_pose)
 
     def _on_headset_sent(self, h: m.HeadsetSent, received: float) -> None:
@@ -496,35 +428,17 @@ class SessionRecorder:
         one: the static content and the object again, each series afresh."""
         self.rec = rec
         self._thresholds_at = -math.inf
-        self._scene_due.clear()
-        self._step.clear()  # each series starts afresh in the new segment
+        self.out.restart()
         self._object = self._last_phase = None
         self.log_static(model=False)
 
     def pending(self) -> int:
         """Rows waiting in the fullest buffer."""
-        return max((len(b.rows) for b in self.buffers.values()), default=0)
+        return self.out.pending()
 
     def flush(self, final: bool = False) -> None:
         """Send every buffered row as columns (`final`: the recording ends here)."""
-        for path, step in self._step.items():  # each held value, up to now
-            if step[1] is not None:
-                self._add(path, step[2], *step[1], step[0])
-                step[1] = None
-        if any(buf.rows for buf in self.buffers.values()) and (
+        if self.out.hold() and (
                 final or abs(self.last_stamp - self._thresholds_at) >= THRESHOLDS_EVERY_S):
             self._thresholds()
-        for path, buf in self.buffers.items():
-            if not buf.rows:
-                continue
-            t = np.array(buf.t)
-            indexes = [rr.TimeColumn("received", timestamp=np.array(buf.received))]
-            if self.timing == "realtime":
-                indexes.append(rr.TimeColumn(self.timeline, timestamp=t))
-            else:
-                indexes.append(rr.TimeColumn(self.timeline, duration=t))
-                if self.wall_origin is not None:  # a replay, on its capture's wall clock
-                    indexes.append(rr.TimeColumn(WALL_TIME, timestamp=self.wall_origin + t))
-            self.rec.send_columns(path, indexes=indexes, columns=buf.build(buf.rows))
-            self.rows[path] += len(buf.rows)
-            buf.t, buf.received, buf.rows = [], [], []
+        self.out.send(self.rec)

@@ -28,8 +28,9 @@ from pathlib import Path
 import rerun as rr
 import zenoh
 
-from services.recorder.core import SCENE_HZ, Scale, SessionRecorder
+from services.recorder.core import Scale, SessionRecorder
 from services.recorder.layout import blueprint
+from services.recorder.rows import SCENE_HZ
 from services.recorder.segments import Segments, Verdict
 from shared import clock
 from shared import messages as m
