@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from services.recorder.segments import Entry, covering, read_index
+from services.recorder.segments import LAYOUT, Entry, covering, read_index
 from shared.ports import is_loopback
 
 
@@ -72,9 +72,11 @@ def select_segments(directory: Path, args: argparse.Namespace) -> list[Path] | s
         entries = entries[-1:]
     if not entries:
         return f"{directory}: no segment is " + ("failed" if args.failed else "selected")
-    # Each with its session's robot model (the segments share one file of meshes).
+    # Each with its session's robot model (the segments share one file of meshes) and the
+    # directory's layout.
     models = dict.fromkeys(e.model for e in entries if e.model and (directory / e.model).is_file())
-    return [directory / m for m in models] + [directory / e.file for e in entries]
+    layout = [directory / LAYOUT] if (directory / LAYOUT).is_file() else []
+    return layout + [directory / m for m in models] + [directory / e.file for e in entries]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,12 +115,15 @@ def main(argv: list[str] | None = None) -> int:
     else:
         chosen = [args.file]
     problem = chosen if isinstance(chosen, str) else next(
-        filter(None, map(check_file, chosen)), None)
+        filter(None, map(check_file, (p for p in chosen if p.name != LAYOUT))), None)
     if problem:
         print(f"handover view: {problem}", file=sys.stderr)
         return 2
     if args.check:
         for path in chosen:
+            if path.name == LAYOUT:
+                print(f"layout: {path.name}")
+                continue
             if path.name.endswith("-robot.rrd"):
                 print(f"robot model: {path.name}")
                 continue

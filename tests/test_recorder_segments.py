@@ -16,6 +16,7 @@ from handover import view
 from handover.view import summarize
 from services.recorder import layout as L
 from services.recorder.core import SessionRecorder
+from services.recorder.layout import blueprint
 from services.recorder.segments import Segments, Verdict, read_index
 from shared import messages as m
 from shared.catalog import load_catalog
@@ -56,7 +57,7 @@ def _static_entities(path) -> set[str]:
 
 def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, capsys):
     directory, wall = tmp_path / "rec", time.time()
-    segments = Segments(directory, _make_stream, rolling_s=0.0)
+    segments = Segments(directory, _make_stream, blueprint(), rolling_s=0.0)
     core = SessionRecorder(segments.stream, "lockstep", SCALE, load_catalog(), scene_hz=0.0)
     model = segments.write_model(core.log_model)
     segments.start(wall)
@@ -89,6 +90,7 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
     assert view.main([str(directory), "--failed", "--check"]) == 0
     shown = capsys.readouterr().out
     assert f"robot model: {model.name}" in shown and f"      50  {JOINT}" in shown
+    assert "layout: layout.rbl" in shown  # the viewer's layout, opened with the segment
     # The first segment holds the moment it started.
     assert view.main([str(directory), "--at", entries[0].start[11:], "--check"]) == 0
     assert f"      50  {JOINT}" in capsys.readouterr().out

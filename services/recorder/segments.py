@@ -29,6 +29,8 @@ if TYPE_CHECKING:  # the index's readers (handover view) need no Rerun
     import rerun as rr
 
 INDEX = "index.csv"
+LAYOUT = "layout.rbl"  # the viewer layout of every segment of the directory
+APPLICATION = "vmc-handover"  # the recordings' application id, which the layout is for
 COLUMNS = ("start", "end", "file", "object", "motion", "outcome", "t_a", "failure", "model")
 OPEN_SUFFIX = "-recording.rrd"
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
@@ -95,12 +97,16 @@ class Segments:
                 csv.writer(f).writerow(COLUMNS)
 
     def write_model(self, log_model: Callable[[rr.RecordingStream], None]) -> Path:
-        """The session's robot model file (and the layout), written by
-        `log_model(stream)`; call it before the first segment starts."""
+        """The session's robot model file, written by `log_model(stream)`, and the
+        viewer layout (LAYOUT, a blueprint file: the viewer applies a default blueprint
+        sent in one file to the recordings of another only from a blueprint file); call
+        it before the first segment starts."""
         path = self.directory / self.model
         self.stream.save(str(path), default_blueprint=self.blueprint)
         log_model(self.stream)
         self.stream.flush()
+        if self.blueprint is not None:
+            self.blueprint.save(APPLICATION, self.directory / LAYOUT)
         return path
 
     def start(self, wall: float) -> rr.RecordingStream:

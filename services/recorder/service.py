@@ -31,7 +31,7 @@ import zenoh
 from services.recorder.core import Scale, SessionRecorder
 from services.recorder.layout import blueprint
 from services.recorder.rows import SCENE_HZ
-from services.recorder.segments import Segments, Verdict
+from services.recorder.segments import APPLICATION, Segments, Verdict
 from shared import clock
 from shared import messages as m
 from shared.catalog import load_catalog
@@ -225,7 +225,7 @@ class RecorderService(Node):
 
 
 def _stream(recording_id: str) -> rr.RecordingStream:
-    return rr.RecordingStream("vmc-handover", recording_id=recording_id)
+    return rr.RecordingStream(APPLICATION, recording_id=recording_id)
 
 
 def main(argv: list[str] | None = None) -> int:
