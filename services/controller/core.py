@@ -126,6 +126,8 @@ def _view(part: slice, shape: tuple[int, ...]) -> property:
     """A TickOutput attribute: the `part` of its buffer, shaped (a float if a scalar)."""
     if shape == ():
         return property(lambda self: float(self.values[part.start]))
+    if len(shape) == 1:  # the slice is the view already: no reshape on the 1 kHz path
+        return property(lambda self: self.values[part])
     return property(lambda self: self.values[part].reshape(shape))
 
 
