@@ -112,3 +112,21 @@ def test_a_toy_component_is_plotted_in_the_recording(tmp_path):
     assert "/plots/force/spring_snap" in plotted
     assert names == list(JOINTS)
     assert rows and np.allclose(rows, -2.5 * DQ)  # (the same tick thrice: kept as a step)
+
+
+def test_a_tick_far_from_the_hand_goes_out_in_the_diagnostics():
+    """Beyond the near-hand bound's reach there is no bound: the buffer says -1, not inf,
+    so that the diagnostics (which refuse non-finite values) can carry it."""
+    from services.controller.core import Target
+
+    base, _ = _params()
+    assert base.near_hand.enabled and base.near_hand.far < 1.5
+    controller = VmcController(base)
+    tcp = controller.kin.tcp_pose(READY_Q)
+    target = Target(tcp, np.zeros(6), tcp[:3, 3] + [1.5, 0.0, 0.0], np.eye(3))
+    out = controller.step(READY_Q, DQ, 0.08, controller.prepare(target, READY_Q), True, 0.1,
+                          0.0, False)
+    assert out.speed_bound == -1.0
+    d = table.diagnostics(out.layout, out.values, stamp=1.0, seq=10, tau=np.zeros(7),
+                          alpha=0.1, compute_us=5.0, tracking=True, clipped=False)
+    assert m.ControllerDiagnostics.decode(d.encode()).values.size == out.layout.size

@@ -57,6 +57,7 @@ O_TCP, O_FUNNEL = offset("tcp"), offset("funnel")
 O_HAND_DISTANCE, O_SPEED_BOUND, O_NEAR_HAND = (offset(n) for n in (
     "hand_distance", "speed_bound", "near_hand"))
 DEPENDS = (components, table, declarations)  # what the kernels' caches follow
+NO_BOUND = -1.0  # the speed bound's part beyond `far`, where there is none
 EPS_M = 1e-9  # m: nearer the palm centre than this, the TCP has no direction to it
 
 
@@ -272,9 +273,11 @@ def _near_hand(tcp, hand, v0, v1, v2, pull, params, wrench, out):
     d = max(r - params[P_NH_RADIUS], 0.0)
     f_pull = math.sqrt(pull[0] * pull[0] + pull[1] * pull[1] + pull[2] * pull[2])
     bound = near_hand_bound(d, f_pull, params)
-    out[O_HAND_DISTANCE], out[O_SPEED_BOUND] = d, bound
-    if bound == math.inf:
+    out[O_HAND_DISTANCE] = d
+    if bound == math.inf:  # the buffer goes out in the diagnostics: finite, -1 for none
+        out[O_SPEED_BOUND] = NO_BOUND
         return
+    out[O_SPEED_BOUND] = bound
     damping = params[P_NH_DAMPING]
     _one_sided(v0, v1, v2, bound, damping, wrench, out)
     if r > EPS_M:

@@ -155,7 +155,7 @@ class NearHandParams:
          "damping", "effective_mass", "hand_mass", "hand_stiffness"), (
             Part("hand_distance", (), "m", "the TCP's distance to the hand (0: no target or"
                  " off)", "distance/hand", series=("TCP to hand",)),
-            Part("speed_bound", (), "m/s", "the TCP's speed bound near the hand (inf beyond"
+            Part("speed_bound", (), "m/s", "the TCP's speed bound near the hand (-1 beyond"
                  " far: none)"),
             Part("near_hand", (3,), "N", "the near-hand damper's force at the TCP",
                  "force/near_hand", "norm", ("near-hand damper",))))
