@@ -126,6 +126,12 @@ def test_the_recorder_survives_garbage_and_a_publisher_that_dies(tmp_path):
         simbot = group.start("simbot", "services.simbot.service",
                              client + ["--timing", "realtime"], tmp_path)
         wait_alive(session, topics, "recorder")
+        # Killed once its stream flows (a fresh clone compiles simbot's kernels first).
+        streamed = session.declare_subscriber(topics.joint_state, zenoh.handlers.RingChannel(1))
+        deadline = time.monotonic() + 120.0
+        while streamed.try_recv() is None:
+            assert time.monotonic() < deadline, "simbot never published"
+            time.sleep(0.05)
         block = zenoh.CongestionControl.BLOCK  # every message of the script must arrive
         pub = session.declare_publisher(topics.alpha, congestion_control=block)
         for i in range(50):
