@@ -18,6 +18,7 @@ import logging
 import threading
 from typing import ClassVar
 
+from shared import clock
 from shared.bus import (
     Counters,
     Events,
@@ -36,7 +37,9 @@ from shared.topics import Topics
 
 class Node:
     """One service: subclasses set NAME, declare their topics in __init__ and implement
-    `poll_once` (True when it did some work); `stamp` is the time its health reports."""
+    `poll_once` (True when it did some work); `stamp` is the time its health reports: the
+    cell's time of the newest input a node follows (the simulation's in lockstep), this
+    process's clock until it has one."""
 
     NAME: ClassVar[str] = ""
 
@@ -49,7 +52,7 @@ class Node:
         self.events = Events(session, topics, self.name, self.log)
         self.health = Health(session, topics, self.name, self.counters)
         self.idle = idle or Idle("sleep")
-        self.stamp = 0.0
+        self.stamp: float | None = None
         self._inboxes: list[Inbox] = []
 
     # --- declaring inputs and outputs ---------------------------------------------------
@@ -80,8 +83,11 @@ class Node:
         while not stop.is_set():
             if not self.poll_once():
                 self.idle(hot=self.hot())
-            self.health.maybe_publish(self.stamp)
-        self.health.publish(self.stamp)
+            self.health.maybe_publish(self.health_stamp())
+        self.health.publish(self.health_stamp())
+
+    def health_stamp(self) -> float:
+        return clock.now() if self.stamp is None else self.stamp
 
     def announce(self) -> None:
         """Declare the node alive: the runtime calls it once the node is built (a node's

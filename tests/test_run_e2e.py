@@ -71,3 +71,37 @@ def test_ctrl_c_stops_every_service_of_the_robot_deployment(tmp_path, controller
     assert [s.outcome for s in segments] == ["stopped"]
     rows = summarize(tmp_path / "recording" / segments[0].file)
     assert rows[L.TORQUE_APPLIED] > 300 and rows["/robot/joints/panda_joint1"] > 0
+
+
+def wall_times(path) -> dict[str, tuple[float, float]]:
+    """The first and last wall_time (epoch s) of each entity's rows in a recording."""
+    import rerun.chunk as rc
+
+    spans: dict[str, tuple[float, float]] = {}
+    for chunk in rc.RrdReader(path).stream():
+        if chunk.is_static or "wall_time" not in chunk.timeline_names:
+            continue
+        t = chunk.to_record_batch().column("wall_time").cast("int64").to_numpy() * 1e-9
+        lo, hi = spans.get(chunk.entity_path, (t.min(), t.max()))
+        spans[chunk.entity_path] = (min(lo, t.min()), max(hi, t.max()))
+    return spans
+
+
+def test_a_realtime_session_is_recorded_on_the_wall_clock(tmp_path):
+    """Every row of a realtime sim session's segments, the simulated person's verdict and
+    the recorder's own counters included, is on the wall clock of the session (a row
+    stamped with the simulation's time, or with none, would sit in 1970)."""
+    t0 = time.time()
+    subprocess.run([sys.executable, "-m", "handover", "run", "sim", "--handovers", "1",
+                    "--duration", "30", "--logs", str(tmp_path)], cwd=REPO_ROOT, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+    t1 = time.time()
+    segments = read_index(tmp_path / "recording")
+    assert "success" in [s.outcome for s in segments], segments
+    for segment in segments:
+        spans = wall_times(tmp_path / "recording" / segment.file)
+        assert L.TORQUE_APPLIED in spans and f"{L.COUNTERS}/recorder/total" in spans
+        if segment.outcome == "success":
+            assert L.OUTCOME in spans and L.EVENTS in spans
+        off = {e: s for e, s in spans.items() if s[0] < t0 or s[1] > t1}
+        assert not off, (segment.file, off)

@@ -377,7 +377,10 @@ class SessionRecorder:
 
     def log_counters(self, counters: dict[str, int], received: float) -> None:
         """The recorder's own counters, as the services' health counters are logged."""
-        self._on_health(m.ServiceHealth(stamp=self.last_stamp, service="recorder",
+        # On the newest simulation time in lockstep, on its own clock in realtime (before
+        # any message a segment's first counters would otherwise be at 1970).
+        stamp = self.last_stamp if self.timing == "lockstep" else received
+        self._on_health(m.ServiceHealth(stamp=stamp, service="recorder",
                                         counters=counters, last_error=""), received, "recorder")
 
     def _service_time(self, stamp: float) -> float:

@@ -188,7 +188,8 @@ class SimbotService(PersonLink, Node):
                 self.events.emit(stamp, "torque_clipped", "warning",
                             "commanded torque beyond the Franka limits was clipped")
         if self.person is not None:
-            self._person_after(self.robot.time)
+            t = self.robot.time  # what the person publishes on the cell's clock
+            self._person_after(t, t if self.timing == "lockstep" else clock.now())
         self.seq += 1
 
     # --- lockstep ------------------------------------------------------------------------
@@ -308,7 +309,7 @@ class SimbotService(PersonLink, Node):
         self.pub_person_hand.put(m.PersonHand(
             stamp=t, palm_pose=matrix_to_pose(p.palm), held=not p.judge.released))
         self.robot.follow(s.q, s.dq, s.gripper_width)
-        self._person_after(self.robot.time)
+        self._person_after(self.robot.time, t)
         self.seq += 1
 
     def _hosted_tick(self, now: float) -> None:
@@ -338,7 +339,7 @@ class SimbotService(PersonLink, Node):
             self.run_lockstep(stop)
         else:
             self.run_realtime(stop)
-        self.health.publish(self.robot.time)
+        self.health.publish(self.robot.time if self.timing == "lockstep" else clock.now())
 
     def stats(self) -> dict:
         published = self.seq

@@ -57,30 +57,32 @@ class PersonLink:
         self._module_pending = [s for s in self._module_pending if s.stamp > upto]
         return out
 
-    def _person_after(self, t: float) -> None:
+    def _person_after(self, t: float, stamp: float) -> None:
+        """After the step at simulation time t; what it publishes is stamped `stamp` (the
+        cell's clock: the wall clock in realtime, t in lockstep)."""
         outcome = self.person.after_step(t)
         if outcome.done and not self._outcome_sent:
             self._outcome_sent = True
             p = self.person
             self.pub_outcome.put(m.HandoverOutcome(
-                stamp=t, object=p.object.name, motion=p.motion.kind, seed=p.seed,
+                stamp=stamp, object=p.object.name, motion=p.motion.kind, seed=p.seed,
                 success=outcome.success, failure=outcome.failure or "",
                 t_a=-1.0 if outcome.t_a is None else outcome.t_a,
                 released=outcome.released))
             verdict = "success" if outcome.success else \
                 f"failure ({outcome.failure}: {outcome.reason})"
-            self.events.emit(t, "handover_" + ("success" if outcome.success else "failure"),
+            self.events.emit(stamp, "handover_" + ("success" if outcome.success else "failure"),
                         "info" if outcome.success else "warning",
                         f"{p.object.name}: {verdict} at t={t:.2f} s, t_a={outcome.t_a}")
             if outcome.failure == "reflex":  # the arm is braked until the next handover
                 self.counters.add("reflexes")
-                self.events.emit(t, "reflex", "error", f"the arm stopped: {outcome.reason}")
+                self.events.emit(stamp, "reflex", "error", f"the arm stopped: {outcome.reason}")
             self._verdict_t = t
         elif self._verdict_t is not None and self.handovers_left > 0 \
                 and t - self._verdict_t >= self.between_s:
-            self._next_handover(t)
+            self._next_handover(t, stamp)
 
-    def _next_handover(self, t: float) -> None:
+    def _next_handover(self, t: float, stamp: float) -> None:
         """The arm back at its start, fingers open, the object in the person's hand."""
         self.handovers_left -= 1
         self._verdict_t = None
@@ -90,6 +92,6 @@ class PersonLink:
         if self.controller is not None:
             self.controller.reset()  # a new session for the hosted stack: it arms again
         self.counters.add("handovers_started")
-        self.events.emit(t, "handover_next", "info",
+        self.events.emit(stamp, "handover_next", "info",
                          f"{self.person.object.name}: the next handover (seed "
                          f"{self.person.seed}, {self.handovers_left} more after it)")
