@@ -82,6 +82,10 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
         assert summarize(path)[JOINT] == 50
         assert not any(e.startswith("/panda/visual") for e in _static_entities(path))
         assert _recording_ids(path) == {segments.recording_id}
+    # The failing moment marked on the story's plots, in the failed handover's segment only.
+    marks = [L.FAILURE_PHASE, L.FAILURE_DISTANCE]
+    assert not set(marks) & set(summarize(directory / entries[0].file))
+    assert [summarize(directory / entries[1].file).get(e) for e in marks] == [1, 1]
     assert not list(directory.glob("*-recording.rrd"))  # every segment closed and named
 
     assert view.main([str(directory), "--list"]) == 0

@@ -105,6 +105,7 @@ class SessionRecorder:
         self.last_stamp = 0.0
         self._object: str | None = None
         self._last_phase: str | None = None
+        self._last_pairs = None
         self._last_seq: dict[str, int] = {}
         self.gaps: Counter[str] = Counter()
         self.repeats: Counter[str] = Counter()
@@ -229,6 +230,7 @@ class SessionRecorder:
         if not self._fresh("control_status", c.seq):
             return
         self.out.scalars(L.PAIR_DISTANCES, t, received, c.pair_distances)
+        self._last_pairs = c.pair_distances  # (a failure's marker is drawn at their largest)
         self.out.steps(L.ALPHA_USED, t, received, [c.alpha])
         self.out.scalars(L.TICK_LATENCY, t, received, [c.compute_us])
         self.out.steps(L.CLIPPED, t, received, [float(c.clipped)])
@@ -344,6 +346,19 @@ class SessionRecorder:
         self.rec.log(L.OUTCOME, rr.TextLog(
             f"{o.object}, {o.motion}, seed {o.seed}: {verdict}, t_a {o.t_a:.2f} s",
             level=rr.TextLogLevel.INFO if o.success else rr.TextLogLevel.WARN))
+        if not o.success:
+            self._mark_failure(o.failure)
+
+    def _mark_failure(self, failure: str) -> None:
+        """The failing moment where a person looks first: a red cross, named by the
+        failure, on the module's phase and on the largest pair distance (at the time set)."""
+        phase = float(_PHASES.get(self._last_phase or "", 0))
+        pairs = self._last_pairs
+        distance = float(max(pairs)) if pairs is not None and len(pairs) else 0.0
+        for path, value in ((L.FAILURE_PHASE, phase), (L.FAILURE_DISTANCE, distance)):
+            self.rec.log(path, rr.Scalars(value), rr.SeriesPoints(
+                colors=[230, 40, 40], markers="cross", marker_sizes=12.0,
+                names=f"failure ({failure})"))
 
     def _on_object_selection(self, o: m.ObjectSelection, received: float) -> None:
         self._set_time(self._stamp(o.stamp), received)

@@ -50,6 +50,9 @@ ALPHA_COMMANDED = "/plots/alpha/commanded"
 ALPHA_USED = "/plots/alpha/controller"
 SHIFT_COMMANDED = "/plots/alpha/shift"  # the gripper module's sideways search (m)
 MODULE_PHASE = "/plots/gripper_module/phase"
+# The failing moment of a failed handover, a red cross on the phase and the pair distances.
+FAILURE_PHASE = "/plots/gripper_module/failure"
+FAILURE_DISTANCE = "/plots/distance/failure"
 HAND_SPEED_MODULE = "/plots/hand_speed/module"
 HAND_SPEED_BRIDGE = "/plots/hand_speed/bridge"
 HAND_SPEED_THRESHOLD = "/plots/hand_speed/threshold"
