@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 
 import pytest
 
-from handover.procs import REPO_ROOT
+from handover.procs import REPO_ROOT, free_port
 from handover.view import summarize
 from services.recorder import layout as L
 from services.recorder.segments import read_index
@@ -87,21 +88,105 @@ def wall_times(path) -> dict[str, tuple[float, float]]:
     return spans
 
 
-def test_a_realtime_session_is_recorded_on_the_wall_clock(tmp_path):
+@pytest.fixture(scope="module")
+def realtime_session(tmp_path_factory):
+    """A realtime sim session of one handover, recorded: (its recording, start, end)."""
+    logs = tmp_path_factory.mktemp("realtime")
+    t0 = time.time()
+    subprocess.run([sys.executable, "-m", "handover", "run", "sim", "--handovers", "1",
+                    "--duration", "30", "--logs", str(logs)], cwd=REPO_ROOT, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+    return logs / "recording", t0, time.time()
+
+
+def test_a_realtime_session_is_recorded_on_the_wall_clock(realtime_session):
     """Every row of a realtime sim session's segments, the simulated person's verdict and
     the recorder's own counters included, is on the wall clock of the session (a row
     stamped with the simulation's time, or with none, would sit in 1970)."""
-    t0 = time.time()
-    subprocess.run([sys.executable, "-m", "handover", "run", "sim", "--handovers", "1",
-                    "--duration", "30", "--logs", str(tmp_path)], cwd=REPO_ROOT, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
-    t1 = time.time()
-    segments = read_index(tmp_path / "recording")
+    recording, t0, t1 = realtime_session
+    segments = read_index(recording)
     assert "success" in [s.outcome for s in segments], segments
     for segment in segments:
-        spans = wall_times(tmp_path / "recording" / segment.file)
+        spans = wall_times(recording / segment.file)
         assert L.TORQUE_APPLIED in spans and f"{L.COUNTERS}/recorder/total" in spans
         if segment.outcome == "success":
             assert L.OUTCOME in spans and L.EVENTS in spans
         off = {e: s for e, s in spans.items() if s[0] < t0 or s[1] > t1}
         assert not off, (segment.file, off)
+
+
+# What a person reads first in the layout at 1280x800 (as Tesseract reads it, lower case,
+# letters only): the tabs, the story's plot titles, a legend, the event log.
+LEGIBLE = ["scene", "handover", "forcesandtorques", "health", "grippermodulephase",
+           "distancesm", "handspeed", "alpham", "activationthreshold", "events"]
+
+
+def screen_words(path) -> str:
+    """The screenshot's text as Tesseract reads it at twice its size: lower-case letters."""
+    from PIL import Image
+
+    big = path.with_suffix(".x2.png")
+    with Image.open(path) as im:
+        im.resize((im.width * 2, im.height * 2), Image.LANCZOS).save(big)
+    text = subprocess.run(["tesseract", str(big), "-"], capture_output=True, text=True,
+                          check=True).stdout
+    return "".join(c for c in text.lower() if c.isalpha())
+
+
+def wait_listening(port: int, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return
+        except OSError:
+            assert proc.poll() is None, proc.stdout.read()
+            assert time.monotonic() < deadline, f"nothing listens on {port}"
+            time.sleep(0.2)
+
+
+def test_the_recordings_layout_reads_at_a_glance_in_a_browser(realtime_session):
+    """`handover view DIR --last --web` in headless Chromium at 1280x800: the layout file
+    applies (its tabs, plot titles and legends are on the screen, legible enough for OCR),
+    the viewer's own panels folded away, and the time axis on the session's clock (no
+    1970). The screenshot is kept (out/test-artifacts/recording-layout.png)."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.headset_page import CHROMIUM_FLAGS, chromium
+
+    recording, _, _ = realtime_session
+    web, grpc = free_port(), free_port()
+    artifacts = REPO_ROOT / "out" / "test-artifacts"
+    artifacts.mkdir(parents=True, exist_ok=True)
+    shot = artifacts / "recording-layout.png"
+    viewer = subprocess.Popen([sys.executable, "-m", "handover", "view", str(recording),
+                               "--last", "--web", "--web-port", str(web), "--grpc-port",
+                               str(grpc)], cwd=REPO_ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                              env=dict(os.environ, BROWSER="true"))
+    try:
+        wait_listening(web, viewer)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium(), args=CHROMIUM_FLAGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy",
+                      timeout=180_000)
+            # The viewer compiles its WebAssembly and draws in software here: a minute or two.
+            deadline, missing = time.monotonic() + 240, LEGIBLE
+            while missing and time.monotonic() < deadline:
+                time.sleep(5)
+                page.screenshot(path=str(shot))
+                words = screen_words(shot)
+                missing = [w for w in LEGIBLE if w not in words]
+            browser.close()
+    finally:
+        os.killpg(viewer.pid, signal.SIGINT)
+        try:
+            viewer.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(viewer.pid, signal.SIGKILL)
+            viewer.wait()
+    assert not missing, f"not on the screen ({shot}): {missing}; read: {words}"
+    assert "selection" not in words and "blueprint" not in words, words  # panels folded
+    assert "1970" not in subprocess.run(["tesseract", str(shot), "-"], capture_output=True,
+                                        text=True).stdout

@@ -88,7 +88,7 @@ def blueprint() -> rrb.Blueprint:
         contents=["+ /**", "- /plots/**", "- /log/**", "- /panda/collision_geometries/**"])
     story = rrb.Vertical(
         _plot("gripper module phase", "/plots/gripper_module", legend=False),
-        _plot("distances (m): pairs, the hand, thresholds", "/plots/distance"),
+        _plot("distances (m)", "/plots/distance"),
         _plot("hand speed |v_h| (m/s)", "/plots/hand_speed"),
         _plot("alpha (m)", "/plots/alpha"), name="handover")
     forces = rrb.Vertical(
@@ -105,8 +105,10 @@ def blueprint() -> rrb.Blueprint:
     logs = rrb.Tabs(rrb.TextLogView(name="events", origin="/log"),
                     rrb.TextLogView(name="gripper module", origin=TRANSITIONS),
                     rrb.TextLogView(name="outcome", origin=OUTCOME))
+    # The side panels folded away: at 1280x800 the plots and their legends need the room.
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Vertical(scene, logs, row_shares=[3, 1]),
                        rrb.Tabs(story, forces, health, active_tab=0),
-                       column_shares=[3, 2]),
-        collapse_panels=False)
+                       column_shares=[1, 1]),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"))
