@@ -1,7 +1,8 @@
 """`handover replay` of a shipped capture, twice, every service its own process over Zenoh
 in lockstep: the same outcome, and the controller's torque commands identical tick for
 tick (the lockstep design makes them so: the same datagrams reach the bridge at the same
-tick, and every service answers each tick from the same inputs)."""
+tick, and every service answers each tick from the same inputs); a capture taken in a
+realtime session replays on that session's wall clock, its hand where the session's was."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import rerun.chunk as rc
 from handover.demo import run_handover
 from handover.procs import REPO_ROOT
 from services.recorder import layout as L
+from services.recorder.rows import SCENE_HZ
 from shared.capture import read_capture
 
 pytestmark = pytest.mark.e2e
@@ -57,3 +59,36 @@ def test_a_damaged_capture_stops_the_session_with_simbots_reason(tmp_path):
     with pytest.raises(RuntimeError, match="damaged capture"):
         run_handover("cardboard_box", "replay", 0, "authoritative", tmp_path, 60.0,
                      record=False, replay=bad)
+
+
+def wall_times(path: Path, entity: str) -> np.ndarray:
+    """The wall_time (epoch s) of every row of `entity`, sorted."""
+    out = [chunk.to_record_batch().column("wall_time").cast("int64").to_numpy() * 1e-9
+           for chunk in rc.RrdReader(path).stream()
+           if chunk.entity_path == entity and not chunk.is_static]
+    return np.sort(np.concatenate(out))
+
+
+def test_a_realtime_capture_replays_on_its_sessions_wall_clock(tmp_path):
+    """`handover view` of a replay beside the session it was captured in shows the same
+    hand at the same moments: every hand skeleton the replay drew is within one scene
+    frame of one the session drew at the same wall time (a replay off by its start-up, or
+    on the simulation's clock, would be seconds or decades away)."""
+    live = run_handover("cardboard_box", "translation", 1, "authoritative", tmp_path / "live",
+                        180.0, timing="realtime", record=True, capture=True)
+    assert live["success"], live
+    capture = read_capture(live["capture"])
+    assert capture.clock == "wall" and capture.started is not None
+    replay = run_handover(capture.object, "replay", 0, "authoritative", tmp_path / "replay",
+                          180.0, record=True, replay=Path(live["capture"]),
+                          wall_origin=capture.started)
+    assert replay["success"], replay
+    seen = wall_times(Path(live["recording"]), L.SKELETON_JOINTS)
+    replayed = wall_times(Path(replay["recording"]), L.SKELETON_JOINTS)
+    assert len(replayed) > 30
+    after = np.clip(np.searchsorted(seen, replayed), 1, len(seen) - 1)
+    off = np.minimum(abs(seen[after - 1] - replayed), abs(seen[after] - replayed))
+    # (measured: median 0.3 ms, the largest 18 ms, where the two scenes' rates kept
+    # different frames of the 72 Hz stream)
+    assert np.median(off) < 0.002 and off.max() < 1.0 / SCENE_HZ, off
+    assert abs(replayed[0] - seen[0]) < 0.005
