@@ -10,8 +10,9 @@ its command line (services.simbot.service, ...).
 
 After the warm-up it prints, per service: the RSS at the end of the warm-up and at the
 end, the change in percent, whether that is flat (within --flat, default 5 %), and the
-growth rate after the warm-up (least-squares slope, MiB/h). With --json it also writes
-every sample.
+growth rate after the warm-up (least-squares slope, MiB/h), and the CPU it used after the
+warm-up (user + system, /proc/PID/stat, in percent of one core). With --json it also
+writes every sample.
 """
 
 from __future__ import annotations
@@ -79,6 +80,17 @@ def process_name(pid: int) -> str | None:
     return Path(argv[0]).name if argv else None
 
 
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU time of `pid` so far, in seconds (None if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # fields[11], [12]: utime, stime
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def rss_kib(pid: int) -> int | None:
     """VmRSS of `pid` in KiB (None if it is gone or a zombie)."""
     try:
@@ -118,7 +130,7 @@ def run(duration_s: float, warmup_s: float, interval_s: float, out: Path,
            "--udp", udp, *extra]
     times = sorted({*(k * interval_s for k in range(int(duration_s // interval_s) + 1)),
                     warmup_s, duration_s})
-    samples: list[dict] = []  # {"t": s, "rss_kib": {name: KiB}}
+    samples: list[dict] = []  # {"t": s, "rss_kib": {name: KiB}, "cpu_s": {name: s}}
     names: dict[int, str] = {}
     with open(out / "run.log", "w") as log:
         # The code beside this script, even if another checkout is installed (editable).
@@ -132,7 +144,7 @@ def run(duration_s: float, warmup_s: float, interval_s: float, out: Path,
                     time.sleep(min(left, 0.5))
                 if proc.poll() is not None:
                     break
-                rss = {}
+                rss, cpu = {}, {}
                 for pid in descendants(proc.pid):
                     name = names.get(pid) or process_name(pid)
                     kib = rss_kib(pid) if name else None
@@ -141,8 +153,9 @@ def run(duration_s: float, warmup_s: float, interval_s: float, out: Path,
                     names[pid] = name
                     if name in rss:  # two processes of one module: tell them apart
                         name = f"{name}[{pid}]"
-                    rss[name] = kib
-                samples.append({"t": round(time.monotonic() - t0, 2), "rss_kib": rss})
+                    rss[name], cpu[name] = kib, cpu_s(pid)
+                samples.append({"t": round(time.monotonic() - t0, 2), "rss_kib": rss,
+                                "cpu_s": cpu})
                 print(f"  t={samples[-1]['t']:6.1f} s  " + "  ".join(
                     f"{short(n)} {k / 1024:.1f}" for n, k in sorted(rss.items())) + "  (MiB)",
                     flush=True)
@@ -193,10 +206,14 @@ def analyse(result: dict, flat_pct: float) -> dict[str, dict]:
             continue
         (t_w, warm), (t_e, end) = series[0], series[-1]
         change = 100.0 * (end - warm) / warm if warm else float("nan")
+        cpu = [(s["t"], s["cpu_s"][name]) for s in after
+               if s["cpu_s"].get(name) is not None]
+        busy = (100.0 * (cpu[-1][1] - cpu[0][1]) / (cpu[-1][0] - cpu[0][0])
+                if len(cpu) > 1 and cpu[-1][0] > cpu[0][0] else float("nan"))
         out[name] = {"t_warmup_s": t_w, "rss_warmup_mib": warm / 1024, "t_end_s": t_e,
                      "rss_end_mib": end / 1024, "change_pct": change,
                      "flat": abs(change) <= flat_pct,
-                     "slope_mib_per_h": slope_mib_per_h(series)}
+                     "slope_mib_per_h": slope_mib_per_h(series), "cpu_pct": busy}
     return out
 
 
@@ -212,6 +229,8 @@ def main() -> int:
                    help="largest change (%%) after the warm-up that counts as flat")
     p.add_argument("--motion", default="still", help="the simulated person's motion")
     p.add_argument("--object", default="cardboard_box")
+    p.add_argument("--handovers", type=int, default=1000,
+                   help="handovers one after the other (default: more than the run holds)")
     p.add_argument("--controller", choices=("hosted", "standalone"),
                    help="handover run's --controller (default: its own default)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
@@ -220,7 +239,8 @@ def main() -> int:
     args = p.parse_args()
     if not 0 <= args.warmup < args.duration or args.interval <= 0:
         p.error("need 0 <= --warmup < --duration and --interval > 0")
-    extra = ["--motion", args.motion, "--object", args.object]
+    extra = ["--motion", args.motion, "--object", args.object,
+             "--handovers", str(args.handovers)]
     if args.controller:
         extra += ["--controller", args.controller]
     if args.no_record:
@@ -241,11 +261,11 @@ def main() -> int:
     if not result["services"]:
         print("no sample after the warm-up: the run ended early", file=sys.stderr)
     print(f"{'process':34s} {'warm-up MiB':>12s} {'end MiB':>9s} {'change':>8s} "
-          f"{'MiB/h':>7s}  flat (within {args.flat:g} %)")
+          f"{'MiB/h':>7s}  flat (within {args.flat:g} %)  CPU (% of a core, after warm-up)")
     for name, r in result["services"].items():
         print(f"{name:34s} {r['rss_warmup_mib']:12.1f} {r['rss_end_mib']:9.1f} "
               f"{r['change_pct']:+7.2f}% {r['slope_mib_per_h']:7.1f}  "
-              f"{'yes' if r['flat'] else 'NO'}")
+              f"{'yes' if r['flat'] else 'NO ':4s}{'':24s}{r['cpu_pct']:5.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0 if result["run_exit_code"] == 0 and result["services"] else 1

@@ -106,10 +106,12 @@ class SessionRecorder:
         self._object: str | None = None
         self._last_phase: str | None = None
         self._last_pairs = None
+        self._handlers: dict[str, Callable] = {}
         self._last_seq: dict[str, int] = {}
         self.gaps: Counter[str] = Counter()
         self.repeats: Counter[str] = Counter()
-        self._joint_columns: dict[str, Callable[[list], rr.ComponentColumnList]] = {}
+        self._arm_rows: list[tuple] = []
+        self._finger_rows: list[tuple] = []
 
     # --- static content ------------------------------------------------------------------
 
@@ -132,8 +134,12 @@ class SessionRecorder:
         urdf = self.urdf()
         if model:
             self.log_model(self.rec)
-        self._joint_columns = {name: joint_builder(urdf.get_joint_by_name(name))
-                               for name in self._joint_names()}
+        columns = {name: joint_builder(urdf.get_joint_by_name(name))
+                   for name in self._joint_names()}
+        self._arm_rows = [(f"{L.ROBOT_JOINTS}/{name}", columns[name], i)
+                          for i, name in enumerate(self.robot.arm_joint_names)]
+        self._finger_rows = [(f"{L.ROBOT_JOINTS}/{name}", columns[name])
+                             for name in self.robot.finger_joint_names]
         self.rec.log("/robot/base", rr.Transform3D(parent_frame="tf#/world",
                                                    child_frame=self.robot.base_link),
                      static=True)
@@ -167,9 +173,11 @@ class SessionRecorder:
     def record(self, kind: str, msg: m.Message, received: float, service: str = "") -> None:
         """One decoded message of topic `kind` (a topics.MESSAGE_TYPES name, or "event" /
         "health" with the sending service), received at wall time `received`."""
-        handler = getattr(self, f"_on_{kind}", None)
+        handler = self._handlers.get(kind)
         if handler is None:
-            raise ValueError(f"no recording for topic kind {kind!r}")
+            handler = self._handlers[kind] = getattr(self, f"_on_{kind}", None)
+            if handler is None:
+                raise ValueError(f"no recording for topic kind {kind!r}")
         self.messages[kind] += 1
         if kind in ("event", "health"):
             handler(msg, received, service)
@@ -210,12 +218,12 @@ class SessionRecorder:
         t = self._stamp(s.stamp)
         if not self._fresh("joint_state", s.seq):
             return
-        for i, name in enumerate(self.robot.arm_joint_names):
-            self.out.add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
-                      float(s.q[i]))
-        for name in self.robot.finger_joint_names:
-            self.out.add(f"{L.ROBOT_JOINTS}/{name}", self._joint_columns[name], t, received,
-                      0.5 * s.gripper_width)
+        if self.out.scene_due(L.ROBOT_JOINTS, t):  # the joints move together
+            q = s.q.tolist()
+            for path, build, i in self._arm_rows:
+                self.out.append(path, build, t, received, q[i])
+            for path, build in self._finger_rows:
+                self.out.append(path, build, t, received, 0.5 * s.gripper_width)
         self.out.scalars(L.TORQUE_APPLIED, t, received, s.tau)
 
     def _on_torque_command(self, c: m.TorqueCommand, received: float) -> None:

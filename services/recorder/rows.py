@@ -68,14 +68,26 @@ class Rows:
 
     def add(self, path: str, build: Build, t: float, received: float, row) -> None:
         """One row of entity `path` (a scene entity: unless its rate is reached)."""
-        if self._scene_period and path.startswith(SCENE):
-            due, period = self._scene_due.get(path), self._scene_period
-            if due is not None and t < due:
-                return
-            # The next row a period after this one's slot (no drift at 1 ms ticks), or
-            # after this row if the stream paused.
-            self._scene_due[path] = t + period if due is None or t - due >= period \
-                else due + period
+        if self._scene_period and path.startswith(SCENE) and not self.scene_due(path, t):
+            return
+        self.append(path, build, t, received, row)
+
+    def scene_due(self, key: str, t: float) -> bool:
+        """Is a row of the scene entity `key` (or of a group of entities that move
+        together, such as the joints) due at t? If so, its next slot is taken."""
+        due, period = self._scene_due.get(key), self._scene_period
+        if not period:
+            return True
+        if due is not None and t < due:
+            return False
+        # The next row a period after this one's slot (no drift at 1 ms ticks), or after
+        # this row if the stream paused.
+        self._scene_due[key] = t + period if due is None or t - due >= period \
+            else due + period
+        return True
+
+    def append(self, path: str, build: Build, t: float, received: float, row) -> None:
+        """One row of entity `path`, whatever its rate."""
         buf = self.buffers.get(path)
         if buf is None:
             buf = self.buffers[path] = _Buffer(build)

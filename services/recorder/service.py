@@ -50,6 +50,7 @@ SEGMENT_S = 180.0
 POLL_S = 0.002
 NICENESS = 10
 NOTE_FIRST, NOTE_EVERY = 5, 100  # invalid messages noted in the recording
+MAX_ROUTES = 512  # keys whose route is remembered
 
 
 class RecorderService(Node):
@@ -82,6 +83,7 @@ class RecorderService(Node):
         # arrive in bursts when the host is busy; nothing may be lost).
         self.sub = session.declare_subscriber(topics.everything,
                                               zenoh.handlers.FifoChannel(1 << 18))
+        self._routes: dict[str, tuple] = {}
 
     def run(self, stop: threading.Event) -> None:
         # A recorder only watches: the control loops come first for the CPU. Its deep
@@ -123,15 +125,11 @@ class RecorderService(Node):
 
     def take(self, key: str, payload: bytes, received: float) -> None:
         """One raw sample: decoded, recorded, or counted and noted when it is not valid."""
-        route = self.topics.route(key)
+        route = self._routes.get(key) or self._route(key)
         if route is None:
-            self.counters.add("ignored.unknown_topic")
             return
-        topic, service = route
+        topic, service, recorded = route
         kind = topic.name
-        if not self.core.draws(kind):  # a topic of the table the recording has no view of
-            self.counters.add(f"ignored.{kind}")
-            return
         try:  # a message that decodes can still not fit (diagnostics of another layout)
             msg = topic.message.decode(payload)
             self.core.record(kind, msg, received, service)
@@ -142,7 +140,23 @@ class RecorderService(Node):
                 self.log.warning("invalid message on %s (#%d): %s", key, count, exc)
                 self.core.note(f"invalid message #{count} on {key}: {exc}")
             return
-        self.counters.add(f"recorded.{kind}")
+        self.counters.add(recorded)
+
+    def _route(self, key: str) -> tuple | None:
+        """A key's (topic, sending service, counter name), remembered for the keys of the
+        cell (a bounded number: a stranger's made-up keys are looked up each time)."""
+        route = self.topics.route(key)
+        if route is None:
+            self.counters.add("ignored.unknown_topic")
+            return None
+        topic, service = route
+        if not self.core.draws(topic.name):  # a topic the recording has no view of
+            self.counters.add(f"ignored.{topic.name}")
+            return None
+        found = (topic, service, f"recorded.{topic.name}")
+        if len(self._routes) < MAX_ROUTES:
+            self._routes[key] = found
+        return found
 
     def _publish_counters(self) -> None:
         self._count_up("missing", self.core.gaps)
