@@ -100,6 +100,28 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
     assert f"      50  {JOINT}" in capsys.readouterr().out
 
 
+def test_a_closed_segment_is_compacted_and_keeps_every_row(tmp_path):
+    """Recorded, each flush of an entity is a chunk of its own; once closed, the segment's
+    chunks are merged (Rerun's compaction), every row kept."""
+    directory, wall = tmp_path / "rec", time.time()
+    segments = Segments(directory, _make_stream, rolling_s=0.0)
+    core = SessionRecorder(segments.start(wall), "lockstep", SCALE, load_catalog(),
+                           scene_hz=0.0)
+    core.log_static(model=False)
+    for k in range(10):  # ten flushes, as ten seconds of a session would have
+        _ticks(core, 10 * k, 10)
+        core.flush()
+    core.record("handover_outcome", _outcome(0.2, True), 0.0)
+    closed = segments.follow(core, wall + 5)
+    assert summarize(closed)[JOINT] == 100 and summarize(closed)[L.TORQUE_APPLIED] == 100
+    chunks = [c for c in rc.RrdReader(closed).stream()
+              if c.entity_path == L.TORQUE_APPLIED and not c.is_static]
+    assert len(chunks) == 1
+    assert _recording_ids(closed) == {segments.recording_id}
+    assert not list(directory.glob("*.partial"))
+    assert [p.name for p in directory.glob("*-recording.rrd")] == [segments.path.name]  # next
+
+
 # An unfinished segment has no footer: Rerun's reader says so and scans the whole file.
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_a_quiet_session_rolls_and_a_stopped_recorder_leaves_a_segment_that_opens(tmp_path):

@@ -12,7 +12,8 @@ closes to `<start>-<object>-<outcome>.rrd` (start: the local wall time it opened
 YYYYmmdd-HHMMSS; outcome: success, failure-<why>, grasped on a real cell without a judge,
 or idle for a rolling segment), and its row goes into the index. A recorder killed
 mid-segment leaves that segment under its open name, readable up to its last flush;
-`handover view DIR --list` shows it as unfinished.
+`handover view DIR --list` shows it as unfinished. A closed segment is compacted (Rerun's
+chunk compaction: a fifth smaller).
 """
 
 from __future__ import annotations
@@ -156,7 +157,7 @@ class Segments:
         while final.exists():
             final = self.directory / name.replace(".rrd", f".{n}.rrd")
             n += 1
-        path.rename(final)
+        self._compact(path, final)
         t_a = "" if verdict.t_a is None else f"{verdict.t_a:.3f}"
         with self.index.open("a", newline="") as f:
             csv.writer(f).writerow((iso(started), iso(wall), final.name, verdict.object,
@@ -164,6 +165,28 @@ class Segments:
                                     self.model))
         self.closed.append(final)
         return final
+
+
+    def _compact(self, path: Path, final: Path) -> None:
+        """The closed segment `path` as `final`, its chunks merged by Rerun's own
+        compaction (a second of each entity is a chunk while recording, each with about
+        1 KB of framing: a fifth of the file). Written beside it, then put in its place:
+        a recorder killed meanwhile leaves the segment as it was recorded."""
+        import rerun.chunk as rc
+
+        partial = final.with_name(final.name + ".partial")
+        try:
+            # (The footer must be there: a file its sink has not finished is not read.)
+            store = rc.RrdReader(path).store().stream().collect(
+                optimize=rc.OptimizationProfile.OBJECT_STORE)
+            store.write_rrd(partial, application_id=APPLICATION,
+                            recording_id=self.recording_id)
+            partial.replace(final)
+        except (OSError, ValueError, RuntimeError):  # as it was recorded, uncompacted
+            partial.unlink(missing_ok=True)
+            path.rename(final)
+            return
+        path.unlink()
 
 
 @dataclass(frozen=True)
