@@ -169,9 +169,10 @@ class Segments:
 
     def _compact(self, path: Path, final: Path) -> None:
         """The closed segment `path` as `final`, its chunks merged by Rerun's own
-        compaction (a second of each entity is a chunk while recording, each with about
-        1 KB of framing: a fifth of the file). Written beside it, then put in its place:
-        a recorder killed meanwhile leaves the segment as it was recorded."""
+        compaction where that makes it smaller (a second of each entity is a chunk while
+        recording, each with about 1 KB of framing: a fifth of the file). Written beside
+        it, then put in its place: a recorder killed meanwhile leaves the segment as it
+        was recorded."""
         import rerun.chunk as rc
 
         partial = final.with_name(final.name + ".partial")
@@ -181,12 +182,16 @@ class Segments:
                 optimize=rc.OptimizationProfile.OBJECT_STORE)
             store.write_rrd(partial, application_id=APPLICATION,
                             recording_id=self.recording_id)
-            partial.replace(final)
+            # (The scene at full rate, --scene-hz 0, comes out larger: it stays as it was.)
+            smaller = partial.stat().st_size < path.stat().st_size
         except (OSError, ValueError, RuntimeError):  # as it was recorded, uncompacted
+            smaller = False
+        if smaller:
+            partial.replace(final)
+            path.unlink()
+        else:
             partial.unlink(missing_ok=True)
             path.rename(final)
-            return
-        path.unlink()
 
 
 @dataclass(frozen=True)
