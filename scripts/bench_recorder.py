@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import rerun as rr  # noqa: E402
 
 from handover.procs import machine  # noqa: E402
-from services.recorder.core import Scale, SessionRecorder  # noqa: E402
+from services.recorder.core import SessionRecorder
+from services.recorder.draw import Scale  # noqa: E402
 from services.recorder.layout import blueprint  # noqa: E402
 from services.recorder.rows import SCENE_HZ  # noqa: E402
 from services.recorder.segments import Segments, Verdict  # noqa: E402

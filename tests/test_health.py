@@ -13,7 +13,8 @@ import rerun as rr
 from handover.procs import free_port, wait_until
 from handover.view import summarize
 from services.recorder import layout as L
-from services.recorder.core import Scale, SessionRecorder
+from services.recorder.core import SessionRecorder
+from services.recorder.draw import Scale
 from shared import messages as m
 from shared.bus import BusConfig, Counters, Health, open_session
 from shared.catalog import load_catalog

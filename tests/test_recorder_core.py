@@ -8,7 +8,8 @@ import rerun as rr
 
 from handover.view import summarize
 from services.recorder import layout as L
-from services.recorder.core import Scale, SessionRecorder
+from services.recorder.core import SessionRecorder
+from services.recorder.draw import Scale
 from shared import components as table
 from shared import messages as m
 from shared.catalog import load_catalog

@@ -13,16 +13,18 @@ import math
 import os
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
 
 from services.recorder import layout as L
 from services.recorder.draw import (
+    Scale,
+    failure_marker,
     ghost_gripper,
     joint_builder,
     norm_columns,
+    object_box,
     pair_points_look,
     points_columns,
     scalar_columns,
@@ -42,8 +44,7 @@ from services.recorder.segments import Verdict
 from shared import components as table
 from shared import messages as m
 from shared.catalog import CatalogObject
-from shared.geometry import matrix_to_quat
-from shared.params import ControllerParams, Profile
+from shared.params import ControllerParams
 from shared.robot import PANDA, RobotModel, panda_description_dir
 
 _PHASES = {p: i for i, p in enumerate(m.GRIPPER_PHASES)}
@@ -54,25 +55,6 @@ THRESHOLDS_EVERY_S = 5.0
 FAR_AWAY_M = 100.0  # a sphere centre farther from the robot base is no place in the cell
 # Health counters that mean a message was refused or lost.
 BAD_COUNTERS = ("rejected", "dropped", "overrun", "invalid", "missing", "ignored")
-
-
-@dataclass(frozen=True)
-class Scale:
-    """What the scene's colours and threshold lines are drawn against."""
-
-    spring_force_max: float  # N: a spring this strong is drawn fully red
-    activate_speed: float  # m/s, the gripper module's |v_h| threshold
-    activate_distance: float  # m
-    close_distance: float  # m
-    repulsor_sigmas: tuple[float, ...]  # m, the spheres drawn at their peak-force radius
-
-    @staticmethod
-    def from_profile(profile: Profile) -> Scale:
-        c, g = profile.controller, profile.gripper
-        return Scale(c.spring_main.fmax + c.spring_snap.fmax, g.activate_speed,
-                     g.activate_distance, g.close_distance,
-                     tuple(r.sigma for r in c.repulsors)
-                     + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
 
 
 class SessionRecorder:
@@ -148,12 +130,7 @@ class SessionRecorder:
         lines |= {_PLOTS + p.plot: list(p.series) for p in self._plotted if p.series}
         for path, names in lines.items():
             self.rec.log(path, rr.SeriesLines(names=names), static=True)
-        for path, name in ((L.ACTIVATE_DISTANCE, "activation"), (L.CLOSE_DISTANCE, "closing"),
-                           (L.HAND_SPEED_THRESHOLD, "activation threshold"),
-                           (L.HAND_SPEED_MODULE, "gripper module"),
-                           (L.HAND_SPEED_BRIDGE, "bridge (grasp point)"),
-                           (L.ALPHA_COMMANDED, "commanded"), (L.ALPHA_USED, "controller"),
-                           (L.SHIFT_COMMANDED, "sideways shift")):
+        for path, name in L.SERIES_NAMES.items():
             self.rec.log(path, rr.SeriesLines(names=name), static=True)
         self.rec.log(L.PREVIEW_GHOST, rr.LineStrips3D(ghost_gripper(), colors=[120, 200, 255],
                                                        radii=0.002), static=True)
@@ -288,13 +265,7 @@ class SessionRecorder:
         if obj is None:
             self.note(f"hand target names {name!r}, which is not in the catalog")
             return
-        pose = obj.in_palm.matrix()
-        half = {"box": obj.size, "capsule": (obj.size[0], obj.size[0], obj.size[1] + obj.size[0]),
-                "cylinder": (obj.size[0], obj.size[0], obj.size[1])}[obj.shape]
-        rot = rr.Quaternion(xyzw=matrix_to_quat(pose[:3, :3]))
-        self.rec.log(L.OBJECT, rr.Boxes3D(centers=[pose[:3, 3]], half_sizes=[half],
-                                          quaternions=[rot], colors=[200, 150, 90],
-                                          labels=[name], fill_mode="solid"))
+        self.rec.log(L.OBJECT, object_box(obj))
 
     def _on_hand_skeleton(self, s: m.HandSkeleton, received: float) -> None:
         t = self._stamp(s.stamp)
@@ -364,9 +335,7 @@ class SessionRecorder:
         pairs = self._last_pairs
         distance = float(max(pairs)) if pairs is not None and len(pairs) else 0.0
         for path, value in ((L.FAILURE_PHASE, phase), (L.FAILURE_DISTANCE, distance)):
-            self.rec.log(path, rr.Scalars(value), rr.SeriesPoints(
-                colors=[230, 40, 40], markers="cross", marker_sizes=12.0,
-                names=f"failure ({failure})"))
+            self.rec.log(path, rr.Scalars(value), failure_marker(failure))
 
     def _on_object_selection(self, o: m.ObjectSelection, received: float) -> None:
         self._set_time(self._stamp(o.stamp), received)

@@ -1,18 +1,42 @@
 """How the recording draws what it records: the rows of each buffer turned into Rerun
-columns in one call (`*_columns`, for `send_columns`), the springs coloured by force, and
-the ghost gripper of the grasp preview."""
+columns in one call (`*_columns`, for `send_columns`), the springs coloured by force (on
+the scale of `Scale`), the ghost gripper of the grasp preview, the object and the mark of
+a failing moment."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
+
+from shared.geometry import matrix_to_quat
+from shared.params import Profile
 
 # OpenXR hand bones, as one line strip per digit: the thumb from the wrist (joint 1) to
 # its tip, each finger from the wrist through its metacarpal to its tip.
 _DIGITS = [[1, 2, 3, 4, 5]] + [[1, *range(base, base + 5)] for base in (6, 11, 16, 21)]
 _PAIR_COLOURS = [[230, 60, 60], [60, 110, 230], [240, 170, 40]]
+
+
+@dataclass(frozen=True)
+class Scale:
+    """What the scene's colours and threshold lines are drawn against."""
+
+    spring_force_max: float  # N: a spring this strong is drawn fully red
+    activate_speed: float  # m/s, the gripper module's |v_h| threshold
+    activate_distance: float  # m
+    close_distance: float  # m
+    repulsor_sigmas: tuple[float, ...]  # m, the spheres drawn at their peak-force radius
+
+    @staticmethod
+    def from_profile(profile: Profile) -> Scale:
+        c, g = profile.controller, profile.gripper
+        return Scale(c.spring_main.fmax + c.spring_snap.fmax, g.activate_speed,
+                     g.activate_distance, g.close_distance,
+                     tuple(r.sigma for r in c.repulsors)
+                     + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
 
 
 def force_colours(forces: np.ndarray, full: float) -> np.ndarray:
@@ -111,3 +135,19 @@ def skeleton_points_look() -> rr.Points3D:
 
 def skeleton_bones_look() -> rr.LineStrips3D:
     return rr.LineStrips3D.from_fields(colors=[230, 190, 140], radii=0.003)
+
+
+def object_box(obj) -> rr.Boxes3D:
+    """A catalog object (shared.catalog) as the box that bounds it, in the palm's frame."""
+    pose = obj.in_palm.matrix()
+    half = {"box": obj.size, "capsule": (obj.size[0], obj.size[0], obj.size[1] + obj.size[0]),
+            "cylinder": (obj.size[0], obj.size[0], obj.size[1])}[obj.shape]
+    rot = rr.Quaternion(xyzw=matrix_to_quat(pose[:3, :3]))
+    return rr.Boxes3D(centers=[pose[:3, 3]], half_sizes=[half], quaternions=[rot],
+                      colors=[200, 150, 90], labels=[obj.name], fill_mode="solid")
+
+
+def failure_marker(failure: str) -> rr.SeriesPoints:
+    """How a failing moment shows on a plot: a red cross named by the failure."""
+    return rr.SeriesPoints(colors=[230, 40, 40], markers="cross", marker_sizes=12.0,
+                           names=f"failure ({failure})")

@@ -64,6 +64,13 @@ CLIPPED = "/plots/controller/clipped"
 GRIPPER_WIDTH = "/plots/gripper/width"
 COUNTERS = "/plots/counters"
 
+# The legend's names of the one-line plots.
+SERIES_NAMES = {ACTIVATE_DISTANCE: "activation", CLOSE_DISTANCE: "closing",
+                HAND_SPEED_THRESHOLD: "activation threshold",
+                HAND_SPEED_MODULE: "gripper module", HAND_SPEED_BRIDGE: "bridge (grasp point)",
+                ALPHA_COMMANDED: "commanded", ALPHA_USED: "controller",
+                SHIFT_COMMANDED: "sideways shift"}
+
 # text
 EVENTS = "/log/events"
 TRANSITIONS = "/log/gripper_module"

@@ -28,7 +28,8 @@ from pathlib import Path
 import rerun as rr
 import zenoh
 
-from services.recorder.core import Scale, SessionRecorder
+from services.recorder.core import SessionRecorder
+from services.recorder.draw import Scale
 from services.recorder.layout import blueprint
 from services.recorder.rows import SCENE_HZ
 from services.recorder.segments import APPLICATION, Segments, Verdict
