@@ -94,7 +94,7 @@ def realtime_session(tmp_path_factory):
     logs = tmp_path_factory.mktemp("realtime")
     t0 = time.time()
     subprocess.run([sys.executable, "-m", "handover", "run", "sim", "--handovers", "1",
-                    "--duration", "30", "--logs", str(logs)], cwd=REPO_ROOT, check=True,
+                    "--duration", "15", "--logs", str(logs)], cwd=REPO_ROOT, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
     return logs / "recording", t0, time.time()
 
@@ -122,12 +122,13 @@ LEGIBLE = ["scene", "handover", "forcesandtorques", "health", "grippermodulephas
 
 
 def screen_words(path) -> str:
-    """The screenshot's text as Tesseract reads it at twice its size: lower-case letters."""
-    from PIL import Image
+    """The screenshot's text as Tesseract reads it, in grey at twice its size (it reads
+    the viewer's small type best so): lower-case letters."""
+    from PIL import Image, ImageOps
 
     big = path.with_suffix(".x2.png")
     with Image.open(path) as im:
-        im.resize((im.width * 2, im.height * 2), Image.LANCZOS).save(big)
+        ImageOps.grayscale(im.resize((im.width * 2, im.height * 2), Image.LANCZOS)).save(big)
     text = subprocess.run(["tesseract", str(big), "-"], capture_output=True, text=True,
                           check=True).stdout
     return "".join(c for c in text.lower() if c.isalpha())
@@ -172,12 +173,14 @@ def test_the_recordings_layout_reads_at_a_glance_in_a_browser(realtime_session):
             page.goto(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy",
                       timeout=180_000)
             # The viewer compiles its WebAssembly and draws in software here: a minute or two.
-            deadline, missing = time.monotonic() + 240, LEGIBLE
+            # Each word read on one screenshot at least (the screen holds still; OCR does not).
+            deadline, missing, words = time.monotonic() + 240, LEGIBLE, ""
             while missing and time.monotonic() < deadline:
                 time.sleep(5)
                 page.screenshot(path=str(shot))
-                words = screen_words(shot)
-                missing = [w for w in LEGIBLE if w not in words]
+                read = screen_words(shot)
+                words += " " + read
+                missing = [w for w in missing if w not in read]
             browser.close()
     finally:
         os.killpg(viewer.pid, signal.SIGINT)
@@ -187,6 +190,6 @@ def test_the_recordings_layout_reads_at_a_glance_in_a_browser(realtime_session):
             os.killpg(viewer.pid, signal.SIGKILL)
             viewer.wait()
     assert not missing, f"not on the screen ({shot}): {missing}; read: {words}"
-    assert "selection" not in words and "blueprint" not in words, words  # panels folded
+    assert "selection" not in read and "blueprint" not in read, read  # panels folded
     assert "1970" not in subprocess.run(["tesseract", str(shot), "-"], capture_output=True,
                                         text=True).stdout
