@@ -3,6 +3,8 @@ and the child processes of a process (the services it started)."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import uuid
 from contextlib import contextmanager
@@ -34,3 +36,14 @@ def children(pid: int) -> list[int]:
     """The pids of `pid`'s children (the services a `handover run` started)."""
     out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
     return [int(p) for p in out.stdout.split()]
+
+
+def interrupt_group(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Ctrl-C to `proc`'s process group (started with start_new_session), and SIGKILL to
+    it if it has not stopped within `timeout_s`."""
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()

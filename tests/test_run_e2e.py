@@ -16,7 +16,7 @@ from handover.procs import REPO_ROOT, free_port
 from handover.view import summarize
 from services.recorder import layout as L
 from services.recorder.segments import read_index
-from tests.cell import children
+from tests.cell import children, interrupt_group
 
 pytestmark = pytest.mark.e2e
 
@@ -183,12 +183,7 @@ def test_the_recordings_layout_reads_at_a_glance_in_a_browser(realtime_session):
                 missing = [w for w in missing if w not in read]
             browser.close()
     finally:
-        os.killpg(viewer.pid, signal.SIGINT)
-        try:
-            viewer.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(viewer.pid, signal.SIGKILL)
-            viewer.wait()
+        interrupt_group(viewer)
     assert not missing, f"not on the screen ({shot}): {missing}; read: {words}"
     assert "selection" not in read and "blueprint" not in read, read  # panels folded
     assert "1970" not in subprocess.run(["tesseract", str(shot), "-"], capture_output=True,

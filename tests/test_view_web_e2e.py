@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import pytest
 import rerun as rr
 
 from handover.procs import REPO_ROOT, free_port
+from tests.cell import interrupt_group
 
 pytestmark = pytest.mark.e2e
 
@@ -61,12 +61,7 @@ def served_on(tmp_path, extra: list[str]) -> dict[str, set[str]]:
             time.sleep(0.1)
         return {"web": listening_addresses(web), "grpc": listening_addresses(grpc)}
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        interrupt_group(proc)
 
 
 def test_the_web_viewer_listens_on_loopback_unless_bind_opens_it(tmp_path):
