@@ -2,9 +2,7 @@
 
 `handover view DIR`: a segmented recording (a .rrd per handover and index.csv, as
 `handover run` writes them): `--list` its segments (the default), `--failed` opens the
-failed ones, `--at 14:32` the one that holds that time, `--last` the newest. When the
-newest segment opened is a failed one, the time panel selects its failing moment (the
-seconds before the verdict; the play button loops over them).
+failed ones, `--at 14:32` the one that holds that time, `--last` the newest.
 
 The recording carries its own layout (3D scene, plots, event log). `--web` serves the
 viewer to a browser instead, for a machine without a display (e.g. the robot PC over
@@ -20,8 +18,6 @@ import argparse
 import collections
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 from services.recorder.segments import LAYOUT, Entry, covering, read_index
@@ -83,41 +79,6 @@ def select_segments(directory: Path, args: argparse.Namespace) -> list[Path] | s
     return layout + [directory / m for m in models] + [directory / e.file for e in entries]
 
 
-def failing_moment(path: Path) -> tuple[str, int] | None:
-    """(timeline, ns) of the failure a segment marks (services.recorder.core), or None."""
-    import rerun.chunk as rc
-
-    from services.recorder.layout import FAILURE_DISTANCE
-
-    for chunk in rc.RrdReader(path).stream():
-        if chunk.entity_path == FAILURE_DISTANCE and not chunk.is_static:
-            batch = chunk.to_record_batch()
-            for timeline in ("sim_time", "wall_time"):  # the session's own clock first
-                if timeline in batch.schema.names:
-                    return timeline, int(batch.column(timeline).cast("int64")[0].as_py())
-    return None
-
-
-def moment_text(timeline: str, ns: int) -> str:
-    if timeline == "wall_time":
-        return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(ns * 1e-9))
-    return f"{timeline} {ns * 1e-9:.3f} s"
-
-
-def at_the_failure(chosen: list[Path]) -> tuple[list[Path], tuple[str, int] | None]:
-    """`chosen` with the layout replaced by one that selects the failing moment of the
-    newest segment, when that segment failed; and the moment."""
-    moment = failing_moment(chosen[-1]) if chosen and chosen[-1].suffix == ".rrd" else None
-    if moment is None or not any(p.name == LAYOUT for p in chosen):
-        return chosen, moment
-    from services.recorder.layout import blueprint
-    from services.recorder.segments import APPLICATION
-
-    layout = Path(tempfile.mkdtemp(prefix="handover-view-")) / LAYOUT
-    blueprint(moment).save(APPLICATION, layout)
-    return [layout if p.name == LAYOUT else p for p in chosen], moment
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="handover view", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -151,10 +112,6 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             return 0
         chosen = select_segments(args.file, args)
-        if not isinstance(chosen, str):
-            chosen, moment = at_the_failure(chosen)
-            if moment is not None:
-                print(f"failing moment: {moment_text(*moment)} (selected in the time panel)")
     else:
         chosen = [args.file]
     problem = chosen if isinstance(chosen, str) else next(

@@ -5,7 +5,6 @@ rolling segments while nothing happens, an unfinished segment that still opens; 
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -56,20 +55,6 @@ def _static_entities(path) -> set[str]:
     return {c.entity_path for c in rc.RrdReader(path).stream() if c.is_static}
 
 
-def _failed_args():
-    return argparse.Namespace(at=None, failed=True, last=False)
-
-
-def _time_selection(layout) -> dict:
-    """The time panel's selection in a blueprint file."""
-    reader = rc.RrdReader(layout)
-    for chunk in reader.store(store=reader.blueprints()[0]).stream().to_chunks():
-        if chunk.entity_path == "/time_panel":
-            return chunk.to_record_batch().column(
-                "TimePanelBlueprint:time_selection").to_pylist()[0][0]
-    raise AssertionError(f"{layout}: no time panel")
-
-
 def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, capsys):
     directory, wall = tmp_path / "rec", time.time()
     segments = Segments(directory, _make_stream, blueprint(), rolling_s=0.0)
@@ -110,12 +95,6 @@ def test_two_handovers_make_two_segments_and_the_failed_one_is_found(tmp_path, c
     shown = capsys.readouterr().out
     assert f"robot model: {model.name}" in shown and f"      50  {JOINT}" in shown
     assert "layout: layout.rbl" in shown  # the viewer's layout, opened with the segment
-    # ... which selects the failing moment in the time panel (the outcome at 0.15 s).
-    assert "failing moment: sim_time 0.150 s" in shown
-    chosen, moment = view.at_the_failure(view.select_segments(directory, _failed_args()))
-    assert moment == ("sim_time", 150_000_000)
-    assert _time_selection(chosen[0]) == {"min": 150_000_000 - int(L.MOMENT_BEFORE_S * 1e9),
-                                          "max": 150_000_000 + int(L.MOMENT_AFTER_S * 1e9)}
     # The first segment holds the moment it started.
     assert view.main([str(directory), "--at", entries[0].start[11:], "--check"]) == 0
     assert f"      50  {JOINT}" in capsys.readouterr().out

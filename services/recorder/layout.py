@@ -9,7 +9,6 @@ logged under /robot/joints, one entity per joint.
 from __future__ import annotations
 
 import rerun.blueprint as rrb
-import rerun.encodings as rre
 
 from shared.params.declare import JOINTS, PAIRS
 from shared.robot import PANDA
@@ -85,19 +84,12 @@ def _plot(name: str, origin: str, legend: bool = True) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(name=name, origin=origin, plot_legend=corner)
 
 
-# A failing moment opened (handover view --failed): the time panel selects from this long
-# before it to this long after.
-MOMENT_BEFORE_S, MOMENT_AFTER_S = 3.0, 1.0
-
-
-def blueprint(moment: tuple[str, int] | None = None) -> rrb.Blueprint:
+def blueprint() -> rrb.Blueprint:
     """The 3D scene and the event log on the left; on the right, tabs of three or four
     plots each, read at a glance at 1280x800: the handover's story (the module's phase,
     the pair distances against its thresholds, the hand's speed against its threshold,
     alpha), the forces and torques against their limits, and the cell's health (the
-    controller's tick, dropped or invalid messages, the gripper). `moment`: (timeline, ns)
-    of a failing moment, selected in the time panel (played in a loop with the play
-    button)."""
+    controller's tick, dropped or invalid messages, the gripper)."""
     scene = rrb.Spatial3DView(
         name="scene", origin="/",
         contents=["+ /**", "- /plots/**", "- /log/**", "- /panda/collision_geometries/**"])
@@ -126,14 +118,4 @@ def blueprint(moment: tuple[str, int] | None = None) -> rrb.Blueprint:
                        rrb.Tabs(story, forces, health, active_tab=0),
                        column_shares=[1, 1]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        _time_panel(moment))
-
-
-def _time_panel(moment: tuple[str, int] | None) -> rrb.TimePanel:
-    if moment is None:
-        return rrb.TimePanel(state="collapsed")
-    timeline, ns = moment
-    selected = rre.AbsoluteTimeRange(ns - int(MOMENT_BEFORE_S * 1e9),
-                                     ns + int(MOMENT_AFTER_S * 1e9))
-    return rrb.TimePanel(state="expanded", timeline=timeline, time_selection=selected,
-                         loop_mode="selection")
+        rrb.TimePanel(state="collapsed"))
