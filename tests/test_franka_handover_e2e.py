@@ -107,6 +107,13 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
                     return bool(outcomes)
 
                 assert wait_until(decided, 60.0, poll_s=0.05), f"no verdict; events {events}"
+                # The judge's verdict can come before franky-sim's hand has reported the
+                # grasp (at its own rate, once its grasp motion ends): wait for it a while.
+                def grasped() -> bool:
+                    with lock:
+                        return any(g.grasped for g in hand)
+
+                wait_until(grasped, 3.0, poll_s=0.05)
                 for sub in subs:
                     sub.undeclare()
     outcome = outcomes[0]
