@@ -90,15 +90,20 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
                 assert wait_until(lambda: "running" in modes, 20.0), (modes, events)
                 store, key = tmp_path / "pairing.json", tmp_path / "headset.key"
                 preshared_pair(store, key, "simulated-headset")
+                # The bridge up first, its headset port bound: simbot's sending socket takes
+                # an ephemeral port, which could otherwise be that one (it was, once).
+                group.start("bridge", "services.headset_bridge.service",
+                            client + ["--udp", f"127.0.0.1:{udp}", "--object", OBJECT,
+                                      "--pairing", str(store)], tmp_path)
+                log = tmp_path / "bridge.log"
+                assert wait_until(lambda: "headset_bridge up" in (
+                    log.read_text() if log.exists() else ""), 30.0), "the bridge never came up"
                 group.start("simbot", "handover.hosted",
                             client + fr3 + ["--timing", "realtime", "--follow",
                                             "--human", OBJECT,
                                       "--motion", motion, "--seed", str(SEED),
                                       "--headset-udp", f"127.0.0.1:{udp}",
                                       "--headset-key", str(key)], tmp_path)
-                group.start("bridge", "services.headset_bridge.service",
-                            client + ["--udp", f"127.0.0.1:{udp}", "--object", OBJECT,
-                                      "--pairing", str(store)], tmp_path)
                 group.start("gripper", "services.gripper.service",
                             client + ["--timing", "realtime"], tmp_path)
 
