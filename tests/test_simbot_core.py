@@ -112,3 +112,35 @@ def test_a_grasp_whose_fingers_stop_closing_ends_even_while_they_are_pushed_abou
             break
     assert not hand.busy and hand.grasped
     assert FrankaHandSim.STUCK_TICKS - 60 <= k <= FrankaHandSim.STUCK_TICKS + 1
+
+
+class _FakeSocket:
+    """A socket whose bind(("", 0)) gets the next of `ports` (the kernel's choice)."""
+
+    def __init__(self, ports: list[int], closed: list[int]) -> None:
+        self.ports, self.closed, self.port = ports, closed, None
+
+    def bind(self, address) -> None:
+        assert address == ("", 0)
+        self.port = self.ports.pop(0)
+
+    def getsockname(self):
+        return ("0.0.0.0", self.port)
+
+    def close(self) -> None:
+        self.closed.append(self.port)
+
+
+def test_the_headset_sender_never_holds_the_bridges_port():
+    from services.simbot.node import headset_sender
+
+    ports, closed = [5005, 5005, 41234], []
+    sock = headset_sender(("127.0.0.1", 5005), lambda: _FakeSocket(ports, closed))
+    assert sock.getsockname()[1] == 41234 and closed == [5005, 5005]
+    with pytest.raises(OSError, match="headset port 5005"):
+        headset_sender(("127.0.0.1", 5005), lambda: _FakeSocket([5005] * 8, []))
+    real = headset_sender(("127.0.0.1", 5005))  # a real socket: bound, on another port
+    try:
+        assert real.getsockname()[1] not in (0, 5005)
+    finally:
+        real.close()

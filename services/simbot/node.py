@@ -37,6 +37,22 @@ STALL_S = 0.005  # a realtime tick this long after the last one is a stall of th
 HANDOVER_PAUSE_S = 1.5  # between a verdict and the next handover (--handovers)
 
 
+def headset_sender(destination: tuple[str, int] | None,
+                   make=lambda: socket.socket(socket.AF_INET, socket.SOCK_DGRAM),
+                   tries: int = 8) -> socket.socket:
+    """The simulated headset's sending socket, bound now to an ephemeral port that is not
+    the bridge's: left to bind on its first send, it could take the bridge's port when
+    the bridge is not up yet (a test's free port is an ephemeral one too), and the bridge
+    could then not start."""
+    for _ in range(tries):
+        sock = make()
+        sock.bind(("", 0))
+        if destination is None or sock.getsockname()[1] != destination[1]:
+            return sock
+        sock.close()
+    raise OSError(f"no sending port other than the headset port {destination[1]}")
+
+
 class SimbotService(PersonLink, Node):
     """One loop on one thread: poll commands, step the physics, publish the state."""
 
@@ -58,7 +74,7 @@ class SimbotService(PersonLink, Node):
         self.headset_udp = headset_udp
         # A paired headset seals its frames with its key (shared/pairing.py).
         self._sealer = Sealer(headset_key) if headset_key is not None else None
-        self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if person else None
+        self._udp = headset_sender(headset_udp) if person else None
         self._outcome_sent = False
         # Repeated handovers (a session, a soak): after each verdict and a pause, the arm
         # goes back to its start and the person offers the object again.
