@@ -166,7 +166,6 @@ class Segments:
         self.closed.append(final)
         return final
 
-
     def _compact(self, path: Path, final: Path) -> None:
         """The closed segment `path` as `final`, its chunks merged by Rerun's own
         compaction where that makes it smaller (a second of each entity is a chunk while
