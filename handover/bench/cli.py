@@ -23,7 +23,6 @@ report) are plain functions over plain records; `main` does the I/O.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
 import sys
 import time
@@ -58,6 +57,7 @@ from handover.bench.plan import (
 from handover.bench.plots import plot_fig5, plot_ta_sr
 from handover.bench.report import render_report, shortfalls, summarize
 from handover.episode import CONTROLLERS, run_episode
+from handover.pool import CodeMismatch, LocalPool, RayPool, make_pool
 from handover.procs import machine
 from shared.files import write_atomically
 from shared.paper import METRICS
@@ -115,29 +115,21 @@ class Progress:
         self.stream.flush()
 
 
-def run_all(specs: list[TrialSpec], overrides: dict, jobs: int,
+def run_all(specs: list[TrialSpec], overrides: dict, pool: LocalPool | RayPool | int,
             progress: Progress | None = None,
             on_record: Callable[[dict], None] | None = None) -> list[dict]:
-    """Every trial, on `jobs` worker processes (1: in this process), in plan order;
-    `on_record` sees each record as its trial finishes."""
+    """Every trial, on `pool` (a number: that many local worker processes, 1: in this
+    process), in plan order; `on_record` sees each record as its trial finishes."""
+    if isinstance(pool, int):
+        pool = LocalPool(pool)
     work = [(s, overrides) for s in sorted(specs, key=longest_first)]
     records = []
-
-    def finished(record: dict) -> None:
+    for record in pool.run(run_trial, work):
         if on_record:
             on_record(record)
         records.append(record)
         if progress:
             progress.update(record)
-
-    if jobs <= 1:
-        for job in work:
-            finished(run_trial(job))
-    else:
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(jobs) as pool:
-            for record in pool.imap_unordered(run_trial, work, chunksize=1):
-                finished(record)
     return in_plan_order(specs, records)
 
 
@@ -175,6 +167,10 @@ def main(argv: list[str] | None = None) -> int:
                         "start poses are drawn from the seed too")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="worker processes (default: all cores)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the trials on the Ray cluster whose head is ADDRESS (host:port; "
+                        "every node with this checkout installed) instead of --jobs local "
+                        "processes; the same trials file either way")
     p.add_argument("--resume", action="store_true",
                    help=f"run only the trials that {JOURNAL} under --out lacks (and those "
                         "that raised); the same --runs, --profile, --controller, --set and "
@@ -212,18 +208,25 @@ def main(argv: list[str] | None = None) -> int:
             print(f"handover bench: {exc}", file=sys.stderr)
             return 2
         print(f"resuming: {len(done)} trials recorded, {len(todo)} to run", file=sys.stderr)
+    try:
+        pool = make_pool(args.jobs, args.ray)
+    except (CodeMismatch, ConnectionError) as exc:
+        print(f"handover bench: {exc}", file=sys.stderr)
+        return 2
+    print(f"{len(todo)} trials on {pool.describe()}", file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if args.resume:
         rewrite_journal(journal, done)
     with appending(journal, args.resume, parameters, args.seed_base) as append:
-        records = run_all(todo, overrides, args.jobs, Progress(len(todo)), append)
+        records = run_all(todo, overrides, pool, Progress(len(todo)), append)
     wall = time.perf_counter() - t0
     records = in_plan_order(specs, done + records)
     cells = summarize(records)
     meta = {"trials": len(records), "runs": runs, "seed_base": args.seed_base,
             "resumed": len(done), "profiles": profiles, "controllers": controllers,
-            "overrides": overrides, "wall_s": wall, "jobs": args.jobs, "machine": machine()}
+            "overrides": overrides, "wall_s": wall, "jobs": args.jobs, "machine": machine(),
+            "pool": pool.describe()}
     write_records(args.out, records, meta)
     write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
