@@ -3,7 +3,8 @@
     handover demo         complete simulated handovers, every service over Zenoh
     handover run          a deployment (sim, robot, laptop) as plain processes
     handover reach        simbot + controller over Zenoh with a scripted target
-    handover tune         sweep controller parameters on the reach, in one process
+    handover tune         tune a profile on Optuna: training seeds, judged on held-out ones
+    handover tune-reach   sweep controller parameters on the reach, in one process
     handover episode      one simulated handover with every core in one process
     handover bench        the paper's experiments (Tables II, IV) against a re-planning baseline
     handover replay       play a headset capture back through the whole system
@@ -30,7 +31,10 @@ COMMANDS = {
     "demo": ("handover.demo", "complete simulated handovers, every service over Zenoh"),
     "run": ("handover.run", "a deployment (sim, robot, laptop) as plain processes"),
     "reach": ("handover.reach", "simbot + controller over Zenoh with a scripted target"),
-    "tune": ("handover.tune", "sweep controller parameters on the reach, in one process"),
+    "tune": ("handover.tune", "tune a profile on Optuna (training seeds; judged on held-out "
+                              "ones; local processes or a Ray cluster)"),
+    "tune-reach": ("handover.tune_reach", "sweep controller parameters on the reach, in one "
+                                          "process"),
     "episode": ("handover.episode", "one simulated handover with every core in one process"),
     "bench": ("handover.bench.cli", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "replay": ("handover.replay", "play a headset capture back through the whole system"),

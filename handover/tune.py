@@ -1,122 +1,191 @@
-"""`handover tune`: sweep controller parameters on the scripted reach, in one process.
+"""`handover tune`: tune a profile on Optuna, honestly.
 
-The controller and simbot cores run together without Zenoh (the same code the services
-run, minus transport), so one 7 s reach takes about a second and a grid runs on every
-core. Each `--vary key=v1,v2,...` adds an axis to the grid; results print sorted by
-convergence time, best first. Use `handover reach --set ...` to confirm a choice over
-Zenoh.
+A study varies the values a search space names (configs/tuning/<space>.toml: ranges or
+choices of `--set` keys) and judges each parameter set on the bench's VMC trials (every
+cell, --seeds seeds each) at training seeds only (from 2000). The objective is SR first,
+then the mean t_a over the paper's (or, for the cooperative space, the peak kinetic
+energy near the hand); the constraints, in every trial: no reflex, no contact, the TCP
+within 0.25 m/s of a still hand within 20 cm, joints within 80 % of their speed limit.
+A set is stopped as soon as one of its trials fails (Optuna's pruned state).
+
+The study is stored in --out/study.journal and resumes when run again with the same
+arguments (more --sets adds sets). Its best set is then run on the held-out seeds 0-19
+and 1000-1019, which the study never ran, beside the hand-tuned profile; --out gets
+report.md, the tuned profile (<profile>-tuned.toml, with its provenance: `--profile
+PATH` loads it), history.png, importances.png and pareto.png.
+
+Trials run on --jobs local processes, or on a Ray cluster with --ray ADDRESS.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
+import datetime
 import os
+import subprocess
 import sys
-from concurrent.futures import ProcessPoolExecutor
+import time
+from pathlib import Path
 
-import numpy as np
-
-from handover.reach import CONVERGED_M, ReachScript, make_script
-from services.controller.stack import ControlStack, RobotState, TargetInput
-from services.simbot.core import SimRobot
-from shared.geometry import matrix_to_pose
-from shared.params import SimbotParams, load_profile, parse_override
-from shared.robot import PANDA_LIMITS
-
-TARGET_EVERY = 10  # ticks between scripted targets (100 Hz, as a headset)
-
-
-def simulate_reach(profile_name: str, overrides: dict, script: ReachScript,
-                   duration_s: float) -> dict:
-    """Run the reach with the controller stack in-process (the stack the services run),
-    the target renewed at 100 Hz as `handover reach` publishes it; the same figures."""
-    params = load_profile(profile_name, overrides).controller
-    stack, sim = ControlStack(params), SimRobot(SimbotParams())
-    tau_max = np.array(PANDA_LIMITS.tau_max)
-    q_min, q_max, _, _ = PANDA_LIMITS.arrays()
-    worst, ratio, violations, prev = [], 0.0, 0, None
-    rate = 0.0
-    for k in range(int(duration_s * 1000)):
-        t = k * PANDA_LIMITS.tick_s
-        if k % TARGET_EVERY == 0:
-            grasp, twist = script.grasp(t)
-            target = TargetInput(t, matrix_to_pose(grasp), twist,
-                                 matrix_to_pose(script.palm(grasp)), True)
-        tick = stack.tick(RobotState(t, k, sim.q, sim.dq, sim.width, False), target)
-        tau, out = tick.tau, tick.out
-        if prev is not None:
-            rate = max(rate, float(np.abs(tau - prev).max()) / PANDA_LIMITS.tick_s)
-        prev = tau
-        ratio = max(ratio, float(np.max(np.abs(tau) / tau_max)))
-        worst.append(float(np.linalg.norm(out.target_points - out.gripper_points,
-                                          axis=1).max()))
-        sim.step(tau)
-        violations += int(np.sum((sim.q < q_min) | (sim.q > q_max)))
-    worst = np.array(worst)
-    t = np.arange(len(worst)) * PANDA_LIMITS.tick_s
-    static = t <= script.static_s
-    hit = np.flatnonzero(static & (worst < CONVERGED_M))
-    moving = (t > script.static_s) & (t <= script.static_s + script.move_s)
-    return {
-        "overrides": overrides,
-        "convergence_s": float(t[hit[0]]) if hit.size else None,
-        "tracking_max_m": float(worst[moving].max()) if moving.any() else None,
-        "final_m": float(worst[-1]),
-        "max_torque_ratio": ratio,
-        "max_torque_rate_nm_s": rate,
-        "joint_limit_violations": violations,
-    }
+from handover.pool import ROOT, CodeMismatch, code_fingerprint, make_pool
+from handover.procs import machine
+from handover.tuning.output import (
+    better_on_held_out,
+    held_out_seed_sets,
+    judge_held_out,
+    render_report,
+    write_plots,
+    write_tuned_profile,
+)
+from handover.tuning.score import Evaluation
+from handover.tuning.space import load_space
+from handover.tuning.study import (
+    SAMPLERS,
+    TRAIN_SEEDS,
+    StudyMismatch,
+    StudyPlan,
+    all_cells,
+    best_feasible,
+    finished,
+    open_study,
+    optimise,
+)
+from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
+from shared.params import ConfigError
 
 
-def _run(job: tuple) -> dict:
-    return simulate_reach(*job)
-
-
-def parse_axes(specs: list[str]) -> list[tuple[str, list]]:
-    axes = []
+def _cells(specs: list[str]) -> tuple[tuple[str, str, str], ...]:
+    """--cell EXPERIMENT:OBJECT:MOTION, each one of the bench's cells (all by default)."""
+    cells = all_cells()
+    if not specs:
+        return cells
+    chosen = []
     for spec in specs:
-        key, raw = spec.split("=", 1) if "=" in spec else (spec, "")
-        values = [parse_override(f"{key}={v}")[1] for v in raw.split(",") if v]
-        if not values:
-            raise SystemExit(f"--vary {spec!r}: expected key=v1,v2,...")
-        axes.append((key, values))
-    return axes
+        cell = tuple(spec.split(":"))
+        if cell not in cells:
+            known = ", ".join(":".join(c) for c in cells)
+            raise ConfigError(f"--cell {spec}: not a bench cell (one of {known})")
+        chosen.append(cell)
+    return tuple(dict.fromkeys(chosen))
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def _say_set(number: int, overrides: dict, ev: Evaluation) -> None:
+    t_a = "-" if ev.ta_ratio is None else f"{ev.ta_ratio:.3f}x"
+    energy = "-" if ev.energy is None else f"{ev.energy:.3f} J"
+    print(f"set {number:3d}: SR {ev.successes}/{ev.n}, t_a {t_a} the paper's, energy "
+          f"{energy}, still-hand {ev.still_hand_speed:.3f} m/s, value {ev.value:.4g}"
+          f"{'' if ev.feasible else ' (infeasible)'}  "
+          + " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                     for k, v in overrides.items()), flush=True)
+
+
+def parse_args(argv: list[str] | None):
+    p = argparse.ArgumentParser(prog="handover tune", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--space", default="authoritative",
+                   help="search space: a name in configs/tuning or a TOML path")
+    p.add_argument("--sets", type=int, default=50, help="parameter sets in the study, in all")
+    p.add_argument("--seeds", type=int, default=4,
+                   help="training seeds per cell and set (from --train-base)")
+    p.add_argument("--train-base", type=int, default=TRAIN_SEEDS[0],
+                   help=f"the first training seed (default {TRAIN_SEEDS[0]})")
+    p.add_argument("--cell", action="append", default=[], metavar="EXP:OBJECT:MOTION",
+                   help="a bench cell to train on, e.g. I:banana:rotation or "
+                        "II:cardboard_box:after_activation (repeat; default: all "
+                        f"{1 + len(PAPER_OBJECTS) * len(EXP1_MOTIONS)})")
+    p.add_argument("--sampler", choices=SAMPLERS, default="tpe",
+                   help="tpe (default: constraints and mixed spaces), cmaes (ranges only; an "
+                        "infeasible set is told as failed), grid (every space entry a list "
+                        "of choices), random")
+    p.add_argument("--sampler-seed", type=int, default=0)
+    p.add_argument("--no-prune", action="store_true",
+                   help="run every trial of a set, even after one failed")
+    p.add_argument("--held-out-runs", type=int, default=20,
+                   help="held-out seeds per set (the first N of 0-19 and of 1000-1019)")
+    p.add_argument("--no-held-out", action="store_true",
+                   help="stop after the study: no held-out judgement, no tuned profile")
+    p.add_argument("--out", type=Path, default=None,
+                   help="the study's directory (default tune-out/<space>)")
+    p.add_argument("--study", default=None, help="the study's name (default: the space's)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="local worker processes (default: all cores)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the trials on the Ray cluster whose head is ADDRESS (host:port)")
+    args = p.parse_args(argv)
+    if args.sets < 1 or args.seeds < 1 or not 1 <= args.held_out_runs <= 20:
+        p.error("--sets and --seeds are 1 or more, --held-out-runs 1 to 20")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="handover tune", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--profile", default="authoritative")
-    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2",
-                   help="a grid axis, e.g. controller.spring_main.k=20,40")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--duration", type=float, default=7.0, help="simulated seconds per run")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
-    fixed = dict(parse_override(s) for s in args.set)
-    axes = parse_axes(args.vary)
-    load_profile(args.profile, fixed)  # fail early on a bad profile or key
-    script = make_script(0.40, 20.0, 0.30, 0.30, 4.0, load_profile(args.profile).controller.alpha)
-    grid = [dict(fixed, **dict(zip([k for k, _ in axes], combo)))
-            for combo in itertools.product(*[v for _, v in axes])] or [fixed]
-    jobs = [(args.profile, g, script, args.duration) for g in grid]
-    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        results = list(pool.map(_run, jobs))
-    results.sort(key=lambda r: (r["convergence_s"] is None, r["convergence_s"] or 0.0))
-    if args.json:
-        print(json.dumps(results, indent=2))
-        return 0
-    print(f"{'convergence':>11} {'tracking':>9} {'final':>8} {'|tau|/max':>9} "
-          f"{'rate':>6} {'limits':>6}  overrides")
-    for r in results:
-        conv = "-" if r["convergence_s"] is None else f"{r['convergence_s']:.3f} s"
-        track = "-" if r["tracking_max_m"] is None else f"{100 * r['tracking_max_m']:.2f} cm"
-        print(f"{conv:>11} {track:>9} {100 * r['final_m']:6.2f}cm {r['max_torque_ratio']:9.3f} "
-              f"{r['max_torque_rate_nm_s']:6.0f} {r['joint_limit_violations']:6d}  "
-              f"{' '.join(f'{k}={v}' for k, v in r['overrides'].items())}")
+    import optuna
+
+    args = parse_args(argv)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    space = load_space(args.space)
+    seeds = tuple(range(args.train_base, args.train_base + args.seeds))
+    try:
+        plan = StudyPlan(space, seeds, _cells(args.cell), args.sets, args.sampler,
+                         args.sampler_seed, not args.no_prune)
+        if plan.sampler == "grid":
+            space.grid()
+    except ValueError as exc:
+        print(f"handover tune: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("tune-out") / space.name
+    name = args.study or space.name
+    try:
+        pool = make_pool(args.jobs, args.ray)
+        study = open_study(plan, out, name)
+    except (CodeMismatch, ConnectionError, StudyMismatch) as exc:
+        print(f"handover tune: {exc}", file=sys.stderr)
+        return 2
+    before = len(finished(study))
+    print(f"study {name!r} in {out}: {before} of {plan.sets} sets done; each set "
+          f"{len(plan.specs())} trials (seeds {seeds[0]}-{seeds[-1]}, {len(plan.cells)} "
+          f"cells) on {pool.describe()}", flush=True)
+    t0 = time.perf_counter()
+    optimise(study, plan, pool, on_set=_say_set)
+    wall = time.perf_counter() - t0
+    trials = finished(study)
+    best = best_feasible(study)
+    summary = {"study": name, "machine": machine(), "pool": pool.describe(),
+               "sets": len(trials), "trials": sum(t.user_attrs.get("trials_run", 0)
+                                                  for t in trials),
+               "pruned": sum(t.state.name == "PRUNED" for t in trials), "wall_s": wall}
+    judged = None
+    if best is not None and not args.no_held_out:
+        print(f"best set: trial {best.number}, value {best.value:.4g}; judging it on the "
+              "held-out seeds beside the hand-tuned profile", flush=True)
+        judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
+        better = better_on_held_out(judged)
+        provenance = {
+            "description": f"{space.profile}, tuned by study {name}",
+            "study": name, "space": space.name, "objective": space.objective,
+            "sampler": plan.sampler, "sets": len(trials), "trial": best.number,
+            "training_seeds": f"{seeds[0]}-{seeds[-1]}",
+            "held_out_seeds": ", ".join(f"{s[0]}-{s[-1]}"
+                                        for s in held_out_seed_sets(args.held_out_runs)),
+            "better_on_held_out": better,
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "commit": _commit(), "code": code_fingerprint()}
+        path = write_tuned_profile(out, space, dict(best.params), provenance)
+        print(f"tuned profile: {path} ({'better' if better else 'not better'} than the "
+              "hand-tuned one on the held-out seeds)")
+    from shared.files import write_atomically
+
+    write_atomically(out / "report.md", render_report(plan, summary, best, judged))
+    plots = write_plots(study, out)
+    print(f"report: {out / 'report.md'}; plots: {', '.join(p.name for p in plots)}")
     return 0
 
 

@@ -42,7 +42,8 @@ def test_an_unknown_command_is_refused_by_name():
 @pytest.mark.parametrize("args, named", [
     (("episode", "--object", "cup"), "unknown object 'cup'"),
     (("episode", "--set", "controller.spring_main.kk=3"), "kk: unknown key"),
-    (("tune", "--set", "x=1"), "x: unknown key"),
+    (("tune-reach", "--set", "x=1"), "x: unknown key"),
+    (("tune", "--space", "nope"), "search space 'nope' not found"),
 ])
 def test_a_bad_object_or_setting_is_refused_by_name_without_a_traceback(args, named):
     out = handover(*args)

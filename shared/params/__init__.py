@@ -27,7 +27,14 @@ from shared.params.controller import (
 )
 from shared.params.gripper import GripperModuleParams
 from shared.params.loader import CONFIG_DIR, ConfigError, build, read_toml
-from shared.params.profile import PROFILE_DIR, Profile, apply_overrides, load_profile
+from shared.params.profile import (
+    PROFILE_DIR,
+    Profile,
+    apply_overrides,
+    load_profile,
+    profile_data,
+    profile_provenance,
+)
 from shared.params.replan import ReplanParams
 from shared.params.simbot import SimbotParams, load_simbot_params
 
@@ -57,6 +64,8 @@ __all__ = [
     "load_profile",
     "load_simbot_params",
     "parse_override",
+    "profile_data",
     "profile_from_args",
+    "profile_provenance",
     "read_toml",
 ]

@@ -54,13 +54,28 @@ def _profile_data(name_or_path: str | Path, seen: tuple[str, ...] = ()) -> dict:
     data = read_toml(path, "profile")
     name = data.get("name", path.stem)
     parent = data.pop("extends", None)
+    provenance = data.pop("provenance", {})
+    if not isinstance(provenance, dict):
+        raise ConfigError(f"{path}: provenance must be a table")
     if parent is not None:
         if not isinstance(parent, str):
             raise ConfigError(f"{path}: extends must be a profile name")
+        # A profile beside it, else a shipped one (a tuned profile kept with its study).
         parent_path = path.parent / f"{parent}.toml"
+        if not parent_path.is_file():
+            parent_path = PROFILE_DIR / f"{parent}.toml"
         data = _merge(_profile_data(parent_path, seen + (str(path),)), data)
     data["name"] = name
     return data
+
+
+def profile_provenance(name_or_path: str | Path) -> dict:
+    """The profile file's own [provenance] table (where a tuned profile came from: its
+    study, seeds, date, commit), {} when it has none."""
+    provenance = read_toml(_profile_path(name_or_path), "profile").get("provenance", {})
+    if not isinstance(provenance, dict):
+        raise ConfigError(f"{name_or_path}: provenance must be a table")
+    return provenance
 
 
 def apply_overrides(data: dict, overrides: dict[str, Any]) -> dict:
@@ -86,3 +101,8 @@ def load_profile(name_or_path: str | Path = "authoritative",
     if overrides:
         data = apply_overrides(data, overrides)
     return build(Profile, data)
+
+
+def profile_data(name_or_path: str | Path) -> dict:
+    """The profile's plain TOML data, its `extends` merged in, before any override."""
+    return _profile_data(name_or_path)

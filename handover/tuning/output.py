@@ -1,0 +1,202 @@
+"""What a study leaves beside its journal: the best set judged on held-out seeds against
+the hand-tuned profile, the tuned profile as a TOML file `--profile` loads (with its
+provenance), report.md, and the plots a researcher looks at (Optuna's matplotlib
+visualisations: the history, the parameters' importances, the front of t_a against the
+near-hand speed)."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+from handover.bench.cli import run_trial
+from handover.tuning.score import Evaluation, evaluate, ta_ratios
+from handover.tuning.space import Space
+from handover.tuning.study import HELD_OUT_SEEDS, StudyPlan
+from shared.files import write_atomically
+from shared.params import profile_data
+
+
+def held_out_seed_sets(runs: int) -> tuple[tuple[int, ...], ...]:
+    """The first `runs` seeds of each held-out set (all 20 by default)."""
+    return tuple(seeds[:runs] for seeds in HELD_OUT_SEEDS)
+
+
+def judge_held_out(plan: StudyPlan, tuned: dict, pool, runs: int = 20) -> dict:
+    """The hand-tuned profile and the tuned set on every held-out seed set, never pruned:
+    {seed set name: {"hand-tuned" | "tuned": (records, Evaluation)}}."""
+    out = {}
+    for seeds in held_out_seed_sets(runs):
+        name = f"{seeds[0]}-{seeds[-1]}"
+        out[name] = {}
+        for label, overrides in (("hand-tuned", {}), ("tuned", tuned)):
+            jobs = [(s, overrides) for s in plan.specs(seeds=seeds)]
+            records = list(pool.run(run_trial, jobs))
+            out[name][label] = (records, evaluate(records, plan.space.objective))
+    return out
+
+
+def better_on_held_out(judged: dict) -> bool:
+    """The tuned set is better: feasible on every held-out seed set, and there lower in
+    the objective than the hand-tuned profile, or the hand-tuned one infeasible."""
+    for pair in judged.values():
+        tuned, hand = pair["tuned"][1], pair["hand-tuned"][1]
+        if not tuned.feasible or (hand.feasible and tuned.value >= hand.value):
+            return False
+    return True
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{v} has no TOML form here")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"{v!r}: no TOML form")
+
+
+def tuned_profile_text(space: Space, values: dict, provenance: dict) -> str:
+    """A profile that extends the space's and sets `values` (dotted keys), with a
+    [provenance] table."""
+    lines = [f"# Written by `handover tune` (study {provenance.get('study', '?')}); "
+             "docs/tuning.md says how it was judged.",
+             f"extends = {_toml_value(space.profile)}",
+             f"description = {_toml_value(provenance.get('description', ''))}", "",
+             "[provenance]"]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items() if k != "description"]
+    tables: dict[str, list[str]] = {}
+    for key, value in values.items():
+        table, _, leaf = key.rpartition(".")
+        tables.setdefault(table, []).append(f"{leaf} = {_toml_value(value)}")
+    for table, entries in tables.items():
+        lines += ["", f"[{table}]", *entries]
+    return "\n".join(lines) + "\n"
+
+
+def hand_tuned_values(space: Space) -> dict:
+    """The profile's own value of each varied key (None where it has none)."""
+    data = profile_data(space.profile)
+    out = {}
+    for p in space.params:
+        node = data
+        for part in p.key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        out[p.key] = node
+    return out
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.{digits}g}" if isinstance(v, float) else str(v)
+
+
+def _evaluation_row(label: str, ev: Evaluation) -> str:
+    return (f"| {label} | {ev.successes}/{ev.n} | {_fmt(ev.ta_ratio)} | "
+            f"{_fmt(ev.ta_ratio_worst)} | {_fmt(ev.mean_t_a)} | {_fmt(ev.energy)} | "
+            f"{ev.still_hand_speed:.3f} | {ev.joint_speed:.2f} | {ev.reflexes} | "
+            f"{ev.contacts} | {'yes' if ev.feasible else 'no'} |")
+
+
+def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> str:
+    """report.md: the study, the tuned against the hand-tuned values, and the held-out
+    judgement, per seed set and per cell."""
+    space = plan.space
+    figure = ("the mean over the cells of t_a over the paper's" if space.objective == "t_a"
+              else "the mean peak kinetic energy near the hand")
+    out = [f"# Tuning study {summary['study']}: the {space.profile} profile", "",
+           f"Objective: SR first, then {figure}; "
+           "constraints in every trial: no reflex, no contact, the TCP within 0.25 m/s of "
+           "a still hand within 20 cm, joints within 80 % of their speed limit.", "",
+           f"- machine: {summary['machine']}; trials ran on {summary['pool']}",
+           f"- sampler: {plan.sampler} (seed {plan.sampler_seed}); "
+           f"{summary['sets']} parameter sets, {summary['pruned']} stopped early after a "
+           f"failure; {summary['trials']} trials in {summary['wall_s']:.0f} s",
+           f"- training seeds: {_seed_text(plan.seeds)} in each of {len(plan.cells)} cells; "
+           "held out (never run by the study): "
+           + ", ".join(f"{s[0]}-{s[-1]}" for s in HELD_OUT_SEEDS), ""]
+    if best is None:
+        out += ["No parameter set met every constraint at SR 100 % on the training seeds: "
+                "nothing to ship.", ""]
+        return "\n".join(out)
+    hand = hand_tuned_values(space)
+    out += ["## The best set (training seeds)", "", "| parameter | hand-tuned | tuned |",
+            "| --- | --- | --- |"]
+    out += [f"| `{k}` | {_fmt(hand.get(k), 4)} | {_fmt(v, 4)} |" for k, v in best.params.items()]
+    out += ["", f"Training value {best.value:.4g} (trial {best.number}).", ""]
+    if judged:
+        out += _held_out_section(judged)
+    return "\n".join(out)
+
+
+def _held_out_section(judged: dict) -> list[str]:
+    out = ["## On the held-out seeds", "",
+           "| seeds, profile | SR | t_a / paper (mean of cells) | worst cell | mean t_a (s) | "
+           "energy near the hand (J) | still-hand speed (m/s) | joint speed | reflexes | "
+           "contacts | feasible |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- "
+           "| --- | --- |"]
+    for name, pair in judged.items():
+        for label, (_, ev) in pair.items():
+            out.append(_evaluation_row(f"{name}, {label}", ev))
+    out += ["", f"Better on the held-out seeds: {'yes' if better_on_held_out(judged) else 'no'}.",
+            "", "Per cell, t_a over the paper's (held-out seeds, hand-tuned -> tuned):", ""]
+    for name, pair in judged.items():
+        hand, tuned = (ta_ratios(pair[k][0]) for k in ("hand-tuned", "tuned"))
+        cells = ", ".join(f"{c[0]} {c[1]} {c[2]} {_fmt(hand.get(c))} -> {_fmt(tuned.get(c))}"
+                          for c in sorted(set(hand) | set(tuned)))
+        out.append(f"- {name}: {cells}")
+    return out + [""]
+
+
+def _seed_text(seeds: tuple[int, ...]) -> str:
+    if seeds and list(seeds) == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
+
+
+def write_plots(study, out: Path) -> list[Path]:
+    """history.png, importances.png (with two or more finished sets) and pareto.png
+    (t_a ratio against the still-hand speed, the finished sets): Optuna's own plots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.exceptions import ExperimentalWarning
+    from optuna.trial import TrialState
+    from optuna.visualization import matplotlib as ov
+
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    plots = [("history.png", lambda: ov.plot_optimization_history(study))]
+    if len(complete) >= 2 and len({json.dumps(t.params, sort_keys=True) for t in complete}) > 1:
+        plots.append(("importances.png", lambda: ov.plot_param_importances(study)))
+    front = [t for t in complete if t.user_attrs.get("ta_ratio") is not None]
+    if front:
+        plots.append(("pareto.png", lambda: ov.plot_pareto_front(
+            study, targets=lambda t: (t.user_attrs.get("ta_ratio") or math.nan,
+                                      t.user_attrs.get("still_hand_speed", math.nan)),
+            target_names=["t_a / paper (mean of cells)",
+                          "TCP speed near a still hand (m/s)"])))
+    written = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        for name, draw in plots:
+            ax = draw()
+            ax.figure.set_size_inches(8, 5)
+            ax.figure.tight_layout()
+            ax.figure.savefig(out / name, dpi=100)
+            plt.close(ax.figure)
+            written.append(out / name)
+    return written
+
+
+def write_tuned_profile(out: Path, space: Space, values: dict, provenance: dict) -> Path:
+    path = out / f"{space.profile}-tuned.toml"
+    write_atomically(path, tuned_profile_text(space, values, provenance))
+    return path

@@ -1,0 +1,197 @@
+"""A tuning study on Optuna: parameter sets drawn by a sampler, each judged on the
+bench's trials at training seeds only, stored in a journal file so that a stopped study
+resumes; then the best set judged on held-out seeds the study never ran.
+
+The driver asks Optuna for a set, runs its trials on a pool (local processes or a Ray
+cluster, handover.pool) and tells Optuna the result: Optuna's storage stays one local
+file however many machines run trials, and no worker needs a database or a shared disk.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from handover.bench.cli import run_trial
+from handover.bench.plan import (
+    EXP2_MOTION,
+    EXP2_OBJECT,
+    TrialSpec,
+    longest_first,
+)
+from handover.tuning.score import CONSTRAINTS, Evaluation, evaluate, should_stop
+from handover.tuning.space import Space
+from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
+
+SAMPLERS = ("tpe", "cmaes", "grid", "random")
+TRAIN_SEEDS = tuple(range(2000, 2200))  # the pool of training seeds (docs/tuning.md)
+HELD_OUT_SEEDS = (tuple(range(0, 20)), tuple(range(1000, 1020)))  # never in a study
+JOURNAL = "study.journal"
+
+log = logging.getLogger("handover.tune")
+
+
+def all_cells() -> tuple[tuple[str, str, str], ...]:
+    """The bench's cells: Experiment II's box, and Experiment I's objects x motions."""
+    return (("II", EXP2_OBJECT, EXP2_MOTION),) + tuple(
+        ("I", obj, motion) for obj in PAPER_OBJECTS for motion in EXP1_MOTIONS)
+
+
+@dataclass(frozen=True)
+class StudyPlan:
+    """What a study runs: the space, the cells and seeds of every set's trials, how many
+    sets in all, the sampler and its seed, and whether a failing set is stopped early."""
+
+    space: Space
+    seeds: tuple[int, ...]
+    cells: tuple[tuple[str, str, str], ...]
+    sets: int
+    sampler: str = "tpe"
+    sampler_seed: int = 0
+    prune: bool = True
+
+    def __post_init__(self) -> None:
+        held = set().union(*HELD_OUT_SEEDS) & set(self.seeds)
+        if held:
+            raise ValueError(f"training seeds {sorted(held)} are held-out seeds "
+                             "(0-19, 1000-1019): a study must never run them")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler {self.sampler!r}: one of {list(SAMPLERS)}")
+
+    def specs(self, profile: str | None = None, seeds=None) -> list[TrialSpec]:
+        """Every trial of one set (VMC, the space's profile unless told), longest first."""
+        specs = [TrialSpec(e, "vmc", profile or self.space.profile, o, m, s)
+                 for s in (self.seeds if seeds is None else seeds)
+                 for e, o, m in self.cells]
+        return sorted(specs, key=longest_first)
+
+    def identity(self) -> dict:
+        """What a resumed study must share with the one it resumes (JSON-able)."""
+        return json.loads(json.dumps({"space": asdict(self.space), "seeds": self.seeds,
+                                      "cells": self.cells, "sampler": self.sampler,
+                                      "sampler_seed": self.sampler_seed,
+                                      "prune": self.prune}))
+
+
+def make_sampler(plan: StudyPlan):
+    import optuna
+
+    constraints = _constraints_of
+    if plan.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=plan.sampler_seed, multivariate=True,
+                                          constraints_func=constraints,
+                                          n_startup_trials=min(10, max(1, plan.sets // 4)))
+    if plan.sampler == "cmaes":  # no constraints: an infeasible set is told as failed
+        return optuna.samplers.CmaEsSampler(seed=plan.sampler_seed,
+                                            warn_independent_sampling=False)
+    if plan.sampler == "grid":
+        return optuna.samplers.GridSampler(plan.space.grid(), seed=plan.sampler_seed)
+    return optuna.samplers.RandomSampler(seed=plan.sampler_seed)
+
+
+def _constraints_of(trial) -> tuple[float, ...]:
+    return tuple(trial.user_attrs.get("constraints", (1.0,) * len(CONSTRAINTS)))
+
+
+class StudyMismatch(ValueError):
+    """A study under --out was made with another plan."""
+
+
+def open_study(plan: StudyPlan, out: Path, name: str):
+    """The study `name` in out/study.journal, created or resumed (the same plan only)."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    out.mkdir(parents=True, exist_ok=True)
+    storage = JournalStorage(JournalFileBackend(str(out / JOURNAL)))
+    study = optuna.create_study(storage=storage, study_name=name, direction="minimize",
+                                sampler=make_sampler(plan), load_if_exists=True)
+    recorded = study.user_attrs.get("plan")
+    if recorded is None:
+        study.set_user_attr("plan", plan.identity())
+        if plan.sampler != "grid":  # the grid runs every point once, the profile's included
+            _enqueue_profile_values(study, plan.space)
+    elif recorded != plan.identity():
+        raise StudyMismatch(f"the study {name!r} in {out / JOURNAL} was made with another "
+                            "space, seeds, cells or sampler: resume it with the same, or "
+                            "use another --out")
+    return study
+
+
+def _enqueue_profile_values(study, space: Space) -> None:
+    """The hand-tuned profile's own values first, where the space contains them: a study
+    starts from what is known to work and never reports a set worse than it as best."""
+    from shared.params import load_profile, profile_data
+
+    data = profile_data(space.profile)
+    values = {}
+    for p in space.params:
+        node = data
+        for part in p.key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is not None and p.contains(node):
+            values[p.key] = node
+    if len(values) == len(space.params):
+        load_profile(space.profile, values)
+        study.enqueue_trial(values, user_attrs={"hand_tuned": True})
+
+
+def finished(study) -> list:
+    from optuna.trial import TrialState
+
+    return [t for t in study.get_trials(deepcopy=False)
+            if t.state in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)]
+
+
+def run_set(plan: StudyPlan, overrides: dict, pool,
+            on_record: Callable[[dict], None] | None = None) -> tuple[list[dict], Evaluation]:
+    """One parameter set's trials on `pool` (stopped after a failure if the plan
+    prunes), and its evaluation."""
+    specs = plan.specs()
+    records: list[dict] = []
+    stop = (lambda: should_stop(records)) if plan.prune else None
+    for record in pool.run(run_trial, [(s, overrides) for s in specs], stop):
+        records.append(record)
+        if on_record:
+            on_record(record)
+    return records, evaluate(records, plan.space.objective, planned=len(specs))
+
+
+def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None) -> None:
+    """Run parameter sets until the study has `plan.sets` of them."""
+    from optuna.trial import TrialState
+
+    while len(finished(study)) < plan.sets:
+        trial = study.ask()
+        overrides = {p.key: p.suggest(trial) for p in plan.space.params}
+        records, ev = run_set(plan, overrides, pool)
+        for key, value in ev.as_dict().items():
+            trial.set_user_attr(key, list(value) if isinstance(value, tuple) else value)
+        trial.set_user_attr("seeds", sorted({r["seed"] for r in records}))
+        trial.set_user_attr("trials_run", len(records))
+        failures = sorted({f"{r['object']} {r['motion']} seed {r['seed']}: {r['failure']}"
+                           for r in records if not r["success"]})
+        trial.set_user_attr("failures", failures)
+        stopped = plan.prune and len(records) < ev.n
+        if stopped or (plan.prune and not ev.feasible):
+            trial.report(ev.value, step=len(records))
+            study.tell(trial, state=TrialState.PRUNED)
+        elif plan.sampler == "cmaes" and not ev.feasible:
+            study.tell(trial, state=TrialState.FAIL)
+        else:
+            study.tell(trial, ev.value)
+        if on_set:
+            on_set(trial.number, overrides, ev)
+
+
+def best_feasible(study):
+    """The complete trial with the lowest value whose constraints all hold, or None."""
+    from optuna.trial import TrialState
+
+    feasible = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                if t.user_attrs.get("feasible")]
+    return min(feasible, key=lambda t: t.value, default=None)
