@@ -159,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     trials = finished(study)
     best = best_feasible(study)
     summary = {"study": name, "machine": machine(), "pool": pool.describe(),
-               "sets": len(trials), "trials": sum(t.user_attrs.get("trials_run", 0)
-                                                  for t in trials),
+               "sets": len(trials), "trials": sum(t.user_attrs.get("trials_run", 0) for t in trials
+                                                  if "repeat_of" not in t.user_attrs),
                "pruned": sum(t.state.name == "PRUNED" for t in trials), "wall_s": wall}
     judged = None
     if best is not None and not args.no_held_out:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from handover.bench.cli import run_trial
@@ -79,10 +79,8 @@ class StudyPlan:
 def make_sampler(plan: StudyPlan):
     import optuna
 
-    constraints = _constraints_of
-    if plan.sampler == "tpe":
+    if plan.sampler == "tpe":  # it reads the constraints each set is told (set_constraint)
         return optuna.samplers.TPESampler(seed=plan.sampler_seed, multivariate=True,
-                                          constraints_func=constraints,
                                           n_startup_trials=min(10, max(1, plan.sets // 4)))
     if plan.sampler == "cmaes":  # no constraints: an infeasible set is told as failed
         return optuna.samplers.CmaEsSampler(seed=plan.sampler_seed,
@@ -90,10 +88,6 @@ def make_sampler(plan: StudyPlan):
     if plan.sampler == "grid":
         return optuna.samplers.GridSampler(plan.space.grid(), seed=plan.sampler_seed)
     return optuna.samplers.RandomSampler(seed=plan.sampler_seed)
-
-
-def _constraints_of(trial) -> tuple[float, ...]:
-    return tuple(trial.user_attrs.get("constraints", (1.0,) * len(CONSTRAINTS)))
 
 
 class StudyMismatch(ValueError):
@@ -162,30 +156,61 @@ def run_set(plan: StudyPlan, overrides: dict, pool,
 
 
 def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None) -> None:
-    """Run parameter sets until the study has `plan.sets` of them."""
-    from optuna.trial import TrialState
-
+    """Run parameter sets until the study has `plan.sets` of them. A set drawn again is
+    not run again: its trials are deterministic, so it is told its first result."""
     while len(finished(study)) < plan.sets:
         trial = study.ask()
         overrides = {p.key: p.suggest(trial) for p in plan.space.params}
-        records, ev = run_set(plan, overrides, pool)
-        for key, value in ev.as_dict().items():
-            trial.set_user_attr(key, list(value) if isinstance(value, tuple) else value)
-        trial.set_user_attr("seeds", sorted({r["seed"] for r in records}))
-        trial.set_user_attr("trials_run", len(records))
-        failures = sorted({f"{r['object']} {r['motion']} seed {r['seed']}: {r['failure']}"
-                           for r in records if not r["success"]})
-        trial.set_user_attr("failures", failures)
-        stopped = plan.prune and len(records) < ev.n
-        if stopped or (plan.prune and not ev.feasible):
-            trial.report(ev.value, step=len(records))
-            study.tell(trial, state=TrialState.PRUNED)
-        elif plan.sampler == "cmaes" and not ev.feasible:
-            study.tell(trial, state=TrialState.FAIL)
+        seen = _same_set(study, overrides)
+        if seen is not None:
+            ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
         else:
-            study.tell(trial, ev.value)
+            records, ev = run_set(plan, overrides, pool)
+            attrs = _set_attrs(records, ev)
+        for key, value in attrs.items():
+            trial.set_user_attr(key, value)
+        for name, value in zip(CONSTRAINTS, ev.constraints):
+            trial.set_constraint(name, value)
+        _tell(study, trial, plan, ev, attrs["trials_run"])
         if on_set:
             on_set(trial.number, overrides, ev)
+
+
+def _set_attrs(records: list[dict], ev: Evaluation) -> dict:
+    """What a set's trial keeps of its run: the evaluation, the seeds it ran, its
+    failures."""
+    attrs = {k: list(v) if isinstance(v, tuple) else v for k, v in ev.as_dict().items()}
+    attrs["seeds"] = sorted({r["seed"] for r in records})
+    attrs["trials_run"] = len(records)
+    attrs["failures"] = sorted({f"{r['object']} {r['motion']} seed {r['seed']}: "
+                                f"{r['failure']}" for r in records if not r["success"]})
+    return attrs
+
+
+def _tell(study, trial, plan: StudyPlan, ev: Evaluation, trials_run: int) -> None:
+    from optuna.trial import TrialState
+
+    if plan.prune and (trials_run < ev.n or not ev.feasible):
+        trial.report(ev.value, step=trials_run)
+        study.tell(trial, state=TrialState.PRUNED)
+    elif plan.sampler == "cmaes" and not ev.feasible:  # CMA-ES takes no constraints
+        study.tell(trial, state=TrialState.FAIL)
+    else:
+        study.tell(trial, ev.value)
+
+
+def _same_set(study, overrides: dict):
+    """A finished trial of the study with exactly these parameters, or None."""
+    for t in finished(study):
+        if t.params == overrides and "trials_run" in t.user_attrs:
+            return t
+    return None
+
+
+def _evaluation_of(trial) -> Evaluation:
+    names = {f.name for f in fields(Evaluation)}
+    attrs = {k: v for k, v in trial.user_attrs.items() if k in names}
+    return Evaluation(**dict(attrs, constraints=tuple(attrs["constraints"])))
 
 
 def best_feasible(study):
