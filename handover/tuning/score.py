@@ -98,6 +98,6 @@ def evaluate(records: list[dict], objective: str, planned: int | None = None) ->
 def should_stop(records: list[dict]) -> bool:
     """A set is stopped (pruned) once a trial failed or broke a safety bound: it can no
     longer be a feasible SR-100 % set, and its other trials would cost time for nothing."""
-    return any(not r["success"] or bool(r.get("reflex"))
+    return any(not r["success"] or bool(r.get("reflex")) or r.get("min_hand_clearance") == 0.0
                or (r.get("peak_rel_speed_near_still_hand") or 0.0) > STILL_HAND_SPEED_MAX
                or (r.get("peak_dq_ratio") or 0.0) > JOINT_SPEED_MAX for r in records)
