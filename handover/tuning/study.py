@@ -158,22 +158,34 @@ def run_set(plan: StudyPlan, overrides: dict, pool,
 def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None) -> None:
     """Run parameter sets until the study has `plan.sets` of them. A set drawn again is
     not run again: its trials are deterministic, so it is told its first result."""
-    while len(finished(study)) < plan.sets:
-        trial = study.ask()
-        overrides = {p.key: p.suggest(trial) for p in plan.space.params}
-        seen = _same_set(study, overrides)
-        if seen is not None:
-            ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
-        else:
-            records, ev = run_set(plan, overrides, pool)
-            attrs = _set_attrs(records, ev)
-        for key, value in attrs.items():
-            trial.set_user_attr(key, value)
-        for name, value in zip(CONSTRAINTS, ev.constraints):
-            trial.set_constraint(name, value)
-        _tell(study, trial, plan, ev, attrs["trials_run"])
-        if on_set:
-            on_set(trial.number, overrides, ev)
+    remaining = plan.sets - len(finished(study))
+    if remaining > 0:
+        study.optimize(lambda trial: _objective(trial, study, plan, pool, on_set),
+                       n_trials=remaining, gc_after_trial=False)
+
+
+def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None) -> float:
+    import optuna
+
+    overrides = {p.key: p.suggest(trial) for p in plan.space.params}
+    seen = _same_set(study, overrides)
+    if seen is not None:
+        ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
+    else:
+        records, ev = run_set(plan, overrides, pool)
+        attrs = _set_attrs(records, ev)
+    for key, value in attrs.items():
+        trial.set_user_attr(key, value)
+    for name, value in zip(CONSTRAINTS, ev.constraints):
+        trial.set_constraint(name, value)
+    if on_set:
+        on_set(trial.number, overrides, ev)
+    if plan.prune and (attrs["trials_run"] < ev.n or not ev.feasible):
+        trial.report(ev.value, step=attrs["trials_run"])
+        raise optuna.TrialPruned(f"{ev.successes} of {ev.n} trials succeeded")
+    if plan.sampler == "cmaes" and not ev.feasible:
+        return float("nan")  # failed: CMA-ES takes no constraints
+    return ev.value
 
 
 def _set_attrs(records: list[dict], ev: Evaluation) -> dict:
@@ -185,18 +197,6 @@ def _set_attrs(records: list[dict], ev: Evaluation) -> dict:
     attrs["failures"] = sorted({f"{r['object']} {r['motion']} seed {r['seed']}: "
                                 f"{r['failure']}" for r in records if not r["success"]})
     return attrs
-
-
-def _tell(study, trial, plan: StudyPlan, ev: Evaluation, trials_run: int) -> None:
-    from optuna.trial import TrialState
-
-    if plan.prune and (trials_run < ev.n or not ev.feasible):
-        trial.report(ev.value, step=trials_run)
-        study.tell(trial, state=TrialState.PRUNED)
-    elif plan.sampler == "cmaes" and not ev.feasible:  # CMA-ES takes no constraints
-        study.tell(trial, state=TrialState.FAIL)
-    else:
-        study.tell(trial, ev.value)
 
 
 def _same_set(study, overrides: dict):
