@@ -37,7 +37,7 @@ from handover.tuning.output import (
     write_plots,
     write_tuned_profile,
 )
-from handover.tuning.score import Evaluation
+from handover.tuning.score import CONSTRAINTS, Evaluation
 from handover.tuning.space import load_space
 from handover.tuning.study import (
     SAMPLERS,
@@ -78,14 +78,18 @@ def _commit() -> str:
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
-def _say_set(number: int, overrides: dict, ev: Evaluation) -> None:
+def _say_set(number: int, overrides: dict, ev: Evaluation, trials_run: int) -> None:
     t_a = "-" if ev.ta_ratio is None else f"{ev.ta_ratio:.3f}x"
     energy = "-" if ev.energy is None else f"{ev.energy:.3f} J"
-    print(f"set {number:3d}: SR {ev.successes}/{ev.n}, t_a {t_a} the paper's, energy "
-          f"{energy}, still-hand {ev.still_hand_speed:.3f} m/s, value {ev.value:.4g}"
-          f"{'' if ev.feasible else ' (infeasible)'}  "
-          + " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                     for k, v in overrides.items()), flush=True)
+    broke = [name for name, c in zip(CONSTRAINTS, ev.constraints) if c > 0]
+    verdict = "" if ev.feasible else " (infeasible: " + ", ".join(
+        ([f"{trials_run - ev.successes} failed"]
+         if ev.successes < trials_run else []) + broke
+        + ([f"stopped after {trials_run} of {ev.n}"] if trials_run < ev.n else [])) + ")"
+    print(f"set {number:3d}: {ev.successes}/{trials_run} succeeded, t_a {t_a} the paper's, "
+          f"energy {energy}, still-hand {ev.still_hand_speed:.3f} m/s, value {ev.value:.4g}"
+          f"{verdict}  " + " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                   for k, v in overrides.items()), flush=True)
 
 
 def parse_args(argv: list[str] | None):

@@ -179,7 +179,7 @@ def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None) -> 
     for name, value in zip(CONSTRAINTS, ev.constraints):
         trial.set_constraint(name, value)
     if on_set:
-        on_set(trial.number, overrides, ev)
+        on_set(trial.number, overrides, ev, attrs["trials_run"])
     if plan.prune and (attrs["trials_run"] < ev.n or not ev.feasible):
         trial.report(ev.value, step=attrs["trials_run"])
         raise optuna.TrialPruned(f"{ev.successes} of {ev.n} trials succeeded")
