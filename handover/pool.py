@@ -94,6 +94,7 @@ class RayPool:
 
         self._ray = ray
         self.address = address
+        _reachable(address)
         if not ray.is_initialized():
             ray.init(address=address, log_to_driver=False, logging_level="warning")
         self._check_code()
@@ -135,6 +136,20 @@ class RayPool:
                     stopping = True
                     for r in pending:
                         ray.cancel(r)
+
+
+def _reachable(address: str, timeout_s: float = 5.0) -> None:
+    """ConnectionError unless something listens at host:port (Ray's own client would
+    retry an unreachable head for minutes)."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConnectionError(f"--ray {address}: expected HOST:PORT of the cluster's head")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"no Ray head at {address}: {exc}") from None
 
 
 def make_pool(workers: int, ray_address: str | None = None) -> LocalPool | RayPool:
