@@ -16,7 +16,6 @@ from handover.tuning.score import Evaluation, evaluate, ta_ratios
 from handover.tuning.space import Space
 from handover.tuning.study import HELD_OUT_SEEDS, StudyPlan
 from shared.files import write_atomically
-from shared.params import profile_data
 
 
 def held_out_seed_sets(runs: int) -> tuple[tuple[int, ...], ...]:
@@ -80,18 +79,6 @@ def tuned_profile_text(space: Space, values: dict, provenance: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def hand_tuned_values(space: Space) -> dict:
-    """The profile's own value of each varied key (None where it has none)."""
-    data = profile_data(space.profile)
-    out = {}
-    for p in space.params:
-        node = data
-        for part in p.key.split("."):
-            node = node.get(part) if isinstance(node, dict) else None
-        out[p.key] = node
-    return out
-
-
 def _fmt(v, digits: int = 3) -> str:
     if v is None:
         return "-"
@@ -126,7 +113,7 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
         out += ["No parameter set met every constraint at SR 100 % on the training seeds: "
                 "nothing to ship.", ""]
         return "\n".join(out)
-    hand = hand_tuned_values(space)
+    hand = space.profile_values()
     out += ["## The best set (training seeds)", "", "| parameter | hand-tuned | tuned |",
             "| --- | --- | --- |"]
     out += [f"| `{k}` | {_fmt(hand.get(k), 4)} | {_fmt(v, 4)} |" for k, v in best.params.items()]

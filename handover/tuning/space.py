@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from shared.params import ConfigError, load_profile
+from shared.params import ConfigError, load_profile, profile_data
 from shared.params.loader import CONFIG_DIR, read_toml
 
 SPACE_DIR = CONFIG_DIR / "tuning"
@@ -64,6 +64,20 @@ class Space:
     profile: str
     objective: str
     params: tuple[Param, ...]
+
+    def param(self, key: str) -> Param:
+        return next(p for p in self.params if p.key == key)
+
+    def profile_values(self) -> dict[str, Any]:
+        """The profile's own value of each varied key (None where it has none)."""
+        data = profile_data(self.profile)
+        out = {}
+        for p in self.params:
+            node = data
+            for part in p.key.split("."):
+                node = node.get(part) if isinstance(node, dict) else None
+            out[p.key] = node
+        return out
 
     def grid(self) -> dict[str, list]:
         """Every parameter's choices (the grid sampler's space), or ConfigError."""

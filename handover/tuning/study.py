@@ -119,16 +119,10 @@ def open_study(plan: StudyPlan, out: Path, name: str):
 def _enqueue_profile_values(study, space: Space) -> None:
     """The hand-tuned profile's own values first, where the space contains them: a study
     starts from what is known to work and never reports a set worse than it as best."""
-    from shared.params import load_profile, profile_data
+    from shared.params import load_profile
 
-    data = profile_data(space.profile)
-    values = {}
-    for p in space.params:
-        node = data
-        for part in p.key.split("."):
-            node = node.get(part) if isinstance(node, dict) else None
-        if node is not None and p.contains(node):
-            values[p.key] = node
+    values = {k: v for k, v in space.profile_values().items()
+              if v is not None and space.param(k).contains(v)}
     if len(values) == len(space.params):
         load_profile(space.profile, values)
         study.enqueue_trial(values, user_attrs={"hand_tuned": True})
