@@ -34,6 +34,7 @@ from handover.tuning.output import (
     held_out_seed_sets,
     judge_held_out,
     render_report,
+    write_held_out,
     write_plots,
     write_tuned_profile,
 )
@@ -171,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"best set: trial {best.number}, value {best.value:.4g}; judging it on the "
               "held-out seeds beside the hand-tuned profile", flush=True)
         judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
+        write_held_out(out, judged)
         better = better_on_held_out(judged)
         provenance = {
             "description": f"{space.profile}, tuned by study {name}",

@@ -99,6 +99,10 @@ def test_the_report_and_plots_are_written(study):
     assert "| `gripper.close_after_s` | 1 | 2 |" in report
     assert "0-0, hand-tuned" in report and "1000-1000, tuned" in report
     assert "Better on the held-out seeds: no." in report
+    held_out = [json.loads(line) for line in (out / "held-out.jsonl").read_text().splitlines()]
+    assert sorted((r["seed_set"], r["tuned"], r["seed"]) for r in held_out) == [
+        ("0-0", False, 0), ("0-0", True, 0), ("1000-1000", False, 1000),
+        ("1000-1000", True, 1000)]
     from PIL import Image
 
     for name in ("history.png", "importances.png", "pareto.png"):

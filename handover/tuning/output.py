@@ -37,6 +37,16 @@ def judge_held_out(plan: StudyPlan, tuned: dict, pool, runs: int = 20) -> dict:
     return out
 
 
+def write_held_out(out: Path, judged: dict) -> Path:
+    """held-out.jsonl: every held-out trial's record, with its seed set and profile."""
+    lines = [json.dumps(dict(r, seed_set=name, tuned=label == "tuned"))
+             for name, pair in judged.items() for label, (records, _) in pair.items()
+             for r in records]
+    path = out / "held-out.jsonl"
+    write_atomically(path, "\n".join(lines) + "\n")
+    return path
+
+
 def better_on_held_out(judged: dict) -> bool:
     """The tuned set is better: feasible on every held-out seed set, and there lower in
     the objective than the hand-tuned profile, or the hand-tuned one infeasible."""
@@ -132,6 +142,12 @@ def _held_out_section(judged: dict) -> list[str]:
     for name, pair in judged.items():
         for label, (_, ev) in pair.items():
             out.append(_evaluation_row(f"{name}, {label}", ev))
+    failed = [f"{name}, {label}: {r['experiment']} {r['object']} {r['motion']} seed "
+              f"{r['seed']}, {r['failure']}" for name, pair in judged.items()
+              for label, (records, _) in pair.items() for r in records if not r["success"]]
+    if failed:
+        out += ["", "Failed held-out trials (held-out.jsonl has every record):", ""]
+        out += [f"- {f}" for f in failed]
     out += ["", f"Better on the held-out seeds: {'yes' if better_on_held_out(judged) else 'no'}.",
             "", "Per cell, t_a over the paper's (held-out seeds, hand-tuned -> tuned):", ""]
     for name, pair in judged.items():
