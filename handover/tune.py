@@ -33,6 +33,7 @@ from handover.tuning.output import (
     better_on_held_out,
     held_out_seed_sets,
     judge_held_out,
+    read_held_out,
     render_report,
     write_held_out,
     write_plots,
@@ -169,10 +170,12 @@ def main(argv: list[str] | None = None) -> int:
                "pruned": sum(t.state.name == "PRUNED" for t in trials), "wall_s": wall}
     judged = None
     if best is not None and not args.no_held_out:
-        print(f"best set: trial {best.number}, value {best.value:.4g}; judging it on the "
+        print(f"best set: trial {best.number}, value {best.value:.4g}; judged on the "
               "held-out seeds beside the hand-tuned profile", flush=True)
-        judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
-        write_held_out(out, judged)
+        judged = read_held_out(out, plan, best.number, args.held_out_runs)
+        if judged is None:
+            judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
+            write_held_out(out, judged, best.number)
         better = better_on_held_out(judged)
         provenance = {
             "description": f"{space.profile}, tuned by study {name}",

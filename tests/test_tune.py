@@ -112,10 +112,14 @@ def test_the_report_and_plots_are_written(study):
 
 def test_running_the_study_again_resumes_it_without_new_trials(study):
     out, args, _ = study
-    again = tune(*args, "--no-held-out")
+    judged_at = (out / "held-out.jsonl").stat().st_mtime_ns
+    again = tune(*args)
     assert again.returncode == 0, again.stderr
     assert "4 of 4 sets done" in again.stdout
     assert len(_trials(out)) == 4
+    # The held-out judgement of the same best set is read back, not run again.
+    assert (out / "held-out.jsonl").stat().st_mtime_ns == judged_at
+    assert "Better on the held-out seeds: no." in (out / "report.md").read_text()
     other = tune(*[a if a != "1" else "2" for a in args])  # two seeds, one held-out run
     assert other.returncode == 2
     assert "another space, seeds, cells or sampler" in other.stderr

@@ -226,3 +226,10 @@ def test_better_on_held_out_needs_every_seed_set_feasible_and_lower():
     reflex = evaluate([record(t_a=1.0, reflex="joint velocity")], "t_a")  # fast, unsafe
     assert reflex.value < slow.value and not better_on_held_out(judged((reflex, slow)))
     assert better_on_held_out(judged((slow, failing)))
+
+
+def test_the_pareto_front_keeps_the_sets_no_other_beats_in_both():
+    from handover.tuning.output import pareto_front
+
+    points = [(0.9, 0.20), (0.7, 0.25), (0.8, 0.22), (0.85, 0.23), (0.7, 0.26), (1.0, 0.20)]
+    assert pareto_front(points) == [1, 2, 0]

@@ -37,9 +37,28 @@ def judge_held_out(plan: StudyPlan, tuned: dict, pool, runs: int = 20) -> dict:
     return out
 
 
-def write_held_out(out: Path, judged: dict) -> Path:
-    """held-out.jsonl: every held-out trial's record, with its seed set and profile."""
-    lines = [json.dumps(dict(r, seed_set=name, tuned=label == "tuned"))
+def read_held_out(out: Path, plan: StudyPlan, trial: int, runs: int) -> dict | None:
+    """The judgement held-out.jsonl keeps, if it judged this trial on these seeds."""
+    path = out / "held-out.jsonl"
+    if not path.is_file():
+        return None
+    records = [json.loads(line) for line in path.read_text().splitlines() if line]
+    sets = {f"{s[0]}-{s[-1]}" for s in held_out_seed_sets(runs)}
+    if not records or {r.get("trial") for r in records} != {trial} \
+            or {r["seed_set"] for r in records} != sets:
+        return None
+    judged: dict = {name: {} for name in sorted(sets)}
+    for name in judged:
+        for label in ("hand-tuned", "tuned"):
+            rs = [r for r in records if r["seed_set"] == name and r["tuned"] == (label == "tuned")]
+            judged[name][label] = (rs, evaluate(rs, plan.space.objective))
+    return judged
+
+
+def write_held_out(out: Path, judged: dict, trial: int) -> Path:
+    """held-out.jsonl: every held-out trial's record, with its seed set, profile and the
+    study's trial it judged."""
+    lines = [json.dumps(dict(r, seed_set=name, tuned=label == "tuned", trial=trial))
              for name, pair in judged.items() for label, (records, _) in pair.items()
              for r in records]
     path = out / "held-out.jsonl"
@@ -165,8 +184,8 @@ def _seed_text(seeds: tuple[int, ...]) -> str:
 
 
 def write_plots(study, out: Path) -> list[Path]:
-    """history.png, importances.png (with two or more finished sets) and pareto.png
-    (t_a ratio against the still-hand speed, the finished sets): Optuna's own plots."""
+    """history.png and importances.png (from two different finished sets on), Optuna's
+    own plots, and pareto.png (`plot_front`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,14 +198,9 @@ def write_plots(study, out: Path) -> list[Path]:
     plots = [("history.png", lambda: ov.plot_optimization_history(study))]
     if len(complete) >= 2 and len({json.dumps(t.params, sort_keys=True) for t in complete}) > 1:
         plots.append(("importances.png", lambda: ov.plot_param_importances(study)))
-    front = [t for t in complete if t.user_attrs.get("ta_ratio") is not None]
-    if front:
-        plots.append(("pareto.png", lambda: ov.plot_pareto_front(
-            study, targets=lambda t: (t.user_attrs.get("ta_ratio") or math.nan,
-                                      t.user_attrs.get("still_hand_speed", math.nan)),
-            target_names=["t_a / paper (mean of cells)",
-                          "TCP speed near a still hand (m/s)"])))
     written = []
+    if any(t.user_attrs.get("ta_ratio") is not None for t in complete):
+        written.append(plot_front(complete, out / "pareto.png"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ExperimentalWarning)
         for name, draw in plots:
@@ -197,6 +211,47 @@ def write_plots(study, out: Path) -> list[Path]:
             plt.close(ax.figure)
             written.append(out / name)
     return written
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """The indices of the points no other point beats in both coordinates (both lower is
+    better), in order of the first coordinate."""
+    order = sorted(range(len(points)), key=lambda i: points[i])
+    front, best_second = [], math.inf
+    for i in order:
+        if points[i][1] < best_second:
+            front.append(i)
+            best_second = points[i][1]
+    return front
+
+
+def plot_front(trials: list, path: Path) -> Path:
+    """Every finished set's t_a over the paper's against its TCP speed near a still hand,
+    the sets no other beats in both joined, the study's best marked, the bound drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from handover.tuning.score import STILL_HAND_SPEED_MAX
+
+    trials = [t for t in trials if t.user_attrs.get("ta_ratio") is not None]
+    points = [(t.user_attrs["ta_ratio"], t.user_attrs["still_hand_speed"]) for t in trials]
+    front = pareto_front(points)
+    best = min(range(len(trials)), key=lambda i: trials[i].value)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    ax.scatter(*zip(*points), s=18, color="0.6", label="parameter sets")
+    ax.plot(*zip(*[points[i] for i in front]), "o-", color="tab:blue", label="Pareto front")
+    ax.plot(*points[best], "*", ms=14, color="tab:red", label="best (the objective)")
+    ax.axhline(STILL_HAND_SPEED_MAX, color="tab:red", lw=0.8, ls="--", label="bound")
+    ax.set_xlabel("t_a / the paper's (mean of the cells)")
+    ax.set_ylabel("TCP speed near a still hand (m/s)")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def write_tuned_profile(out: Path, space: Space, values: dict, provenance: dict) -> Path:
