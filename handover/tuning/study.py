@@ -10,7 +10,6 @@ file however many machines run trials, and no worker needs a database or a share
 from __future__ import annotations
 
 import json
-import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -27,11 +26,10 @@ from handover.tuning.space import Space
 from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
 
 SAMPLERS = ("tpe", "cmaes", "grid", "random")
-TRAIN_SEEDS = tuple(range(2000, 2200))  # the pool of training seeds (docs/tuning.md)
+# Training seeds: a study's sets each run the first --seeds of these (docs/tuning.md).
+TRAIN_SEEDS = tuple(range(2000, 2200))
 HELD_OUT_SEEDS = (tuple(range(0, 20)), tuple(range(1000, 1020)))  # never in a study
 JOURNAL = "study.journal"
-
-log = logging.getLogger("handover.tune")
 
 
 def all_cells() -> tuple[tuple[str, str, str], ...]:
@@ -165,6 +163,7 @@ def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None) -> 
     seen = _same_set(study, overrides)
     if seen is not None:
         ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
+        attrs.pop("hand_tuned", None)
     else:
         records, ev = run_set(plan, overrides, pool)
         attrs = _set_attrs(records, ev)
