@@ -14,6 +14,9 @@ import pytest
 from handover.procs import REPO_ROOT
 from handover.tuning.study import HELD_OUT_SEEDS
 
+# One study for the module: its tests on one xdist worker (scripts/test: loadgroup).
+pytestmark = pytest.mark.xdist_group("tune_study")
+
 # Both values of each parameter are worse than the hand-tuned profile's (close_after_s
 # 1.0 s, main spring 40 N/m): closing 2 s after activation beats 3 s, a 40 N/m spring
 # beats 10 N/m. The study must find (2.0, 40.0), which the profile does not hold.

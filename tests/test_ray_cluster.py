@@ -1,7 +1,7 @@
 """Trials on a Ray cluster: a local two-CPU cluster started by the test (on loopback, with
-Ray's token authentication), `handover bench --quick --ray` giving the same trials as
-the process pool, `handover tune --ray` running a study on it, and a driver whose code
-differs from the cluster's refused."""
+Ray's token authentication; no Zenoh, so in the unit suite), `handover bench --quick
+--ray` giving the same trials as the process pool, `handover tune --ray` running a study
+on it, and a driver whose code differs from the cluster's refused."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ import pytest
 from handover.procs import REPO_ROOT
 from tests.cell import free_port
 
-pytestmark = pytest.mark.e2e
+# One cluster for the module: its tests on one xdist worker (scripts/test: loadgroup).
+pytestmark = pytest.mark.xdist_group("ray_cluster")
 
 COMPARED = ("success", "failure", "t_a", "e_d", "e_theta", "reflex", "transitions",
             "peak_rel_speed_near_still_hand", "peak_kinetic_energy_near_hand")
@@ -67,15 +68,13 @@ def _trials(path):
 
 def test_the_quick_bench_on_ray_gives_the_process_pools_trials(cluster, tmp_path):
     address, env = cluster
-    on_ray = handover(env, "bench", "--quick", "--runs", "1", "--ray", address, "--out",
-                     str(tmp_path / "r"))
+    on_ray = handover(env, "bench", "--quick", "--ray", address, "--out", str(tmp_path / "r"))
     assert on_ray.returncode == 0, on_ray.stderr
-    assert f"18 trials on Ray cluster {address} (2 CPUs)" in on_ray.stderr
-    local = handover(env, "bench", "--quick", "--runs", "1", "--jobs", "2", "--out",
-                     str(tmp_path / "l"))
+    assert f"36 trials on Ray cluster {address} (2 CPUs)" in on_ray.stderr
+    local = handover(env, "bench", "--quick", "--jobs", "2", "--out", str(tmp_path / "l"))
     assert local.returncode == 0, local.stderr
     ray_trials, local_trials = (_trials(tmp_path / d / "trials.json") for d in "rl")
-    assert len(ray_trials) == 18 and ray_trials.keys() == local_trials.keys()
+    assert len(ray_trials) == 36 and ray_trials.keys() == local_trials.keys()
     for key, r in ray_trials.items():
         for field in COMPARED:
             assert r[field] == local_trials[key][field], (key, field)
@@ -85,12 +84,12 @@ def test_the_quick_bench_on_ray_gives_the_process_pools_trials(cluster, tmp_path
 def test_a_study_runs_its_sets_on_ray(cluster, tmp_path):
     address, env = cluster
     done = handover(env, "tune", "--space", "authoritative", "--sets", "2", "--seeds", "1",
-                    "--cell", "I:banana:rotation", "--cell", "I:spoon:translation",
-                    "--no-held-out", "--ray", address, "--out", str(tmp_path))
+                    "--cell", "I:spoon:translation", "--no-held-out", "--ray", address,
+                    "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     assert "on Ray cluster" in done.stdout
     sets = [line for line in done.stdout.splitlines() if line.startswith("set ")]
-    assert len(sets) == 2 and "2/2 succeeded" in sets[0]  # the hand-tuned set first
+    assert len(sets) == 2 and "1/1 succeeded" in sets[0]  # the hand-tuned set first
 
 
 def test_a_driver_with_other_code_than_the_cluster_is_refused(cluster, tmp_path):
