@@ -97,7 +97,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{100 * best['local'] / best['ray']:.0f} % of the local pool's throughput")
     finally:
         os.killpg(head.pid, signal.SIGTERM)
-        head.wait(timeout=30)
+        try:
+            head.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # `ray start --block` lingering over its children
+            os.killpg(head.pid, signal.SIGKILL)
         shutil.rmtree(home, ignore_errors=True)
     return 0
 
