@@ -24,7 +24,6 @@ import datetime
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from handover.pool import ROOT, CodeMismatch, code_fingerprint, make_pool
@@ -159,15 +158,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"study {name!r} in {out}: {before} of {plan.sets} sets done; each set "
           f"{len(plan.specs())} trials (seeds {seeds[0]}-{seeds[-1]}, {len(plan.cells)} "
           f"cells) on {pool.describe()}", flush=True)
-    t0 = time.perf_counter()
     optimise(study, plan, pool, on_set=_say_set)
-    wall = time.perf_counter() - t0
     trials = finished(study)
     best = best_feasible(study)
     summary = {"study": name, "machine": machine(), "pool": pool.describe(),
                "sets": len(trials), "trials": sum(t.user_attrs.get("trials_run", 0) for t in trials
                                                   if "repeat_of" not in t.user_attrs),
-               "pruned": sum(t.state.name == "PRUNED" for t in trials), "wall_s": wall}
+               "pruned": sum(t.state.name == "PRUNED" for t in trials),
+               "wall_s": sum((t.datetime_complete - t.datetime_start).total_seconds()
+                             for t in trials if t.datetime_complete and t.datetime_start)}
     judged = None
     if best is not None and not args.no_held_out:
         print(f"best set: trial {best.number}, value {best.value:.4g}; judged on the "

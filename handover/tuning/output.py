@@ -134,7 +134,7 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
            f"- machine: {summary['machine']}; trials ran on {summary['pool']}",
            f"- sampler: {plan.sampler} (seed {plan.sampler_seed}); "
            f"{summary['sets']} parameter sets, {summary['pruned']} stopped early after a "
-           f"failure; {summary['trials']} trials in {summary['wall_s']:.0f} s",
+           f"failure; {summary['trials']} trials in {summary['wall_s']:.0f} s of its sets' run",
            f"- training seeds: {_seed_text(plan.seeds)} in each of {len(plan.cells)} cells; "
            "held out (never run by the study): "
            + ", ".join(f"{s[0]}-{s[-1]}" for s in HELD_OUT_SEEDS), ""]
