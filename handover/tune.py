@@ -51,6 +51,7 @@ from handover.tuning.study import (
     open_study,
     optimise,
 )
+from shared.files import write_atomically
 from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
 from shared.params import ConfigError
 
@@ -159,43 +160,53 @@ def main(argv: list[str] | None = None) -> int:
           f"{len(plan.specs())} trials (seeds {seeds[0]}-{seeds[-1]}, {len(plan.cells)} "
           f"cells) on {pool.describe()}", flush=True)
     optimise(study, plan, pool, on_set=_say_set)
-    trials = finished(study)
     best = best_feasible(study)
-    summary = {"study": name, "machine": machine(), "pool": pool.describe(),
-               "sets": len(trials), "trials": sum(t.user_attrs.get("trials_run", 0) for t in trials
-                                                  if "repeat_of" not in t.user_attrs),
-               "pruned": sum(t.state.name == "PRUNED" for t in trials),
-               "wall_s": sum((t.datetime_complete - t.datetime_start).total_seconds()
-                             for t in trials if t.datetime_complete and t.datetime_start)}
     judged = None
     if best is not None and not args.no_held_out:
-        print(f"best set: trial {best.number}, value {best.value:.4g}; judged on the "
-              "held-out seeds beside the hand-tuned profile", flush=True)
-        judged = read_held_out(out, plan, best.number, args.held_out_runs)
-        if judged is None:
-            judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
-            write_held_out(out, judged, best.number)
-        better = better_on_held_out(judged)
-        provenance = {
-            "description": f"{space.profile}, tuned by study {name}",
-            "study": name, "space": space.name, "objective": space.objective,
-            "sampler": plan.sampler, "sets": len(trials), "trial": best.number,
-            "training_seeds": f"{seeds[0]}-{seeds[-1]}",
-            "held_out_seeds": ", ".join(f"{s[0]}-{s[-1]}"
-                                        for s in held_out_seed_sets(args.held_out_runs)),
-            "better_on_held_out": better,
-            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "commit": _commit(), "code": code_fingerprint()}
-        path = write_tuned_profile(out, space, dict(best.params), provenance)
-        print(f"tuned profile: {path} ({'better' if better else 'not better'} than the "
-              "hand-tuned one on the held-out seeds)")
-    from shared.files import write_atomically
-
-    write_atomically(out / "report.md", render_report(plan, summary, best, judged))
+        judged = _judge(args, plan, study, best, pool, out, name)
+    write_atomically(out / "report.md",
+                     render_report(plan, _summary(study, name, pool), best, judged))
     plots = write_plots(study, out)
     print(f"report: {out / 'report.md'}; plots: {', '.join(p.name for p in plots)}")
     return 0
 
+
+def _summary(study, name: str, pool) -> dict:
+    """The study's figures for its report: sets, trials, pruned sets, its sets' time."""
+    trials = finished(study)
+    return {"study": name, "machine": machine(), "pool": pool.describe(), "sets": len(trials),
+            "trials": sum(t.user_attrs.get("trials_run", 0) for t in trials
+                          if "repeat_of" not in t.user_attrs),
+            "pruned": sum(t.state.name == "PRUNED" for t in trials),
+            "wall_s": sum((t.datetime_complete - t.datetime_start).total_seconds()
+                          for t in trials if t.datetime_complete and t.datetime_start)}
+
+
+def _judge(args, plan: StudyPlan, study, best, pool, out: Path, name: str) -> dict:
+    """The best set on the held-out seeds (read back if already judged), and the tuned
+    profile written with its provenance."""
+    print(f"best set: trial {best.number}, value {best.value:.4g}; judged on the held-out "
+          "seeds beside the hand-tuned profile", flush=True)
+    judged = read_held_out(out, plan, best.number, args.held_out_runs)
+    if judged is None:
+        judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
+        write_held_out(out, judged, best.number)
+    better = better_on_held_out(judged)
+    space, seeds = plan.space, plan.seeds
+    provenance = {
+        "description": f"{space.profile}, tuned by study {name}",
+        "study": name, "space": space.name, "objective": space.objective,
+        "sampler": plan.sampler, "sets": len(finished(study)), "trial": best.number,
+        "training_seeds": f"{seeds[0]}-{seeds[-1]}",
+        "held_out_seeds": ", ".join(f"{s[0]}-{s[-1]}"
+                                    for s in held_out_seed_sets(args.held_out_runs)),
+        "better_on_held_out": better,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": _commit(), "code": code_fingerprint()}
+    path = write_tuned_profile(out, space, dict(best.params), provenance)
+    print(f"tuned profile: {path} ({'better' if better else 'not better'} than the "
+          "hand-tuned one on the held-out seeds)")
+    return judged
 
 if __name__ == "__main__":
     sys.exit(main())
