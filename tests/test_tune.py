@@ -125,4 +125,4 @@ def test_running_the_study_again_resumes_it_without_new_trials(study):
     assert "Better on the held-out seeds: no." in (out / "report.md").read_text()
     other = tune(*[a if a != "1" else "2" for a in args])  # two seeds, one held-out run
     assert other.returncode == 2
-    assert "another space, seeds, cells or sampler" in other.stderr
+    assert "another space, seeds, cells, sampler or profile" in other.stderr

@@ -181,6 +181,20 @@ def test_a_study_resumes_only_with_its_own_plan(tmp_path):
         open_study(other, tmp_path, "s")
 
 
+def test_a_study_of_a_profile_that_changed_since_is_not_resumed(tmp_path):
+    from handover.tuning.study import StudyMismatch
+
+    profile = tmp_path / "mine.toml"
+    profile.write_text('extends = "authoritative"\n[controller.spring_snap]\nk = 300.0\n')
+    space = Space("mine", str(profile), "t_a",
+                  (Param("controller.spring_main.k", low=10.0, high=50.0),))
+    plan = StudyPlan(space, (2000,), (("I", "banana", "rotation"),), 1)
+    optimise(open_study(plan, tmp_path / "s", "mine"), plan, MadeUpPool())
+    profile.write_text('extends = "authoritative"\n[controller.spring_snap]\nk = 350.0\n')
+    with pytest.raises(StudyMismatch, match="profile"):
+        open_study(plan, tmp_path / "s", "mine")
+
+
 def test_a_set_drawn_again_is_told_its_first_result_without_running(tmp_path):
     space = Space("grid", "authoritative", "t_a",
                   (Param("controller.spring_main.k", choices=(30.0,)),))

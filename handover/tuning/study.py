@@ -67,8 +67,12 @@ class StudyPlan:
         return sorted(specs, key=longest_first)
 
     def identity(self) -> dict:
-        """What a resumed study must share with the one it resumes (JSON-able)."""
+        """What a resumed study must share with the one it resumes (JSON-able): the
+        profile's values too, since every set is the profile with the set's changes."""
+        from shared.params import profile_data
+
         return json.loads(json.dumps({"space": asdict(self.space), "seeds": self.seeds,
+                                      "profile": profile_data(self.space.profile),
                                       "cells": self.cells, "sampler": self.sampler,
                                       "sampler_seed": self.sampler_seed,
                                       "prune": self.prune}))
@@ -109,8 +113,8 @@ def open_study(plan: StudyPlan, out: Path, name: str):
             _enqueue_profile_values(study, plan.space)
     elif recorded != plan.identity():
         raise StudyMismatch(f"the study {name!r} in {out / JOURNAL} was made with another "
-                            "space, seeds, cells or sampler: resume it with the same, or "
-                            "use another --out")
+                            "space, seeds, cells, sampler or profile: resume it with the "
+                            "same, or use another --out")
     return study
 
 
