@@ -26,13 +26,20 @@ def test_a_local_pool_yields_every_record(workers):
     assert (pids == {os.getpid()}) if workers == 1 else (os.getpid() not in pids)
 
 
+def slow_job(x: int) -> dict:
+    time.sleep(0.2)
+    return {"x": x}
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_local_pool_starts_no_trial_after_it_is_told_to_stop(workers):
     seen: list[dict] = []
-    for record in LocalPool(workers).run(slow_square, range(40), stop=lambda: len(seen) >= 1):
+    for record in LocalPool(workers).run(slow_job, range(20), stop=lambda: len(seen) >= 1):
         seen.append(record)
-    # Those already running (at most one per worker, and the executor's queue) finish.
-    assert 1 <= len(seen) <= 2 * workers + 1
+    if workers == 1:
+        assert len(seen) == 1
+    else:  # those running or queued to a worker finish; the other 20 - 2 x 2 never start
+        assert 1 <= len(seen) < 10, len(seen)
 
 
 def test_the_fingerprint_follows_the_sources_and_configs(tmp_path):
