@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         os.killpg(head.pid, signal.SIGTERM)
         try:
-            head.wait(timeout=30)
+            head.wait(timeout=5)
         except subprocess.TimeoutExpired:  # `ray start --block` lingering over its children
             os.killpg(head.pid, signal.SIGKILL)
         shutil.rmtree(home, ignore_errors=True)
