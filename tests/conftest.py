@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import settings
 
+from handover.procs import REPO_ROOT
 from shared.geometry import axis_angle_to_matrix
 from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
@@ -32,6 +36,22 @@ def private_config_home(tmp_path_factory):
         os.environ.pop("XDG_CONFIG_HOME", None)
     else:
         os.environ["XDG_CONFIG_HOME"] = before
+
+
+# The quick bench's 36 trials on the local process pool, run once per test process: the
+# quick bench's own test reads them, and the Ray test compares its cluster's run with them.
+# Both are in the xdist group "quick_bench", so one worker runs it once (about 50 s on the
+# 2-core VM).
+
+
+@pytest.fixture(scope="session")
+def quick_bench(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """(the output folder of `handover bench --quick --jobs 2`, its process)."""
+    out = tmp_path_factory.mktemp("quick-bench")
+    done = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--jobs", "2",
+                           "--out", str(out)], cwd=REPO_ROOT, capture_output=True, text=True,
+                          timeout=300)  # a hang guard: a shared 2-core VM is slow
+    return out, done
 
 
 @pytest.fixture(scope="session")

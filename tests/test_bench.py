@@ -6,6 +6,7 @@ on synthetic records."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -246,12 +247,12 @@ def test_the_seed_base_reaches_the_trials_and_the_report(quick_trials, tmp_path)
     assert "seed 7 in every cell" in (tmp_path / "report.md").read_text()
 
 
+@pytest.mark.xdist_group("quick_bench")  # conftest.quick_bench
 def test_quick_bench_writes_everything_and_vmc_hands_every_object_over_on_seeds_0_1(
-        tmp_path):
-    out = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--out",
-                          str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
-                         timeout=300)  # a hang guard: a shared 2-core VM is slow
+        quick_bench, tmp_path):
+    ran, out = quick_bench
     assert out.returncode == 0, out.stderr
+    shutil.copytree(ran, tmp_path, dirs_exist_ok=True)  # the Ray test reads the original
     for name in ("report.md", "trials.json", "trials.jsonl", "fig5_trajectories.png",
                  "ta_sr.png"):
         assert (tmp_path / name).stat().st_size > 0, name

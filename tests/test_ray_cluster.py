@@ -19,8 +19,9 @@ import pytest
 from handover.procs import REPO_ROOT
 from tests.cell import free_port
 
-# One cluster for the module: its tests on one xdist worker (scripts/test: loadgroup).
-pytestmark = pytest.mark.xdist_group("ray_cluster")
+# One cluster for the module, and the quick bench's local run (conftest.quick_bench) beside
+# it: its tests on one xdist worker (scripts/test: loadgroup).
+pytestmark = pytest.mark.xdist_group("quick_bench")
 
 COMPARED = ("success", "failure", "t_a", "e_d", "e_theta", "reflex", "transitions",
             "peak_rel_speed_near_still_hand", "peak_kinetic_energy_near_hand")
@@ -66,19 +67,20 @@ def _trials(path):
             for r in json.loads(path.read_text())}
 
 
-def test_the_quick_bench_on_ray_gives_the_process_pools_trials(cluster, tmp_path):
+def test_the_quick_bench_on_ray_gives_the_process_pools_trials(cluster, quick_bench, tmp_path):
     address, env = cluster
-    on_ray = handover(env, "bench", "--quick", "--ray", address, "--out", str(tmp_path / "r"))
+    on_ray = handover(env, "bench", "--quick", "--ray", address, "--out", str(tmp_path))
     assert on_ray.returncode == 0, on_ray.stderr
     assert f"36 trials on Ray cluster {address} (2 CPUs)" in on_ray.stderr
-    local = handover(env, "bench", "--quick", "--jobs", "2", "--out", str(tmp_path / "l"))
+    local_out, local = quick_bench  # the same trials on 2 local worker processes
     assert local.returncode == 0, local.stderr
-    ray_trials, local_trials = (_trials(tmp_path / d / "trials.json") for d in "rl")
+    ray_trials, local_trials = _trials(tmp_path / "trials.json"), _trials(local_out / "trials.json")
     assert len(ray_trials) == 36 and ray_trials.keys() == local_trials.keys()
     for key, r in ray_trials.items():
         for field in COMPARED:
             assert r[field] == local_trials[key][field], (key, field)
-    assert json.loads((tmp_path / "r" / "meta.json").read_text())["pool"].startswith("Ray")
+    assert json.loads((tmp_path / "meta.json").read_text())["pool"].startswith("Ray")
+    assert json.loads((local_out / "meta.json").read_text())["pool"] == "2 local worker process(es)"
 
 
 def test_a_study_runs_its_sets_on_ray(cluster, tmp_path):
