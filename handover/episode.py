@@ -374,6 +374,42 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         failure_reason=outcome.reason)
 
 
+class FirstTarget(NamedTuple):
+    """The controller's inputs on the tick its first tracked hand target reaches it."""
+
+    state: RobotState
+    target: TargetInput
+    alpha: AlphaInput | None
+
+
+def first_target(object_name: str, motion: str, seed: int, start_q=None,
+                 robot: str = "panda") -> FirstTarget:
+    """What the controller is given on the tick it first sees a tracked hand (where it
+    arms, or refuses a target storing more than max_initial_energy), in the trial
+    run_episode runs for these arguments. Before that tick the arm only holds itself,
+    whatever the profile, so any profile's stack can be judged on these inputs
+    (handover.tuning.arming)."""
+    params = SimbotParams(robot=robot) if start_q is None else \
+        SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
+    person = SimulatedPerson.build(params, object_name, motion, seed)
+    sim, bridge = person.robot, _Bridge(person)
+    arm = _VmcArm(load_profile("authoritative"), sim, person)
+    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
+        t = sim.time
+        target = bridge.answer(t)
+        state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
+                           False)
+        previous = arm.previous_target
+        if previous is not None and previous.tracking:  # the stack's input this tick
+            return FirstTarget(state, previous, arm.alpha)
+        tau, _, _ = arm.step(k, t, target, state)
+        arm.before_physics(t)
+        bridge.queued += person.before_step(t)
+        sim.step(tau)
+        person.after_step(sim.time)
+    raise RuntimeError(f"{object_name} {motion} seed {seed}: the hand was never tracked")
+
+
 def _clearance(metres: float) -> str:
     # The meter measures clearances up to FAR_M exactly, and caps the rest there.
     return f"{100 * metres:.1f} cm" if metres < FAR_M else f">= {100 * FAR_M:.0f} cm"

@@ -80,10 +80,14 @@ def _commit() -> str:
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
-def _say_set(number: int, overrides: dict, ev: Evaluation, trials_run: int) -> None:
+def _say_set(number: int, overrides: dict, ev: Evaluation, attrs: dict) -> None:
+    trials_run = attrs["trials_run"]
     t_a = "-" if ev.ta_ratio is None else f"{ev.ta_ratio:.3f}x"
     energy = "-" if ev.energy is None else f"{ev.energy:.3f} J"
     broke = [name for name, c in zip(CONSTRAINTS, ev.constraints) if c > 0]
+    if attrs.get("arming_excess", 0) > 0:
+        broke.append(f"refuses {len(attrs['arming_refused'])} Experiment II starts, "
+                     f"{attrs['arming_excess']} more than the hand-tuned profile")
     verdict = "" if ev.feasible else " (infeasible: " + ", ".join(
         ([f"{trials_run - ev.successes} failed"]
          if ev.successes < trials_run else []) + broke
@@ -113,6 +117,10 @@ def parse_args(argv: list[str] | None):
                         "infeasible set is told as failed), grid (every space entry a list "
                         "of choices), random")
     p.add_argument("--sampler-seed", type=int, default=0)
+    p.add_argument("--arming-seeds", type=int, default=1000,
+                   help="Experiment II starts (training seeds from 2000) a set must arm "
+                        "from as often as the hand-tuned profile does, checked before its "
+                        "trials (0: no check; default 1000, about 2 minutes on 2 cores)")
     p.add_argument("--no-prune", action="store_true",
                    help="run every trial of a set, even after one failed")
     p.add_argument("--held-out-runs", type=int, default=20,
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = tuple(range(args.train_base, args.train_base + args.seeds))
     try:
         plan = StudyPlan(space, seeds, _cells(args.cell), args.sets, args.sampler,
-                         args.sampler_seed, not args.no_prune)
+                         args.sampler_seed, not args.no_prune, args.arming_seeds)
         if plan.sampler == "grid":
             space.grid()
     except ValueError as exc:
@@ -159,7 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"study {name!r} in {out}: {before} of {plan.sets} sets done; each set "
           f"{len(plan.specs())} trials (seeds {seeds[0]}-{seeds[-1]}, {len(plan.cells)} "
           f"cells) on {pool.describe()}", flush=True)
-    optimise(study, plan, pool, on_set=_say_set)
+    arming = None
+    if before < plan.sets and plan.arming_seeds:
+        arming = plan.arming(pool)
+        print(f"arming: the hand-tuned profile refuses {len(arming.baseline)} of "
+              f"{plan.arming_seeds} Experiment II starts (seeds {sorted(arming.baseline)})",
+              flush=True)
+    optimise(study, plan, pool, on_set=_say_set, arming=arming)
     best = best_feasible(study)
     judged = None
     if best is not None and not args.no_held_out:
@@ -178,6 +192,7 @@ def _summary(study, name: str, pool) -> dict:
             "trials": sum(t.user_attrs.get("trials_run", 0) for t in trials
                           if "repeat_of" not in t.user_attrs),
             "pruned": sum(t.state.name == "PRUNED" for t in trials),
+            "arming_pruned": sum(t.user_attrs.get("arming_excess", 0) > 0 for t in trials),
             "wall_s": sum((t.datetime_complete - t.datetime_start).total_seconds()
                           for t in trials if t.datetime_complete and t.datetime_start)}
 

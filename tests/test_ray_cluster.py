@@ -86,10 +86,11 @@ def test_the_quick_bench_on_ray_gives_the_process_pools_trials(cluster, quick_be
 def test_a_study_runs_its_sets_on_ray(cluster, tmp_path):
     address, env = cluster
     done = handover(env, "tune", "--space", "authoritative", "--sets", "2", "--seeds", "1",
-                    "--cell", "I:spoon:translation", "--no-held-out", "--ray", address,
-                    "--out", str(tmp_path))
+                    "--cell", "I:spoon:translation", "--no-held-out", "--arming-seeds", "2",
+                    "--ray", address, "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     assert "on Ray cluster" in done.stdout
+    assert "arming: the hand-tuned profile refuses 0 of 2 Experiment II starts" in done.stdout
     sets = [line for line in done.stdout.splitlines() if line.startswith("set ")]
     assert len(sets) == 2 and "1/1 succeeded" in sets[0]  # the hand-tuned set first
 

@@ -42,7 +42,7 @@ def study(tmp_path_factory):
     space.write_text(SPACE)
     args = ("--space", str(space), "--sets", "4", "--seeds", "1", "--cell",
             "I:banana:rotation", "--sampler", "grid", "--held-out-runs", "1", "--jobs", "2",
-            "--out", str(out))
+            "--arming-seeds", "4", "--out", str(out))
     done = tune(*args)
     assert done.returncode == 0, done.stderr
     return out, args, done
@@ -102,6 +102,8 @@ def test_the_report_and_plots_are_written(study):
     assert "| `gripper.close_after_s` | 1 | 2 |" in report
     assert "0-0, hand-tuned" in report and "1000-1000, tuned" in report
     assert "Better on the held-out seeds: no." in report
+    assert "first target of 4 Experiment II starts (seeds 2000-2003)" in report
+    assert "It refuses 0 of the 4 Experiment II starts" in report
     held_out = [json.loads(line) for line in (out / "held-out.jsonl").read_text().splitlines()]
     assert sorted((r["seed_set"], r["tuned"], r["seed"]) for r in held_out) == [
         ("0-0", False, 0), ("0-0", True, 0), ("1000-1000", False, 1000),

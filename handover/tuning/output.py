@@ -14,7 +14,7 @@ from pathlib import Path
 from handover.bench.cli import run_trial
 from handover.tuning.score import Evaluation, evaluate, ta_ratios
 from handover.tuning.space import Space
-from handover.tuning.study import HELD_OUT_SEEDS, StudyPlan
+from handover.tuning.study import ARMING_SEEDS, HELD_OUT_SEEDS, StudyPlan
 from shared.files import write_atomically
 
 
@@ -137,7 +137,8 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
            f"failure; {summary['trials']} trials in {summary['wall_s']:.0f} s of its sets' run",
            f"- training seeds: {_seed_text(plan.seeds)} in each of {len(plan.cells)} cells; "
            "held out (never run by the study): "
-           + ", ".join(f"{s[0]}-{s[-1]}" for s in HELD_OUT_SEEDS), ""]
+           + ", ".join(f"{s[0]}-{s[-1]}" for s in HELD_OUT_SEEDS)]
+    out += _arming_lines(plan, summary) + [""]
     if best is None:
         out += ["No parameter set met every constraint at SR 100 % on the training seeds: "
                 "nothing to ship.", ""]
@@ -146,10 +147,25 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
     out += ["## The best set (training seeds)", "", "| parameter | hand-tuned | tuned |",
             "| --- | --- | --- |"]
     out += [f"| `{k}` | {_fmt(hand.get(k), 4)} | {_fmt(v, 4)} |" for k, v in best.params.items()]
-    out += ["", f"Training value {best.value:.4g} (trial {best.number}).", ""]
+    out += ["", f"Training value {best.value:.4g} (trial {best.number})."]
+    if "arming_refused" in best.user_attrs:
+        out += [f"It refuses {len(best.user_attrs['arming_refused'])} of the "
+                f"{plan.arming_seeds} Experiment II starts of the arming check."]
+    out += [""]
     if judged:
         out += _held_out_section(judged)
     return "\n".join(out)
+
+
+def _arming_lines(plan: StudyPlan, summary: dict) -> list[str]:
+    if not plan.arming_seeds:
+        return ["- arming: not checked (a set's springs may refuse more Experiment II "
+                "starts than the training seeds show)"]
+    return [f"- arming: each set's controller judged on the first target of "
+            f"{plan.arming_seeds} Experiment II starts (seeds {ARMING_SEEDS[0]}-"
+            f"{ARMING_SEEDS[plan.arming_seeds - 1]}) before its trials; "
+            f"{summary.get('arming_pruned', 0)} set(s) refused more of them than the "
+            "hand-tuned profile and ran no trial"]
 
 
 def _held_out_section(judged: dict) -> list[str]:

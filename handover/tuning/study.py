@@ -21,6 +21,7 @@ from handover.bench.plan import (
     TrialSpec,
     longest_first,
 )
+from handover.tuning.arming import ArmingCheck
 from handover.tuning.score import CONSTRAINTS, Evaluation, evaluate, should_stop
 from handover.tuning.space import Space
 from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
@@ -28,6 +29,9 @@ from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
 SAMPLERS = ("tpe", "cmaes", "grid", "random")
 # Training seeds: a study's sets each run the first --seeds of these (docs/tuning.md).
 TRAIN_SEEDS = tuple(range(2000, 2200))
+# Experiment II's starts a set's arming is judged on (handover.tuning.arming): the first
+# --arming-seeds of these, training seeds too, never held out.
+ARMING_SEEDS = tuple(range(2000, 3000))
 HELD_OUT_SEEDS = (tuple(range(0, 20)), tuple(range(1000, 1020)))  # never in a study
 JOURNAL = "study.journal"
 
@@ -50,8 +54,11 @@ class StudyPlan:
     sampler: str = "tpe"
     sampler_seed: int = 0
     prune: bool = True
+    arming_seeds: int = 0  # Experiment II starts each set must arm from (0: no check)
 
     def __post_init__(self) -> None:
+        if not 0 <= self.arming_seeds <= len(ARMING_SEEDS):
+            raise ValueError(f"arming seeds {self.arming_seeds}: 0 to {len(ARMING_SEEDS)}")
         held = set().union(*HELD_OUT_SEEDS) & set(self.seeds)
         if held:
             raise ValueError(f"training seeds {sorted(held)} are held-out seeds "
@@ -75,7 +82,14 @@ class StudyPlan:
                                       "profile": profile_data(self.space.profile),
                                       "cells": self.cells, "sampler": self.sampler,
                                       "sampler_seed": self.sampler_seed,
-                                      "prune": self.prune}))
+                                      "prune": self.prune,
+                                      "arming_seeds": self.arming_seeds}))
+
+    def arming(self, pool) -> ArmingCheck | None:
+        """The arming check over the plan's Experiment II starts, made on `pool`."""
+        if not self.arming_seeds:
+            return None
+        return ArmingCheck.make(self.space.profile, ARMING_SEEDS[:self.arming_seeds], pool)
 
 
 def make_sampler(plan: StudyPlan):
@@ -151,16 +165,20 @@ def run_set(plan: StudyPlan, overrides: dict, pool,
     return records, evaluate(records, plan.space.objective, planned=len(specs))
 
 
-def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None) -> None:
+def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None,
+             arming: ArmingCheck | None = None) -> None:
     """Run parameter sets until the study has `plan.sets` of them. A set drawn again is
-    not run again: its trials are deterministic, so it is told its first result."""
+    not run again: its trials are deterministic, so it is told its first result. With
+    `arming`, a set that would refuse more Experiment II starts than the hand-tuned
+    profile runs no trial: it is told as infeasible (and pruned)."""
     remaining = plan.sets - len(finished(study))
     if remaining > 0:
-        study.optimize(lambda trial: _objective(trial, study, plan, pool, on_set),
+        study.optimize(lambda trial: _objective(trial, study, plan, pool, on_set, arming),
                        n_trials=remaining, gc_after_trial=False)
 
 
-def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None) -> float:
+def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None,
+               arming: ArmingCheck | None) -> float:
     import optuna
 
     overrides = {p.key: p.suggest(trial) for p in plan.space.params}
@@ -169,14 +187,20 @@ def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None) -> 
         ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
         attrs.pop("hand_tuned", None)
     else:
-        records, ev = run_set(plan, overrides, pool)
-        attrs = _set_attrs(records, ev)
+        refused = arming.refused(overrides) if arming else ()
+        excess = len(refused) - len(arming.baseline) if arming else 0
+        records, ev = ([], evaluate([], plan.space.objective, len(plan.specs()))) \
+            if excess > 0 else run_set(plan, overrides, pool)
+        attrs = _set_attrs(records, ev) | ({"arming_refused": list(refused),
+                                            "arming_excess": excess} if arming else {})
     for key, value in attrs.items():
         trial.set_user_attr(key, value)
     for name, value in zip(CONSTRAINTS, ev.constraints):
         trial.set_constraint(name, value)
+    if arming:
+        trial.set_constraint("arming", float(attrs["arming_excess"]))
     if on_set:
-        on_set(trial.number, overrides, ev, attrs["trials_run"])
+        on_set(trial.number, overrides, ev, attrs)
     if plan.prune and (attrs["trials_run"] < ev.n or not ev.feasible):
         trial.report(ev.value, step=attrs["trials_run"])
         raise optuna.TrialPruned(f"{ev.successes} of {ev.n} trials succeeded")

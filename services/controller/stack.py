@@ -133,6 +133,7 @@ class ControlStack:
         self.limiter = TorqueLimiter(self.limits)
         self.armed = False
         self.refusals = 0
+        self.arming_energy: float | None = None  # of the last first target it judged (J)
         self._warned_gravity = False
         self._key: tuple | None = None  # the hand frame `_prepared` was made from
         # ... and the arrays it came in: a target restamped for the next tick carries the
@@ -236,7 +237,7 @@ class ControlStack:
              gravity: bool, shift_x: float) -> TickOutput:
         """Refuse a first target whose stored virtual energy is above the bound: the
         tick is then made again without a target."""
-        energy = out.energy
+        energy = self.arming_energy = out.energy
         if energy <= self.params.max_initial_energy:
             self.armed = True
             self.event(state.stamp, "armed", "info", f"initial virtual energy {energy:.2f} J")
