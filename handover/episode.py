@@ -363,6 +363,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     clock.lap("record")
     safety = meter.figures()
     clock.lap("safety")
+    reason = outcome.reason if outcome.success else _refusal(arm, profile) or outcome.reason
     return EpisodeResult(
         object=object_name, motion=motion, seed=seed, success=outcome.success,
         failure=outcome.failure, t_a_s=outcome.t_a,
@@ -371,7 +372,17 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         transitions=arm.transitions, metrics=asdict(metrics) if metrics else None,
         controller=controller, profile=profile.name, start_q=tuple(params.start_q),
         brought_at=person.brought_at, trace=recorded, safety=safety,
-        failure_reason=outcome.reason)
+        failure_reason=reason)
+
+
+def _refusal(arm, profile: Profile) -> str | None:
+    """Why a VMC arm never moved, if its controller refused the first target."""
+    stack = getattr(arm, "stack", None)
+    if stack is None or stack.armed or not stack.refusals:
+        return None
+    return (f"the controller refused every target: its stored virtual energy stayed above "
+            f"max_initial_energy (last {stack.arming_energy:.1f} J > "
+            f"{profile.controller.max_initial_energy:.0f} J)")
 
 
 class FirstTarget(NamedTuple):

@@ -82,20 +82,23 @@ def _commit() -> str:
 
 def _say_set(number: int, overrides: dict, ev: Evaluation, attrs: dict) -> None:
     trials_run = attrs["trials_run"]
+    values = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                      for k, v in overrides.items())
+    if attrs.get("arming_excess", 0) > 0:
+        print(f"set {number:3d}: not run: refuses {len(attrs['arming_refused'])} Experiment "
+              f"II starts, {attrs['arming_excess']} more than the hand-tuned profile  "
+              f"{values}", flush=True)
+        return
     t_a = "-" if ev.ta_ratio is None else f"{ev.ta_ratio:.3f}x"
     energy = "-" if ev.energy is None else f"{ev.energy:.3f} J"
     broke = [name for name, c in zip(CONSTRAINTS, ev.constraints) if c > 0]
-    if attrs.get("arming_excess", 0) > 0:
-        broke.append(f"refuses {len(attrs['arming_refused'])} Experiment II starts, "
-                     f"{attrs['arming_excess']} more than the hand-tuned profile")
     verdict = "" if ev.feasible else " (infeasible: " + ", ".join(
         ([f"{trials_run - ev.successes} failed"]
          if ev.successes < trials_run else []) + broke
         + ([f"stopped after {trials_run} of {ev.n}"] if trials_run < ev.n else [])) + ")"
     print(f"set {number:3d}: {ev.successes}/{trials_run} succeeded, t_a {t_a} the paper's, "
           f"energy {energy}, still-hand {ev.still_hand_speed:.3f} m/s, value {ev.value:.4g}"
-          f"{verdict}  " + " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                                   for k, v in overrides.items()), flush=True)
+          f"{verdict}  {values}", flush=True)
 
 
 def parse_args(argv: list[str] | None):

@@ -15,7 +15,7 @@ from handover.tuning.space import Param, Space
 from handover.tuning.study import StudyPlan, best_feasible, open_study, optimise
 from tests.test_tuning import MadeUpPool
 
-# A training seed whose random start the hand-tuned springs start from (46.6 J against
+# A training seed whose random start the hand-tuned springs start from (48.2 J against
 # the 50 J bound) and a 23 N long-range spring does not (50.3 J).
 NEAR_THE_BOUND = 2273
 STRONGER = {"controller.spring_main.fmax": 23.0}
@@ -38,6 +38,9 @@ def test_the_check_predicts_which_sets_start_the_trial_and_which_time_out(check)
         assert r.success is starts
         if not starts:  # the refused target: the arm never moved toward the hand
             assert r.failure == "timeout" and r.transitions == []
+            assert r.failure_reason == (
+                "the controller refused every target: its stored virtual energy stayed "
+                "above max_initial_energy (last 50.4 J > 50 J)")
 
 
 def test_a_set_that_refuses_more_starts_runs_no_trial(check, tmp_path):

@@ -72,7 +72,8 @@ def run_trial(job: tuple[TrialSpec, dict]) -> dict:
     try:
         outcome = _episode_fields(spec, overrides)
     except Exception:
-        outcome = {"success": False, "failure": "error", **dict.fromkeys(METRICS),
+        outcome = {"success": False, "failure": "error", "failure_reason": None,
+                   **dict.fromkeys(METRICS),
                    **dict.fromkeys(SAFETY_KEYS), "duration_s": None, "start_q": None,
                    "brought_at": None, "transitions": [], "trace": None,
                    "traceback": traceback.format_exc()}
@@ -87,7 +88,7 @@ def _episode_fields(spec: TrialSpec, overrides: dict) -> dict:
                     bring=bring_for(spec.profile), trace=spec.trace)
     metrics = r.metrics or {}
     safety = r.safety or {}
-    return ({"success": r.success, "failure": r.failure}
+    return ({"success": r.success, "failure": r.failure, "failure_reason": r.failure_reason}
             | {m: metrics.get(m) for m in METRICS}
             | {k: safety.get(k) for k in SAFETY_KEYS} | safety
             | {"duration_s": r.duration_s, "start_q": list(r.start_q),

@@ -178,7 +178,9 @@ def _held_out_section(judged: dict) -> list[str]:
         for label, (_, ev) in pair.items():
             out.append(_evaluation_row(f"{name}, {label}", ev))
     failed = [f"{name}, {label}: {r['experiment']} {r['object']} {r['motion']} seed "
-              f"{r['seed']}, {r['failure']}" for name, pair in judged.items()
+              f"{r['seed']}, {r['failure']}" + (f" ({r['failure_reason']})"
+                                                 if r.get("failure_reason") else "")
+              for name, pair in judged.items()
               for label, (records, _) in pair.items() for r in records if not r["success"]]
     if failed:
         out += ["", "Failed held-out trials (held-out.jsonl has every record):", ""]
