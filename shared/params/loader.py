@@ -8,6 +8,7 @@ ConfigError naming the key, and so does a value the dataclass's `__post_init__` 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -44,8 +45,7 @@ def build(cls: type, data: Any, where: str = "") -> Any:
     """Build dataclass `cls` from plain TOML data, checking every key and type."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where or cls.__name__}: expected a table, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints, fields = _schema(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{_join(where, unknown[0])}: unknown key (known: {sorted(fields)})")
@@ -61,6 +61,13 @@ def build(cls: type, data: Any, where: str = "") -> Any:
         return cls(**kwargs)
     except ConfigError as exc:
         raise ConfigError(f"{where + '.' if where else ''}{exc}") from None
+
+
+@functools.cache
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    """(type hints, fields) of dataclass `cls`: resolved once per class, since every
+    trial of a bench worker loads a profile and the catalog."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
 
 
 def _convert(tp: Any, value: Any, key: str) -> Any:
