@@ -6,7 +6,9 @@ cell, --seeds seeds each) at training seeds only (from 2000). The objective is S
 then the mean t_a over the paper's (or, for the cooperative space, the peak kinetic
 energy near the hand); the constraints, in every trial: no reflex, no contact, the TCP
 within 0.25 m/s of a still hand within 20 cm, joints within 80 % of their speed limit.
-A set is stopped as soon as one of its trials fails (Optuna's pruned state).
+A set is stopped as soon as one of its trials fails (Optuna's pruned state), and runs no
+trial at all if its controller would refuse to start more of 1000 Experiment II starts
+than the hand-tuned profile's does (--arming-seeds; handover.tuning.arming).
 
 The study is stored in --out/study.journal and resumes when run again with the same
 arguments (more --sets adds sets). Its best set is then run on the held-out seeds 0-19
