@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 
+from handover.procs import REPO_ROOT
 from handover.tuning.output import better_on_held_out, tuned_profile_text
 from handover.tuning.score import FAILURE_WEIGHT, evaluate, should_stop
 from handover.tuning.space import Param, Space, load_space
@@ -31,11 +32,12 @@ def record(success=True, t_a=2.0, obj="banana", motion="rotation", seed=2000, **
 # --- the search space ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["authoritative", "cooperative"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in (REPO_ROOT / "configs" / "tuning")
+                                         .glob("*.toml")))
 def test_the_shipped_spaces_load_and_contain_their_profiles_values(name):
     space = load_space(name)
-    assert space.profile == name and space.params
-    profile = load_profile(name)
+    assert name.startswith(space.profile) and space.params
+    profile = load_profile(space.profile)
     for p in space.params:
         section, *path = p.key.split(".")
         value = getattr(profile, section)
