@@ -394,17 +394,17 @@ class FirstTarget(NamedTuple):
 
 
 def first_target(object_name: str, motion: str, seed: int, start_q=None,
-                 robot: str = "panda") -> FirstTarget:
+                 profile_name: str = "authoritative", robot: str = "panda") -> FirstTarget:
     """What the controller is given on the tick it first sees a tracked hand (where it
     arms, or refuses a target storing more than max_initial_energy), in the trial
     run_episode runs for these arguments. Before that tick the arm only holds itself,
-    whatever the profile, so any profile's stack can be judged on these inputs
-    (handover.tuning.arming)."""
+    whatever the springs, so the stack of the profile with other springs can be judged
+    on these inputs (handover.tuning.arming)."""
     params = SimbotParams(robot=robot) if start_q is None else \
         SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
     person = SimulatedPerson.build(params, object_name, motion, seed)
     sim, bridge = person.robot, _Bridge(person)
-    arm = _VmcArm(load_profile("authoritative"), sim, person)
+    arm = _VmcArm(load_profile(profile_name), sim, person)
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = sim.time
         target = bridge.answer(t)

@@ -23,9 +23,12 @@ from shared.params import load_profile
 ARMING_SEEDS = 200  # Experiment II starts a study judges each set's arming on
 
 
-def experiment_two_first_target(seed: int) -> tuple[int, FirstTarget]:
-    """(seed, the controller's inputs at its first target in Experiment II's trial)."""
-    return seed, first_target(EXP2_OBJECT, EXP2_MOTION, seed, start_q=exp2_start_pose(seed))
+def experiment_two_first_target(job: tuple[str, int]) -> tuple[int, FirstTarget]:
+    """(seed, the controller's inputs at its first target in Experiment II's trial) for
+    a job (profile, seed)."""
+    profile, seed = job
+    return seed, first_target(EXP2_OBJECT, EXP2_MOTION, seed, start_q=exp2_start_pose(seed),
+                              profile_name=profile)
 
 
 def arming_energy(controller_params, inputs: FirstTarget) -> float:
@@ -50,7 +53,7 @@ class ArmingCheck:
     def make(cls, profile: str, seeds, pool) -> ArmingCheck:
         """The inputs for `seeds`, made on `pool` (handover.pool)."""
         seeds = tuple(seeds)
-        made = dict(pool.run(experiment_two_first_target, seeds))  # in finishing order
+        made = dict(pool.run(experiment_two_first_target, [(profile, s) for s in seeds]))
         inputs = tuple(made[s] for s in seeds)
         check = cls(profile, seeds, inputs, ())
         return cls(profile, seeds, inputs, check.refused({}))
