@@ -15,10 +15,11 @@ from handover.tuning.space import Param, Space
 from handover.tuning.study import StudyPlan, best_feasible, open_study, optimise
 from tests.test_tuning import MadeUpPool
 
-# A training seed whose random start the hand-tuned springs start from (48.2 J against
-# the 50 J bound) and a 23 N long-range spring does not (50.3 J).
+# A training seed whose random start the hand-tuned springs (40 N/m, 20 N) start from
+# (48.2 J against the 50 J bound) and a 23 N long-range spring does not (50.3 J).
 NEAR_THE_BOUND = 2273
-STRONGER = {"controller.spring_main.fmax": 23.0}
+HAND_TUNED = {"controller.spring_main.k": 40.0, "controller.spring_main.fmax": 20.0}
+STRONGER = HAND_TUNED | {"controller.spring_main.fmax": 23.0}
 
 
 @pytest.fixture(scope="module")
@@ -27,12 +28,12 @@ def check() -> ArmingCheck:
 
 
 def test_the_check_predicts_which_sets_start_the_trial_and_which_time_out(check):
-    assert check.baseline == ()
+    assert check.baseline == () and check.refused(HAND_TUNED) == ()
     assert check.refused(STRONGER) == (NEAR_THE_BOUND,)
-    hand, stronger = check.energies({}), check.energies(STRONGER)
+    hand, stronger = check.energies(HAND_TUNED), check.energies(STRONGER)
     assert all(h < 50.0 for h in hand) and stronger[1] > 50.0 > hand[1]
     start = exp2_start_pose(NEAR_THE_BOUND)
-    for overrides, starts in (({}, True), (STRONGER, False)):
+    for overrides, starts in ((HAND_TUNED, True), (STRONGER, False)):
         r = run_episode(EXP2_OBJECT, EXP2_MOTION, NEAR_THE_BOUND, "authoritative", overrides,
                         start_q=start)
         assert r.success is starts
@@ -47,7 +48,7 @@ def test_a_set_that_refuses_more_starts_runs_no_trial(check, tmp_path):
     from optuna.trial import TrialState
 
     space = Space("arming", "authoritative", "t_a",
-                  (Param("controller.spring_main.k", choices=(40.0,)),  # the profile's
+                  (Param("controller.spring_main.k", choices=(40.0,)),
                    Param("controller.spring_main.fmax", choices=(20.0, 23.0))))
     plan = StudyPlan(space, (2000,), (("I", "banana", "rotation"),), 2, "grid",
                      arming_seeds=2)
