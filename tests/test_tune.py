@@ -13,13 +13,14 @@ import pytest
 
 from handover.procs import REPO_ROOT
 from handover.tuning.study import HELD_OUT_SEEDS
+from shared.params import load_profile
 
 # One study for the module: its tests on one xdist worker (scripts/test: loadgroup).
 pytestmark = pytest.mark.xdist_group("tune_study")
 
-# Both values of each parameter are worse than the hand-tuned profile's (close_after_s
-# 1.0 s, main spring 40 N/m): closing 2 s after activation beats 3 s, a 40 N/m spring
-# beats 10 N/m. The study must find (2.0, 40.0), which the profile does not hold.
+# Both values of each parameter are worse than the profile's (close_after_s 0.65 s, main
+# spring 29.6 N/m): closing 2 s after activation beats 3 s, a 40 N/m spring beats 10 N/m.
+# The study must find (2.0, 40.0), which the profile does not hold.
 SPACE = """
 profile = "authoritative"
 objective = "t_a"
@@ -99,7 +100,8 @@ def test_the_tuned_profile_loads_and_hands_over(study):
 def test_the_report_and_plots_are_written(study):
     out, _, _ = study
     report = (out / "report.md").read_text()
-    assert "| `gripper.close_after_s` | 1 | 2 |" in report
+    hand = load_profile("authoritative").gripper.close_after_s
+    assert f"| `gripper.close_after_s` | {hand:.4g} | 2 |" in report
     assert "0-0, hand-tuned" in report and "1000-1000, tuned" in report
     assert "Better on the held-out seeds: no." in report
     assert "first target of 4 Experiment II starts (seeds 2000-2003)" in report
