@@ -26,6 +26,7 @@ import datetime
 import os
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 from handover.pool import ROOT, CodeMismatch, code_fingerprint, make_pool
@@ -198,6 +199,8 @@ def _summary(study, name: str, pool) -> dict:
                           if "repeat_of" not in t.user_attrs),
             "pruned": sum(t.state.name == "PRUNED" for t in trials),
             "arming_pruned": sum(t.user_attrs.get("arming_excess", 0) > 0 for t in trials),
+            "failures": Counter(f for t in trials if "repeat_of" not in t.user_attrs
+                                for f in t.user_attrs.get("failures", ())).most_common(),
             "wall_s": sum((t.datetime_complete - t.datetime_start).total_seconds()
                           for t in trials if t.datetime_complete and t.datetime_start)}
 

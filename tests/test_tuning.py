@@ -249,3 +249,16 @@ def test_the_pareto_front_keeps_the_sets_no_other_beats_in_both():
 
     points = [(0.9, 0.20), (0.7, 0.25), (0.8, 0.22), (0.85, 0.23), (0.7, 0.26), (1.0, 0.20)]
     assert pareto_front(points) == [1, 2, 0]
+
+
+def test_a_study_with_nothing_to_ship_lists_the_trials_that_failed_its_sets():
+    from handover.tuning.output import render_report
+
+    summary = {"study": "s", "machine": "m", "pool": "p", "sets": 3, "pruned": 3,
+               "trials": 40, "wall_s": 10.0,
+               "failures": [("spoon rotation seed 2002: timeout", 3),
+                            ("banana rotation seed 2000: drop", 1)]}
+    text = render_report(_plan(sets=3), summary, None, None)
+    assert "nothing to ship" in text
+    assert text.index("- spoon rotation seed 2002: timeout: 3") < \
+        text.index("- banana rotation seed 2000: drop: 1")

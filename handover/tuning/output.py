@@ -141,7 +141,7 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
     out += _arming_lines(plan, summary) + [""]
     if best is None:
         out += ["No parameter set met every constraint at SR 100 % on the training seeds: "
-                "nothing to ship.", ""]
+                "nothing to ship.", ""] + _failure_lines(summary)
         return "\n".join(out)
     hand = space.profile_values()
     out += ["## The best set (training seeds)", "", "| parameter | hand-tuned | tuned |",
@@ -155,6 +155,15 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
     if judged:
         out += _held_out_section(judged)
     return "\n".join(out)
+
+
+def _failure_lines(summary: dict) -> list[str]:
+    """The failed training trials, with how many sets each failed in (the most first)."""
+    failures = summary.get("failures") or []
+    if not failures:
+        return []
+    return (["The training trials that failed, with the number of sets they failed in:", ""]
+            + [f"- {trial}: {sets}" for trial, sets in failures[:15]] + [""])
 
 
 def _arming_lines(plan: StudyPlan, summary: dict) -> list[str]:
