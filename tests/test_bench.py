@@ -115,7 +115,8 @@ def fake_episode(raise_for=(), stop_after=None, calls=None):
         if seed in raise_for:
             raise ValueError(f"boom on seed {seed}")
         return SimpleNamespace(
-            success=True, failure=None, metrics={m: 1.0 for m in METRICS}, duration_s=3.0,
+            success=True, failure=None, failure_reason=None,
+            metrics={m: 1.0 for m in METRICS}, duration_s=3.0,
             start_q=(0.0,) * 7, brought_at=None, transitions=[], trace=None,
             safety={"peak_dq_ratio": 0.5, "peak_tcp_speed": 0.3,
                     "peak_rel_speed_near_hand": 0.1, "peak_kinetic_energy_near_hand": 0.2,

@@ -185,11 +185,18 @@ def test_the_repulsor_pushes_the_hand_body_and_fades_with_alpha(profile):
 
 
 def test_cooperative_profile_is_authoritative_without_the_snap_spring_or_the_funnel():
+    """... and with the hand-tuned springs, damper and closing it was judged with (the
+    authoritative profile's are a study's, docs/tuning.md)."""
     auth, coop = load_profile("authoritative"), load_profile("cooperative")
     assert coop.controller.spring_snap.fmax == 0.0
     assert auth.controller.funnel.enabled and not coop.controller.funnel.enabled
+    hand_tuned = {"controller.spring_main.k": 40.0, "controller.spring_main.fmax": 20.0,
+                  "controller.spring_snap.k": 300.0, "controller.damper.c1": 10.0,
+                  "gripper.close_after_s": 1.0, "gripper.alpha_rate": 0.2}
+    auth = load_profile("authoritative", hand_tuned)
     assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap,
                                funnel=auth.controller.funnel) == auth.controller
+    assert coop.gripper == auth.gripper
 
 
 def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):

@@ -101,8 +101,8 @@ def test_a_driver_with_other_code_than_the_cluster_is_refused(cluster, tmp_path)
     for top in ("handover", "services", "shared", "configs"):
         shutil.copytree(REPO_ROOT / top, copy / top,
                         ignore=shutil.ignore_patterns("__pycache__"))
-    spring = copy / "configs" / "profiles" / "authoritative.toml"
-    spring.write_text(spring.read_text().replace("k = 40.0", "k = 41.0", 1))
+    profile = copy / "configs" / "profiles" / "authoritative.toml"
+    profile.write_text(profile.read_text() + "\n# another commit's profile\n")
     # The driver imports the copy; the cluster's workers, which Ray gives the driver's
     # working directory (an empty one here) and their own environment, import this
     # checkout: as a node with another commit installed would.

@@ -120,7 +120,7 @@ def test_a_study_never_trains_on_held_out_seeds():
 
 class MadeUpPool:
     """Records made up from a set's parameters: a main spring under 20 N/m times out on
-    seed 2001; t_a falls with the spring, and 30 N/m is planted best (t_a is least
+    seed 2001; t_a falls with the spring, and 45 N/m is planted best (t_a is least
     there). It honours `stop` as the real pools do: no trial starts after it says so."""
 
     def __init__(self) -> None:
@@ -131,7 +131,7 @@ class MadeUpPool:
             self.jobs.append((spec, overrides))
             k = overrides["controller.spring_main.k"]
             ok = not (k < 20 and spec.seed == 2001)
-            yield record(ok, t_a=1.0 + abs(k - 30.0) / 30.0, obj=spec.object,
+            yield record(ok, t_a=1.0 + abs(k - 45.0) / 30.0, obj=spec.object,
                          motion=spec.motion, seed=spec.seed)
             if stop and stop():
                 return
@@ -152,7 +152,8 @@ def test_the_study_starts_from_the_profile_prunes_failing_sets_and_finds_the_bes
     optimise(study, plan, pool)
     trials = study.trials
     assert len(trials) == 12
-    assert trials[0].params == {"controller.spring_main.k": 40.0}  # the profile's own
+    own = load_profile("authoritative").controller.spring_main.k
+    assert trials[0].params == {"controller.spring_main.k": own}  # the profile's own
     assert trials[0].user_attrs["hand_tuned"]
     for t in trials:
         k = t.params["controller.spring_main.k"]
@@ -163,7 +164,7 @@ def test_the_study_starts_from_the_profile_prunes_failing_sets_and_finds_the_bes
     best = best_feasible(study)
     complete = [t for t in trials if t.state is TrialState.COMPLETE]
     assert best.value == min(t.value for t in complete)
-    assert abs(best.params["controller.spring_main.k"] - 30.0) < abs(40.0 - 30.0)
+    assert abs(best.params["controller.spring_main.k"] - 45.0) < abs(own - 45.0) / 2
     seeds = {spec.seed for spec, _ in pool.jobs}
     assert seeds <= {2000, 2001, 2002}
 
