@@ -1,10 +1,8 @@
 """Will a parameter set's controller start at all? The stack refuses a first target that
-stores more virtual energy than `max_initial_energy` (docs/safety.md), and a refused
-Experiment II trial waits for a target it never takes: a timeout. The stored energy
-grows with the springs (the long-range spring's fmax most), so a set with stronger
-springs refuses more of Experiment II's random start poses, most of which a study's few
-seeds never draw (a study tuned on 8 seeds chose an fmax that refused 2 of the 40
-held-out starts; docs/tuning.md).
+stores more virtual energy than `max_initial_energy`, and a refused Experiment II trial
+waits for a target it never takes: a timeout. The stored energy grows with the springs,
+so a set with stronger springs refuses more of Experiment II's random start poses, most
+of which a study's few training seeds never draw (docs/tuning.md has the figures).
 
 The check is cheap: the controller's inputs at its first tracked target are the same
 for every set (before it the arm only holds itself), so they are made once per study,
@@ -19,8 +17,6 @@ from handover.bench.plan import EXP2_MOTION, EXP2_OBJECT, exp2_start_pose
 from handover.episode import FirstTarget, first_target
 from services.controller.stack import ControlStack
 from shared.params import load_profile
-
-ARMING_SEEDS = 200  # Experiment II starts a study judges each set's arming on
 
 
 def experiment_two_first_target(job: tuple[str, int]) -> tuple[int, FirstTarget]:
@@ -66,7 +62,3 @@ class ArmingCheck:
         """The seeds whose first target the set's controller refuses."""
         bound = load_profile(self.profile, overrides).controller.max_initial_energy
         return tuple(s for s, e in zip(self.seeds, self.energies(overrides)) if e > bound)
-
-    def excess(self, overrides: dict) -> float:
-        """Refusals beyond the hand-tuned profile's (<= 0: no more than it)."""
-        return float(len(self.refused(overrides)) - len(self.baseline))
