@@ -21,7 +21,7 @@ from tests.cell import free_port
 
 # One cluster for the module, and the quick bench's local run (conftest.quick_bench) beside
 # it: its tests on one xdist worker (scripts/test: loadgroup).
-pytestmark = pytest.mark.xdist_group("quick_bench")
+pytestmark = [pytest.mark.xdist_group("quick_bench"), pytest.mark.full]
 
 COMPARED = ("success", "failure", "t_a", "e_d", "e_theta", "reflex", "transitions",
             "peak_rel_speed_near_still_hand", "peak_kinetic_energy_near_hand")

@@ -15,8 +15,9 @@ from handover.procs import REPO_ROOT
 from handover.tuning.study import HELD_OUT_SEEDS
 from shared.params import load_profile
 
-# One study for the module: its tests on one xdist worker (scripts/test: loadgroup).
-pytestmark = pytest.mark.xdist_group("tune_study")
+# One study for the module: its tests on one xdist worker (scripts/test: loadgroup); in
+# --full only (the pure parts of the tuner are tests/test_tuning.py's, in every run).
+pytestmark = [pytest.mark.xdist_group("tune_study"), pytest.mark.full]
 
 # Both values of each parameter are worse than the profile's (close_after_s 0.65 s, main
 # spring 29.6 N/m): closing 2 s after activation beats 3 s, a 40 N/m spring beats 10 N/m.
