@@ -91,4 +91,6 @@ def test_a_realtime_capture_replays_on_its_sessions_wall_clock(tmp_path):
     # (measured: median 0.3 ms, the largest 18 ms, where the two scenes' rates kept
     # different frames of the 72 Hz stream)
     assert np.median(off) < 0.002 and off.max() < 1.0 / SCENE_HZ, off
-    assert abs(replayed[0] - seen[0]) < 0.005
+    # The first rows too, within one scene frame (measured 2026-12-24: 10 ms, twice; the
+    # two recorders' 30 Hz samplers may start a frame of the 72 Hz stream apart).
+    assert abs(replayed[0] - seen[0]) < 1.0 / SCENE_HZ
