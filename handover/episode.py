@@ -297,6 +297,19 @@ class _ReplanArm:
         return used
 
 
+def _simbot_params(start_q, robot: str) -> SimbotParams:
+    """simbot's parameters for the arm `robot`, from `start_q` (None: its default)."""
+    if start_q is None:
+        return SimbotParams(robot=robot)
+    return SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
+
+
+def _robot_state(sim, k: int, t: float) -> RobotState:
+    """The joint state of tick k as simbot publishes it (the width within the hand's)."""
+    return RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
+                      False)
+
+
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
                 overrides: dict | None = None, *, controller: str = "vmc",
                 start_q: np.ndarray | None = None, bring: BringParams | None = None,
@@ -311,8 +324,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
         raise ValueError(f"controller {controller!r}: one of {CONTROLLERS}")
     clock.start()
     profile = load_profile(profile_name, overrides)
-    params = SimbotParams(robot=robot) if start_q is None else \
-        SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
+    params = _simbot_params(start_q, robot)
     person = SimulatedPerson.build(params, object_name, motion, seed, bring=bring)
     sim = person.robot
     bridge = _Bridge(person)
@@ -326,8 +338,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = sim.time  # simbot's clock (MuJoCo's, summed tick by tick), as its stamps
         target = bridge.answer(t)
-        state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
-                           False)
+        state = _robot_state(sim, k, t)
         clock.lap("bridge and state")
         tau, gripper_points, grasp = arm.step(k, t, target, state, clock)
         if grasp is not None and grasp is not heading:
@@ -400,16 +411,14 @@ def first_target(object_name: str, motion: str, seed: int, start_q=None,
     run_episode runs for these arguments. Before that tick the arm only holds itself,
     whatever the springs, so the stack of the profile with other springs can be judged
     on these inputs (handover.tuning.arming)."""
-    params = SimbotParams(robot=robot) if start_q is None else \
-        SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
+    params = _simbot_params(start_q, robot)
     person = SimulatedPerson.build(params, object_name, motion, seed)
     sim, bridge = person.robot, _Bridge(person)
     arm = _VmcArm(load_profile(profile_name), sim, person)
     for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
         t = sim.time
         target = bridge.answer(t)
-        state = RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
-                           False)
+        state = _robot_state(sim, k, t)
         previous = arm.previous_target
         if previous is not None and previous.tracking:  # the stack's input this tick
             return FirstTarget(state, previous, arm.alpha)

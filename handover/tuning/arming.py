@@ -55,10 +55,13 @@ class ArmingCheck:
         return cls(profile, seeds, inputs, check.refused({}))
 
     def energies(self, overrides: dict) -> list[float]:
-        params = load_profile(self.profile, overrides).controller
+        return self._energies(load_profile(self.profile, overrides).controller)
+
+    def _energies(self, params) -> list[float]:
         return [arming_energy(params, i) for i in self.inputs]
 
     def refused(self, overrides: dict) -> tuple[int, ...]:
         """The seeds whose first target the set's controller refuses."""
-        bound = load_profile(self.profile, overrides).controller.max_initial_energy
-        return tuple(s for s, e in zip(self.seeds, self.energies(overrides)) if e > bound)
+        params = load_profile(self.profile, overrides).controller
+        return tuple(s for s, e in zip(self.seeds, self._energies(params))
+                     if e > params.max_initial_energy)
