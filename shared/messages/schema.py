@@ -7,9 +7,9 @@ the type and version tags, that every field is there and no other, and each numb
 and bounds (NaN and inf fall outside every bound); then the arrays' sizes and finiteness
 are checked, all arrays at once, and they become read-only float64 numpy arrays over
 their bytes. Construction checks the numbers, flags and strings with the specs in Python
-(the metaclass's `__call__`, which decoding does not go through) and the arrays the same
-way as decoding (`__post_init__`, which both run); a constructed message keeps copies of
-the arrays it was given. When msgspec refuses a payload, the specs word the reason.
+(a constructor generated per class from its specs, which decoding does not go through)
+and the arrays the same way as decoding (`__post_init__`, which both run); a constructed
+message keeps copies of the arrays it was given. When msgspec refuses a payload, the specs word the reason.
 """
 
 from __future__ import annotations
@@ -238,51 +238,65 @@ class _MessageMeta(msgspec.StructMeta):
         cls = super().__new__(mcls, name, bases, ns, **config)
         cls._FIELDS = tuple(schema)
         cls._DEFAULTS = defaults
-        cls._FLOATS = tuple((n, max(s.lo, -_FMAX), min(s.hi, _FMAX), s)
-                            for n, s in schema.items() if type(s) is Scalar)
-        cls._INTS = tuple((n, s) for n, s in schema.items() if type(s) is Count)
-        cls._FLAGS = tuple((n, s) for n, s in schema.items() if type(s) is Flag)
-        cls._OTHERS = tuple((n, s) for n, s in schema.items()
-                            if type(s) not in (Scalar, Count, Flag) and not isinstance(s, Array))
         cls._ARRAYS = tuple((n, s, s.shape, -1 if s.shape[0] == -1 else 8 * s._size)
                             for n, s in schema.items() if isinstance(s, Array))
         cls._FINISH = tuple((n, s) for n, s in schema.items()
                             if isinstance(s, Array) and s.finish is not None)
         cls._DECODER = msgspec.msgpack.Decoder(cls)
+        cls._BUILD = _builder(cls)
         return cls
 
     def __call__(cls, *args: Any, **kwargs: Any) -> Any:
-        # Construction (decoding does not come here): the non-array fields are checked
-        # here, the arrays in __post_init__. Each loop lets a well-typed value through at
-        # once and has its spec word a refusal (or convert: an int given for a float).
-        if args:
-            if len(args) > len(cls._FIELDS):
-                raise TypeError(f"{cls.__name__}() takes at most {len(cls._FIELDS)} "
-                                f"positional arguments ({len(args)} given)")
-            for name, v in zip(cls._FIELDS, args):
-                if name in kwargs:
-                    raise TypeError(f"{cls.__name__}() got multiple values for {name!r}")
-                kwargs[name] = v
-        if cls._DEFAULTS:
-            kwargs = {**cls._DEFAULTS, **kwargs}
-        try:
-            for name, lo, hi, spec in cls._FLOATS:
-                v = kwargs[name]
-                if type(v) is not float or not lo <= v <= hi:  # NaN fails both comparisons
-                    kwargs[name] = spec.check(name, v)
-            for name, spec in cls._INTS:
-                v = kwargs[name]
-                if type(v) is not int or v < 0:
-                    kwargs[name] = spec.check(name, v)
-            for name, spec in cls._FLAGS:
-                v = kwargs[name]
-                if v is not True and v is not False:
-                    spec.check(name, v)
-            for name, spec in cls._OTHERS:
-                kwargs[name] = spec.check(name, kwargs[name])
-        except KeyError as exc:
-            raise TypeError(f"{cls.__name__}() missing required argument {exc}") from None
-        return super().__call__(cls.__name__, cls.VERSION, **kwargs)
+        # Construction (decoding does not come here): the non-array fields are checked by
+        # the class's own generated builder, the arrays in __post_init__.
+        return cls._BUILD(*args, **kwargs)
+
+
+_MISSING = object()
+
+
+def _builder(cls: type) -> Any:
+    """The checked constructor of a message class, generated from its specs.
+
+    A function with one parameter per field (its default, if the field has one), whose
+    body checks each non-array field in the field's own line: a well-typed value passes
+    at once, anything else goes to its spec, which words the refusal (or converts, as an
+    int given for a float). One generated function per class costs a third of a loop over
+    the specs, and the messages of a 1 kHz tick are built several times a tick.
+    """
+    name, specs = cls.__name__, cls.SCHEMA
+    env: dict[str, Any] = {"_new": msgspec.StructMeta.__call__, "_cls": cls,
+                           "_MISSING": _MISSING}
+    params, body = [], []
+    for i, (field, spec) in enumerate(specs.items()):
+        env[f"_s{i}"] = spec
+        if field in cls._DEFAULTS:
+            env[f"_d{i}"] = cls._DEFAULTS[field]
+            params.append(f"{field}=_d{i}")
+        else:
+            params.append(f"{field}=_MISSING")
+            body.append(f"    if {field} is _MISSING:\n"
+                        f"        raise TypeError(\"{name}() missing required argument "
+                        f"'{field}'\")")
+        kind = type(spec)
+        if kind is Scalar:
+            env[f"_lo{i}"], env[f"_hi{i}"] = max(spec.lo, -_FMAX), min(spec.hi, _FMAX)
+            # NaN fails both comparisons
+            body.append(f"    if type({field}) is not float or not _lo{i} <= {field} <= _hi{i}:"
+                        f"\n        {field} = _s{i}.check('{field}', {field})")
+        elif kind is Count:
+            body.append(f"    if type({field}) is not int or {field} < 0:\n"
+                        f"        {field} = _s{i}.check('{field}', {field})")
+        elif kind is Flag:
+            body.append(f"    if {field} is not True and {field} is not False:\n"
+                        f"        _s{i}.check('{field}', {field})")
+        elif not isinstance(spec, Array):
+            body.append(f"    {field} = _s{i}.check('{field}', {field})")
+    fields = ", ".join(specs)
+    body.append(f"    return _new(_cls, '{name}', {cls.VERSION}, {fields})")
+    source = f"def {name}({', '.join(params)}):\n" + "\n".join(body) + "\n"
+    exec(compile(source, f"<{name} builder>", "exec"), env)
+    return env[name]
 
 
 class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
@@ -299,13 +313,10 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
     MAX_BYTES: ClassVar[int] = MAX_MESSAGE_BYTES  # decode refuses a larger payload
     _FIELDS: ClassVar[tuple[str, ...]] = ()
     _DEFAULTS: ClassVar[dict[str, Any]] = {}
-    _FLOATS: ClassVar[tuple] = ()
-    _INTS: ClassVar[tuple] = ()
-    _FLAGS: ClassVar[tuple] = ()
-    _OTHERS: ClassVar[tuple] = ()
     _ARRAYS: ClassVar[tuple] = ()
     _FINISH: ClassVar[tuple] = ()
     _DECODER: ClassVar[msgspec.msgpack.Decoder]
+    _BUILD: ClassVar[Any]
 
     def __post_init__(self) -> None:
         # Both decoding and construction: the arrays, as read-only arrays over their bytes.
