@@ -156,8 +156,10 @@ class Inbox:
                  capacity: int = 4096) -> None:
         key = topics.key(name)
         self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-        self._decode = _decoder(key, name, topic(name).message, counters, logger)
+        self._type = topic(name).message
+        self._decode = _decoder(key, name, self._type, counters, logger)
         self._take_all = getattr(self._sub, "take_all", None)  # a LocalBus subscriber's
+        self._counters, self._received = counters, f"received.{name}"
 
     def poll(self) -> Any:
         """The next valid message, or None when nothing is waiting."""
@@ -172,8 +174,15 @@ class Inbox:
     def drain(self) -> list:
         """Every valid message waiting, oldest first."""
         if self._take_all is not None:  # the in-process bus: everything waiting at once
+            items = self._take_all()
+            if not items:
+                return items
+            kind = self._type
+            if all(type(item) is kind for item in items):  # checked when built: counted
+                self._counters.add(self._received, len(items))
+                return items
             decode = self._decode
-            return [msg for item in self._take_all() if (msg := decode(item)) is not None]
+            return [msg for item in items if (msg := decode(item)) is not None]
         out = []
         while (msg := self.poll()) is not None:
             out.append(msg)
