@@ -1,24 +1,27 @@
-"""One simulated handover, in one process, running what the services run.
+"""One simulated handover, in one process: the lockstep cell's own nodes on a LocalBus.
 
-The simulated person holds a catalog object and moves as a motion script says; the
-simulated headset reports the hand over the real wire protocol (encoded and decoded
-every frame); the bridge core turns it into the hand target; the controller stack
-(services.controller.stack: the same per-tick policy, compiled tick and torque limiter
-the services host), the gripper module (services.gripper.core, observing as its service
-does) and MuJoCo at 1 kHz; the HandoverSim judge decides. The re-planning baseline
-(services.replan) can take the controller's and the gripper module's place, on the same
-seeds.
+The nodes are the services' own objects: simbot (services.simbot.node: the simulated
+person holding a catalog object and moving as a motion script says, its headset, MuJoCo
+at 1 kHz and the HandoverSim judge), the controller (services.controller.service: the
+stack, its compiled tick and torque limiter) and the gripper module
+(services.gripper.service), exchanging the services' messages on an in-process bus
+(shared.bus.local: objects, no encoding, in a fixed order). The headset's datagrams are
+the real wire protocol, encoded and decoded every frame; the bridge's core
+(services.headset_bridge.core) answers each state with the HandTarget the bridge service
+builds. The re-planning baseline (services.replan) can take the controller's and the
+gripper module's place, on the same seeds.
 
-It is the lockstep cell without the transport, and it models the transport's delays tick
-for tick, so that a lockstep run of the services and this episode give the same handover
+A tick runs in the order the lockstep services answer a joint state over Zenoh, so a
+lockstep run of the services and this episode give the same handover
 (tests/test_episode_matches_services.py). At the joint state of tick k:
 - the bridge has the datagrams the headset sent before the steps of ticks < k, and
   answers with a hand target stamped t_k;
 - the controller and the gripper module use the hand target, the module's alpha and the
-  controller's status stamped t_(k-1) (they synchronise on the previous state);
-- the module's gripper command and its phase (which the person reacts to) reach simbot
-  for the step of tick k+1;
-- the hand reports its state with every 10th joint state (100 Hz), as simbot does.
+  controller's status stamped t_(k-1) (they synchronise on the previous state:
+  shared.sync);
+- the module's gripper command and its report (which the person reacts to) reach simbot
+  for the step of tick k+1 (as with `--wait-for gripper`);
+- simbot reports the hand's state with every 10th joint state (100 Hz).
 """
 
 from __future__ import annotations
@@ -33,28 +36,31 @@ from typing import NamedTuple
 import numpy as np
 
 from services.controller.core import TorqueLimiter
-from services.controller.stack import AlphaInput, ControlStack, RobotState, TargetInput
-from services.gripper.core import GripperModule, Phase
-from services.gripper.observation import observe
-from services.headset_bridge.core import BridgeCore, BridgeOutput, joint_rows
+from services.controller.service import SYNC_CHOICES, ControllerService
+from services.controller.stack import ControlStack
+from services.gripper.service import GripperService
+from services.headset_bridge.core import BridgeCore, BridgeOutput, hand_target
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
+from services.simbot.node import SimbotService
 from services.simbot.person import BringParams, SimulatedPerson
 from services.simbot.safety import FAR_M, SafetyMeter
-from shared.geometry import matrix_to_pose, pose_to_matrix
+from shared import messages as m
+from shared.bus import publisher
+from shared.bus.local import LocalBus
+from shared.geometry import pose_to_matrix
 from shared.grasp import virtual_link_offsets, virtual_link_points
 from shared.headset import decode_hand
 from shared.kinematics import FrankaKinematics
 from shared.metrics import table_one
 from shared.params import Profile, SimbotParams, load_profile, parse_override
-from shared.robot import FRANKA_HAND, add_robot_argument
-from shared.robot_interface import GripperReading
+from shared.robot import add_robot_argument
+from shared.topics import Topics
 
 TICK_S = 0.001
 CONTROLLERS = ("vmc", "replan")
 TRACE_EVERY = 10  # ticks between the samples of a recorded trace (100 Hz)
-GRIPPER_STATE_EVERY = SimbotParams().gripper_state_every  # simbot's hand report, 100 Hz
-_IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+CELL_PREFIX = "episode"  # the in-process cell's topics (no Zenoh: nothing else hears them)
 
 
 @dataclass(frozen=True)
@@ -86,8 +92,8 @@ class PartClock:
     `part` (perf_counter seconds). scripts/bench_episode.py passes one; an episode run
     without it laps on `NO_CLOCK`, which does nothing."""
 
-    PARTS = ("setup", "bridge and state", "stack", "gripper module", "person and headset",
-             "physics", "safety", "judge", "record")
+    PARTS = ("setup", "bridge", "controller", "gripper module",
+             "simbot: person, headset, physics", "safety", "simbot: judge, state", "record")
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(self.PARTS, 0.0)
@@ -113,117 +119,77 @@ class _NoClock:
 NO_CLOCK = _NoClock()
 
 
-class StatusView(NamedTuple):
-    """The fields of a ControlStatus the gripper module reads."""
-
-    stamp: float
-    pair_distances: np.ndarray
-    tracking: bool
-    joint_limit_torque: float
-
-
-def _target_message(out: BridgeOutput | None, stamp: float) -> TargetInput:
-    if out is None:  # nothing seen yet: the bridge still answers the tick, untracked
-        return TargetInput(stamp, _IDENTITY_POSE, np.zeros(6), _IDENTITY_POSE, False)
-    return TargetInput(stamp, matrix_to_pose(out.grasp), np.asarray(out.grasp_twist),
-                       matrix_to_pose(out.palm), out.tracking, joint_rows(out),
-                       out.grasp_tilt)
-
-
 class _Bridge:
-    """The headset bridge in lockstep: at the state of tick k, the datagrams sent before
-    it, each received at t_k, then the tracking check, then a target stamped t_k."""
+    """The headset bridge in lockstep, in process: at the state of tick k, the datagrams
+    the headset sent before it, each received at t_k, then the tracking check, then the
+    HandTarget stamped t_k on the cell's bus, as the bridge service answers each tick."""
 
-    def __init__(self, person: SimulatedPerson) -> None:
+    def __init__(self, person: SimulatedPerson, bus: LocalBus, topics: Topics) -> None:
         self.core = BridgeCore(person.object)
-        self.queued: list[bytes] = []
+        self.object_name = person.object.name
+        self.queued: list[bytes] = []  # simbot's headset sink
         self.last: BridgeOutput | None = None
-        self.message: TargetInput | None = None
+        self.message: m.HandTarget | None = None
+        self.pub = publisher(bus, topics, "hand_target")
 
-    def answer(self, t: float) -> TargetInput:
+    def answer(self, t: float) -> m.HandTarget:
         changed = False
         for datagram in self.queued:
             out = self.core.on_frame(decode_hand(datagram), t)
             if out is not None:
                 self.last, changed = out, True
-        self.queued = []
+        self.queued.clear()
         lost = self.core.check(t)
         if lost is not None:
             self.last, changed = lost, True
         if changed or self.message is None:
-            self.message = _target_message(self.last, t)
+            self.message = hand_target(self.last, t, self.object_name)
         else:  # the same target (the same arrays), stamped with this state's time
-            self.message = TargetInput(t, *self.message[1:])
+            self.message = self.message.restamped(t)
+        self.pub.put(self.message)
         return self.message
 
 
 class _VmcArm:
-    """The controller stack and the Gripper Control Module, as the lockstep services run
-    them (see the module docstring for the delays)."""
+    """The controller and the Gripper Control Module: their service nodes, in lockstep on
+    the cell's bus, answering simbot's joint state with a torque (and alpha, the status,
+    the module's commands and report)."""
 
-    def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
-        self.sim, self.person = sim, person
-        self.stack = ControlStack(profile.controller, robot=sim.robot)
-        self.module = GripperModule(profile.gripper, profile.controller.alpha)
-        self.transitions: list = []
-        self.previous_target: TargetInput | None = None
-        self.alpha: AlphaInput | None = None
-        self.status: StatusView | None = None
-        self.gripper: GripperReading | None = None
-        # The module's report and command for the previous state (what simbot acts on
-        # before this tick's step), and for this state (acted on at the next tick's).
-        self.phase: Phase | None = None
-        self.command = None
-        self.request = ""
-        self.next_phase: Phase | None = None
-        self.next_command = None
-        self.next_request = ""
+    def __init__(self, profile: Profile, cell: _Cell) -> None:
+        self.simbot = cell.simbot
+        self.controller = ControllerService(cell.bus, cell.topics, profile.controller,
+                                            "lockstep", sync=SYNC_CHOICES,
+                                            robot=cell.simbot.robot.robot)
+        self.gripper = GripperService(cell.bus, cell.topics, profile, "lockstep")
 
-    def before_physics(self, t: float) -> None:
-        """What simbot does before the step at t: the person reacts to the module's report
-        of the previous state, and the hand takes the module's command of that state."""
-        if self.phase in (Phase.ACTIVE, Phase.CLOSING):
-            self.person.notify(f"gripper_{self.phase.value}", t)
-        self.person.ask(self.request, t)
-        if self.command is not None:
-            c, seq = self.command
-            self.sim.gripper(c.action, c.width, c.speed, c.force, c.epsilon_inner,
-                             c.epsilon_outer, seq)
-        self.phase, self.command = self.next_phase, self.next_command
-        self.request = self.next_request
+    @property
+    def stack(self) -> ControlStack:
+        return self.controller.stack
 
-    def step(self, k: int, t: float, target: TargetInput, state: RobotState,
-             clock=NO_CLOCK):
-        """(torque to send, gripper points (3, 3), the grasp pose it heads to) for the
-        state of tick k, whose bridge answer is `target`."""
-        if k % GRIPPER_STATE_EVERY == 0:  # simbot's 100 Hz hand report
-            self.gripper = self.sim.gripper_reading()
-        previous = self.previous_target
-        tick = self.stack.tick(state, previous, self.alpha)
-        clock.lap("stack")
-        decision = self.module.step(observe(t, state.gripper_width, self.status, previous,
-                                            self.gripper))
-        self.next_command = None if decision.command is None else \
-            (decision.command, self.module.command_seq)
-        if decision.transition is not None:
-            tr = decision.transition
-            self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
-        self.next_phase, self.next_request = decision.phase, decision.request
-        self.alpha = AlphaInput(t, decision.alpha, decision.shift, decision.shift_x,
-                                decision.posture, decision.tilt)
-        out = tick.out
-        self.status = StatusView(t, out.pair_distances, tick.tracking, out.joint_limit_max)
-        self.previous_target = target
+    @property
+    def transitions(self) -> list:
+        return [(round(tr.t, 3), tr.target.value, tr.reason) for tr in self.gripper.transitions]
+
+    def step(self, state: m.JointState, target: m.HandTarget, clock=NO_CLOCK):
+        """(torque, gripper points (3, 3), the grasp pose it heads to) for `state`."""
+        if not self.controller.poll_once():
+            raise RuntimeError(f"the controller did not answer the state of t={state.stamp}")
+        clock.lap("controller")
+        if not self.gripper.poll_once():
+            raise RuntimeError(f"the gripper module did not answer the state of "
+                               f"t={state.stamp}")
         clock.lap("gripper module")
-        return tick.tau, out.gripper_points, out.grasp
+        command, out = self.simbot.take_commands(), self.controller.last_tick.out
+        return command.tau, out.gripper_points, out.grasp
 
 
 class _ReplanArm:
     """The re-planning baseline: it commands the gripper itself (services.replan.core),
     from the same hand targets the controller would see."""
 
-    def __init__(self, profile: Profile, sim, person: SimulatedPerson) -> None:
-        self.sim, self.person = sim, person
+    def __init__(self, profile: Profile, cell: _Cell) -> None:
+        sim = self.sim = cell.simbot.robot
+        self.person = cell.simbot.person
         self.core = ReplanController(profile.replan, FrankaKinematics(sim.robot),
                                      sim.robot.limits)
         self.grip = profile.gripper
@@ -232,13 +198,10 @@ class _ReplanArm:
         self.stage = self.core.stage
         self.seq = 0
         self.transitions: list = []
-        self.previous_target: TargetInput | None = None
+        self.previous_target: m.HandTarget | None = None
         self._grasp: tuple = (None, None)  # (the pose's bytes, its 4x4 grasp)
         self._heading: tuple = (None, None, 0.0, None)  # (target grasp, swapped, tilt, used)
         self.limiter: TorqueLimiter | None = None
-
-    def before_physics(self, t: float) -> None:
-        return None
 
     def _target_grasp(self) -> np.ndarray | None:
         """The grasp of the last tracked target (None before the first)."""
@@ -249,9 +212,8 @@ class _ReplanArm:
                 self._grasp = (key, pose_to_matrix(msg.grasp_pose))
         return self._grasp[1]
 
-    def step(self, k: int, t: float, target: TargetInput, state: RobotState,
-             clock=NO_CLOCK):
-        sim, hand = self.sim, self.sim.hand
+    def step(self, state: m.JointState, target: m.HandTarget, clock=NO_CLOCK):
+        t, sim, hand = state.stamp, self.sim, self.sim.hand
         grasp = self._target_grasp()
         msg = self.previous_target
         tilt_limit = msg.grasp_tilt if msg is not None and msg.tracking else 0.0
@@ -282,7 +244,7 @@ class _ReplanArm:
         gripper_points = tcp[:3, 3] + self.links @ tcp[:3, :3].T
         self.previous_target = target
         used = self._grasp_used(grasp)
-        clock.lap("stack")
+        clock.lap("controller")
         return tau, gripper_points, used
 
     def _grasp_used(self, grasp: np.ndarray | None) -> np.ndarray | None:
@@ -304,10 +266,30 @@ def _simbot_params(start_q, robot: str) -> SimbotParams:
     return SimbotParams(start_q=tuple(float(v) for v in start_q), robot=robot)
 
 
-def _robot_state(sim, k: int, t: float) -> RobotState:
-    """The joint state of tick k as simbot publishes it (the width within the hand's)."""
-    return RobotState(t, k, sim.q, sim.dq, min(max(sim.width, 0.0), FRANKA_HAND.max_width),
-                      False)
+class _Cell:
+    """The lockstep cell in one process: simbot (the person, MuJoCo, the judge), the
+    bridge and the arm on one LocalBus, ticked in the order the lockstep services answer
+    a joint state (see the module docstring)."""
+
+    def __init__(self, profile: Profile, params: SimbotParams, person: SimulatedPerson,
+                 controller: str) -> None:
+        self.bus, self.topics = LocalBus(), Topics(CELL_PREFIX)
+        self.bridge = _Bridge(person, self.bus, self.topics)
+        # The module's reports wait for the state after the one they answer, as with
+        # `--wait-for gripper` over Zenoh; the baseline has no module to wait for.
+        self.simbot = SimbotService(self.bus, self.topics, params, "lockstep",
+                                    wait_for=("gripper",) if controller == "vmc" else (),
+                                    person=person, headset_sink=self.bridge.queued.append)
+        self.arm = (_VmcArm if controller == "vmc" else _ReplanArm)(profile, self)
+        self.simbot.start_lockstep()
+
+    def answer(self, clock=NO_CLOCK) -> tuple[m.JointState, m.HandTarget, tuple]:
+        """The bridge's and the arm's answers to simbot's newest state: (the state, its
+        hand target, (torque, gripper points, the grasp the arm heads to))."""
+        state = self.simbot.last_state
+        target = self.bridge.answer(state.stamp)
+        clock.lap("bridge")
+        return state, target, self.arm.step(state, target, clock)
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
@@ -327,40 +309,35 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     params = _simbot_params(start_q, robot)
     person = SimulatedPerson.build(params, object_name, motion, seed, bring=bring)
     sim = person.robot
-    bridge = _Bridge(person)
-    arm = (_VmcArm if controller == "vmc" else _ReplanArm)(profile, sim, person)
+    cell = _Cell(profile, params, person, controller)
     links = (profile.controller.link_length, profile.controller.base_offset)
     times, grip_points, target_points = [], [], []  # Table I's record, from the first target
     target_now = heading = None
-    outcome = None
     meter = SafetyMeter(sim, person.scene)
+
+    def measure(t: float) -> None:  # after the physics step, before the person's judge
+        clock.lap("simbot: person, headset, physics")
+        meter.update(t)
+        clock.lap("safety")
+
+    cell.simbot.after_physics = measure
     clock.lap("setup")
-    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        t = sim.time  # simbot's clock (MuJoCo's, summed tick by tick), as its stamps
-        target = bridge.answer(t)
-        state = _robot_state(sim, k, t)
-        clock.lap("bridge and state")
-        tau, gripper_points, grasp = arm.step(k, t, target, state, clock)
+    for _ in range(int(person.judge.params.timeout_s / TICK_S) + 1):
+        state, _, (tau, gripper_points, grasp) = cell.answer(clock)
         if grasp is not None and grasp is not heading:
             # Table I's target points: the grasp the arm heads to, in the finger order it
             # chose (symmetric_grasp); a new array only when the target changes.
             heading, target_now = grasp, virtual_link_points(grasp, *links)
         if heading is not None:
-            times.append(t)
+            times.append(state.stamp)
             grip_points.append(gripper_points)
             target_points.append(target_now)
         clock.lap("record")
-        arm.before_physics(t)
-        bridge.queued += person.before_step(t)
-        clock.lap("person and headset")
-        sim.step(tau)
-        clock.lap("physics")
-        meter.update(sim.time)
-        clock.lap("safety")
-        outcome = person.after_step(sim.time)  # the contacts after the step, as simbot
-        clock.lap("judge")
-        if outcome.done:
+        cell.simbot.lockstep_tick(tau)
+        clock.lap("simbot: judge, state")
+        if person.outcome.done:
             break
+    outcome = person.outcome
     # Table I's trial ends when the fingers close on the object (the judge's t_a).
     close_index = int(np.searchsorted(times, outcome.t_a)) \
         if outcome.success and outcome.t_a is not None else None
@@ -374,6 +351,7 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
     clock.lap("record")
     safety = meter.figures()
     clock.lap("safety")
+    arm = cell.arm
     reason = outcome.reason if outcome.success else _refusal(arm, profile) or outcome.reason
     return EpisodeResult(
         object=object_name, motion=motion, seed=seed, success=outcome.success,
@@ -399,9 +377,9 @@ def _refusal(arm, profile: Profile) -> str | None:
 class FirstTarget(NamedTuple):
     """The controller's inputs on the tick its first tracked hand target reaches it."""
 
-    state: RobotState
-    target: TargetInput
-    alpha: AlphaInput | None
+    state: m.JointState
+    target: m.HandTarget
+    alpha: m.Alpha | None
 
 
 def first_target(object_name: str, motion: str, seed: int, start_q=None,
@@ -413,20 +391,14 @@ def first_target(object_name: str, motion: str, seed: int, start_q=None,
     on these inputs (handover.tuning.arming)."""
     params = _simbot_params(start_q, robot)
     person = SimulatedPerson.build(params, object_name, motion, seed)
-    sim, bridge = person.robot, _Bridge(person)
-    arm = _VmcArm(load_profile(profile_name), sim, person)
-    for k in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        t = sim.time
-        target = bridge.answer(t)
-        state = _robot_state(sim, k, t)
-        previous = arm.previous_target
-        if previous is not None and previous.tracking:  # the stack's input this tick
-            return FirstTarget(state, previous, arm.alpha)
-        tau, _, _ = arm.step(k, t, target, state)
-        arm.before_physics(t)
-        bridge.queued += person.before_step(t)
-        sim.step(tau)
-        person.after_step(sim.time)
+    cell = _Cell(load_profile(profile_name), params, person, "vmc")
+    join = cell.arm.controller.join
+    for _ in range(int(person.judge.params.timeout_s / TICK_S) + 1):
+        state, _, (tau, _, _) = cell.answer()
+        target = join.input("hand_target")  # what the stack was given this tick
+        if target is not None and target.tracking:
+            return FirstTarget(state, target, join.input("alpha"))
+        cell.simbot.lockstep_tick(tau)
     raise RuntimeError(f"{object_name} {motion} seed {seed}: the hand was never tracked")
 
 

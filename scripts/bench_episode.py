@@ -4,13 +4,12 @@
 Runs a few Experiment I trials with each controller and reports the CPU time per
 simulated tick (process time, so that other processes on the machine count less), the
 best of three repetitions, and, from the best repetition, where a tick's wall time goes
-(handover.episode.PartClock): the physics step (simbot's arm: MuJoCo, its limits and
-reflexes), the controller stack, the gripper module, the bridge, the person and the
-headset, the safety meter, the judge, the trial's set-up and record. The ratio of the
-tick to MuJoCo's own step (`mujoco.mj_step`, timed inside the same trials, so with the
-same contacts), both measured in the same run, holds on any machine; "physics" is that
-step with simbot's arm around it (limits, finger force, reflexes). The bench (`handover
-bench`) is these trials on every core.
+(handover.episode.PartClock): the bridge, the controller node, the gripper module node,
+simbot's step (the person and the headset, its arm's physics: MuJoCo, limits, finger
+force, reflexes), the safety meter, simbot's judge and its next state, the trial's
+set-up and record. The ratio of the tick to MuJoCo's own step (`mujoco.mj_step`, timed
+inside the same trials, so with the same contacts), both measured in the same run, holds
+on any machine. The bench (`handover bench`) is these trials on every core.
 """
 
 from __future__ import annotations

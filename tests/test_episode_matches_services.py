@@ -1,9 +1,10 @@
 """The bench measures what users run: the in-process episode and the services over Zenoh
 (lockstep, every service its own process) give the same handover, to the tick.
 
-The episode runs the same controller stack, gripper module and bridge core as the
-services and models the transport's delays tick for tick (handover/episode.py); if either
-side's per-tick policy drifts from the other's, the outcome or t_a moves and this fails.
+The episode runs the same simbot, controller and gripper module nodes as the services, on
+an in-process bus in the lockstep order instead of over Zenoh (handover/episode.py); if
+the order in process, or what a node sees at a tick over Zenoh, drifts from the other's,
+the outcome or t_a moves and this fails.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import logging
 import time
 
 from services.controller.host import ControllerOutputs
-from services.controller.stack import ControlStack
+from services.controller.stack import ControlStack, StackTick
 from shared import messages as m
 from shared.bus import Idle
 from shared.node import Node, node_main
@@ -63,6 +63,7 @@ class ControllerService(Node):
         self.compute_us = LatencyStats()
         self.send_us = LatencyStats()
         self._last_command: m.TorqueCommand | None = None  # for a robot that asks again
+        self.last_tick: StackTick | None = None  # what the last tick decided, all of it
         self._last_state_at = 0.0
 
         self.pub_tau = self.publisher("torque_command")
@@ -132,7 +133,7 @@ class ControllerService(Node):
         compute_us = (t1 - t0) * 1e6
         self.compute_us.add(compute_us)
         self.send_us.add((time.perf_counter() - t1) * 1e6)
-        self._last_command = command
+        self._last_command, self.last_tick = command, tick
         self.join.done(state)
         self.stamp = state.stamp
         self.outputs.publish(state, tick, compute_us)

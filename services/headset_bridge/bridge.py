@@ -26,7 +26,7 @@ from services.headset_bridge.admission import (
     Refusals,
 )
 from services.headset_bridge.calibration_drive import CalibrationDrive
-from services.headset_bridge.core import BridgeCore, BridgeOutput, joint_rows
+from services.headset_bridge.core import BridgeCore, BridgeOutput, hand_target
 from services.headset_bridge.hand import IDENTITY_POSE, Hand, hand_from_unity
 from services.headset_bridge.headsets import ClientOptions, HeadsetCalibration
 from services.headset_bridge.lockstep import LockstepSync
@@ -37,7 +37,6 @@ from shared import messages as m
 from shared.bus import Idle
 from shared.capture import CaptureWriter
 from shared.catalog import load_catalog, lookup
-from shared.geometry import matrix_to_pose
 from shared.node import Node
 from shared.params import ConfigError
 from shared.topics import Topics
@@ -132,10 +131,7 @@ class BridgeService(Node):
             if self._last_out is not None:
                 self._publish(self._last_out, state.stamp)
             else:  # nothing seen yet: still answer the tick, so nobody waits for us
-                self.pub_target.put(m.HandTarget(
-                    stamp=state.stamp, grasp_pose=IDENTITY_POSE, twist=np.zeros(6),
-                    palm_pose=IDENTITY_POSE, tracking=False, object=self.object_name
-                ))
+                self.pub_target.put(hand_target(None, state.stamp, self.object_name))
         return came
 
     def _receive(self, now: float, count: int | None = None) -> bool:
@@ -209,11 +205,7 @@ class BridgeService(Node):
         if made is not None and made[0] is out and made[1] is self.object_name:
             target = made[2].restamped(stamp)  # the same target again (a tick, a heartbeat)
         else:
-            target = m.HandTarget(
-                stamp=stamp, grasp_pose=matrix_to_pose(out.grasp), twist=out.grasp_twist,
-                palm_pose=matrix_to_pose(out.palm), tracking=out.tracking,
-                object=self.object_name, hand_joints=joint_rows(out),
-                grasp_tilt=out.grasp_tilt)
+            target = hand_target(out, stamp, self.object_name)
         self._target = (out, self.object_name, target)
         self.pub_target.put(target)
 

@@ -27,8 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.headset_bridge.filters import HandVelocityKalman, PoseLowPass
-from services.headset_bridge.hand import Hand, hand_from_unity
+from services.headset_bridge.hand import IDENTITY_POSE, Hand, hand_from_unity
+from shared import messages as m
 from shared.catalog import CatalogObject
+from shared.geometry import matrix_to_pose
 from shared.headset import N_JOINTS, PALM, HandFrame
 from shared.jit import kernel
 
@@ -232,3 +234,16 @@ def joint_rows(out: BridgeOutput) -> np.ndarray:
     """The output's joints as a HandTarget carries them: rows (x, y, z, tracked)."""
     return np.column_stack([out.joints, out.joint_valid.astype(float)]) if len(out.joints) \
         else np.zeros((0, 4))
+
+
+
+def hand_target(out: BridgeOutput | None, stamp: float, object_name: str) -> m.HandTarget:
+    """The HandTarget the bridge publishes for `out`; for None (no hand seen yet) an
+    untracked one, so that a lockstep tick is still answered."""
+    if out is None:
+        return m.HandTarget(stamp=stamp, grasp_pose=IDENTITY_POSE, twist=np.zeros(6),
+                            palm_pose=IDENTITY_POSE, tracking=False, object=object_name)
+    return m.HandTarget(stamp=stamp, grasp_pose=matrix_to_pose(out.grasp),
+                        twist=out.grasp_twist, palm_pose=matrix_to_pose(out.palm),
+                        tracking=out.tracking, object=object_name,
+                        hand_joints=joint_rows(out), grasp_tilt=out.grasp_tilt)

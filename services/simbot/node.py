@@ -8,6 +8,7 @@ import logging
 import socket
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -63,7 +64,7 @@ class SimbotService(PersonLink, Node):
                  logger: logging.Logger | None = None, robot: SimRobot | None = None,
                  person: SimulatedPerson | None = None,
                  headset_udp: tuple[str, int] | None = None, headset_key: bytes | None = None,
-                 controller=None,
+                 headset_sink: Callable[[bytes], None] | None = None, controller=None,
                  rt_priority: int = 0, stats_after_s: float = 0.0,
                  follow: bool = False, handovers: int = 1,
                  between_s: float = HANDOVER_PAUSE_S) -> None:
@@ -74,7 +75,9 @@ class SimbotService(PersonLink, Node):
         self.headset_udp = headset_udp
         # A paired headset seals its frames with its key (shared/pairing.py).
         self._sealer = Sealer(headset_key) if headset_key is not None else None
-        self._udp = headset_sender(headset_udp) if person else None
+        # In process (handover.episode) the headset's datagrams go to the bridge's queue.
+        self.headset_sink = headset_sink
+        self._udp = headset_sender(headset_udp) if person and headset_sink is None else None
         self._outcome_sent = False
         # Repeated handovers (a session, a soak): after each verdict and a pause, the arm
         # goes back to its start and the person offers the object again.
@@ -97,7 +100,7 @@ class SimbotService(PersonLink, Node):
         if controller is not None and timing != "realtime":
             raise ValueError("a hosted controller runs in realtime only (lockstep uses "
                              "the standalone controller service)")
-        self._last_state: m.JointState | None = None
+        self.last_state: m.JointState | None = None
         self.follow = follow
         if follow and (person is None or controller is not None or timing != "realtime"):
             raise ValueError("--follow needs a person (--human or --replay), realtime "
@@ -108,6 +111,9 @@ class SimbotService(PersonLink, Node):
             person.keep_hold = True  # the object stays where the other simulator has it
             self.robot.sense_finger_contacts_within(FOLLOW_CONTACT_MARGIN_M)
         self.late_ticks = 0
+        # Called with the time after each physics step, before the person's judge: an
+        # in-process cell's measurements (handover.episode's safety meter).
+        self.after_physics: Callable[[float], None] | None = None
         self.answered = 0
         self._hold_reported = False
 
@@ -127,7 +133,7 @@ class SimbotService(PersonLink, Node):
 
     # --- inputs ------------------------------------------------------------------------
 
-    def _take_commands(self) -> m.TorqueCommand | None:
+    def take_commands(self) -> m.TorqueCommand | None:
         """Newest torque command waiting (None if none), with round-trip bookkeeping."""
         newest = None
         now = time.perf_counter()
@@ -176,7 +182,7 @@ class SimbotService(PersonLink, Node):
         if self.pub_headset_sent is not None:
             self.pub_headset_sent.put(m.HeadsetSent(stamp=stamp,
                                                     count=self.headset_sent))
-        state = self._last_state = self._state(stamp)
+        state = self.last_state = self._state(stamp)
         if self.controller is None:  # hosted, no command comes back over the bus
             self._published_at[self.seq] = time.perf_counter()
             if len(self._published_at) > 200:  # unanswered ticks: forget the oldest
@@ -202,7 +208,9 @@ class SimbotService(PersonLink, Node):
             self.counters.add("torque_clipped")
             if self.counters.get("torque_clipped") % 1000 == 1:
                 self.events.emit(stamp, "torque_clipped", "warning",
-                            "commanded torque beyond the Franka limits was clipped")
+                                 "commanded torque beyond the Franka limits was clipped")
+        if self.after_physics is not None:
+            self.after_physics(self.robot.time)
         if self.person is not None:
             t = self.robot.time  # what the person publishes on the cell's clock
             self._person_after(t, t if self.timing == "lockstep" else clock.now())
@@ -213,7 +221,7 @@ class SimbotService(PersonLink, Node):
     def _await_command(self, seq: int, timeout_s: float, stop: threading.Event):
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
-            self._take_commands()
+            self.take_commands()
             if self._command is not None and self._command.seq == seq:
                 return self._command
             if time.monotonic() > deadline:
@@ -227,7 +235,7 @@ class SimbotService(PersonLink, Node):
             return
         # Start-up: repeat the first state until a controller answers it.
         while not stop.is_set():
-            self._publish_state(self.robot.time)
+            self.start_lockstep()
             if self._await_command(0, 0.05, stop) is not None:
                 break
             self.health.maybe_publish(self.robot.time)
@@ -239,13 +247,22 @@ class SimbotService(PersonLink, Node):
             if stop.is_set():
                 break
             if cmd is None:
-                self._step(None, self.robot.time,
-                           f"no command for tick {self.seq} within {wait:.3f} s")
+                self.lockstep_tick(None, f"no command for tick {self.seq} within {wait:.3f} s")
             else:
-                self._step(cmd.tau, self.robot.time)
-            self._publish_state(self.robot.time)
-            self.health.maybe_publish(self.robot.time)
-            self._publish_info()
+                self.lockstep_tick(cmd.tau)
+
+    def start_lockstep(self) -> None:
+        """Publish the state the first lockstep tick answers (again, until answered)."""
+        self._publish_state(self.robot.time)
+
+    def lockstep_tick(self, tau: np.ndarray | None, why: str = "") -> None:
+        """One lockstep tick after the state it answers: the step with `tau` (None: the
+        arm held, for `why`), then the next state. Over Zenoh run_lockstep waits for the
+        command first; in one process (handover.episode) the cell's nodes have answered."""
+        self._step(tau, self.robot.time, why)
+        self._publish_state(self.robot.time)
+        self.health.maybe_publish(self.robot.time)
+        self._publish_info()
 
     # --- realtime ------------------------------------------------------------------------
 
@@ -331,7 +348,7 @@ class SimbotService(PersonLink, Node):
     def _hosted_tick(self, now: float) -> None:
         """The hosted stack's torque for the newest state, the step, the new state; then
         the stack's own messages, off the torque's path."""
-        tau = self.controller.torque(self._last_state)
+        tau = self.controller.torque(self.last_state)
         self.watchdog.feed(now)
         self._step(tau, clock.now())
         self._publish_state(clock.now())
@@ -342,13 +359,13 @@ class SimbotService(PersonLink, Node):
         and just before the tick, sleep otherwise."""
         published, answered = time.monotonic(), self.controller is not None
         while (now := time.monotonic()) < t_next:
-            if not answered and self._take_commands() is not None \
+            if not answered and self.take_commands() is not None \
                     and self._command.seq == self.seq:
                 answered = True
             self.idle(hot=(not answered and now - published < ANSWER_WINDOW_S)
                       or t_next - now < TICK_WARMUP_S)
         if self.controller is None:
-            self._take_commands()
+            self.take_commands()
 
     def run(self, stop: threading.Event) -> None:
         if self.timing == "lockstep":

@@ -4,7 +4,7 @@ reacts to, the headset datagrams it sends, the verdict it publishes and, with
 
 A mixin of services.simbot.node.SimbotService, on whose state it works: the person, the
 robot, params, timing, wait_for, seq, idle, counters, events, the module inbox, the
-outcome publisher and the headset socket are the service's."""
+outcome publisher and the headset socket (or in process, its sink) are the service's."""
 
 from __future__ import annotations
 
@@ -28,7 +28,9 @@ class PersonLink:
         # reports up to the previous tick are here, so are the commands.
         self._apply_gripper_commands(t - 0.5 * self.params.timestep if synced else None)
         for datagram in self.person.before_step(t):
-            if self.headset_udp is not None:
+            if self.headset_sink is not None:
+                self.headset_sink(datagram)
+            elif self.headset_udp is not None:
                 if self._sealer is not None:
                     datagram = self._sealer.seal(datagram)
                 self._udp.sendto(datagram, self.headset_udp)
