@@ -155,6 +155,8 @@ class SimbotService(PersonLink, Node):
         """Apply the hand commands received; with `upto`, only those stamped at or before
         it (lockstep: a command acts at the same tick in every run)."""
         self._gripper_pending += self.inbox_gripper.drain()
+        if not self._gripper_pending:  # most ticks: no command
+            return
         due = [c for c in self._gripper_pending if upto is None or c.stamp <= upto]
         self._gripper_pending = [c for c in self._gripper_pending
                                  if upto is not None and c.stamp > upto]

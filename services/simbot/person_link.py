@@ -48,6 +48,14 @@ class PersonLink:
             out, self._module_pending = self._module_pending, []
             return out
         upto = t - self.params.timestep * 0.5
+        pending = self._module_pending
+        if not pending or pending[-1].stamp < upto:  # else the newest is here: no wait
+            self._await_module_state(upto)
+        out = [s for s in self._module_pending if s.stamp <= upto]
+        self._module_pending = [s for s in self._module_pending if s.stamp > upto]
+        return out
+
+    def _await_module_state(self, upto: float) -> None:
         deadline = time.monotonic() + self.params.lockstep_timeout_s
         while not any(s.stamp >= upto for s in self._module_pending):
             if time.monotonic() > deadline:
@@ -55,9 +63,6 @@ class PersonLink:
                 break
             self.idle()
             self._module_pending += self.inbox_module.drain()
-        out = [s for s in self._module_pending if s.stamp <= upto]
-        self._module_pending = [s for s in self._module_pending if s.stamp > upto]
-        return out
 
     def _person_after(self, t: float, stamp: float) -> None:
         """After the step at simulation time t; what it publishes is stamped `stamp` (the

@@ -178,7 +178,8 @@ class Inbox:
             if not items:
                 return items
             kind = self._type
-            if all(type(item) is kind for item in items):  # checked when built: counted
+            if (type(items[0]) is kind if len(items) == 1  # most polls: one message
+                    else all(type(item) is kind for item in items)):  # built checked
                 self._counters.add(self._received, len(items))
                 return items
             decode = self._decode
