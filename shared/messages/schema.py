@@ -236,13 +236,11 @@ class _MessageMeta(msgspec.StructMeta):
         defaults = {n: ns.pop(n) for n in schema if n in ns}
         ns["__annotations__"] = {"_t": Literal[name], "_v": Literal[version],
                                  **{n: spec.wire_type() for n, spec in schema.items()}}
+        if any(isinstance(spec, Array) for spec in schema.values()):
+            ns["__post_init__"] = _array_check(name, schema)
         cls = super().__new__(mcls, name, bases, ns, **config)
         cls._FIELDS = tuple(schema)
         cls._DEFAULTS = defaults
-        cls._ARRAYS = tuple((n, s, s.shape, -1 if s.shape[0] == -1 else 8 * s._size)
-                            for n, s in schema.items() if isinstance(s, Array))
-        cls._FINISH = tuple((n, s) for n, s in schema.items()
-                            if isinstance(s, Array) and s.finish is not None)
         cls._DECODER = msgspec.msgpack.Decoder(cls)
         cls._BUILD = _builder(cls)
         return cls
@@ -251,6 +249,43 @@ class _MessageMeta(msgspec.StructMeta):
         # Construction (decoding does not come here): the non-array fields are checked by
         # the class's own generated builder, the arrays in __post_init__.
         return cls._BUILD(*args, **kwargs)
+
+
+def _array_check(name: str, schema: dict[str, Any]) -> Any:
+    """The __post_init__ of a message class with arrays, generated from its specs: both
+    decoding and construction make each array a read-only float64 array over its own
+    bytes (a decoded field's bytes as they are, a given array copied: the message owns
+    its values), then check that every value is finite, then each array's own finish."""
+    env: dict[str, Any] = {"_nd": np.ndarray, "_F8": _F8, "_set": msgspec.structs.force_setattr,
+                           "_isfinite": math.isfinite, "_mv": memoryview, "_finite": _finite}
+    body, raws, names = [], [], []
+    for i, (field, spec) in enumerate((f, s) for f, s in schema.items()
+                                      if isinstance(s, Array)):
+        env[f"_s{i}"], env[f"_sh{i}"] = spec, spec.shape
+        names.append(field)
+        raws.append(f"r{i}")
+        if spec.shape[0] == -1:  # rows vary: the spec measures it
+            body.append(f"    r{i}, sh{i} = _s{i}.raw('{field}', self.{field})")
+        else:
+            body.append(f"""    v = self.{field}
+    if type(v) is bytes and len(v) == {8 * spec._size}:
+        r{i}, sh{i} = v, _sh{i}
+    elif type(v) is _nd and v.dtype is _F8 and v.shape == _sh{i}:
+        r{i}, sh{i} = v.tobytes(), _sh{i}
+    else:
+        r{i}, sh{i} = _s{i}.raw('{field}', v)""")
+        body.append(f"    _set(self, '{field}', _nd(sh{i}, _F8, r{i}))")
+    # Finiteness of every value at once: a NaN or an inf makes their sum non-finite. (So,
+    # rarely, does an overflow; the exact check then finds nothing.) A Python sum over
+    # the bytes is cheaper than any numpy reduction at these sizes, and silent.
+    body.append(f"    if not _isfinite(sum(_mv({' + '.join(raws)}).cast('d'))):")
+    body += [f"        _finite('{field}', self.{field})" for field in names]
+    for i, field in enumerate(names):
+        if env[f"_s{i}"].finish is not None:
+            body.append(f"    _s{i}.finish('{field}', self.{field})")
+    source = "def __post_init__(self):\n" + "\n".join(body) + "\n"
+    exec(compile(source, f"<{name} arrays>", "exec"), env)
+    return env["__post_init__"]
 
 
 _MISSING = object()
@@ -314,35 +349,12 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
     MAX_BYTES: ClassVar[int] = MAX_MESSAGE_BYTES  # decode refuses a larger payload
     _FIELDS: ClassVar[tuple[str, ...]] = ()
     _DEFAULTS: ClassVar[dict[str, Any]] = {}
-    _ARRAYS: ClassVar[tuple] = ()
-    _FINISH: ClassVar[tuple] = ()
     _DECODER: ClassVar[msgspec.msgpack.Decoder]
     _BUILD: ClassVar[Any]
 
     def __post_init__(self) -> None:
-        # Both decoding and construction: the arrays, as read-only arrays over their bytes.
-        arrays = self._ARRAYS
-        if not arrays:
-            return
-        raws = []
-        for name, spec, shape, nbytes in arrays:
-            v = getattr(self, name)
-            if type(v) is bytes and len(v) == nbytes:  # decoded
-                raw = v
-            elif type(v) is np.ndarray and v.dtype is _F8 and v.shape == shape:
-                raw = v.tobytes()  # a copy: the message owns its values
-            else:
-                raw, shape = spec.raw(name, v)  # anything else, and every refusal
-            msgspec.structs.force_setattr(self, name, np.ndarray(shape, _F8, raw))
-            raws.append(raw)
-        # Finiteness of every value at once: a NaN or an inf makes their sum non-finite.
-        # (So, rarely, does an overflow; the exact check then finds nothing.) A Python sum
-        # over the bytes is cheaper than any numpy reduction at these sizes, and silent.
-        if not math.isfinite(sum(memoryview(b"".join(raws)).cast("d"))):
-            for name, *_ in arrays:
-                _finite(name, getattr(self, name))
-        for name, spec in self._FINISH:
-            spec.finish(name, getattr(self, name))
+        # A message with arrays has its own, generated from its specs (_array_check).
+        return None
 
     def encode(self) -> bytes:
         return _ENCODER.encode(self)
