@@ -70,6 +70,7 @@ class StateJoin:
         self.realtime = timing == "realtime"
         self.tracks = {name: StampedInput(name) for name in inputs}
         self.sync = () if self.realtime else tuple(sync)
+        self._synced = tuple(self.tracks[name] for name in self.sync)
         self.remote = frozenset(remote) if self.realtime else frozenset()
         self.timeout_s, self.count, self.log = timeout_s, count, log
         self.input_clock = clock.RemoteClock()  # the remote inputs' source, seen from here
@@ -90,8 +91,10 @@ class StateJoin:
             track.push(msg.stamp, msg)
 
     def take_states(self, states: list) -> None:
+        if not states:
+            return
         if self.realtime:
-            if self.states_clock is not None and states:
+            if self.states_clock is not None:
                 now = clock.now()
                 for state in states:
                     self.states_clock.observe(state.stamp, now)
@@ -113,9 +116,13 @@ class StateJoin:
         return self.pending.popleft()[1]
 
     def _ready(self) -> bool:
-        if not self.sync or self.prev_stamp is None:
+        prev = self.prev_stamp
+        if prev is None:
             return True
-        return all(self.tracks[n].watermark >= self.prev_stamp for n in self.sync)
+        for track in self._synced:
+            if track.watermark < prev:
+                return False
+        return True
 
     def _timed_out(self) -> None:
         missing = [n for n in self.sync if self.tracks[n].watermark < (self.prev_stamp or 0.0)]
