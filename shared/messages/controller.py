@@ -7,7 +7,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from shared.messages.schema import POSE, STAMP, Array, Count, Flag, Message, Scalar, _vec
+from shared.messages.fields import POSE, STAMP, Array, Count, Flag, Scalar, _vec
+from shared.messages.schema import Message
 
 MAX_REPULSORS = 16  # spheres a ControllerDiagnostics carries (shared.params checks it)
 MAX_TICK_VALUES = 1024  # a tick's output buffer, as ControllerDiagnostics carries it

@@ -6,7 +6,8 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
-from shared.messages.schema import STAMP, Flag, Message, Scalar, Text
+from shared.messages.fields import STAMP, Flag, Scalar, Text
+from shared.messages.schema import Message
 
 
 class Alpha(Message):

@@ -8,17 +8,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from shared.messages.schema import (
-    POSE,
-    STAMP,
-    Array,
-    Flag,
-    Message,
-    MessageError,
-    Scalar,
-    Text,
-    _vec,
-)
+from shared.messages.fields import POSE, STAMP, Array, Flag, MessageError, Scalar, Text, _vec
+from shared.messages.schema import Message
 
 N_HAND_JOINTS = 26  # OpenXR hand joints (shared.headset)
 

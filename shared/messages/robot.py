@@ -6,7 +6,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from shared.messages.schema import STAMP, Count, Flag, Message, Scalar, Text, _vec
+from shared.messages.fields import STAMP, Count, Flag, Scalar, Text, _vec
+from shared.messages.schema import Message
 
 
 class JointState(Message):

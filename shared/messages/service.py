@@ -8,7 +8,8 @@ from typing import Annotated, Any, ClassVar
 
 import msgspec
 
-from shared.messages.schema import STAMP, Count, Message, MessageError, Text, _Spec
+from shared.messages.fields import STAMP, Count, MessageError, Text, _Spec
+from shared.messages.schema import Message
 
 # A service's health may carry any number of counters (one per reason a bad input was
 # refused, ...): its own, generous, bound (about 14 000 counters of 64 ASCII characters).

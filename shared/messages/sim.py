@@ -7,7 +7,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from shared.messages.schema import POSE, STAMP, Count, Flag, Message, Scalar, Text
+from shared.messages.fields import POSE, STAMP, Count, Flag, Scalar, Text
+from shared.messages.schema import Message
 
 
 class HeadsetSent(Message):
