@@ -10,9 +10,8 @@ are checked, all arrays at once, and they become read-only float64 numpy arrays 
 their bytes. Construction checks the numbers, flags and strings with the specs in Python
 (a constructor generated per class from its specs, which decoding does not go through)
 and the arrays the same way as decoding (a `__post_init__` generated per class, which both
-run); a constructed
-message keeps copies of the arrays it was given. When msgspec refuses a payload, the
-specs word the reason.
+run); a constructed message keeps copies of the arrays it was given. When msgspec refuses
+a payload, the specs word the reason.
 """
 
 from __future__ import annotations
