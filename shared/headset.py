@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 
 from shared.geometry import make_pose, matrices_to_quats, quat_to_matrix
+from shared.jit import kernel
 
 PROTOCOL_VERSION = 1
 N_JOINTS = 26  # OpenXR hand joints: 0 palm, 1 wrist, 2-5 thumb, 6-10 index, ... 21-25 little
@@ -249,6 +250,27 @@ def float32s(name: str, v, count: int, error: type[ValueError] = HeadsetError
     return a.astype(float)
 
 
+@kernel()
+def joint_faults(joints, valid, max_range):
+    """(the first tracked joint whose quaternion's norm is more than 1 % from 1, or -1;
+    that norm; the first tracked joint farther than max_range (m) from the origin, or -1;
+    that distance). One compiled pass: every frame of every headset comes here. float32
+    values squared stay far inside float64: no overflow in these norms."""
+    bad, norm, far, distance = -1, 0.0, -1, 0.0
+    for i in range(joints.shape[0]):
+        if not valid[i]:
+            continue
+        x, y, z = joints[i, 0], joints[i, 1], joints[i, 2]
+        qx, qy, qz, qw = joints[i, 3], joints[i, 4], joints[i, 5], joints[i, 6]
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if bad < 0 and abs(n - 1.0) > 0.01:
+            bad, norm = i, n
+        d = math.sqrt(x * x + y * y + z * z)
+        if far < 0 and d > max_range:
+            far, distance = i, d
+    return bad, norm, far, distance
+
+
 def decode_hand(data: bytes) -> HandFrame:
     body = _body(data, "hand", {"seq", "t", "hand", "tracked", "anchor", "joints", "radii",
                                 "valid"})
@@ -264,20 +286,12 @@ def decode_hand(data: bytes) -> HandFrame:
     if not isinstance(valid, bytes) or len(valid) != N_JOINTS:
         raise HeadsetError(f"valid: expected {N_JOINTS} bytes of flags")
     valid_flags = np.frombuffer(valid, dtype=np.uint8).astype(bool)
-    # float32 values squared stay far inside float64: no overflow in these norms (numpy's
-    # norm's own sum of squares, without its per-call checks; every frame comes here).
-    squares = joints * joints
-    norms = np.sqrt(np.add.reduce(squares[:, 3:], axis=1))
-    bad = valid_flags & (np.abs(norms - 1.0) > 0.01)
-    if bad.any():
-        first = int(np.flatnonzero(bad)[0])
-        raise HeadsetError(f"joints: joint {first} has quaternion norm {norms[first]:.4g}")
-    distances = np.sqrt(np.add.reduce(squares[:, :3], axis=1))
-    far = valid_flags & (distances > MAX_RANGE_M)
-    if far.any():
-        first = int(np.flatnonzero(far)[0])
-        raise HeadsetError(f"joints: joint {first} is {distances[first]:.4g} m from "
-                           f"the headset's origin, more than {MAX_RANGE_M:g} m")
+    bad, norm, far, distance = joint_faults(joints, valid_flags, MAX_RANGE_M)
+    if bad >= 0:
+        raise HeadsetError(f"joints: joint {bad} has quaternion norm {norm:.4g}")
+    if far >= 0:
+        raise HeadsetError(f"joints: joint {far} is {distance:.4g} m from the headset's "
+                           f"origin, more than {MAX_RANGE_M:g} m")
     return HandFrame(seq=seq, t=_number(body, "t"), hand=body["hand"],
                      tracked=body["tracked"], anchor=_pose("anchor", body["anchor"],
                                                            MAX_RANGE_M),

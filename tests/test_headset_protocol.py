@@ -91,6 +91,25 @@ def test_bad_hand_frames_are_refused_with_a_reason(mutate, reason):
         hs.decode_hand(msgpack.packb(b, use_bin_type=True))
 
 
+def test_a_tracked_joint_that_is_no_pose_or_out_of_range_is_refused_by_its_index():
+    """Each tracked joint's quaternion has unit norm and each lies within the headset's
+    range; the first joint that does not is named. An untracked joint is not judged."""
+    joints = hand_frame().joints.copy()
+    joints[4, 3:] = [0.0, 0.0, 0.0, 1.2]
+    joints[9, :3] = [0.0, 0.0, hs.MAX_RANGE_M + 1.0]
+    with pytest.raises(hs.HeadsetError, match="joint 4 has quaternion norm 1.2"):
+        hs.decode_hand(hs.encode_hand(hand_frame(joints=joints)))
+    joints[4, 3:] = [0.0, 0.0, 0.0, 1.0]
+    with pytest.raises(hs.HeadsetError, match="joint 9 is .* m from the headset's origin"):
+        hs.decode_hand(hs.encode_hand(hand_frame(joints=joints)))
+    valid = np.ones(hs.N_JOINTS, bool)
+    valid[9] = False
+    joints[2, 3:] = 0.0  # untracked joints may carry anything finite
+    valid[2] = False
+    back = hs.decode_hand(hs.encode_hand(hand_frame(joints=joints, valid=valid)))
+    assert not back.valid[9] and not back.valid[2]
+
+
 @pytest.mark.parametrize("data, reason", [
     (b"", "not msgpack"),
     (hs.encode_hand(hand_frame())[:100], "not msgpack"),

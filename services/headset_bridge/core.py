@@ -31,7 +31,7 @@ from services.headset_bridge.hand import IDENTITY_POSE, Hand, hand_from_unity
 from shared import messages as m
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_pose
-from shared.headset import N_JOINTS, PALM, HandFrame
+from shared.headset import N_JOINTS, PALM, HandFrame, joint_faults
 from shared.jit import kernel
 
 NO_JOINTS = np.zeros((0, 3))  # a target without the hand's joints
@@ -93,6 +93,7 @@ def load_kernels() -> None:
         low_pass.update(t, np.eye(4))
         velocity.update(t, np.eye(4)[:3, 3])
     _farthest(np.zeros((N_JOINTS, 3)), np.ones(N_JOINTS, dtype=bool))
+    joint_faults(np.zeros((N_JOINTS, 7)), np.ones(N_JOINTS, dtype=bool), 1.0)  # decoding
 
 
 class BridgeCore:
