@@ -73,6 +73,22 @@ def test_an_outlet_knows_whether_anyone_subscribes_and_the_health_token_is_the_n
     assert TOPICS.alive("listener") not in bus.tokens
 
 
+def test_a_publisher_reaches_whoever_subscribes_at_each_put():
+    """A subscriber that comes after a publisher's first put gets its later ones; one
+    that left gets none."""
+    bus = LocalBus()
+    node = Listener(bus)
+    pub = node.publisher("alpha")
+    pub.put(alpha(0.0))
+    late = node.inbox("alpha")
+    pub.put(alpha(0.001))
+    assert [a.stamp for a in late.drain()] == [0.001]
+    assert [a.stamp for a in node.box.drain()] == [0.0, 0.001]
+    node.box.close()
+    pub.put(alpha(0.002))
+    assert node.box.drain() == [] and [a.stamp for a in late.drain()] == [0.002]
+
+
 def test_a_subscription_under_a_prefix_sees_every_key_below_it():
     bus = LocalBus()
     everything = bus.declare_subscriber(TOPICS.everything)

@@ -71,17 +71,34 @@ class Outlet:
         self.publisher.put(message)
 
 
+class Tally:
+    """A counter with one writer (the loop of the node that owns it), which bumps `n`
+    without a lock; its Counters read it."""
+
+    __slots__ = ("n",)
+
+    def __init__(self) -> None:
+        self.n = 0
+
+
 class Counters:
     """Thread-safe named counters (messages received, rejected by reason, ...)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._counts: dict[str, int] = {}
+        self._tallies: dict[str, Tally] = {}
         self.last_error = ""
 
     def add(self, name: str, n: int = 1) -> None:
         with self._lock:
             self._counts[name] = self._counts.get(name, 0) + n
+
+    def tally(self, name: str) -> Tally:
+        """The lock-free part of counter `name`, for a 1 kHz loop that counts every
+        message it takes (add() may count the same name too: the two are summed)."""
+        with self._lock:
+            return self._tallies.setdefault(name, Tally())
 
     def error(self, name: str, text: str) -> None:
         with self._lock:
@@ -90,11 +107,16 @@ class Counters:
 
     def get(self, name: str) -> int:
         with self._lock:
-            return self._counts.get(name, 0)
+            tally = self._tallies.get(name)
+            return self._counts.get(name, 0) + (tally.n if tally is not None else 0)
 
     def snapshot(self) -> dict[str, int]:
         with self._lock:
-            return dict(self._counts)
+            out = dict(self._counts)
+            for name, tally in self._tallies.items():
+                if tally.n or name in out:
+                    out[name] = out.get(name, 0) + tally.n
+            return out
 
 
 class _RateLimitedLog:
@@ -121,11 +143,11 @@ _limited = _RateLimitedLog()
 
 def _decoder(key: str, name: str, msg_type: type[Message], counters: Counters,
              logger: logging.Logger) -> Callable[[Any], Any]:
-    received, rejected = f"received.{name}", f"rejected.{name}"
+    received, rejected = counters.tally(f"received.{name}"), f"rejected.{name}"
 
     def decode(sample) -> Any:
         if isinstance(sample, msg_type):  # on the in-process bus: checked when built
-            counters.add(received)
+            received.n += 1
             return sample
         try:
             if isinstance(sample, Message):
@@ -136,7 +158,7 @@ def _decoder(key: str, name: str, msg_type: type[Message], counters: Counters,
             counters.error(rejected, f"{key}: {exc}")
             _limited.warn(logger, f"reject:{key}", f"rejected message on {key}: {exc}")
             return None
-        counters.add(received)
+        received.n += 1
         return msg
 
     return decode
@@ -158,11 +180,26 @@ class Inbox:
         self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._type = topic(name).message
         self._decode = _decoder(key, name, self._type, counters, logger)
-        self._take_all = getattr(self._sub, "take_all", None)  # a LocalBus subscriber's
-        self._counters, self._received = counters, f"received.{name}"
+        # On the in-process bus a put hands its message to this inbox at once: an object
+        # of the topic's type is taken as it is (checked when built), anything else
+        # decoded (and refused) there, as drain would.
+        self._local: list | None = None
+        if hasattr(self._sub, "take_all"):
+            self._local = []
+            self._received = counters.tally(f"received.{name}")
+            self._sub.deliver = self._deliver
+
+    def _deliver(self, item: Any) -> None:
+        if type(item) is self._type:
+            self._received.n += 1
+            self._local.append(item)
+        elif (msg := self._decode(item)) is not None:
+            self._local.append(msg)
 
     def poll(self) -> Any:
         """The next valid message, or None when nothing is waiting."""
+        if self._local is not None:
+            return self._local.pop(0) if self._local else None
         while True:
             sample = self._sub.try_recv()
             if sample is None:
@@ -173,17 +210,12 @@ class Inbox:
 
     def drain(self) -> list:
         """Every valid message waiting, oldest first."""
-        if self._take_all is not None:  # the in-process bus: everything waiting at once
-            items = self._take_all()
+        items = self._local
+        if items is not None:  # the in-process bus: what was delivered, at once
             if not items:
-                return items
-            kind = self._type
-            if (type(items[0]) is kind if len(items) == 1  # most polls: one message
-                    else all(type(item) is kind for item in items)):  # built checked
-                self._counters.add(self._received, len(items))
-                return items
-            decode = self._decode
-            return [msg for item in items if (msg := decode(item)) is not None]
+                return []
+            self._local = []
+            return items
         out = []
         while (msg := self.poll()) is not None:
             out.append(msg)

@@ -52,9 +52,14 @@ class LocalPublisher:
     def __init__(self, bus: LocalBus, key: str) -> None:
         self.key, self._bus = key, bus
         self._listeners: list[Callable[[_Matching], None]] = []
+        self._seen: tuple[int, tuple[LocalSubscriber, ...]] = (-1, ())  # (bus version, subs)
 
     def put(self, message: Any) -> None:
-        for subscriber in self._bus._subscribers(self.key):
+        version, subscribers = self._seen
+        if version != self._bus.version:  # a subscription came or went since the last put
+            subscribers = self._bus._subscribers(self.key)
+            self._seen = (self._bus.version, subscribers)
+        for subscriber in subscribers:
             subscriber.deliver(message)
 
     @property
@@ -93,6 +98,7 @@ class LocalBus:
         self._under: list[LocalSubscriber] = []  # subscriptions ending in /**
         self._publishers: list[LocalPublisher] = []  # those listening for matching
         self._cache: dict[str, tuple[LocalSubscriber, ...]] = {}
+        self.version = 0  # of the subscriptions: a publisher keeps its subscribers until it moves
         self.tokens: set[str] = set()
 
     def declare_publisher(self, key: str, **_qos: Any) -> LocalPublisher:
@@ -135,5 +141,6 @@ class LocalBus:
 
     def _changed(self) -> None:
         self._cache.clear()
+        self.version += 1
         for publisher in self._publishers:
             publisher._notify()
