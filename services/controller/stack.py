@@ -48,7 +48,7 @@ class TargetInput(NamedTuple):
     """A hand target as the stack reads it: the fields of a HandTarget message (stamp s;
     grasp and palm poses (px, py, pz, qx, qy, qz, qw), base frame; twist (6,); the hand's
     joints as rows (x, y, z, tracked), 26 or none; how far the grasp may tilt, rad),
-    for hosts that have the values without the message (the episode, tools)."""
+    for hosts that have the values without the message (tools, unit tests)."""
 
     stamp: float
     grasp_pose: np.ndarray
