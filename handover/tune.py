@@ -8,11 +8,11 @@ energy near the hand); the constraints, in every trial: no reflex, no contact, t
 within 0.25 m/s of a still hand within 20 cm, joints within 80 % of their speed limit.
 A set is stopped as soon as one of its trials fails (Optuna's pruned state), and runs no
 trial at all if its controller would refuse to start more of 1000 Experiment II starts
-than the hand-tuned profile's does (--arming-seeds; handover.tuning.arming).
+than the profile's own values do (--arming-seeds; handover.tuning.arming).
 
 The study is stored in --out/study.journal and resumes when run again with the same
 arguments (more --sets adds sets). Its best set is then run on the held-out seeds 0-19
-and 1000-1019, which the study never ran, beside the hand-tuned profile; --out gets
+and 1000-1019, which the study never ran, beside the profile's own values; --out gets
 report.md, the tuned profile (<profile>-tuned.toml, with its provenance: `--profile
 PATH` loads it), history.png, importances.png and pareto.png.
 
@@ -89,7 +89,7 @@ def _say_set(number: int, overrides: dict, ev: Evaluation, attrs: dict) -> None:
                       for k, v in overrides.items())
     if attrs.get("arming_excess", 0) > 0:
         print(f"set {number:3d}: not run: refuses {len(attrs['arming_refused'])} Experiment "
-              f"II starts, {attrs['arming_excess']} more than the hand-tuned profile  "
+              f"II starts, {attrs['arming_excess']} more than the profile's own values  "
               f"{values}", flush=True)
         return
     t_a = "-" if ev.ta_ratio is None else f"{ev.ta_ratio:.3f}x"
@@ -125,7 +125,7 @@ def parse_args(argv: list[str] | None):
     p.add_argument("--sampler-seed", type=int, default=0)
     p.add_argument("--arming-seeds", type=int, default=1000,
                    help="Experiment II starts (training seeds from 2000) a set must arm "
-                        "from as often as the hand-tuned profile does, checked before its "
+                        "from as often as the profile's own values do, checked before its "
                         "trials (0: no check; default 1000, about 2 minutes on 2 cores)")
     p.add_argument("--no-prune", action="store_true",
                    help="run every trial of a set, even after one failed")
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     arming = None
     if before < plan.sets and plan.arming_seeds:
         arming = plan.arming(pool)
-        print(f"arming: the hand-tuned profile refuses {len(arming.baseline)} of "
+        print(f"arming: the profile's own values are refused at {len(arming.baseline)} of "
               f"{plan.arming_seeds} Experiment II starts (seeds {sorted(arming.baseline)})",
               flush=True)
     optimise(study, plan, pool, on_set=_say_set, arming=arming)
@@ -209,7 +209,7 @@ def _judge(args, plan: StudyPlan, study, best, pool, out: Path, name: str) -> di
     """The best set on the held-out seeds (read back if already judged), and the tuned
     profile written with its provenance."""
     print(f"best set: trial {best.number}, value {best.value:.4g}; judged on the held-out "
-          "seeds beside the hand-tuned profile", flush=True)
+          "seeds beside the profile's own values", flush=True)
     judged = read_held_out(out, plan, best.number, args.held_out_runs)
     if judged is None:
         judged = judge_held_out(plan, dict(best.params), pool, args.held_out_runs)
@@ -228,7 +228,7 @@ def _judge(args, plan: StudyPlan, study, best, pool, out: Path, name: str) -> di
         "commit": _commit(), "code": code_fingerprint()}
     path = write_tuned_profile(out, space, dict(best.params), provenance)
     print(f"tuned profile: {path} ({'better' if better else 'not better'} than the "
-          "hand-tuned one on the held-out seeds)")
+          "profile's own values on the held-out seeds)")
     return judged
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The tuner's arming check (handover.tuning.arming): the controller's inputs at its first
 target, made once, say for any parameter set whether its stack would start the trial or
 refuse the target (max_initial_energy), as the whole trial does; a set that would refuse
-more Experiment II starts than the hand-tuned profile runs no trial in a study."""
+more Experiment II starts than the profile's own values runs no trial in a study."""
 
 from __future__ import annotations
 

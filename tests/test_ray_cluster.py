@@ -90,9 +90,10 @@ def test_a_study_runs_its_sets_on_ray(cluster, tmp_path):
                     "--ray", address, "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     assert "on Ray cluster" in done.stdout
-    assert "arming: the hand-tuned profile refuses 0 of 2 Experiment II starts" in done.stdout
+    assert ("arming: the profile's own values are refused at 0 of 2 Experiment II starts"
+            in done.stdout)
     sets = [line for line in done.stdout.splitlines() if line.startswith("set ")]
-    assert len(sets) == 2 and "1/1 succeeded" in sets[0]  # the hand-tuned set first
+    assert len(sets) == 2 and "1/1 succeeded" in sets[0]  # the profile's own set first
 
 
 def test_a_driver_with_other_code_than_the_cluster_is_refused(cluster, tmp_path):

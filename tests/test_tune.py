@@ -94,7 +94,7 @@ def test_the_tuned_profile_loads_and_hands_over(study):
     provenance = profile_provenance(profile)
     assert provenance["training_seeds"] == "2000-2000"
     assert provenance["held_out_seeds"] == "0-0, 1000-1000"
-    # Worse than the hand-tuned profile by construction, and the study says so.
+    # Worse than the profile's own values by construction, and the study says so.
     assert provenance["better_on_held_out"] is False
 
 
@@ -103,7 +103,7 @@ def test_the_report_and_plots_are_written(study):
     report = (out / "report.md").read_text()
     hand = load_profile("authoritative").gripper.close_after_s
     assert f"| `gripper.close_after_s` | {hand:.4g} | 2 |" in report
-    assert "0-0, hand-tuned" in report and "1000-1000, tuned" in report
+    assert "0-0, profile" in report and "1000-1000, tuned" in report
     assert "Better on the held-out seeds: no." in report
     assert "first target of 4 Experiment II starts (seeds 2000-2003)" in report
     assert "It refuses 0 of the 4 Experiment II starts" in report

@@ -154,7 +154,7 @@ def test_the_study_starts_from_the_profile_prunes_failing_sets_and_finds_the_bes
     assert len(trials) == 12
     own = load_profile("authoritative").controller.spring_main.k
     assert trials[0].params == {"controller.spring_main.k": own}  # the profile's own
-    assert trials[0].user_attrs["hand_tuned"]
+    assert trials[0].user_attrs["profile_values"]
     for t in trials:
         k = t.params["controller.spring_main.k"]
         if k < 20:  # fails on its second seed: stopped there, its third never run
@@ -233,7 +233,7 @@ def test_better_on_held_out_needs_every_seed_set_feasible_and_lower():
     failing = evaluate([record(success=False)], "t_a")
 
     def judged(*pairs):
-        return {f"set{i}": {"tuned": ([], t), "hand-tuned": ([], h)}
+        return {f"set{i}": {"tuned": ([], t), "profile": ([], h)}
                 for i, (t, h) in enumerate(pairs)}
 
     assert better_on_held_out(judged((good, slow), (good, slow)))

@@ -38,12 +38,12 @@ def arming_energy(controller_params, inputs: FirstTarget) -> float:
 @dataclass(frozen=True)
 class ArmingCheck:
     """The first targets of Experiment II trials at `seeds` (training seeds), and the
-    refusals of the hand-tuned profile there: a set may refuse no more of them."""
+    refusals of the profile's own values there: a set may refuse no more of them."""
 
     profile: str
     seeds: tuple[int, ...]
     inputs: tuple[FirstTarget, ...]
-    baseline: tuple[int, ...]  # the seeds the hand-tuned profile refuses
+    baseline: tuple[int, ...]  # the seeds the profile's own values are refused at
 
     @classmethod
     def make(cls, profile: str, seeds, pool) -> ArmingCheck:

@@ -1,5 +1,5 @@
 """What a study leaves beside its journal: the best set judged on held-out seeds against
-the hand-tuned profile, the tuned profile as a TOML file `--profile` loads (with its
+the profile's own values, the tuned profile as a TOML file `--profile` loads (with its
 provenance), report.md, and the plots a researcher looks at (Optuna's matplotlib
 visualisations: the history, the parameters' importances, the front of t_a against the
 near-hand speed)."""
@@ -24,13 +24,13 @@ def held_out_seed_sets(runs: int) -> tuple[tuple[int, ...], ...]:
 
 
 def judge_held_out(plan: StudyPlan, tuned: dict, pool, runs: int = 20) -> dict:
-    """The hand-tuned profile and the tuned set on every held-out seed set, never pruned:
-    {seed set name: {"hand-tuned" | "tuned": (records, Evaluation)}}."""
+    """The profile's own values and the tuned set on every held-out seed set, never pruned:
+    {seed set name: {"profile" | "tuned": (records, Evaluation)}}."""
     out = {}
     for seeds in held_out_seed_sets(runs):
         name = f"{seeds[0]}-{seeds[-1]}"
         out[name] = {}
-        for label, overrides in (("hand-tuned", {}), ("tuned", tuned)):
+        for label, overrides in (("profile", {}), ("tuned", tuned)):
             jobs = [(s, overrides) for s in plan.specs(seeds=seeds)]
             records = list(pool.run(run_trial, jobs))
             out[name][label] = (records, evaluate(records, plan.space.objective))
@@ -49,7 +49,7 @@ def read_held_out(out: Path, plan: StudyPlan, trial: int, runs: int) -> dict | N
         return None
     judged: dict = {name: {} for name in sorted(sets)}
     for name in judged:
-        for label in ("hand-tuned", "tuned"):
+        for label in ("profile", "tuned"):
             rs = [r for r in records if r["seed_set"] == name and r["tuned"] == (label == "tuned")]
             judged[name][label] = (rs, evaluate(rs, plan.space.objective))
     return judged
@@ -68,9 +68,9 @@ def write_held_out(out: Path, judged: dict, trial: int) -> Path:
 
 def better_on_held_out(judged: dict) -> bool:
     """The tuned set is better: feasible on every held-out seed set, and there lower in
-    the objective than the hand-tuned profile, or the hand-tuned one infeasible."""
+    the objective than the profile's own values, or those infeasible."""
     for pair in judged.values():
-        tuned, hand = pair["tuned"][1], pair["hand-tuned"][1]
+        tuned, hand = pair["tuned"][1], pair["profile"][1]
         if not tuned.feasible or (hand.feasible and tuned.value >= hand.value):
             return False
     return True
@@ -122,7 +122,7 @@ def _evaluation_row(label: str, ev: Evaluation) -> str:
 
 
 def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> str:
-    """report.md: the study, the tuned against the hand-tuned values, and the held-out
+    """report.md: the study, the tuned against the profile's own values, and the held-out
     judgement, per seed set and per cell."""
     space = plan.space
     figure = ("the mean over the cells of t_a over the paper's" if space.objective == "t_a"
@@ -144,7 +144,7 @@ def render_report(plan: StudyPlan, summary: dict, best, judged: dict | None) -> 
                 "nothing to ship.", ""] + _failure_lines(summary)
         return "\n".join(out)
     hand = space.profile_values()
-    out += ["## The best set (training seeds)", "", "| parameter | hand-tuned | tuned |",
+    out += ["## The best set (training seeds)", "", "| parameter | the profile | tuned |",
             "| --- | --- | --- |"]
     out += [f"| `{k}` | {_fmt(hand.get(k), 4)} | {_fmt(v, 4)} |" for k, v in best.params.items()]
     out += ["", f"Training value {best.value:.4g} (trial {best.number})."]
@@ -174,7 +174,7 @@ def _arming_lines(plan: StudyPlan, summary: dict) -> list[str]:
             f"{plan.arming_seeds} Experiment II starts (seeds {ARMING_SEEDS[0]}-"
             f"{ARMING_SEEDS[plan.arming_seeds - 1]}) before its trials; "
             f"{summary.get('arming_pruned', 0)} set(s) refused more of them than the "
-            "hand-tuned profile and ran no trial"]
+            "profile's own values and ran no trial"]
 
 
 def _held_out_section(judged: dict) -> list[str]:
@@ -195,9 +195,9 @@ def _held_out_section(judged: dict) -> list[str]:
         out += ["", "Failed held-out trials (held-out.jsonl has every record):", ""]
         out += [f"- {f}" for f in failed]
     out += ["", f"Better on the held-out seeds: {'yes' if better_on_held_out(judged) else 'no'}.",
-            "", "Per cell, t_a over the paper's (held-out seeds, hand-tuned -> tuned):", ""]
+            "", "Per cell, t_a over the paper's (held-out seeds, the profile -> tuned):", ""]
     for name, pair in judged.items():
-        hand, tuned = (ta_ratios(pair[k][0]) for k in ("hand-tuned", "tuned"))
+        hand, tuned = (ta_ratios(pair[k][0]) for k in ("profile", "tuned"))
         cells = ", ".join(f"{c[0]} {c[1]} {c[2]} {_fmt(hand.get(c))} -> {_fmt(tuned.get(c))}"
                           for c in sorted(set(hand) | set(tuned)))
         out.append(f"- {name}: {cells}")

@@ -133,7 +133,7 @@ def open_study(plan: StudyPlan, out: Path, name: str):
 
 
 def _enqueue_profile_values(study, space: Space) -> None:
-    """The hand-tuned profile's own values first, where the space contains them: a study
+    """The profile's own values first, where the space contains them: a study
     starts from what is known to work and never reports a set worse than it as best."""
     from shared.params import load_profile
 
@@ -141,7 +141,7 @@ def _enqueue_profile_values(study, space: Space) -> None:
               if v is not None and space.param(k).contains(v)}
     if len(values) == len(space.params):
         load_profile(space.profile, values)
-        study.enqueue_trial(values, user_attrs={"hand_tuned": True})
+        study.enqueue_trial(values, user_attrs={"profile_values": True})
 
 
 def finished(study) -> list:
@@ -169,8 +169,8 @@ def optimise(study, plan: StudyPlan, pool, on_set: Callable | None = None,
              arming: ArmingCheck | None = None) -> None:
     """Run parameter sets until the study has `plan.sets` of them. A set drawn again is
     not run again: its trials are deterministic, so it is told its first result. With
-    `arming`, a set that would refuse more Experiment II starts than the hand-tuned
-    profile runs no trial: it is told as infeasible (and pruned)."""
+    `arming`, a set that would refuse more Experiment II starts than the profile's own
+    values runs no trial: it is told as infeasible (and pruned)."""
     remaining = plan.sets - len(finished(study))
     if remaining > 0:
         study.optimize(lambda trial: _objective(trial, study, plan, pool, on_set, arming),
@@ -185,7 +185,7 @@ def _objective(trial, study, plan: StudyPlan, pool, on_set: Callable | None,
     seen = _same_set(study, overrides)
     if seen is not None:
         ev, attrs = _evaluation_of(seen), dict(seen.user_attrs, repeat_of=seen.number)
-        attrs.pop("hand_tuned", None)
+        attrs.pop("profile_values", None)
     else:
         refused = arming.refused(overrides) if arming else ()
         excess = len(refused) - len(arming.baseline) if arming else 0
