@@ -86,9 +86,9 @@ class StateJoin:
         if name in self.remote:
             now = clock.now()  # read after the drain: never before the message was here
             msgs = [self.input_clock.restamp(m, now, into=self.states_clock) for m in msgs]
-        track = self.tracks[name]
+        push = self.tracks[name].push
         for msg in msgs:
-            track.push(msg.stamp, msg)
+            push(msg.stamp, msg)
 
     def take_states(self, states: list) -> None:
         if not states:
@@ -102,7 +102,8 @@ class StateJoin:
                 self.count("skipped_states", len(states) - 1)
             states = states[-1:]
         waited = time.monotonic()
-        self.pending.extend((waited, s) for s in states)
+        for state in states:  # (a loop: most calls bring one state, a generator costs more)
+            self.pending.append((waited, state))
 
     def next_state(self) -> Any:
         """The state to tick on now (its inputs are complete, or waited for too long), or

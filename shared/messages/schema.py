@@ -86,10 +86,6 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, eq=False,
     _DECODER: ClassVar[msgspec.msgpack.Decoder]
     _BUILD: ClassVar[Any]
 
-    def __post_init__(self) -> None:
-        # A message with arrays has its own, generated from its specs (_array_check).
-        return None
-
     def encode(self) -> bytes:
         return _ENCODER.encode(self)
 
