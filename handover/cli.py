@@ -5,7 +5,7 @@
     handover reach        simbot + controller over Zenoh with a scripted target
     handover tune         tune a profile on Optuna: training seeds, judged on held-out ones
     handover tune-reach   sweep controller parameters on the reach, in one process
-    handover episode      one simulated handover with every core in one process
+    handover episode      one simulated handover, the cell's nodes in one process
     handover bench        the paper's experiments (Tables II, IV) against a re-planning baseline
     handover replay       play a headset capture back through the whole system
     handover view         open a session recording (.rrd) in the Rerun viewer
@@ -35,7 +35,7 @@ COMMANDS = {
                               "ones; local processes or a Ray cluster)"),
     "tune-reach": ("handover.tune_reach", "sweep controller parameters on the reach, in one "
                                           "process"),
-    "episode": ("handover.episode", "one simulated handover with every core in one process"),
+    "episode": ("handover.episode", "one simulated handover, the cell's nodes in one process"),
     "bench": ("handover.bench.cli", "the paper's experiments, Tables II and IV, VMC vs a baseline"),
     "replay": ("handover.replay", "play a headset capture back through the whole system"),
     "view": ("handover.view", "open a session recording (.rrd) in the Rerun viewer"),

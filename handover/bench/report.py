@@ -215,9 +215,9 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
         "",
         _run_line(meta),
         "",
-        "Every trial is one simulated handover with every core in one process (MuJoCo "
-        "Panda at 1 kHz, simulated person and Quest-like headset, bridge, gripper module, "
-        "controller, torque limiter), judged as HandoverSim does (success: the object held "
+        "Every trial is one simulated handover, the cell's own nodes in one process (MuJoCo "
+        "Panda at 1 kHz, simulated person and Quest-like headset, bridge core, gripper "
+        "module, controller, torque limiter), judged as HandoverSim does (success: the object held "
         "0.5 s after the release; failure: robot touches the hand, object dropped, 13 s "
         "timeout). Table I metrics run from the robot's start to the fingers' closing; "
         "cells give mean (standard deviation) over the successful trials, the paper's "
