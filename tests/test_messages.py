@@ -328,3 +328,22 @@ def test_a_hand_target_carries_no_joints_or_all_26_each_flagged(rows, words):
     body["hand_joints"] = np.asarray(rows, dtype="<f8").tobytes()
     with pytest.raises(m.MessageError, match="hand_joints"):
         m.HandTarget.decode(msgpack.packb(body))
+
+
+def test_a_message_whose_fields_are_named_like_builtins_is_built_and_checked():
+    """Each class's constructor is generated with a parameter per field: a field called
+    `type` or `int` must not change how the others are checked."""
+    from typing import ClassVar
+
+    class Named(m.Message):
+        type: float
+        int: int
+        SCHEMA: ClassVar = {"type": m.Scalar(0.0, 1.0), "int": m.Count()}
+
+    msg = Named(type=0.5, int=3)
+    assert (msg.type, msg.int) == (0.5, 3)
+    assert Named.decode(msg.encode()).int == 3
+    with pytest.raises(m.MessageError, match="type: 2.0 outside"):
+        Named(type=2.0, int=3)
+    with pytest.raises(m.MessageError, match="int: expected a non-negative integer"):
+        Named(type=0.5, int=-1)

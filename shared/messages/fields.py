@@ -259,12 +259,13 @@ def constructor(cls: type) -> Any:
     A function with one parameter per field (its default, if the field has one), whose
     body checks each non-array field in the field's own line: a well-typed value passes
     at once, anything else goes to its spec, which words the refusal (or converts, as an
-    int given for a float). One generated function per class costs a third of a loop over
-    the specs, and the messages of a 1 kHz tick are built several times a tick.
+    int given for a float). Cheaper than a loop over the specs (Alpha, which has no
+    array: 1.5 -> 1.0 us), and the messages of a 1 kHz tick are built several a tick.
     """
     name, specs = cls.__name__, cls.SCHEMA
+    # Builtins by private names: a field may be called `type` (its parameter shadows it).
     env: dict[str, Any] = {"_new": msgspec.StructMeta.__call__, "_cls": cls,
-                           "_MISSING": _MISSING}
+                           "_MISSING": _MISSING, "_type": type, "_float": float, "_int": int}
     params, body = [], []
     for i, (field, spec) in enumerate(specs.items()):
         env[f"_s{i}"] = spec
@@ -280,10 +281,10 @@ def constructor(cls: type) -> Any:
         if kind is Scalar:
             env[f"_lo{i}"], env[f"_hi{i}"] = max(spec.lo, -_FMAX), min(spec.hi, _FMAX)
             # NaN fails both comparisons
-            body.append(f"    if type({field}) is not float or not _lo{i} <= {field} <= _hi{i}:"
+            body.append(f"    if _type({field}) is not _float or not _lo{i} <= {field} <= _hi{i}:"
                         f"\n        {field} = _s{i}.check('{field}', {field})")
         elif kind is Count:
-            body.append(f"    if type({field}) is not int or {field} < 0:\n"
+            body.append(f"    if _type({field}) is not _int or {field} < 0:\n"
                         f"        {field} = _s{i}.check('{field}', {field})")
         elif kind is Flag:
             body.append(f"    if {field} is not True and {field} is not False:\n"
