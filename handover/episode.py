@@ -161,14 +161,12 @@ class _VmcArm:
                                             "lockstep", sync=SYNC_CHOICES,
                                             robot=cell.simbot.robot.robot)
         self.gripper = GripperService(cell.bus, cell.topics, profile, "lockstep")
+        self.transitions: list = []  # (t, phase, reason), the module's, in order
 
     @property
     def stack(self) -> ControlStack:
         return self.controller.stack
 
-    @property
-    def transitions(self) -> list:
-        return [(round(tr.t, 3), tr.target.value, tr.reason) for tr in self.gripper.transitions]
 
     def step(self, state: m.JointState, target: m.HandTarget, clock=NO_CLOCK):
         """(torque, gripper points (3, 3), the grasp pose it heads to) for `state`."""
@@ -178,6 +176,9 @@ class _VmcArm:
         if not self.gripper.poll_once():
             raise RuntimeError(f"the gripper module did not answer the state of "
                                f"t={state.stamp}")
+        tr = self.gripper.last_decision.transition
+        if tr is not None:
+            self.transitions.append((round(tr.t, 3), tr.target.value, tr.reason))
         clock.lap("gripper module")
         command, out = self.simbot.take_commands(), self.controller.last_tick.out
         return command.tau, out.gripper_points, out.grasp
@@ -282,14 +283,16 @@ class _Cell:
                                     person=person, headset_sink=self.bridge.queued.append)
         self.arm = (_VmcArm if controller == "vmc" else _ReplanArm)(profile, self)
         self.simbot.start_lockstep()
+        # Up to the judge's timeout, and the tick that reaches it.
+        self.max_ticks = int(person.judge.params.timeout_s / TICK_S) + 1
 
-    def answer(self, clock=NO_CLOCK) -> tuple[m.JointState, m.HandTarget, tuple]:
-        """The bridge's and the arm's answers to simbot's newest state: (the state, its
-        hand target, (torque, gripper points, the grasp the arm heads to))."""
+    def answer(self, clock=NO_CLOCK) -> tuple[m.JointState, tuple]:
+        """The bridge's and the arm's answers to simbot's newest state: (the state,
+        (torque, gripper points, the grasp the arm heads to))."""
         state = self.simbot.last_state
         target = self.bridge.answer(state.stamp)
         clock.lap("bridge")
-        return state, target, self.arm.step(state, target, clock)
+        return state, self.arm.step(state, target, clock)
 
 
 def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "authoritative",
@@ -322,8 +325,8 @@ def run_episode(object_name: str, motion: str, seed: int, profile_name: str = "a
 
     cell.simbot.after_physics = measure
     clock.lap("setup")
-    for _ in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        state, _, (tau, gripper_points, grasp) = cell.answer(clock)
+    for _ in range(cell.max_ticks):
+        state, (tau, gripper_points, grasp) = cell.answer(clock)
         if grasp is not None and grasp is not heading:
             # Table I's target points: the grasp the arm heads to, in the finger order it
             # chose (symmetric_grasp); a new array only when the target changes.
@@ -393,8 +396,8 @@ def first_target(object_name: str, motion: str, seed: int, start_q=None,
     person = SimulatedPerson.build(params, object_name, motion, seed)
     cell = _Cell(load_profile(profile_name), params, person, "vmc")
     join = cell.arm.controller.join
-    for _ in range(int(person.judge.params.timeout_s / TICK_S) + 1):
-        state, _, (tau, _, _) = cell.answer()
+    for _ in range(cell.max_ticks):
+        state, (tau, _, _) = cell.answer()
         target = join.input("hand_target")  # what the stack was given this tick
         if target is not None and target.tracking:
             return FirstTarget(state, target, join.input("alpha"))

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from services.gripper.core import Decision, GripperModule, Transition
+from services.gripper.core import Decision, GripperModule
 from services.gripper.observation import Observation, observe
 from shared import clock
 from shared import messages as m
@@ -50,7 +50,7 @@ class GripperService(Node):
         self.gripper: m.GripperState | None = None
         self._reason = "start"
         self._transition_rotation_error = 0.0  # rad, at the last transition
-        self.transitions: list[Transition] = []  # every one, in order
+        self.last_decision: Decision | None = None  # of the last tick, all of it
 
         self.pub_alpha = self.publisher("alpha")
         self.pub_command = self.publisher("gripper_command")
@@ -97,8 +97,8 @@ class GripperService(Node):
                 width=c.width, speed=c.speed, force=c.force, epsilon_inner=c.epsilon_inner,
                 epsilon_outer=c.epsilon_outer))
             self.counters.add(f"command_{c.action}")
+        self.last_decision = decision
         if decision.transition is not None:
-            self.transitions.append(decision.transition)
             self._report(decision)
             # Computed on a transition's tick (the close's is Table I's e_theta) and kept
             # until the next: it costs 0.1 ms, a tenth of a core at 1 kHz beside the
