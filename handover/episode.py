@@ -39,7 +39,7 @@ from services.controller.core import TorqueLimiter
 from services.controller.service import SYNC_CHOICES, ControllerService
 from services.controller.stack import ControlStack
 from services.gripper.service import GripperService
-from services.headset_bridge.core import BridgeCore, BridgeOutput, hand_target
+from services.headset_bridge.core import BridgeCore, BridgeOutput, TargetMessages
 from services.replan.core import ReplanController, Stage
 from services.simbot.human import MOTION_KINDS
 from services.simbot.node import SimbotService
@@ -129,25 +129,21 @@ class _Bridge:
         self.object_name = person.object.name
         self.queued: list[bytes] = []  # simbot's headset sink
         self.last: BridgeOutput | None = None
-        self.message: m.HandTarget | None = None
+        self.targets = TargetMessages()
         self.pub = publisher(bus, topics, "hand_target")
 
     def answer(self, t: float) -> m.HandTarget:
-        changed = False
         for datagram in self.queued:
             out = self.core.on_frame(decode_hand(datagram), t)
             if out is not None:
-                self.last, changed = out, True
+                self.last = out
         self.queued.clear()
         lost = self.core.check(t)
         if lost is not None:
-            self.last, changed = lost, True
-        if changed or self.message is None:
-            self.message = hand_target(self.last, t, self.object_name)
-        else:  # the same target (the same arrays), stamped with this state's time
-            self.message = self.message.restamped(t)
-        self.pub.put(self.message)
-        return self.message
+            self.last = lost
+        target = self.targets.make(self.last, t, self.object_name)
+        self.pub.put(target)
+        return target
 
 
 class _VmcArm:

@@ -26,7 +26,7 @@ from services.headset_bridge.admission import (
     Refusals,
 )
 from services.headset_bridge.calibration_drive import CalibrationDrive
-from services.headset_bridge.core import BridgeCore, BridgeOutput, hand_target
+from services.headset_bridge.core import BridgeCore, BridgeOutput, TargetMessages
 from services.headset_bridge.hand import IDENTITY_POSE, Hand, hand_from_unity
 from services.headset_bridge.headsets import ClientOptions, HeadsetCalibration
 from services.headset_bridge.lockstep import LockstepSync
@@ -88,8 +88,7 @@ class BridgeService(Node):
                                      self.udp) if timing == "lockstep" else None
         self._last_out: BridgeOutput | None = None
         self._published_t = 0.0  # monotonic time of the last hand target published
-        # The last target built, and the output and object it was built from.
-        self._target: tuple[BridgeOutput, str, m.HandTarget] | None = None
+        self.targets = TargetMessages()
         self.udp.announce_pairing(self.options.pair)
 
     def run(self, stop: threading.Event) -> None:
@@ -131,7 +130,7 @@ class BridgeService(Node):
             if self._last_out is not None:
                 self._publish(self._last_out, state.stamp)
             else:  # nothing seen yet: still answer the tick, so nobody waits for us
-                self.pub_target.put(hand_target(None, state.stamp, self.object_name))
+                self.pub_target.put(self.targets.make(None, state.stamp, self.object_name))
         return came
 
     def _receive(self, now: float, count: int | None = None) -> bool:
@@ -201,13 +200,7 @@ class BridgeService(Node):
 
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self._published_t = time.monotonic()
-        made = self._target
-        if made is not None and made[0] is out and made[1] is self.object_name:
-            target = made[2].restamped(stamp)  # the same target again (a tick, a heartbeat)
-        else:
-            target = hand_target(out, stamp, self.object_name)
-        self._target = (out, self.object_name, target)
-        self.pub_target.put(target)
+        self.pub_target.put(self.targets.make(out, stamp, self.object_name))
 
     def _select(self, name: str) -> None:
         try:

@@ -248,3 +248,21 @@ def hand_target(out: BridgeOutput | None, stamp: float, object_name: str) -> m.H
                         twist=out.grasp_twist, palm_pose=matrix_to_pose(out.palm),
                         tracking=out.tracking, object=object_name,
                         hand_joints=joint_rows(out), grasp_tilt=out.grasp_tilt)
+
+
+class TargetMessages:
+    """The bridge's HandTarget for each answer: built once per output (and held object),
+    then the same message restamped while they stay (a lockstep tick, a heartbeat): the
+    same bytes on the wire, without building and checking it again."""
+
+    def __init__(self) -> None:
+        self._made: tuple[BridgeOutput | None, str, m.HandTarget] | None = None
+
+    def make(self, out: BridgeOutput | None, stamp: float, object_name: str) -> m.HandTarget:
+        made = self._made
+        if made is not None and made[0] is out and made[1] == object_name:
+            target = made[2].restamped(stamp)
+        else:
+            target = hand_target(out, stamp, object_name)
+        self._made = (out, object_name, target)
+        return target
