@@ -150,6 +150,19 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def private_cell_bus(out: Path, prefix: str) -> tuple[Path, Path, int]:
+    """Bus files in `out` for a cell of its own: the robot side's router on a free loopback
+    TCP port and a client of it, both under the key `prefix` (unique per run), so that the
+    cell does not meet another on this machine. (robot.toml, loopback.toml, the port.)"""
+    port = free_port()
+    robot, local = out / "robot.toml", out / "loopback.toml"
+    robot.write_text(f'[bus]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+                     f'prefix = "{prefix}"\n')
+    local.write_text(f'[bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{port}"]\n'
+                     f'prefix = "{prefix}"\n')
+    return robot, local, port
+
+
 class ServiceProcess:
     """A running service; `stop()` sends SIGINT, then SIGKILL after a grace period."""
 

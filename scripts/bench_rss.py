@@ -30,7 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from handover.procs import REPO_ROOT, free_port, free_udp_port, machine  # noqa: E402
+from handover.procs import REPO_ROOT, free_udp_port, machine, private_cell_bus  # noqa: E402
 
 MARGIN_S = 5.0  # the run lasts this much longer than the sampling: the last sample sees it
 STOP_TIMEOUT_S = 120.0  # the recorder may take up to a minute to close its file
@@ -107,13 +107,7 @@ def rss_kib(pid: int) -> int | None:
 def write_bus_files(out: Path) -> tuple[Path, Path, str]:
     """Bus files for a cell of its own (free TCP port, own prefix), and a free headset
     port: the run does not collide with another cell on this machine."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    prefix = f"handover/rss/{uuid.uuid4().hex[:8]}"
-    robot, local = out / "robot.toml", out / "loopback.toml"
-    robot.write_text(f'[bus]\nmode = "router"\nlisten = ["{endpoint}"]\n'
-                     f'prefix = "{prefix}"\n')
-    local.write_text(f'[bus]\nmode = "client"\nconnect = ["{endpoint}"]\n'
-                     f'prefix = "{prefix}"\n')
+    robot, local, _ = private_cell_bus(out, f"handover/rss/{uuid.uuid4().hex[:8]}")
     return robot, local, f"127.0.0.1:{free_udp_port()}"
 
 

@@ -15,7 +15,7 @@ import uuid
 
 import pytest
 
-from handover.procs import REPO_ROOT, free_port, free_udp_port, wait_until
+from handover.procs import REPO_ROOT, free_udp_port, private_cell_bus, wait_until
 from shared.ports import port_holder
 from tests.cell import children
 
@@ -69,13 +69,9 @@ def _module(command: str) -> str:
 
 
 def test_a_killed_run_leaves_no_service_and_frees_its_ports(tmp_path):
-    router, udp = free_port(), free_udp_port()
-    prefix = f"handover/test/{uuid.uuid4().hex[:10]}"
-    robot_bus, bus = tmp_path / "robot.toml", tmp_path / "loopback.toml"
-    robot_bus.write_text(f'[bus]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{router}"]\n'
-                         f'prefix = "{prefix}"\n')
-    bus.write_text(f'[bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{router}"]\n'
-                   f'prefix = "{prefix}"\n')
+    udp = free_udp_port()
+    robot_bus, bus, router = private_cell_bus(tmp_path,
+                                              f"handover/test/{uuid.uuid4().hex[:10]}")
     logs = tmp_path / "logs"
     run = subprocess.Popen(
         [sys.executable, "-m", "handover", "run", "sim", "--no-record", "--logs", str(logs),
