@@ -471,3 +471,71 @@ def test_active_with_the_hand_lost_too_long_it_approaches_again():
     s.run(0.51, speed=None, distance=None)  # lost 0.5 s: it may come back anywhere
     assert s.phase is Phase.APPROACH and "hand lost for 0.5 s" in s.transitions()[-1][2]
     assert s.alpha == pytest.approx(0.10)
+
+
+ASKING = dataclasses.replace(BLOCKED, close_distance=0.02, ask_short_s=1.0)
+
+
+def _asked(s: Stream, distance: float) -> None:
+    """Active and stopped short at `distance`: the cooperative robot's first request."""
+    s.run(1.002, speed=0.0, distance=distance)
+    (_, _, activated), (source, target, reason) = s.transitions()
+    assert source is target is Phase.ACTIVE
+    assert (f"stopped short: max pair distance {100 * distance:.1f} cm >= 2 cm, the hand "
+            f"still: ask the person to bring the object closer (ask 1)") == reason
+    assert next(d.transition for d in reversed(s.decisions) if d.transition).event \
+        == "asked_closer"
+    assert s.decisions[-1].request == "bring_closer" and s.alpha == 0.0
+    assert s.module.command_seq == 0  # neither a grasp short of the object nor a back-off
+
+
+def test_the_cooperative_robot_stopped_short_asks_the_person_before_backing_off():
+    s = Stream(ASKING)
+    _asked(s, 0.027)  # the authoritative module backs off here (the test above)
+    # The person answers: the hand moves, the pairs come closer. That is no new
+    # approach: alpha stays at 0, and the request stays until the fingers close.
+    for d in np.linspace(0.027, 0.012, 300):
+        s.run(DT, speed=0.08, distance=d)
+    assert s.phase is Phase.ACTIVE and s.alpha == 0.0
+    assert s.decisions[-1].request == "bring_closer"
+    s.run(0.01, speed=0.0, distance=0.012)
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+    assert s.decisions[-1].request == ""
+
+
+def test_an_answer_that_brings_it_closer_is_followed_by_another_request():
+    s = Stream(ASKING)
+    _asked(s, 0.045)
+    asked_at = s.last_transition_t
+    for d in np.linspace(0.045, 0.03, 200):
+        s.run(DT, speed=0.08, distance=d)
+    s.run(asked_at + 1.0 - s.t, speed=0.0, distance=0.03)  # still short, 1 s after asking
+    assert len(s.transitions()) == 2
+    s.run(0.005, speed=0.0, distance=0.03)
+    assert "(ask 2)" in s.transitions()[-1][2] and s.decisions[-1].request == "bring_closer"
+
+
+def test_an_answer_that_brings_it_no_closer_leaves_the_robot_to_back_off():
+    s = Stream(ASKING)
+    _asked(s, 0.027)
+    s.run(1.005, speed=0.0, distance=0.027)  # no answer, or one that did not help
+    source, target, reason = s.transitions()[-1]
+    assert (source, target) == (Phase.ACTIVE, Phase.APPROACH)
+    assert "approach blocked" in reason and "back-off 1 of 2" in reason
+    assert s.decisions[-1].request == ""
+
+
+def test_a_hand_moving_away_while_asked_is_a_new_approach_and_ends_the_request():
+    s = Stream(ASKING)
+    _asked(s, 0.027)
+    s.run(0.01, speed=0.1, distance=0.05)
+    source, target, reason = s.transitions()[-1]
+    assert (source, target) == (Phase.ACTIVE, Phase.APPROACH) and "hand moved" in reason
+    assert s.decisions[-1].request == "" and s.alpha == pytest.approx(0.10)
+
+
+def test_without_ask_short_s_the_module_never_asks_when_stopped_short():
+    s = Stream(dataclasses.replace(ASKING, ask_short_s=0.0))
+    s.run(1.002, speed=0.0, distance=0.027)
+    assert "back-off 1 of 2" in s.transitions()[-1][2]
+    assert all(d.request == "" for d in s.decisions)

@@ -36,6 +36,13 @@ approach -> approach, active -> active (stall escalation, if stall_window_s > 0)
     null-space push of the arm's posture away from its joint limits (`posture` for
     posture_s), then ask the person to bring the object closer (`request`, until the
     hand moves or the fingers close), each with its reason.
+active -> active (ask, if ask_short_s > 0: the cooperative robot, which stops short by
+    design): alpha at 0 for close_after_s, the hand still and not every pair within
+    close_distance: ask the person to bring the object closer, before any back-off. A
+    hand that moves while asked, no pair farther than when asked, is the answer, not a
+    new approach. Still short ask_short_s after asking: ask again if the answer brought
+    it closer; if not, the gripper itself is held back (a finger on top), and the
+    back-off and closing rules above act.
 
 No clocks and no I/O: `step` takes an observation stamped with its time and returns
 alpha, the phase, and at most one gripper command and one transition (with its reason).
@@ -80,6 +87,7 @@ class Transition:
     source: Phase
     target: Phase
     reason: str
+    event: str = ""  # the event a service reports it as, if not the phase's or a stall's
 
     @property
     def escalation(self) -> bool:
@@ -102,6 +110,8 @@ class Decision(NamedTuple):  # made every tick: a tuple is the cheapest to make
     request: str = ""  # what the person is asked to do (shared.messages.GRIPPER_REQUESTS)
     tilt: bool = True  # the controller may tilt the grasp (false after a limited back-off)
 
+
+ASKED = "asked_closer"  # the event of a cooperative robot's request (not a stall)
 
 STALL_STEPS = ("re-seed the pre-grasp", "push the arm's posture away from its joint limits",
                "ask the person to bring the object closer")
@@ -127,6 +137,9 @@ class GripperModule:
         self._calibrating = False
         self.escalation = 0  # stall steps taken since the hand last moved (STALL_STEPS)
         self.request = ""
+        self.asks = 0  # requests to bring the object closer while stopped short
+        self._asked_at = -math.inf
+        self._asked_largest: float | None = None  # the largest pair when last asked
         self._stall: tuple[float, float] | None = None  # (t, max pair) of the last progress
         self._posture_until = -1.0
         self.approach_alpha = alpha_open  # the pre-grasp's offset (re-seeded nearer)
@@ -216,6 +229,9 @@ class GripperModule:
             self._moved()  # handed over: the next approach starts afresh
         self._settling.clear()
         self._stall = None  # a stall is watched within one phase (targets move between)
+        if target is not Phase.ACTIVE and self._asked_largest is not None:
+            # A request made while active ends with it; the next stop asks afresh.
+            self.request, self._asked_largest = "", None
         return transition
 
     def _lost_too_long(self, obs: Observation) -> bool:
@@ -367,7 +383,7 @@ class GripperModule:
                                       f"hand lost for {obs.t - self._lost_since:.1f} s: "
                                       f"approach again, alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
-            elif self._moving(obs):
+            elif self._moving(obs) and not self._answering(obs):
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved ({self._speed_text(obs)}): alpha back to "
                                       f"{100 * self.alpha_open:.0f} cm")
@@ -375,6 +391,9 @@ class GripperModule:
                 state, why = self._settle(obs)
                 if obs.t - self.active_since < p.close_after_s or state == "settling":
                     pass
+                elif p.ask_short_s > 0.0 and not self._within(obs, p.close_distance) \
+                        and self._worth_asking(obs):
+                    transition = self._ask_closer(obs)
                 elif state in ("blocked", "limited"):
                     transition = self._back_off(obs, f"approach blocked: {why}",
                                                 search=state == "blocked")
@@ -408,6 +427,40 @@ class GripperModule:
         return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
                         self.shift_x, obs.t < self._posture_until, self.request,
                         not self.untilted)
+
+    def _answering(self, obs: Observation) -> bool:
+        """Asked to bring the object closer, the hand moves, and no pair is farther than
+        when asked (with stall_progress to spare): the person answering, which is no new
+        approach (alpha stays at 0)."""
+        return bool(self.request) and self._asked_largest is not None \
+            and obs.pair_distances is not None \
+            and max(np.asarray(obs.pair_distances).tolist()) \
+            <= self._asked_largest + self.params.stall_progress
+
+    def _worth_asking(self, obs: Observation) -> bool:
+        """Not asked yet in this approach, still waiting for the answer, or the last
+        answer brought it stall_progress closer. Otherwise the person's move did not help
+        (the gripper itself held back, as by a finger on top): the robot's own remedies."""
+        if self._asked_largest is None or self.request:
+            return True
+        largest = max(np.asarray(obs.pair_distances).tolist())
+        return largest < self._asked_largest - self.params.stall_progress
+
+    def _ask_closer(self, obs: Observation) -> Transition | None:
+        """Stopped short of closing (the cooperative robot does, by design): ask the person
+        to bring the object closer, and again every ask_short_s while it stays short (an
+        unanswered or too small a move). The request ends with a close or a moving hand."""
+        if self.request:
+            if obs.t - self._asked_at >= self.params.ask_short_s:
+                self.request = ""  # asked again from the next tick: a new request
+            return None
+        self.request, self._asked_at = BRING_CLOSER, obs.t
+        self._asked_largest = max(np.asarray(obs.pair_distances).tolist())
+        self.asks += 1
+        return Transition(obs.t, self.phase, self.phase,
+                          f"stopped short: {self._distance_text(obs)} >= "
+                          f"{100 * self.params.close_distance:g} cm, the hand still: ask the "
+                          f"person to bring the object closer (ask {self.asks})", ASKED)
 
     def _missed(self, obs: Observation) -> Transition:
         """The grasp closed on nothing: reopen, and close the next one elsewhere."""

@@ -125,8 +125,8 @@ class GripperService(Node):
     def _report(self, decision: Decision) -> None:
         tr = decision.transition
         self._reason = f"{tr.source.value} -> {tr.target.value}: {tr.reason}"
-        stalled = tr.escalation
-        code = "approach_stalled" if stalled else f"to_{tr.target.value}"
+        stalled = tr.escalation and not tr.event
+        code = tr.event or ("approach_stalled" if stalled else f"to_{tr.target.value}")
         self.counters.add(code)
         self.events.emit(tr.t, code, "warning" if stalled else "info",
                          f"t={tr.t:.3f} s {self._reason}")

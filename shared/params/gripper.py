@@ -49,6 +49,14 @@ class GripperModuleParams:
     closing_move_s (s): closing, the hand must move (|v_h| >= activate_speed) this long
     before the fingers reopen, so that one noisy speed estimate of a still hand does not
     reopen them and drop the object (docs/reliability.md).
+
+    ask_short_s (s, 0: off): the cooperative robot, which stops short of the object by
+    design (the paper's profile: the second spring's force is zero), asks the person to
+    bring the object closer once it has been active for close_after_s with alpha at 0,
+    the hand still and not every pair within close_distance; and again every
+    ask_short_s while the answers bring it closer. A hand moving while asked, no pair
+    farther than when asked, is the answer (the module stays active). An answer that
+    did not bring it closer leaves the back-off and closing rules to act.
     """
 
     activate_speed: float = 0.05
@@ -75,12 +83,14 @@ class GripperModuleParams:
     posture_s: float = 2.0
     lost_reset_s: float = 0.0
     closing_move_s: float = 0.05
+    ask_short_s: float = 0.0
 
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
                              "limit_torque", "stall_window_s", "stall_progress",
-                             "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s")
+                             "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s",
+                             "ask_short_s")
         _require_positive(self, "activate_speed", "activate_distance", "close_distance",
                           "alpha_rate", "grasp_speed", "grasp_force", "open_speed",
                           "min_object_width")
