@@ -14,7 +14,7 @@ STATE_TEXT = {
     "grasping": "Grasping: hold still",
     "done": "Done: let go",
     "tracking lost": "Tracking lost: show your hand",
-    "bring closer": "Out of the robot's reach: bring the object closer",
+    "bring closer": "Bring the object closer to the gripper",
 }
 
 
@@ -23,7 +23,8 @@ def handover_state(calibrated: bool, calibrating: bool, tracking: bool | None,
                    gripper_request: str = "") -> str:
     """What the person is shown: the first that holds of calibration, the gripper
     module's phase (closing: grasping, grasped: done), lost tracking, the module's
-    request (bring_closer: its approach stalled, the object may be out of reach), and the
+    request (bring_closer: its approach stalled, the object may be out of reach, or the
+    cooperative robot stopped short of it, as it does by design), and the
     preview. tracking: None before the hand was ever seen."""
     if calibrating:
         return "calibrating"
