@@ -19,6 +19,7 @@ import uuid
 from collections import deque
 from pathlib import Path
 
+from handover.bench.plan import bring_for
 from handover.cell import Launch, load_cell, plan
 from handover.procs import (
     ServiceGroup,
@@ -111,7 +112,8 @@ def handover_plan(obj: str, motion: str, seed: int, profile: str, logs: Path, *,
         "wall_origin": None if wall_origin is None else f"{wall_origin:.6f}",
         "prefix": prefix, "endpoint": endpoint, "timing": timing, "controller": controller,
         "profile": profile, "robot": robot, "object": obj, "motion": motion, "seed": seed,
-        "replay": replay, "udp": udp, "headset_key": logs / "headset.key",
+        "replay": replay, "cooperative": bring_for(profile) is not None, "udp": udp,
+        "headset_key": logs / "headset.key",
         "pairing": logs / "pairing.json", "wait": WAIT,
         "capture": logs / "headset.hcap" if capture else None, "reflexes": reflexes,
         "record": record, "recording": logs / "session.rrd" if record else None})

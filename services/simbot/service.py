@@ -25,7 +25,7 @@ from pathlib import Path
 from services.simbot.core import SimRobot
 from services.simbot.human import MOTION_KINDS
 from services.simbot.node import HANDOVER_PAUSE_S, SERVICE, SimbotService
-from services.simbot.person import SimulatedPerson
+from services.simbot.person import BringParams, SimulatedPerson
 from shared import node
 from shared.capture import CaptureError, read_capture
 from shared.pairing import load_client_key
@@ -57,6 +57,10 @@ class Simbot(SimbotService):
                        help="how the simulated person moves")
         p.add_argument("--seed", type=int, default=0,
                        help="seed of the person's motion and headset")
+        p.add_argument("--cooperative", action="store_true",
+                       help="with --human: the person brings the object toward the approaching "
+                            "gripper and answers the robot's requests to bring it closer (the "
+                            "bench's person for a cooperative profile)")
         p.add_argument("--replay", metavar="CAPTURE",
                        help="add a person who does what a headset capture saw (instead of "
                             "--human)")
@@ -97,7 +101,9 @@ class Simbot(SimbotService):
             if args.replay:
                 args.person = SimulatedPerson.from_capture(params, read_capture(args.replay))
             elif args.human:
-                args.person = SimulatedPerson.build(params, args.human, args.motion, args.seed)
+                args.person = SimulatedPerson.build(
+                    params, args.human, args.motion, args.seed,
+                    bring=BringParams() if args.cooperative else None)
             else:
                 args.sim_robot = SimRobot(params)  # refuses a start pose outside the limits
             args.udp = None
@@ -113,6 +119,8 @@ class Simbot(SimbotService):
         if args.handovers < 1 or (args.handovers > 1 and (not args.human or args.follow)):
             raise SystemExit(f"{SERVICE}: --handovers N (N >= 1) repeats a simulated "
                              "person's handover (--human, not --replay or --follow)")
+        if args.cooperative and not args.human:
+            raise SystemExit(f"{SERVICE}: --cooperative is the simulated person's (--human)")
         if args.follow and (args.person is None or args.timing != "realtime"
                             or factory is not None):
             raise SystemExit(f"{SERVICE}: --follow needs a person (--human or --replay), "
