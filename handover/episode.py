@@ -189,7 +189,10 @@ class _ReplanArm:
         self.person = cell.simbot.person
         self.core = ReplanController(profile.replan, FrankaKinematics(sim.robot),
                                      sim.robot.limits)
-        self.grip = profile.gripper
+        g = self.grip = profile.gripper
+        # The gripper module's pre-shape (preshape_margin), for the same object.
+        self.open_to = min(g.open_width, self.person.object.grasp_width + g.preshape_margin) \
+            if g.preshape_margin > 0.0 else g.open_width
         self.links = virtual_link_offsets(profile.controller.link_length,
                                           profile.controller.base_offset)
         self.stage = self.core.stage
@@ -224,7 +227,10 @@ class _ReplanArm:
                 sim.gripper("grasp", width, g.grasp_speed, g.grasp_force,
                             width - g.min_object_width, g.open_width - width, self.seq)
             else:
-                sim.gripper("move", g.open_width, g.open_speed, 0.0, 0.0, 0.0, self.seq)
+                sim.gripper("move", self.open_to, g.open_speed, 0.0, 0.0, 0.0, self.seq)
+        elif self.seq == 0 and sim.width > self.open_to + 0.001:  # the pre-shape, at once
+            self.seq += 1
+            sim.gripper("move", self.open_to, self.grip.open_speed, 0.0, 0.0, 0.0, self.seq)
         if out.stage is not self.stage:
             self.transitions.append((round(t, 3), out.stage.value,
                                      f"re-planned at t = {t:.2f} s"))

@@ -198,7 +198,7 @@ def test_cooperative_profile_is_authoritative_without_the_snap_spring_or_the_fun
     assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap,
                                funnel=auth.controller.funnel) == auth.controller
     assert coop.gripper == dataclasses.replace(auth.gripper, ask_short_s=1.0,
-                                               close_distance=0.02)
+                                               close_distance=0.02, preshape_margin=0.0)
 
 
 def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):

@@ -22,6 +22,7 @@ class Stream:
         self.t = 0.0
         self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
         self.limit_torque = 0.0  # the controller's largest joint-limit spring torque (Nm)
+        self.object_width: float | None = None  # the held object's grasp width (m)
         self.decisions = []
 
     def run(self, seconds: float, speed: float | None, distance) -> None:
@@ -29,7 +30,7 @@ class Stream:
         for _ in range(round(seconds / DT)):
             d = None if distance is None else np.broadcast_to(distance, (3,)).astype(float)
             obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
-                              self.seq, self.limit_torque)
+                              self.seq, self.limit_torque, object_width=self.object_width)
             decision = self.module.step(obs)
             if decision.command is not None:
                 self.seq = self.module.command_seq  # the hand accepts it at once
@@ -539,3 +540,39 @@ def test_without_ask_short_s_the_module_never_asks_when_stopped_short():
     s.run(1.002, speed=0.0, distance=0.027)
     assert "back-off 1 of 2" in s.transitions()[-1][2]
     assert all(d.request == "" for d in s.decisions)
+
+
+PRESHAPED = GripperModuleParams(preshape_margin=0.03)
+
+
+def test_the_fingers_preshape_to_the_objects_width_while_approaching():
+    s = Stream(PRESHAPED)
+    s.run(0.01, speed=0.2, distance=0.3)  # no object named yet: open as they are
+    assert s.module.command_seq == 0
+    s.object_width = 0.036  # the banana's (the catalog's grasp width)
+    s.run(DT, speed=0.2, distance=0.3)
+    assert s.last_command.action == "move" and s.last_command.width == pytest.approx(0.066)
+    s.width, s.idle = 0.066, True
+    s.run(0.5, speed=0.2, distance=0.3)  # shaped: no more commands
+    assert s.module.command_seq == 1
+    s.object_width = 0.07  # a wider object than the margin allows: open_width at most
+    s.run(DT, speed=0.2, distance=0.3)
+    assert s.last_command.width == pytest.approx(0.08)
+
+
+def test_a_reopen_after_a_miss_goes_to_the_preshape_and_a_calibration_opens_fully():
+    s = Stream(PRESHAPED)
+    s.object_width = 0.036
+    s.run(DT, speed=0.2, distance=0.3)
+    s.width, s.idle = 0.066, True
+    s.run(1.1, speed=0.0, distance=0.02)  # active, alpha at 0, within 5 cm: closing
+    assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+    s.width, s.idle = 0.001, True  # closed on nothing
+    s.run(DT, speed=0.0, distance=0.02)
+    assert "closed on nothing" in s.transitions()[-1][2]
+    assert s.last_command.action == "move" and s.last_command.width == pytest.approx(0.066)
+    decision = s.module.step(Observation(s.t, 0.0, np.full(3, 0.02), 0.066, False, True,
+                                         s.module.command_seq, calibration=True,
+                                         object_width=0.036))
+    # The person pinches between the fingertips: fully open.
+    assert decision.command.action == "move" and decision.command.width == pytest.approx(0.08)

@@ -125,6 +125,8 @@ class GripperModule:
         self.phase = Phase.APPROACH
         self.active_since = 0.0
         self.command_seq = 0  # commands issued so far; the service numbers them 1, 2, ...
+        self._preshape = params.open_width  # the width an open goes to (preshape_margin)
+        self._opened_to = params.open_width  # the last open's (the fingers start open)
         self._grasp_seq = 0
         self._started = False
         self.backoffs = 0
@@ -179,9 +181,24 @@ class GripperModule:
         self.command_seq += 1
         return action
 
-    def _open(self) -> GripperAction:
+    def _open(self, width: float | None = None) -> GripperAction:
+        """Open to `width` (default: the pre-shape, open_width without one)."""
         p = self.params
-        return self._issue(GripperAction("move", p.open_width, p.open_speed, 0.0, 0.0, 0.0))
+        self._opened_to = self._preshape if width is None else width
+        return self._issue(GripperAction("move", self._opened_to, p.open_speed, 0.0, 0.0,
+                                         0.0))
+
+    def _shape(self, obs: Observation) -> GripperAction | None:
+        """The pre-shape for the object now held (preshape_margin): a move when it
+        differs from the width the fingers last opened to, once they are idle."""
+        p = self.params
+        if p.preshape_margin <= 0.0 or obs.object_width is None:
+            return None
+        self._preshape = min(p.open_width, obs.object_width + p.preshape_margin)
+        if abs(self._preshape - self._opened_to) < 0.001 or not obs.gripper_idle \
+                or self.phase not in (Phase.APPROACH, Phase.ACTIVE):
+            return None
+        return self._open()
 
     def _grasp(self) -> GripperAction:
         # Success means the fingers stopped on something between min_object_width and
@@ -204,7 +221,7 @@ class GripperModule:
         transition = None
         if not self._calibrating:
             self._calibrating = True
-            command = self._open()
+            command = self._open(self.params.open_width)  # the person pinches between
             if self.phase is not Phase.APPROACH:
                 transition = self._go(obs, Phase.APPROACH, "calibration: hold the pose open")
             self._started = True
@@ -424,6 +441,8 @@ class GripperModule:
         elif self.phase is Phase.GRASPED and not obs.gripper_grasped:
             transition = self._go(obs, Phase.APPROACH, "object slipped out: reopen")
             command = self._open()
+        if command is None and transition is None:
+            command = self._shape(obs)
         return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
                         self.shift_x, obs.t < self._posture_until, self.request,
                         not self.untilted)

@@ -5,6 +5,7 @@ episode alike."""
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import numpy as np
@@ -39,15 +40,17 @@ class Observation(NamedTuple):
     calibration: bool = False  # the target is the bridge's calibration pose, no object
     status_stamp: float | None = None
     report_stamp: float | None = None
+    object_width: float | None = None  # the held object's grasp width (m), if known
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
-            gripper=None, hand_fresh: bool = True) -> Observation:
+            gripper=None, hand_fresh: bool = True,
+            object_widths: Mapping[str, float] | None = None) -> Observation:
     """What the module sees at t from the messages its hosts receive: the controller's
     ControlStatus (pair distances count only while it tracks the hand), the HandTarget
     (the hand's speed, None while untracked, or while not `hand_fresh`: its sender fell
-    silent) and the hand's GripperState (None before its first report: idle, nothing
-    grasped)."""
+    silent; the object it names, looked up in `object_widths`) and the hand's
+    GripperState (None before its first report: idle, nothing grasped)."""
     speed = None
     if hand_target is not None and hand_target.tracking and hand_fresh:
         v = hand_target.twist
@@ -63,4 +66,6 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET,
         status_stamp=status.stamp if status is not None else None,
         # (an in-process episode's reading carries no stamp: it is this tick's)
-        report_stamp=getattr(gripper, "stamp", None))
+        report_stamp=getattr(gripper, "stamp", None),
+        object_width=None if hand_target is None or object_widths is None
+        else object_widths.get(hand_target.object))

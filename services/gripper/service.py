@@ -26,6 +26,7 @@ from services.gripper.observation import Observation, observe
 from shared import clock
 from shared import messages as m
 from shared.bus import Idle
+from shared.catalog import load_catalog
 from shared.geometry import points_frame_angle
 from shared.node import Node, node_main
 from shared.params import Profile, add_profile_arguments, profile_from_args
@@ -48,6 +49,9 @@ class GripperService(Node):
         self.join = StateJoin(INPUTS, timing, self.counters.add, self.log, sync=INPUTS,
                               timeout_s=lockstep_timeout_s, remote=("hand_target",))
         self.gripper: m.GripperState | None = None
+        # The fingers' pre-shape needs each object's grasp width (the catalog's).
+        self.object_widths = {name: o.grasp_width for name, o in load_catalog().items()} \
+            if profile.gripper.preshape_margin > 0.0 else None
         self._reason = "start"
         self._transition_rotation_error = 0.0  # rad, at the last transition
         self.last_decision: Decision | None = None  # of the last tick, all of it
@@ -78,7 +82,7 @@ class GripperService(Node):
         fresh = self.timing != "realtime" or target is None \
             or clock.now() - target.stamp <= self.target_timeout_s
         return observe(state.stamp, state.gripper_width, self.join.input("status"), target,
-                       self.gripper, fresh)
+                       self.gripper, fresh, self.object_widths)
 
     def handle(self, state: m.JointState) -> None:
         if self.join.repeat(state):

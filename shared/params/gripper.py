@@ -57,6 +57,11 @@ class GripperModuleParams:
     ask_short_s while the answers bring it closer. A hand moving while asked, no pair
     farther than when asked, is the answer (the module stays active). An answer that
     did not bring it closer leaves the back-off and closing rules to act.
+
+    preshape_margin (m, 0: off): while approaching, the fingers open only to the held
+    object's grasp width (the catalog's) plus this margin, at most open_width, so that
+    the grasp closes over the margin instead of the whole opening (the Franka Hand's
+    fingers close at 0.1 m/s at most). For the calibration they open fully.
     """
 
     activate_speed: float = 0.05
@@ -84,13 +89,14 @@ class GripperModuleParams:
     lost_reset_s: float = 0.0
     closing_move_s: float = 0.05
     ask_short_s: float = 0.0
+    preshape_margin: float = 0.0
 
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
                              "limit_torque", "stall_window_s", "stall_progress",
                              "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s",
-                             "ask_short_s")
+                             "ask_short_s", "preshape_margin")
         _require_positive(self, "activate_speed", "activate_distance", "close_distance",
                           "alpha_rate", "grasp_speed", "grasp_force", "open_speed",
                           "min_object_width")
