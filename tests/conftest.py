@@ -83,7 +83,7 @@ def offset_goal(kin: FrankaKinematics, shift=(0.15, 0.3, -0.2), yaw: float = 0.4
 SMOKE = (
     # a lockstep handover over Zenoh, the same as the in-process episode's
     "test_episode_matches_services.py::test_the_episode_and_the_lockstep_services_give_the_"
-    "same_handover_to_the_tick[cooperative-plastic_cup-rotation-2]",
+    "same_handover_to_the_tick[cooperative-plastic_cup-rotation-7]",
     # realtime, the controller hosted in simbot's loop
     "test_hosted_e2e.py::test_a_hosted_realtime_handover_succeeds[plastic_cup-rotation]",
     # the arm's limits, the watchdog, bad input
