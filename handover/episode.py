@@ -189,10 +189,9 @@ class _ReplanArm:
         self.person = cell.simbot.person
         self.core = ReplanController(profile.replan, FrankaKinematics(sim.robot),
                                      sim.robot.limits)
-        g = self.grip = profile.gripper
+        self.grip = profile.gripper
         # The gripper module's pre-shape (preshape_margin), for the same object.
-        self.open_to = min(g.open_width, self.person.object.grasp_width + g.preshape_margin) \
-            if g.preshape_margin > 0.0 else g.open_width
+        self.open_to = self.grip.preshape_width(self.person.object.grasp_width)
         self.links = virtual_link_offsets(profile.controller.link_length,
                                           profile.controller.base_offset)
         self.stage = self.core.stage

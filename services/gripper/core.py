@@ -168,6 +168,11 @@ class GripperModule:
         return all(d < distance for d in np.asarray(obs.pair_distances).tolist())
 
     @staticmethod
+    def _largest(obs: Observation) -> float:
+        """The largest pair distance (m); over three floats, cheaper than np.max."""
+        return max(np.asarray(obs.pair_distances).tolist())
+
+    @staticmethod
     def _speed_text(obs: Observation) -> str:
         return f"|v_h| = {100 * obs.hand_speed:.1f} cm/s"
 
@@ -194,7 +199,7 @@ class GripperModule:
         p = self.params
         if p.preshape_margin <= 0.0 or obs.object_width is None:
             return None
-        self._preshape = min(p.open_width, obs.object_width + p.preshape_margin)
+        self._preshape = p.preshape_width(obs.object_width)
         if abs(self._preshape - self._opened_to) < 0.001 or not obs.gripper_idle \
                 or self.phase not in (Phase.APPROACH, Phase.ACTIVE):
             return None
@@ -285,7 +290,7 @@ class GripperModule:
         if not self._still(obs):  # (a moving hand has reset the escalation: `step`)
             self._stall = None
             return None
-        largest = max(np.asarray(obs.pair_distances).tolist())
+        largest = self._largest(obs)
         if self._stall is None or largest < self._stall[1] - p.stall_progress:
             self._stall = (obs.t, largest)
             return None
@@ -453,8 +458,7 @@ class GripperModule:
         approach (alpha stays at 0)."""
         return bool(self.request) and self._asked_largest is not None \
             and obs.pair_distances is not None \
-            and max(np.asarray(obs.pair_distances).tolist()) \
-            <= self._asked_largest + self.params.stall_progress
+            and self._largest(obs) <= self._asked_largest + self.params.stall_progress
 
     def _worth_asking(self, obs: Observation) -> bool:
         """Not asked yet in this approach, still waiting for the answer, or the last
@@ -462,8 +466,7 @@ class GripperModule:
         (the gripper itself held back, as by a finger on top): the robot's own remedies."""
         if self._asked_largest is None or self.request:
             return True
-        largest = max(np.asarray(obs.pair_distances).tolist())
-        return largest < self._asked_largest - self.params.stall_progress
+        return self._largest(obs) < self._asked_largest - self.params.stall_progress
 
     def _ask_closer(self, obs: Observation) -> Transition | None:
         """Stopped short of closing (the cooperative robot does, by design): ask the person
@@ -474,7 +477,7 @@ class GripperModule:
                 self.request = ""  # asked again from the next tick: a new request
             return None
         self.request, self._asked_at = BRING_CLOSER, obs.t
-        self._asked_largest = max(np.asarray(obs.pair_distances).tolist())
+        self._asked_largest = self._largest(obs)
         self.asks += 1
         return Transition(obs.t, self.phase, self.phase,
                           f"stopped short: {self._distance_text(obs)} >= "

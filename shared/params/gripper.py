@@ -91,6 +91,14 @@ class GripperModuleParams:
     ask_short_s: float = 0.0
     preshape_margin: float = 0.0
 
+    def preshape_width(self, grasp_width: float | None) -> float:
+        """The width the fingers open to while approaching an object grasped at
+        `grasp_width` (m; None: not known): open_width, or with preshape_margin that
+        width plus the margin, at most open_width."""
+        if self.preshape_margin <= 0.0 or grasp_width is None:
+            return self.open_width
+        return min(self.open_width, grasp_width + self.preshape_margin)
+
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
