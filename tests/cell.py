@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import uuid
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -16,9 +17,11 @@ from shared.bus import BusConfig, open_session
 
 @contextmanager
 def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),
-         simbot_args: tuple[str, ...] = ()):
+         simbot_args: tuple[str, ...] = (), subscribe: Callable | None = None):
     """Yields (session, topics, group) with simbot as the cell's router and the controller
-    connected to it as a client, as the test's own session is."""
+    connected to it as a client, as the test's own session is. `subscribe(session, topics)`
+    declares the test's subscribers before the controller starts: what the controller says
+    once (an event at its first RobotInfo) is then never said before the test listens."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
@@ -26,10 +29,14 @@ def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),
     with ServiceGroup() as group:
         group.start("simbot", "services.simbot.service",
                     common + ["--mode", "router", "--listen", endpoint, *simbot_args], log_dir)
-        group.start("controller", "services.controller.service",
-                    common + ["--mode", "client", "--connect", endpoint, *controller_args], log_dir)
-        with open_session(bus) as session:
+        with open_session(bus) as session:  # waits for simbot, the router
+            subs = subscribe(session, bus.topics) if subscribe else []
+            group.start("controller", "services.controller.service",
+                        common + ["--mode", "client", "--connect", endpoint,
+                                  *controller_args], log_dir)
             yield session, bus.topics, group
+            for sub in subs:
+                sub.undeclare()
 
 
 def children(pid: int) -> list[int]:

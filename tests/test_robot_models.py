@@ -97,11 +97,12 @@ def test_a_controller_built_for_another_arm_sends_no_torque(tmp_path):
                 sink.append(kind.decode(sample.payload.to_bytes()))
         return handler
 
-    with cell("realtime", tmp_path, controller_args=("--robot", "fr3")) as (session, topics,
-                                                                           group):
-        subs = [session.declare_subscriber(topics.events("*"), keep(m.Event, events)),
+    def subscribe(session, topics):  # before the controller starts: it says this once
+        return [session.declare_subscriber(topics.events("*"), keep(m.Event, events)),
                 session.declare_subscriber(topics.torque_command,
                                            keep(m.TorqueCommand, commands))]
+
+    with cell("realtime", tmp_path, controller_args=("--robot", "fr3"), subscribe=subscribe):
         assert wait_until(lambda: any(e.code == "robot_model_mismatch" for e in events),
                           15.0), [e.code for e in events]
         with lock:
@@ -111,5 +112,3 @@ def test_a_controller_built_for_another_arm_sends_no_torque(tmp_path):
             assert not commands, "a mismatched controller sent torques"
         mismatch = next(e for e in events if e.code == "robot_model_mismatch")
         assert "panda" in mismatch.detail and "--robot panda" in mismatch.detail
-        for sub in subs:
-            sub.undeclare()
