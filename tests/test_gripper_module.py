@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from services.gripper.core import GripperModule, Phase
+from services.gripper.core import GripperModule
+from services.gripper.decision import Phase
 from services.gripper.observation import Observation
 from shared.params import GripperModuleParams
 

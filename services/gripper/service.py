@@ -21,7 +21,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from services.gripper.core import Decision, GripperModule
+from services.gripper.core import GripperModule
+from services.gripper.decision import Decision
 from services.gripper.observation import Observation, observe
 from shared import clock
 from shared import messages as m
