@@ -107,8 +107,8 @@ def run_loop(mode: str, duration_s: float, profile: str, out: Path, wait: str,
 def _payload() -> bytes:
     """A joint state's bytes: the bare ping-pong carries what the loop carries."""
     return m.JointState(stamp=time.time(), seq=1, q=np.zeros(7), dq=np.zeros(7),
-                        tau=np.zeros(7), gripper_width=0.08, robot_adds_gravity=False,
-                        holding=False).encode()
+                        tau=np.zeros(7), tau_ext=np.zeros(7), gripper_width=0.08,
+                        robot_adds_gravity=False, holding=False).encode()
 
 
 def echo(endpoint: str, prefix: str) -> None:

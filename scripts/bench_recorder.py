@@ -59,13 +59,14 @@ def fast_messages(rng: np.random.Generator, seq: int, t: float) -> list[tuple[st
     q = rng.normal(size=7) * 0.1
     z3 = rng.normal(size=(3, 3)) * 0.1
     return [
-        ("joint_state", m.JointState(stamp=t, seq=seq, q=q, dq=q, tau=q, gripper_width=0.08,
+        ("joint_state", m.JointState(stamp=t, seq=seq, q=q, dq=q, tau=q, tau_ext=q,
+                                     gripper_width=0.08,
                                      robot_adds_gravity=False, holding=False)),
         ("torque_command", m.TorqueCommand(stamp=t, seq=seq, tau=q)),
         ("control_status", m.ControlStatus(
             stamp=t, seq=seq, pair_distances=np.abs(q[:3]), gripper_points=z3,
             target_points=z3, tracking=True, has_target=True, alpha=0.1,
-            joint_limit_torque=0.0, clipped=False, compute_us=30.0)),
+            joint_limit_torque=0.0, tau_ext=q, clipped=False, compute_us=30.0)),
         ("alpha", m.Alpha(stamp=t, alpha=0.1)),
         ("gripper_module_state", m.GripperModuleState(
             stamp=t, phase="approach", alpha=0.1, hand_speed=0.05, hand_tracked=True,

@@ -32,8 +32,9 @@ class RobotInterface(Protocol):
     (services.franka.robot.FrankyArm, FrankyHand) behind the same topics.
 
     q (rad), dq (rad/s): the arm's 7 joints now; applied: the torque (Nm) applied in the
-    last tick, gravity excluded iff robot_adds_gravity; width: the hand's opening (m);
-    holding: the arm is on its brakes (no torque is applied)."""
+    last tick, gravity excluded iff robot_adds_gravity; external: the torque (Nm)
+    something outside the arm exerts on its joints (a contact); width: the hand's
+    opening (m); holding: the arm is on its brakes (no torque is applied)."""
 
     robot_adds_gravity: bool
 
@@ -45,6 +46,9 @@ class RobotInterface(Protocol):
 
     @property
     def applied(self) -> np.ndarray: ...
+
+    @property
+    def external(self) -> np.ndarray: ...
 
     @property
     def width(self) -> float: ...

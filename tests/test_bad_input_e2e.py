@@ -38,7 +38,8 @@ def bad_payloads(good: m.Message) -> list[bytes]:
 def test_bad_messages_are_counted_and_never_reach_the_torques(tmp_path):
     z7 = np.zeros(7)
     good = {
-        "joint_state": m.JointState(stamp=1.0, seq=1, q=z7, dq=z7, tau=z7, gripper_width=0.08,
+        "joint_state": m.JointState(stamp=1.0, seq=1, q=z7, dq=z7, tau=z7, tau_ext=z7,
+                                    gripper_width=0.08,
                                     robot_adds_gravity=False, holding=False),
         "hand_target": m.HandTarget(stamp=1.0, grasp_pose=[0.5, 0, 0.3, 1, 0, 0, 0],
                                     twist=np.zeros(6), palm_pose=[0.6, 0, 0.3, 0, 0, 0, 1],

@@ -24,6 +24,7 @@ class Stream:
         self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
         self.limit_torque = 0.0  # the controller's largest joint-limit spring torque (Nm)
         self.object_width: float | None = None  # the held object's grasp width (m)
+        self.tau_ext: np.ndarray | None = None  # the robot's external torque (Nm)
         self.decisions = []
 
     def run(self, seconds: float, speed: float | None, distance) -> None:
@@ -31,7 +32,8 @@ class Stream:
         for _ in range(round(seconds / DT)):
             d = None if distance is None else np.broadcast_to(distance, (3,)).astype(float)
             obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
-                              self.seq, self.limit_torque, object_width=self.object_width)
+                              self.seq, self.limit_torque, object_width=self.object_width,
+                              tau_ext=self.tau_ext)
             decision = self.module.step(obs)
             if decision.command is not None:
                 self.seq = self.module.command_seq  # the hand accepts it at once
@@ -285,6 +287,28 @@ def test_a_block_against_a_joint_limit_drops_the_grasps_tilt_until_the_hand_move
     assert all(d.tilt for d in b.decisions)
 
 
+FELT = dataclasses.replace(BLOCKED, contact_torque=2.0)
+
+
+def test_stopped_short_with_nothing_pressing_it_closes_instead_of_backing_off():
+    s = Stream(FELT)
+    s.tau_ext = np.array([0.0, 0.4, 0.0, -0.3, 0.0, 0.1, 0.0])  # the estimate's noise
+    s.run(1.002, speed=0.0, distance=0.022)  # pairs alike, 2.2 cm short: the springs' rest
+    assert [t for _, t, _ in s.transitions()] == [Phase.ACTIVE, Phase.CLOSING]
+    assert s.module.backoffs == 0 and s.last_command.action == "grasp"
+
+
+def test_a_finger_pressing_on_the_object_still_backs_off():
+    s = Stream(FELT)
+    s.tau_ext = np.array([0.0, -14.0, 0.0, 6.0, 0.0, 0.5, 0.0])  # a finger on the box top
+    s.run(1.002, speed=0.0, distance=0.022)
+    assert s.phase is Phase.APPROACH and "back-off 1 of 2" in s.transitions()[-1][2]
+    # A robot that reports no external torque: a block is a block, as without the watch.
+    r = Stream(FELT)
+    r.run(1.002, speed=0.0, distance=0.022)
+    assert r.phase is Phase.APPROACH and r.module.backoffs == 1
+
+
 def test_without_blocked_distance_it_closes_on_a_stalled_approach_as_the_paper_does():
     s = Stream(GripperModuleParams(close_distance=0.035, alpha_rate=0.2))
     s.run(1.1, speed=0.0, distance=0.027)
@@ -296,6 +320,8 @@ def test_blocked_parameters_are_checked():
         GripperModuleParams(search_step=-0.01)
     with pytest.raises(ValueError, match="max_backoffs"):
         GripperModuleParams(max_backoffs=-1)
+    with pytest.raises(ValueError, match="contact_torque"):
+        GripperModuleParams(contact_torque=-1.0)
 
 
 def test_a_calibration_target_is_held_open_and_never_grasped():

@@ -106,7 +106,7 @@ def test_the_controller_and_the_gripper_module_answer_a_joint_state_on_the_local
     probe = Listener(bus)
     torques, alphas = probe.inbox("torque_command"), probe.inbox("alpha")
     state = m.JointState(stamp=0.0, seq=0, q=np.array(READY_Q),
-                         dq=np.zeros(7), tau=np.zeros(7), gripper_width=0.08,
+                         dq=np.zeros(7), tau=np.zeros(7), tau_ext=np.zeros(7), gripper_width=0.08,
                          robot_adds_gravity=False, holding=False)
     probe.publisher("joint_state").put(state)
     assert controller.poll_once() and gripper.poll_once()

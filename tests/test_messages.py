@@ -17,7 +17,7 @@ from shared.topics import MESSAGE_TYPES, Topics
 
 def joint_state(**changes) -> m.JointState:
     fields = dict(stamp=1.25, seq=7, q=np.arange(7) * 0.1, dq=np.zeros(7), tau=np.ones(7),
-                  gripper_width=0.08, robot_adds_gravity=False, holding=False)
+                  tau_ext=np.zeros(7), gripper_width=0.08, robot_adds_gravity=False, holding=False)
     fields.update(changes)
     return m.JointState(**fields)
 
@@ -102,7 +102,7 @@ def test_a_wrong_shape_or_a_bad_value_is_refused_at_construction():
         joint_state(holding=np.bool_(False))
     with pytest.raises(TypeError, match="missing required argument 'holding'"):
         m.JointState(stamp=0.0, seq=0, q=np.zeros(7), dq=np.zeros(7), tau=np.zeros(7),
-                     gripper_width=0.0, robot_adds_gravity=False)
+                     tau_ext=np.zeros(7), gripper_width=0.0, robot_adds_gravity=False)
     with pytest.raises(TypeError, match="extra"):
         joint_state(extra=1)
 
@@ -215,9 +215,11 @@ def test_control_status_round_trips_and_is_checked():
     status = m.ControlStatus(stamp=0.5, seq=3, pair_distances=[0.1, 0.2, 0.3],
                              gripper_points=np.eye(3), target_points=np.ones((3, 3)),
                              tracking=True, has_target=True, alpha=0.05,
-                             joint_limit_torque=1.5, clipped=False, compute_us=80.0)
+                             joint_limit_torque=1.5, tau_ext=np.arange(7.0), clipped=False,
+                             compute_us=80.0)
     back = m.ControlStatus.decode(status.encode())
     assert np.array_equal(back.gripper_points, np.eye(3)) and back.joint_limit_torque == 1.5
+    assert np.array_equal(back.tau_ext, np.arange(7.0))
     assert back.pair_distances.shape == (3,) and back.tracking and not back.clipped
     with pytest.raises(m.MessageError, match="alpha"):
         status.replace(alpha=0.6)

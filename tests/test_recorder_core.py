@@ -20,8 +20,8 @@ SCALE = Scale(spring_force_max=70.0, activate_speed=0.1, activate_distance=0.15,
 
 def state(seq: int) -> m.JointState:
     return m.JointState(stamp=seq * 0.001, seq=seq, q=np.zeros(7), dq=np.zeros(7),
-                        tau=np.zeros(7), gripper_width=0.08, robot_adds_gravity=False,
-                        holding=False)
+                        tau=np.zeros(7), tau_ext=np.zeros(7), gripper_width=0.08,
+                        robot_adds_gravity=False, holding=False)
 
 
 def command(seq: int) -> m.TorqueCommand:

@@ -69,6 +69,38 @@ def test_brakes_hold_the_arm_exactly_still_and_release(robot):
     assert np.abs(robot.q - q0).max() > 1e-3
 
 
+def test_the_external_torque_is_what_presses_on_the_arm_and_nothing_while_it_moves_freely():
+    """JointState.tau_ext: the gripper module tells a finger pressing on the object from
+    the springs' own rest by it (GripperModuleParams.contact_torque)."""
+    import mujoco
+
+    from services.simbot.model import build_spec
+
+    params = SimbotParams()
+    free = SimRobot(params)
+    tcp = free.data.site_xpos[free.tcp_site].copy()  # at the start pose, fingers down
+    spec = build_spec(params)
+    block = spec.worldbody.add_body(name="block", pos=[tcp[0], tcp[1], tcp[2] - 0.06])
+    block.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.01])
+    robot = SimRobot(params, spec)
+    arm = robot.ids.arm_dof
+    jac = np.zeros((3, robot.model.nv))
+    seen_free = []
+    for _ in range(700):  # the TCP pushed down at 10 N (damped) onto the block below
+        mujoco.mj_jacSite(robot.model, robot.data, jac, None, robot.tcp_site)
+        j = jac[:, arm]
+        robot.step(hold_gravity(robot) + j.T @ (np.array([0.0, 0.0, -10.0]) - 30.0 * (j @ robot.dq))
+                   - robot.dq)
+        seen_free.append(np.abs(robot.external).max())
+    assert max(seen_free[:150]) < 1e-6  # on its way down nothing touches it
+    # Resting on the block: the block holds up the 10 N push, J^T (0, 0, 10).
+    assert np.allclose(robot.external, j.T @ np.array([0.0, 0.0, 10.0]), atol=0.5)
+    assert np.abs(robot.external).max() > 2.0
+    for _ in range(5):
+        robot.step(None)  # the brakes hold it: no torque is external then
+    assert np.array_equal(robot.external, np.zeros(7))
+
+
 def test_torques_beyond_the_franka_limits_are_clipped(robot):
     assert robot.step(np.full(7, 500.0)) is True
     assert np.all(np.abs(robot.applied) <= np.array([87, 87, 87, 87, 12, 12, 12]) + 1e-9)

@@ -64,7 +64,8 @@ class ControllerOutputs:
                 stamp=state.stamp, seq=state.seq, pair_distances=out.pair_distances,
                 gripper_points=out.gripper_points, target_points=out.target_points,
                 tracking=tick.tracking, has_target=tick.has_target, alpha=tick.alpha,
-                joint_limit_torque=out.joint_limit_max, clipped=tick.clipped,
+                joint_limit_torque=out.joint_limit_max, tau_ext=state.tau_ext,
+                clipped=tick.clipped,
                 compute_us=compute_us))
         if state.seq % self.diagnostics_every == 0 and self.pub_diag.wanted:
             self.pub_diag.put(table.diagnostics(

@@ -256,7 +256,8 @@ class FrankaDriver(Node):
     def _state(self, stamp: float) -> m.JointState:
         width = self.hand.reading().width if self.hand is not None else 0.0
         return m.JointState(stamp=stamp, seq=self.seq, q=self.arm.q, dq=self.arm.dq,
-                            tau=self.arm.applied, gripper_width=min(max(width, 0.0), 0.08),
+                            tau=self.arm.applied, tau_ext=self.arm.external,
+                            gripper_width=min(max(width, 0.0), 0.08),
                             robot_adds_gravity=True,
                             holding=self.mode != "running" or self._held)
 

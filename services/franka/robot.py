@@ -46,6 +46,7 @@ class FrankyArm:
         self.q = np.zeros(7)
         self.dq = np.zeros(7)
         self.applied = np.zeros(7)
+        self.external = np.zeros(7)
         self.tick = -1
         self.error_names: tuple[str, ...] = ()
 
@@ -65,6 +66,9 @@ class FrankyArm:
         self.dq = np.array(state.dq, dtype=float)
         self.applied = np.array(state.tau_J_d, dtype=float) if self.motion is not None \
             else np.zeros(7)
+        # (franky-sim reports its joints' whole torque here, gravity included: a gripper
+        # module on it reads every stop as something pressing, as before this estimate)
+        self.external = np.array(state.tau_ext_hat_filtered, dtype=float)
         return True
 
     def enable(self) -> None:

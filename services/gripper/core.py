@@ -16,10 +16,10 @@ active or closing -> approach: the hand moved (|v_h| >= 5 cm/s; while closing, f
     each way (shift_x).
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
-    beside it (a tracking offset, or a gripper still turning). Closing there would pinch
-    the object's edge; instead alpha goes back to 10 cm for a moment, the gripper lifts
-    off and turns free, and it approaches again (at most max_backoffs times), with the
-    target shifted sideways by search_step, first toward one finger, then the other.
+    beside it (a tracking offset; with contact_torque, only while something presses on
+    the arm). Closing there would pinch the object's edge; instead alpha goes back to
+    10 cm for a moment, the gripper lifts off and turns free, and it approaches again
+    (at most max_backoffs times), the target shifted sideways by search_step each way.
     Blocked while a joint-limit spring pushes ("limited"): the arm at its own limits,
     not a finger on the object. The back-off keeps its shift and drops the grasp's tilt
     (`tilt` false, until the hand moves): the tilt toward the arm's own approach axis
@@ -268,7 +268,8 @@ class GripperModule:
         "limited": blocked while a joint-limit spring pushes back (limit_torque), the
         first time (the next is "stalled");
         "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
-        way, which backing off would not change.
+        way, which backing off would not change; or alike with nothing pressing on the
+        arm (contact_torque): the springs' own rest short of the target, no finger on top.
         Fed every such tick: the window covers one unbroken stretch.
         """
         p = self.params
@@ -292,7 +293,15 @@ class GripperModule:
             why += f", joint limit pushing {obs.joint_limit_torque:.1f} Nm"
             # Held at a joint limit again after backing off once: the arm's own stop.
             return ("stalled" if self.limited_backoffs else "limited"), why
-        return ("blocked" if spread <= p.blocked_spread else "stalled"), why
+        if spread > p.blocked_spread or not self._pressed(obs):
+            return "stalled", why
+        return "blocked", why
+
+    def _pressed(self, obs: Observation) -> bool:
+        """Something presses on the arm (a finger on the object), or it cannot be told:
+        the contact watch off, or the robot reports no external torque."""
+        limit = self.params.contact_torque
+        return limit <= 0.0 or obs.tau_ext is None or float(np.abs(obs.tau_ext).max()) > limit
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params

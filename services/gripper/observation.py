@@ -21,7 +21,8 @@ class Observation(NamedTuple):
     the controller has a target. The gripper's report: width (m), grasped, whether it is
     idle (its last command finished), and the seq of the last command it accepted.
     joint_limit_torque: the largest |torque| (Nm) of the controller's joint-limit
-    springs this tick (0 when every joint is clear of its limits).
+    springs this tick (0 when every joint is clear of its limits). tau_ext: the robot's
+    external torque (Nm, 7) of the same tick (None: not reported): something pressing.
     status_stamp: the stamp of the robot state the pair distances were measured at, and
     report_stamp that of the hand's report (None: not older than t). Pair distances
     measured before the phase began are not acted on: across processes the newest status
@@ -41,6 +42,7 @@ class Observation(NamedTuple):
     status_stamp: float | None = None
     report_stamp: float | None = None
     object_width: float | None = None  # the held object's grasp width (m), if known
+    tau_ext: np.ndarray | None = None
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
@@ -62,6 +64,7 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         gripper_idle=gripper is None or gripper.action == "idle",
         gripper_seq=gripper.command_seq if gripper is not None else 0,
         joint_limit_torque=status.joint_limit_torque if status is not None else 0.0,
+        tau_ext=status.tau_ext if status is not None else None,
         # (an in-process episode's target names no object: never a calibration)
         calibration=getattr(hand_target, "object", "") == CALIBRATION_TARGET,
         status_stamp=status.stamp if status is not None else None,

@@ -238,6 +238,15 @@ class SimRobot:
         return self.data.qvel[self._arm_v].copy()
 
     @property
+    def external(self) -> np.ndarray:
+        """The torque (Nm) contacts and constraints exert on the arm joints this tick:
+        what a Franka estimates as tau_ext_hat_filtered (a finger pressing on the object,
+        the arm at a joint's stop); zero while the brakes hold it."""
+        if self.hold_q is not None:
+            return np.zeros(7)
+        return self.data.qfrc_constraint[self._arm_v].copy()
+
+    @property
     def width(self) -> float:
         qpos, (a, b) = self.data.qpos, self._fingers
         return float(qpos[a] + qpos[b])

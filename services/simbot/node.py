@@ -170,6 +170,7 @@ class SimbotService(PersonLink, Node):
     def _state(self, stamp: float) -> m.JointState:
         r = self.robot
         return m.JointState(stamp=stamp, seq=self.seq, q=r.q, dq=r.dq, tau=r.applied,
+                            tau_ext=r.external,
                             gripper_width=min(max(r.width, 0.0), 0.08),
                             robot_adds_gravity=r.robot_adds_gravity, holding=r.holding)
 

@@ -43,8 +43,9 @@ class ControlStatus(Message):
     is tracked (false while the controller holds a lost target). has_target: the
     controller has a target at all. alpha (m): the offset it used. joint_limit_torque
     (Nm): the largest |joint-limit spring torque| of the tick (0 with every joint clear of
-    its limits). clipped: the torque limiter changed the request. compute_us (us): time to
-    compute the tick.
+    its limits). tau_ext (Nm): the robot's external torque of the state the tick answers
+    (JointState.tau_ext: something pressing on the arm). clipped: the torque limiter
+    changed the request. compute_us (us): time to compute the tick.
     """
 
     stamp: float
@@ -56,13 +57,15 @@ class ControlStatus(Message):
     has_target: bool
     alpha: float
     joint_limit_torque: float
+    tau_ext: np.ndarray
     clipped: bool
     compute_us: float
+    VERSION: ClassVar[int] = 2  # 2: tau_ext
     SCHEMA: ClassVar = {
         "stamp": STAMP, "seq": Count(), "pair_distances": _vec(3),
         "gripper_points": Array((3, 3)), "target_points": Array((3, 3)), "tracking": Flag(),
         "has_target": Flag(), "alpha": Scalar(0.0, 0.5), "joint_limit_torque": Scalar(0.0),
-        "clipped": Flag(), "compute_us": Scalar(0.0),
+        "tau_ext": _vec(7), "clipped": Flag(), "compute_us": Scalar(0.0),
     }
 
 

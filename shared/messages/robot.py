@@ -16,7 +16,10 @@ class JointState(Message):
     stamp: time of the state (s; simulation time in simulation, wall time on a robot).
     seq: tick counter; the torque command for this state echoes it.
     q (rad), dq (rad/s), tau (Nm, torque applied in the last tick, gravity excluded when
-    robot_adds_gravity). gripper_width: the Franka Hand opening (m), as last read.
+    robot_adds_gravity). tau_ext (Nm): the torque something outside the arm exerts on
+    its joints (a Franka's tau_ext_hat_filtered; in simulation, the contacts' and
+    constraints' torque on the arm joints). gripper_width: the Franka Hand opening (m),
+    as last read.
     robot_adds_gravity: true on a real Franka (it compensates gravity
     itself), false in simulation. holding: the robot is holding still because commands
     went stale (watchdog) or it is stopped; torque commands are ignored while it lasts.
@@ -27,12 +30,15 @@ class JointState(Message):
     q: np.ndarray
     dq: np.ndarray
     tau: np.ndarray
+    tau_ext: np.ndarray
     gripper_width: float
     robot_adds_gravity: bool
     holding: bool
+    VERSION: ClassVar[int] = 2  # 2: tau_ext
     SCHEMA: ClassVar = {
         "stamp": STAMP, "seq": Count(), "q": _vec(7), "dq": _vec(7), "tau": _vec(7),
-        "gripper_width": Scalar(-0.001, 0.081), "robot_adds_gravity": Flag(), "holding": Flag(),
+        "tau_ext": _vec(7), "gripper_width": Scalar(-0.001, 0.081),
+        "robot_adds_gravity": Flag(), "holding": Flag(),
     }
 
 

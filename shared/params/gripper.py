@@ -32,7 +32,11 @@ class GripperModuleParams:
     controller's joint-limit springs push with more than limit_torque (Nm) on some joint
     may be the arm at its limits rather than a finger on the object: the back-off then
     keeps the shift it had (a new shift can move the fingers off a thin handle), and a
-    second such block closes there (the arm's own stop).
+    second such block closes there (the arm's own stop). With contact_torque (Nm, 0:
+    off), a block is a finger on the object only while the robot's external torque
+    (JointState.tau_ext) exceeds it on some joint: stopped short with nothing pressing
+    is the springs' own rest, which backing off would not change, and the module closes
+    there if every pair is within close_distance.
 
     A stalled approach: approaching, the hand still and the pairs not within
     activate_distance, and the largest pair no more than stall_progress (m) closer in
@@ -82,6 +86,7 @@ class GripperModuleParams:
     max_backoffs: int = 2
     search_step: float = 0.0
     limit_torque: float = 0.5
+    contact_torque: float = 0.0
     stall_window_s: float = 0.0
     stall_progress: float = 0.01
     reseed_alpha: float = 0.02
@@ -102,7 +107,7 @@ class GripperModuleParams:
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
-                             "limit_torque", "stall_window_s", "stall_progress",
+                             "limit_torque", "contact_torque", "stall_window_s", "stall_progress",
                              "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s",
                              "ask_short_s", "preshape_margin")
         _require_positive(self, "activate_speed", "activate_distance", "close_distance",
