@@ -302,7 +302,9 @@ def test_a_finger_pressing_on_the_object_still_backs_off():
     s = Stream(FELT)
     s.tau_ext = np.array([0.0, -14.0, 0.0, 6.0, 0.0, 0.5, 0.0])  # a finger on the box top
     s.run(1.002, speed=0.0, distance=0.022)
-    assert s.phase is Phase.APPROACH and "back-off 1 of 2" in s.transitions()[-1][2]
+    reason = s.transitions()[-1][2]
+    assert s.phase is Phase.APPROACH and "back-off 1 of 2" in reason
+    assert "pressed with 14.0 Nm" in reason
     # A robot that reports no external torque: a block is a block, as without the watch.
     r = Stream(FELT)
     r.run(1.002, speed=0.0, distance=0.022)

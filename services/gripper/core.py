@@ -293,15 +293,13 @@ class GripperModule:
             why += f", joint limit pushing {obs.joint_limit_torque:.1f} Nm"
             # Held at a joint limit again after backing off once: the arm's own stop.
             return ("stalled" if self.limited_backoffs else "limited"), why
-        if spread > p.blocked_spread or not self._pressed(obs):
+        if spread > p.blocked_spread:
             return "stalled", why
-        return "blocked", why
-
-    def _pressed(self, obs: Observation) -> bool:
-        """Something presses on the arm (a finger on the object), or it cannot be told:
-        the contact watch off, or the robot reports no external torque."""
-        limit = self.params.contact_torque
-        return limit <= 0.0 or obs.tau_ext is None or float(np.abs(obs.tau_ext).max()) > limit
+        if p.contact_torque <= 0.0 or obs.tau_ext is None:  # what presses cannot be told
+            return "blocked", why
+        pressing = float(np.abs(obs.tau_ext).max())
+        why += f", pressed with {pressing:.1f} Nm"
+        return ("blocked" if pressing > p.contact_torque else "stalled"), why
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params
