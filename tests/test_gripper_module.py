@@ -298,6 +298,13 @@ def test_stopped_short_with_nothing_pressing_it_closes_instead_of_backing_off():
     assert s.module.backoffs == 0 and s.last_command.action == "grasp"
 
 
+def test_stopped_beyond_closing_distance_it_backs_off_pressed_or_not():
+    s = Stream(FELT)
+    s.tau_ext = np.zeros(7)  # nothing touches it, 4 cm short (the cooperative robot's
+    s.run(1.002, speed=0.0, distance=0.04)  # springs): a fresh approach comes closer
+    assert s.phase is Phase.APPROACH and "back-off 1 of 2" in s.transitions()[-1][2]
+
+
 def test_a_finger_pressing_on_the_object_still_backs_off():
     s = Stream(FELT)
     s.tau_ext = np.array([0.0, -14.0, 0.0, 6.0, 0.0, 0.5, 0.0])  # a finger on the box top

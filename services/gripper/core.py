@@ -16,10 +16,10 @@ active or closing -> approach: the hand moved (|v_h| >= 5 cm/s; while closing, f
     each way (shift_x).
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
-    beside it (a tracking offset; with contact_torque, only while something presses on
-    the arm). Closing there would pinch the object's edge; instead alpha goes back to
-    10 cm for a moment, the gripper lifts off and turns free, and it approaches again
-    (at most max_backoffs times), the target shifted sideways by search_step each way.
+    beside it (a tracking offset; with contact_torque, within close_distance only while
+    something presses on the arm). Closing there would pinch the object's edge; instead
+    alpha goes back to 10 cm for a moment, the gripper lifts off and turns free, and it
+    approaches again (at most max_backoffs times), shifted sideways by search_step.
     Blocked while a joint-limit spring pushes ("limited"): the arm at its own limits,
     not a finger on the object. The back-off keeps its shift and drops the grasp's tilt
     (`tilt` false, until the hand moves): the tilt toward the arm's own approach axis
@@ -268,8 +268,8 @@ class GripperModule:
         "limited": blocked while a joint-limit spring pushes back (limit_torque), the
         first time (the next is "stalled");
         "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
-        way, which backing off would not change; or alike with nothing pressing on the
-        arm (contact_torque): the springs' own rest short of the target, no finger on top.
+        way, which backing off would not change; or alike within close_distance with
+        nothing pressing on the arm (contact_torque): the springs' rest, no finger on top.
         Fed every such tick: the window covers one unbroken stretch.
         """
         p = self.params
@@ -299,7 +299,9 @@ class GripperModule:
             return "blocked", why
         pressing = float(np.abs(obs.tau_ext).max())
         why += f", pressed with {pressing:.1f} Nm"
-        return ("blocked" if pressing > p.contact_torque else "stalled"), why
+        # At rest within closing distance: no finger on top. (Farther: a fresh approach.)
+        resting = pressing <= p.contact_torque and self._within(obs, p.close_distance)
+        return ("stalled" if resting else "blocked"), why
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params
