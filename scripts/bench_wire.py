@@ -45,7 +45,8 @@ def sample_fields(rng: np.random.Generator) -> dict[str, dict[str, Any]]:
 
     return {
         "JointState": dict(stamp=12.345, seq=12345, q=v(7), dq=v(7), tau=v(7),
-                           tau_ext=v(7), gripper_width=0.08, robot_adds_gravity=False, holding=False),
+                           tau_ext=v(7), gripper_width=0.08, robot_adds_gravity=False,
+                           holding=False),
         "TorqueCommand": dict(stamp=12.345, seq=12345, tau=v(7)),
         "ControlStatus": dict(stamp=12.345, seq=12345, pair_distances=np.abs(v(3)),
                               gripper_points=v(3, 3), target_points=v(3, 3), tracking=True,

@@ -187,7 +187,8 @@ def test_the_repulsor_pushes_the_hand_body_and_fades_with_alpha(profile):
 def test_cooperative_profile_is_authoritative_without_the_snap_spring_or_the_funnel():
     """... and with the hand-tuned springs, damper and closing it was judged with (the
     authoritative profile's are a study's, docs/tuning.md); stopped short, it asks the
-    person, and closes within 2 cm (change 14)."""
+    person, and closes within 2 cm (change 14); it backs off from every block, pressed or
+    not (change 16)."""
     auth, coop = load_profile("authoritative"), load_profile("cooperative")
     assert coop.controller.spring_snap.fmax == 0.0
     assert auth.controller.funnel.enabled and not coop.controller.funnel.enabled
@@ -198,7 +199,8 @@ def test_cooperative_profile_is_authoritative_without_the_snap_spring_or_the_fun
     assert dataclasses.replace(coop.controller, spring_snap=auth.controller.spring_snap,
                                funnel=auth.controller.funnel) == auth.controller
     assert coop.gripper == dataclasses.replace(auth.gripper, ask_short_s=1.0,
-                                               close_distance=0.02, preshape_margin=0.0)
+                                               close_distance=0.02, preshape_margin=0.0,
+                                               contact_torque=0.0)
 
 
 def test_lost_tracking_holds_the_target_and_damps_harder(profile, kinematics):
