@@ -285,7 +285,9 @@ class GripperModule:
             window.pop(0)
         then_t, then = window[0]
         if obs.t - then_t < p.blocked_window_s or then - largest > p.blocked_progress:
-            return "settling", ""
+            # Still coming closer: a block is told from a slow settle by waiting, unless
+            # nothing presses on the arm within closing distance (no block to tell).
+            return ("settled" if self._free(obs) else "settling"), ""
         spread = (largest - float(np.min(d))) / largest
         why = (f"max pair distance {100 * largest:.1f} cm, {100 * (then - largest):.1f} cm "
                f"closer in {obs.t - then_t:.2f} s, pairs within {100 * spread:.0f}%")
@@ -297,11 +299,16 @@ class GripperModule:
             return "stalled", why
         if p.contact_torque <= 0.0 or obs.tau_ext is None:  # what presses cannot be told
             return "blocked", why
-        pressing = float(np.abs(obs.tau_ext).max())
-        why += f", pressed with {pressing:.1f} Nm"
+        why += f", pressed with {float(np.abs(obs.tau_ext).max()):.1f} Nm"
         # At rest within closing distance: no finger on top. (Farther: a fresh approach.)
-        resting = pressing <= p.contact_torque and self._within(obs, p.close_distance)
-        return ("stalled" if resting else "blocked"), why
+        return ("stalled" if self._free(obs) else "blocked"), why
+
+    def _free(self, obs: Observation) -> bool:
+        """Within close_distance with nothing pressing on the arm (contact_torque)."""
+        limit = self.params.contact_torque
+        return limit > 0.0 and obs.tau_ext is not None \
+            and float(np.abs(obs.tau_ext).max()) <= limit \
+            and self._within(obs, self.params.close_distance)
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params
