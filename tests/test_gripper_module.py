@@ -298,6 +298,20 @@ def test_stopped_short_with_nothing_pressing_it_closes_instead_of_backing_off():
     assert s.module.backoffs == 0 and s.last_command.action == "grasp"
 
 
+def test_still_settling_within_closing_distance_with_nothing_pressing_it_closes_on_time():
+    # Coming 1 cm/s closer (more than blocked_progress a window) at 2-3 cm: without the
+    # external torque the module waits to tell a block from a settle; with it, nothing
+    # presses, so there is no block to tell and it closes at close_after_s.
+    felt, guessed = Stream(FELT), Stream(BLOCKED)
+    felt.tau_ext = guessed.tau_ext = np.zeros(7)
+    for step in range(22):  # 1.1 s, from 3 cm to 2 cm
+        for s in (felt, guessed):
+            s.run(0.05, speed=0.0, distance=0.03 - 0.0005 * step)
+    (_, closing, why) = felt.transitions()[1]
+    assert closing is Phase.CLOSING and "active 1.00 s" in why
+    assert guessed.phase is Phase.ACTIVE  # still waiting for the settle to end
+
+
 def test_stopped_beyond_closing_distance_it_backs_off_pressed_or_not():
     s = Stream(FELT)
     s.tau_ext = np.zeros(7)  # nothing touches it, 4 cm short (the cooperative robot's
