@@ -89,8 +89,10 @@ def test_a_realtime_capture_replays_on_its_sessions_wall_clock(tmp_path):
     after = np.clip(np.searchsorted(seen, replayed), 1, len(seen) - 1)
     off = np.minimum(abs(seen[after - 1] - replayed), abs(seen[after] - replayed))
     # (measured: median 0.3 ms, the largest 18 ms, where the two scenes' rates kept
-    # different frames of the 72 Hz stream)
-    assert np.median(off) < 0.002 and off.max() < 1.0 / SCENE_HZ, off
+    # different frames of the 72 Hz stream; on the VM's slow phase a median of 2.7 ms,
+    # the largest 11 ms: the replay's sleeps wake late. A replay off by its start-up or on
+    # another clock is seconds away; one late by a steady 5 ms or more fails the median.)
+    assert np.median(off) < 0.005 and off.max() < 1.0 / SCENE_HZ, off
     # The first rows too, within one scene frame (measured 2026-12-24: 10 ms, twice; the
     # two recorders' 30 Hz samplers may start a frame of the 72 Hz stream apart).
     assert abs(replayed[0] - seen[0]) < 1.0 / SCENE_HZ
