@@ -307,8 +307,8 @@ def test_still_settling_within_closing_distance_with_nothing_pressing_it_closes_
     for step in range(22):  # 1.1 s, from 3 cm to 2 cm
         for s in (felt, guessed):
             s.run(0.05, speed=0.0, distance=0.03 - 0.0005 * step)
-    (_, closing, why) = felt.transitions()[1]
-    assert closing is Phase.CLOSING and "active 1.00 s" in why
+    closing = [why for (_, to, why) in felt.transitions() if to is Phase.CLOSING]
+    assert closing and "active 1.00 s" in closing[0], felt.transitions()
     assert guessed.phase is Phase.ACTIVE  # still waiting for the settle to end
 
 

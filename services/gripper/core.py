@@ -17,7 +17,8 @@ active or closing -> approach: the hand moved (|v_h| >= 5 cm/s; while closing, f
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
     beside it (a tracking offset; with contact_torque, within close_distance only while
-    something presses on the arm). Closing there would pinch the object's edge; instead
+    something presses on the arm, and with nothing pressing it closes without waiting
+    for the approach to settle). Closing there would pinch the object's edge; instead
     alpha goes back to 10 cm for a moment, the gripper lifts off and turns free, and it
     approaches again (at most max_backoffs times), shifted sideways by search_step.
     Blocked while a joint-limit spring pushes ("limited"): the arm at its own limits,
@@ -26,16 +27,14 @@ active -> approach (back-off, if blocked_distance > 0): the approach stalled sho
     (controller.grasp_tilt) can be what holds a joint at its limit.
 grasped -> approach: the object slipped out of the fingers.
 approach -> approach, active -> active (stall escalation, if stall_window_s > 0): the
-    hand still, short of activation (approaching) or of closing (active, alpha at 0 and
-    the back-offs spent), and no closer for stall_window_s: the arm is stuck (a local
-    minimum, a joint limit, or the object out of its reach with the arm stretched, the
-    elbow straight: docs/safety.md, 4b). One step per stall:
-    re-seed the pre-grasp nearer the object (alpha reseed_alpha instead of its open
-    value, until the hand moves: where the grasp is within reach and the pre-grasp 10 cm
-    behind it is not, as when the gripper must point back at the robot), then a
-    null-space push of the arm's posture away from its joint limits (`posture` for
-    posture_s), then ask the person to bring the object closer (`request`, until the
-    hand moves or the fingers close), each with its reason.
+    hand still, short of activation or of closing (alpha at 0, the back-offs spent), and
+    no closer for stall_window_s: the arm is stuck (a local minimum, a joint limit, or
+    the object out of reach, the elbow straight: docs/safety.md, 4b). One step per
+    stall, each with its reason: re-seed the pre-grasp nearer the object (alpha
+    reseed_alpha until the hand moves: the grasp within reach, the pre-grasp 10 cm behind
+    it not), then a null-space push of the posture away from the joint limits (`posture`
+    for posture_s), then ask the person to bring the object closer (`request`, until the
+    hand moves or the fingers close).
 active -> active (ask, if ask_short_s > 0: the cooperative robot, which stops short by
     design): alpha at 0 for close_after_s, the hand still and not every pair within
     close_distance: ask the person to bring the object closer, before any back-off. A
@@ -133,8 +132,7 @@ class GripperModule:
         """Open to `width` (default: the pre-shape, open_width without one)."""
         p = self.params
         self._opened_to = self._preshape if width is None else width
-        return self._issue(GripperAction("move", self._opened_to, p.open_speed, 0.0, 0.0,
-                                         0.0))
+        return self._issue(GripperAction("move", self._opened_to, p.open_speed, 0., 0., 0.))
 
     def _shape(self, obs: Observation) -> GripperAction | None:
         """The pre-shape for the object now held (preshape_margin): a move when it
@@ -165,8 +163,7 @@ class GripperModule:
         target gives (alpha 0) with the fingers open, and nothing is ever grasped, since
         a person pinches between the fingertips. With nothing in the fingers only: a
         closing or holding gripper keeps its phase. Afterwards it starts from approach."""
-        command = None
-        transition = None
+        command = transition = None
         if not self._calibrating:
             self._calibrating = True
             command = self._open(self.params.open_width)  # the person pinches between
@@ -210,12 +207,10 @@ class GripperModule:
     def _calm(self) -> None:
         """No stall: the escalation starts again from its first step (a re-seeded
         pre-grasp stays until the hand moves: `_moved`)."""
-        self.escalation, self.request, self._stall = 0, "", None
-        self._posture_until = -1.0
+        self.escalation, self.request, self._stall, self._posture_until = 0, "", None, -1.0
 
     def _escalated(self) -> bool:
-        return bool(self.escalation) or self.approach_alpha != self.alpha_open \
-            or self.untilted
+        return bool(self.escalation) or self.approach_alpha != self.alpha_open or self.untilted
 
     def _moved(self) -> None:
         """The hand moved: a new approach, from the open pre-grasp, tilted again."""
@@ -261,15 +256,15 @@ class GripperModule:
     def _settle(self, obs: Observation) -> tuple[str, str]:
         """Active with alpha at 0 and the hand still: how the approach is ending, and why.
 
-        "settled": every pair within blocked_distance (or the watch is off or used up);
+        "settled": every pair within blocked_distance (or the watch is off or used up),
+        or within close_distance with nothing pressing on the arm (contact_torque: `_free`);
         "settling": still coming closer, or not watched for blocked_window_s yet;
         "blocked": no closer, the three pairs alike (within blocked_spread of the largest):
         the whole gripper is held back, as by a finger on top of the object;
         "limited": blocked while a joint-limit spring pushes back (limit_torque), the
         first time (the next is "stalled");
-        "stalled": no closer, the pairs unlike: the arm cannot turn the gripper all the
-        way, which backing off would not change; or alike within close_distance with
-        nothing pressing on the arm (contact_torque): the springs' rest, no finger on top.
+        "stalled": no closer, the pairs unlike (the arm cannot turn the gripper all the
+        way, which backing off would not change), or alike and `_free`: the springs' rest.
         Fed every such tick: the window covers one unbroken stretch.
         """
         p = self.params
@@ -285,8 +280,7 @@ class GripperModule:
             window.pop(0)
         then_t, then = window[0]
         if obs.t - then_t < p.blocked_window_s or then - largest > p.blocked_progress:
-            # Still coming closer: a block is told from a slow settle by waiting, unless
-            # nothing presses on the arm within closing distance (no block to tell).
+            # A block is told from a slow settle by waiting, unless there is none to tell.
             return ("settled" if self._free(obs) else "settling"), ""
         spread = (largest - float(np.min(d))) / largest
         why = (f"max pair distance {100 * largest:.1f} cm, {100 * (then - largest):.1f} cm "
@@ -396,8 +390,7 @@ class GripperModule:
             elif self._moving(obs) and obs.t - self._moving_since >= p.closing_move_s:
                 transition = self._go(obs, Phase.APPROACH,
                                       f"hand moved while closing ({self._speed_text(obs)}): "
-                                      "reopen, alpha back to "
-                                      f"{100 * self.alpha_open:.0f} cm")
+                                      f"reopen, alpha back to {100 * self.alpha_open:.0f} cm")
                 command = self._open()
             elif finished:
                 transition = self._missed(obs)
