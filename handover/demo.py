@@ -46,13 +46,14 @@ DEFAULT_PLAN = (("cardboard_box", "translation"), ("banana", "rotation"),
 
 
 class Watcher:
-    """Collects the verdict and Table I's e_d and e_theta at the fingers' closing; with
-    `joints`, the robot's last joint states too (raw: decoded only when asked for)."""
+    """Collects the verdict and Table I's e_d and e_theta as the fingers close on the
+    object (at t_a, as the bench takes them); with `joints`, the robot's last joint
+    states too (raw: decoded only when asked for)."""
 
     def __init__(self, session, topics, joints: bool = False) -> None:
         self.lock = threading.Lock()
         self.outcome: m.HandoverOutcome | None = None
-        self.at_closing: m.GripperModuleState | None = None
+        self.at_grasp: m.GripperModuleState | None = None
         self._phase = ""
         self.states: deque[bytes] = deque(maxlen=KEPT_STATES)
         self.subs = [
@@ -71,17 +72,18 @@ class Watcher:
     def _on_module(self, sample) -> None:
         state = m.GripperModuleState.decode(sample.payload.to_bytes())
         with self.lock:
-            # The module's own report of the tick it starts closing carries both errors,
-            # as it judged them: the same tick in every lockstep run. The last closing
-            # counts (after a hand that moved, the module closes again).
-            if state.phase == "closing" and self._phase != "closing":
-                self.at_closing = state
+            # The module's own report of the tick it sees the object held carries both
+            # errors (Table I: "during the grasping"; the fingers start closing up to
+            # close_distance away). The last grasp counts (an object that slipped out
+            # is grasped again).
+            if state.phase == "grasped" and self._phase != "grasped":
+                self.at_grasp = state
             self._phase = state.phase
 
     def errors(self) -> tuple[float | None, float | None]:
-        """(e_d cm, e_theta deg) when the fingers began to close (Table I)."""
+        """(e_d cm, e_theta deg) when the fingers closed on the object (Table I)."""
         with self.lock:
-            s = self.at_closing
+            s = self.at_grasp
         if s is None or not s.has_target:
             return None, None
         return 100 * s.max_pair_distance, math.degrees(s.rotation_error)
