@@ -132,7 +132,7 @@ class GripperModule:
         """Open to `width` (default: the pre-shape, open_width without one)."""
         p = self.params
         self._opened_to = self._preshape if width is None else width
-        return self._issue(GripperAction("move", self._opened_to, p.open_speed, 0., 0., 0.))
+        return self._issue(GripperAction("move", self._opened_to, p.open_speed, 0.0, 0.0, 0.0))
 
     def _shape(self, obs: Observation) -> GripperAction | None:
         """The pre-shape for the object now held (preshape_margin): a move when it
