@@ -18,9 +18,10 @@ SCALE = Scale(spring_force_max=70.0, activate_speed=0.1, activate_distance=0.15,
               close_distance=0.02, repulsor_sigmas=(0.1,))
 
 
-def state(seq: int) -> m.JointState:
+def state(seq: int, tau_ext: np.ndarray | None = None) -> m.JointState:
+    tau_ext = np.zeros(7) if tau_ext is None else tau_ext
     return m.JointState(stamp=seq * 0.001, seq=seq, q=np.zeros(7), dq=np.zeros(7),
-                        tau=np.zeros(7), tau_ext=np.zeros(7), gripper_width=0.08,
+                        tau=np.zeros(7), tau_ext=tau_ext, gripper_width=0.08,
                         robot_adds_gravity=False, holding=False)
 
 
@@ -123,6 +124,38 @@ def test_the_hand_spheres_are_drawn_at_their_joints_and_not_while_away(tmp_path)
     (centres0, sizes0), (centres1, sizes1) = drawn
     assert np.allclose(centres0, [palm_sphere, tip]) and np.allclose(centres1, [palm_sphere])
     assert np.allclose(np.array(sizes0)[:, 0], [0.1, 0.03]) and np.allclose(sizes1, 0.1)
+
+
+def test_the_external_torque_is_plotted_at_the_scene_rate_against_the_pressing_threshold(
+        tmp_path):
+    """What tells a finger on top from springs at rest (the gripper module's
+    contact_torque) is in the recording: the robot's external torque per joint, at the
+    scene's rate, beside the threshold, while the applied torque keeps every tick."""
+    import dataclasses
+
+    import rerun.chunk as rc
+
+    out = tmp_path / "ext.rrd"
+    rec = rr.RecordingStream("recorder-core-external-torque")
+    rec.save(str(out))
+    core = SessionRecorder(rec, "lockstep", dataclasses.replace(SCALE, contact_torque=3.0),
+                           load_catalog(), scene_hz=30.0)
+    core.log_static()
+    pressed = np.array([0.0, 14.0, -2.0, 0.0, 0.0, 0.0, 0.5])  # a finger on the box's top
+    for seq in range(1000):  # one second of 1 kHz states
+        core.record("joint_state", state(seq, pressed * seq / 1000), 0.0)
+    core.flush(final=True)
+    rec.flush()
+    rec.disconnect()
+    rows = summarize(out)
+    assert rows[L.TORQUE_APPLIED] == 1000 and 29 <= rows[L.TORQUE_EXTERNAL] <= 31
+    series = {L.TORQUE_EXTERNAL: [], L.CONTACT_TORQUE: []}
+    for chunk in rc.RrdReader(out).stream():
+        if chunk.entity_path in series and not chunk.is_static:
+            series[chunk.entity_path] += chunk.to_record_batch().column(
+                "Scalars:scalars").to_pylist()
+    assert np.allclose(series[L.TORQUE_EXTERNAL][-1], pressed * 0.967, atol=0.02)
+    assert np.allclose(series[L.CONTACT_TORQUE], [[3.0, -3.0]])
 
 
 def test_every_topic_of_the_table_is_drawn_or_knowingly_not(tmp_path):

@@ -31,9 +31,10 @@ PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.TICK_LATENCY]
 # 1 kHz series kept as steps: a row where the value changes (every tick's value kept).
 STEPS = [L.ALPHA_USED, L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
          L.SHIFT_COMMANDED]
-# The 3D scene of the 1 kHz streams, at the rate a viewer shows (SCENE_HZ).
+# The 3D scene of the 1 kHz streams, and the robot's external torque, at the rate a
+# viewer shows (SCENE_HZ).
 SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [
-    L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM]
+    L.GRIPPER_POINTS, L.TARGET_POINTS, L.GRASP_TARGET, L.PALM, L.TORQUE_EXTERNAL]
 # The controller's diagnostics, every DIAGNOSTICS_EVERY-th tick: its plots as steps, the
 # springs and the spheres (scene) at the scene's rate.
 DIAGNOSTICS_EVERY = 10
@@ -42,7 +43,7 @@ PER_DIAGNOSTICS = [f"/plots/{p.plot}" for p in table.plotted()] + [L.REPULSOR_FO
 SCENE_DIAGNOSTICS = [L.SPRINGS, L.REPULSORS]
 SOMETIMES = [L.SKELETON_JOINTS, L.SKELETON_BONES, L.PREVIEW, L.OBJECT, L.HAND_SPEED_MODULE,
              L.GRIPPER_WIDTH, L.ACTIVATE_DISTANCE, L.CLOSE_DISTANCE, L.HAND_SPEED_THRESHOLD,
-             L.TORQUE_LIMIT, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
+             L.TORQUE_LIMIT, L.CONTACT_TORQUE, L.EVENTS, L.TRANSITIONS, L.COMMANDS, L.OUTCOME,
              f"{L.COUNTERS}/recorder/total", f"{L.COUNTERS}/simbot/total"]
 # The recorder's note of a gap in a 1 kHz stream (services/recorder/core.py).
 GAP_NOTE = re.compile(r"(?P<kind>\w+): (?P<n>\d+) message\(s\) missing before seq \d+")

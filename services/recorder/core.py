@@ -126,7 +126,8 @@ class SessionRecorder:
                                                    child_frame=self.robot.base_link),
                      static=True)
         lines = {L.PAIR_DISTANCES: L.PAIR_NAMES, L.TORQUE_RATIO: L.JOINT_SERIES,
-                 L.TORQUE_APPLIED: L.JOINT_SERIES, L.TORQUE_LIMIT: ["+limit", "-limit"]}
+                 L.TORQUE_APPLIED: L.JOINT_SERIES, L.TORQUE_EXTERNAL: L.JOINT_SERIES,
+                 L.TORQUE_LIMIT: ["+limit", "-limit"], L.CONTACT_TORQUE: ["+pressing", "-pressing"]}
         lines |= {_PLOTS + p.plot: list(p.series) for p in self._plotted if p.series}
         for path, names in lines.items():
             self.rec.log(path, rr.SeriesLines(names=names), static=True)
@@ -202,6 +203,10 @@ class SessionRecorder:
             for path, build in self._finger_rows:
                 self.out.append(path, build, t, received, 0.5 * s.gripper_width)
         self.out.scalars(L.TORQUE_APPLIED, t, received, s.tau)
+        # At the scene's rate: a press is judged over 0.25 s, and at 1 kHz these seven
+        # would add 0.07 MB/s to a recording (docs/performance.md).
+        if s.tau_ext is not None and self.out.scene_due(L.TORQUE_EXTERNAL, t):
+            self.out.scalars(L.TORQUE_EXTERNAL, t, received, s.tau_ext)
 
     def _on_torque_command(self, c: m.TorqueCommand, received: float) -> None:
         t = self._stamp(c.stamp)
@@ -405,8 +410,10 @@ class SessionRecorder:
         for path, value in ((L.ACTIVATE_DISTANCE, [sc.activate_distance]),
                             (L.CLOSE_DISTANCE, [sc.close_distance]),
                             (L.HAND_SPEED_THRESHOLD, [sc.activate_speed]),
-                            (L.TORQUE_LIMIT, [1.0, -1.0])):
-            self.rec.log(path, rr.Scalars(value))
+                            (L.TORQUE_LIMIT, [1.0, -1.0]),
+                            (L.CONTACT_TORQUE, [sc.contact_torque, -sc.contact_torque])):
+            if value[0] > 0.0:  # (a threshold that is off is not drawn)
+                self.rec.log(path, rr.Scalars(value))
 
     def take_verdict(self) -> Verdict | None:
         """How the handover ended, once, after its outcome was recorded (None before)."""

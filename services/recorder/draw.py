@@ -29,6 +29,7 @@ class Scale:
     activate_distance: float  # m
     close_distance: float  # m
     repulsor_sigmas: tuple[float, ...]  # m, the spheres drawn at their peak-force radius
+    contact_torque: float = 0.0  # Nm, the module's "something presses" (0: not told)
 
     @staticmethod
     def from_profile(profile: Profile) -> Scale:
@@ -36,7 +37,7 @@ class Scale:
         return Scale(c.spring_main.fmax + c.spring_snap.fmax, g.activate_speed,
                      g.activate_distance, g.close_distance,
                      tuple(r.sigma for r in c.repulsors)
-                     + (c.hand_repulsors.sigma,) * c.hand_repulsors.count)
+                     + (c.hand_repulsors.sigma,) * c.hand_repulsors.count, g.contact_torque)
 
 
 def force_colours(forces: np.ndarray, full: float) -> np.ndarray:

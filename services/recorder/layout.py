@@ -59,6 +59,10 @@ HAND_SPEED_THRESHOLD = "/plots/hand_speed/threshold"
 TORQUE_RATIO = "/plots/torque/commanded_over_limit"
 TORQUE_LIMIT = "/plots/torque/limit"
 TORQUE_APPLIED = "/plots/torque_applied/joints"
+# The robot's external torque (JointState.tau_ext) and the module's pressing threshold
+# (gripper.contact_torque): what tells a finger on top from springs at rest.
+TORQUE_EXTERNAL = "/plots/torque_external/joints"
+CONTACT_TORQUE = "/plots/torque_external/pressing_above"
 TICK_LATENCY = "/plots/controller/compute_us"
 CLIPPED = "/plots/controller/clipped"
 GRIPPER_WIDTH = "/plots/gripper/width"
@@ -102,6 +106,7 @@ def blueprint() -> rrb.Blueprint:
         _plot("forces (N)", "/plots/force"),
         _plot("torque / limit", "/plots/torque", legend=False),
         _plot("applied torques (Nm)", "/plots/torque_applied", legend=False),
+        _plot("external torques (Nm)", "/plots/torque_external", legend=False),
         _plot("joint-space components (Nm)", "/plots/joint_space", legend=False),
         name="forces and torques")
     health = rrb.Vertical(
