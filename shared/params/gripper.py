@@ -34,9 +34,10 @@ class GripperModuleParams:
     keeps the shift it had (a new shift can move the fingers off a thin handle), and a
     second such block closes there (the arm's own stop). With contact_torque (Nm, 0:
     off), a block within close_distance is a finger on the object only while the
-    robot's external torque (JointState.tau_ext) exceeds it on some joint: stopped there
-    with nothing pressing is the springs' own rest, and the module closes. (Farther out
-    it backs off either way: a fresh approach is what comes closer.)
+    robot's external torque (JointState.tau_ext) exceeds it on some joint: with nothing
+    pressing there is no block to tell, and the module closes without waiting for the
+    approach to settle. (Farther out it backs off either way: a fresh approach is what
+    comes closer.)
 
     A stalled approach: approaching, the hand still and the pairs not within
     activate_distance, and the largest pair no more than stall_progress (m) closer in
