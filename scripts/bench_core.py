@@ -26,9 +26,9 @@ from handover.reach import make_script  # noqa: E402
 from services.controller.core import Target, VmcController  # noqa: E402
 from services.controller.stack import ControlStack, RobotState, TargetInput  # noqa: E402
 from services.simbot.core import SimRobot  # noqa: E402
-from services.simbot.hand import open_hand_offsets  # noqa: E402
 from shared.catalog import lookup  # noqa: E402
 from shared.geometry import matrix_to_pose  # noqa: E402
+from shared.hand_model import open_hand_offsets  # noqa: E402
 from shared.params import SimbotParams, load_profile  # noqa: E402
 
 HAND = open_hand_offsets()  # the simulated open hand's joints on the script's palm

@@ -28,3 +28,14 @@ def write_atomically(path: str | Path, text: str, mode: int | None = None) -> No
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+CACHE_ENV = "HANDOVER_CACHE"
+
+
+def cache_dir(kind: str) -> Path:
+    """Where results that take seconds to make are kept (`kind`: a subfolder), e.g. the
+    generated grasps: $HANDOVER_CACHE, else the user's cache folder."""
+    root = os.environ.get(CACHE_ENV) or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "vmc-handover")
+    return Path(root) / kind

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from services.headset_bridge.core import BridgeCore
-from services.simbot.hand import open_hand_offsets
 from shared import headset as hs
 from shared.catalog import load_catalog
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.hand_model import open_hand_offsets
 
 ANCHOR = hs.matrix_to_unity_pose(make_pose(np.array([1.5, 0.2, -0.9]),
                                            axis_angle_to_matrix([0, 0, 1], 2.0)))

@@ -39,8 +39,8 @@ def test_the_fingers_close_across_the_dimension_the_catalog_names(catalog, name)
 
 
 def test_an_unknown_object_is_refused_with_the_known_ones(catalog):
-    with pytest.raises(ConfigError, match=r"unknown object 'mug' \(known: \["):
-        lookup("mug", catalog)
+    with pytest.raises(ConfigError, match=r"unknown object 'teapot' \(known: \["):
+        lookup("teapot", catalog)
 
 
 def test_a_bad_entry_is_refused_with_its_key(tmp_path):
@@ -56,9 +56,9 @@ def test_a_bad_entry_is_refused_with_its_key(tmp_path):
 
 def test_adding_an_object_needs_only_the_catalog(tmp_path):
     path = tmp_path / "objects.toml"
-    path.write_text(CATALOG_PATH.read_text() + '\n[tennis_ball]\nshape = "capsule"\n'
+    path.write_text(CATALOG_PATH.read_text() + '\n[golf_ball]\nshape = "capsule"\n'
                     'size = [0.033, 0.0001]\nmass = 0.058\nfriction = 0.9\n'
                     'grasp_width = 0.066\n'
                     'in_palm = { position = [0, 0, 0.04], rpy = [0, 0, 0] }\n'
                     'grasp = { position = [0, 0, 0], rpy = [180, 0, 0] }\n')
-    assert lookup("tennis_ball", load_catalog(path)).grasp_width == 0.066
+    assert lookup("golf_ball", load_catalog(path)).grasp_width == 0.066

@@ -73,7 +73,9 @@ def test_the_controller_tilts_the_grasp_toward_the_arm_within_the_objects_limit(
 
 
 def test_the_catalog_gives_each_object_a_tilt_and_refuses_one_past_45_degrees():
-    assert {o.grasp_tilt for o in load_catalog().values()} == {20.0}
+    catalog = load_catalog().values()
+    assert {o.grasp_tilt for o in catalog if o.grasp_source == "catalog"} == {20.0}
+    assert all(0.0 <= o.grasp_tilt <= 20.0 for o in catalog)  # a generated one's: its own
     box = lookup("cardboard_box")
     with pytest.raises(ConfigError, match="cardboard_box.grasp_tilt = 50"):
         CatalogObject(**{**dataclasses.asdict(box), "in_palm": box.in_palm,

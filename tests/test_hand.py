@@ -13,7 +13,6 @@ from services.headset_bridge.webxr import (
     robot_axes_to_webxr,
     to_headset_hand,
 )
-from services.simbot.hand import open_hand_offsets
 from shared import headset as hs
 from shared.geometry import (
     axis_angle_to_matrix,
@@ -22,6 +21,7 @@ from shared.geometry import (
     matrix_to_quat,
     quat_to_matrix,
 )
+from shared.hand_model import open_hand_offsets
 
 ANCHOR = make_pose(np.array([0.9, 0.4, -1.1]), axis_angle_to_matrix([0.1, 0.0, 1.0], 2.0))
 PALM = make_pose(np.array([0.5, 0.05, 0.3]), axis_angle_to_matrix([0.2, 1.0, 0.1], 2.9))

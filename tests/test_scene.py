@@ -106,8 +106,8 @@ def test_the_hand_the_robot_can_touch_is_the_hand_the_headset_reports():
     digit (within 1 mm of its axis, one finger radius inside its surface), and a right
     hand's thumb is on the side the skeleton puts it: a skeleton that disagreed with the
     physics would put the finger repulsors beside the fingers they guard."""
-    from services.simbot.hand import FINGER_RADIUS, open_hand_offsets
     from services.simbot.headset import SimulatedHeadset
+    from shared.hand_model import FINGER_RADIUS, open_hand_offsets
 
     palm = make_pose(np.array([0.6, 0.05, 0.3]), axis_angle_to_matrix(
         np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2]), 0.7))

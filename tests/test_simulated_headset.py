@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.simbot.hand import open_hand_offsets
 from services.simbot.headset import HeadsetModel, SimulatedHeadset
 from shared import headset as hs
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.hand_model import open_hand_offsets
 
 ANCHOR = make_pose(np.array([1.4, -0.3, -0.8]), axis_angle_to_matrix([0, 0, 1], 2.5))
 PALM = make_pose(np.array([0.6, 0.05, 0.32]), axis_angle_to_matrix([1, 0, 0], 0.4))

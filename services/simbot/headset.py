@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.simbot.hand import FINGER_RADIUS, open_hand_offsets
 from shared import headset as hs
 from shared.geometry import matrix_to_quat
+from shared.hand_model import FINGER_RADIUS, open_hand_offsets
 
 _RADII = np.full(hs.N_JOINTS, FINGER_RADIUS)
 _VALID = np.full(hs.N_JOINTS, True)

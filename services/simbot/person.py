@@ -30,6 +30,7 @@ from services.simbot.scene import HumanScene, add_human
 from shared.capture import Capture
 from shared.catalog import CatalogObject, lookup
 from shared.geometry import axis_angle_to_matrix, make_pose
+from shared.hand_model import OFFERED_PALM
 from shared.kinematics import FrankaKinematics, within_reach
 from shared.messages import BRING_CLOSER
 from shared.params import SimbotParams
@@ -38,8 +39,7 @@ from shared.robot import robot_model
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
 REAPPEAR_S = 0.5  # after `restart`, the hand comes into the headset's view
-PALM_START = make_pose(np.array([0.55, 0.0, 0.30]),
-                       np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
+PALM_START = OFFERED_PALM
 ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
                               axis_angle_to_matrix([0, 0, 1], np.pi))
 

@@ -1,7 +1,7 @@
 """The simulated human in the MuJoCo scene: a kinematic hand holding a catalog object.
 
 The hand is a mocap body (it moves exactly as the motion script says, whatever touches
-it) with a palm and five digits as collision geometry (services.simbot.hand: the same
+it) with a palm and five digits as collision geometry (shared.hand_model: the same
 joints the simulated headset reports). The object is a free body, held
 to the palm by a weld until the human lets go; then it is on its own (gravity, the
 gripper's fingers). `HumanScene.contacts` classifies MuJoCo's contacts the way the
@@ -16,10 +16,11 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from services.simbot.hand import FINGER_RADIUS, PALM_HALF, digit_capsules
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_quat
+from shared.hand_model import FINGER_RADIUS, PALM_HALF, digit_capsules
 from shared.jit import kernel
+from shared.shapes import convex_parts
 
 HAND_BODY, OBJECT_BODY, HOLD_WELD = "human_hand", "held_object", "human_hold"
 # Collision bits: the robot is contype 1 / conaffinity 2, the world 2 / 1 (model.py). The
@@ -32,7 +33,7 @@ OBJECT_CONTYPE, OBJECT_CONAFFINITY = 2, 3
 # pair left out would have measured at least that distance.
 BOUND_SLACK_M = 1e-5
 SHAPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-          "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
+          "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
 
 
 def _wxyz(q_xyzw: np.ndarray) -> list[float]:
@@ -57,17 +58,35 @@ def add_human(spec: mujoco.MjSpec, obj: CatalogObject, palm: np.ndarray) -> None
     body = spec.worldbody.add_body(name=OBJECT_BODY, pos=pose[:3, 3].tolist(),
                                    quat=_wxyz(matrix_to_quat(pose[:3, :3])))
     body.add_freejoint()
-    size = list(obj.size) + [0.0] * (3 - len(obj.size))
-    g = body.add_geom(name="object", type=SHAPES[obj.shape], size=size, mass=obj.mass,
-                      friction=[obj.friction, 0.005, 0.0001], condim=4)
-    g.contype, g.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
-    g.rgba = [0.8, 0.6, 0.3, 1.0]
+    for g in _object_geoms(spec, body, obj):
+        g.friction, g.condim = [obj.friction, 0.005, 0.0001], 4
+        g.contype, g.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
+        g.rgba = [0.8, 0.6, 0.3, 1.0]
     # Weld data: anchor (3), relative pose (3 + 4; all zeros: take it from the model's
     # reference configuration, i.e. as placed here), torque scale.
     weld = spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name=HOLD_WELD,
                              name1=OBJECT_BODY, name2=HAND_BODY,
                              objtype=mujoco.mjtObj.mjOBJ_BODY, data=[0.0] * 10 + [1.0, 0.0])
     weld.solref = [0.005, 1.0]  # a firm grip: 5 ms time constant (MuJoCo's default: 20)
+
+
+def _object_geoms(spec: mujoco.MjSpec, body: mujoco.MjsBody, obj: CatalogObject) -> list:
+    """The object's collision geometry: its primitive, or a mesh's convex parts (MuJoCo
+    collides a mesh as its hull), the mass shared by the parts' volumes."""
+    if obj.shape in SHAPES:
+        size = list(obj.size) + [0.0] * (3 - len(obj.size))
+        return [body.add_geom(name="object", type=SHAPES[obj.shape], size=size,
+                              mass=obj.mass)]
+    parts = convex_parts(obj.geometry())
+    volumes = np.array([max(p.volume, 1e-12) for p in parts])
+    out = []
+    for i, (part, volume) in enumerate(zip(parts, volumes)):
+        spec.add_mesh(name=f"object_part{i}", uservert=part.vertices.ravel().tolist(),
+                      userface=part.faces.ravel().tolist())
+        out.append(body.add_geom(name=f"object_part{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
+                                 meshname=f"object_part{i}",
+                                 mass=float(obj.mass * volume / volumes.sum())))
+    return out
 
 
 class SceneContacts(NamedTuple):

@@ -84,7 +84,11 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
         return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
     if origin in (typing.Union, types.UnionType):
-        raise ConfigError(f"{key}: unsupported union type")
+        # TOML has no null: an optional key is either absent (its default) or a value.
+        others = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(others) != 1:
+            raise ConfigError(f"{key}: unsupported union type")
+        return _convert(others[0], value, key)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{key}: expected a number, got {value!r}")

@@ -1,4 +1,4 @@
-"""The simulated person's hand: one geometry for the physics and the headset.
+"""The person's hand: one geometry for the physics, the headset and the grasp generator.
 
 The open right hand in the palm frame (z out of the palm, x toward the fingertips, so
 that y = z x x puts a right hand's thumb on -y): the 26 OpenXR joints the simulated
@@ -13,7 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from shared import headset as hs
+from shared.geometry import make_pose
 
+# The person stands in front of the robot and offers the object on an open palm, palm up,
+# fingers toward the robot (a pose in the robot's base frame): where simbot's person
+# starts, and where the grasp generator judges the robot's wrist turn from.
+OFFERED_PALM = make_pose(np.array([0.55, 0.0, 0.30]),
+                         np.column_stack([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]))
 PALM_HALF = (0.045, 0.042, 0.012)  # m, a box whose top face is the palm's surface (z = 0)
 FINGER_RADIUS = 0.009  # m, every digit's capsule, and the radius the headset reports
 # The digits' bones lie one radius below the palm's surface, so that a digit's top is
