@@ -222,9 +222,9 @@ class _ReplanArm:
             self.seq += 1
             g = self.grip
             if out.gripper == "grasp":  # the same grasp command as the gripper module's
-                width = 0.5 * (g.min_object_width + g.open_width)
-                sim.gripper("grasp", width, g.grasp_speed, g.grasp_force,
-                            width - g.min_object_width, g.open_width - width, self.seq)
+                width, inner, outer = g.grasp_band(self.person.object.grasp_width)
+                sim.gripper("grasp", width, g.grasp_speed, g.grasp_force, inner, outer,
+                            self.seq)
             else:
                 sim.gripper("move", self.open_to, g.open_speed, 0.0, 0.0, 0.0, self.seq)
         elif self.seq == 0 and sim.width > self.open_to + 0.001:  # the pre-shape, at once

@@ -24,6 +24,7 @@ class Stream:
         self.width, self.grasped, self.idle, self.seq = 0.08, False, True, 0
         self.limit_torque = 0.0  # the controller's largest joint-limit spring torque (Nm)
         self.object_width: float | None = None  # the held object's grasp width (m)
+        self.object_depth: float | None = None  # how far short its grasp may close (m)
         self.tau_ext: np.ndarray | None = None  # the robot's external torque (Nm)
         self.decisions = []
 
@@ -33,7 +34,7 @@ class Stream:
             d = None if distance is None else np.broadcast_to(distance, (3,)).astype(float)
             obs = Observation(self.t, speed, d, self.width, self.grasped, self.idle,
                               self.seq, self.limit_torque, object_width=self.object_width,
-                              tau_ext=self.tau_ext)
+                              object_depth=self.object_depth, tau_ext=self.tau_ext)
             decision = self.module.step(obs)
             if decision.command is not None:
                 self.seq = self.module.command_seq  # the hand accepts it at once
@@ -310,6 +311,37 @@ def test_still_settling_within_closing_distance_with_nothing_pressing_it_closes_
     closing = [why for (_, to, why) in felt.transitions() if to is Phase.CLOSING]
     assert closing and "active 1.00 s" in closing[0], felt.transitions()
     assert guessed.phase is Phase.ACTIVE  # still waiting for the settle to end
+
+
+def test_a_thin_objects_grasp_depth_keeps_it_from_closing_early_past_it():
+    # A pen's generated grasp: its pads meet it only within 1.3 cm short of the grasp.
+    # Settling 2-3 cm short with nothing pressing, the module closed at close_after_s
+    # (the test above), and would close over the pen; with the depth known it waits.
+    thin, wide = Stream(FELT), Stream(FELT)
+    thin.object_depth, wide.object_depth = 0.013, 0.05
+    for s in (thin, wide):
+        s.tau_ext = np.zeros(7)
+        for step in range(22):
+            s.run(0.05, speed=0.0, distance=0.03 - 0.0005 * step)
+    assert wide.phase is Phase.CLOSING  # deeper than close_distance: as without it
+    assert thin.phase is Phase.ACTIVE
+    thin.run(0.6, speed=0.0, distance=0.012)  # within its depth: it closes
+    assert thin.phase is Phase.CLOSING
+
+
+def test_a_known_grasp_thinner_than_min_object_width_is_held_when_squeezed():
+    # A 6 mm wrench reads 5 mm between the pads: at min_object_width (5 mm) the hand
+    # would report nothing held. The grasp command's band starts at 60 % of a thinner
+    # known grasp; a wider one keeps min_object_width.
+    lows = {}
+    for width in (0.006, 0.05, None):
+        s = Stream(FELT)
+        s.object_width, s.tau_ext = width, np.zeros(7)
+        s.run(1.2, speed=0.0, distance=0.01)
+        assert s.phase is Phase.CLOSING and s.last_command.action == "grasp"
+        lows[width] = s.last_command.width - s.last_command.epsilon_inner
+    assert lows[0.006] == pytest.approx(0.0036)
+    assert lows[0.05] == pytest.approx(0.005) and lows[None] == pytest.approx(0.005)
 
 
 def test_stopped_beyond_closing_distance_it_backs_off_pressed_or_not():

@@ -146,13 +146,11 @@ class GripperModule:
             return None
         return self._open()
 
-    def _grasp(self) -> GripperAction:
-        # Success means the fingers stopped on something between min_object_width and
-        # the open width: centre the tolerance band there.
+    def _grasp(self, obs: Observation) -> GripperAction:
         p = self.params
-        width = 0.5 * (p.min_object_width + p.open_width)
+        width, inner, outer = p.grasp_band(obs.object_width)
         action = self._issue(GripperAction("grasp", width, p.grasp_speed, p.grasp_force,
-                                           width - p.min_object_width, p.open_width - width))
+                                           inner, outer))
         self._grasp_seq = self.command_seq
         return action
 
@@ -298,11 +296,12 @@ class GripperModule:
         return ("stalled" if self._free(obs) else "blocked"), why
 
     def _free(self, obs: Observation) -> bool:
-        """Within close_distance with nothing pressing on the arm (contact_torque)."""
-        limit = self.params.contact_torque
+        """Within close_distance (or a shorter known grasp depth: a pen's pads would close
+        past it) with nothing pressing on the arm (contact_torque)."""
+        limit, distance = self.params.contact_torque, self.params.close_distance
+        distance = distance if obs.object_depth is None else min(distance, obs.object_depth)
         return limit > 0.0 and obs.tau_ext is not None \
-            and float(np.abs(obs.tau_ext).max()) <= limit \
-            and self._within(obs, self.params.close_distance)
+            and float(np.abs(obs.tau_ext).max()) <= limit and self._within(obs, distance)
 
     def _back_off(self, obs: Observation, why: str, search: bool = True) -> Transition:
         p = self.params
@@ -377,7 +376,7 @@ class GripperModule:
                                           f"active {obs.t - self.active_since:.2f} s, alpha 0"
                                           f" and {self._distance_text(obs)} < "
                                           f"{100 * p.close_distance:g} cm")
-                    command = self._grasp()
+                    command = self._grasp(obs)
                 else:  # stopped short of closing, the back-offs spent: a stall
                     transition = self._watch_stall(obs)
             else:

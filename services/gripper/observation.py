@@ -42,16 +42,17 @@ class Observation(NamedTuple):
     status_stamp: float | None = None
     report_stamp: float | None = None
     object_width: float | None = None  # the held object's grasp width (m), if known
+    object_depth: float | None = None  # how far short its grasp may close (m), if known
     tau_ext: np.ndarray | None = None
 
 
 def observe(t: float, gripper_width: float, status=None, hand_target=None,
             gripper=None, hand_fresh: bool = True,
-            object_widths: Mapping[str, float] | None = None) -> Observation:
+            objects: Mapping[str, ObjectGrasp] | None = None) -> Observation:
     """What the module sees at t from the messages its hosts receive: the controller's
     ControlStatus (pair distances count only while it tracks the hand), the HandTarget
     (the hand's speed, None while untracked, or while not `hand_fresh`: its sender fell
-    silent; the object it names, looked up in `object_widths`) and the hand's
+    silent; the object it names, looked up in `objects`) and the hand's
     GripperState (None before its first report: idle, nothing grasped)."""
     speed = None
     if hand_target is not None and hand_target.tracking and hand_fresh:
@@ -70,5 +71,19 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
         status_stamp=status.stamp if status is not None else None,
         # (an in-process episode's reading carries no stamp: it is this tick's)
         report_stamp=getattr(gripper, "stamp", None),
-        object_width=None if hand_target is None or object_widths is None
-        else object_widths.get(hand_target.object))
+        **_object_grasp(hand_target, objects))
+
+
+class ObjectGrasp(NamedTuple):
+    """What the module knows of an object's grasp: its width (m) and, for a generated
+    grasp, how far short along the approach it may close (m; None: not known)."""
+
+    width: float
+    depth: float | None = None
+
+
+def _object_grasp(hand_target, objects: Mapping[str, ObjectGrasp] | None) -> dict:
+    known = None if hand_target is None or objects is None \
+        else objects.get(hand_target.object)
+    return {} if known is None else {"object_width": known.width,
+                                     "object_depth": known.depth}

@@ -23,7 +23,7 @@ import logging
 
 from services.gripper.core import GripperModule
 from services.gripper.decision import Decision
-from services.gripper.observation import Observation, observe
+from services.gripper.observation import ObjectGrasp, Observation, observe
 from shared import clock
 from shared import messages as m
 from shared.bus import Idle
@@ -50,9 +50,10 @@ class GripperService(Node):
         self.join = StateJoin(INPUTS, timing, self.counters.add, self.log, sync=INPUTS,
                               timeout_s=lockstep_timeout_s, remote=("hand_target",))
         self.gripper: m.GripperState | None = None
-        # The fingers' pre-shape needs each object's grasp width (the catalog's).
-        self.object_widths = {name: o.grasp_width for name, o in load_catalog().items()} \
-            if profile.gripper.preshape_margin > 0.0 else None
+        # The fingers' pre-shape needs each object's grasp width, and closing early its
+        # grasp's depth (a generated grasp's): the catalog's.
+        self.objects = {name: ObjectGrasp(o.grasp_width, o.grasp_depth)
+                        for name, o in load_catalog().items()}
         self._reason = "start"
         self._transition_rotation_error = 0.0  # rad, at the last transition
         self.last_decision: Decision | None = None  # of the last tick, all of it
@@ -83,7 +84,7 @@ class GripperService(Node):
         fresh = self.timing != "realtime" or target is None \
             or clock.now() - target.stamp <= self.target_timeout_s
         return observe(state.stamp, state.gripper_width, self.join.input("status"), target,
-                       self.gripper, fresh, self.object_widths)
+                       self.gripper, fresh, self.objects)
 
     def handle(self, state: m.JointState) -> None:
         if self.join.repeat(state):

@@ -105,6 +105,15 @@ class GripperModuleParams:
             return self.open_width
         return min(self.open_width, grasp_width + self.preshape_margin)
 
+    def grasp_band(self, grasp_width: float | None) -> tuple[float, float, float]:
+        """The grasp command's (width, epsilon_inner, epsilon_outer): the fingers stopped
+        between min_object_width (for a thinner known grasp, 60 % of its width: a 6 mm
+        wrench reads 5 mm, squeezed) and open_width mean something is held."""
+        low = self.min_object_width if grasp_width is None \
+            else min(self.min_object_width, 0.6 * grasp_width)
+        width = 0.5 * (low + self.open_width)
+        return width, width - low, self.open_width - width
+
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
