@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing
+import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -89,14 +90,17 @@ class RayPool:
     The cluster's token (Ray's token authentication) comes from the environment, as for
     any Ray client: RAY_AUTH_TOKEN or RAY_AUTH_TOKEN_PATH, or Ray's default token file."""
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, env: dict[str, str] | None = None) -> None:
         import ray
 
         self._ray = ray
         self.address = address
         _reachable(address)
         if not ray.is_initialized():
-            ray.init(address=address, log_to_driver=False, logging_level="warning")
+            # The environment a cell is configured by (e.g. HANDOVER_GRASPS) reaches the
+            # workers on other machines only this way.
+            ray.init(address=address, log_to_driver=False, logging_level="warning",
+                     runtime_env={"env_vars": env} if env else None)
         self._check_code()
 
     def describe(self) -> str:
@@ -152,6 +156,10 @@ def _reachable(address: str, timeout_s: float = 5.0) -> None:
         raise ConnectionError(f"no Ray head at {address}: {exc}") from None
 
 
-def make_pool(workers: int, ray_address: str | None = None) -> LocalPool | RayPool:
-    """The pool a command line asks for: Ray's at `ray_address`, else local processes."""
-    return RayPool(ray_address) if ray_address else LocalPool(workers)
+def make_pool(workers: int, ray_address: str | None = None,
+              env: dict[str, str] | None = None) -> LocalPool | RayPool:
+    """The pool a command line asks for: Ray's at `ray_address`, else local processes.
+    `env`: variables every worker runs with (local workers inherit this process's)."""
+    if env:
+        os.environ.update(env)
+    return RayPool(ray_address, env) if ray_address else LocalPool(workers)

@@ -38,6 +38,7 @@ them, `--failed` or `--at HH:MM` opens one.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -47,8 +48,9 @@ from handover.cell import Cell, Launch, load_cell, plan
 from handover.certs import FILES
 from handover.procs import ServiceGroup
 from shared.bus import stop_on_signals
+from shared.catalog import GRASP_SOURCES, GRASPS_ENV, lookup
 from shared.pairing import preshared_pair
-from shared.params import CONFIG_DIR
+from shared.params import CONFIG_DIR, ConfigError
 
 ZENOH = CONFIG_DIR / "zenoh"
 HEADSET_UDP_PORT, WEB_PORT = 5005, 8080
@@ -122,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "certificates, user/password, access control) instead of the bus "
                         "files")
     p.add_argument("--object", default="cardboard_box")
+    p.add_argument("--grasps", choices=GRASP_SOURCES, default=None,
+                   help="catalog (default): the written grasps, generated where an object "
+                        "has none; generated: every object's grasp from its shape "
+                        f"(docs/objects.md); every service of the cell takes it (${GRASPS_ENV})")
     p.add_argument("--motion", default="still")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--handovers", type=int, default=1, metavar="N",
@@ -208,6 +214,13 @@ def secure_problem(args: argparse.Namespace) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.grasps:
+        os.environ[GRASPS_ENV] = args.grasps  # the services inherit it
+    try:
+        lookup(args.object)  # an unknown object or a shape with no grasp: said here, once
+    except ConfigError as exc:
+        print(f"handover run: {exc}", file=sys.stderr)
+        return 2
     logs = Path(args.logs or f"out/run-{args.deployment}-{time.strftime('%Y%m%d-%H%M%S')}")
     logs.mkdir(parents=True, exist_ok=True)
     args.logs = str(logs)

@@ -18,7 +18,9 @@ from handover.bench.cli import run_all
 from handover.bench.plan import TrialSpec, longest_first, plan_trials
 from handover.bench.report import render_report, shortfalls, summarize
 from handover.procs import REPO_ROOT
+from shared.catalog import load_catalog
 from shared.paper import METRICS
+from shared.params import ConfigError
 
 
 def record(controller="vmc", success=True, t_a=2.0, failure=None, seed=0, obj="banana",
@@ -302,3 +304,38 @@ def test_a_bad_set_key_is_refused_by_name_before_any_trial(tmp_path):
     assert out.returncode == 2
     assert "c9" in out.stderr
     assert not (tmp_path / "trials.json").exists()
+
+
+def test_an_object_set_plans_experiment_one_over_its_objects_only():
+    specs = plan_trials(runs=1, profiles=("authoritative",), controllers=("vmc",),
+                        objects="mug,pen")
+    assert {(s.experiment, s.object, s.motion) for s in specs} == {
+        ("I", o, m) for o in ("mug", "pen") for m in ("rotation", "translation")}
+    wide = plan_trials(runs=1, profiles=("authoritative",), controllers=("vmc",),
+                       objects="wide")
+    assert len({s.object for s in wide}) >= 16 and {s.experiment for s in wide} == {"I"}
+    with pytest.raises(ConfigError, match=r"\['teapot'\] not in the catalog"):
+        plan_trials(runs=1, objects="mug,teapot")
+
+
+@pytest.mark.full
+def test_the_wide_sets_quick_bench_reports_the_set_against_its_targets(tmp_path):
+    """Every catalog object, both motions, seeds 0 and 1, VMC: every trial runs (none
+    raises), and the report judges the set as issue 27 asks (SR, contacts, t_a against
+    the paper objects' mean) beside each object's cells."""
+    out = subprocess.run([sys.executable, "-m", "handover", "bench", "--objects", "wide",
+                          "--quick", "--controller", "vmc", "--jobs", "2", "--out",
+                          str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    trials = json.loads((tmp_path / "trials.json").read_text())
+    catalog = load_catalog()
+    assert {t["object"] for t in trials} == set(catalog)
+    assert len(trials) == len(catalog) * 2 * 2
+    assert not [t for t in trials if t["failure"] == "error"]
+    report = (tmp_path / "report.md").read_text()
+    assert "Experiment I over a wider object set" in report
+    assert "against the paper objects'" in report and "| mug | mug.stl |" in report
+    ok = sum(t["success"] for t in trials)
+    assert f"| VMC, authoritative | {len(trials)} | {100 * ok / len(trials):.1f}% |" in report
+    assert (tmp_path / "ta_sr.png").read_bytes()[:4] == b"\x89PNG"

@@ -77,3 +77,15 @@ def test_a_pull_away_while_the_fingers_close_still_ends_in_success(tmp_path):
     log = next(tmp_path.glob("*/gripper.log")).read_text()
     assert "hand moved while closing" in log  # the module reset, and tried again
     assert log.count("-> closing") >= 2
+
+
+def test_a_mesh_object_is_handed_over_at_its_generated_grasp(tmp_path):
+    """The mug: a mesh (configs/meshes/mug.stl) whose grasp nobody wrote, simulated as its
+    convex parts, grasped where the generator chose (its rim wall, 4.5 mm)."""
+    mug = lookup("mug")
+    assert mug.shape == "mesh" and mug.grasp_source == "generated"
+    r = run_handover("mug", "rotation", seed=1, profile="authoritative", out=tmp_path,
+                     timeout_s=180.0, record=False, joints=True)
+    assert r["success"], r
+    distance, angle = grasp_error("mug", "rotation", 1, r["t_a_s"], r["q_at_t_a"])
+    assert distance < GRASP_WITHIN_M and angle < GRASP_WITHIN_DEG, (distance, angle)

@@ -56,9 +56,11 @@ from handover.bench.plan import (
 )
 from handover.bench.plots import plot_fig5, plot_ta_sr
 from handover.bench.report import render_report, shortfalls, summarize
+from handover.bench.wide import plot_wide, render_wide_report, wide_shortfalls
 from handover.episode import CONTROLLERS, run_episode
 from handover.pool import CodeMismatch, LocalPool, RayPool, make_pool
 from handover.procs import machine
+from shared.catalog import GRASP_SOURCES, GRASPS_ENV, load_catalog
 from shared.files import write_atomically
 from shared.paper import METRICS
 from shared.params import ConfigError, load_profile, parse_override
@@ -135,9 +137,17 @@ def run_all(specs: list[TrialSpec], overrides: dict, pool: LocalPool | RayPool |
 
 
 def write_outputs(records: list[dict], cells: dict, meta: dict, out: Path) -> None:
+    if meta.get("objects", "paper") != "paper":
+        write_atomically(out / "report.md", render_wide_report(cells, meta, records))
+        plot_wide(cells, out / "ta_sr.png")
+        return
     write_atomically(out / "report.md", render_report(cells, meta, records))
     plot_fig5(records, out / "fig5_trajectories.png")
     plot_ta_sr(cells, out / "ta_sr.png")
+
+
+def missed(cells: dict, objects: str) -> list[str]:
+    return shortfalls(cells) if objects == "paper" else wide_shortfalls(cells)
 
 
 def rerender(out: Path) -> int:
@@ -163,6 +173,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a profile value in every trial, e.g. "
                         "controller.spring_main.k=30")
+    p.add_argument("--grasps", choices=GRASP_SOURCES, default="catalog",
+                   help="catalog: the paper objects' hand-written grasps (Tables II and IV "
+                        "stay comparable); generated: every grasp generated from the "
+                        "object's shape")
+    p.add_argument("--objects", default="paper", metavar="SET",
+                   help="paper (default): the paper's four objects, Experiments I and II; "
+                        "wide: Experiment I over every catalog object (docs/objects.md); "
+                        "or catalog names joined by commas")
     p.add_argument("--seed-base", type=int, default=0, metavar="N",
                    help="seeds N .. N+runs-1 in every cell (default 0); Experiment II's "
                         "start poses are drawn from the seed too")
@@ -191,10 +209,12 @@ def main(argv: list[str] | None = None) -> int:
         overrides = dict(parse_override(s) for s in args.set)
         for name in profiles:
             load_profile(name, overrides)  # a bad key fails here, naming it
+        os.environ[GRASPS_ENV] = args.grasps
+        load_catalog()  # the generated grasps made once here, read by every worker
+        specs = plan_trials(runs, profiles, controllers, args.seed_base, args.objects)
     except ConfigError as exc:
         print(f"handover bench: {exc}", file=sys.stderr)
         return 2
-    specs = plan_trials(runs, profiles, controllers, args.seed_base)
     journal = args.out / JOURNAL
     done: list[dict] = []
     todo = specs
@@ -210,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"resuming: {len(done)} trials recorded, {len(todo)} to run", file=sys.stderr)
     try:
-        pool = make_pool(args.jobs, args.ray)
+        pool = make_pool(args.jobs, args.ray, {GRASPS_ENV: args.grasps})
     except (CodeMismatch, ConnectionError) as exc:
         print(f"handover bench: {exc}", file=sys.stderr)
         return 2
@@ -226,15 +246,16 @@ def main(argv: list[str] | None = None) -> int:
     cells = summarize(records)
     meta = {"trials": len(records), "runs": runs, "seed_base": args.seed_base,
             "resumed": len(done), "profiles": profiles, "controllers": controllers,
-            "overrides": overrides, "wall_s": wall, "jobs": args.jobs, "machine": machine(),
-            "pool": pool.describe()}
+            "overrides": overrides, "grasps": args.grasps, "objects": args.objects,
+            "wall_s": wall,
+            "jobs": args.jobs, "machine": machine(), "pool": pool.describe()}
     write_records(args.out, records, meta)
     write_outputs(records, cells, meta, args.out)
     vmc = [r for r in records if r["controller"] == "vmc"]
     sr = 100.0 * sum(r["success"] for r in vmc) / len(vmc) if vmc else float("nan")
     raised = sum(r["failure"] == "error" for r in records)
     print(f"{len(records)} trials in {wall:.0f} s; VMC success {sr:.0f}%; "
-          f"{len(shortfalls(cells))} target(s) missed"
+          f"{len(missed(cells, args.objects))} target(s) missed"
           + (f"; {raised} trial(s) raised (report.md names them)" if raised else "")
           + f"; report in {args.out / 'report.md'}")
     return 0

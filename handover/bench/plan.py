@@ -4,7 +4,9 @@ what order the pool starts them, and the keys of a trial's record.
 Experiment I: four objects x {rotation, translation}, one motion right after the robot
 starts, the same start pose. Experiment II: the box from random start poses (even seeds
 below the hand), the object moved after the gripper module activates. Every cell runs the
-same seeds. Pure, but for Experiment II's start pose (drawn in the box's MuJoCo scene).
+same seeds. Another object set (`object_set`: the wide set, every catalog object) runs
+Experiment I over its objects, without Experiment II. Pure, but for Experiment II's start
+pose (drawn in the box's MuJoCo scene).
 """
 
 from __future__ import annotations
@@ -15,9 +17,9 @@ from dataclasses import dataclass
 from handover.episode import CONTROLLERS
 from handover.startpose import sample_start_pose, scene_collision_test
 from services.simbot.person import PALM_START, BringParams, SimulatedPerson
-from shared.catalog import lookup
+from shared.catalog import load_catalog, lookup
 from shared.paper import EXP1_MOTIONS, PAPER_OBJECTS
-from shared.params import SimbotParams
+from shared.params import ConfigError, SimbotParams
 
 PROFILES = ("authoritative", "cooperative")
 RUNS = 20
@@ -63,14 +65,17 @@ def trial_name(r: dict) -> str:
 
 def plan_trials(runs: int = RUNS, profiles: tuple[str, ...] = PROFILES,
                 controllers: tuple[str, ...] = CONTROLLERS,
-                seed_base: int = 0) -> list[TrialSpec]:
-    """Every trial of Experiments I and II, seeds seed_base .. seed_base+runs-1 in every
-    cell; the first seed of the Fig. 5 cells, VMC authoritative, records its trace."""
+                seed_base: int = 0, objects: str = "paper") -> list[TrialSpec]:
+    """Every trial of Experiments I and II (or, for another object set, of Experiment I
+    over it), seeds seed_base .. seed_base+runs-1 in every cell; the first seed of the
+    Fig. 5 cells, VMC authoritative, records its trace."""
+    cells = _cells() if objects == "paper" else \
+        [("I", obj, motion) for obj in object_set(objects) for motion in EXP1_MOTIONS]
     specs = []
     for controller in controllers:
         for profile in profiles:
             for seed in range(seed_base, seed_base + runs):
-                for experiment, obj, motion in _cells():
+                for experiment, obj, motion in cells:
                     trace = (controller == "vmc" and profile == "authoritative"
                              and seed == seed_base
                              and (experiment, obj, motion) in FIG5_TRIALS)
@@ -82,6 +87,22 @@ def plan_trials(runs: int = RUNS, profiles: tuple[str, ...] = PROFILES,
 def _cells() -> list[tuple[str, str, str]]:
     return [("II", EXP2_OBJECT, EXP2_MOTION)] + [
         ("I", obj, motion) for obj in PAPER_OBJECTS for motion in EXP1_MOTIONS]
+
+
+def object_set(name: str) -> tuple[str, ...]:
+    """The objects of a set: "paper" (the paper's four), "wide" (every catalog object),
+    or catalog names joined by commas; a ConfigError names an unknown one."""
+    if name == "paper":
+        return tuple(PAPER_OBJECTS)
+    catalog = load_catalog()
+    if name == "wide":
+        return tuple(catalog)
+    names = tuple(n.strip() for n in name.split(",") if n.strip())
+    unknown = [n for n in names if n not in catalog]
+    if unknown or not names:
+        raise ConfigError(f"objects {name!r}: {unknown or 'none'} not in the catalog "
+                          f"(known: paper, wide, or names from {sorted(catalog)})")
+    return names
 
 
 def bring_for(profile_name: str) -> BringParams | None:

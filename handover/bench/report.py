@@ -152,10 +152,10 @@ def _table_four(cells: dict) -> list[str]:
 
 def _cell_name(key: tuple) -> str:
     experiment, _, _, obj, motion = key
-    return f"Exp {experiment} {PAPER_OBJECTS[obj]} {motion}"
+    return f"Exp {experiment} {PAPER_OBJECTS.get(obj, obj)} {motion}"
 
 
-def _failure_table(cells: dict) -> list[str]:
+def failure_table(cells: dict) -> list[str]:
     lines = ["| cell | source | n | SR | " + " | ".join(FAILURES) + " |",
              "|" + " --- |" * (4 + len(FAILURES))]
     for key, c in cells.items():
@@ -165,7 +165,7 @@ def _failure_table(cells: dict) -> list[str]:
     return lines
 
 
-def _safety_table(cells: dict) -> list[str]:
+def safety_table(cells: dict) -> list[str]:
     lines = ["| cell | source | n | reflexes | max dq / limit | max TCP speed (m/s) | "
              "max TCP speed rel. to the hand, within 20 cm (m/s) | the same, the hand "
              "still (m/s) | max TCP speed within 20 cm (m/s) | max kinetic energy near "
@@ -180,7 +180,7 @@ def _safety_table(cells: dict) -> list[str]:
     return lines
 
 
-def _errors(records: list[dict]) -> list[str]:
+def errors_raised(records: list[dict]) -> list[str]:
     """One line per trial that raised: which, and the last line of its traceback."""
     out = []
     for r in records:
@@ -190,7 +190,7 @@ def _errors(records: list[dict]) -> list[str]:
     return out
 
 
-def _run_line(meta: dict) -> str:
+def run_line(meta: dict) -> str:
     first = meta.get("seed_base", 0)
     seeds = f"seed {first}" if meta["runs"] == 1 else \
         f"seeds {first}-{first + meta['runs'] - 1}"
@@ -213,7 +213,7 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
     out = [
         "# Handover benchmark: the paper's experiments in simulation",
         "",
-        _run_line(meta),
+        run_line(meta),
         "",
         "Every trial is one simulated handover, the cell's own nodes in one process (MuJoCo "
         "Panda at 1 kHz, simulated person and Quest-like headset, bridge core, gripper "
@@ -270,8 +270,8 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
     out += ["", "## Failures by HandoverSim category", "",
             "HandoverSim's contact, drop and timeout; reflex: the simulated arm stopped as "
             "a Franka's reflexes stop it; error: the trial raised (a fault of the bench or "
-            "the code, not of the handover).", ""] + _failure_table(cells)
-    errors = _errors(list(records))
+            "the code, not of the handover).", ""] + failure_table(cells)
+    errors = errors_raised(list(records))
     if errors:
         out += ["", "Trials that raised:", ""] + errors
     out += ["", "## Safety near the person", "",
@@ -280,7 +280,7 @@ def render_report(cells: dict, meta: dict, records: list[dict] = ()) -> str:
             "over the ticks the hand was still), the TCP's own speed within 20 cm, the "
             "kinetic energy near the hand, and the closest the robot came to the hand. A "
             "dash: "
-            "the trials do not have that figure.", ""] + _safety_table(cells)
+            "the trials do not have that figure.", ""] + safety_table(cells)
     out += ["", "For scale: the Yang et al. 2021 policy in HandoverSim (s0 test, 144 "
             f"scenes) succeeded in {hs['success']}% with a mean time of "
             f"{hs['mean_time_s']} s (failures: {hs['contact_fail']}% contact, "
