@@ -22,6 +22,7 @@ from services.recorder.draw import (
     Scale,
     failure_marker,
     ghost_gripper,
+    grasp_candidates,
     joint_builder,
     norm_columns,
     object_box,
@@ -86,6 +87,7 @@ class SessionRecorder:
         self.messages: Counter[str] = Counter()  # messages recorded per topic name
         self.last_stamp = 0.0
         self._object: str | None = None
+        self._candidates_shown = False  # a generated grasp's candidates are drawn
         self._last_phase: str | None = None
         self._last_pairs = None
         self._handlers: dict[str, Callable] = {}
@@ -271,6 +273,14 @@ class SessionRecorder:
             self.note(f"hand target names {name!r}, which is not in the catalog")
             return
         self.rec.log(L.OBJECT, object_box(obj))
+        if obj.grasp_source == "generated":
+            from shared.generated_grasps import considered  # the generator: only if used
+
+            self.rec.log(L.GRASP_CANDIDATES, grasp_candidates(obj, considered(obj)))
+            self._candidates_shown = True
+        elif self._candidates_shown:  # the last object's are not this one's
+            self.rec.log(L.GRASP_CANDIDATES, rr.Clear(recursive=False))
+            self._candidates_shown = False
 
     def _on_hand_skeleton(self, s: m.HandSkeleton, received: float) -> None:
         t = self._stamp(s.stamp)

@@ -141,11 +141,34 @@ def skeleton_bones_look() -> rr.LineStrips3D:
 def object_box(obj) -> rr.Boxes3D:
     """A catalog object (shared.catalog) as the box that bounds it, in the palm's frame."""
     pose = obj.in_palm.matrix()
-    half = {"box": obj.size, "capsule": (obj.size[0], obj.size[0], obj.size[1] + obj.size[0]),
-            "cylinder": (obj.size[0], obj.size[0], obj.size[1])}[obj.shape]
+    if obj.shape == "box":
+        half = obj.size
+    elif obj.shape in ("capsule", "cylinder"):
+        end = obj.size[1] + (obj.size[0] if obj.shape == "capsule" else 0.0)
+        half = (obj.size[0], obj.size[0], end)
+    else:  # a sphere or a mesh: its surface's bounds, about the object's frame
+        bounds = obj.geometry().surface().bounds
+        half = np.max(np.abs(bounds), axis=0)
     rot = rr.Quaternion(xyzw=matrix_to_quat(pose[:3, :3]))
     return rr.Boxes3D(centers=[pose[:3, 3]], half_sizes=[half], quaternions=[rot],
                       colors=[200, 150, 90], labels=[obj.name], fill_mode="solid")
+
+
+def grasp_candidates(obj, considered: list[tuple[np.ndarray, float]]) -> rr.Arrows3D:
+    """A generated grasp's candidates in the palm's frame: each an arrow 4 cm long ending
+    at its TCP along its approach; the chosen (first) green, the rest grey, the better
+    the bluer."""
+    in_palm = obj.in_palm.matrix()
+    poses = [in_palm @ pose for pose, _ in considered]
+    vectors = np.array([0.04 * p[:3, 2] for p in poses])
+    tips = np.array([p[:3, 3] for p in poses])
+    scores = np.array([score for _, score in considered])
+    spread = max(float(scores.max() - scores.min()), 1e-9)
+    colors = [[60, 200, 80]] + [[int(150 - 90 * k), int(150 - 30 * k), int(160 + 80 * k)]
+                                for k in (scores[1:] - scores.min()) / spread]
+    return rr.Arrows3D(origins=tips - vectors, vectors=vectors, colors=colors,
+                       radii=[0.002] + [0.001] * (len(poses) - 1),
+                       labels=["chosen"] + [""] * (len(poses) - 1))
 
 
 def failure_marker(failure: str) -> rr.SeriesPoints:

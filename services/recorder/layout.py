@@ -33,6 +33,8 @@ LEFT_SKELETON_JOINTS = "/world/hand/left_skeleton/joints"
 LEFT_SKELETON_BONES = "/world/hand/left_skeleton/bones"
 PALM = "/world/hand/palm"
 OBJECT = "/world/hand/palm/object"
+# A generated grasp's candidates, the chosen first: arrows along their approach.
+GRASP_CANDIDATES = "/world/hand/palm/grasp_candidates"
 GRASP_TARGET = "/world/hand/grasp"
 # The simulated person's palm where it truly is (simbot following another simulator).
 PERSON_PALM = "/world/person/palm"
