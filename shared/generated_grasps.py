@@ -19,7 +19,6 @@ import numpy as np
 
 from shared.files import cache_dir, write_atomically
 from shared.grasp_candidates import DEFAULT_PARAMS, GraspCandidate, GraspGenParams, generate
-from shared.hand_model import FINGER_RADIUS, OFFERED_PALM, open_hand_offsets
 from shared.params import ConfigError
 
 if TYPE_CHECKING:
@@ -70,6 +69,8 @@ def _generated(obj: CatalogObject, params: GraspGenParams) -> tuple:
 def candidates(obj: CatalogObject, params: GraspGenParams = DEFAULT_PARAMS,
                ) -> list[GraspCandidate]:
     """Every grasp candidate of `obj`, best first, as the person offers it."""
+    from shared.hand_model import FINGER_RADIUS, OFFERED_PALM, open_hand_offsets
+
     palm_to_object = np.linalg.inv(obj.in_palm.matrix())
     hand = open_hand_offsets() @ palm_to_object[:3, :3].T + palm_to_object[:3, 3]
     palm_normal = palm_to_object[:3, :3] @ np.array([0.0, 0.0, 1.0])

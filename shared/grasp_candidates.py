@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
-from scipy import ndimage
 
 from shared.robot import FRANKA_HAND
+
+if TYPE_CHECKING:  # imported where used: a catalog read from the cache needs neither
+    import trimesh
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,8 @@ def _pad_sides(surface: trimesh.Trimesh, poses: np.ndarray) -> np.ndarray:
 def antipodal_pairs(surface: trimesh.Trimesh, params: GraspGenParams,
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Contact pairs (first points (K, 3), second points (K, 3)) that fit the opening."""
+    import trimesh
+
     rng = np.random.default_rng(params.seed)
     points, faces = trimesh.sample.sample_surface(surface, params.samples,
                                                   seed=int(rng.integers(2**31)))
@@ -331,6 +335,8 @@ class Occupancy:
         shape = np.ceil((surface.extents + 2 * margin) / pitch).astype(int) + 1
         centres = [self.origin[k] + pitch * np.arange(shape[k]) for k in range(3)]
         self.inside = _voxelize(surface, centres)
+        from scipy import ndimage
+
         outside_d = ndimage.distance_transform_edt(~self.inside) * pitch
         inside_d = ndimage.distance_transform_edt(self.inside) * pitch
         self.sdf = np.where(self.inside, -inside_d, outside_d)

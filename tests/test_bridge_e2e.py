@@ -103,7 +103,7 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
         session.declare_publisher(bus.topics.object_selection).put(
             m.ObjectSelection(stamp=1.0, object="banana").encode())
         session.declare_publisher(bus.topics.object_selection).put(
-            m.ObjectSelection(stamp=1.0, object="mug").encode())
+            m.ObjectSelection(stamp=1.0, object="teapot").encode())
         time.sleep(0.3)
         stream(0.5, 1.5)
         # The controller's preview goes back to the headset, in the headset's frame.
@@ -137,7 +137,7 @@ def test_the_bridge_turns_headset_frames_into_targets_and_refuses_bad_ones(tmp_p
     log = bridge.tail(400)
     assert len(re.findall(r"refused a message .* \(unpaired", log)) <= 8  # once a second
 
-    assert counters.get("rejected.object") == 1  # the mug
+    assert counters.get("rejected.object") == 1  # the teapot
     # The skeleton, calibrated into the robot frame: the palm within tracking noise.
     assert len(skeletons) >= sent_good - 2
     palm = np.array([s.joints[hs.PALM, :3] for s in skeletons])
