@@ -40,8 +40,10 @@ def _franky():
 OBJECT, SEED = "cardboard_box", 0
 
 
-@pytest.mark.parametrize("motion", ["still", "translation", "rotation"])
-def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
+def one_handover(tmp_path, motion: str):
+    """One handover against franky-sim: (simbot's verdict, franky-sim's hand reports,
+    the event codes)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     endpoint, udp = f"tcp/127.0.0.1:{free_port()}", free_udp_port()
     bus = BusConfig(mode="client", connect=(endpoint,),
                     prefix=f"handover/test/{uuid.uuid4().hex[:10]}")
@@ -121,7 +123,19 @@ def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
                 wait_until(grasped, 3.0, poll_s=0.05)
                 for sub in subs:
                     sub.undeclare()
-    outcome = outcomes[0]
+    return outcomes[0], hand, events
+
+
+# simbot's judge sees franky-sim's fingers through a mirror: the arm and the fingers set
+# to franky-sim's; the object at simbot's palm until the person lets go, then carried with
+# the fingers as franky-sim's hand carries its own (simbot.person's `follows_fingers`).
+# Before that, the mirror's object stayed at the palm: in two of five CI rehearsals
+# (rotation, a grasp off the box's centre after a sideways back-off) franky-sim's fingers
+# moved its box as the person let go, simbot's stayed put, one pad clear, and the judge
+# timed out though franky-sim's hand held the box.
+@pytest.mark.parametrize("motion", ["still", "translation", "rotation"])
+def test_a_handover_against_franky_sims_arm_and_hand(tmp_path, motion):
+    outcome, hand, events = one_handover(tmp_path, motion)
     assert outcome.success, f"{outcome.failure} at t_a {outcome.t_a}; events {events}"
     assert 0.0 < outcome.t_a < 13.0
     # franky-sim's own hand closed on the object and says the grasp holds.

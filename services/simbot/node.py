@@ -108,7 +108,7 @@ class SimbotService(PersonLink, Node):
         self.inbox_state = self.inbox("joint_state") if follow else None
         self._followed: m.JointState | None = None
         if follow:
-            person.keep_hold = True  # the object stays where the other simulator has it
+            person.follows_fingers = True  # after the release, where the fingers hold it
             self.robot.sense_finger_contacts_within(FOLLOW_CONTACT_MARGIN_M)
         self.late_ticks = 0
         # Called with the time after each physics step, before the person's judge: an
@@ -148,7 +148,11 @@ class SimbotService(PersonLink, Node):
             newest = cmd
         if newest is not None:
             self._command = newest
-            self.watchdog.feed(time.monotonic())
+            # On the robot's own clock: the watchdog counts its ticks, as the Franka counts
+            # missed packets, so a burst of catch-up ticks after the host descheduled this
+            # process cannot run more than 20 of them on one command (and its stall alone
+            # never trips it).
+            self.watchdog.feed(self.robot.time)
         return newest
 
     def _apply_gripper_commands(self, upto: float | None = None) -> None:
@@ -305,9 +309,9 @@ class SimbotService(PersonLink, Node):
             if self.follow:
                 self._follow_tick()
             elif self.controller is not None:
-                self._hosted_tick(now)
+                self._hosted_tick()
             else:
-                self._commanded_tick(now)
+                self._commanded_tick()
             self.health.maybe_publish(clock.now())
             self._publish_info()
             t_next += dt
@@ -316,15 +320,16 @@ class SimbotService(PersonLink, Node):
                 t_next = time.monotonic()
             self._wait_until(t_next)
 
-    def _commanded_tick(self, now: float) -> None:
+    def _commanded_tick(self) -> None:
         """Step with the newest command (the brakes if it is stale), publish the state."""
-        if self.watchdog.stale(now):
+        robot_time = self.robot.time  # the watchdog's clock: the robot's ticks
+        if self.watchdog.stale(robot_time):
             # Before the first command the arm simply waits on its brakes; after it, a
             # stale command is a fault that the watchdog reports.
             age = "never" if self.watchdog.last_command is None else \
-                f"{(now - self.watchdog.last_command) * 1e3:.1f} ms ago"
+                f"{(robot_time - self.watchdog.last_command) * 1e3:.1f} ms ago"
             self._step(None, clock.now(), f"last command {age}",
-                       report=self.watchdog.tripped(now))
+                       report=self.watchdog.tripped(robot_time))
         else:
             held = self.robot.rate_limited
             self._step(self._command.tau, clock.now())
@@ -348,11 +353,11 @@ class SimbotService(PersonLink, Node):
         self._person_after(self.robot.time, t)
         self.seq += 1
 
-    def _hosted_tick(self, now: float) -> None:
+    def _hosted_tick(self) -> None:
         """The hosted stack's torque for the newest state, the step, the new state; then
         the stack's own messages, off the torque's path."""
         tau = self.controller.torque(self.last_state)
-        self.watchdog.feed(now)
+        self.watchdog.feed(self.robot.time)
         self._step(tau, clock.now())
         self._publish_state(clock.now())
         self.controller.publish()

@@ -39,6 +39,8 @@ from shared.robot import robot_model
 # The person stands in front of the robot and offers the object on an open palm, palm
 # up, fingers toward the robot. The headset's calibration anchor sits on the robot base.
 REAPPEAR_S = 0.5  # after `restart`, the hand comes into the headset's view
+CARRY_SLIP_FRACTION = 0.5  # following: fingers closed below this share of the held opening
+# hold nothing (the object slipped out of the other simulator's grasp)
 PALM_START = OFFERED_PALM
 ANCHOR_IN_HEADSET = make_pose(np.array([1.6, 0.1, -1.3]),
                               axis_angle_to_matrix([0, 0, 1], np.pi))
@@ -103,9 +105,12 @@ class SimulatedPerson:
         self.brought_at: float | None = None
         self.answered: list[float] = []  # when it brought the object closer, asked to
         self._asked = False
-        # Following another simulator's arm (simbot --follow), the object is fixed there:
-        # the hand keeps it here too, released or not.
-        self.keep_hold = False
+        # Following another simulator's arm (simbot --follow), that simulator's fingers
+        # hold the object once the person lets go: here it then goes with the fingers
+        # (`_carry`), as long as they stay closed on something.
+        self.follows_fingers = False
+        self._object_in_tcp: np.ndarray | None = None  # while carried: its pose in the TCP's
+        self._carried_width = 0.0  # the fingers' opening when the person let go
         self._grasp_in_palm = obj.grasp_in_palm()
         self._tcp_site = mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_SITE, TCP_SITE)
         # Handovers after the first start from t0 (the motion and the judge count from it).
@@ -151,6 +156,7 @@ class SimulatedPerson:
         self.outcome = None
         self.brought_at = None
         self.answered, self._asked = [], False
+        self._object_in_tcp = None
         self.scene.regrasp(self.start_palm, self._object_in_palm)
 
     @staticmethod
@@ -171,6 +177,8 @@ class SimulatedPerson:
 
     def before_step(self, t: float) -> list[bytes]:
         palm = self.palm = self.motion.palm(t - self.t0)
+        if self._object_in_tcp is not None:
+            self._carry()
         if self.bring is not None and self.brought_at is None and self.scene.held:
             self._maybe_bring(t - self.t0, palm)
         if self.scene.held:
@@ -213,6 +221,24 @@ class SimulatedPerson:
                                                 c.right_on_object, c.robot_touches_hand,
                                                 c.object_height,
                                                 None if reflex is None else reflex.reason))
-        if self.judge.released and self.scene.held and not self.keep_hold:
+        if self.judge.released and self.scene.held:
+            if self.follows_fingers:
+                self._object_in_tcp = np.linalg.inv(self._tcp_pose()) @ self.scene.object_pose()
+                self._carried_width = self.robot.width
             self.scene.release()
         return self.outcome
+
+    def _tcp_pose(self) -> np.ndarray:
+        d, out = self.robot.data, np.eye(4)
+        out[:3, :3] = d.site_xmat[self._tcp_site].reshape(3, 3)
+        out[:3, 3] = d.site_xpos[self._tcp_site]
+        return out
+
+    def _carry(self) -> None:
+        """The object where the other simulator's fingers hold it: with the TCP, as it was
+        when the person let go; dropped once the fingers close to half that opening (on
+        nothing: the object slipped out there)."""
+        if self.robot.width < CARRY_SLIP_FRACTION * self._carried_width:
+            self._object_in_tcp = None
+            return
+        self.scene.place_object(self._tcp_pose() @ self._object_in_tcp)

@@ -13,7 +13,8 @@ class SimbotParams:
     """MuJoCo robot: physics and actuator realism, watchdog.
 
     armature (kg m^2) and damping (Nm s/rad) per arm joint; timestep (s) of the physics,
-    one control tick per step; watchdog_s: no fresh command for this long holds the arm;
+    one control tick per step; watchdog_s: no fresh command for this long of the
+    robot's own clock (its ticks, not the host's wall time) holds the arm;
     reflexes: the Franka's reflexes stop the arm (services.simbot.reflex); off only to
     study a controller as if the arm had none.
     """
