@@ -222,7 +222,9 @@ class _ReplanArm:
             self.seq += 1
             g = self.grip
             if out.gripper == "grasp":  # the same grasp command as the gripper module's
-                width, inner, outer = g.grasp_band(self.person.object.grasp_width)
+                width, inner, outer = g.grasp_band(msg.grasp_width if msg is not None
+                                                   and msg.grasp_width > 0.0
+                                                   else self.person.object.grasp_width)
                 sim.gripper("grasp", width, g.grasp_speed, g.grasp_force, inner, outer,
                             self.seq)
             else:

@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Times the grasp generator (shared/grasp_candidates.py) on every catalog object, from
 its shape, without the cache: the seconds each takes and how many candidates it keeps,
-and the best grasp's figures. Prints a table; nothing is written.
+and the best grasp's figures. Then the bridge's choice among an object's kept candidates
+for a new pose of it (services.headset_bridge.core.GraspChooser), per hand frame with the
+object turning. Prints tables; nothing is written.
 
     .venv/bin/python scripts/bench_grasps.py [--repeat N]
 """
@@ -19,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from shared.catalog import CATALOG_PATH, load_catalog  # noqa: E402
 from shared.generated_grasps import candidates  # noqa: E402
+from shared.geometry import axis_angle_to_matrix, make_pose  # noqa: E402
 
 
 def main() -> int:
@@ -45,7 +48,31 @@ def main() -> int:
     t = np.array(times)
     print(f"\n{len(t)} objects: p50 {np.percentile(t, 50):.2f} s, p99 "
           f"{np.percentile(t, 99):.2f} s, max {t.max():.2f} s per object")
+    choosing()
     return 0
+
+
+def choosing(frames: int = 2000) -> None:
+    """The chooser's time per hand frame, the palm turning a full turn about the vertical
+    over `frames` frames, for every object with a generated grasp."""
+    from handover.bench.plan import PALM_START
+    from services.headset_bridge.core import BridgeParams, grasp_chooser
+    from shared.catalog import with_grasp
+
+    times, changes = [], 0
+    for obj in load_catalog(CATALOG_PATH, "catalog").values():
+        chooser = grasp_chooser(with_grasp(obj, "generated"), BridgeParams())
+        for k in range(frames):
+            turn = axis_angle_to_matrix([0.0, 0.0, 1.0], 2 * np.pi * k / frames)
+            palm = make_pose(PALM_START[:3, 3], turn @ PALM_START[:3, :3])
+            t0 = time.perf_counter()
+            chooser.choose(0.01 * k, palm)
+            times.append(time.perf_counter() - t0)
+        changes += chooser.changes
+    us = 1e6 * np.array(times)
+    print(f"\nchoosing a grasp for a new pose: {len(us)} frames, p50 "
+          f"{np.percentile(us, 50):.0f} us, p99 {np.percentile(us, 99):.0f} us, max "
+          f"{us.max():.0f} us; {changes} changes of choice over a full turn of each object")
 
 
 if __name__ == "__main__":

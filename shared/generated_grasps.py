@@ -12,14 +12,23 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shared.files import cache_dir, write_atomically
-from shared.grasp_candidates import DEFAULT_PARAMS, GraspCandidate, GraspGenParams, generate
-from shared.params import ConfigError
+from shared.grasp_candidates import (
+    DEFAULT_PARAMS,
+    GraspCandidate,
+    GraspChoices,
+    GraspGenParams,
+    approach_depth,
+    diverse,
+    generate,
+)
+from shared.params import ConfigError, SimbotParams
 
 if TYPE_CHECKING:
     from shared.catalog import CatalogObject
@@ -38,16 +47,34 @@ def best_grasp(obj: CatalogObject, params: GraspGenParams = DEFAULT_PARAMS,
 
 def considered(obj: CatalogObject, params: GraspGenParams = DEFAULT_PARAMS,
                ) -> list[tuple[np.ndarray, float]]:
-    """The CONSIDERED best candidates (TCP pose in the object's frame, score), best
+    """The candidates kept (TCP pose in the object's frame, score as offered), best
     first: what the recording shows beside the chosen grasp."""
-    return _generated(obj, params)[1]
+    return [(c.pose, c.score) for c in _generated(obj, params)[1]]
 
 
+def choices(obj: CatalogObject, params: GraspGenParams = DEFAULT_PARAMS) -> GraspChoices:
+    """The candidates kept, for the headset bridge to choose among as the person turns
+    the object (the first is `best_grasp`)."""
+    _, kept, robot_tcp = _generated(obj, params)
+    weights = np.asarray(params.weights)
+    wrist = float(weights[-1] / weights.sum())
+    return GraspChoices(np.array([c.pose for c in kept]), np.array([c.width for c in kept]),
+                        np.array([c.depth for c in kept]),
+                        np.array([c.tilt_deg for c in kept]),
+                        np.array([c.score - wrist * c.parts[-1] for c in kept]), wrist,
+                        robot_tcp)
+
+
+# Kept per object: different enough grasps (shared.grasp_candidates.diverse) to choose
+# among when the object turns, and shown in the recording.
 CONSIDERED = 24
 _MADE: dict[str, tuple] = {}  # this process's, by key: a bench loads the catalog per trial
 
 
 def _generated(obj: CatalogObject, params: GraspGenParams) -> tuple:
+    """(the best candidate, the CONSIDERED kept, each with its depth, the robot's start
+    TCP orientation in the base frame), made or read: a reader of the cache needs no
+    kinematics."""
     key = _key(obj, params)
     if key in _MADE:
         return _MADE[key]
@@ -60,8 +87,11 @@ def _generated(obj: CatalogObject, params: GraspGenParams) -> tuple:
                               f"antipodal pairs is within {params.max_width * 100:.0f} cm "
                               "with the open hand clear of the object and of the person's "
                               "hand)")
-        made = (found[0], [(c.pose, c.score) for c in found[:CONSIDERED]])
-        _write(path, *made)
+        surface = obj.geometry().surface()
+        kept = [replace(c, depth=approach_depth(surface, c.pose))
+                for c in diverse(found, CONSIDERED)]
+        made = (kept[0], kept, _start_tcp_rotation())
+        _write(path, *made[1:])
     _MADE[key] = made
     return made
 
@@ -84,7 +114,6 @@ def candidates(obj: CatalogObject, params: GraspGenParams = DEFAULT_PARAMS,
 def _start_tcp_rotation() -> np.ndarray:
     """The Panda's TCP orientation (base frame) at simbot's start joints."""
     from shared.kinematics import FrankaKinematics
-    from shared.params import SimbotParams
 
     kin = FrankaKinematics()
     tcp, _, _ = kin.update(np.array(SimbotParams().start_q), 0.08)
@@ -100,6 +129,7 @@ def _code_version() -> str:
 
 def _key(obj: CatalogObject, params: GraspGenParams) -> str:
     described = {"code": _code_version(), "params": repr(params),
+                 "start_q": list(SimbotParams().start_q),
                  "shape": obj.shape, "size": list(obj.size), "scale": obj.scale,
                  "in_palm": [list(obj.in_palm.position), list(obj.in_palm.rpy)]}
     if obj.shape == "mesh":
@@ -111,19 +141,19 @@ def _key(obj: CatalogObject, params: GraspGenParams) -> str:
 def _read(path: Path) -> tuple | None:
     try:
         data = json.loads(path.read_text())
-        best = GraspCandidate(np.array(data["pose"]), data["width"], data["score"],
-                              tuple(data["parts"]), data["clearance"], data["tilt_deg"],
-                              data["depth"])
-        return best, [(np.array(pose), score) for pose, score in data["considered"]]
+        kept = [GraspCandidate(np.array(c["pose"]), c["width"], c["score"],
+                               tuple(c["parts"]), c["clearance"], c["tilt_deg"], c["depth"])
+                for c in data["kept"]]
+        return (kept[0], kept, np.array(data["robot_tcp"]).reshape(3, 3)) if kept else None
     except (OSError, ValueError, KeyError, TypeError):
         return None  # not made yet, or unreadable: made again
 
 
-def _write(path: Path, grasp: GraspCandidate, others: list) -> None:
-    data = {"pose": grasp.pose.tolist(), "width": grasp.width, "score": grasp.score,
-            "parts": list(grasp.parts), "clearance": grasp.clearance,
-            "tilt_deg": grasp.tilt_deg, "depth": grasp.depth,
-            "considered": [(pose.tolist(), score) for pose, score in others]}
+def _write(path: Path, kept: list[GraspCandidate], robot_tcp: np.ndarray) -> None:
+    data = {"robot_tcp": robot_tcp.tolist(),
+            "kept": [{"pose": c.pose.tolist(), "width": c.width, "score": c.score,
+                      "parts": list(c.parts), "clearance": c.clearance,
+                      "tilt_deg": c.tilt_deg, "depth": c.depth} for c in kept]}
     try:
         write_atomically(path, json.dumps(data))  # a reader sees the whole entry or none
     except OSError:

@@ -18,7 +18,8 @@ off the object and off the person's hand. The kept ones are scored for
 and the best comes first. Frames: the object's (shared.shapes); a grasp is the TCP pose
 in it (z from the hand base toward the fingertips, y along the finger travel), the way the
 catalog writes grasps. Pure numpy: an object's candidates are made once, off the 1 kHz
-path; choosing among them for a new hand pose is `best_for`.
+path; `GraspChoices` re-scores a few kept ones for each new pose of the held object (the
+wrist part is the only one that changes when the person turns the object in their hand).
 """
 
 from __future__ import annotations
@@ -134,6 +135,63 @@ def generate(surface: trimesh.Trimesh, hand_points: np.ndarray, hand_radius: flo
     if out:
         out[0] = replace(out[0], depth=approach_depth(surface, out[0].pose))
     return out
+
+
+@dataclass(frozen=True)
+class GraspChoices:
+    """An object's kept candidates, for choosing again as the person turns it: TCP poses
+    in the object's frame (N, 4, 4), best first as generated; each one's width (m), depth
+    (m, `approach_depth`) and tilt (deg); its score less the wrist part (`fixed`: the
+    parts that move with the object and the hand, so a turn leaves them as they are);
+    the wrist part's weight in the score, and the robot's TCP orientation at its start
+    (3x3, base frame) the wrist's turn is measured from."""
+
+    poses: np.ndarray
+    widths: np.ndarray
+    depths: np.ndarray
+    tilts: np.ndarray
+    fixed: np.ndarray
+    wrist_weight: float
+    robot_tcp: np.ndarray
+
+    def scores(self, object_in_base: np.ndarray) -> np.ndarray:
+        """(N,): each candidate's score with the object at `object_in_base` (4x4)."""
+        in_base = np.einsum("ij,njk->nik", object_in_base[:3, :3], self.poses[:, :3, :3])
+        return self.fixed + self.wrist_weight * wrist_scores(in_base, self.robot_tcp)
+
+
+def wrist_scores(rotations: np.ndarray, robot_tcp: np.ndarray) -> np.ndarray:
+    """1 - (the wrist's turn from `robot_tcp` (3x3) to each of `rotations` (..., 3, 3),
+    one frame) / 180 degrees, the hand's half turn about z counted as no turn (its
+    fingers swap: shared.grasp)."""
+    relative = np.einsum("ji,...jl->...il", robot_tcp, rotations)
+    trace = np.trace(relative, axis1=-2, axis2=-1)
+    # The half turn about z negates the first two columns: its trace is 2 r_zz - trace.
+    flipped = 2.0 * relative[..., 2, 2] - trace
+    cos = np.clip((np.maximum(trace, flipped) - 1.0) / 2.0, -1.0, 1.0)
+    return 1.0 - np.arccos(cos) / math.pi
+
+
+def diverse(candidates: list[GraspCandidate], n: int, angle_deg: float = 20.0,
+            distance: float = 0.015) -> list[GraspCandidate]:
+    """At most `n` of `candidates` (best first), each unlike those before it: its
+    approach or finger axis more than `angle_deg` off theirs, or its TCP farther than
+    `distance` (m); the neighbours of one grasp are no choice when the object turns."""
+    cos = math.cos(math.radians(angle_deg))
+    kept: list[GraspCandidate] = []
+    for c in candidates:
+        if all(_unlike(c.pose, k.pose, cos, distance) for k in kept):
+            kept.append(c)
+            if len(kept) == n:
+                break
+    return kept
+
+
+def _unlike(a: np.ndarray, b: np.ndarray, cos: float, distance: float) -> bool:
+    same_approach = float(a[:3, 2] @ b[:3, 2]) > cos
+    same_fingers = abs(float(a[:3, 1] @ b[:3, 1])) > cos  # either finger order
+    near = float(np.linalg.norm(a[:3, 3] - b[:3, 3])) < distance
+    return not (same_approach and same_fingers and near)
 
 
 def _parts(poses: np.ndarray, clearance: np.ndarray, surface: trimesh.Trimesh,
@@ -258,16 +316,10 @@ def _depth_score(poses: np.ndarray, surface: trimesh.Trimesh, depth: float) -> n
 
 
 def _wrist_score(poses: np.ndarray, robot_tcp: np.ndarray | None) -> np.ndarray:
-    """1 - (the wrist's turn from `robot_tcp` to each grasp) / 180 degrees, the hand's
-    half turn about z counted as no turn (its fingers swap: shared.grasp)."""
+    """wrist_scores of each grasp (K, A) from `robot_tcp` (none: every grasp scores 1)."""
     if robot_tcp is None:
         return np.ones(poses.shape[:2])
-    turns = []
-    for flip in (np.diag([1.0, 1.0, 1.0]), np.diag([-1.0, -1.0, 1.0])):
-        relative = np.einsum("ji,kajl->kail", robot_tcp, poses[..., :3, :3] @ flip)
-        cos = np.clip((np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-        turns.append(np.arccos(cos))
-    return 1.0 - np.minimum(*turns) / math.pi
+    return wrist_scores(poses[..., :3, :3], robot_tcp)
 
 
 def _judge(poses: np.ndarray, widths: np.ndarray, inside: Occupancy,

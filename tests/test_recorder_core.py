@@ -192,8 +192,9 @@ def test_the_persons_true_palm_is_drawn_beside_the_measured_one(tmp_path):
 
 def test_a_generated_grasps_candidates_are_drawn_and_go_with_their_object(tmp_path):
     """The mug's grasp is generated: the recording shows the candidates considered
-    (arrows along their approach, the chosen first) in the palm's frame; the box's grasp
-    is written, so handing over the box next clears them."""
+    (arrows along their approach, the chosen labelled) in the palm's frame, drawn again
+    when the bridge chooses another; the box's grasp is written, so handing over the box
+    next clears them."""
     import rerun.chunk as rc
 
     from shared.generated_grasps import considered
@@ -205,10 +206,11 @@ def test_a_generated_grasps_candidates_are_drawn_and_go_with_their_object(tmp_pa
     core = SessionRecorder(rec, "lockstep", SCALE, catalog, scene_hz=0.0)
     core.log_static()
     pose = np.array([0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0])
-    for t, name in ((0.1, "mug"), (0.2, "cardboard_box")):
+    for t, name, choice in ((0.1, "mug", 0), (0.15, "mug", 0), (0.16, "mug", 3),
+                            (0.2, "cardboard_box", 0)):
         core.record("hand_target", m.HandTarget(stamp=t, grasp_pose=pose, twist=np.zeros(6),
                                                 palm_pose=pose, tracking=True,
-                                                object=name), t)
+                                                object=name, grasp_choice=choice), t)
     core.flush(final=True)
     rec.flush()
     rec.disconnect()
@@ -216,10 +218,13 @@ def test_a_generated_grasps_candidates_are_drawn_and_go_with_their_object(tmp_pa
               if chunk.entity_path == L.GRASP_CANDIDATES]
     vectors = [v for b in logged if "Arrows3D:vectors" in b.schema.names
                for v in b.column("Arrows3D:vectors").to_pylist() if v]
+    labels = [v for b in logged if "Arrows3D:labels" in b.schema.names
+              for v in b.column("Arrows3D:labels").to_pylist() if v]
     expected = considered(catalog["mug"])
-    assert len(vectors) == 1 and len(vectors[0]) == len(expected) >= 2
+    assert len(vectors) == 2 and len(vectors[0]) == len(expected) >= 4  # chosen again once
     mug_in_palm = catalog["mug"].in_palm.matrix()
     chosen = mug_in_palm[:3, :3] @ catalog["mug"].grasp.matrix()[:3, 2]
     assert np.allclose(np.array(vectors[0][0]) / 0.04, chosen, atol=1e-5)
+    assert [labels[0].index("chosen"), labels[1].index("chosen")] == [0, 3]
     assert any("clear" in n.lower() for b in logged for n in b.schema.names), \
         [b.schema.names for b in logged]

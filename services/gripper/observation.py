@@ -52,7 +52,8 @@ def observe(t: float, gripper_width: float, status=None, hand_target=None,
     """What the module sees at t from the messages its hosts receive: the controller's
     ControlStatus (pair distances count only while it tracks the hand), the HandTarget
     (the hand's speed, None while untracked, or while not `hand_fresh`: its sender fell
-    silent; the object it names, looked up in `objects`) and the hand's
+    silent; the grasp's width and depth it carries, or else the object it names, looked
+    up in `objects`) and the hand's
     GripperState (None before its first report: idle, nothing grasped)."""
     speed = None
     if hand_target is not None and hand_target.tracking and hand_fresh:
@@ -83,7 +84,13 @@ class ObjectGrasp(NamedTuple):
 
 
 def _object_grasp(hand_target, objects: Mapping[str, ObjectGrasp] | None) -> dict:
-    known = None if hand_target is None or objects is None \
-        else objects.get(hand_target.object)
+    """The grasp the target says (a generated one chosen for the object's pose), else
+    the catalog's for the object it names."""
+    width = getattr(hand_target, "grasp_width", 0.0)
+    if width > 0.0:
+        known = ObjectGrasp(width, hand_target.grasp_depth or None)
+    else:
+        known = None if hand_target is None or objects is None \
+            else objects.get(hand_target.object)
     return {} if known is None else {"object_width": known.width,
                                      "object_depth": known.depth}

@@ -3,11 +3,12 @@
 It takes hands in the robot base frame (hand.py: every client's frame becomes one where it
 enters the bridge; `on_frame` converts a frame of our protocol). Per frame: the palm pose
 relative to the calibration anchor (robot base frame), low-pass filtered; the grasp pose
-of the held object from its catalog entry; the hand velocity at that grasp point from a
-Kalman filter; and the tracking state. Tracking is lost when the headset says the hand is
-not tracked, when the palm joint is invalid, or when no frame came for `lost_after_s`; the
-target then keeps its last pose and says tracking = false, and the filters start afresh
-when the hand comes back.
+of the held object from its catalog entry (a generated grasp chosen again among the
+object's kept candidates as the person turns it: GraspChooser); the hand velocity at
+that grasp point from a Kalman filter; and the tracking state. Tracking is lost when the
+headset says the hand is not tracked, when the palm joint is invalid, or when no frame
+came for `lost_after_s`; the target then keeps its last pose and says tracking = false,
+and the filters start afresh when the hand comes back.
 
 A frame whose hand cannot be a hand is refused before the filters (`BridgeCore.refused`
 says why; the target stays where it was, and tracking is lost if no good frame follows):
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from services.headset_bridge.hand import IDENTITY_POSE, Hand, hand_from_unity
 from shared import messages as m
 from shared.catalog import CatalogObject
 from shared.geometry import matrix_to_pose
+from shared.grasp_candidates import GraspChoices
 from shared.headset import N_JOINTS, PALM, HandFrame, joint_faults
 from shared.jit import kernel
 
@@ -49,7 +51,10 @@ class BridgeParams:
     handing hand moves below 2 m/s; faster is a tracking glitch), judged over at least
     min_step_s (s), since frames can arrive bunched and a repeated time stamp has no
     time step at all. max_joint_distance_m: the farthest a joint may be from the palm (a
-    hand spans about 0.2 m); a skeleton with one farther gives the target no joints."""
+    hand spans about 0.2 m); a skeleton with one farther gives the target no joints.
+
+    A generated grasp is chosen again when another of the object's kept candidates scores
+    choice_margin more for the object's pose now, at most every choice_dwell_s (s)."""
 
     cutoff_hz: float = 5.0
     accel_std: float = 0.5
@@ -59,6 +64,8 @@ class BridgeParams:
     max_hand_speed: float = 10.0
     min_step_s: float = 0.01
     max_joint_distance_m: float = 0.3
+    choice_margin: float = 0.02
+    choice_dwell_s: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -66,8 +73,10 @@ class BridgeOutput:
     """Robot base frame: palm pose (4x4, filtered), the hand's velocity at the grasp point
     (3,) m/s, grasp pose of the held object (4x4), its twist (6,), whether the hand is
     tracked, the frame time, the hand's 26 joint positions (m) where the filtered palm
-    puts them and whether the headset tracked each (no rows: no skeleton), and how far
-    (rad) the held object's grasp may tilt about its finger axis."""
+    puts them and whether the headset tracked each (no rows: no skeleton), how far
+    (rad) the held object's grasp may tilt about its finger axis, and the grasp's width
+    (m), depth (m, 0: not known) and which of the object's kept candidates it is (0: the
+    catalog's grasp)."""
 
     palm: np.ndarray
     hand_velocity: np.ndarray
@@ -78,6 +87,67 @@ class BridgeOutput:
     joints: np.ndarray = field(default_factory=lambda: NO_JOINTS)
     joint_valid: np.ndarray = field(default_factory=lambda: NO_FLAGS)
     grasp_tilt: float = 0.0
+    grasp_width: float = 0.0
+    grasp_depth: float = 0.0
+    grasp_choice: int = 0
+
+
+@dataclass(frozen=True)
+class HeldGrasp:
+    """The grasp of the held object in the palm frame (4x4), its width (m), depth (m; 0:
+    not known), tilt (rad) and which kept candidate it is (0: the catalog's grasp)."""
+
+    in_palm: np.ndarray
+    width: float
+    depth: float
+    tilt: float
+    choice: int = 0
+
+    @staticmethod
+    def of(obj: CatalogObject) -> HeldGrasp:
+        return HeldGrasp(obj.grasp_in_palm(), float(obj.grasp_width),
+                         float(obj.grasp_depth or 0.0), math.radians(obj.grasp_tilt))
+
+
+class GraspChooser:
+    """Which of an object's kept generated grasps (shared.grasp_candidates.GraspChoices)
+    the arm heads for as the person turns the object: the best for its first pose, then
+    kept until another scores `margin` more, and changed at most every `dwell_s`: a
+    choice that flickered between two grasps would pull the arm both ways."""
+
+    def __init__(self, object_in_palm: np.ndarray, choices: GraspChoices, margin: float,
+                 dwell_s: float) -> None:
+        self.choices, self.margin, self.dwell_s = choices, margin, dwell_s
+        self.object_in_palm = object_in_palm
+        self.grasps = [HeldGrasp(self.object_in_palm @ pose, float(w), float(d),
+                                 math.radians(float(tilt)), i)
+                       for i, (pose, w, d, tilt) in enumerate(zip(
+                           choices.poses, choices.widths, choices.depths, choices.tilts))]
+        self.index: int | None = None
+        self.changed_t = -math.inf
+        self.changes = 0  # how often it chose again
+
+    def choose(self, t: float, palm: np.ndarray) -> HeldGrasp:
+        """The grasp for the palm at `palm` (4x4, base frame) at frame time `t`."""
+        scores = self.choices.scores(palm @ self.object_in_palm)
+        best = int(np.argmax(scores))
+        if self.index is None:
+            self.index, self.changed_t = best, t
+        elif best != self.index and scores[best] > scores[self.index] + self.margin \
+                and t - self.changed_t >= self.dwell_s:
+            self.index, self.changed_t = best, t
+            self.changes += 1
+        return self.grasps[self.index]
+
+
+def grasp_chooser(obj: CatalogObject, params: BridgeParams) -> GraspChooser | None:
+    """A chooser for a generated grasp's object; None for a written grasp (one grasp)."""
+    if obj.grasp_source != "generated":
+        return None
+    from shared.generated_grasps import choices
+
+    return GraspChooser(obj.in_palm.matrix(), choices(obj), params.choice_margin,
+                        params.choice_dwell_s)
 
 
 @functools.cache
@@ -111,7 +181,8 @@ class BridgeCore:
         self.skeleton_refusals = 0
         self._taken: tuple[float, np.ndarray] | None = None  # the last palm taken: (t, p)
         self._grasp_object: CatalogObject | None = None
-        self._grasp = np.eye(4)
+        self._written: HeldGrasp | None = None
+        self.chooser: GraspChooser | None = None
 
     def set_object(self, obj: CatalogObject) -> None:
         """The operator names another object: the target follows from the next frame."""
@@ -139,7 +210,8 @@ class BridgeCore:
         self._taken = (t, measured[:3, 3])
         in_palm = self._joints_in_palm(hand, measured)
         palm = self.low_pass.update(t, measured)
-        grasp = palm @ self._grasp_in_palm()
+        held = self._held(t, palm)
+        grasp = palm @ held.in_palm
         # The hand's velocity where it matters: at the held object's grasp point, which a
         # turn of the wrist moves even when the palm centre stays put.
         v = self.velocity.update(t, grasp[:3, 3])
@@ -150,8 +222,8 @@ class BridgeCore:
         # their place around the object the arm heads for.
         joints = in_palm @ palm[:3, :3].T + palm[:3, 3] if len(in_palm) else NO_JOINTS
         valid = np.asarray(hand.valid, dtype=bool) if len(in_palm) else NO_FLAGS
-        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid,
-                                 math.radians(self.object.grasp_tilt))
+        self.last = BridgeOutput(palm, v, grasp, twist, True, t, joints, valid, held.tilt,
+                                 held.width, held.depth, held.choice)
         return self.last
 
     def _joints_in_palm(self, hand: Hand, palm: np.ndarray) -> np.ndarray:
@@ -190,11 +262,14 @@ class BridgeCore:
                               f"{self.params.max_hand_speed:g} m/s")
         return palm, None
 
-    def _grasp_in_palm(self) -> np.ndarray:
-        """The held object's grasp pose in the palm frame, once per object."""
+    def _held(self, t: float, palm: np.ndarray) -> HeldGrasp:
+        """The held object's grasp for the palm at `palm`: the written one, or the
+        generated one chosen for the object's pose now."""
         if self._grasp_object is not self.object:
-            self._grasp_object, self._grasp = self.object, self.object.grasp_in_palm()
-        return self._grasp
+            self._grasp_object = self.object
+            self._written = HeldGrasp.of(self.object)
+            self.chooser = grasp_chooser(self.object, self.params)
+        return self._written if self.chooser is None else self.chooser.choose(t, palm)
 
     def check(self, t: float) -> BridgeOutput | None:
         """Between frames, at `t` on the bridge's clock: after lost_after_s without a
@@ -214,9 +289,8 @@ class BridgeCore:
         self._taken = None  # the hand may come back anywhere
         if self.last is None:
             return None
-        self.last = BridgeOutput(self.last.palm, np.zeros(3), self.last.grasp, np.zeros(6),
-                                 False, t, self.last.joints, self.last.joint_valid,
-                                 self.last.grasp_tilt)
+        self.last = replace(self.last, hand_velocity=np.zeros(3), grasp_twist=np.zeros(6),
+                            tracking=False, t=t)
         return self.last
 
 
@@ -247,7 +321,9 @@ def hand_target(out: BridgeOutput | None, stamp: float, object_name: str) -> m.H
     return m.HandTarget(stamp=stamp, grasp_pose=matrix_to_pose(out.grasp),
                         twist=out.grasp_twist, palm_pose=matrix_to_pose(out.palm),
                         tracking=out.tracking, object=object_name,
-                        hand_joints=joint_rows(out), grasp_tilt=out.grasp_tilt)
+                        hand_joints=joint_rows(out), grasp_tilt=out.grasp_tilt,
+                        grasp_width=out.grasp_width, grasp_depth=out.grasp_depth,
+                        grasp_choice=out.grasp_choice)
 
 
 class TargetMessages:

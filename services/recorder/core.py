@@ -88,6 +88,7 @@ class SessionRecorder:
         self.last_stamp = 0.0
         self._object: str | None = None
         self._candidates_shown = False  # a generated grasp's candidates are drawn
+        self._chosen = 0  # which of them the bridge chose
         self._last_phase: str | None = None
         self._last_pairs = None
         self._handlers: dict[str, Callable] = {}
@@ -263,9 +264,12 @@ class SessionRecorder:
         self.out.add(L.PALM, transform_columns, t, received, h.palm_pose)
         self.out.steps(L.HAND_SPEED_BRIDGE, t, received, [math.hypot(*h.twist[:3].tolist())])
         if h.object and h.object != self._object:
-            self._show_object(h.object, t)
+            self._show_object(h.object, t, h.grasp_choice)
+        elif self._candidates_shown and h.grasp_choice != self._chosen:
+            self._set_time(t, None)
+            self._show_candidates(self.catalog[self._object], h.grasp_choice)
 
-    def _show_object(self, name: str, t: float) -> None:
+    def _show_object(self, name: str, t: float, chosen: int = 0) -> None:
         self._object = name
         self._set_time(t, None)
         obj = self.catalog.get(name)
@@ -274,13 +278,22 @@ class SessionRecorder:
             return
         self.rec.log(L.OBJECT, object_box(obj))
         if obj.grasp_source == "generated":
-            from shared.generated_grasps import considered  # the generator: only if used
-
-            self.rec.log(L.GRASP_CANDIDATES, grasp_candidates(obj, considered(obj)))
-            self._candidates_shown = True
+            self._show_candidates(obj, chosen)
         elif self._candidates_shown:  # the last object's are not this one's
             self.rec.log(L.GRASP_CANDIDATES, rr.Clear(recursive=False))
             self._candidates_shown = False
+
+    def _show_candidates(self, obj, chosen: int) -> None:
+        """The object's kept candidates, the one the bridge chose (grasp_choice) green."""
+        from shared.generated_grasps import considered  # the generator: only if used
+
+        kept = considered(obj)
+        if chosen >= len(kept):
+            self.note(f"hand target chose candidate {chosen} of {obj.name}, which has "
+                      f"{len(kept)}")
+            chosen = 0
+        self.rec.log(L.GRASP_CANDIDATES, grasp_candidates(obj, kept, chosen))
+        self._candidates_shown, self._chosen = True, chosen
 
     def _on_hand_skeleton(self, s: m.HandSkeleton, received: float) -> None:
         t = self._stamp(s.stamp)

@@ -154,21 +154,23 @@ def object_box(obj) -> rr.Boxes3D:
                       colors=[200, 150, 90], labels=[obj.name], fill_mode="solid")
 
 
-def grasp_candidates(obj, considered: list[tuple[np.ndarray, float]]) -> rr.Arrows3D:
+def grasp_candidates(obj, considered: list[tuple[np.ndarray, float]],
+                     chosen: int = 0) -> rr.Arrows3D:
     """A generated grasp's candidates in the palm's frame: each an arrow 4 cm long ending
-    at its TCP along its approach; the chosen (first) green, the rest grey, the better
-    the bluer."""
+    at its TCP along its approach; the chosen green, the rest grey, the better (as
+    offered) the bluer."""
     in_palm = obj.in_palm.matrix()
     poses = [in_palm @ pose for pose, _ in considered]
     vectors = np.array([0.04 * p[:3, 2] for p in poses])
     tips = np.array([p[:3, 3] for p in poses])
     scores = np.array([score for _, score in considered])
     spread = max(float(scores.max() - scores.min()), 1e-9)
-    colors = [[60, 200, 80]] + [[int(150 - 90 * k), int(150 - 30 * k), int(160 + 80 * k)]
-                                for k in (scores[1:] - scores.min()) / spread]
-    return rr.Arrows3D(origins=tips - vectors, vectors=vectors, colors=colors,
-                       radii=[0.002] + [0.001] * (len(poses) - 1),
-                       labels=["chosen"] + [""] * (len(poses) - 1))
+    colors = [[int(150 - 90 * k), int(150 - 30 * k), int(160 + 80 * k)]
+              for k in (scores - scores.min()) / spread]
+    radii, labels = [0.001] * len(poses), [""] * len(poses)
+    colors[chosen], radii[chosen], labels[chosen] = [60, 200, 80], 0.002, "chosen"
+    return rr.Arrows3D(origins=tips - vectors, vectors=vectors, colors=colors, radii=radii,
+                       labels=labels)
 
 
 def failure_marker(failure: str) -> rr.SeriesPoints:

@@ -8,8 +8,19 @@ from typing import ClassVar
 
 import numpy as np
 
-from shared.messages.fields import POSE, STAMP, Array, Flag, MessageError, Scalar, Text, _vec
+from shared.messages.fields import (
+    POSE,
+    STAMP,
+    Array,
+    Count,
+    Flag,
+    MessageError,
+    Scalar,
+    Text,
+    _vec,
+)
 from shared.messages.schema import Message
+from shared.robot import FRANKA_HAND
 
 N_HAND_JOINTS = 26  # OpenXR hand joints (shared.headset)
 
@@ -52,9 +63,13 @@ class HandTarget(Message):
     tracked, 0.0 for one it did not (its position then means nothing); or no rows when
     the frame gave no skeleton. grasp_tilt: how far (rad) the grasp may tilt about its
     y axis (the finger travel) and hold the object the same way (the catalog's).
+    grasp_width, grasp_depth: the grasp's width (m) and how far short of it along its
+    approach the closing pads still meet the object (m); 0: the catalog's (a target that
+    is no object's grasp, or a depth not known). grasp_choice: which of a generated
+    grasp's kept candidates the bridge chose for the object's pose (0: the catalog's).
     """
 
-    VERSION: ClassVar[int] = 3  # 2: hand_joints; 3: grasp_tilt
+    VERSION: ClassVar[int] = 4  # 2: hand_joints; 3: grasp_tilt; 4: grasp width, depth, choice
 
     stamp: float
     grasp_pose: np.ndarray
@@ -64,11 +79,16 @@ class HandTarget(Message):
     object: str = ""
     hand_joints: np.ndarray = np.zeros((0, 4))
     grasp_tilt: float = 0.0
+    grasp_width: float = 0.0
+    grasp_depth: float = 0.0
+    grasp_choice: int = 0
     SCHEMA: ClassVar = {
         "stamp": STAMP, "grasp_pose": POSE, "twist": _vec(6), "palm_pose": POSE,
         "tracking": Flag(), "object": Text(64),
         "hand_joints": HandJoints(),
         "grasp_tilt": Scalar(0.0, math.radians(MAX_GRASP_TILT_DEG)),
+        "grasp_width": Scalar(0.0, FRANKA_HAND.max_width), "grasp_depth": Scalar(0.0, 0.2),
+        "grasp_choice": Count(),
     }
 
 
