@@ -55,17 +55,13 @@ class EmulatedQuest:
     def start(self) -> None:
         """A click on the page's Start button, as the person gives it: the immersive
         session needs that user gesture. (Once immersive, the XR view covers the page:
-        the other buttons are reached through the hooks until the session has its own
-        controls.)"""
+        the controls are the XR panel's, reached by `summon` and `press`.)"""
         self.page.click("#start")
         self.page.wait_for_function("window.handoverPage.view.lastJoints.right",
                                     timeout=10000)
 
     def end(self) -> None:
         self.page.evaluate("window.handoverPage.end()")
-
-    def calibrate(self, method: str = "touch") -> None:
-        self.page.evaluate(f"window.handoverPage.calibrate('{method}')")
 
     def set_hand(self, position, quaternion=(0.0, 0.0, 0.0, 1.0), hand: str = "right") -> None:
         x, y, z = (float(v) for v in position)
@@ -99,6 +95,14 @@ class EmulatedQuest:
     def text(self) -> str:
         return self.page.evaluate("window.handoverPage.view.text")
 
+    def controls(self) -> dict:
+        """The XR controls as the page drew them: shown, button centres, presses."""
+        return self.page.evaluate("window.handoverPage.view.controls")
+
+    def menu(self) -> dict:
+        """The bridge's last menu, as the page holds it."""
+        return self.page.evaluate("window.handoverPage.view.menu")
+
 
 def palm_of(joints: np.ndarray) -> np.ndarray:
     """The OpenXR palm's position (WebXR axes): the middle metacarpal bone's centre."""
@@ -110,13 +114,14 @@ class HandPlacer:
     offset between the emulator's hand position and that point, measured once (the hand
     keeps its orientation and pose)."""
 
-    def __init__(self, quest: EmulatedQuest, pinch: float, quaternion=(0, 0, 0, 1.0)) -> None:
-        self.quest, self.quaternion = quest, quaternion
-        quest.set_pinch(pinch)
-        self.origin = np.array([0.0, 1.2, -0.4])
-        quest.set_hand(self.origin, quaternion)
+    def __init__(self, quest: EmulatedQuest, pinch: float, quaternion=(0, 0, 0, 1.0),
+                 hand: str = "right", origin=(0.0, 1.2, -0.4)) -> None:
+        self.quest, self.quaternion, self.hand = quest, quaternion, hand
+        quest.set_pinch(pinch, hand)
+        self.origin = np.array(origin, dtype=float)
+        quest.set_hand(self.origin, quaternion, hand)
         quest.settle(0.3)
-        joints = quest.joints()
+        joints = quest.joints(hand)
         self.tip = joints[INDEX_TIP, :3, 3] - self.origin
         self.palm = palm_of(joints) - self.origin
         self.pinch_gap = float(np.linalg.norm(joints[INDEX_TIP, :3, 3] - joints[4, :3, 3]))
@@ -131,12 +136,13 @@ class HandPlacer:
 
 def pinch_at(quest: EmulatedQuest, placer: HandPlacer, target_webxr, hold_s: float = 0.4
              ) -> None:
-    """Bring the index fingertip to a point and pinch there, then open the hand."""
-    quest.set_hand(placer.hand_for_tip(target_webxr), placer.quaternion)
+    """Bring the index fingertip of the placer's hand to a point and pinch there, then
+    open the hand."""
+    quest.set_hand(placer.hand_for_tip(target_webxr), placer.quaternion, placer.hand)
     quest.settle(0.1)
-    quest.set_pinch(1.0)
+    quest.set_pinch(1.0, placer.hand)
     quest.settle(hold_s)
-    quest.set_pinch(0.0)
+    quest.set_pinch(0.0, placer.hand)
     quest.settle(0.25)
 
 
@@ -155,6 +161,59 @@ def pinch_until(quest: EmulatedQuest, placer: HandPlacer, target_webxr, taken,
             quest.settle(0.05)
     raise AssertionError(f"no pinch taken at {target_webxr} after {tries} tries: "
                          f"{quest.text()}")
+
+
+def presses(quest: EmulatedQuest) -> list[str]:
+    """The XR panel's buttons pressed so far, in order."""
+    return [p["id"] for p in quest.controls()["presses"]]
+
+
+def summon(quest: EmulatedQuest, free: HandPlacer, at, tries: int = 2) -> dict:
+    """A long pinch of the free hand where nothing is: the XR panel appears there. Its
+    buttons' centres (page space, WebXR axes). A pinch the page did not see (two busy
+    cores can stall the emulated page for longer than a pinch) is made again, `tries`
+    times at most."""
+    for _ in range(tries):
+        pinch_at(quest, free, at, hold_s=1.2)
+        wait_for_frames(quest)
+        if quest.controls()["shown"]:
+            return quest.controls()["buttons"]
+    raise AssertionError(f"no panel after {tries} long pinches: {quest.controls()}")
+
+
+def press(quest: EmulatedQuest, hand: HandPlacer, button: str, tries: int = 2
+          ) -> float | None:
+    """A pinch of `hand` on the XR panel's `button`, held for half a second, as a person
+    presses it; made again (at most `tries` times) when the page drew its frames and no
+    press came (a stalled page saw no pinch). The time (ms, the page's clock) from the
+    pinch to the press, or None: no press from any."""
+    for _ in range(tries):
+        quest.set_hand(hand.hand_for_tip(quest.controls()["buttons"][button]),
+                       hand.quaternion, hand.hand)
+        quest.settle(0.1)
+        before = len(quest.controls()["presses"])
+        pinched = quest.page.evaluate(f"""() => {{
+            const t = performance.now();
+            window.handoverPage.emulator.hands.{hand.hand}.updatePinchValue(1.0);
+            return t; }}""")
+        quest.settle(0.5)
+        quest.set_pinch(0.0, hand.hand)
+        quest.settle(0.25)
+        wait_for_frames(quest)  # every frame since the pinch judged
+        made = quest.controls()["presses"][before:]
+        if made:
+            return made[0]["at"] - pinched
+    return None
+
+
+def wait_for_frames(quest: EmulatedQuest, frames: int = 3, timeout_s: float = 5.0) -> None:
+    """Until the page has drawn `frames` more frames (an ended session draws none)."""
+    start = quest.page.evaluate("window.handoverPage.view.drawnFrames")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and quest.page.evaluate(
+            "window.handoverPage.inSession") and quest.page.evaluate(
+            "window.handoverPage.view.drawnFrames") < start + frames:
+        quest.settle(0.05)
 
 
 def save_screenshot(quest: EmulatedQuest, name: str) -> Path:

@@ -1,10 +1,11 @@
 """The WebXR page end to end: the bridge serves it, headless Chromium runs it with Meta's
 WebXR emulator as a Quest 3, and nothing is mocked between the page and the bridge.
 
-The operator calibrates by pinching at the touch marks; the emulated right hand moved
-along a known path then arrives on Zenoh in the robot frame; a preview published on Zenoh
-is drawn by the page (it reports what it drew; a screenshot is kept); closing the
-session puts the bridge into tracking lost at once.
+The operator calibrates by pinching at the touch marks, the calibration and its checks
+started from the XR panel with the free hand; the emulated right hand moved along a known
+path then arrives on Zenoh in the robot frame; a preview published on Zenoh is drawn by
+the page (it reports what it drew; a screenshot is kept); ending the session from the
+panel puts the bridge into tracking lost at once.
 """
 
 from __future__ import annotations
@@ -31,7 +32,9 @@ from tests.headset_page import (
     HandPlacer,
     chromium,
     pinch_until,
+    press,
     save_screenshot,
+    summon,
 )
 
 pytestmark = pytest.mark.e2e
@@ -42,6 +45,8 @@ MISSED_PINCHES = 1
 # The robot base in the page's space (robot axes: x forward, y left, z up): on a table
 # 0.75 m high, 1 m in front of where the headset starts, facing the person.
 TRUE_ANCHOR = make_pose(np.array([1.0, 0.1, 0.75]), axis_angle_to_matrix([0, 0, 1], np.pi))
+# Where the free hand calls the XR panel: to the left, clear of the right hand's path.
+PANEL_AT = np.array([-0.35, 1.45, -0.5])
 
 
 class Recorder:
@@ -119,11 +124,15 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         quest.start()
         assert wait_until(lambda: quest.text().startswith("Not calibrated"), 5.0), quest.text()
 
-        # Calibration: pinch at the three marks, where the true anchor puts them.
+        # Calibration, started from the XR panel (the free left hand calls it and presses
+        # "Calibrate: touch"): pinch at the three marks, where the true anchor puts them.
+        free = HandPlacer(quest, pinch=1.0, hand="left", origin=(-0.3, 1.2, -0.4))
+        quest.set_pinch(0.0, "left")
+        summon(quest, free, PANEL_AT)
         placer = HandPlacer(quest, pinch=1.0)
         assert placer.pinch_gap < 0.015, "the emulator's pinch must close the fingers"
         quest.set_pinch(0.0)
-        quest.calibrate("touch")
+        assert press(quest, free, "calibrate-touch") is not None
         marks = TouchMarks()
         pinches = []  # how many each step took: a missed pinch is retried, and counted
         for k, mark in enumerate((marks.base_front, marks.ahead, marks.left)):
@@ -159,7 +168,7 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
         quest.set_pinch(0.0)
         mark = TRUE_ANCHOR[:3, :3] @ marks.base_front + TRUE_ANCHOR[:3, 3]
         for shift, verdict in ((0.0, "good"), (0.05, "recalibrate")):
-            quest.page.evaluate("window.handoverPage.check()")
+            assert press(quest, free, "check") is not None
             assert wait_until(lambda: quest.text().startswith("Check"), 3.0), quest.text()
             pinches.append(pinch_until(quest, placer, webxr_point(mark + [0.0, shift, 0.0]),
                                        lambda: quest.text().startswith("Calibration check")))
@@ -188,8 +197,8 @@ def test_page_calibrates_streams_the_hand_draws_the_preview_and_ends(tmp_path, b
 
         # Closing the session: tracking lost at once, not after the silence timeout.
         assert seen.last("targets").tracking
+        assert press(quest, free, "end") is not None  # the panel's End session
         ended = time.monotonic()
-        quest.end()
         assert wait_until(lambda: not seen.last("targets").tracking, 2.0)
         lost_after = time.monotonic() - ended
         assert wait_until(lambda: "headset_left" in seen.codes(), 2.0), seen.codes()
@@ -235,9 +244,10 @@ def wait_for_page(browser, url: str, group: ServiceGroup, token: str | None = No
 
 
 def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, browser):
-    """The arm (simbot, the controller hosted in its loop) holds its hand at each pose of
-    the robot-assisted procedure; the operator pinches between its fingertips; the fit
-    recovers the anchor, and the gripper module never closes on the fingers."""
+    """Started from the XR panel, the arm (simbot, the controller hosted in its loop)
+    holds its hand at each pose of the robot-assisted procedure; the operator pinches
+    between its fingertips; the fit recovers the anchor, and the gripper module never
+    closes on the fingers."""
     from handover.demo import WAIT
     from handover.procs import wait_for_listener
     from services.headset_bridge.calibration import RobotAssistedPoses
@@ -266,9 +276,12 @@ def test_robot_assisted_calibration_moves_the_arm_and_fits_the_anchor(tmp_path, 
         with open_session(bus) as session:
             arm = ArmWatch(session, bus.topics)
             quest.start()
+            free = HandPlacer(quest, pinch=1.0, hand="left", origin=(-0.3, 1.2, -0.4))
+            quest.set_pinch(0.0, "left")
+            summon(quest, free, PANEL_AT)
             placer = HandPlacer(quest, pinch=1.0)
             quest.set_pinch(0.0)
-            quest.calibrate("robot")
+            assert press(quest, free, "calibrate-robot") is not None  # from the XR panel
             arrivals, pinches = [], []
             for position in RobotAssistedPoses().positions:
                 assert wait_until(lambda p=position: arm.still_at(kinematics, p), 20.0), \

@@ -2,7 +2,9 @@
 emulated Quest 3's hand (iwer in headless Chromium), the page streams it to the bridge,
 and the robot (simbot, the controller hosted in its loop, the gripper module) takes the
 object. The simulated headset's frames reach only this test, which places the emulated
-hand where they say the palm is; the bridge hears the page alone.
+hand where they say the palm is; the bridge hears the page alone. The person resumes the
+stream from the XR panel with the free hand, then holds the object pinched through the
+handover: the holding hand's pinch presses nothing.
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ from services.headset_bridge.webxr import (
 from shared import headset as hs
 from shared.bus import BusConfig, open_session
 from shared.geometry import make_pose, matrix_to_quat
+from tests.headset_page import HandPlacer, press, summon
 from tests.test_headset_clients_e2e import write_store
 from tests.test_headset_page_e2e import (
+    PANEL_AT,
     TRUE_ANCHOR,
     browser,  # noqa: F401  (the fixture)
     wait_for_page,
@@ -97,10 +101,14 @@ def test_a_handover_fed_through_the_page_succeeds(tmp_path, browser):  # noqa: F
                     client + ["--profile", "authoritative", "--wait", WAIT], tmp_path)
         wait_for_listener(group, endpoint)
         quest = wait_for_page(browser, f"http://127.0.0.1:{web_port}/", group)
-        # Paused until the emulated hand is where the person's is: its default place
-        # must not steer the arm.
-        quest.page.evaluate("window.handoverPage.pause(true)")
+        # Paused (the 2D page's button, before the session) until the emulated hand is
+        # where the person's is: its default place must not steer the arm. Resumed from
+        # the XR panel, which the free left hand calls.
+        quest.page.click("#pause")
         quest.start()
+        free = HandPlacer(quest, pinch=1.0, hand="left", origin=(-0.3, 1.2, -0.4))
+        quest.set_pinch(0.0, "left")
+        summon(quest, free, PANEL_AT)
         driver = HandDriver(quest)
         with open_session(bus) as session:
             watcher = Watcher(session, bus.topics)
@@ -116,14 +124,21 @@ def test_a_handover_fed_through_the_page_succeeds(tmp_path, browser):  # noqa: F
                         quest.settle(0.2)
                         placement_error = np.linalg.norm(driver.palm_now()[:3, 3]
                                                          - placed[:3, 3])
-                        quest.page.evaluate("window.handoverPage.pause(false)")
+                        resumed = press(quest, free, "pause")
+                        # The person holds the object pinched from here on: a long pinch
+                        # of the holding hand, which must neither press nor summon.
+                        quest.set_pinch(1.0)
                 quest.settle(0.01)
             outcome = watcher.outcome
             shown = quest.view()["state"]
+            controls = quest.controls()
             watcher.close()
     assert placement_error is not None and placement_error < 0.002, placement_error
     assert outcome is not None, "no verdict from the simulated person"
     assert outcome.success, outcome.failure
     assert 0.5 < outcome.t_a < 20.0
     assert shown in ("grasping", "done"), shown  # what the person saw at the end
+    assert resumed is not None  # the one press: resume, from the free hand
+    assert [p["id"] for p in controls["presses"]] == ["pause"], controls["presses"]
+    assert controls["shown"], "the holding hand's long pinch dismissed the panel"
     assert not quest.errors

@@ -14,6 +14,9 @@ from services.headset_bridge.webxr import (
     MIDDLE_PROXIMAL,
     CalibrateMessage,
     HandsMessage,
+    HoldingHandMessage,
+    MenuRequest,
+    ObjectMessage,
     PageError,
     PageHand,
     decode_page_message,
@@ -73,6 +76,12 @@ def test_good_messages_decode():
     msg = decode_page_message(msgpack.packb({"v": 1, "type": "calibrate", "action": "start",
                                              "method": "touch"}))
     assert msg == CalibrateMessage("start", "touch")
+    # The XR panel's: what the menu offers, which object, which hand holds it.
+    assert decode_page_message(msgpack.packb({"v": 1, "type": "menu"})) == MenuRequest()
+    assert decode_page_message(msgpack.packb({"v": 1, "type": "object", "name": "mug"})) \
+        == ObjectMessage("mug")
+    assert decode_page_message(msgpack.packb({"v": 1, "type": "hand", "hand": "left"})) \
+        == HoldingHandMessage("left")
 
 
 @pytest.mark.parametrize("body, reason", [
@@ -87,6 +96,10 @@ def test_good_messages_decode():
     (_hands(hand={"poses": np.full(400, np.nan, "<f4").tobytes()}), "non-finite"),
     (_hands(hand={"poses": np.full(400, 2.0, "<f4").tobytes()}), "not a rigid transform"),
     ({"v": 1, "type": "calibrate", "action": "start", "method": "guess"}, "is not one of"),
+    ({"v": 1, "type": "hand", "hand": "third"}, "is not one of"),
+    ({"v": 1, "type": "object", "name": 3}, "expected a string"),
+    ({"v": 1, "type": "object", "name": "x" * 65}, "at most 64"),
+    ({"v": 1, "type": "object"}, "name"),
 ])
 def test_bad_messages_are_refused_with_the_reason(body, reason):
     with pytest.raises(PageError, match=reason):

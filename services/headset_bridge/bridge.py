@@ -65,6 +65,8 @@ class BridgeService(Node):
         self.catalog = load_catalog()
         self.core = BridgeCore(lookup(object_name, self.catalog))
         self.object_name = object_name
+        self.object_names = tuple(self.catalog)
+        self.holding_hand = self.options.hand  # the page's XR panel may change it
         self.admission = Admission(self.counters, self.log, Refusals(self.counters, self.log),
                                    FloodGuard(), HeadsetPairing(), self.capture, self._event)
         self.udp = UdpEndpoint(udp, self.options.pairing_file, self.admission)
@@ -79,6 +81,7 @@ class BridgeService(Node):
                                        self.calibration, self.admission, self.listening,
                                        self.preview_seq, self)
         self.pub_target = self.publisher("hand_target")
+        self.pub_object = self.publisher("object_selection")  # a choice made in the headset
         self.drive = CalibrationDrive(session, topics, self.counters, self.log,
                                       self.calibration, self.pub_target)
         self.pub_skeleton = self.outlet("hand_skeleton")
@@ -95,7 +98,7 @@ class BridgeService(Node):
         while not stop.is_set():
             busy = self._tick_lockstep() if self.timing == "lockstep" else self._tick_realtime()
             for sel in self.inbox_object.drain():
-                self._select(sel.object)
+                self.select_object(sel.object)
             for preview in self.inbox_preview.drain():
                 self._send_preview(preview)
             self.health.maybe_publish(clock.now())
@@ -162,7 +165,7 @@ class BridgeService(Node):
         """A good hand of the paired headset: skeleton, core, tracking events."""
         if self.pub_skeleton.wanted:
             self._publish_skeleton(hand, now)
-        if hand.hand != self.options.hand:
+        if hand.hand != self.holding_hand:
             return  # the other hand is drawn, not followed
         was_tracking = self.core.last is not None and self.core.last.tracking
         out = self.core.on_hand(hand, now)
@@ -189,6 +192,37 @@ class BridgeService(Node):
     def tracking(self) -> bool | None:
         return None if self.core.last is None else self.core.last.tracking
 
+    def select_object(self, name: str, announce: bool = False) -> str | None:
+        """The person names the object they hold (Zenoh's ObjectSelection, or the page's
+        XR panel: `announce` then puts it on Zenoh as an ObjectSelection too, for the
+        recording and any other node); why not, for a name the catalog lacks."""
+        if name == self.object_name:
+            return None  # held already (our own announcement, heard back)
+        try:
+            obj = lookup(name, self.catalog)
+        except ConfigError as exc:
+            self.counters.error("rejected.object", str(exc))
+            self._event("object_refused", "warning", str(exc))
+            return str(exc)
+        self.core.set_object(obj)
+        self.object_name = name
+        self._event("object", "info", f"the person holds {name}")
+        if announce:
+            self.pub_object.put(m.ObjectSelection(stamp=clock.now(), object=name))
+        return None
+
+    def set_holding_hand(self, hand: str, now: float) -> None:
+        """The object is in the other hand now: the target follows it from its next frame
+        (tracking is lost until then: the palm jumps from one hand to the other)."""
+        if hand == self.holding_hand:
+            return
+        self.holding_hand = hand
+        if self.core.last is not None and self.core.last.tracking:
+            lost = self.core.lose(now)
+            self._lost(lost)
+            self._publish(lost, clock.now())
+        self._event("holding_hand", "info", f"the {hand} hand holds {self.object_name}")
+
     # --- out -----------------------------------------------------------------------------
 
     def _publish_skeleton(self, hand: Hand, now: float) -> None:
@@ -201,16 +235,6 @@ class BridgeService(Node):
     def _publish(self, out: BridgeOutput, stamp: float) -> None:
         self._published_t = time.monotonic()
         self.pub_target.put(self.targets.make(out, stamp, self.object_name))
-
-    def _select(self, name: str) -> None:
-        try:
-            self.core.set_object(lookup(name, self.catalog))
-        except ConfigError as exc:
-            self.counters.error("rejected.object", str(exc))
-            self._event("object_refused", "warning", str(exc))
-            return
-        self.object_name = name
-        self._event("object", "info", f"the person holds {name}")
 
     def _send_preview(self, p: m.GraspPreview) -> None:
         if self.sessions.on_preview(p):

@@ -7,7 +7,8 @@ heard (web.py); of the paired, one headset at a time (admission.py). These clien
 no spatial anchor: each hand, in robot axes in the headset's frame (webxr.py, hts.py),
 goes to the robot base frame through the client's calibrated anchor (headsets.py), and
 pinches of the holding hand drive a calibration. The page is told the handover's state
-(status.py) and shown the robot's grasp preview.
+(status.py) and shown the robot's grasp preview; its controls in XR say which object is
+held and in which hand.
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ from services.headset_bridge.webxr import (
     CalibrateMessage,
     DrawnMessage,
     HandsMessage,
+    HoldingHandMessage,
+    MenuRequest,
+    ObjectMessage,
     SessionMessage,
     encode_to_page,
     matrix_to_pose7,
@@ -54,6 +58,17 @@ class Bridge(Protocol):
 
     def tracking(self) -> bool | None:
         """Whether the hand is tracked (None: never seen)."""
+
+    holding_hand: str  # which hand holds the object (left, right): the one followed
+    object_name: str  # the catalog name of the object it holds
+    object_names: tuple[str, ...]  # the catalog's, for the page's object button
+
+    def select_object(self, name: str, announce: bool = False) -> str | None:
+        """The person holds `name` now (`announce`: as an ObjectSelection on Zenoh too);
+        None, or why not (not in the catalog)."""
+
+    def set_holding_hand(self, hand: str, now: float) -> None:
+        """The object is in `hand` now; the other one presses the page's controls."""
 
 
 def open_clients(options: ClientOptions, log: logging.Logger) -> list:
@@ -140,10 +155,26 @@ class ClientSessions:
                 self.bridge.headset_left(a.peer, now)
         elif isinstance(msg, CalibrateMessage):
             self.send_page(self.calibration.request(client.kind, msg.action, msg.method))
+        elif isinstance(msg, MenuRequest | ObjectMessage | HoldingHandMessage):
+            self._on_control(msg, now)
+
+    def _on_control(self, msg, now: float) -> None:
+        """The page's controls: what they offer, which object, which hand; each answered
+        with the menu as the bridge now has it (the panel shows what the robot will act
+        on)."""
+        if isinstance(msg, ObjectMessage):
+            refused = self.bridge.select_object(msg.name, announce=True)
+            if refused is not None:
+                self.send_page(encode_to_page("refused", reason=refused))
+        elif isinstance(msg, HoldingHandMessage):
+            self.bridge.set_holding_hand(msg.hand, now)
+        self.send_page(encode_to_page("menu", objects=list(self.bridge.object_names),
+                                      object=self.bridge.object_name,
+                                      hand=self.bridge.holding_hand))
 
     def _on_page_hands(self, client, msg: HandsMessage, now: float) -> None:
         for hand in msg.hands:
-            if hand.hand == self.options.hand and hand.tracked:
+            if hand.hand == self.bridge.holding_hand and hand.tracked:
                 self.send_page(self.calibration.on_fingertips(client.kind, now,
                                                               *hand.fingertips()))
         anchor = self.calibration.anchor(client.kind)
@@ -154,14 +185,14 @@ class ClientSessions:
             self._on_client_hand(webxr.to_headset_hand(hand, msg.seq, msg.t), anchor, now)
         if not msg.hands and self.bridge.tracking() is not None:
             # The page sees no hand at all: the holding hand is not tracked.
-            self.bridge.on_hand(untracked(self.options.hand, msg.seq, msg.t), now)
+            self.bridge.on_hand(untracked(self.bridge.holding_hand, msg.seq, msg.t), now)
 
     def _on_hts_hand(self, client, hand: hts.HtsHand, now: float) -> None:
         anchor = self.calibration.anchor(client.kind)
         t = now if hand.send_time_ns is None else hand.send_time_ns * 1e-9
         seen = hts.to_headset_hand(hand, self._client_seq, t)
         self._client_seq += 1
-        tips = seen.fingertips() if hand.hand == self.options.hand else None
+        tips = seen.fingertips() if hand.hand == self.bridge.holding_hand else None
         if tips is not None:
             self.calibration.on_fingertips(client.kind, now, *tips)
         if anchor is None:
@@ -174,7 +205,7 @@ class ClientSessions:
         hand's, calibrated), so that `handover replay` plays a real headset's session
         back like a simulated one; then, in the robot base frame, as any hand."""
         capture = self.admission.capture
-        if capture is not None and seen.hand == self.options.hand:
+        if capture is not None and seen.hand == self.bridge.holding_hand:
             capture.write(now, encode_hand(seen.unity_frame(anchor)))
         self.bridge.on_hand(seen.relative_to(anchor), now)
 

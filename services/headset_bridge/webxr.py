@@ -183,11 +183,34 @@ class DrawnMessage:
     state: str
 
 
+@dataclass(frozen=True)
+class MenuRequest:
+    """The page asks what its controls offer: the catalog's objects, the one held, the
+    holding hand (the bridge answers with a "menu" message)."""
+
+
+@dataclass(frozen=True)
+class ObjectMessage:
+    """The person says which object they hold (the XR panel's object button)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class HoldingHandMessage:
+    """The person says which hand holds the object; the other one presses the controls."""
+
+    hand: str
+
+
 _FIELDS = {
     "hands": {"seq", "t", "hands"},
     "session": {"state", "mode"},
     "calibrate": {"action", "method"},
     "drawn": {"seq", "ghost", "heading", "state"},
+    "menu": set(),
+    "object": {"name"},
+    "hand": {"hand"},
 }
 _HAND_FIELDS = {"hand", "tracked", "poses", "radii", "valid"}
 
@@ -208,6 +231,12 @@ def decode_page_message(data: bytes):
     if kind == "calibrate":
         return CalibrateMessage(_choice(body, "action", CALIBRATION_ACTIONS),
                                 _choice(body, "method", CALIBRATION_METHODS))
+    if kind == "menu":
+        return MenuRequest()
+    if kind == "object":
+        return ObjectMessage(_text(body, "name"))
+    if kind == "hand":
+        return HoldingHandMessage(_choice(body, "hand", hs.HANDS))
     return DrawnMessage(_count(body, "seq"), _flag(body, "ghost"), _flag(body, "heading"),
                         _text(body, "state"))
 

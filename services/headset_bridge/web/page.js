@@ -34,6 +34,11 @@ if (params.get('emulate') === 'quest3') {
 const view = {
   state: 'waiting', text: 'waiting for the robot', preview: null, calibration: null,
   drawnFrames: 0, lastDrawn: null, lastJoints: {}, framesDropped: 0, paused: false,
+  // The bridge's menu: the catalog's objects, the one held, the holding hand.
+  menu: { objects: [], object: '', hand: 'right' },
+  // The XR controls as drawn (read by tests and the developer console): whether shown,
+  // each button's centre (page space), and every press with its frame time.
+  controls: { shown: false, buttons: {}, presses: [] },
 };
 
 function gripperGhost(opacity, wire) {
@@ -123,6 +128,7 @@ function connect() {
   socket.onopen = () => {
     opened = true;
     statusBox.textContent = 'connected to the bridge';
+    send({ type: 'menu' });
     for (const id of ['start', 'calibrate-touch', 'calibrate-robot', 'check', 'pause']) {
       document.getElementById(id).disabled = false;
     }
@@ -164,6 +170,9 @@ function onBridge(msg) {
     view.text = msg.text;
   } else if (msg.type === 'refused') {
     view.text = `refused: ${msg.reason}`;
+  } else if (msg.type === 'menu') {
+    view.menu = { objects: msg.objects, object: msg.object, hand: msg.hand };
+    controls.refresh();
   }
   statusBox.textContent = view.text;
 }
@@ -235,6 +244,7 @@ function onFrame(time, frame) {
     // Paused, the robot is not steered (the bridge sees the hand lost); the page still
     // draws what the robot intends.
     if (!view.paused) send({ type: 'hands', seq: frameSeq, t: time / 1000, hands });
+    controls.onFrame(time, freeHandPinch(hands));
   }
   draw();
   renderer.render(scene, renderer.xr.getCamera());
@@ -299,21 +309,215 @@ function check() {
   return start();
 }
 
+// --- the controls in XR ------------------------------------------------------------------
+// Once immersive, the 2D page is gone (on a Quest it is not shown; in the emulator the XR
+// canvas covers it): the person reaches these with the free hand, the one not holding the
+// object. A long pinch (SUMMON_MS) away from the panel summons it there, pinned in the room
+// and facing them; another long pinch, or its Hide button, dismisses it. A pinch on a
+// button presses it as the fingers close, once: not again until they open (hysteresis
+// between PINCH_CLOSED_M and PINCH_OPEN_M). The holding hand's pinches are never read
+// here: they are its grip on the object, and calibration's touch points.
+const THUMB_TIP = 4, INDEX_TIP = 9;  // WebXR joints
+const PINCH_CLOSED_M = 0.015, PINCH_OPEN_M = 0.03;
+const SUMMON_MS = 700;
+const PRESS_DEPTH_M = 0.05;  // how far in front of or behind the panel a pinch presses
+const LIT_MS = 400;  // a pressed button shows it this long
+const BUTTON_W = 0.135, BUTTON_H = 0.05, BUTTON_GAP = 0.01;
+const BUTTONS = [  // id, row, column
+  ['pause', 0, 0], ['hide', 0, 1],
+  ['object', 1, 0], ['hand', 1, 1],
+  ['calibrate-touch', 2, 0], ['calibrate-robot', 2, 1],
+  ['check', 3, 0], ['end', 3, 1],
+];
+
+function buttonLabel(id) {
+  switch (id) {
+    case 'pause': return view.paused ? 'Resume streaming' : 'Pause streaming';
+    case 'hide': return 'Hide controls';
+    case 'object': return `Object: ${view.menu.object || '?'} >`;
+    case 'hand': return `In my ${view.menu.hand} hand >`;
+    case 'calibrate-touch': return 'Calibrate: touch';
+    case 'calibrate-robot': return 'Calibrate: robot';
+    case 'check': return 'Check calibration';
+    default: return 'End session';
+  }
+}
+
+// The panel is one opaque quad with one canvas (buttons drawn on it): one draw call and no
+// blending, so that it costs the frame little (scripts/bench_page.py).
+const PX_PER_M = 1536;  // canvas pixels per metre of panel: 1 px per 0.65 mm
+const PANEL_W = 2 * BUTTON_W + 3 * BUTTON_GAP, PANEL_H = 4 * BUTTON_H + 5 * BUTTON_GAP;
+
+function buttonCentre(row, column) {
+  // In the panel's frame (m): x right, y up, the panel's centre at 0.
+  return [(column - 0.5) * (BUTTON_W + BUTTON_GAP), (1.5 - row) * (BUTTON_H + BUTTON_GAP)];
+}
+
+function panelMesh() {
+  const canvas = document.createElement('canvas');
+  canvas.width = Math.round(PANEL_W * PX_PER_M / 4) * 4;
+  canvas.height = Math.round(PANEL_H * PX_PER_M / 4) * 4;
+  const texture = new THREE.CanvasTexture(canvas);
+  // Seen from arm's length the canvas is about as fine as the display: no mipmaps to
+  // build on every redraw, one texture read per pixel.
+  texture.generateMipmaps = false;
+  texture.minFilter = THREE.LinearFilter;
+  const mesh = new THREE.Mesh(new THREE.PlaneGeometry(PANEL_W, PANEL_H),
+    new THREE.MeshBasicMaterial({ map: texture }));
+  mesh.userData = { canvas, texture, drawn: '' };
+  return mesh;
+}
+
+function drawPanel(mesh, labels, lit) {
+  const key = `${labels.join('|')}|${lit}`;
+  if (mesh.userData.drawn === key) return;
+  mesh.userData.drawn = key;
+  const { canvas, texture } = mesh.userData;
+  const ctx = canvas.getContext('2d');
+  const px = canvas.width / PANEL_W;
+  ctx.fillStyle = '#101010';
+  ctx.fillRect(0, 0, canvas.width, canvas.height);
+  ctx.font = `bold ${Math.round(0.017 * px)}px sans-serif`;
+  ctx.textAlign = 'center';
+  ctx.textBaseline = 'middle';
+  BUTTONS.forEach(([id, row, column], i) => {
+    const [x, y] = buttonCentre(row, column);
+    const cx = (x + PANEL_W / 2) * px, cy = (PANEL_H / 2 - y) * px;
+    const w = BUTTON_W * px, h = BUTTON_H * px;
+    ctx.fillStyle = id === lit ? '#33ccff' : '#2a2a2a';
+    ctx.fillRect(cx - w / 2, cy - h / 2, w, h);
+    ctx.strokeStyle = '#33ccff';
+    ctx.lineWidth = 6;
+    ctx.strokeRect(cx - w / 2 + 3, cy - h / 2 + 3, w - 6, h - 6);
+    ctx.fillStyle = id === lit ? '#000000' : '#ffffff';
+    ctx.fillText(labels[i], cx, cy, w - 20);
+  });
+  texture.needsUpdate = true;
+}
+
+const controlsPanel = panelMesh();
+controlsPanel.visible = false;
+scene.add(controlsPanel);
+
+function freeHandPinch(hands) {
+  // The free hand's thumb and index tips: how far apart, and the point between them.
+  const free = view.menu.hand === 'left' ? 'right' : 'left';
+  const hand = hands.find((h) => h.hand === free);
+  if (!hand || !hand.tracked) return null;
+  const p = poseBuffers[free];
+  const at = (j) => new THREE.Vector3(p[16 * j + 12], p[16 * j + 13], p[16 * j + 14]);
+  const thumb = at(THUMB_TIP), index = at(INDEX_TIP);
+  return { gap: thumb.distanceTo(index), point: thumb.add(index).multiplyScalar(0.5) };
+}
+
+function nextObject() {
+  const { objects, object } = view.menu;
+  return objects.length ? objects[(objects.indexOf(object) + 1) % objects.length] : null;
+}
+
+const ACTIONS = {
+  pause: () => setPaused(!view.paused),
+  hide: () => controls.show(null),
+  object: () => { const name = nextObject(); if (name) send({ type: 'object', name }); },
+  hand: () => send({ type: 'hand', hand: view.menu.hand === 'left' ? 'right' : 'left' }),
+  'calibrate-touch': () => calibrate('touch'),
+  'calibrate-robot': () => calibrate('robot'),
+  check: () => check(),
+  end: () => (session ? session.end() : null),
+};
+
+const controls = {
+  pinching: false, since: 0, used: false, lit: null, litUntil: 0,
+
+  onFrame(time, pinch) {
+    if (this.lit && time >= this.litUntil) {
+      this.lit = null;
+      this.refresh();
+    }
+    if (!pinch) {  // the free hand not tracked: its next pinch starts afresh
+      this.pinching = false;
+      return;
+    }
+    if (!this.pinching && pinch.gap < PINCH_CLOSED_M) {
+      this.pinching = true;
+      this.since = time;
+      const id = this.buttonAt(pinch.point);
+      this.used = Boolean(id);
+      if (id) this.press(id, time);
+    } else if (this.pinching && pinch.gap > PINCH_OPEN_M) {
+      this.pinching = false;
+    } else if (this.pinching && !this.used && time - this.since >= SUMMON_MS) {
+      this.used = true;  // a long pinch away from every button
+      this.show(controlsPanel.visible ? null : pinch.point);
+    }
+  },
+
+  buttonAt(point) {
+    if (!controlsPanel.visible) return null;
+    const local = controlsPanel.worldToLocal(point.clone());
+    if (Math.abs(local.z) > PRESS_DEPTH_M) return null;
+    for (const [id, row, column] of BUTTONS) {
+      const [x, y] = buttonCentre(row, column);
+      if (Math.abs(local.x - x) <= BUTTON_W / 2 && Math.abs(local.y - y) <= BUTTON_H / 2) {
+        return id;
+      }
+    }
+    return null;
+  },
+
+  press(id, time) {
+    view.controls.presses.push({ id, t: time, at: performance.now() });
+    this.lit = id;
+    this.litUntil = time + LIT_MS;
+    ACTIONS[id]();
+    this.refresh();
+  },
+
+  show(point) {
+    // At `point`, facing the person's eyes (tilted up toward them when held low); null
+    // hides it.
+    controlsPanel.visible = Boolean(point);
+    if (point) {
+      controlsPanel.position.copy(point);
+      controlsPanel.lookAt(renderer.xr.getCamera().position);
+    }
+    this.refresh();
+  },
+
+  refresh() {
+    drawPanel(controlsPanel, BUTTONS.map(([id]) => buttonLabel(id)), this.lit);
+    controlsPanel.updateMatrixWorld(true);
+    const buttons = {};
+    if (controlsPanel.visible) {
+      for (const [id, row, column] of BUTTONS) {
+        const [x, y] = buttonCentre(row, column);
+        buttons[id] = controlsPanel.localToWorld(new THREE.Vector3(x, y, 0)).toArray();
+      }
+    }
+    view.controls.shown = controlsPanel.visible;
+    view.controls.buttons = buttons;
+  },
+};
+controls.refresh();
+
+function setPaused(paused) {
+  view.paused = paused;
+  document.getElementById('pause').textContent = paused ? 'Resume streaming' : 'Pause streaming';
+  controls.refresh();
+}
+
 document.getElementById('start').onclick = () => start();
 document.getElementById('calibrate-touch').onclick = () => calibrate('touch');
 document.getElementById('calibrate-robot').onclick = () => calibrate('robot');
 document.getElementById('check').onclick = () => check();
-document.getElementById('pause').onclick = (event) => {
-  view.paused = !view.paused;
-  event.target.textContent = view.paused ? 'Resume streaming' : 'Pause streaming';
-};
+document.getElementById('pause').onclick = () => setPaused(!view.paused);
 
 // For tests and for a developer driving the emulator from the console.
 window.handoverPage = {
   start, calibrate, check, view, emulator,
   undo: () => send({ type: 'calibrate', action: 'undo', method: 'touch' }),
   end: () => (session ? session.end() : null),
-  pause: (paused = true) => { view.paused = paused; },
+  pause: (paused = true) => setPaused(paused),
   get connected() { return Boolean(socket && socket.readyState === WebSocket.OPEN); },
   get inSession() { return Boolean(session); },
 };
