@@ -62,6 +62,10 @@ def fingertip_offsets(width: float) -> np.ndarray:
 HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
 SWAP_BELOW = 0.1  # rad: the finger order in use is given up with less room than this ...
 SWAP_ROOM = 0.3  # rad: ... for one that leaves joint 7 at least this much
+# rad: a first order that turns the whole hand this much less than the other is taken
+# when both leave joint 7 SWAP_ROOM (a flat wrench taken along its bar: 161 degrees one
+# way, 90 the other; the long turn stalled the arm at joint 5's limit, 0 of 10).
+SWAP_TURN_GAP = math.radians(30.0)
 
 
 def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
@@ -75,6 +79,20 @@ def wrist_turn(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> float:
     z0, z1, z2 = g[0][2], g[1][2], g[2][2]
     sine = (y1 * t2 - y2 * t1) * z0 + (y2 * t0 - y0 * t2) * z1 + (y0 * t1 - y1 * t0) * z2
     return math.atan2(sine, y0 * t0 + y1 * t1 + y2 * t2)
+
+
+def hand_turns(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray) -> tuple[float, float]:
+    """(rad) The whole rotation from the TCP's orientation to the grasp's, and to the
+    grasp's half turn about its z axis (the fingers swapped)."""
+    # On floats: once per hand frame inside the 1 kHz loop. trace(R^T G) by columns; the
+    # half turn negates G's first two.
+    r, g = tcp_rotation.tolist(), grasp_rotation.tolist()
+    cols = [r[0][c] * g[0][c] + r[1][c] * g[1][c] + r[2][c] * g[2][c] for c in range(3)]
+
+    def angle(trace: float) -> float:
+        return math.acos(max(-1.0, min(1.0, 0.5 * (trace - 1.0))))
+
+    return angle(cols[0] + cols[1] + cols[2]), angle(cols[2] - cols[0] - cols[1])
 
 
 def grasp_tilt(tcp_rotation: np.ndarray, grasp_rotation: np.ndarray, limit: float) -> float:
@@ -102,7 +120,9 @@ def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray
     joint 7 at q7 (rad) and the TCP's rotation now. First (swapped None): the order that
     leaves joint 7 the more room to its limits once turned. Then the order in use is kept
     unless it would bring joint 7 within SWAP_BELOW of a limit and the other keeps
-    SWAP_ROOM: a swap turns the wrist the other way, which costs time."""
+    SWAP_ROOM: a swap turns the wrist the other way, which costs time. A first choice
+    where both orders leave SWAP_ROOM takes the one that turns the whole hand less, if
+    by SWAP_TURN_GAP: joint 7's room does not see the arm's other joints turning."""
     turn = wrist_turn(tcp_rotation, grasp_rotation)
     other = turn - math.pi if turn > 0 else turn + math.pi
     lo, hi = limits.q_min[6], limits.q_max[6]
@@ -111,6 +131,10 @@ def swap_fingers(q7: float, tcp_rotation: np.ndarray, grasp_rotation: np.ndarray
         return min(q7 + a - lo, hi - q7 - a)
 
     if swapped is None:
+        if min(room(turn), room(other)) >= SWAP_ROOM:
+            as_is, half_turned = hand_turns(tcp_rotation, grasp_rotation)
+            if abs(as_is - half_turned) >= SWAP_TURN_GAP:
+                return half_turned < as_is
         return room(other) > room(turn)
     now, alternative = (other, turn) if swapped else (turn, other)
     if room(now) < SWAP_BELOW and room(alternative) > SWAP_ROOM:

@@ -7,8 +7,15 @@ import mujoco
 import numpy as np
 import pytest
 
+from handover.episode import run_episode
 from services.simbot.model import ArmSim, build_spec
-from services.simbot.scene import HumanScene, add_human
+from services.simbot.scene import (
+    DEFAULT_CONTACT_TIME_S,
+    LIGHT_CONTACT_MASS_KG,
+    OBJECT_BODY,
+    HumanScene,
+    add_human,
+)
 from shared.catalog import load_catalog
 from shared.geometry import axis_angle_to_matrix, make_pose
 from shared.kinematics import FrankaKinematics
@@ -123,3 +130,31 @@ def test_the_hand_the_robot_can_touch_is_the_hand_the_headset_reports():
     thumb_tip = open_hand_offsets()[5]
     assert thumb_tip[1] < -0.05  # a right hand: the thumb on the palm frame's -y
     assert human.distance_to_hand(palm[:3, 3] + palm[:3, :3] @ thumb_tip) == 0.0
+
+
+def object_solref(name: str) -> np.ndarray:
+    model = scene(make_pose(np.array([0.6, 0.0, 0.3]), np.eye(3)), name)[0]
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    return model.geom_solref[list(model.geom_bodyid).index(body)]
+
+
+def test_a_light_object_is_as_stiff_to_squeeze_as_the_spoon():
+    """MuJoCo sets a contact's stiffness per unit of mass (solref's time constant): the
+    15 g pen's is shortened so that mass / tau^2, its stiffness in force, is that of an
+    object of LIGHT_CONTACT_MASS_KG (the spoon's 40 g); the spoon and heavier objects
+    keep MuJoCo's default."""
+    pen = load_catalog()["pen"]
+    tau, ratio = object_solref("pen")
+    assert ratio == 1.0 and tau < DEFAULT_CONTACT_TIME_S
+    assert pen.mass / tau ** 2 == pytest.approx(LIGHT_CONTACT_MASS_KG
+                                                / DEFAULT_CONTACT_TIME_S ** 2)
+    for name in ("spoon", "cardboard_box"):
+        assert object_solref(name)[0] == pytest.approx(DEFAULT_CONTACT_TIME_S)
+
+
+def test_a_pen_squeezed_by_the_fingers_is_held_and_handed_over():
+    """The 15 g pen, held across the palm: with MuJoCo's mass-scaled contact the
+    Franka Hand's 20 N sank the pads through it (the fingers closed to 0.4 cm on its
+    1.2 cm) and it fell, in all 20 of the wide set's trials."""
+    result = run_episode("pen", "rotation", 1)
+    assert result.success, result.failure

@@ -32,6 +32,13 @@ OBJECT_CONTYPE, OBJECT_CONAFFINITY = 2, 3
 # this: far above the narrow phase's own tolerance (MuJoCo's ccd_tolerance, 1e-6 m), so a
 # pair left out would have measured at least that distance.
 BOUND_SLACK_M = 1e-5
+# MuJoCo's soft contacts are set in acceleration (solref's time constant, 20 ms by default):
+# in force they are as stiff as the object is heavy. The Franka Hand's 20 N squeeze sank
+# the pads 4.6 mm into each side of the 15 g pen, the fingers closed to 0.4 cm on its
+# 1.2 cm and it fell (0 of 20). An object lighter than this gets a shorter time constant,
+# as stiff in force as an object of this mass (the spoon, the lightest of the paper's).
+LIGHT_CONTACT_MASS_KG = 0.04
+DEFAULT_CONTACT_TIME_S = 0.02  # MuJoCo's solref[0]
 SHAPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
           "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
 
@@ -62,12 +69,23 @@ def add_human(spec: mujoco.MjSpec, obj: CatalogObject, palm: np.ndarray) -> None
         g.friction, g.condim = [obj.friction, 0.005, 0.0001], 4
         g.contype, g.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
         g.rgba = [0.8, 0.6, 0.3, 1.0]
+        if obj.mass < LIGHT_CONTACT_MASS_KG:
+            g.solref = [contact_time_constant(obj.mass), 1.0]
     # Weld data: anchor (3), relative pose (3 + 4; all zeros: take it from the model's
     # reference configuration, i.e. as placed here), torque scale.
     weld = spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name=HOLD_WELD,
                              name1=OBJECT_BODY, name2=HAND_BODY,
                              objtype=mujoco.mjtObj.mjOBJ_BODY, data=[0.0] * 10 + [1.0, 0.0])
     weld.solref = [0.005, 1.0]  # a firm grip: 5 ms time constant (MuJoCo's default: 20)
+
+
+def contact_time_constant(mass: float) -> float:
+    """solref's time constant (s) for an object of `mass` (kg): MuJoCo's default, or for
+    one lighter than LIGHT_CONTACT_MASS_KG the shorter one that makes its contact as stiff
+    in force (stiffness in acceleration ~ 1 / tau^2, in force ~ mass / tau^2)."""
+    if mass >= LIGHT_CONTACT_MASS_KG:
+        return DEFAULT_CONTACT_TIME_S
+    return DEFAULT_CONTACT_TIME_S * math.sqrt(mass / LIGHT_CONTACT_MASS_KG)
 
 
 def _object_geoms(spec: mujoco.MjSpec, body: mujoco.MjsBody, obj: CatalogObject) -> list:
@@ -145,15 +163,18 @@ class HumanScene:
     def regrasp(self, palm: np.ndarray, object_in_palm: np.ndarray) -> None:
         """The hand at `palm` holds the object again, at `object_in_palm` (the pose the
         hold was made with, so that the weld starts satisfied), at rest."""
-        joint = int(self.model.body_jntadr[self.object])
-        qpos, dof = int(self.model.jnt_qposadr[joint]), int(self.model.jnt_dofadr[joint])
-        pose = palm @ object_in_palm
-        self.data.qpos[qpos:qpos + 3] = pose[:3, 3]
-        self.data.qpos[qpos + 3:qpos + 7] = _wxyz(matrix_to_quat(pose[:3, :3]))
-        self.data.qvel[dof:dof + 6] = 0.0
+        self.place_object(palm @ object_in_palm)
         self._rotation = None
         self.move_hand(palm)
         self.data.eq_active[self.weld] = 1
+
+    def place_object(self, pose: np.ndarray) -> None:
+        """Put the object at the 4x4 pose (base frame), at rest."""
+        joint = int(self.model.body_jntadr[self.object])
+        qpos, dof = int(self.model.jnt_qposadr[joint]), int(self.model.jnt_dofadr[joint])
+        self.data.qpos[qpos:qpos + 3] = pose[:3, 3]
+        self.data.qpos[qpos + 3:qpos + 7] = _wxyz(matrix_to_quat(pose[:3, :3]))
+        self.data.qvel[dof:dof + 6] = 0.0
 
     @property
     def held(self) -> bool:
