@@ -14,6 +14,12 @@ from pathlib import Path
 from handover.procs import ServiceGroup, free_port
 from shared.bus import BusConfig, open_session
 
+# The longest a test waits on a command it runs (a bench, a study, a Ray head) before it
+# calls it hung. `scripts/test --full` runs the unit tests as SCHED_IDLE beside the
+# soak, on the half core its cell leaves: a 36-trial quick bench then takes 5-10
+# minutes instead of one (CI, 2026-12-25: killed at 300 s with nothing wrong).
+HANG_GUARD_S = 1500
+
 
 @contextmanager
 def cell(timing: str, log_dir: Path, controller_args: tuple[str, ...] = (),

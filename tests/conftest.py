@@ -16,6 +16,7 @@ from shared.geometry import axis_angle_to_matrix
 from shared.kinematics import FrankaKinematics
 from shared.params import load_profile
 from shared.robot import READY_Q
+from tests.cell import HANG_GUARD_S
 
 # Property tests: locally, failing examples are kept in .hypothesis/ and tried first next
 # time; under CI=true the examples are the same every run (derandomised), so a red run
@@ -50,7 +51,7 @@ def quick_bench(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     out = tmp_path_factory.mktemp("quick-bench")
     done = subprocess.run([sys.executable, "-m", "handover", "bench", "--quick", "--jobs", "2",
                            "--out", str(out)], cwd=REPO_ROOT, capture_output=True, text=True,
-                          timeout=300)  # a hang guard: a shared 2-core VM is slow
+                          timeout=HANG_GUARD_S)
     return out, done
 
 

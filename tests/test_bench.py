@@ -21,6 +21,7 @@ from handover.procs import REPO_ROOT
 from shared.catalog import load_catalog
 from shared.paper import METRICS
 from shared.params import ConfigError
+from tests.cell import HANG_GUARD_S
 
 
 def record(controller="vmc", success=True, t_a=2.0, failure=None, seed=0, obj="banana",
@@ -276,7 +277,7 @@ def test_quick_bench_writes_everything_and_vmc_hands_every_object_over_on_seeds_
     (tmp_path / "report.md").unlink()
     again = subprocess.run([sys.executable, "-m", "handover", "bench", "--rerender", "--out",
                             str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
-                           timeout=60)
+                           timeout=HANG_GUARD_S)
     assert again.returncode == 0, again.stderr
     assert "Table II" in (tmp_path / "report.md").read_text()
 
@@ -285,7 +286,7 @@ def test_profile_controller_and_set_choose_what_runs_and_are_recorded(tmp_path):
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--runs", "1",
                           "--profile", "cooperative", "--controller", "vmc", "--jobs", "2",
                           "--set", "controller.damper.c1=12", "--out", str(tmp_path)],
-                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert out.returncode == 0, out.stderr
     trials = json.loads((tmp_path / "trials.json").read_text())
     assert len(trials) == 4 * 2 + 1  # Experiment I's eight cells and Experiment II, seed 0
@@ -300,7 +301,7 @@ def test_profile_controller_and_set_choose_what_runs_and_are_recorded(tmp_path):
 def test_a_bad_set_key_is_refused_by_name_before_any_trial(tmp_path):
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--set",
                           "controller.damper.c9=1", "--out", str(tmp_path)],
-                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert out.returncode == 2
     assert "c9" in out.stderr
     assert not (tmp_path / "trials.json").exists()
@@ -319,6 +320,7 @@ def test_an_object_set_plans_experiment_one_over_its_objects_only():
 
 
 @pytest.mark.full
+@pytest.mark.batch
 def test_the_wide_sets_quick_bench_reports_the_set_against_its_targets(tmp_path):
     """Every catalog object, both motions, seeds 0 and 1, VMC: every trial runs (none
     raises), and the report judges the set as issue 27 asks (SR, contacts, t_a against
@@ -326,7 +328,7 @@ def test_the_wide_sets_quick_bench_reports_the_set_against_its_targets(tmp_path)
     out = subprocess.run([sys.executable, "-m", "handover", "bench", "--objects", "wide",
                           "--quick", "--controller", "vmc", "--jobs", "2", "--out",
                           str(tmp_path)], cwd=REPO_ROOT, capture_output=True, text=True,
-                         timeout=600)
+                         timeout=HANG_GUARD_S)
     assert out.returncode == 0, out.stderr
     trials = json.loads((tmp_path / "trials.json").read_text())
     catalog = load_catalog()

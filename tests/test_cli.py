@@ -10,11 +10,12 @@ import pytest
 from handover import cli
 from handover.cli import COMMANDS
 from handover.procs import REPO_ROOT
+from tests.cell import HANG_GUARD_S
 
 
 def handover(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "handover", *args], cwd=REPO_ROOT,
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 def test_top_level_help_lists_every_command():

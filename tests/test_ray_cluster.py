@@ -17,7 +17,7 @@ import time
 import pytest
 
 from handover.procs import REPO_ROOT
-from tests.cell import free_port
+from tests.cell import HANG_GUARD_S, free_port
 
 # One cluster for the module, and the quick bench's local run (conftest.quick_bench) beside
 # it: its tests on one xdist worker (scripts/test: loadgroup).
@@ -43,11 +43,11 @@ def cluster(tmp_path_factory):
          "--disable-usage-stats"], env=env, cwd=home, start_new_session=True,
         stdout=subprocess.DEVNULL, stderr=open(home / "head.log", "w"))
     address = f"127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + HANG_GUARD_S
     while subprocess.run([ray, "status", "--address", address], env=env,
                          capture_output=True).returncode != 0:
         assert head.poll() is None, (home / "head.log").read_text()[-2000:]
-        assert time.monotonic() < deadline, "the Ray head did not come up in 60 s"
+        assert time.monotonic() < deadline, f"the Ray head did not come up in {HANG_GUARD_S} s"
         time.sleep(1)
     yield address, env
     os.killpg(head.pid, signal.SIGTERM)
@@ -59,7 +59,7 @@ def cluster(tmp_path_factory):
 
 def handover(env, *args, cwd=REPO_ROOT) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "handover", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 def _trials(path):

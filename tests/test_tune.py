@@ -14,10 +14,12 @@ import pytest
 from handover.procs import REPO_ROOT
 from handover.tuning.study import HELD_OUT_SEEDS
 from shared.params import load_profile
+from tests.cell import HANG_GUARD_S
 
 # One study for the module: its tests on one xdist worker (scripts/test: loadgroup); in
-# --full only (the pure parts of the tuner are tests/test_tuning.py's, in every run).
-pytestmark = [pytest.mark.xdist_group("tune_study"), pytest.mark.full]
+# --full only, beside the end-to-end tests as a `batch` (the pure parts of the tuner are
+# tests/test_tuning.py's, in every run).
+pytestmark = [pytest.mark.xdist_group("tune_study"), pytest.mark.full, pytest.mark.batch]
 
 # Both values of each parameter are worse than the profile's (close_after_s 0.65 s, main
 # spring 29.6 N/m): closing 2 s after activation beats 3 s, a 40 N/m spring beats 10 N/m.
@@ -34,7 +36,7 @@ choices = [10.0, 40.0]
 
 def tune(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "handover", "tune", *args], cwd=REPO_ROOT,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +87,7 @@ def test_the_tuned_profile_loads_and_hands_over(study):
     done = subprocess.run([sys.executable, "-m", "handover", "episode", "--object", "banana",
                            "--motion", "rotation", "--seed", "0", "--profile", str(profile),
                            "--json"], cwd=REPO_ROOT, capture_output=True, text=True,
-                          timeout=300)
+                          timeout=HANG_GUARD_S)
     assert done.returncode == 0, done.stderr
     episode = json.loads(done.stdout)
     assert episode["success"] and episode["profile"] == "authoritative-tuned"
