@@ -237,9 +237,6 @@ class SimbotService(PersonLink, Node):
         return None
 
     def run_lockstep(self, stop: threading.Event) -> None:
-        if self.wait_for and not wait_for_services(self.session, self.topics, self.wait_for,
-                                                   stop, self.log):
-            return
         # Start-up: repeat the first state until a controller answers it.
         while not stop.is_set():
             self.start_lockstep()
@@ -376,6 +373,12 @@ class SimbotService(PersonLink, Node):
             self.take_commands()
 
     def run(self, stop: threading.Event) -> None:
+        # In either timing the clock, and with it the person, the headset and the judge,
+        # starts once the named services are there: a realtime session's recording then
+        # holds its first hand frames (the recorder wanted none before it came up).
+        if self.wait_for and not wait_for_services(self.session, self.topics, self.wait_for,
+                                                   stop, self.log):
+            return
         if self.timing == "lockstep":
             self.run_lockstep(stop)
         else:

@@ -5,7 +5,8 @@ Deterministic for a seed and faster than real time; the clock does not start unt
 first command (and the services named by --wait-for) are there.
 realtime: a wall-clock 1 kHz loop, the newest command wins; a command older than the
 watchdog (20 ms) holds the arm with its brakes and reports it, as a real Franka does.
-Its stamps are this process's clock (shared.clock.now: no wall-clock step shows in it).
+Its stamps are this process's clock (shared.clock.now: no wall-clock step shows in it);
+the loop, and the person with it, starts once the services named by --wait-for are there.
 follow (realtime only): the arm is another robot's (the Franka driver's, on a real arm or
 franky-sim): its joint states and hand width set simbot's arm every tick, and simbot only
 runs the person, the headset and the judge around it (see `--follow`).
