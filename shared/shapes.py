@@ -169,3 +169,24 @@ def _decompose(surface: trimesh.Trimesh) -> list[tuple[list, list]]:
     parts = coacd.run_coacd(mesh, threshold=CONVEX_THRESHOLD,
                             max_convex_hull=MAX_CONVEX_PARTS, seed=0)
     return [(np.asarray(v).tolist(), np.asarray(f).tolist()) for v, f in parts]
+
+
+def main() -> int:
+    """Decompose (or find on disk) the convex parts of every catalog object's concave
+    mesh: setup runs this, so that no simulator of a first session spends a minute in
+    CoACD before it opens its router (the mug: 71 s on the 2-core VM)."""
+    import time
+
+    from shared.catalog import CATALOG_PATH, load_catalog
+
+    for obj in load_catalog(CATALOG_PATH, "catalog").values():
+        if obj.shape != "mesh":
+            continue
+        t0 = time.perf_counter()
+        parts = convex_parts(obj.geometry())
+        print(f"{obj.name}: {len(parts)} convex part(s) ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
