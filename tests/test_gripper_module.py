@@ -428,6 +428,26 @@ def test_a_grasp_on_nothing_moves_the_next_one_across_the_pads():
     assert s.decisions[-1].shift == 0.0  # the blocked-approach search is a separate one
 
 
+def test_a_grasp_on_nothing_goes_deeper_first_then_across_the_pads():
+    # A thin object's pads close in front of it when the target lands short: the grasp
+    # after the first miss goes miss_depth deeper, and the controller is told so.
+    s = Stream(dataclasses.replace(BLOCKED, miss_depth=0.01))
+    offsets = []
+    for _ in range(3):
+        s.run(1.1, speed=0.0, distance=0.005)
+        assert s.phase is Phase.CLOSING
+        s.width, s.idle = 0.0, True
+        s.run(DT, speed=0.0, distance=0.005)
+        assert s.phase is Phase.APPROACH and "closed on nothing" in s.transitions()[-1][2]
+        offsets.append((s.decisions[-1].deeper, s.decisions[-1].shift_x))
+        s.width, s.idle = 0.08, True
+    assert offsets == [(0.01, 0.0), (0.01, 0.01), (0.01, -0.01)]
+    misses = [r for _, _, r in s.transitions() if "closed on nothing" in r]
+    assert "the next grasp 1.0 cm deeper (miss 1)" in misses[0]
+    assert "the next grasp +1.0 cm across the pads (miss 2)" in misses[1]
+    assert all(d.deeper == 0.01 for d in s.decisions[-20:])  # kept through the approach
+
+
 STALLING = GripperModuleParams(stall_window_s=1.5, stall_progress=0.01, reseed_alpha=0.02,
                                posture_s=2.0)
 

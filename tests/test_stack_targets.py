@@ -89,3 +89,21 @@ def test_an_untracked_frame_is_not_prepared_and_the_last_tracked_target_is_held(
     held = stack.tick(_state(1), lost)
     assert len(made) == 1 and not held.tracking
     assert np.array_equal(held.out.grasp, first.out.grasp)
+
+
+def test_the_modules_deeper_moves_the_pull_along_the_approach_toward_the_fingertips(profile):
+    """After a grasp that closed on nothing the module asks for the next one deeper: the
+    target points and the preview's heading pose move that far along the grasp's approach
+    (z), and the offset the stack reports is alpha less it."""
+    target = _target(0.0)
+    points, offsets, headings = [], [], []
+    for deeper in (0.0, 0.01):
+        stack = ControlStack(profile.controller)
+        tick = stack.tick(_state(0), target, AlphaInput(0.0, 0.0, 0.0, deeper=deeper))
+        points.append(tick.out.target_points.copy())
+        offsets.append(tick.offset)
+        headings.append(tick.out.heading_pose(tick.offset, tick.shift, tick.shift_x)[:3, 3])
+    approach = tick.out.grasp[:3, 2]
+    assert np.allclose(points[1] - points[0], 0.01 * approach, atol=1e-9)
+    assert np.allclose(headings[1] - headings[0], 0.01 * approach, atol=1e-9)
+    assert offsets == [0.0, -0.01]

@@ -75,8 +75,8 @@ class ControllerOutputs:
         if tick.has_target and state.seq % self.preview_every == 0 and self.pub_preview.wanted:
             self.pub_preview.put(m.GraspPreview(
                 stamp=state.stamp, grasp_pose=matrix_to_pose(out.grasp),
-                heading_pose=matrix_to_pose(out.heading_pose(tick.alpha, tick.shift,
-                                                                  tick.shift_x)),
+                heading_pose=matrix_to_pose(out.heading_pose(tick.offset, tick.shift,
+                                                              tick.shift_x)),
                 alpha=tick.alpha, tracking=tick.tracking))
 
 

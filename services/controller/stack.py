@@ -68,6 +68,7 @@ class AlphaInput(NamedTuple):
     shift_x: float = 0.0
     posture: bool = False
     tilt: bool = True
+    deeper: float = 0.0
 
 
 class RobotState(NamedTuple):  # made every tick: a tuple is the cheapest to make
@@ -98,6 +99,12 @@ class StackTick(NamedTuple):  # made every tick: a tuple is the cheapest to make
     armed: bool
     shift_x: float = 0.0
     posture: bool = False  # the null-space posture push acted
+    deeper: float = 0.0  # m along the approach (the module's, after a miss)
+
+    @property
+    def offset(self) -> float:
+        """The target's offset back along the approach (m): alpha less deeper."""
+        return self.alpha - self.deeper
 
     @property
     def has_target(self) -> bool:
@@ -213,16 +220,18 @@ class ControlStack:
         alpha = self.params.alpha if alpha_msg is None else alpha_msg.alpha
         shift = 0.0 if alpha_msg is None else alpha_msg.shift
         shift_x = 0.0 if alpha_msg is None else alpha_msg.shift_x
+        deeper = 0.0 if alpha_msg is None else alpha_msg.deeper
         target, tracking, braking = self._target(state, hand_target, alpha_msg)
         # The module's posture push, while it tracks a target it approaches.
         posture = alpha_msg is not None and alpha_msg.posture and tracking and not braking
         if braking:  # the TCP itself is the target: no offset may pull it anywhere
-            alpha = shift = shift_x = 0.0
+            alpha = shift = shift_x = deeper = 0.0
+        # Deeper is a negative offset back: the kernel's repulsors fade with it as at 0.
         out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
-                             alpha, shift, gravity, braking=braking, shift_x=shift_x,
-                             posture=posture)
+                             alpha - deeper, shift, gravity, braking=braking,
+                             shift_x=shift_x, posture=posture)
         if target is not None and not self.armed:
-            out = self._arm(state, out, alpha, shift, gravity, shift_x)
+            out = self._arm(state, out, alpha - deeper, shift, gravity, shift_x)
             tracking = tracking and self.armed
         if self.limiter.previous is None:
             # The first command starts from what the robot already holds: gravity here.
@@ -231,7 +240,7 @@ class ControlStack:
         if clipped:
             self.count("torque_clipped")
         return StackTick(tau, clipped, out, tracking, alpha, shift, gravity, self.armed,
-                         shift_x, posture)
+                         shift_x, posture, deeper)
 
     def _arm(self, state: RobotState, out: TickOutput, alpha: float, shift: float,
              gravity: bool, shift_x: float) -> TickOutput:

@@ -11,9 +11,10 @@ active or closing -> approach: the hand moved (|v_h| >= 5 cm/s; while closing, f
     closing_move_s) before the grasp completed, or the grasp closed on nothing: alpha
     goes back to 10 cm and the gripper reopens, and the interaction layer carries on.
     A grasp that closed on nothing (the object beside the finger pads, not between
-    them: a thin object and the headset's centimetre offset) moves the next one: the
-    target shifts across the pads by search_step, then the other way, then twice as far
-    each way (shift_x).
+    them: a thin object and the headset's centimetre offset) moves the next one: with
+    miss_depth, the first goes that much deeper along the approach (deeper: the pads
+    most often closed in front of the object), then the target shifts across the pads
+    by search_step, then the other way, then twice as far each way (shift_x).
 active -> approach (back-off, if blocked_distance > 0): the approach stalled short of
     the target with alpha at 0, as when a finger lands on top of the object instead of
     beside it (a tracking offset; with contact_torque, within close_distance only while
@@ -76,6 +77,7 @@ class GripperModule:
         self.shift = 0.0
         self.misses = 0  # grasps that closed on nothing
         self.shift_x = 0.0
+        self.deeper = 0.0  # m along the approach, after a miss (miss_depth)
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
         self._calibrating = False
@@ -401,7 +403,7 @@ class GripperModule:
             command = self._shape(obs)
         return Decision(self.alpha(obs.t), self.phase, command, transition, self.shift,
                         self.shift_x, obs.t < self._posture_until, self.request,
-                        not self.untilted)
+                        not self.untilted, self.deeper)
 
     def _answering(self, obs: Observation) -> bool:
         """Asked to bring the object closer, the hand moves, and no pair is farther than
@@ -438,12 +440,22 @@ class GripperModule:
     def _missed(self, obs: Observation) -> Transition:
         """The grasp closed on nothing: reopen, and close the next one elsewhere."""
         self.misses += 1
-        step = self.params.search_step
+        p = self.params
+        if p.miss_depth > 0.0 and self.misses == 1:
+            # A thin object's pads close in front of it when the target lands short along
+            # the approach (where the headset's error takes a 1 cm pen off the 1.85 cm
+            # pads); one beside them across the pads is the rarer miss: deeper first.
+            self.deeper = p.miss_depth
+            return self._go(obs, Phase.APPROACH,
+                            f"grasp closed on nothing (width {100 * obs.gripper_width:.1f} "
+                            f"cm): reopen, the next grasp {100 * self.deeper:.1f} cm deeper "
+                            f"(miss {self.misses})")
+        across = self.misses - (1 if p.miss_depth > 0.0 else 0)
         # +1, -1, +2, -2, +1, ... steps across the pads: the side is unknown.
-        size = 1 + ((self.misses - 1) // 2) % 2
-        self.shift_x = step * size * (1.0 if self.misses % 2 else -1.0)
+        size = 1 + ((across - 1) // 2) % 2
+        self.shift_x = p.search_step * size * (1.0 if across % 2 else -1.0)
         moved = (f", the next grasp {100 * self.shift_x:+.1f} cm across the pads"
-                 if step else "")
+                 if p.search_step else "")
         return self._go(obs, Phase.APPROACH, f"grasp closed on nothing (width "
                                              f"{100 * obs.gripper_width:.1f} cm): reopen"
                                              f"{moved} (miss {self.misses})")

@@ -43,8 +43,9 @@ class Transition:
 
 class Decision(NamedTuple):  # made every tick: a tuple is the cheapest to make
     """alpha (m) toward the gripper base, shift (m) along the finger travel (the grasp
-    frame's y) and shift_x (m) across the finger pads (its x): the offsets of the target
-    the controller pulls toward."""
+    frame's y), shift_x (m) across the finger pads (its x) and deeper (m) along the
+    approach, toward the fingertips (its z): the offsets of the target the controller
+    pulls toward."""
 
     alpha: float
     phase: Phase
@@ -55,6 +56,7 @@ class Decision(NamedTuple):  # made every tick: a tuple is the cheapest to make
     posture: bool = False  # the controller pushes the arm's posture (null space)
     request: str = ""  # what the person is asked to do (shared.messages.GRIPPER_REQUESTS)
     tilt: bool = True  # the controller may tilt the grasp (false after a limited back-off)
+    deeper: float = 0.0
 
 
 ASKED = "asked_closer"  # the event of a cooperative robot's request (not a stall)

@@ -95,7 +95,8 @@ class GripperService(Node):
         self.stamp = state.stamp
         self.pub_alpha.put(m.Alpha(stamp=state.stamp, alpha=decision.alpha,
                                    shift=decision.shift, shift_x=decision.shift_x,
-                                   posture=decision.posture, tilt=decision.tilt))
+                                   posture=decision.posture, tilt=decision.tilt,
+                                   deeper=decision.deeper))
         if decision.command is not None:
             c = decision.command
             self.pub_command.put(m.GripperCommand(

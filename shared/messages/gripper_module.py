@@ -14,12 +14,14 @@ class Alpha(Message):
     """Offset alpha (m) of the target points toward the gripper base (Section III-A), the
     gripper module's sideways shift (m) along the finger travel (its search after a
     blocked approach; 0 otherwise), and its shift_x (m) across the finger pads (its
-    search after a grasp that closed on nothing), and whether the controller pushes the
+    search after a grasp that closed on nothing), deeper (m): how much deeper along the
+    approach the target goes (its first step after such a grasp), and whether the
+    controller pushes the
     arm's posture in the null space of its TCP (the module's escalation of a stalled
     approach), and whether it may tilt the grasp within the object's grasp_tilt (false
     after an approach held back at a joint limit, until the hand moves)."""
 
-    VERSION: ClassVar[int] = 2  # 2: tilt
+    VERSION: ClassVar[int] = 3  # 2: tilt; 3: deeper
 
     stamp: float
     alpha: float
@@ -27,8 +29,10 @@ class Alpha(Message):
     shift_x: float = 0.0
     posture: bool = False
     tilt: bool = True
+    deeper: float = 0.0
     SCHEMA: ClassVar = {"stamp": STAMP, "alpha": Scalar(0.0, 0.5), "shift": Scalar(-0.1, 0.1),
-                        "shift_x": Scalar(-0.1, 0.1), "posture": Flag(), "tilt": Flag()}
+                        "shift_x": Scalar(-0.1, 0.1), "posture": Flag(), "tilt": Flag(),
+                        "deeper": Scalar(0.0, 0.03)}
 
 
 GRIPPER_PHASES = ("approach", "active", "closing", "grasped")

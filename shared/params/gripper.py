@@ -28,7 +28,9 @@ class GripperModuleParams:
     max_backoffs times; after that it closes as before. blocked_distance = 0 turns this
     off. With search_step (m), each back-off also shifts the target sideways along the
     finger travel, +search_step then -search_step: an object farther to one side than
-    the headset says (a finger on its edge) is found on one of the two. A block while the
+    the headset says (a finger on its edge) is found on one of the two. With miss_depth
+    (m), the grasp after the first that closed on nothing goes this much deeper along the
+    approach before any shift across the pads (gripper.core, `_missed`). A block while the
     controller's joint-limit springs push with more than limit_torque (Nm) on some joint
     may be the arm at its limits rather than a finger on the object: the back-off then
     keeps the shift it had (a new shift can move the fingers off a thin handle), and a
@@ -86,6 +88,7 @@ class GripperModuleParams:
     backoff_s: float = 0.5
     max_backoffs: int = 2
     search_step: float = 0.0
+    miss_depth: float = 0.0
     limit_torque: float = 0.5
     contact_torque: float = 0.0
     stall_window_s: float = 0.0
@@ -117,6 +120,7 @@ class GripperModuleParams:
     def __post_init__(self) -> None:
         _require_nonnegative(self, "blocked_distance", "blocked_progress", "blocked_window_s",
                              "blocked_spread", "backoff_s", "max_backoffs", "search_step",
+                             "miss_depth",
                              "limit_torque", "contact_torque", "stall_window_s", "stall_progress",
                              "reseed_alpha", "posture_s", "lost_reset_s", "closing_move_s",
                              "ask_short_s", "preshape_margin")
@@ -124,6 +128,8 @@ class GripperModuleParams:
                           "alpha_rate", "grasp_speed", "grasp_force", "open_speed",
                           "min_object_width")
         _require(self.close_after_s >= 0, "close_after_s", self.close_after_s, ">= 0")
+        _require(self.miss_depth <= 0.03, "miss_depth", self.miss_depth,
+                 "<= 0.03 m (deeper, the hand's body meets the object)")
         _require(self.close_distance <= self.activate_distance, "close_distance",
                  self.close_distance, "must not exceed activate_distance")
         _require(self.min_object_width < self.open_width <= 0.08, "open_width",
