@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -53,9 +54,13 @@ class Shape:
             return
         if self.kind not in PRIMITIVES:
             raise ConfigError(f"shape = {self.kind!r}: one of {sorted(PRIMITIVES)} or 'mesh'")
-        if len(self.size) != PRIMITIVES[self.kind] or min(self.size) <= 0:
+        if len(self.size) != PRIMITIVES[self.kind] \
+                or not all(0 < s < math.inf for s in self.size):
             raise ConfigError(f"size = {self.size}: a {self.kind} needs "
                               f"{PRIMITIVES[self.kind]} positive half sizes (m)")
+        if 2.0 * max(self.size) > MAX_EXTENT_M:  # as a mesh's (`repaired`)
+            raise ConfigError(f"size = {self.size}: {2.0 * max(self.size):.3g} m across, "
+                              f"more than {MAX_EXTENT_M} m (half sizes, in m)")
 
     def path(self) -> Path:
         path = Path(self.mesh)

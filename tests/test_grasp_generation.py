@@ -130,6 +130,17 @@ def test_a_mesh_in_millimetres_is_refused_with_the_scale_to_set(tmp_path):
     assert load_mesh(tmp_path / "mm.stl", 0.001).extents == pytest.approx([0.04, 0.06, 0.1])
 
 
+def test_a_primitive_too_large_or_not_finite_is_refused_naming_its_size():
+    # A fuzzed catalog's 9e10 m marker reached trimesh, whose vertices overflowed.
+    for size, why in (((9.2e10, 0.065), "m across, more than 0.6 m"),
+                      ((0.31, 0.065), "0.62 m across"),
+                      ((float("nan"), 0.065), "positive half sizes"),
+                      ((float("inf"), 0.065), "positive half sizes")):
+        with pytest.raises(ConfigError, match=why):
+            Shape("cylinder", size)
+    assert Shape("cylinder", (0.3, 0.065)).size == (0.3, 0.065)  # 0.6 m across: kept
+
+
 def _ell_prism() -> trimesh.Trimesh:
     """An L (6 x 6 cm, 2 cm wide arms) 2 cm thick: a closed concave mesh."""
     outline = np.array([[0, 0], [0.06, 0], [0.06, 0.02], [0.02, 0.02], [0.02, 0.06],
