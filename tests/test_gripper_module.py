@@ -448,6 +448,32 @@ def test_a_grasp_on_nothing_goes_deeper_first_then_across_the_pads():
     assert all(d.deeper == 0.01 for d in s.decisions[-20:])  # kept through the approach
 
 
+def test_a_handover_that_held_leaves_no_search_offset_to_the_next():
+    # A session hands over again and again: one handover's misses (deeper, then across
+    # the pads) found that object; the next is approached where the headset puts it.
+    s = Stream(dataclasses.replace(BLOCKED, miss_depth=0.01))
+    for _ in range(2):  # two misses: 1 cm deeper, then 1 cm across
+        s.run(1.1, speed=0.0, distance=0.005)
+        s.width, s.idle = 0.0, True
+        s.run(DT, speed=0.0, distance=0.005)
+        s.width, s.idle = 0.08, True
+    assert (s.decisions[-1].deeper, s.decisions[-1].shift_x) == (0.01, 0.01)
+    s.run(1.1, speed=0.0, distance=0.005)
+    assert s.phase is Phase.CLOSING
+    s.width, s.grasped = 0.02, True
+    s.run(DT, speed=0.0, distance=0.005)
+    assert s.phase is Phase.GRASPED
+    s.width, s.grasped = 0.08, False  # taken from the fingers: the next handover
+    s.run(DT, speed=0.0, distance=0.3)
+    assert s.phase is Phase.APPROACH
+    assert (s.decisions[-1].deeper, s.decisions[-1].shift_x, s.decisions[-1].shift) == \
+        (0.0, 0.0, 0.0)
+    s.run(1.1, speed=0.0, distance=0.005)  # its first miss goes deeper again, not across
+    s.width, s.idle, s.grasped = 0.0, True, False
+    s.run(DT, speed=0.0, distance=0.005)
+    assert "1.0 cm deeper (miss 1)" in s.transitions()[-1][2]
+
+
 STALLING = GripperModuleParams(stall_window_s=1.5, stall_progress=0.01, reseed_alpha=0.02,
                                posture_s=2.0)
 

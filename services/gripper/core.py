@@ -72,12 +72,7 @@ class GripperModule:
         self._opened_to = params.open_width  # the last open's (the fingers start open)
         self._grasp_seq = 0
         self._started = False
-        self.backoffs = 0
-        self.limited_backoffs = 0  # back-offs while a joint limit pushed (no shift)
-        self.shift = 0.0
-        self.misses = 0  # grasps that closed on nothing
-        self.shift_x = 0.0
-        self.deeper = 0.0  # m along the approach, after a miss (miss_depth)
+        self._search_afresh()
         self._backoff_until = -1.0
         self._settling: list[tuple[float, float]] = []  # (t, max pair), alpha at 0
         self._calibrating = False
@@ -189,6 +184,7 @@ class GripperModule:
             self._calm()  # closing: whatever stalled is over
         elif target is Phase.GRASPED:
             self._moved()  # handed over: the next approach starts afresh
+            self._search_afresh()
         self._settling.clear()
         self._stall = None  # a stall is watched within one phase (targets move between)
         if target is not Phase.ACTIVE and self._asked_largest is not None:
@@ -203,6 +199,16 @@ class GripperModule:
         p = self.params
         return p.lost_reset_s > 0.0 and self._lost_since is not None \
             and obs.t - self._lost_since >= p.lost_reset_s
+
+    def _search_afresh(self) -> None:
+        """No back-off or miss yet: the target where the headset puts it. Each handover
+        starts so: the last one's search (shifted, deeper) found that object, not this."""
+        self.backoffs = 0
+        self.limited_backoffs = 0  # back-offs while a joint limit pushed (no shift)
+        self.shift = 0.0
+        self.misses = 0  # grasps that closed on nothing
+        self.shift_x = 0.0
+        self.deeper = 0.0  # m along the approach, after a miss (miss_depth)
 
     def _calm(self) -> None:
         """No stall: the escalation starts again from its first step (a re-seeded
@@ -443,7 +449,7 @@ class GripperModule:
         p = self.params
         if p.miss_depth > 0.0 and self.misses == 1:
             # A thin object's pads close in front of it when the target lands short along
-            # the approach (where the headset's error takes a 1 cm pen off the 1.85 cm
+            # the approach (where the headset's error takes a 1.2 cm pen off the 1.85 cm
             # pads); one beside them across the pads is the rarer miss: deeper first.
             self.deeper = p.miss_depth
             return self._go(obs, Phase.APPROACH,
