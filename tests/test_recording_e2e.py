@@ -30,7 +30,7 @@ TICK_S = 0.001
 PER_TICK = [L.TORQUE_APPLIED, L.TORQUE_RATIO, L.PAIR_DISTANCES, L.TICK_LATENCY]
 # 1 kHz series kept as steps: a row where the value changes (every tick's value kept).
 STEPS = [L.ALPHA_USED, L.CLIPPED, L.MODULE_PHASE, L.HAND_SPEED_BRIDGE, L.ALPHA_COMMANDED,
-         L.SHIFT_COMMANDED]
+         L.SHIFT_COMMANDED, L.ACROSS_COMMANDED, L.DEEPER_COMMANDED]
 # The 3D scene of the 1 kHz streams, and the robot's external torque, at the rate a
 # viewer shows (SCENE_HZ).
 SCENE = [f"{L.ROBOT_JOINTS}/{j}" for j in L.ARM_JOINTS + L.FINGER_JOINTS] + [

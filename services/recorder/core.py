@@ -306,6 +306,8 @@ class SessionRecorder:
         t = self._stamp(a.stamp)
         self.out.steps(L.ALPHA_COMMANDED, t, received, [a.alpha])
         self.out.steps(L.SHIFT_COMMANDED, t, received, [a.shift])
+        self.out.steps(L.ACROSS_COMMANDED, t, received, [a.shift_x])
+        self.out.steps(L.DEEPER_COMMANDED, t, received, [a.deeper])
 
     def _on_gripper_module_state(self, g: m.GripperModuleState, received: float) -> None:
         t = self._stamp(g.stamp)

@@ -51,6 +51,9 @@ REPULSOR_FORCE = "/plots/force/repulsors"
 ALPHA_COMMANDED = "/plots/alpha/commanded"
 ALPHA_USED = "/plots/alpha/controller"
 SHIFT_COMMANDED = "/plots/alpha/shift"  # the gripper module's sideways search (m)
+# Its search after a grasp that closed on nothing (m): across the pads, and deeper.
+ACROSS_COMMANDED = "/plots/alpha/across_pads"
+DEEPER_COMMANDED = "/plots/alpha/deeper"
 MODULE_PHASE = "/plots/gripper_module/phase"
 # The failing moment of a failed handover, a red cross on the phase and the pair distances.
 FAILURE_PHASE = "/plots/gripper_module/failure"
@@ -75,7 +78,8 @@ SERIES_NAMES = {ACTIVATE_DISTANCE: "activation", CLOSE_DISTANCE: "closing",
                 HAND_SPEED_THRESHOLD: "activation threshold",
                 HAND_SPEED_MODULE: "gripper module", HAND_SPEED_BRIDGE: "bridge (grasp point)",
                 ALPHA_COMMANDED: "commanded", ALPHA_USED: "controller",
-                SHIFT_COMMANDED: "sideways shift"}
+                SHIFT_COMMANDED: "sideways shift", ACROSS_COMMANDED: "across the pads",
+                DEEPER_COMMANDED: "deeper"}
 
 # text
 EVENTS = "/log/events"
