@@ -17,8 +17,9 @@ class Alpha(Message):
     search after a grasp that closed on nothing), deeper (m): how much deeper along the
     approach the target goes (its first step after such a grasp), and whether the
     controller pushes the arm's posture in the null space of its TCP (the module's
-    escalation of a stalled approach), and whether it may tilt the grasp within the object's grasp_tilt (false
-    after an approach held back at a joint limit, until the hand moves)."""
+    escalation of a stalled approach), and whether it may tilt the grasp within the
+    object's grasp_tilt (false after an approach held back at a joint limit, until the
+    hand moves)."""
 
     VERSION: ClassVar[int] = 3  # 2: tilt; 3: deeper
 
