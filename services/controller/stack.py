@@ -227,11 +227,12 @@ class ControlStack:
         if braking:  # the TCP itself is the target: no offset may pull it anywhere
             alpha = shift = shift_x = deeper = 0.0
         # Deeper is a negative offset back: the kernel's repulsors fade with it as at 0.
+        back = alpha - deeper
         out = self.core.step(state.q, state.dq, state.gripper_width, target, tracking,
-                             alpha - deeper, shift, gravity, braking=braking,
-                             shift_x=shift_x, posture=posture)
+                             back, shift, gravity, braking=braking, shift_x=shift_x,
+                             posture=posture)
         if target is not None and not self.armed:
-            out = self._arm(state, out, alpha - deeper, shift, gravity, shift_x)
+            out = self._arm(state, out, back, shift, gravity, shift_x)
             tracking = tracking and self.armed
         if self.limiter.previous is None:
             # The first command starts from what the robot already holds: gravity here.

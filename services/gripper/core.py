@@ -452,16 +452,14 @@ class GripperModule:
             # the approach (where the headset's error takes a 1.2 cm pen off the 1.85 cm
             # pads); one beside them across the pads is the rarer miss: deeper first.
             self.deeper = p.miss_depth
-            return self._go(obs, Phase.APPROACH,
-                            f"grasp closed on nothing (width {100 * obs.gripper_width:.1f} "
-                            f"cm): reopen, the next grasp {100 * self.deeper:.1f} cm deeper "
-                            f"(miss {self.misses})")
-        across = self.misses - (1 if p.miss_depth > 0.0 else 0)
-        # +1, -1, +2, -2, +1, ... steps across the pads: the side is unknown.
-        size = 1 + ((across - 1) // 2) % 2
-        self.shift_x = p.search_step * size * (1.0 if across % 2 else -1.0)
-        moved = (f", the next grasp {100 * self.shift_x:+.1f} cm across the pads"
-                 if p.search_step else "")
+            moved = f", the next grasp {100 * self.deeper:.1f} cm deeper"
+        else:
+            across = self.misses - (1 if p.miss_depth > 0.0 else 0)
+            # +1, -1, +2, -2, +1, ... steps across the pads: the side is unknown.
+            size = 1 + ((across - 1) // 2) % 2
+            self.shift_x = p.search_step * size * (1.0 if across % 2 else -1.0)
+            moved = (f", the next grasp {100 * self.shift_x:+.1f} cm across the pads"
+                     if p.search_step else "")
         return self._go(obs, Phase.APPROACH, f"grasp closed on nothing (width "
                                              f"{100 * obs.gripper_width:.1f} cm): reopen"
                                              f"{moved} (miss {self.misses})")
